@@ -1,0 +1,210 @@
+"""Frequency-domain hydrodynamics of a heaving body.
+
+Two sources of coefficients:
+
+* :func:`hemisphere` — a floating hemisphere (sphere half immersed) of any radius in deep
+  water, from Hulme (1982), *The wave forces acting on a floating hemisphere undergoing
+  forced periodic oscillations*, J. Fluid Mech. 121. The table (``data/hulme_1982_hemisphere_heave.dat``)
+  gives the non-dimensional added mass mu = A/(2/3 pi rho a^3) and damping
+  lambda = B/(2/3 pi rho a^3 omega) against ka = omega^2 a / g; it scales to any radius a.
+* :func:`from_capytaine` — any heaving body from a Capytaine dataset (netCDF, xarray).
+
+The excitation magnitude of the hemisphere follows from the Haskind relation for an
+axisymmetric body in deep water, |F_exc|/zeta = sqrt(2 rho g^3 B(omega) / omega^3). Only its
+magnitude is used: with uniformly random wave phases the excitation phase is absorbed into
+the random phase, so it changes no statistic (see :mod:`wecjax.waves`).
+
+Everything here is numpy: these are pre-processing steps run once per body.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from importlib import resources
+
+import numpy as np
+
+__all__ = ["HydroCoefficients", "hemisphere", "from_capytaine", "load_hulme_table"]
+
+# High-frequency limit of the hemisphere's heave added mass, mu(ka -> inf) = 0.5 (Hulme 1982,
+# Table 1; the tabulated values approach it from below: 0.4771 at ka = 10).
+HULME_MU_INFINITY = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class HydroCoefficients:
+    """Heave hydrodynamic coefficients of one body on a frequency grid.
+
+    Attributes:
+        omega: angular frequencies [rad/s], increasing, shape (n,).
+        added_mass: A(omega) [kg].
+        damping: radiation damping B(omega) [kg/s].
+        excitation: excitation force magnitude per unit wave amplitude |F_exc|/zeta [N/m].
+        added_mass_inf: A at infinite frequency [kg].
+        rho: water density [kg/m^3].
+        g: gravity [m/s^2].
+        damping_tail_exponent: B(omega) ~ omega^(-p) beyond the last frequency; p [-]. Used
+            to continue B(omega) when integrating the retardation kernel.
+    """
+
+    omega: np.ndarray
+    added_mass: np.ndarray
+    damping: np.ndarray
+    excitation: np.ndarray
+    added_mass_inf: float
+    rho: float
+    g: float
+    damping_tail_exponent: float
+
+    def __post_init__(self):
+        om = np.asarray(self.omega, dtype=float)
+        for name in ("added_mass", "damping", "excitation"):
+            if np.shape(getattr(self, name)) != om.shape:
+                raise ValueError(f"HydroCoefficients.{name} must have the shape of omega {om.shape}")
+        if om.ndim != 1 or om.size < 4 or np.any(np.diff(om) <= 0) or om[0] < 0:
+            raise ValueError("HydroCoefficients.omega must be >= 0, strictly increasing, with >= 4 values")
+        if np.any(~np.isfinite(self.damping)) or np.any(np.asarray(self.damping) < -1e-9 * np.max(np.abs(self.damping))):
+            raise ValueError("HydroCoefficients.damping must be finite and non-negative")
+
+    def damping_at(self, omega) -> np.ndarray:
+        """B(omega) [kg/s]: monotone cubic interpolation inside the table, the fitted power-law
+        tail above it, and B -> 0 linearly towards omega = 0 below it."""
+        from scipy.interpolate import PchipInterpolator
+
+        omega = np.asarray(omega, dtype=float)
+        om, b = self.omega, np.maximum(self.damping, 0.0)
+        if om[0] > 0:
+            om, b = np.concatenate([[0.0], om]), np.concatenate([[0.0], b])
+        inside = PchipInterpolator(om, b, extrapolate=False)(np.clip(omega, 0, om[-1]))
+        tail = b[-1] * (np.maximum(omega, om[-1]) / om[-1]) ** (-self.damping_tail_exponent)
+        return np.where(omega <= om[-1], inside, tail)
+
+    def added_mass_at(self, omega) -> np.ndarray:
+        """A(omega) [kg], monotone cubic interpolation; constant extrapolation outside."""
+        from scipy.interpolate import PchipInterpolator
+
+        omega = np.clip(np.asarray(omega, dtype=float), self.omega[0], self.omega[-1])
+        return PchipInterpolator(self.omega, self.added_mass)(omega)
+
+    def excitation_at(self, omega) -> np.ndarray:
+        """|F_exc|/zeta [N/m] at omega, monotone cubic interpolation (0 outside the table)."""
+        from scipy.interpolate import PchipInterpolator
+
+        omega = np.asarray(omega, dtype=float)
+        out = PchipInterpolator(self.omega, self.excitation, extrapolate=False)(omega)
+        return np.nan_to_num(out, nan=0.0)
+
+
+def load_hulme_table() -> np.ndarray:
+    """Hulme's (1982) heave table: columns ka, mu, lambda (see module docstring)."""
+    text = resources.files("wecjax").joinpath("data/hulme_1982_hemisphere_heave.dat").read_text()
+    return np.loadtxt(text.splitlines(), comments="#")
+
+
+def _tail_exponent(omega: np.ndarray, b: np.ndarray, n_points: int = 3) -> float:
+    """Exponent p of B ~ omega^-p fitted (least squares in log-log) to the last points."""
+    om, bb = omega[-n_points:], b[-n_points:]
+    p = -np.polyfit(np.log(om), np.log(bb), 1)[0]
+    if not np.isfinite(p) or p <= 1.0:
+        raise ValueError(f"damping tail does not decay fast enough (fitted exponent {p:.2f} <= 1)")
+    return float(p)
+
+
+def hemisphere(radius: float = 5.0, rho: float = 1025.0, g: float = 9.81) -> HydroCoefficients:
+    """Heave coefficients of a floating hemisphere of ``radius`` [m] in deep water (Hulme 1982).
+
+    ka = omega^2 a / g, A = mu (2/3) pi rho a^3, B = lambda (2/3) pi rho a^3 omega, and the
+    Haskind relation for |F_exc|/zeta. A_inf uses Hulme's high-frequency limit mu = 0.5.
+    """
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius must be a positive number of metres, got {radius!r}")
+    if not (np.isfinite(rho) and rho > 0) or not (np.isfinite(g) and g > 0):
+        raise ValueError("rho and g must be positive")
+    table = load_hulme_table()
+    ka, mu, lam = table[:, 0], table[:, 1], table[:, 2]
+    omega = np.sqrt(ka * g / radius)
+    scale = 2.0 / 3.0 * np.pi * rho * radius**3
+    added_mass = mu * scale
+    damping = lam * scale * omega
+    # Haskind; at omega = 0 (0/0) the long-wave limit |F|/zeta = rho g pi a^2 (hydrostatics).
+    with np.errstate(divide="ignore", invalid="ignore"):
+        excitation = np.sqrt(2.0 * rho * g**3 * damping / omega**3)
+    excitation = np.where(omega > 0, excitation, rho * g * np.pi * radius**2)
+    return HydroCoefficients(
+        omega=omega,
+        added_mass=added_mass,
+        damping=damping,
+        excitation=excitation,
+        added_mass_inf=HULME_MU_INFINITY * scale,
+        rho=rho,
+        g=g,
+        damping_tail_exponent=_tail_exponent(omega, damping),
+    )
+
+
+def _heave_slice(da, dof_dims):
+    for dim in dof_dims:
+        if dim in da.dims:
+            names = [str(v) for v in da[dim].values]
+            match = [n for n in names if n.lower() == "heave"]
+            if not match:
+                raise ValueError(f"the dataset's {dim} has no 'Heave' entry (it has {names})")
+            da = da.sel({dim: match[0]})
+    return da
+
+
+def _complex(da):
+    """A Capytaine force as complex numpy: native complex, or a 'complex' dimension (re, im)."""
+    if "complex" in da.dims:
+        return da.sel(complex="re").values + 1j * da.sel(complex="im").values
+    return np.asarray(da.values)
+
+
+def from_capytaine(path_or_dataset, *, wave_direction: float = 0.0) -> HydroCoefficients:
+    """Heave coefficients from a Capytaine dataset (a netCDF path or an ``xarray.Dataset``).
+
+    Reads ``added_mass``, ``radiation_damping`` and the excitation, either ``excitation_force``
+    or ``Froude_Krylov_force + diffraction_force`` (Capytaine's names), on the ``omega``
+    coordinate, for the ``Heave`` degree of freedom. Complex values may be stored natively or
+    with Capytaine's ``complex`` = (re, im) dimension. ``rho`` and ``g`` are read from the
+    dataset when present. A_inf is taken from an ``added_mass`` entry at omega = inf if there
+    is one, else from the highest frequency (then supply frequencies high enough for A to have
+    levelled off).
+    """
+    import xarray as xr
+
+    ds = path_or_dataset if isinstance(path_or_dataset, xr.Dataset) else xr.open_dataset(path_or_dataset)
+    if "omega" not in ds.coords:
+        raise ValueError("the Capytaine dataset has no 'omega' coordinate")
+    for name in ("added_mass", "radiation_damping"):
+        if name not in ds:
+            raise ValueError(f"the Capytaine dataset has no '{name}' variable")
+    ds = ds.sortby("omega")
+    a = _heave_slice(ds["added_mass"], ("radiating_dof", "influenced_dof"))
+    b = _heave_slice(ds["radiation_damping"], ("radiating_dof", "influenced_dof"))
+    if "excitation_force" in ds:
+        f = ds["excitation_force"]
+    elif "Froude_Krylov_force" in ds and "diffraction_force" in ds:
+        f = ds["Froude_Krylov_force"] + ds["diffraction_force"]
+    else:
+        raise ValueError("the Capytaine dataset has no excitation (excitation_force, or Froude_Krylov_force and diffraction_force)")
+    f = _heave_slice(f, ("influenced_dof",))
+    if "wave_direction" in f.dims:
+        f = f.sel(wave_direction=wave_direction, method="nearest")
+    omega = np.asarray(ds["omega"].values, dtype=float)
+    a_v, b_v, f_v = np.asarray(a.values, float), np.asarray(b.values, float), np.abs(_complex(f))
+    finite = np.isfinite(omega) & (omega > 0)
+    a_inf = float(a_v[~finite][0]) if np.any(np.isinf(omega)) else float(a_v[finite][-1])
+    rho = float(ds["rho"].values) if "rho" in ds else 1025.0
+    g = float(ds["g"].values) if "g" in ds else 9.81
+    om, bv = omega[finite], b_v[finite]
+    return HydroCoefficients(
+        omega=om,
+        added_mass=a_v[finite],
+        damping=bv,
+        excitation=np.reshape(f_v, omega.shape)[finite],
+        added_mass_inf=a_inf,
+        rho=rho,
+        g=g,
+        damping_tail_exponent=_tail_exponent(om, np.maximum(bv, 1e-300)),
+    )
