@@ -1,0 +1,160 @@
+"""The reference configuration: the paper's machine with every value it leaves out chosen.
+
+``reference_config()`` builds it; every keyword changes one design value. The table
+:data:`REFERENCE_SOURCES` says where each number comes from (the paper, a public source, or
+a calibration, which ``experiments/calibration.py`` shows). ``to_dict``/``from_dict`` give the
+flat, unit-annotated form that ``wecjax config --json`` prints and TOML files override.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from .hydro import hemisphere
+from .params import WEC, Accumulator, Body, CheckValve, Cylinder, EndStop, Friction, MotorGenerator, Oil, validate
+from .radiation import RadiationFit, fit_state_space
+
+__all__ = ["reference_config", "reference_radiation_fit", "REFERENCE_SOURCES", "to_dict", "from_dict", "PAPER"]
+
+# Numbers the paper states (Yang, Hals & Moan 2010).
+PAPER = {
+    "radius": 5.0,  # m, Section 3
+    "mass": 2.7e5,  # kg
+    "added_mass_inf": 1.35e5,  # kg
+    "hydrostatic_stiffness": 7.9e5,  # N/m, "S ~ 7.9e5"
+    "area_ratio": 0.75,
+    "bulk_modulus": 1.4e9,  # Pa, Section 2; Table 1 needs 1.0e9 (see experiments/table1.py)
+    "volume": 0.1005,  # m^3
+    "half_length": 2.5,  # m (D = 0.16 m)
+}
+
+RHO_SEAWATER = 1025.0  # kg/m^3
+GRAVITY = 9.81  # m/s^2
+
+# (value, unit, source) for every parameter of the reference machine; keys are
+# dotted paths into WEC. "calibrated" entries are set so that the paper's qualitative
+# behaviour holds (experiments/calibration.py prints the evidence).
+REFERENCE_SOURCES: dict[str, tuple[float, str, str]] = {
+    "body.mass": (2.7e5, "kg", "paper, Section 3"),
+    "body.added_mass_inf": (1.35e5, "kg", "paper, Section 3 (Hulme's mu_inf = 0.5 gives 1.342e5)"),
+    "body.hydrostatic_stiffness": (RHO_SEAWATER * GRAVITY * math.pi * 25.0, "N/m", "rho g pi r^2 with rho = 1025, r = 5 (paper: ~7.9e5)"),
+    "cylinder.half_length": (2.5, "m", "paper, reference cylinder"),
+    "cylinder.volume": (0.1005, "m^3", "paper, Table 1 (V = 2 A_p L)"),
+    "cylinder.area_ratio": (0.75, "-", "paper, Fig. 5"),
+    "oil.density": (850.0, "kg/m^3", "WEC-Sim RM3 hydraulic PTO example; mineral oil VG32-46"),
+    "oil.kinematic_viscosity": (4e-5, "m^2/s", "VG32-46 oil at ~40 C (3-5e-5)"),
+    "oil.bulk_modulus": (1.4e9, "Pa", "paper, Section 2 (Jelali & Kroll 2003)"),
+    "valve.diameter": (0.05, "m", "chosen: pressure drop ~0.2 MPa at the peak flow 0.04 m^3/s"),
+    "valve.discharge_coefficient": (0.7, "-", "Simscape orifice default"),
+    "valve.transition_reynolds": (100.0, "-", "chosen (Simscape critical Re ~ 12; Borutzky et al. use 10-100)"),
+    "hp.precharge_pressure": (6e6, "Pa", "chosen: below the lowest HP operating pressure (~7 MPa at Hs = 1.5 m), so the accumulator never empties"),
+    "hp.gas_volume": (3.0, "m^3", "chosen (WEC-Sim RM3: 8.5 m^3 for a larger machine)"),
+    "hp.gamma": (1.4, "-", "paper, eq. 16"),
+    "hp.initial_pressure": (18e6, "Pa", "calibrated: the mean HP pressure at Hs = 4.25 m, Tp = 9.5 s (start near the operating point)"),
+    "lp.precharge_pressure": (0.4e6, "Pa", "chosen: keeps the suction side above cavitation"),
+    "lp.gas_volume": (3.0, "m^3", "chosen, as HP"),
+    "lp.gamma": (1.4, "-", "paper, eq. 16"),
+    "lp.initial_pressure": (0.5e6, "Pa", "chosen"),
+    "motor.displacement": (1e-4, "m^3/rad", "chosen (~630 cm^3/rev)"),
+    "motor.inertia": (5.0, "kg m^2", "chosen (WEC-Sim RM3: 20 kg m^2)"),
+    "motor.generator_damping": (20.0, "N m s/rad", "calibrated: mean cylinder pressure ~7-8 MPa at Hs = 1.5 m (Fig. 17) and blocked periods at Hs = 4.25 m (Fig. 7)"),
+    "motor.torque_loss": (20.0, "N m", "chosen: ~2 % of the rated torque D_m Delta P"),
+    "motor.loss_speed": (1.0, "rad/s", "numerical regularisation of the loss torque's sign"),
+    "friction.viscous": (1e3, "N s/m", "chosen: seal viscous friction"),
+    "friction.coulomb": (1e3, "N", "chosen: ~1 kN seal friction for a 0.16 m bore"),
+    "friction.stribeck": (5e2, "N", "chosen"),
+    "friction.stribeck_velocity": (0.02, "m/s", "chosen"),
+    "friction.sign_velocity": (1e-3, "m/s", "numerical regularisation of sgn(V)"),
+    "end_stop.x_end": (2.0, "m", "chosen: L - 0.5 m"),
+    "end_stop.c_end": (10.0, "1/m", "calibrated: the force grows e-fold every 0.1 m"),
+    "end_stop.d_end": (2e5, "N s/m", "calibrated: stops the buoy before |X| = L at Hs = 4.25 m"),
+    "gravity": (GRAVITY, "m/s^2", "standard"),
+}
+
+
+@functools.lru_cache(maxsize=8)
+def reference_radiation_fit(radius: float = 5.0, order: int = 6) -> RadiationFit:
+    """The radiation state-space fit of the floating hemisphere (cached)."""
+    return fit_state_space(hemisphere(radius, rho=RHO_SEAWATER, g=GRAVITY), order)
+
+
+def _value(path: str) -> float:
+    return REFERENCE_SOURCES[path][0]
+
+
+def reference_config(
+    *,
+    half_length: float = 2.5,
+    volume: float = 0.1005,
+    radiation_order: int = 6,
+    end_stop_margin: float = 0.5,
+    **overrides: float,
+) -> WEC:
+    """The reference WEC. ``half_length``/``volume`` choose the cylinder (piston area follows);
+    the end stop sits ``end_stop_margin`` [m] inside the cylinder end (x_end = L - margin).
+    ``overrides`` set any other parameter by dotted path with "." replaced by "__", e.g.
+    ``reference_config(motor__generator_damping=4.0)``.
+    """
+    fit = reference_radiation_fit(5.0, radiation_order)
+    hydro = hemisphere(5.0, rho=RHO_SEAWATER, g=GRAVITY)
+    flat = {k: v[0] for k, v in REFERENCE_SOURCES.items()}
+    flat["cylinder.half_length"] = half_length
+    flat["cylinder.volume"] = volume
+    flat["end_stop.x_end"] = half_length - end_stop_margin
+    for key, value in overrides.items():
+        path = key.replace("__", ".")
+        if path not in flat:
+            raise KeyError(f"unknown parameter {path!r}; known: {sorted(flat)}")
+        flat[path] = value
+    ss = fit.ss
+    body_extra = {
+        "radiation": type(ss)(A=jnp.asarray(ss.A), B=jnp.asarray(ss.B), C=jnp.asarray(ss.C)),
+        "excitation_omega": jnp.asarray(hydro.omega),
+        "excitation_gain": jnp.asarray(hydro.excitation),
+    }
+    return validate(from_dict(flat, **body_extra))
+
+
+def from_dict(flat: dict, *, radiation, excitation_omega, excitation_gain) -> WEC:
+    """Build a WEC from the flat {dotted path: value} form (plus the body's tables)."""
+
+    def group(prefix):
+        return {k.split(".", 1)[1]: v for k, v in flat.items() if k.startswith(prefix + ".")}
+
+    body = Body(
+        **group("body"),
+        radiation=radiation,
+        excitation_omega=excitation_omega,
+        excitation_gain=excitation_gain,
+    )
+    return WEC(
+        body=body,
+        cylinder=Cylinder(**group("cylinder")),
+        oil=Oil(**group("oil")),
+        valve=CheckValve(**group("valve")),
+        hp=Accumulator(**group("hp")),
+        lp=Accumulator(**group("lp")),
+        motor=MotorGenerator(**group("motor")),
+        friction=Friction(**group("friction")),
+        end_stop=EndStop(**group("end_stop")),
+        gravity=flat["gravity"],
+    )
+
+
+def to_dict(params: WEC) -> dict[str, dict]:
+    """Every scalar parameter as {path: {"value", "unit", "source"}}, plus derived values."""
+    out = {}
+    for path, (_, unit, source) in REFERENCE_SOURCES.items():
+        obj = params
+        for part in path.split("."):
+            obj = getattr(obj, part)
+        out[path] = {"value": float(np.asarray(obj)), "unit": unit, "source": source}
+    cyl = params.cylinder
+    out["cylinder.piston_area"] = {"value": float(cyl.piston_area), "unit": "m^2", "source": "derived: V / (2 L)"}
+    out["cylinder.diameter"] = {"value": float(cyl.diameter), "unit": "m", "source": "derived: sqrt(4 A_p / pi)"}
+    out["body.radiation.order"] = {"value": params.body.radiation.order, "unit": "-", "source": "paper: 6th order"}
+    return out

@@ -1,0 +1,294 @@
+"""State-space models ``rhs(t, y, args)`` with ``args = (params, excitation)``.
+
+Three models share the buoy and radiation; they differ in the power take-off:
+
+* :class:`Compressible` — the paper's 13-state model (eqs. 7-22, typos fixed; SPEC section 1).
+* :class:`Incompressible` — Falcao (2007): no chamber pressures; the buoy sticks (V = 0) while
+  the net force cannot open the valves. A switched (Karnopp 1985) formulation, see the class.
+* :class:`LinearDamper` — a linear PTO F = c V + k X, for validation against the frequency domain.
+
+States are flat float64 vectors in SI units; ``state_names`` lists them and ``state_scale``
+gives each one's typical magnitude, used by :func:`wecjax.simulate` to make tolerances mean
+the same for pressures (1e7 Pa) and displacements (1 m).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from . import pto
+from .params import WEC
+from .waves import ExcitationHistory
+
+__all__ = ["AbstractModel", "Compressible", "Incompressible", "LinearDamper"]
+
+
+def _radiation_states(params: WEC) -> int:
+    return params.body.radiation.B.shape[0]
+
+
+def _hydro_forces(t, x, v, z, params: WEC, excitation: ExcitationHistory):
+    """Excitation - radiation memory - hydrostatics [N], and dz/dt."""
+    rad = params.body.radiation
+    force = excitation(t) - rad.C @ z - params.body.hydrostatic_stiffness * x
+    return force, rad.A @ z + rad.B * v
+
+
+class AbstractModel(eqx.Module):
+    """A WEC model: ``rhs``, ``initial_state``, ``state_names``, ``state_scale``, ``observables``."""
+
+    name: ClassVar[str]
+
+    def state_names(self, params: WEC) -> tuple[str, ...]:
+        raise NotImplementedError
+
+    def rhs(self, t, y, args):
+        raise NotImplementedError
+
+    def initial_state(self, params: WEC):
+        raise NotImplementedError
+
+    def state_scale(self, params: WEC):
+        raise NotImplementedError
+
+    def observables(self, t, y, params: WEC, excitation: ExcitationHistory) -> dict:
+        """Derived quantities at one time (vmap over a trajectory): pressures [Pa], forces [N]."""
+        raise NotImplementedError
+
+
+def _steady_motor_speed(params: WEC):
+    """omega_m with zero shaft acceleration at the initial accumulator pressures (no loss torque:
+    a first estimate that the motor's own dynamics correct within a few J/R_g)."""
+    m = params.motor
+    dp = params.hp.initial_pressure - params.lp.initial_pressure
+    return m.displacement * dp / jnp.maximum(m.generator_damping, 1e-12)
+
+
+class Compressible(AbstractModel):
+    """The compressible-oil model. State: X, V, z (n), P_A, P_B, omega_m, Q_HP, Q_LP.
+
+    (m + A_inf) dV/dt = F_exc - C z - S X - F_m - F_f - F_end
+    dP_A/dt = beta/V_A (q_A1 + q_A2 + A_p V),  dP_B/dt = beta/V_B (q_B1 + q_B2 - alpha A_p V)
+    J d(omega_m)/dt = D_m (P_HP - P_LP) - R_g omega_m - tau_l
+    dQ_HP/dt = -q_A1 - q_B1 - q_m,  dQ_LP/dt = q_m - q_A2 - q_B2
+    """
+
+    name: ClassVar[str] = "compressible"
+
+    def state_names(self, params):
+        n = _radiation_states(params)
+        return ("X", "V", *(f"z{i + 1}" for i in range(n)), "P_A", "P_B", "omega_m", "Q_HP", "Q_LP")
+
+    def _unpack(self, y, params):
+        n = _radiation_states(params)
+        return y[0], y[1], y[2 : 2 + n], y[2 + n], y[3 + n], y[4 + n], y[5 + n], y[6 + n]
+
+    def _valve_flows(self, p_a, p_b, p_hp, p_lp, params):
+        valve, oil = params.valve, params.oil
+        q_a1 = -pto.valve_flow(p_a - p_hp, valve, oil)
+        q_a2 = pto.valve_flow(p_lp - p_a, valve, oil)
+        q_b1 = -pto.valve_flow(p_b - p_hp, valve, oil)
+        q_b2 = pto.valve_flow(p_lp - p_b, valve, oil)
+        return q_a1, q_a2, q_b1, q_b2
+
+    def rhs(self, t, y, args):
+        params, excitation = args
+        x, v, z, p_a, p_b, w_m, q_hp, q_lp = self._unpack(y, params)
+        cyl, body = params.cylinder, params.body
+        p_hp = pto.accumulator_pressure(q_hp, params.hp)
+        p_lp = pto.accumulator_pressure(q_lp, params.lp)
+        q_a1, q_a2, q_b1, q_b2 = self._valve_flows(p_a, p_b, p_hp, p_lp, params)
+        hydro, dz = _hydro_forces(t, x, v, z, params, excitation)
+        force = (
+            hydro
+            - pto.pto_force(p_a, p_b, cyl)
+            - pto.friction_force(v, params.friction)
+            - pto.end_stop_force(x, v, params.end_stop)
+        )
+        dv = force / (body.mass + body.added_mass_inf)
+        dp_a, dp_b = pto.chamber_pressure_rates(x, v, q_a1 + q_a2, q_b1 + q_b2, cyl, params.oil)
+        q_m = pto.motor_flow(w_m, params.motor)
+        dw = pto.motor_acceleration(w_m, p_hp, p_lp, params.motor)
+        return jnp.concatenate(
+            [jnp.stack([v, dv]), dz, jnp.stack([dp_a, dp_b, dw, -q_a1 - q_b1 - q_m, q_m - q_a2 - q_b2])]
+        )
+
+    def initial_state(self, params):
+        """At rest at mid-stroke, both chambers at the LP pressure, accumulators at their
+        initial pressures, motor at its steady speed for that pressure difference."""
+        n = _radiation_states(params)
+        p0 = params.lp.initial_pressure
+        q_hp = pto.accumulator_volume_at(params.hp.initial_pressure, params.hp)
+        q_lp = pto.accumulator_volume_at(params.lp.initial_pressure, params.lp)
+        head = jnp.zeros(2 + n)
+        return jnp.concatenate([head, jnp.stack([p0, p0, _steady_motor_speed(params), q_hp, q_lp])])
+
+    def state_scale(self, params):
+        n = _radiation_states(params)
+        return jnp.concatenate([jnp.ones(2 + n), jnp.array([1e6, 1e6, 100.0, 1e-3, 1e-3])])
+
+    def observables(self, t, y, params, excitation):
+        x, v, z, p_a, p_b, w_m, q_hp, q_lp = self._unpack(y, params)
+        p_hp = pto.accumulator_pressure(q_hp, params.hp)
+        p_lp = pto.accumulator_pressure(q_lp, params.lp)
+        va, vb = pto.chamber_volumes(x, params.cylinder)
+        return {
+            "P_A": p_a,
+            "P_B": p_b,
+            "P_HP": p_hp,
+            "P_LP": p_lp,
+            "F_exc": excitation(t),
+            "F_m": pto.pto_force(p_a, p_b, params.cylinder),
+            # Geometric oil volume V_A + V_B + Q_HP + Q_LP. Its rate is exactly
+            # -(V_A dP_A/dt + V_B dP_B/dt)/beta, the oil stored by compression (tested).
+            "oil_volume": va + vb + q_hp + q_lp,
+            "generator_power": params.motor.generator_damping * w_m**2,
+            "omega_m": w_m,
+        }
+
+
+class Incompressible(AbstractModel):
+    """Incompressible oil (Falcao 2007), a switched stick-slip model. State: X, V, z, omega_m, Q_HP, Q_LP.
+
+    With rigid oil the chamber pressures are algebraic. Moving up (V > 0) chamber A delivers
+    A_p V to HP through valve A1 and B sucks alpha A_p V from LP through B2, so
+    P_A = P_HP + dp(A_p V), P_B = P_LP - dp(alpha A_p V) with dp the valves' pressure drop;
+    moving down, B delivers alpha A_p |V| to HP and A sucks A_p |V| from LP. At V = 0 the
+    PTO-plus-seal force can be anything in [R_down, R_up] with
+    R_up = A_p (P_HP - alpha P_LP) + F_c0 + F_s0 and R_down = A_p (P_LP - alpha P_HP) - F_c0 - F_s0:
+    the buoy is *blocked* while the rest of the force F = F_exc - C z - S X lies in that range.
+
+    Switched formulation (Karnopp 1985): inside the band |V| < ``stick_velocity`` with
+    R_down <= F <= R_up the buoy is stuck and V relaxes to 0 with time constant
+    ``stick_time`` (V ~ 1e-3 m/s at most, so X moves by under 1e-6 m); otherwise it slides
+    with the resistance of the direction it moves, or, inside the band, of the direction the
+    net force pushes it. The band only avoids deciding stick on an exact zero that a solver
+    never hits; tests show the model is the beta -> infinity limit of :class:`Compressible`.
+    During stick, reported pressures split the force linearly between the two valve limits
+    (P_A from P_LP to P_HP, P_B from P_HP to P_LP); they do not enter the dynamics.
+    """
+
+    name: ClassVar[str] = "incompressible"
+    stick_velocity: float = 1e-3
+    stick_time: float = 1e-3
+
+    def state_names(self, params):
+        n = _radiation_states(params)
+        return ("X", "V", *(f"z{i + 1}" for i in range(n)), "omega_m", "Q_HP", "Q_LP")
+
+    def _unpack(self, y, params):
+        n = _radiation_states(params)
+        return y[0], y[1], y[2 : 2 + n], y[2 + n], y[3 + n], y[4 + n]
+
+    def _pressures(self, direction, speed, p_hp, p_lp, params):
+        """(P_A, P_B) when moving with ``speed`` >= 0 in ``direction`` (+1 up, -1 down)."""
+        cyl, valve, oil = params.cylinder, params.valve, params.oil
+        ap, alpha = cyl.piston_area, cyl.area_ratio
+        drop_a = pto.valve_pressure_drop(ap * speed, valve, oil)
+        drop_b = pto.valve_pressure_drop(alpha * ap * speed, valve, oil)
+        up = direction > 0
+        p_a = jnp.where(up, p_hp + drop_a, p_lp - drop_a)
+        p_b = jnp.where(up, p_lp - drop_b, p_hp + drop_b)
+        return p_a, p_b
+
+    def _state(self, t, y, params, excitation):
+        x, v, z, w_m, q_hp, q_lp = self._unpack(y, params)
+        cyl, fr = params.cylinder, params.friction
+        p_hp = pto.accumulator_pressure(q_hp, params.hp)
+        p_lp = pto.accumulator_pressure(q_lp, params.lp)
+        drive, dz = _hydro_forces(t, x, v, z, params, excitation)
+        static = fr.coulomb + fr.stribeck
+        r_up = pto.pto_force(p_hp, p_lp, cyl) + static
+        r_down = pto.pto_force(p_lp, p_hp, cyl) - static
+        in_band = jnp.abs(v) < self.stick_velocity
+        stuck = in_band & (drive >= r_down) & (drive <= r_up)
+        direction = jnp.where(in_band, jnp.where(drive > r_up, 1.0, -1.0), jnp.sign(v))
+        speed = jnp.where(in_band, 0.0, jnp.abs(v))
+        p_a, p_b = self._pressures(direction, speed, p_hp, p_lp, params)
+        theta = jnp.clip((drive - r_down) / (r_up - r_down), 0.0, 1.0)
+        p_a = jnp.where(stuck, p_lp + theta * (p_hp - p_lp), p_a)
+        p_b = jnp.where(stuck, p_hp - theta * (p_hp - p_lp), p_b)
+        return dict(x=x, v=v, w_m=w_m, q_hp=q_hp, q_lp=q_lp, p_hp=p_hp, p_lp=p_lp, drive=drive, dz=dz,
+                    stuck=stuck, direction=direction, speed=speed, p_a=p_a, p_b=p_b)
+
+    def rhs(self, t, y, args):
+        params, excitation = args
+        s = self._state(t, y, params, excitation)
+        cyl, body, fr = params.cylinder, params.body, params.friction
+        v = s["v"]
+        friction = jnp.where(
+            s["speed"] > 0,
+            pto.friction_force(v, fr, exact_sign=True),
+            s["direction"] * (fr.coulomb + fr.stribeck),
+        )
+        slide = s["drive"] - pto.pto_force(s["p_a"], s["p_b"], cyl) - friction - pto.end_stop_force(s["x"], v, params.end_stop)
+        dv = jnp.where(s["stuck"], -v / self.stick_time, slide / (body.mass + body.added_mass_inf))
+        ap, alpha = cyl.piston_area, cyl.area_ratio
+        v_up, v_down = jnp.maximum(v, 0.0), jnp.maximum(-v, 0.0)
+        q_to_hp = ap * v_up + alpha * ap * v_down
+        q_from_lp = alpha * ap * v_up + ap * v_down
+        q_m = pto.motor_flow(s["w_m"], params.motor)
+        dw = pto.motor_acceleration(s["w_m"], s["p_hp"], s["p_lp"], params.motor)
+        return jnp.concatenate([jnp.stack([v, dv]), s["dz"], jnp.stack([dw, q_to_hp - q_m, q_m - q_from_lp])])
+
+    def initial_state(self, params):
+        n = _radiation_states(params)
+        q_hp = pto.accumulator_volume_at(params.hp.initial_pressure, params.hp)
+        q_lp = pto.accumulator_volume_at(params.lp.initial_pressure, params.lp)
+        return jnp.concatenate([jnp.zeros(2 + n), jnp.stack([_steady_motor_speed(params), q_hp, q_lp])])
+
+    def state_scale(self, params):
+        n = _radiation_states(params)
+        return jnp.concatenate([jnp.ones(2 + n), jnp.array([100.0, 1e-3, 1e-3])])
+
+    def observables(self, t, y, params, excitation):
+        s = self._state(t, y, params, excitation)
+        va, vb = pto.chamber_volumes(s["x"], params.cylinder)
+        return {
+            "P_A": s["p_a"],
+            "P_B": s["p_b"],
+            "P_HP": s["p_hp"],
+            "P_LP": s["p_lp"],
+            "F_exc": excitation(t),
+            "F_m": pto.pto_force(s["p_a"], s["p_b"], params.cylinder),
+            "oil_volume": va + vb + s["q_hp"] + s["q_lp"],
+            "generator_power": params.motor.generator_damping * s["w_m"] ** 2,
+            "omega_m": s["w_m"],
+            "stuck": s["stuck"],
+        }
+
+
+class LinearDamper(AbstractModel):
+    """Buoy with a linear PTO, F_pto = damping V + stiffness X. State: X, V, z.
+
+    Its steady response to a regular wave is known in closed form from A(omega), B(omega),
+    F_exc(omega): |X| = |F| / |S + stiffness - omega^2 (m + A(omega)) + i omega (B(omega) + damping)|.
+    """
+
+    name: ClassVar[str] = "linear"
+    damping: float = 2e5
+    stiffness: float = 0.0
+
+    def state_names(self, params):
+        return ("X", "V", *(f"z{i + 1}" for i in range(_radiation_states(params))))
+
+    def rhs(self, t, y, args):
+        params, excitation = args
+        n = _radiation_states(params)
+        x, v, z = y[0], y[1], y[2 : 2 + n]
+        hydro, dz = _hydro_forces(t, x, v, z, params, excitation)
+        body = params.body
+        dv = (hydro - self.damping * v - self.stiffness * x) / (body.mass + body.added_mass_inf)
+        return jnp.concatenate([jnp.stack([v, dv]), dz])
+
+    def initial_state(self, params):
+        return jnp.zeros(2 + _radiation_states(params))
+
+    def state_scale(self, params):
+        return jnp.ones(2 + _radiation_states(params))
+
+    def observables(self, t, y, params, excitation):
+        return {"F_exc": excitation(t), "F_pto": self.damping * y[1] + self.stiffness * y[0]}

@@ -1,0 +1,142 @@
+"""The hydraulic power take-off, one pure function per component (SI units).
+
+Sign conventions (SPEC section 1): X up, F_m > 0 pushes the buoy down, valve flows positive
+*into* the cylinder chamber, Q_HP/Q_LP the net oil volume that has entered each accumulator.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .params import Accumulator, CheckValve, Cylinder, EndStop, Friction, MotorGenerator, Oil
+
+__all__ = [
+    "valve_flow",
+    "valve_pressure_drop",
+    "accumulator_pressure",
+    "accumulator_volume_at",
+    "chamber_volumes",
+    "chamber_pressure_rates",
+    "pto_force",
+    "friction_force",
+    "end_stop_force",
+    "motor_flow",
+    "motor_acceleration",
+    "fluid_stiffness",
+    "minimum_stiffness_position",
+    "natural_frequency",
+]
+
+# Chamber and gas volumes are floored at this fraction of their nominal value before dividing,
+# so a failing trajectory stays finite long enough for the solver to report it; simulate()
+# stops with "piston reached the cylinder end" well before that floor matters.
+_VOLUME_FLOOR = 1e-3
+
+
+def _laminar_velocity(valve: CheckValve, oil: Oil):
+    """w = nu R_t / (2 c_t D_v) [m/s], where the laminar and turbulent laws meet."""
+    return oil.kinematic_viscosity * valve.transition_reynolds / (2.0 * valve.discharge_coefficient * valve.diameter)
+
+
+def valve_flow(dp, valve: CheckValve, oil: Oil):
+    """Flow through an open check valve for pressure drop ``dp`` [Pa] (0 for dp <= 0) [m^3/s].
+
+    q = c_t A_v sqrt(2/rho max(dp, 0) + w^2) - A_v nu R_t / (2 D_v), w = nu R_t / (2 c_t D_v)
+    (Borutzky et al. 2002; paper eq. 22). Since A_v nu R_t/(2 D_v) = c_t A_v w this is
+    c_t A_v (sqrt(2 dp/rho + w^2) - w): laminar (q ~ dp) for small dp, turbulent (q ~ sqrt dp)
+    for large. ``nu`` is the kinematic viscosity.
+    """
+    w = _laminar_velocity(valve, oil)
+    return valve.discharge_coefficient * valve.area * (jnp.sqrt(2.0 / oil.density * jnp.maximum(dp, 0.0) + w * w) - w)
+
+
+def valve_pressure_drop(q, valve: CheckValve, oil: Oil):
+    """Inverse of :func:`valve_flow` for q >= 0: dp = rho/2 (u^2 + 2 u w), u = q/(c_t A_v) [Pa]."""
+    w = _laminar_velocity(valve, oil)
+    u = jnp.maximum(q, 0.0) / (valve.discharge_coefficient * valve.area)
+    return 0.5 * oil.density * (u * u + 2.0 * u * w)
+
+
+def accumulator_pressure(q_in, acc: Accumulator):
+    """Gas pressure P = P0 (V0 / (V0 - Q))^gamma [Pa] with Q [m^3] of oil inside."""
+    gas = jnp.maximum(acc.gas_volume - q_in, _VOLUME_FLOOR * acc.gas_volume)
+    return acc.precharge_pressure * (acc.gas_volume / gas) ** acc.gamma
+
+
+def accumulator_volume_at(pressure, acc: Accumulator):
+    """Oil volume Q [m^3] at which the accumulator's gas pressure is ``pressure`` (>= P0)."""
+    return acc.gas_volume * (1.0 - (acc.precharge_pressure / pressure) ** (1.0 / acc.gamma))
+
+
+def chamber_volumes(x, cyl: Cylinder):
+    """(V_A, V_B) = (V_A0 - A_p X, V_B0 + alpha A_p X) [m^3] (the paper's eq. 12/21 V_B sign fixed)."""
+    va0, vb0 = cyl.chamber_volumes_at_rest
+    ap = cyl.piston_area
+    return va0 - ap * x, vb0 + cyl.area_ratio * ap * x
+
+
+def chamber_pressure_rates(x, v, q_a, q_b, cyl: Cylinder, oil: Oil):
+    """dP_A/dt = beta/V_A (q_A + A_p V), dP_B/dt = beta/V_B (q_B - alpha A_p V) [Pa/s].
+
+    q_A, q_B are the net valve flows into each chamber [m^3/s].
+    """
+    va0, vb0 = cyl.chamber_volumes_at_rest
+    va, vb = chamber_volumes(x, cyl)
+    va = jnp.maximum(va, _VOLUME_FLOOR * va0)
+    vb = jnp.maximum(vb, _VOLUME_FLOOR * vb0)
+    ap = cyl.piston_area
+    return oil.bulk_modulus / va * (q_a + ap * v), oil.bulk_modulus / vb * (q_b - cyl.area_ratio * ap * v)
+
+
+def pto_force(p_a, p_b, cyl: Cylinder):
+    """F_m = A_p P_A - alpha A_p P_B [N], positive downwards on the buoy (paper eq. 7)."""
+    ap = cyl.piston_area
+    return ap * p_a - cyl.area_ratio * ap * p_b
+
+
+def friction_force(v, fr: Friction, *, exact_sign: bool = False):
+    """Stribeck friction [N] (paper eq. 13); sign regularised by tanh unless ``exact_sign``."""
+    sgn = jnp.sign(v) if exact_sign else jnp.tanh(v / fr.sign_velocity)
+    return fr.viscous * v + sgn * (fr.coulomb + fr.stribeck * jnp.exp(-jnp.abs(v) / fr.stribeck_velocity))
+
+
+def end_stop_force(x, v, es: EndStop):
+    """Eidsmoen end stop [N] (paper eq. 14); exponents capped at 60 to stay finite."""
+    up = jnp.exp(jnp.minimum(es.c_end * (x - es.x_end), 60.0))
+    down = jnp.exp(jnp.minimum(-es.c_end * (x + es.x_end), 60.0))
+    return es.d_end * (up + down) * v
+
+
+def motor_flow(omega_m, motor: MotorGenerator):
+    """q_m = D_m omega_m [m^3/s], HP -> LP."""
+    return motor.displacement * omega_m
+
+
+def motor_acceleration(omega_m, p_hp, p_lp, motor: MotorGenerator):
+    """d(omega_m)/dt = (D_m (P_HP - P_LP) - R_g omega_m - tau_l tanh(omega_m/omega_loss)) / J [rad/s^2]."""
+    torque = (
+        motor.displacement * (p_hp - p_lp)
+        - motor.generator_damping * omega_m
+        - motor.torque_loss * jnp.tanh(omega_m / motor.loss_speed)
+    )
+    return torque / motor.inertia
+
+
+def fluid_stiffness(x, cyl: Cylinder, bulk_modulus):
+    """K_fluid(X) = beta A_p (1/(L - X) + alpha/(L + X)) [N/m] (paper eq. 25)."""
+    L = cyl.half_length
+    return bulk_modulus * cyl.piston_area * (1.0 / (L - x) + cyl.area_ratio / (L + x))
+
+
+def minimum_stiffness_position(cyl: Cylinder):
+    """X_min = L (sqrt(alpha) - 1)/(1 + sqrt(alpha)) [m], where dK_fluid/dX = 0.
+
+    Equal to the paper's eq. 26, L (2 sqrt(alpha) - (1 + alpha))/(1 - alpha), for alpha != 1.
+    """
+    r = jnp.sqrt(cyl.area_ratio)
+    return cyl.half_length * (r - 1.0) / (1.0 + r)
+
+
+def natural_frequency(x, cyl: Cylinder, bulk_modulus, mass_total, hydrostatic_stiffness):
+    """omega_n(X) = sqrt((K_fluid(X) + S)/(m + A_inf)) [rad/s] (paper eq. 27)."""
+    return jnp.sqrt((fluid_stiffness(x, cyl, bulk_modulus) + hydrostatic_stiffness) / mass_total)

@@ -1,0 +1,266 @@
+"""Time integration: one jitted diffrax solve of one model for one sea realization.
+
+``jax.vmap`` over excitations (built from split PRNG keys) gives an ensemble; ``jax.jit``
+and ``jax.grad`` go through it (reverse mode by diffrax's ``RecursiveCheckpointAdjoint``).
+
+The solver works in scaled states y / model.state_scale(params) (pressures in MPa, oil
+volumes in litres, ...), so one rtol/atol means the same for every state. The default is
+diffrax's Kvaerno5 (ESDIRK, L-stable, with an embedded error estimate) under a PID step-size
+controller with (pcoeff, icoeff) = (0.2, 0.4), which rejected fewer steps than the integral
+controller on this problem's valve kinks (SPEC section 7).
+
+A solve never returns garbage silently: ``Solution.result`` holds a :class:`SimulationResult`
+code per realization, saved states after a failure are ``inf`` (diffrax's convention), and
+:meth:`Solution.raise_for_status` turns failures into a :class:`SimulationError` with the
+reason and the failing realizations.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import pto
+from .model import AbstractModel, Compressible
+from .params import WEC, Body, validate
+from .waves import ExcitationHistory, SeaState, excitation_history, realize
+
+__all__ = ["SimulationResult", "SimulationError", "Solution", "simulate", "sea_excitation", "check_float64"]
+
+
+class SimulationResult(enum.IntEnum):
+    """Outcome of a solve (``Solution.result`` holds these codes as integers)."""
+
+    SUCCESSFUL = 0
+    SOLVER_FAILED = 1
+    PISTON_AT_CYLINDER_END = 2
+    NONFINITE = 3
+
+    @property
+    def message(self) -> str:
+        return _MESSAGES[self]
+
+
+_MESSAGES = {
+    SimulationResult.SUCCESSFUL: "the solve reached t1",
+    SimulationResult.SOLVER_FAILED: (
+        "the diffrax solver failed (max_steps reached, step size collapsed or the Newton iteration diverged); "
+        "raise max_steps or loosen rtol/atol, and see Solution.stats"
+    ),
+    SimulationResult.PISTON_AT_CYLINDER_END: (
+        "the piston reached the end of the cylinder (a chamber volume fell below 1 % of its rest value): "
+        "the end stop is too weak for this sea state, or x_end is too close to the half length"
+    ),
+    SimulationResult.NONFINITE: "the state became non-finite (NaN or inf) although the solver reported success",
+}
+
+
+class SimulationError(RuntimeError):
+    """A solve failed; the message says why and which realizations."""
+
+
+def check_float64() -> None:
+    """Raise if JAX is not in float64 mode (pressures ~1e7 Pa and flows ~1e-3 m^3/s need it)."""
+    if not jax.config.read("jax_enable_x64"):
+        raise RuntimeError(
+            "wecjax needs float64: call jax.config.update('jax_enable_x64', True) at start-up "
+            "(or set the environment variable JAX_ENABLE_X64=1) before using it"
+        )
+
+
+class Solution(eqx.Module):
+    """A trajectory. Leading axes are the ensemble's when vmapped.
+
+    Attributes:
+        ts: save times [s], shape (n_t,).
+        ys: states in SI units, shape (n_t, n_states); ``inf`` after a failure.
+        result: :class:`SimulationResult` code (int).
+        num_steps, num_accepted_steps, num_rejected_steps: the solver's step counts.
+        state_names: names of the state columns (static).
+    """
+
+    ts: jax.Array
+    ys: jax.Array
+    result: jax.Array
+    num_steps: jax.Array
+    num_accepted_steps: jax.Array
+    num_rejected_steps: jax.Array
+    state_names: tuple[str, ...] = eqx.field(static=True)
+
+    def state(self, name: str) -> jax.Array:
+        """One state's time series, e.g. ``sol.state("X")``."""
+        try:
+            i = self.state_names.index(name)
+        except ValueError:
+            raise KeyError(f"no state {name!r}; states are {self.state_names}") from None
+        return self.ys[..., i]
+
+    @property
+    def ok(self) -> jax.Array:
+        return self.result == SimulationResult.SUCCESSFUL
+
+    def raise_for_status(self) -> "Solution":
+        """Raise :class:`SimulationError` if any realization failed; else return self."""
+        codes = np.atleast_1d(np.asarray(self.result))
+        bad = np.flatnonzero(codes != SimulationResult.SUCCESSFUL)
+        if bad.size:
+            reasons = sorted({SimulationResult(int(c)).message for c in codes[bad]})
+            which = "" if codes.size == 1 else f" (realizations {bad.tolist()[:20]}{'...' if bad.size > 20 else ''})"
+            raise SimulationError(f"simulation failed{which}: " + "; ".join(reasons))
+        return self
+
+
+def sea_excitation(
+    key: jax.Array,
+    sea: SeaState,
+    body: Body,
+    t1: float,
+    *,
+    t0: float = 0.0,
+    dt: float = 0.1,
+    scheme: str = "paper",
+    n_harmonics: int = 225,
+    omega_min: float = 0.25,
+    omega_max: float = 2.5,
+) -> ExcitationHistory:
+    """Excitation history on [t0, t1] for one realization of ``sea`` drawn with ``key``.
+
+    ``jax.vmap(sea_excitation, in_axes=(0, None, None, None))(keys, sea, body, t1)`` gives an
+    ensemble. See :mod:`wecjax.waves` for the schemes and the interpolation.
+    """
+    waves = realize(key, sea, n_harmonics=n_harmonics, omega_min=omega_min, omega_max=omega_max, scheme=scheme)
+    return excitation_history(waves, body.excitation_omega, body.excitation_gain, t1, t0=t0, dt=dt)
+
+
+def _cylinder_end_reached(t, y, args, **kwargs):
+    params, _ = args
+    va, vb = pto.chamber_volumes(y[0], params.cylinder)
+    va0, vb0 = params.cylinder.chamber_volumes_at_rest
+    return (va < 0.01 * va0) | (vb < 0.01 * vb0)
+
+
+@eqx.filter_jit
+def _solve(model, params, excitation, y0, ts, solver, controller, adjoint, max_steps, check_end):
+    scale = model.state_scale(params)
+
+    def scaled_rhs(t, u, args):
+        return model.rhs(t, u * scale, args) / scale
+
+    def end_event(t, u, args, **kwargs):
+        return _cylinder_end_reached(t, u * scale, args)
+
+    t0, t1 = ts[0], ts[-1]
+    t1 = eqx.error_if(t1, t1 > excitation.t1 + 1e-9 * jnp.abs(excitation.t1), "t1 is beyond the excitation history's end")
+    t0 = eqx.error_if(t0, t0 < excitation.t0 - 1e-9, "t0 is before the excitation history's start")
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(scaled_rhs),
+        solver,
+        t0=t0,
+        t1=t1,
+        dt0=None,
+        y0=y0 / scale,
+        args=(params, excitation),
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=controller,
+        adjoint=adjoint,
+        event=diffrax.Event(end_event) if check_end else None,
+        max_steps=max_steps,
+        throw=False,
+    )
+    ys = sol.ys * scale
+    finite = jnp.all(jnp.isfinite(ys))
+    result = jnp.where(
+        sol.result == diffrax.RESULTS.successful,
+        jnp.where(finite, SimulationResult.SUCCESSFUL, SimulationResult.NONFINITE),
+        jnp.where(
+            sol.result == diffrax.RESULTS.event_occurred,
+            SimulationResult.PISTON_AT_CYLINDER_END,
+            SimulationResult.SOLVER_FAILED,
+        ),
+    ).astype(jnp.int32)
+    return ys, result, sol.stats
+
+
+def simulate(
+    params: WEC,
+    excitation: ExcitationHistory,
+    *,
+    t1: float,
+    t0: float = 0.0,
+    save_dt: float = 0.05,
+    model: AbstractModel = Compressible(),
+    y0: jax.Array | None = None,
+    rtol: float = 1e-6,
+    atol: float = 1e-6,
+    solver: diffrax.AbstractSolver | None = None,
+    pcoeff: float = 0.2,
+    icoeff: float = 0.4,
+    dtmax: float | None = None,
+    max_steps: int | None = None,
+    adjoint: diffrax.AbstractAdjoint | None = None,
+) -> Solution:
+    """Integrate ``model`` from ``t0`` to ``t1`` [s] under ``excitation``; save every ``save_dt`` [s].
+
+    Arguments:
+        params: the machine (validated here when its values are concrete).
+        excitation: F_exc(t), e.g. from :func:`sea_excitation`; must cover [t0, t1].
+        model: :class:`~wecjax.model.Compressible` (default), ``Incompressible`` or ``LinearDamper``.
+        y0: initial state (SI); default ``model.initial_state(params)``.
+        rtol, atol: tolerances on the scaled states (see the module docstring).
+        solver: a diffrax solver; default ``diffrax.Kvaerno5()``.
+        pcoeff, icoeff, dtmax: PID step-size controller settings.
+        max_steps: step budget; default 400 per simulated second plus 4096.
+        adjoint: diffrax adjoint; default ``RecursiveCheckpointAdjoint()``.
+
+    Returns a :class:`Solution`; check ``result`` or call ``raise_for_status()``.
+    """
+    check_float64()
+    for name, value in (("t0", t0), ("t1", t1), ("save_dt", save_dt), ("rtol", rtol), ("atol", atol)):
+        if not isinstance(value, (int, float)) or not np.isfinite(value):
+            raise ValueError(f"{name} must be a finite Python number, got {value!r}")
+    if not t1 > t0:
+        raise ValueError(f"t1 ({t1}) must be greater than t0 ({t0})")
+    if save_dt <= 0 or rtol <= 0 or atol <= 0:
+        raise ValueError("save_dt, rtol and atol must be positive")
+    if not isinstance(model, AbstractModel):
+        raise TypeError(f"model must be a wecjax model (Compressible, Incompressible, LinearDamper), got {model!r}")
+    validate(params)
+    n_save = int(np.floor((t1 - t0) / save_dt + 1e-9)) + 1
+    ts = t0 + save_dt * jnp.arange(n_save, dtype=jnp.float64)
+    if ts[-1] < t1 - 1e-12:
+        ts = jnp.append(ts, t1)
+    if y0 is None:
+        y0 = model.initial_state(params)
+    y0 = jnp.asarray(y0, dtype=jnp.float64)
+    n_states = len(model.state_names(params))
+    if y0.shape != (n_states,):
+        raise ValueError(f"y0 must have shape ({n_states},) for the {model.name} model, got {y0.shape}")
+    if max_steps is None:
+        max_steps = int(400 * (t1 - t0)) + 4096
+    controller = diffrax.PIDController(rtol=rtol, atol=atol, pcoeff=pcoeff, icoeff=icoeff, dtmax=dtmax)
+    ys, result, stats = _solve(
+        model,
+        params,
+        excitation,
+        y0,
+        ts,
+        diffrax.Kvaerno5() if solver is None else solver,
+        controller,
+        diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        max_steps,
+        model.name != "linear",
+    )
+    return Solution(
+        ts=ts,
+        ys=ys,
+        result=result,
+        num_steps=stats["num_steps"],
+        num_accepted_steps=stats["num_accepted_steps"],
+        num_rejected_steps=stats["num_rejected_steps"],
+        state_names=model.state_names(params),
+    )
