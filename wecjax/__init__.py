@@ -1,2 +1,40 @@
 """wecjax: a differentiable, vectorised JAX simulator of a heaving-buoy wave energy converter
-with a compressible hydraulic power take-off, for piston-ring and cylinder-bore wear."""
+with a compressible hydraulic power take-off, for piston-ring and cylinder-bore wear.
+
+wecjax needs float64: call ``jax.config.update("jax_enable_x64", True)`` first (it does not
+change global JAX configuration itself; :func:`simulate` refuses to run without it).
+"""
+
+from . import hydro as hydro, pto as pto, radiation as radiation, waves as waves
+from .config import PAPER as PAPER, reference_config as reference_config, to_dict as to_dict
+from .hydro import HydroCoefficients as HydroCoefficients, from_capytaine as from_capytaine, hemisphere as hemisphere
+from .model import (
+    AbstractModel as AbstractModel,
+    Compressible as Compressible,
+    Incompressible as Incompressible,
+    LinearDamper as LinearDamper,
+)
+from .params import (
+    WEC as WEC,
+    Accumulator as Accumulator,
+    Body as Body,
+    CheckValve as CheckValve,
+    Cylinder as Cylinder,
+    EndStop as EndStop,
+    Friction as Friction,
+    MotorGenerator as MotorGenerator,
+    Oil as Oil,
+    ParameterError as ParameterError,
+    validate as validate,
+)
+from .radiation import RadiationStateSpace as RadiationStateSpace, fit_state_space as fit_state_space, retardation_kernel as retardation_kernel
+from .simulate import (
+    SimulationError as SimulationError,
+    SimulationResult as SimulationResult,
+    Solution as Solution,
+    sea_excitation as sea_excitation,
+    simulate as simulate,
+)
+from .waves import SeaState as SeaState, bretschneider as bretschneider, jonswap as jonswap, realize as realize
+
+__version__ = "0.1.0"

@@ -165,7 +165,8 @@ class Incompressible(AbstractModel):
     R_down <= F <= R_up the buoy is stuck and V relaxes to 0 with time constant
     ``stick_time`` (V ~ 1e-3 m/s at most, so X moves by under 1e-6 m); otherwise it slides
     with the resistance of the direction it moves, or, inside the band, of the direction the
-    net force pushes it. The band only avoids deciding stick on an exact zero that a solver
+    net force pushes it (evaluated at |V|, so the resistance is continuous at the band edge;
+    with the resistance evaluated at V = 0 instead, the buoy chattered on the band edge). The band only avoids deciding stick on an exact zero that a solver
     never hits; tests show the model is the beta -> infinity limit of :class:`Compressible`.
     During stick, reported pressures split the force linearly between the two valve limits
     (P_A from P_LP to P_HP, P_B from P_HP to P_LP); they do not enter the dynamics.
@@ -205,8 +206,10 @@ class Incompressible(AbstractModel):
         r_down = pto.pto_force(p_lp, p_hp, cyl) - static
         in_band = jnp.abs(v) < self.stick_velocity
         stuck = in_band & (drive >= r_down) & (drive <= r_up)
+        # Inside the band the direction is the net force's; the resistance is still evaluated
+        # at |V| so that it is continuous across the band edge (no chattering sliding mode).
         direction = jnp.where(in_band, jnp.where(drive > r_up, 1.0, -1.0), jnp.sign(v))
-        speed = jnp.where(in_band, 0.0, jnp.abs(v))
+        speed = jnp.abs(v)
         p_a, p_b = self._pressures(direction, speed, p_hp, p_lp, params)
         theta = jnp.clip((drive - r_down) / (r_up - r_down), 0.0, 1.0)
         p_a = jnp.where(stuck, p_lp + theta * (p_hp - p_lp), p_a)
@@ -219,11 +222,7 @@ class Incompressible(AbstractModel):
         s = self._state(t, y, params, excitation)
         cyl, body, fr = params.cylinder, params.body, params.friction
         v = s["v"]
-        friction = jnp.where(
-            s["speed"] > 0,
-            pto.friction_force(v, fr, exact_sign=True),
-            s["direction"] * (fr.coulomb + fr.stribeck),
-        )
+        friction = fr.viscous * v + s["direction"] * (fr.coulomb + fr.stribeck * jnp.exp(-s["speed"] / fr.stribeck_velocity))
         slide = s["drive"] - pto.pto_force(s["p_a"], s["p_b"], cyl) - friction - pto.end_stop_force(s["x"], v, params.end_stop)
         dv = jnp.where(s["stuck"], -v / self.stick_time, slide / (body.mass + body.added_mass_inf))
         ap, alpha = cyl.piston_area, cyl.area_ratio
