@@ -28,11 +28,12 @@ PAPER = {
     "hydrostatic_stiffness": 7.9e5,  # N/m, "S ~ 7.9e5"
     "area_ratio": 0.75,
     "bulk_modulus": 1.4e9,  # Pa, Section 2; Table 1 needs 1.0e9 (see experiments/table1.py)
-    "volume": 0.1005,  # m^3
+    "volume": 0.1005,  # m^3, printed; D = 0.16 m at L = 2.5 m gives 0.100531
     "half_length": 2.5,  # m (D = 0.16 m)
 }
 
 RHO_SEAWATER = 1025.0  # kg/m^3
+REFERENCE_VOLUME = 2 * math.pi * 0.08**2 * 2.5  # m^3: D = 0.16 m, L = 2.5 m
 GRAVITY = 9.81  # m/s^2
 
 # (value, unit, source) for every parameter of the reference machine; keys are
@@ -43,11 +44,11 @@ REFERENCE_SOURCES: dict[str, tuple[float, str, str]] = {
     "body.added_mass_inf": (1.35e5, "kg", "paper, Section 3 (Hulme's mu_inf = 0.5 gives 1.342e5)"),
     "body.hydrostatic_stiffness": (RHO_SEAWATER * GRAVITY * math.pi * 25.0, "N/m", "rho g pi r^2 with rho = 1025, r = 5 (paper: ~7.9e5)"),
     "cylinder.half_length": (2.5, "m", "paper, reference cylinder"),
-    "cylinder.volume": (0.1005, "m^3", "paper, Table 1 (V = 2 A_p L)"),
+    "cylinder.volume": (2 * math.pi * 0.08**2 * 2.5, "m^3", "paper: D = 0.16 m at L = 2.5 m, V = 2 A_p L = 0.100531 (printed rounded as 0.1005; Table 1 needs the unrounded value)"),
     "cylinder.area_ratio": (0.75, "-", "paper, Fig. 5"),
     "oil.density": (850.0, "kg/m^3", "WEC-Sim RM3 hydraulic PTO example; mineral oil VG32-46"),
     "oil.kinematic_viscosity": (4e-5, "m^2/s", "VG32-46 oil at ~40 C (3-5e-5)"),
-    "oil.bulk_modulus": (1.4e9, "Pa", "paper, Section 2 (Jelali & Kroll 2003)"),
+    "oil.bulk_modulus": (1.0e9, "Pa", "paper: Table 1 and the omega_min marks of Figs. 8, 11, 12 need 1.0e9 (the text's 1.4e9 gives K_min 1.4x larger); docs/decisions.md"),
     "valve.diameter": (0.05, "m", "chosen: pressure drop ~0.2 MPa at the peak flow 0.04 m^3/s"),
     "valve.discharge_coefficient": (0.7, "-", "Simscape orifice default"),
     "valve.transition_reynolds": (100.0, "-", "chosen (Simscape critical Re ~ 12; Borutzky et al. use 10-100)"),
@@ -89,7 +90,7 @@ def _value(path: str) -> float:
 def reference_config(
     *,
     half_length: float = 2.5,
-    volume: float = 0.1005,
+    volume: float = REFERENCE_VOLUME,
     radiation_order: int = 6,
     end_stop_margin: float = 0.5,
     **overrides: float,

@@ -153,11 +153,16 @@ def _heave_slice(da, dof_dims):
     return da
 
 
-def _complex(da):
-    """A Capytaine force as complex numpy: native complex, or a 'complex' dimension (re, im)."""
+def _complex(da) -> np.ndarray:
+    """A Capytaine force as complex numpy: native complex, a compound (r, i) type as netCDF4
+    reads native complex back, or Capytaine's 'complex' dimension with coordinates (re, im)."""
     if "complex" in da.dims:
         return da.sel(complex="re").values + 1j * da.sel(complex="im").values
-    return np.asarray(da.values)
+    values = np.asarray(da.values)
+    if values.dtype.names is not None:
+        re, im = values.dtype.names[:2]
+        return values[re] + 1j * values[im]
+    return values.astype(complex)
 
 
 def from_capytaine(path_or_dataset, *, wave_direction: float = 0.0) -> HydroCoefficients:
@@ -183,16 +188,21 @@ def from_capytaine(path_or_dataset, *, wave_direction: float = 0.0) -> HydroCoef
     a = _heave_slice(ds["added_mass"], ("radiating_dof", "influenced_dof"))
     b = _heave_slice(ds["radiation_damping"], ("radiating_dof", "influenced_dof"))
     if "excitation_force" in ds:
-        f = ds["excitation_force"]
+        parts = ["excitation_force"]
     elif "Froude_Krylov_force" in ds and "diffraction_force" in ds:
-        f = ds["Froude_Krylov_force"] + ds["diffraction_force"]
+        parts = ["Froude_Krylov_force", "diffraction_force"]
     else:
         raise ValueError("the Capytaine dataset has no excitation (excitation_force, or Froude_Krylov_force and diffraction_force)")
-    f = _heave_slice(f, ("influenced_dof",))
-    if "wave_direction" in f.dims:
-        f = f.sel(wave_direction=wave_direction, method="nearest")
+
+    def heave_force(name):
+        f = _heave_slice(ds[name], ("influenced_dof",))
+        if "wave_direction" in f.dims:
+            f = f.sel(wave_direction=wave_direction, method="nearest")
+        return _complex(f)
+
     omega = np.asarray(ds["omega"].values, dtype=float)
-    a_v, b_v, f_v = np.asarray(a.values, float), np.asarray(b.values, float), np.abs(_complex(f))
+    a_v, b_v = np.asarray(a.values, float), np.asarray(b.values, float)
+    f_v = np.abs(sum(heave_force(name) for name in parts))
     finite = np.isfinite(omega) & (omega > 0)
     a_inf = float(a_v[~finite][0]) if np.any(np.isinf(omega)) else float(a_v[finite][-1])
     rho = float(ds["rho"].values) if "rho" in ds else 1025.0

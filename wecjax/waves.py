@@ -10,8 +10,8 @@ an ensemble is ``jax.vmap`` over keys. Two frequency schemes:
 * ``"paper"``: equally spaced omega_i (Yang et al. 2010: 225 harmonics, d_omega = 0.01 rad/s on
   0.25-2.5 rad/s). The record then repeats itself every 2 pi / d_omega (~628 s), shorter than
   the paper's 1500 s, so later statistics see the same sea again.
-* ``"stratified"``: one frequency drawn uniformly inside each of the same bins
-  (omega_i = omega_lo + (i + u_i) d_omega). Incommensurate frequencies: the record does not
+* ``"stratified"``: one frequency drawn uniformly inside each bin
+  (omega_i = omega_lo + (i + u_i) d_omega, u_i uniform on [0, 1)). Incommensurate frequencies: the record does not
   repeat, while the spectrum and its discretisation are unchanged in expectation.
 
 The excitation force is F(t) = sum_i a_i |F_exc(omega_i)| cos(omega_i t + phi_i). Using only
@@ -28,6 +28,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 __all__ = [
     "SeaState",
@@ -58,6 +59,15 @@ class SeaState(eqx.Module):
     def __check_init__(self):
         if self.spectrum not in ("bretschneider", "jonswap"):
             raise ValueError(f"SeaState.spectrum must be 'bretschneider' or 'jonswap', got {self.spectrum!r}")
+        for name in ("hs", "tp", "gamma"):
+            value = getattr(self, name)
+            if isinstance(value, jax.core.Tracer):
+                continue
+            v = np.asarray(value, dtype=float)
+            if not np.all(np.isfinite(v)) or not np.all(v > 0):
+                raise ValueError(f"SeaState.{name} must be a positive finite number, got {value!r}")
+        if not isinstance(self.gamma, jax.core.Tracer) and not np.all(np.asarray(self.gamma, dtype=float) >= 1.0):
+            raise ValueError(f"SeaState.gamma must be >= 1, got {self.gamma!r}")
 
     def density(self, omega) -> jax.Array:
         """S(omega) [m^2 s/rad]."""
@@ -115,8 +125,12 @@ def realize(
 ) -> WaveComponents:
     """Draw one realization. ``scheme``: "paper" (equally spaced) or "stratified" (aperiodic).
 
-    With the defaults (the paper's), d_omega = (2.5 - 0.25)/225 = 0.01 rad/s and the paper's
-    frequencies are the bin centres omega_min + (i + 1/2) d_omega.
+    With the defaults (the paper's), d_omega = (2.5 - 0.25)/225 = 0.01 rad/s. The paper's
+    "225 harmonics, d_omega = 0.01, 0.25 <= omega <= 2.5" fits 226 values; we take
+    omega_i = omega_min + i d_omega, i = 0..224 (0.25-2.49 rad/s): integer multiples of d_omega,
+    so the record has period exactly 2 pi / d_omega, as the paper's must (bin centres would
+    instead make it anti-periodic with that period). "stratified" draws omega_i uniformly in
+    [omega_min + i d_omega, omega_min + (i + 1) d_omega).
     """
     if scheme not in ("paper", "stratified"):
         raise ValueError(f"scheme must be 'paper' or 'stratified', got {scheme!r}")
@@ -126,7 +140,7 @@ def realize(
     k_phase, k_freq = jax.random.split(key)
     i = jnp.arange(n_harmonics)
     if scheme == "paper":
-        offset = jnp.full(n_harmonics, 0.5)
+        offset = jnp.zeros(n_harmonics)
     else:
         offset = jax.random.uniform(k_freq, (n_harmonics,), dtype=jnp.float64)
     omega = omega_min + (i + offset) * d_omega
