@@ -95,12 +95,14 @@ def main(argv=None):
         "n_devices": jax.device_count(),
         "cpu_model": cpu_model(),
         "nproc": os.cpu_count(),
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "diffrax": diffrax.__version__,
-        "equinox": eqx.__version__,
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
+        "versions": {
+            "python": platform.python_version(),
+            "jax": jax.__version__,
+            "diffrax": diffrax.__version__,
+            "equinox": eqx.__version__,
+            "numpy": np.__version__,
+            "scipy": scipy.__version__,
+        },
     }
     log(f"device: {dev.platform} ({info['device_kind']}), {info['n_devices']} device(s); "
         f"CPU {info['cpu_model']}, nproc {info['nproc']}")
@@ -190,7 +192,7 @@ def main(argv=None):
 
     # --- scipy -------------------------------------------------------------------------------
     methods = [m for m in args.methods.split(",") if m]
-    ts = np.asarray(sol.ts)
+    ts = np.asarray(sol.ts)[0]  # vmapped: one row per realization, all equal
     x_jax = np.asarray(sol.ys[..., 0])
     scipy_out, x_scipy = {}, {}
     if args.scipy_realizations:
@@ -231,7 +233,7 @@ def main(argv=None):
                     x = r.y[0] * f.scale[0]
                     xs.append(x)
                     diffs.append(float(np.max(np.abs(x - x_jax[i]))))
-                stats.append((r.nfev, r.njev, r.nlu))
+                stats.append((int(r.nfev), int(r.njev), int(r.nlu)))
             wall = float(np.mean(walls_m))
             scipy_out[m] = {
                 "wall_s_per_realization": wall,
@@ -239,9 +241,9 @@ def main(argv=None):
                 "realization_seconds_per_wall_second": T / wall,
                 "max_abs_X_diff": max(diffs),
                 "max_abs_X_diff_per_realization": diffs,
-                "nfev": [s[0] for s in stats],
-                "njev": [s[1] for s in stats],
-                "nlu": [s[2] for s in stats],
+                "nfev": [int(s[0]) for s in stats],
+                "njev": [int(s[1]) for s in stats],
+                "nlu": [int(s[2]) for s in stats],
             }
             x_scipy[m] = xs
             log(f"  {m:6s}: {wall:7.2f} s per realization ({', '.join(f'{w:.2f}' for w in walls_m)}); "
@@ -307,8 +309,9 @@ def main(argv=None):
         "single_speedup_vs_scipy": ratios_single,
         "speedup_vs_compiled": None,
         "wear_profile_error": None,
-        **info,
+        **info,  # platform, device_kind, n_devices, cpu_model, nproc, versions
     }
+    assert isinstance(result["scipy"], dict)
     if args.json:
         print(json.dumps(result, indent=2))
     return result

@@ -111,7 +111,12 @@ class Solution(eqx.Module):
         if bad.size:
             reasons = sorted({SimulationResult(int(c)).message for c in codes[bad]})
             which = "" if codes.size == 1 else f" (realizations {bad.tolist()[:20]}{'...' if bad.size > 20 else ''})"
-            raise SimulationError(f"simulation failed{which}: " + "; ".join(reasons))
+            ys = np.asarray(self.ys).reshape(codes.size, *np.shape(self.ys)[-2:])[bad[0]]
+            ts = np.asarray(self.ts).reshape(-1, np.shape(self.ts)[-1])[0]
+            finite = np.all(np.isfinite(ys), axis=-1)
+            reached = f"; the last finite saved state is at t = {ts[finite][-1]:.6g} s" if finite.any() else ""
+            steps = int(np.atleast_1d(np.asarray(self.num_steps))[bad[0]])
+            raise SimulationError(f"simulation failed{which}: " + "; ".join(reasons) + f"{reached} after {steps} steps")
         return self
 
 

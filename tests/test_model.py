@@ -1,0 +1,152 @@
+"""Physics of the assembled models against closed forms, conservation laws, limits and scipy."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.integrate
+
+import wecjax
+from wecjax import pto
+from helpers import calm, regular, sea
+
+
+class _CompressibleWithStorage(wecjax.Compressible):
+    """Compressible model plus one state s with ds/dt = (V_A dP_A/dt + V_B dP_B/dt) / beta:
+    the oil held by compression. V_A + V_B + Q_HP + Q_LP + s must then be exactly constant."""
+
+    def state_names(self, params):
+        return (*super().state_names(params), "s")
+
+    def rhs(self, t, y, args):
+        params, _ = args
+        dy = super().rhs(t, y[:-1], args)
+        names = super().state_names(params)
+        cyl = params.cylinder
+        ap, L, a = cyl.piston_area, cyl.half_length, cyl.area_ratio
+        x = y[0]
+        va, vb = ap * (L - x), a * ap * (L + x)  # by hand, not from pto
+        ds = (va * dy[names.index("P_A")] + vb * dy[names.index("P_B")]) / params.oil.bulk_modulus
+        return jnp.append(dy, ds)
+
+    def initial_state(self, params):
+        return jnp.append(super().initial_state(params), 0.0)
+
+    def state_scale(self, params):
+        return jnp.append(super().state_scale(params), 1e-3)
+
+
+def test_oil_volume_is_conserved(params):
+    t1 = 20.0
+    exc = sea(params, t1=t1)
+    model = _CompressibleWithStorage()
+    sol = wecjax.simulate(params, exc, t1=t1, model=model, save_dt=0.1).raise_for_status()
+    names = model.state_names(params)
+    ys = np.asarray(sol.ys)
+    cyl = params.cylinder
+    ap, L, a = float(cyl.piston_area), float(cyl.half_length), float(cyl.area_ratio)
+    x = ys[:, 0]
+    total = ap * (L - x) + a * ap * (L + x) + ys[:, names.index("Q_HP")] + ys[:, names.index("Q_LP")] + ys[:, -1]
+    pumped = np.sum(np.abs(np.diff(ys[:, names.index("Q_HP")])))
+    assert pumped > 0.05  # the valves did open: this is not a trivial check
+    assert np.max(np.abs(total - total[0])) < 1e-6 * pumped
+    # The compression term matters: without it the geometric volume drifts far more.
+    geometric = total - ys[:, -1]
+    assert np.max(np.abs(geometric - geometric[0])) > 100 * np.max(np.abs(total - total[0]))
+
+
+def test_incompressible_oil_volume_is_exactly_conserved(params):
+    t1 = 20.0
+    exc = sea(params, t1=t1)
+    model = wecjax.Incompressible()
+    sol = wecjax.simulate(params, exc, t1=t1, model=model, save_dt=0.1).raise_for_status()
+    obs = jax.vmap(lambda t, y: model.observables(t, y, params, exc))(sol.ts, sol.ys)
+    vol = np.asarray(obs["oil_volume"])
+    assert np.max(np.abs(vol - vol[0])) < 1e-9
+
+
+def test_hfo_frequency_in_a_blocked_period(params):
+    # Calm sea, valves closed (L P < P_A, P_B < HP with F_m = 0 at X = 0), a small kick: the buoy
+    # rings on the oil spring at omega_n(X) = sqrt((K_fluid + S)/(m + A_inf)) (paper eq. 27).
+    model = wecjax.Compressible()
+    t1 = 12.0
+    y0 = model.initial_state(params)
+    names = model.state_names(params)
+    p_a = 8e6
+    y0 = y0.at[names.index("V")].set(0.05).at[names.index("P_A")].set(p_a).at[names.index("P_B")].set(p_a / 0.75)
+    sol = wecjax.simulate(params, calm(t1), t1=t1, model=model, y0=y0, save_dt=0.002).raise_for_status()
+    ts, x, v = np.asarray(sol.ts), np.asarray(sol.state("X")), np.asarray(sol.state("V"))
+    pa, pb = np.asarray(sol.state("P_A")), np.asarray(sol.state("P_B"))
+    assert pa.min() > 1e6 and pb.max() < 17e6  # valves never opened
+    up = np.flatnonzero((v[:-1] < 0) & (v[1:] >= 0))
+    t_up = ts[up] - v[up] * (ts[up + 1] - ts[up]) / (v[up + 1] - v[up])
+    measured = 2 * np.pi / np.mean(np.diff(t_up))
+    body = params.body
+    expected = float(pto.natural_frequency(x.mean(), params.cylinder, params.oil.bulk_modulus, body.mass + body.added_mass_inf, body.hydrostatic_stiffness))
+    assert measured == pytest.approx(expected, rel=0.01)
+    assert 5.5 < expected < 6.5  # ~omega_min = 6.04 rad/s of Table 1
+
+
+@pytest.mark.parametrize("ka", [0.4, 1.0])
+def test_linear_limit_matches_frequency_domain(params, hydro, ka):
+    omega = float(np.sqrt(ka * 9.81 / 5.0))  # a table frequency: no interpolation of A, B
+    i = int(np.argmin(np.abs(hydro.omega - omega)))
+    damping = 3e5
+    # Hulme's own A_inf, so time and frequency domains describe the same body.
+    p = eqx.tree_at(lambda q: q.body.added_mass_inf, params, hydro.added_mass_inf)
+    t1 = 240.0
+    model = wecjax.LinearDamper(damping=damping)
+    sol = wecjax.simulate(p, regular(p, omega, t1), t1=t1, model=model, save_dt=0.02).raise_for_status()
+    ts, x = np.asarray(sol.ts), np.asarray(sol.state("X"))
+    late = ts > t1 - 4 * 2 * np.pi / omega
+    amp_td = 0.5 * (x[late].max() - x[late].min())
+    m = float(p.body.mass)
+    s = float(p.body.hydrostatic_stiffness)
+    h = -(omega**2) * (m + hydro.added_mass[i]) + 1j * omega * (hydro.damping[i] + damping) + s
+    amp_fd = hydro.excitation[i] / abs(h)
+    assert amp_td == pytest.approx(amp_fd, rel=0.01)
+
+
+def test_diffrax_matches_scipy_radau(params):
+    t1 = 8.0
+    exc = sea(params, t1=t1)
+    model = wecjax.Compressible()
+    sol = wecjax.simulate(params, exc, t1=t1, model=model, save_dt=0.1, rtol=1e-9, atol=1e-9, max_steps=200_000).raise_for_status()
+    scale = model.state_scale(params)
+    f = jax.jit(lambda t, u: model.rhs(t, u * scale, (params, exc)) / scale)
+    jac = jax.jit(jax.jacfwd(lambda t, u: model.rhs(t, u * scale, (params, exc)) / scale, argnums=1))
+    ref = scipy.integrate.solve_ivp(
+        lambda t, u: np.asarray(f(t, u)),
+        (0.0, t1),
+        np.asarray(model.initial_state(params) / scale),
+        method="Radau",
+        t_eval=np.asarray(sol.ts),
+        rtol=1e-10,
+        atol=1e-10,
+        jac=lambda t, u: np.asarray(jac(t, u)),
+    )
+    assert ref.success
+    ys_ref = ref.y.T * np.asarray(scale)
+    ys = np.asarray(sol.ys)
+    names = model.state_names(params)
+    assert np.max(np.abs(ys[:, 0] - ys_ref[:, 0])) < 1e-5  # X [m]
+    assert np.max(np.abs(ys[:, names.index("P_A")] - ys_ref[:, names.index("P_A")])) < 1e3  # [Pa] of ~1e7
+    assert np.max(np.abs(ys[:, 0])) > 0.3  # it moved
+
+
+def test_incompressible_is_the_infinite_bulk_modulus_limit(params):
+    t1 = 40.0
+    exc = sea(params, t1=t1)
+    ref = wecjax.simulate(params, exc, t1=t1, model=wecjax.Incompressible(), save_dt=0.05).raise_for_status()
+    x_ref = np.asarray(ref.state("X"))
+    errors = []
+    for beta in (1e9, 1e10, 1e11):
+        p = eqx.tree_at(lambda q: q.oil.bulk_modulus, params, beta)
+        sol = wecjax.simulate(p, exc, t1=t1, save_dt=0.05, max_steps=400_000).raise_for_status()
+        errors.append(np.max(np.abs(np.asarray(sol.state("X")) - x_ref)))
+    # Converges like beta^(-1/2) (measured: 0.22, 0.066, 0.020 m): each decade cuts the
+    # error by more than 2x, and at 1e11 Pa it is a few cm against motions of ~2 m.
+    assert errors[1] < 0.45 * errors[0]
+    assert errors[2] < 0.45 * errors[1]
+    assert errors[2] < 0.03
