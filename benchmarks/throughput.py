@@ -36,7 +36,6 @@ jax.config.update("jax_enable_x64", True)
 
 import diffrax  # noqa: E402
 import equinox as eqx  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
@@ -106,6 +105,8 @@ def main(argv=None):
     }
     log(f"device: {dev.platform} ({info['device_kind']}), {info['n_devices']} device(s); "
         f"CPU {info['cpu_model']}, nproc {info['nproc']}")
+    info["load_average_at_start"] = os.getloadavg()[0]
+    log(f"1-min load average at start {info['load_average_at_start']:.2f} (other processes skew the timings)")
     log(f"jax {jax.__version__}, diffrax {diffrax.__version__}, equinox {eqx.__version__}, scipy {scipy.__version__}")
 
     params = wecjax.reference_config()
@@ -274,7 +275,10 @@ def main(argv=None):
         log(f"  best scipy: {best_m}; wecjax ensemble / best scipy = {ratios[best_m]:.1f}x "
             f"(compile {first - best:.1f} s not included)")
 
+    load_end = os.getloadavg()[0]
+    log(f"1-min load average at the end {load_end:.2f}")
     result = {
+        "load_average_at_end": load_end,
         "n_realizations": n,
         "duration_s": T,
         "hs_m": args.hs,

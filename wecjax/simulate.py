@@ -236,9 +236,10 @@ def simulate(
         raise TypeError(f"model must be a wecjax model (Compressible, Incompressible, LinearDamper), got {model!r}")
     validate(params)
     n_save = int(np.floor((t1 - t0) / save_dt + 1e-9)) + 1
-    ts = t0 + save_dt * jnp.arange(n_save, dtype=jnp.float64)
+    ts = t0 + save_dt * np.arange(n_save, dtype=np.float64)
     if ts[-1] < t1 - 1e-12:
-        ts = jnp.append(ts, t1)
+        ts = np.append(ts, t1)
+    ts = jnp.asarray(ts)
     if y0 is None:
         y0 = model.initial_state(params)
     y0 = jnp.asarray(y0, dtype=jnp.float64)

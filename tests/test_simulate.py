@@ -1,0 +1,131 @@
+"""The public simulate API: vmap, jit, grad, failure reporting, input validation."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import wecjax
+from helpers import sea
+
+
+def test_vmap_over_wave_keys(params):
+    t1 = 5.0
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    excs = jax.vmap(wecjax.sea_excitation, in_axes=(0, None, None, None))(keys, wecjax.SeaState(4.25, 9.5), params.body, t1)
+    sols = jax.vmap(lambda e: wecjax.simulate(params, e, t1=t1, save_dt=0.5))(excs)
+    assert sols.ys.shape == (3, 11, 13)
+    assert sols.result.shape == (3,) and sols.num_steps.shape == (3,)
+    assert bool(jnp.all(sols.ok))
+    x = np.asarray(sols.ys[:, :, 0])
+    assert not np.allclose(x[0], x[1])  # different seas
+    # Each member equals its own un-vmapped solve, to the solver tolerance (batched linear
+    # algebra rounds differently, which can flip a step acceptance).
+    one = wecjax.simulate(params, jax.tree_util.tree_map(lambda a: a[1], excs), t1=t1, save_dt=0.5)
+    scale = np.asarray(wecjax.Compressible().state_scale(params))
+    np.testing.assert_allclose(np.asarray(sols.ys[1]) / scale, np.asarray(one.ys) / scale, rtol=1e-5, atol=1e-5)
+
+
+def test_jit_through_public_api(params):
+    t1 = 5.0
+    exc = sea(params, t1=t1)
+    f = jax.jit(lambda p, e: wecjax.simulate(p, e, t1=t1, save_dt=0.5).ys[-1, 0])
+    # Equal to the solver tolerance: XLA fuses the jitted graph differently, and a rounding
+    # difference can flip a step acceptance.
+    eager = float(wecjax.simulate(params, exc, t1=t1, save_dt=0.5).ys[-1, 0])
+    assert float(f(params, exc)) == pytest.approx(eager, abs=5e-5)
+
+
+def _objective(params, exc, t1):
+    sol = wecjax.simulate(params, exc, t1=t1, save_dt=0.25, rtol=1e-7, atol=1e-7, max_steps=20_000)
+    return jnp.mean(sol.state("X") ** 2) + 1e-14 * jnp.mean(sol.state("P_A") ** 2)
+
+
+# Steps chosen where the central difference is stable to ~1e-3 against h/10 and 10 h (adaptive
+# steps make the discrete solution only piecewise smooth in the parameters at tolerance 1e-7).
+@pytest.mark.parametrize(
+    "where, rel_step",
+    [
+        (lambda p: p.motor.generator_damping, 1e-2),
+        (lambda p: p.cylinder.half_length, 1e-3),
+        (lambda p: p.oil.bulk_modulus, 1e-2),
+    ],
+    ids=["generator_damping", "half_length", "bulk_modulus"],
+)
+def test_gradient_matches_finite_differences(params, where, rel_step):
+    t1 = 4.0
+    exc = sea(params, t1=t1)
+    grads = jax.grad(_objective)(params, exc, t1)
+    g = float(where(grads))
+    v = float(where(params))
+    h = rel_step * v
+    up = _objective(eqx.tree_at(where, params, v + h), exc, t1)
+    down = _objective(eqx.tree_at(where, params, v - h), exc, t1)
+    fd = float(up - down) / (2 * h)
+    assert g == pytest.approx(fd, rel=5e-3)
+    assert abs(g) > 0
+
+
+def test_gradient_with_respect_to_sea_state(params):
+    t1 = 4.0
+
+    def objective(hs):
+        exc = wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(hs, 9.5), params.body, t1)
+        return _objective(params, exc, t1)
+
+    g = float(jax.grad(objective)(2.0))
+    fd = float(objective(2.0 + 2e-2) - objective(2.0 - 2e-2)) / 4e-2
+    assert g == pytest.approx(fd, rel=5e-3)
+
+
+def test_failure_is_reported_not_hidden(params):
+    t1 = 5.0
+    exc = sea(params, t1=t1)
+    sol = wecjax.simulate(params, exc, t1=t1, max_steps=20)
+    assert int(sol.result) == wecjax.SimulationResult.SOLVER_FAILED
+    assert not np.all(np.isfinite(np.asarray(sol.ys)))
+    with pytest.raises(wecjax.SimulationError, match="max_steps"):
+        sol.raise_for_status()
+
+
+def test_piston_reaching_the_cylinder_end_is_reported(params):
+    # A storm and a machine without an end stop or generator: the piston must hit the end.
+    t1 = 30.0
+    p = eqx.tree_at(lambda q: (q.end_stop.d_end, q.motor.generator_damping), params, (0.0, 1.0))
+    sol = wecjax.simulate(p, sea(p, hs=12.0, t1=t1), t1=t1)
+    assert int(sol.result) == wecjax.SimulationResult.PISTON_AT_CYLINDER_END
+    with pytest.raises(wecjax.SimulationError, match="end of the cylinder"):
+        sol.raise_for_status()
+
+
+@pytest.mark.parametrize(
+    "where, value, match",
+    [
+        (lambda p: p.cylinder.volume, -0.1, "cylinder.volume"),
+        (lambda p: p.end_stop.x_end, 2.5, "end_stop.x_end"),
+        (lambda p: p.end_stop.x_end, 3.0, "end_stop.x_end"),
+        (lambda p: p.hp.precharge_pressure, 25e6, "hp.precharge_pressure"),
+        (lambda p: p.oil.bulk_modulus, float("nan"), "bulk_modulus"),
+        (lambda p: p.cylinder.area_ratio, 1.5, "area_ratio"),
+        (lambda p: p.valve.diameter, 0.0, "valve.diameter"),
+    ],
+)
+def test_bad_parameters_raise_naming_the_parameter(params, where, value, match):
+    bad = eqx.tree_at(where, params, value)
+    with pytest.raises(wecjax.ParameterError, match=match):
+        wecjax.validate(bad)
+    with pytest.raises(wecjax.ParameterError, match=match):
+        wecjax.simulate(bad, sea(params, t1=1.0), t1=1.0)
+
+
+def test_bad_call_arguments(params):
+    exc = sea(params, t1=2.0)
+    with pytest.raises(ValueError, match="t1"):
+        wecjax.simulate(params, exc, t1=-1.0)
+    with pytest.raises(ValueError, match="y0"):
+        wecjax.simulate(params, exc, t1=1.0, y0=jnp.zeros(3))
+    with pytest.raises(TypeError, match="model"):
+        wecjax.simulate(params, exc, t1=1.0, model="compressible")
+    with pytest.raises(Exception, match="excitation"):
+        wecjax.simulate(params, exc, t1=5.0)  # beyond the excitation's end
