@@ -25,6 +25,7 @@ __all__ = [
     "fluid_stiffness",
     "minimum_stiffness_position",
     "natural_frequency",
+    "stiffness_table",
 ]
 
 # Chamber and gas volumes are floored at this fraction of their nominal value before dividing,
@@ -140,3 +141,24 @@ def minimum_stiffness_position(cyl: Cylinder):
 def natural_frequency(x, cyl: Cylinder, bulk_modulus, mass_total, hydrostatic_stiffness):
     """omega_n(X) = sqrt((K_fluid(X) + S)/(m + A_inf)) [rad/s] (paper eq. 27)."""
     return jnp.sqrt((fluid_stiffness(x, cyl, bulk_modulus) + hydrostatic_stiffness) / mass_total)
+
+
+def stiffness_table(lengths, volume, area_ratio, bulk_modulus, mass_total, hydrostatic_stiffness) -> list[dict]:
+    """The paper's Table 1: for each half length L [m] at fixed volume V [m^3], the bore D [m],
+    X_min [m], K_min = K_fluid(X_min) [N/m] and omega_min = omega_n(X_min) [rad/s]."""
+    from .params import Cylinder
+
+    rows = []
+    for length in lengths:
+        cyl = Cylinder(half_length=float(length), volume=volume, area_ratio=area_ratio)
+        x = minimum_stiffness_position(cyl)
+        rows.append(
+            {
+                "L": float(length),
+                "D": float(cyl.diameter),
+                "X_min": float(x),
+                "K_min": float(fluid_stiffness(x, cyl, bulk_modulus)),
+                "omega_min": float(natural_frequency(x, cyl, bulk_modulus, mass_total, hydrostatic_stiffness)),
+            }
+        )
+    return rows

@@ -1,0 +1,64 @@
+"""The wecjax command line."""
+
+import json
+
+import pytest
+
+from wecjax.cli import main
+
+
+def test_table1_json(capsys):
+    assert main(["table1", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["L"] for r in rows] == [1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0]
+    assert set(rows[0]) == {"L", "D", "X_min", "K_min", "omega_min"}
+    ref = rows[3]  # the paper's L = 2.5 m row
+    assert ref["X_min"] == pytest.approx(-0.1795, abs=5e-5)
+    assert ref["K_min"] == pytest.approx(1.4002e7, abs=5e2)
+    assert ref["omega_min"] == pytest.approx(6.04, abs=5e-3)
+
+
+def test_config_json_has_units_and_sources(capsys):
+    assert main(["config", "--json"]) == 0
+    table = json.loads(capsys.readouterr().out)
+    assert table["oil.bulk_modulus"]["unit"] == "Pa"
+    assert table["cylinder.diameter"]["value"] == pytest.approx(0.16)
+    assert all(entry["source"] for entry in table.values())
+
+
+def test_simulate_json_and_outputs(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["simulate", "--duration", "4", "--realizations", "2", "--save-dt", "0.5", "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    for key in ("max_abs_X", "mean_cylinder_pressure", "num_steps", "wall_seconds", "solver_result"):
+        assert key in summary
+    assert summary["solver_result"] == "successful"
+    assert summary["n_realizations"] == 2 and summary["num_steps"] > 0
+    assert 1e6 < summary["mean_cylinder_pressure"] < 3e7
+    assert (out / "trajectories.nc").stat().st_size > 0 and (out / "motion.png").stat().st_size > 0
+    assert json.loads((out / "summary.json").read_text())["max_abs_X"] == summary["max_abs_X"]
+
+
+@pytest.mark.parametrize(
+    "argv, names",
+    [
+        (["--volume", "-0.1"], "cylinder.volume"),
+        (["--x-end", "2.5"], "end_stop.x_end"),
+        (["--hs", "0"], "hs"),
+        (["--hs", "-2"], "hs"),
+        (["--hp-precharge", "3e7"], "hp.precharge_pressure"),
+        (["--set", "oil.bulk_modulus=-1"], "oil.bulk_modulus"),
+        (["--set", "motor.nothing=1"], "motor.nothing"),
+    ],
+)
+def test_bad_input_is_a_clear_error(argv, names, capsys):
+    assert main(["simulate", "--duration", "1", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("wecjax: error:") and names in err and "Traceback" not in err
+
+
+def test_nan_is_refused_by_the_parser(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["simulate", "--hs", "nan"])
+    assert exc.value.code == 2
+    assert "--hs must be finite" in capsys.readouterr().err

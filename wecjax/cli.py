@@ -1,0 +1,288 @@
+"""The ``wecjax`` command: parses, reports, never computes physics itself.
+
+Subcommands: ``table1``, ``config``, ``simulate``. Bad input ends with a one-line
+``wecjax: error: ...`` naming the parameter and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+TABLE1_LENGTHS = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
+
+
+class UsageError(Exception):
+    pass
+
+
+def _setup_jax():
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+def _finite(name):
+    def parse(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{name} must be finite, got {text!r}")
+        return value
+
+    return parse
+
+
+def _overrides(args) -> dict:
+    """--set path=value pairs and the named options, as reference_config keywords."""
+    out = {}
+    for item in args.set or []:
+        if "=" not in item:
+            raise UsageError(f"--set expects PATH=VALUE (e.g. motor.generator_damping=15), got {item!r}")
+        path, value = item.split("=", 1)
+        out[path.strip().replace(".", "__")] = _finite(path.strip())(value)
+    named = {
+        "end_stop__x_end": getattr(args, "x_end", None),
+        "hp__precharge_pressure": getattr(args, "hp_precharge", None),
+        "hp__initial_pressure": getattr(args, "hp_pressure", None),
+        "oil__bulk_modulus": getattr(args, "bulk_modulus", None),
+    }
+    out.update({k: v for k, v in named.items() if v is not None})
+    return out
+
+
+def _params(args):
+    from .config import reference_config
+
+    kwargs = _overrides(args)
+    if getattr(args, "length", None) is not None:
+        kwargs["half_length"] = args.length
+    if getattr(args, "volume", None) is not None:
+        kwargs["volume"] = args.volume
+    try:
+        return reference_config(**kwargs)
+    except KeyError as err:
+        raise UsageError(str(err.args[0])) from None
+
+
+def cmd_table1(args) -> int:
+    from .config import reference_config
+    from .pto import stiffness_table
+
+    p = reference_config()
+    beta = args.bulk_modulus if args.bulk_modulus is not None else float(p.oil.bulk_modulus)
+    if beta <= 0:
+        raise UsageError(f"bulk modulus must be positive, got {beta}")
+    rows = stiffness_table(
+        TABLE1_LENGTHS, float(p.cylinder.volume), float(p.cylinder.area_ratio), beta,
+        float(p.body.mass + p.body.added_mass_inf), float(p.body.hydrostatic_stiffness),
+    )
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        print(f"Table 1 (V = {float(p.cylinder.volume):.6g} m^3, alpha = {float(p.cylinder.area_ratio)}, beta = {beta:.3g} Pa)")
+        print(f"{'L [m]':>6s} {'D [m]':>7s} {'X_min [m]':>10s} {'K_min [1e7 N/m]':>16s} {'omega_min [rad/s]':>18s}")
+        for r in rows:
+            print(f"{r['L']:6.1f} {r['D']:7.4f} {r['X_min']:10.4f} {r['K_min'] / 1e7:16.4f} {r['omega_min']:18.2f}")
+    return 0
+
+
+def cmd_config(args) -> int:
+    from .config import to_dict
+
+    table = to_dict(_params(args))
+    if args.json:
+        print(json.dumps(table, indent=1))
+    else:
+        for path, entry in table.items():
+            print(f"{path:<32s} {entry['value']:>12.6g} {entry['unit']:<10s} {entry['source']}")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from . import observables
+    from .model import Compressible, Incompressible
+    from .simulate import SimulationResult, sea_excitation, simulate
+    from .waves import SeaState
+
+    if args.duration <= 0:
+        raise UsageError(f"--duration must be positive, got {args.duration}")
+    if args.realizations < 1:
+        raise UsageError(f"--realizations must be >= 1, got {args.realizations}")
+    params = _params(args)
+    sea = SeaState(hs=args.hs, tp=args.tp)
+    model = Incompressible() if args.incompressible else Compressible()
+    t1 = args.duration
+    skip = t1 / 3 if args.skip is None else args.skip
+    if not 0 <= skip < t1:
+        raise UsageError(f"--skip must be in [0, duration), got {skip}")
+    keys = jax.random.split(jax.random.PRNGKey(args.seed), args.realizations)
+
+    @jax.jit
+    def run(keys):
+        excs = jax.vmap(lambda k: sea_excitation(k, sea, params.body, t1, scheme=args.scheme))(keys)
+        sols = jax.vmap(lambda e: simulate(params, e, t1=t1, model=model, save_dt=args.save_dt, rtol=args.rtol, atol=args.rtol))(excs)
+        stats = jax.vmap(lambda s, e: observables.summary(model, s, params, e, t_start=skip))(sols, excs)
+        obs = jax.vmap(lambda s, e: observables.along(model, s, params, e))(sols, excs)
+        return sols, stats, obs
+
+    start = time.perf_counter()
+    sols, stats, obs = jax.block_until_ready(run(keys))
+    wall = time.perf_counter() - start
+    codes = np.asarray(sols.result)
+    summary = {
+        "model": model.name,
+        "hs": args.hs,
+        "tp": args.tp,
+        "half_length": float(params.cylinder.half_length),
+        "volume": float(params.cylinder.volume),
+        "duration": t1,
+        "statistics_from": skip,
+        "n_realizations": args.realizations,
+        "seed": args.seed,
+        "max_abs_X": float(np.max(np.asarray(stats["max_abs_X"]))),
+        "mean_cylinder_pressure": float(np.mean(np.asarray(stats["mean_cylinder_pressure"]))),
+        "mean_hp_pressure": float(np.mean(np.asarray(stats["mean_hp_pressure"]))),
+        "mean_power": float(np.mean(np.asarray(stats["mean_power"]))),
+        "num_steps": int(np.sum(np.asarray(sols.num_steps))),
+        "num_rejected_steps": int(np.sum(np.asarray(sols.num_rejected_steps))),
+        "wall_seconds": wall,
+        "solver_result": SimulationResult(int(codes.max())).name.lower() if codes.max() else "successful",
+        "per_realization": {
+            "solver_result": [SimulationResult(int(c)).name.lower() for c in codes],
+            "max_abs_X": np.asarray(stats["max_abs_X"]).tolist(),
+            "mean_cylinder_pressure": np.asarray(stats["mean_cylinder_pressure"]).tolist(),
+            "num_steps": np.asarray(sols.num_steps).tolist(),
+        },
+        "units": {"max_abs_X": "m", "mean_cylinder_pressure": "Pa", "mean_hp_pressure": "Pa", "mean_power": "W", "wall_seconds": "s"},
+    }
+    if "blocked_fraction" in stats:
+        summary["blocked_fraction"] = float(np.mean(np.asarray(stats["blocked_fraction"])))
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        _write_trajectories(out / "trajectories.nc", sols, obs, summary)
+        _plot(out / "motion.png", sols, summary)
+        (out / "summary.json").write_text(json.dumps(summary, indent=1))
+        summary["files"] = [str(out / n) for n in ("trajectories.nc", "motion.png", "summary.json")]
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    else:
+        print(f"{model.name} model, Hs = {args.hs} m, Tp = {args.tp} s, L = {summary['half_length']} m, "
+              f"{args.realizations} realization(s) x {t1} s in {wall:.1f} s wall")
+        print(f"  result: {summary['solver_result']}; {summary['num_steps']} steps ({summary['num_rejected_steps']} rejected)")
+        print(f"  max |X| = {summary['max_abs_X']:.3f} m, mean cylinder pressure = {summary['mean_cylinder_pressure'] / 1e6:.2f} MPa, "
+              f"mean power = {summary['mean_power'] / 1e3:.1f} kW (t >= {skip:g} s)")
+        if args.out:
+            print(f"  wrote {', '.join(summary['files'])}")
+    return 0 if codes.max() == 0 else 1
+
+
+def _write_trajectories(path, sols, obs, summary):
+    import numpy as np
+    import xarray as xr
+
+    ts = np.asarray(sols.ts)[0]
+    data = {name: (("realization", "time"), np.asarray(sols.ys[..., i])) for i, name in enumerate(sols.state_names)}
+    for name in ("P_A", "P_B", "P_HP", "P_LP", "F_exc", "F_m", "generator_power"):
+        data[name] = (("realization", "time"), np.asarray(obs[name]))
+    ds = xr.Dataset(data, coords={"time": ts, "realization": np.arange(sols.ys.shape[0])})
+    ds["solver_result"] = ("realization", np.asarray(sols.result))
+    units = {"X": "m", "V": "m/s", "P_A": "Pa", "P_B": "Pa", "P_HP": "Pa", "P_LP": "Pa", "omega_m": "rad/s",
+             "Q_HP": "m^3", "Q_LP": "m^3", "F_exc": "N", "F_m": "N", "generator_power": "W", "time": "s"}
+    for name, unit in units.items():
+        if name in ds.variables:
+            ds[name].attrs["units"] = unit
+    ds.attrs.update({k: v for k, v in summary.items() if isinstance(v, (int, float, str))})
+    ds.to_netcdf(path, engine="h5netcdf")
+
+
+def _plot(path, sols, summary):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    ts = np.asarray(sols.ts)[0]
+    fig, axes = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+    for i in range(min(3, sols.ys.shape[0])):
+        axes[0].plot(ts, np.asarray(sols.ys[i, :, 0]), lw=0.7)
+        axes[1].plot(ts, np.asarray(sols.ys[i, :, 1]), lw=0.7)
+    axes[0].set_ylabel("X [m]")
+    axes[1].set_ylabel("V [m/s]")
+    axes[1].set_xlabel("t [s]")
+    axes[0].set_title(f"{summary['model']}: Hs = {summary['hs']} m, Tp = {summary['tp']} s, L = {summary['half_length']} m")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="wecjax", description="Heaving-buoy WEC with a compressible hydraulic PTO: simulation and wear.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("table1", help="the paper's Table 1: minimum fluid stiffness and natural frequency per cylinder length")
+    t.add_argument("--json", action="store_true", help="print a JSON list of {L, D, X_min, K_min, omega_min} (SI)")
+    t.add_argument("--bulk-modulus", type=_finite("--bulk-modulus"), help="oil bulk modulus [Pa] (default: the reference 1.0e9)")
+    t.set_defaults(func=cmd_table1)
+
+    def machine_options(q):
+        q.add_argument("--length", type=_finite("--length"), help="cylinder half length L [m] (default 2.5)")
+        q.add_argument("--volume", type=_finite("--volume"), help="cylinder volume V = 2 A_p L [m^3] (default 0.100531)")
+        q.add_argument("--x-end", type=_finite("--x-end"), help="end-stop position X_end [m] (default L - 0.5)")
+        q.add_argument("--hp-precharge", type=_finite("--hp-precharge"), help="HP accumulator pre-charge [Pa]")
+        q.add_argument("--hp-pressure", type=_finite("--hp-pressure"), help="initial HP pressure [Pa]")
+        q.add_argument("--bulk-modulus", type=_finite("--bulk-modulus"), help="oil bulk modulus [Pa]")
+        q.add_argument("--set", action="append", metavar="PATH=VALUE", help="any parameter by dotted path, e.g. motor.generator_damping=15 (repeatable)")
+
+    c = sub.add_parser("config", help="the full reference parameter set with units and sources")
+    c.add_argument("--json", action="store_true")
+    machine_options(c)
+    c.set_defaults(func=cmd_config)
+
+    s = sub.add_parser("simulate", help="simulate one sea state (an ensemble of realizations)")
+    s.add_argument("--hs", type=_finite("--hs"), default=4.25, help="significant wave height [m] (default 4.25)")
+    s.add_argument("--tp", type=_finite("--tp"), default=9.5, help="peak period [s] (default 9.5)")
+    s.add_argument("--duration", type=_finite("--duration"), default=200.0, help="simulated time [s] (default 200)")
+    s.add_argument("--realizations", type=int, default=1, help="number of sea realizations (vmapped; default 1)")
+    s.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
+    s.add_argument("--incompressible", action="store_true", help="the incompressible (Falcao 2007) model")
+    s.add_argument("--scheme", choices=("paper", "stratified"), default="paper", help="wave frequency scheme")
+    s.add_argument("--skip", type=_finite("--skip"), help="start of the statistics window [s] (default duration/3)")
+    s.add_argument("--save-dt", type=_finite("--save-dt"), default=0.05, help="save interval [s] (default 0.05)")
+    s.add_argument("--rtol", type=_finite("--rtol"), default=1e-6, help="solver tolerance on scaled states (default 1e-6)")
+    s.add_argument("--out", help="folder for trajectories.nc, motion.png and summary.json")
+    s.add_argument("--json", action="store_true", help="print the summary as JSON")
+    machine_options(s)
+    s.set_defaults(func=cmd_simulate)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _setup_jax()
+    from .params import ParameterError
+
+    try:
+        return args.func(args)
+    except (UsageError, ParameterError, ValueError) as err:
+        print(f"wecjax: error: {err}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # e.g. piped into head
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
