@@ -85,7 +85,7 @@ def test_hfo_frequency_in_a_blocked_period(params):
     body = params.body
     expected = float(pto.natural_frequency(x.mean(), params.cylinder, params.oil.bulk_modulus, body.mass + body.added_mass_inf, body.hydrostatic_stiffness))
     assert measured == pytest.approx(expected, rel=0.01)
-    assert 5.5 < expected < 6.5  # ~omega_min = 6.04 rad/s of Table 1
+    assert 6.5 < expected < 7.5  # omega_min = 7.10 rad/s for beta = 1.4e9 (6.04 in Table 1, beta = 1e9)
 
 
 @pytest.mark.parametrize("ka", [0.4, 1.0])

@@ -75,8 +75,10 @@ def cmd_table1(args) -> int:
     from .config import reference_config
     from .pto import stiffness_table
 
+    from .config import PAPER
+
     p = reference_config()
-    beta = args.bulk_modulus if args.bulk_modulus is not None else float(p.oil.bulk_modulus)
+    beta = args.bulk_modulus if args.bulk_modulus is not None else PAPER["table1_bulk_modulus"]
     if beta <= 0:
         raise UsageError(f"bulk modulus must be positive, got {beta}")
     rows = stiffness_table(
@@ -234,7 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("table1", help="the paper's Table 1: minimum fluid stiffness and natural frequency per cylinder length")
     t.add_argument("--json", action="store_true", help="print a JSON list of {L, D, X_min, K_min, omega_min} (SI)")
-    t.add_argument("--bulk-modulus", type=_finite("--bulk-modulus"), help="oil bulk modulus [Pa] (default: the reference 1.0e9)")
+    t.add_argument("--bulk-modulus", type=_finite("--bulk-modulus"), help="oil bulk modulus [Pa] (default 1.0e9, the value that reproduces the paper's Table 1; the dynamic reference uses 1.4e9)")
     t.set_defaults(func=cmd_table1)
 
     def machine_options(q):
