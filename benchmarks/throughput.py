@@ -1,4 +1,4 @@
-"""Throughput: wecjax (diffrax Kvaerno5, jit + vmap) against scipy solve_ivp on the same equations.
+"""Throughput: wecjax (diffrax Kvaerno3 (the default), jit + vmap) against scipy solve_ivp on the same equations.
 
 Both integrate the compressible model (SPEC section 1) from wecjax's initial state under the same
 irregular-sea excitation histories, on the same scaled states (y / Compressible().state_scale)
@@ -171,7 +171,7 @@ def main(argv=None):
     ens_rsps = n * T / best
     log("")
     how = "jit(vmap(simulate))" if state["outer_jit"] else "vmap(simulate), solve jitted inside simulate"
-    log(f"wecjax ensemble ({how}, Kvaerno5, {n} realizations):")
+    log(f"wecjax ensemble ({how}, default solver Kvaerno3, {n} realizations):")
     log(f"  first call (compile + run) {first:.2f} s; timed calls {', '.join(f'{w:.2f}' for w in walls)} s; "
         f"best {best:.2f} s -> compile ~ {first - best:.2f} s")
     log(f"  {best / n:.3f} s per realization; {ens_rsps:.1f} realization-seconds per wall-second")

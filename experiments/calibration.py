@@ -22,10 +22,15 @@ import wecjax
 from wecjax import observables
 
 
-def velocity_reversal_rate(v, ts, t_start):
+def velocity_reversal_rate(v, ts, t_start, threshold=1e-4):
+    """Reversals of V per second, with hysteresis: a reversal needs |V| > ``threshold`` [m/s]
+    on both sides, so the incompressible model's V ~ 1e-9 jitter while stuck is not counted."""
     w = ts >= t_start
-    s = np.sign(v[:, w])
-    return np.mean(np.sum(s[:, 1:] != s[:, :-1], axis=1)) / (ts[-1] - t_start)
+    rates = []
+    for row in v[:, w]:
+        s = np.sign(row[np.abs(row) > threshold])
+        rates.append(np.sum(s[1:] != s[:-1]))
+    return np.mean(rates) / (ts[-1] - t_start)
 
 
 def run_case(params, hs, n, t1, seed):
@@ -35,7 +40,9 @@ def run_case(params, hs, n, t1, seed):
     out = {}
     for model in (wecjax.Compressible(), wecjax.Incompressible()):
         start = time.perf_counter()
-        sols = jax.vmap(lambda e: wecjax.simulate(params, e, t1=t1, model=model, save_dt=0.02))(excs).raise_for_status()
+        sols = jax.vmap(lambda e: wecjax.simulate(params, e, t1=t1, model=model, save_dt=0.02))(excs)
+        print(f"  {model.name}: steps per realization {np.asarray(sols.num_steps).tolist()}, results {np.asarray(sols.result).tolist()}")
+        sols.raise_for_status()
         stats = jax.vmap(lambda s, e: observables.summary(model, s, params, e, t_start=500.0))(sols, excs)
         obs = jax.vmap(lambda s, e: observables.along(model, s, params, e))(sols, excs)
         out[model.name] = (sols, stats, obs, time.perf_counter() - start)

@@ -73,7 +73,7 @@ REFERENCE_SOURCES: dict[str, tuple[float, str, str]] = {
     "friction.sign_velocity": (1e-3, "m/s", "numerical regularisation of sgn(V)"),
     "end_stop.x_end": (2.0, "m", "chosen: L - 0.5 m"),
     "end_stop.c_end": (10.0, "1/m", "calibrated: the force grows e-fold every 0.1 m"),
-    "end_stop.d_end": (2e5, "N s/m", "calibrated: stops the buoy before |X| = L at Hs = 4.25 m"),
+    "end_stop.d_end": (5e5, "N s/m", "calibrated: keeps |X| <= L - 0.15 m at Hs = 4.25 m (2e5 let it reach L - 0.07 m)"),
     "gravity": (GRAVITY, "m/s^2", "standard"),
 }
 

@@ -5,9 +5,13 @@ and ``jax.grad`` go through it (reverse mode by diffrax's ``RecursiveCheckpointA
 
 The solver works in scaled states y / model.state_scale(params) (pressures in MPa, oil
 volumes in litres, ...), so one rtol/atol means the same for every state. The default is
-diffrax's Kvaerno5 (ESDIRK, L-stable, with an embedded error estimate) under a PID step-size
+diffrax's Kvaerno3 (ESDIRK, L-stable, embedded error estimate) under a PID step-size
 controller with (pcoeff, icoeff) = (0.2, 0.4), which rejected fewer steps than the integral
-controller on this problem's valve kinks (SPEC section 7).
+controller on this problem's valve kinks (SPEC section 7). Kvaerno3 beat Kvaerno5 here: the
+right-hand side is only continuous (valve and stick-slip kinks), so the higher order buys
+little; on 4 x 1500 s at Hs = 1.5 m it took 0.73x the steps (20 % rejected against 44 %) and
+0.56x the wall time, and it did not stall where Kvaerno5 did (an incompressible realization
+under vmap spent 184k rejected steps at t = 1318 s).
 
 A solve never returns garbage silently: ``Solution.result`` holds a :class:`SimulationResult`
 code per realization, saved states after a failure are ``inf`` (diffrax's convention), and
@@ -217,9 +221,10 @@ def simulate(
         model: :class:`~wecjax.model.Compressible` (default), ``Incompressible`` or ``LinearDamper``.
         y0: initial state (SI); default ``model.initial_state(params)``.
         rtol, atol: tolerances on the scaled states (see the module docstring).
-        solver: a diffrax solver; default ``diffrax.Kvaerno5()``.
+        solver: a diffrax solver; default ``diffrax.Kvaerno3()``.
         pcoeff, icoeff, dtmax: PID step-size controller settings.
-        max_steps: step budget; default 400 per simulated second plus 4096.
+        max_steps: step budget; default 1000 per simulated second plus 4096 (the reference case
+            takes 200-300 per second; a rare realization has taken 6x that under vmap).
         adjoint: diffrax adjoint; default ``RecursiveCheckpointAdjoint()``.
 
     Returns a :class:`Solution`; check ``result`` or call ``raise_for_status()``.
@@ -247,7 +252,7 @@ def simulate(
     if y0.shape != (n_states,):
         raise ValueError(f"y0 must have shape ({n_states},) for the {model.name} model, got {y0.shape}")
     if max_steps is None:
-        max_steps = int(400 * (t1 - t0)) + 4096
+        max_steps = int(1000 * (t1 - t0)) + 4096
     controller = diffrax.PIDController(rtol=rtol, atol=atol, pcoeff=pcoeff, icoeff=icoeff, dtmax=dtmax)
     ys, result, stats = _solve(
         model,
@@ -255,7 +260,7 @@ def simulate(
         excitation,
         y0,
         ts,
-        diffrax.Kvaerno5() if solver is None else solver,
+        diffrax.Kvaerno3() if solver is None else solver,
         controller,
         diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
         max_steps,
