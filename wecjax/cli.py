@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 TABLE1_LENGTHS = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
 
 
@@ -230,6 +232,63 @@ def _plot(path, sols, summary):
     plt.close(fig)
 
 
+RUN_DEFAULTS = {"hs": 4.25, "tp": 9.5, "length": 2.5, "volume": None, "realizations": 16, "batch": 8, "seed": 0,
+                "duration": 1500.0, "t_start": 500.0, "chunk": 50.0}
+
+
+def cmd_run(args) -> int:
+    import tomllib
+
+    from .study import StudySettings, run_study
+
+    opts = dict(RUN_DEFAULTS)
+    overrides = {}
+    if args.config:
+        try:
+            table = tomllib.loads(Path(args.config).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as err:
+            raise UsageError(f"cannot read --config {args.config}: {err}") from None
+        for key, value in table.items():
+            if key == "parameters":
+                overrides.update({k: float(v) for k, v in value.items()})
+            elif key.replace("-", "_") in opts:
+                opts[key.replace("-", "_")] = value
+            else:
+                raise UsageError(f"unknown key {key!r} in {args.config}; known: {sorted(opts)} and a [parameters] table")
+    for key in opts:
+        if getattr(args, key, None) is not None:
+            opts[key] = getattr(args, key)
+    overrides.update({k.replace("__", "."): v for k, v in _overrides(args).items()})
+    settings = StudySettings(
+        hs=float(opts["hs"]), tp=float(opts["tp"]), half_length=float(opts["length"]),
+        volume=None if opts["volume"] is None else float(opts["volume"]),
+        realizations=int(opts["realizations"]), batch=int(opts["batch"]), seed=int(opts["seed"]),
+        duration=float(opts["duration"]), t_start=float(opts["t_start"]), chunk=float(opts["chunk"]),
+        incompressible=not args.no_incompressible, overrides=tuple(sorted(overrides.items())),
+    )
+    settings.params()  # validate before any long work
+    from .study import StudyError
+
+    try:
+        summary = run_study(settings, args.out, progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+    except StudyError as err:
+        raise UsageError(str(err)) from None
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    else:
+        pc = summary.get("paper_comparison")
+        print(f"{summary['n_realizations']} realizations, Hs = {settings.hs} m, Tp = {settings.tp} s, L = {settings.half_length} m; "
+              f"{summary['wall_seconds']:.0f} s wall; results in {args.out}")
+        k = int(np.argmax(summary["bore_wear_rate"]))
+        print(f"  peak bore wear rate {summary['bore_wear_rate'][k]:.3g} +- {summary['bore_wear_rate_ci'][k]:.2g} m/s at X = {summary['levels'][k]:.2f} m")
+        print(f"  ring wear rate {summary['ring_wear_rate']:.3g} m/s, velocity zero crossings {summary['velocity_zero_crossing_rate']:.3f} 1/s, "
+              f"mean power {summary['mean_power'] / 1e3:.1f} kW")
+        if pc:
+            print(f"  at X = {pc['level']:.2f} m: bore wear {pc['bore_wear_rate'][0]:.3g} m/s (paper {pc['bore_wear_rate'][1]:.3g}), "
+                  f"incompressible {pc['bore_wear_rate_incompressible'][0]:.3g} m/s (paper {pc['bore_wear_rate_incompressible'][1]:.3g})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="wecjax", description="Heaving-buoy WEC with a compressible hydraulic PTO: simulation and wear.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -268,6 +327,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     machine_options(s)
     s.set_defaults(func=cmd_simulate)
+
+    r = sub.add_parser("run", help="the main job: Monte Carlo bore and ring wear study (resumable)")
+    r.add_argument("--hs", type=_finite("--hs"), help="significant wave height [m] (default 4.25)")
+    r.add_argument("--tp", type=_finite("--tp"), help="peak period [s] (default 9.5)")
+    r.add_argument("--realizations", type=int, help="number of sea realizations (default 16)")
+    r.add_argument("--batch", type=int, help="realizations per vmapped batch, each saved when done (default 8)")
+    r.add_argument("--seed", type=int, help="PRNG seed (default 0)")
+    r.add_argument("--duration", type=_finite("--duration"), help="simulated time [s] (default 1500)")
+    r.add_argument("--t-start", dest="t_start", type=_finite("--t-start"), help="statistics start [s] (default 500)")
+    r.add_argument("--chunk", type=_finite("--chunk"), help="streaming chunk [s] (default 50)")
+    r.add_argument("--config", help="TOML file: any of the options above as keys, and a [parameters] table of dotted paths")
+    r.add_argument("--no-incompressible", action="store_true", help="skip the incompressible comparison")
+    r.add_argument("--out", default="results/run", help="output folder (default results/run); rerun to resume")
+    r.add_argument("--json", action="store_true", help="print summary.json")
+    machine_options(r)
+    r.set_defaults(func=cmd_run)
     return p
 
 

@@ -184,15 +184,19 @@ def excitation_history(
     t0: float = 0.0,
     dt: float = 0.1,
     block: int = 512,
+    n: int | None = None,
 ) -> ExcitationHistory:
     """Tabulate F_exc(t) on [t0, t1] every ``dt`` [s].
 
     ``omega_table``/``excitation_table`` give |F_exc|/zeta [N/m] of the body (e.g.
     :class:`~wecjax.hydro.HydroCoefficients` ``omega``/``excitation``), linearly interpolated
     at the wave frequencies (differentiably in the table values). The sum over harmonics runs
-    in time blocks so memory stays at n_harmonics x ``block`` per realization.
+    in time blocks so memory stays at n_harmonics x ``block`` per realization. Passing the
+    number of grid points ``n`` instead (``t1`` is then ignored) lets ``t0`` be traced, as when
+    a long record is tabulated chunk by chunk inside a scan.
     """
-    n = int(round((t1 - t0) / dt)) + 1
+    if n is None:
+        n = int(round((t1 - t0) / dt)) + 1
     n_blocks = -(-n // block)
     gain = jnp.interp(waves.omega, jnp.asarray(omega_table), jnp.asarray(excitation_table))
     fa = waves.amplitude * gain

@@ -1,0 +1,145 @@
+"""Crossings, wear, spectra, streaming Monte Carlo and the resumable main job."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import wecjax
+from wecjax import crossings, montecarlo, spectra, wear
+
+
+def test_hard_crossings_of_a_sine():
+    # x = A sin(omega t) over n full periods crosses every level |c| < A exactly 2n times.
+    a, omega, periods = 1.3, 2.0, 7
+    t = np.linspace(0.0, periods * 2 * np.pi / omega, 20001)
+    x = a * np.sin(omega * t + 0.1)
+    levels = np.linspace(-1.2, 1.2, 25)
+    np.testing.assert_array_equal(np.asarray(crossings.hard_crossings(x, levels)), 2 * periods)
+    assert float(crossings.hard_crossings(x, jnp.array([1.5]))[0]) == 0.0
+
+
+def test_hard_crossings_of_two_sines_against_brute_force():
+    t = np.linspace(0.0, 100.0, 100001)
+    x = np.sin(0.7 * t) + 0.3 * np.sin(6.3 * t + 1.0)  # a wave plus an HFO-like ripple
+    levels = np.linspace(-1.25, 1.25, 51)
+    brute = [np.sum((x[:-1] - c) * (x[1:] - c) < 0) for c in levels]
+    np.testing.assert_array_equal(np.asarray(crossings.hard_crossings(x, levels)), brute)
+    # Weighted sums: the weight of each crossing interval.
+    w = np.abs(np.cos(t[:-1]))
+    brute_w = [np.sum(w[(x[:-1] - c) * (x[1:] - c) < 0]) for c in levels]
+    np.testing.assert_allclose(np.asarray(crossings.hard_crossings(x, levels, weights=w)), brute_w, rtol=1e-9)  # cumsum rounding
+    # Zero crossings of sin(0.7 t) on (0, 100]: one at every multiple of pi/0.7.
+    assert int(crossings.hard_crossings(np.sin(0.7 * t), np.array([0.0]))[0]) == int(100 * 0.7 / np.pi)
+
+
+def test_soft_counts_converge_to_hard_counts():
+    t = np.linspace(0.0, 60.0, 6001)
+    x = np.sin(0.9 * t) + 0.05 * np.sin(7.0 * t)
+    levels = np.array([-0.5, 0.013, 0.3])  # no sample exactly on a level (that counts 1/2 softly)
+    hard = np.asarray(crossings.hard_crossings(x, levels))
+    errors = [np.max(np.abs(np.asarray(crossings.soft_crossings(x, levels, w)) - hard)) for w in (1e-1, 1e-2, 1e-3, 1e-4)]
+    assert errors[0] > errors[1] > errors[2] >= errors[3]
+    assert errors[-1] < 1e-2
+    # ... and are differentiable.
+    g = jax.grad(lambda s: crossings.soft_crossings(s * x, levels, 1e-2).sum())(1.0)
+    assert np.isfinite(float(g))
+
+
+def test_reversals_with_hysteresis():
+    v = np.array([0.0, 1e-9, -1e-9, 0.5, 0.2, -0.3, -1e-9, 1e-9, -0.1, 0.4])
+    count, sign = crossings.reversals(v, 1e-6)
+    assert int(count) == 2 and float(sign) == 1.0  # signs + + - (jitter ignored) - +
+    count, _ = crossings.reversals(v[5:], 1e-6, last_sign=1.0)  # continued from a previous chunk
+    assert int(count) == 2
+
+
+def test_wear_formula_by_hand():
+    # 12 crossings at 10 MPa each over 100 s, k = 1e-18 m^2/N, t_R = 3 mm:
+    # h_dot = k P kappa t_R = 1e-18 * 1e7 * 0.12 * 3e-3 = 3.6e-15 m/s.
+    assert float(wear.bore_wear_rate(12 * 1e7, 100.0)) == pytest.approx(3.6e-15)
+    # Ring: int P |V| dt = 1e7 Pa * 0.5 m/s * 100 s -> k * that / T = 5e-12 m/s.
+    assert float(wear.ring_wear_rate(1e7 * 0.5 * 100.0, 100.0)) == pytest.approx(5e-12)
+
+
+def test_periodogram_of_a_sine():
+    # A sine of amplitude a has variance a^2/2: the PSD integrates to it, peaked at its omega.
+    dt, n = 0.01, 5000
+    t = dt * np.arange(n)
+    omega0 = 2 * np.pi * 25 / (n * dt)  # on a bin
+    psd = np.asarray(spectra.segment_periodogram(0.02 * np.sin(omega0 * t), dt))
+    om = np.asarray(spectra.psd_frequencies(n, dt))
+    assert om[np.argmax(psd)] == pytest.approx(omega0)
+    assert np.sum(psd) * (om[1] - om[0]) == pytest.approx(0.02**2 / 2, rel=1e-6)
+
+
+def test_confidence_interval_covers_a_known_mean():
+    # Monte Carlo statistics against a known distribution: 95 % t-intervals from samples of
+    # N(3, 2^2) cover 3 in about 95 % of 2000 repeats.
+    rng = np.random.default_rng(0)
+    hits = 0
+    for _ in range(2000):
+        m, sd, half = montecarlo._ci(rng.normal(3.0, 2.0, size=8))
+        hits += abs(m - 3.0) <= half
+    assert 0.93 < hits / 2000 < 0.97
+
+
+@pytest.fixture(scope="module")
+def short_study_settings():
+    from wecjax.study import StudySettings
+
+    return StudySettings(realizations=3, batch=2, duration=40.0, t_start=10.0, chunk=10.0, level_spacing=0.1)
+
+
+def test_streaming_counts_equal_counts_of_the_full_record(params):
+    sea = wecjax.SeaState(4.25, 9.5)
+    key = jax.random.PRNGKey(5)
+    levels = montecarlo.default_levels(params, 0.1)
+    st = montecarlo.StreamSettings(duration=40.0, t_start=10.0, chunk=10.0)
+    sums = montecarlo.wear_statistics(params, wecjax.realize(key, sea), levels, settings=st)
+    assert int(sums.result) == 0 and float(sums.time) == pytest.approx(30.0)
+    exc = wecjax.sea_excitation(key, sea, params.body, 40.0)
+    sol = wecjax.simulate(params, exc, t1=40.0, save_dt=0.01)
+    x = np.asarray(sol.state("X"))[np.asarray(sol.ts) >= 10.0 - 1e-9]
+    direct = np.array([np.sum((x[:-1] - c) * (x[1:] - c) < 0) for c in levels])
+    # One solve versus four chunked solves: the same trajectory to the solver tolerance, so the
+    # counts agree except where a sample sits within ~1e-6 m of a level.
+    assert np.sum(np.abs(np.asarray(sums.crossings) - direct)) <= 2
+    assert direct.sum() > 50
+
+
+def test_resumed_study_equals_uninterrupted(tmp_path, short_study_settings):
+    from wecjax.study import run_study
+
+    a = run_study(short_study_settings, tmp_path / "a", progress=lambda m: None)
+    batches = sorted((tmp_path / "a" / "batches").glob("*.npz"))
+    assert len(batches) == 4  # 2 models x 2 batches
+    # Interrupt: lose the last batch of each model and the outputs, then rerun.
+    for path in batches[1::2]:
+        path.unlink()
+    (tmp_path / "a" / "summary.json").unlink()
+    messages = []
+    b = run_study(short_study_settings, tmp_path / "a", progress=messages.append)
+    assert sum("reused" in m for m in messages) == 2
+    for key in ("bore_wear_rate", "crossing_rate", "ring_wear_rate", "velocity_zero_crossing_rate", "bore_wear_rate_incompressible"):
+        np.testing.assert_array_equal(np.asarray(a[key]), np.asarray(b[key]))
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    for key in ("n_realizations", "levels", "bore_wear_rate", "bore_wear_rate_ci", "bore_wear_rate_incompressible", "crossing_rate",
+                "mean_pressure", "ring_wear_rate", "velocity_zero_crossing_rate", "mean_power", "wall_seconds"):
+        assert key in summary
+    assert summary["n_realizations"] == 3
+    for name in ("results.nc", "wear_profile.png", "compressible_vs_incompressible.png", "hfo_spectrum.png"):
+        assert (tmp_path / "a" / name).stat().st_size > 0
+
+
+def test_study_refuses_other_settings_in_the_same_folder(tmp_path, short_study_settings):
+    import dataclasses
+
+    from wecjax.study import StudyError, run_study
+
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "study.json").write_text(json.dumps({"fingerprint": "something else"}))
+    with pytest.raises(StudyError, match="other settings"):
+        run_study(dataclasses.replace(short_study_settings, seed=1), tmp_path / "s", progress=lambda m: None)

@@ -1,0 +1,69 @@
+"""Level crossings of sampled signals: hard counts (for reporting) and soft, differentiable ones.
+
+Sampling: a crossing is missed only if the signal crosses a level and comes back between two
+samples. With the reference machine the fastest motion is the HFO at omega_n(X); inside the
+end stops (|X| <= X_end = 2 m) omega_n <= 12.3 rad/s (period >= 0.51 s), so the default
+sample interval of 0.01 s puts more than 50 samples in every HFO period, and a missed pair
+needs an excursion beyond the level smaller than ~ omega^2 A dt^2 / 8 ~ 1e-6 m for a 1 cm
+oscillation: below any bore resolution. ``experiments`` and tests check counts against
+exact ones for analytic signals.
+
+Soft count of level c: sum_k |sigma((x_{k+1} - c)/w) - sigma((x_k - c)/w)|, sigma the
+logistic function and w the smoothing width [m]. Each crossing contributes ~1 and each
+non-crossing interval ~0 once |x - c| >> w at the samples, so the soft count tends to the hard
+count as w -> 0 (tested), while being differentiable in the samples for any w > 0.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["hard_crossings", "soft_crossings", "reversals"]
+
+
+def hard_crossings(x, levels, weights=None):
+    """Number (or weighted sum) of crossings of each level by the sampled signal ``x``.
+
+    An interval (x_k, x_{k+1}) crosses level c when min < c < max. ``levels`` must be sorted
+    increasingly. ``weights`` (one per interval, e.g. the pressure there) gives sum of weights
+    over crossings instead of the count. O(n + n_levels) memory (a difference array).
+    """
+    x = jnp.asarray(x)
+    levels = jnp.asarray(levels)
+    lo = jnp.minimum(x[:-1], x[1:])
+    hi = jnp.maximum(x[:-1], x[1:])
+    w = jnp.ones_like(lo) if weights is None else jnp.asarray(weights)
+    first = jnp.searchsorted(levels, lo, side="right")  # first level > lo
+    stop = jnp.searchsorted(levels, hi, side="left")  # first level >= hi
+    n = levels.shape[0]
+    diff = jnp.zeros(n + 1, dtype=w.dtype).at[first].add(w).at[stop].add(-w)
+    return jnp.cumsum(diff)[:n]
+
+
+def soft_crossings(x, levels, width, weights=None):
+    """Smooth crossing counts (see module docstring) of each level; differentiable in ``x``."""
+    x = jnp.asarray(x)
+    w = jnp.ones(x.shape[0] - 1) if weights is None else jnp.asarray(weights)
+
+    def one(level):
+        s = jax.nn.sigmoid((x - level) / width)
+        return jnp.sum(jnp.abs(jnp.diff(s)) * w)
+
+    return jax.lax.map(one, jnp.asarray(levels))
+
+
+def reversals(v, threshold, last_sign=0.0):
+    """Sign changes of ``v`` ignoring samples with |v| <= ``threshold`` (hysteresis).
+
+    Returns (count, sign of the last sample beyond the threshold) so that counting can
+    continue across chunks. ``last_sign`` 0 means none seen yet.
+    """
+
+    def step(sign, vk):
+        new = jnp.where(vk > threshold, 1.0, jnp.where(vk < -threshold, -1.0, 0.0))
+        flip = (new != 0) & (sign != 0) & (new != sign)
+        return jnp.where(new != 0, new, sign), flip
+
+    sign, flips = jax.lax.scan(step, jnp.asarray(last_sign, dtype=jnp.float64), jnp.asarray(v))
+    return jnp.sum(flips), sign

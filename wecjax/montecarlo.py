@@ -1,0 +1,254 @@
+"""Streaming wear statistics and Monte Carlo over sea realizations.
+
+:func:`wear_statistics` integrates one realization chunk by chunk (``lax.scan`` over chunks of
+``chunk`` seconds, one diffrax solve each, state carried across), tabulates the excitation of
+each chunk from the wave components inside the scan, samples the solution every
+``sample_dt`` and folds the samples into running sums (:class:`WearSums`). Nothing of size
+proportional to the simulated duration is ever held, so memory depends on the chunk length,
+not on the record length. ``jax.vmap`` over wave components gives an ensemble.
+
+:func:`monte_carlo` turns per-realization sums into rates (crossing rate kappa(X), mean sealed
+pressure at crossings P_bar(X), bore wear rate, ring wear rate, velocity reversal rate,
+power) with ensemble means, standard deviations and Student-t confidence intervals.
+"""
+
+from __future__ import annotations
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import crossings, spectra, wear
+from .model import AbstractModel, Compressible
+from .params import WEC
+from .simulate import SimulationResult, _solve
+from .waves import WaveComponents, excitation_history
+
+__all__ = ["StreamSettings", "WearSums", "wear_statistics", "monte_carlo", "default_levels"]
+
+
+def default_levels(params: WEC, spacing: float = 0.05):
+    """Bore levels [m] every ``spacing`` inside the end stops, symmetric about 0, with X = 0."""
+    x_end = float(params.end_stop.x_end)
+    k = int(np.floor(x_end / spacing))
+    return np.arange(-k, k + 1) * spacing
+
+
+class StreamSettings(eqx.Module):
+    """How a long record is integrated and sampled (all static).
+
+    Attributes:
+        duration: simulated time [s] (paper: 1500).
+        t_start: statistics start here [s] (paper: 500), after the start-up transient.
+        chunk: length of one solve and one spectral segment [s]; duration/chunk must be whole.
+        sample_dt: sampling interval for crossing counts [s] (see :mod:`wecjax.crossings`).
+        soft_width: smoothing width of the soft counts [m]; None skips them.
+        soft_velocity_width: smoothing width of the soft velocity zero crossings [m/s].
+        reversal_threshold: |V| below this [m/s] does not count as a sign (the incompressible
+            model's stuck V ~ 1e-9 m/s must not count as reversals).
+        rtol, atol: solver tolerances on the scaled states.
+        max_steps_per_chunk: step budget of one chunk's solve.
+    """
+
+    duration: float = eqx.field(static=True, default=1500.0)
+    t_start: float = eqx.field(static=True, default=500.0)
+    chunk: float = eqx.field(static=True, default=50.0)
+    sample_dt: float = eqx.field(static=True, default=0.01)
+    soft_width: float | None = eqx.field(static=True, default=0.01)
+    soft_velocity_width: float = eqx.field(static=True, default=1e-3)
+    reversal_threshold: float = eqx.field(static=True, default=1e-5)
+    rtol: float = eqx.field(static=True, default=1e-6)
+    atol: float = eqx.field(static=True, default=1e-6)
+    max_steps_per_chunk: int = eqx.field(static=True, default=100_000)
+
+    def __check_init__(self):
+        n = self.duration / self.chunk
+        if abs(n - round(n)) > 1e-9 or n < 1:
+            raise ValueError(f"duration ({self.duration}) must be a whole number of chunks ({self.chunk})")
+        m = self.chunk / self.sample_dt
+        if abs(m - round(m)) > 1e-6:
+            raise ValueError(f"chunk ({self.chunk}) must be a whole number of sample_dt ({self.sample_dt})")
+        if not 0 <= self.t_start < self.duration:
+            raise ValueError(f"t_start must be in [0, duration), got {self.t_start}")
+
+    @property
+    def n_chunks(self) -> int:
+        return int(round(self.duration / self.chunk))
+
+    @property
+    def samples_per_chunk(self) -> int:
+        return int(round(self.chunk / self.sample_dt))
+
+
+class WearSums(eqx.Module):
+    """Running sums of one realization over the statistics window (all SI).
+
+    time: window length [s]; crossings, pressure_at_crossings: hard counts and sums of the
+    sealed pressure [Pa] over crossings, per level; soft_*: the same, soft; reversals,
+    soft_reversals: velocity zero crossings; sliding: int |V| dt [m]; ring: int P |V| dt [Pa m];
+    pressure: int P dt [Pa s]; energy: int generator power dt [J]; psd: summed periodograms of
+    X [m^2 s/rad]; segments: how many; max_abs_x [m]; num_steps; result (SimulationResult code).
+    """
+
+    time: jax.Array
+    crossings: jax.Array
+    pressure_at_crossings: jax.Array
+    soft_crossings: jax.Array
+    soft_pressure_at_crossings: jax.Array
+    reversals: jax.Array
+    soft_reversals: jax.Array
+    sliding: jax.Array
+    ring: jax.Array
+    pressure: jax.Array
+    energy: jax.Array
+    psd: jax.Array
+    segments: jax.Array
+    max_abs_x: jax.Array
+    num_steps: jax.Array
+    result: jax.Array
+
+
+def _zeros(n_levels, n_freq):
+    z = jnp.zeros(())
+    return WearSums(z, jnp.zeros(n_levels), jnp.zeros(n_levels), jnp.zeros(n_levels), jnp.zeros(n_levels),
+                    z, z, z, z, z, z, jnp.zeros(n_freq), z, z, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+
+def wear_statistics(
+    params: WEC,
+    waves: WaveComponents,
+    levels,
+    *,
+    model: AbstractModel = Compressible(),
+    settings: StreamSettings = StreamSettings(),
+    excitation_dt: float = 0.1,
+    solver: diffrax.AbstractSolver | None = None,
+) -> WearSums:
+    """Integrate one realization over ``settings.duration`` and return its :class:`WearSums`.
+
+    Pure and traceable: ``jax.vmap`` over ``waves`` for an ensemble, ``jax.grad`` through the
+    soft sums for gradients. Failed realizations keep ``result`` != 0 (and the sums stop
+    growing at the failing chunk); :func:`monte_carlo` leaves them out and says so.
+    """
+    levels = jnp.asarray(levels)
+    s = settings
+    n = s.samples_per_chunk
+    exc_n = int(round(s.chunk / excitation_dt)) + 1
+    n_freq = n // 2 + 1
+    solver = diffrax.Kvaerno3() if solver is None else solver
+    controller = diffrax.PIDController(rtol=s.rtol, atol=s.atol, pcoeff=0.2, icoeff=0.4)
+    adjoint = diffrax.RecursiveCheckpointAdjoint()
+    gain_om, gain = params.body.excitation_omega, params.body.excitation_gain
+    local = jnp.arange(n + 1) * s.sample_dt
+
+    def body(carry, k):
+        y, sums, last_sign, alive = carry
+        t_a = k * s.chunk
+        exc = excitation_history(waves, gain_om, gain, None, t0=t_a, dt=excitation_dt, n=exc_n)
+        ts = t_a + local
+        ys, result, stats = _solve(model, params, exc, y, ts, solver, controller, adjoint, s.max_steps_per_chunk, True)
+        obs = jax.vmap(lambda t, yy: model.observables(t, yy, params, exc))(ts, ys)
+        x, v = ys[:, 0], ys[:, 1]
+        p = jnp.maximum(obs["P_A"], obs["P_B"])
+        # Interval weights: inside the statistics window, and only while the solve is healthy.
+        ok = alive & (result == SimulationResult.SUCCESSFUL)
+        in_window = (ts[:-1] >= s.t_start) & ok
+        dt = s.sample_dt * in_window
+        p_mid = 0.5 * (p[:-1] + p[1:])
+        speed = 0.5 * (jnp.abs(v[:-1]) + jnp.abs(v[1:]))
+        x_safe = jnp.where(jnp.isfinite(x), x, 0.0)
+        v_safe = jnp.where(jnp.isfinite(v), v, 0.0)
+        count = crossings.hard_crossings(x_safe, levels, weights=in_window.astype(jnp.float64))
+        psum = crossings.hard_crossings(x_safe, levels, weights=jnp.where(in_window, p_mid, 0.0))
+        if s.soft_width is not None:
+            soft = crossings.soft_crossings(x_safe, levels, s.soft_width, weights=in_window.astype(jnp.float64))
+            soft_p = crossings.soft_crossings(x_safe, levels, s.soft_width, weights=jnp.where(in_window, p_mid, 0.0))
+            sv = jax.nn.sigmoid(v_safe / s.soft_velocity_width)
+            soft_rev = jnp.sum(jnp.abs(jnp.diff(sv)) * in_window)
+        else:
+            soft = soft_p = jnp.zeros_like(levels)
+            soft_rev = jnp.zeros(())
+        v_window = jnp.where(ts >= s.t_start, v_safe, 0.0)  # zeros carry no sign: outside the window nothing counts
+        rev, sign = crossings.reversals(v_window[:-1], s.reversal_threshold, last_sign)
+        segment_ok = ok & (t_a >= s.t_start)
+        psd = spectra.segment_periodogram(x_safe[:-1], s.sample_dt) * segment_ok
+        gen = jnp.where(jnp.isfinite(obs["generator_power"]), obs["generator_power"], 0.0)
+        new = WearSums(
+            time=sums.time + jnp.sum(dt),
+            crossings=sums.crossings + count,
+            pressure_at_crossings=sums.pressure_at_crossings + psum,
+            soft_crossings=sums.soft_crossings + soft,
+            soft_pressure_at_crossings=sums.soft_pressure_at_crossings + soft_p,
+            reversals=sums.reversals + jnp.where(ok, rev, 0),
+            soft_reversals=sums.soft_reversals + soft_rev,
+            sliding=sums.sliding + jnp.sum(speed * dt),
+            ring=sums.ring + jnp.sum(jnp.where(in_window, p_mid * speed, 0.0) * s.sample_dt),
+            pressure=sums.pressure + jnp.sum(jnp.where(in_window, p_mid, 0.0) * s.sample_dt),
+            energy=sums.energy + jnp.sum(0.5 * (gen[:-1] + gen[1:]) * dt),
+            psd=sums.psd + psd,
+            segments=sums.segments + segment_ok,
+            max_abs_x=jnp.maximum(sums.max_abs_x, jnp.max(jnp.where(in_window, jnp.abs(x_safe[:-1]), 0.0))),
+            num_steps=sums.num_steps + stats["num_steps"].astype(jnp.int32),
+            result=jnp.where(sums.result == 0, result, sums.result).astype(jnp.int32),
+        )
+        y_next = jnp.where(ok, ys[-1], y)
+        return (y_next, new, sign, ok), None
+
+    init = (model.initial_state(params), _zeros(levels.shape[0], n_freq), jnp.zeros(()), jnp.asarray(True))
+    (_, sums, _, _), _ = jax.lax.scan(body, init, jnp.arange(s.n_chunks))
+    return sums
+
+
+def _ci(samples, axis=0, level=0.95):
+    """Mean, standard deviation and the half-width of the Student-t confidence interval."""
+    from scipy import stats
+
+    samples = np.asarray(samples, dtype=float)
+    n = samples.shape[axis]
+    mean = samples.mean(axis=axis)
+    std = samples.std(axis=axis, ddof=1) if n > 1 else np.zeros_like(mean)
+    half = stats.t.ppf(0.5 + level / 2, n - 1) * std / np.sqrt(n) if n > 1 else np.full_like(mean, np.inf)
+    return mean, std, half
+
+
+def monte_carlo(sums: WearSums, levels, *, wear_params: wear.WearParameters = wear.WearParameters(), level: float = 0.95) -> dict:
+    """Ensemble statistics from stacked per-realization sums (leading axis = realization).
+
+    Returns numpy arrays: for each quantity q, ``q`` (mean), ``q_std``, ``q_ci`` (half-width of
+    the ``level`` confidence interval of the mean); ``n_realizations`` used, ``n_failed`` left
+    out. Rates are per realization, then averaged (each realization has the same window).
+    """
+    levels = np.asarray(levels)
+    result = np.asarray(sums.result)
+    good = result == 0
+    get = lambda a: np.asarray(a)[good]  # noqa: E731
+    time = get(sums.time)
+    if good.sum() == 0:
+        raise ValueError("every realization failed; nothing to average")
+    per = {
+        "crossing_rate": get(sums.crossings) / time[:, None],
+        "soft_crossing_rate": get(sums.soft_crossings) / time[:, None],
+        "bore_wear_rate": np.asarray(wear.bore_wear_rate(get(sums.pressure_at_crossings), time[:, None], wear_params)),
+        "soft_bore_wear_rate": np.asarray(wear.bore_wear_rate(get(sums.soft_pressure_at_crossings), time[:, None], wear_params)),
+        "ring_wear_rate": np.asarray(wear.ring_wear_rate(get(sums.ring), time, wear_params)),
+        "velocity_zero_crossing_rate": get(sums.reversals) / time,
+        "soft_velocity_zero_crossing_rate": get(sums.soft_reversals) / time,
+        "sliding_speed": get(sums.sliding) / time,
+        "mean_cylinder_pressure": get(sums.pressure) / time,
+        "mean_power": get(sums.energy) / time,
+        "max_abs_x": get(sums.max_abs_x),
+    }
+    out = {"levels": levels, "n_realizations": int(good.sum()), "n_failed": int((~good).sum()), "confidence_level": level}
+    for name, values in per.items():
+        m, sd, half = _ci(values, level=level)
+        out[name], out[name + "_std"], out[name + "_ci"] = m, sd, half
+    # Mean sealed pressure at the crossings of each level, pooled over realizations.
+    counts = get(sums.crossings).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out["mean_pressure"] = np.where(counts > 0, get(sums.pressure_at_crossings).sum(axis=0) / counts, np.nan)
+    seg = get(sums.segments)
+    out["psd"] = get(sums.psd).sum(axis=0) / max(seg.sum(), 1)
+    out["per_realization"] = per
+    return out

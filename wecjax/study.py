@@ -1,0 +1,240 @@
+"""The main job: a resumable Monte Carlo wear study on one sea state and machine.
+
+Realizations are integrated in batches (``jax.vmap`` within a batch); each finished batch's
+per-realization sums are written to ``OUT/batches/<model>_<k>.npz`` at once, so an interrupted
+study loses at most the batch in flight and a rerun with the same settings reuses every batch
+on disk. Realization i always uses key i of ``jax.random.split(PRNGKey(seed), n)``, so the
+result does not depend on the batch size or on where a run was interrupted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from . import montecarlo as mc
+from .config import reference_config, to_dict
+from .model import Compressible, Incompressible
+from .waves import SeaState, realize
+
+__all__ = ["StudySettings", "run_study", "StudyError"]
+
+
+class StudyError(RuntimeError):
+    pass
+
+
+@dataclasses.dataclass(frozen=True)
+class StudySettings:
+    """Everything that defines a study (and its fingerprint for resuming)."""
+
+    hs: float = 4.25
+    tp: float = 9.5
+    half_length: float = 2.5
+    volume: float | None = None
+    realizations: int = 16
+    batch: int = 8
+    seed: int = 0
+    duration: float = 1500.0
+    t_start: float = 500.0
+    chunk: float = 50.0
+    sample_dt: float = 0.01
+    level_spacing: float = 0.02
+    soft_width: float = 0.01
+    incompressible: bool = True
+    scheme: str = "paper"
+    overrides: tuple = ()  # ((dotted path, value), ...)
+
+    def params(self):
+        kw = {k.replace(".", "__"): v for k, v in self.overrides}
+        if self.volume is not None:
+            kw["volume"] = self.volume
+        return reference_config(half_length=self.half_length, **kw)
+
+    def fingerprint(self) -> str:
+        fields = {k: v for k, v in dataclasses.asdict(self).items() if k != "batch"}
+        return hashlib.sha256(json.dumps(fields, sort_keys=True, default=list).encode()).hexdigest()[:16]
+
+
+def _save_batch(path: Path, sums: mc.WearSums):
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **{f.name: np.asarray(getattr(sums, f.name)) for f in dataclasses.fields(sums)})
+    tmp.replace(path)  # atomic: a batch file is complete or absent
+
+
+def _load_batch(path: Path) -> mc.WearSums:
+    with np.load(path) as data:
+        return mc.WearSums(**{f.name: data[f.name] for f in dataclasses.fields(mc.WearSums)})
+
+
+def _stack(parts):
+    return jax.tree_util.tree_map(lambda *a: np.concatenate(a, axis=0), *parts)
+
+
+def run_study(settings: StudySettings, out: str | Path, *, progress=print) -> dict:
+    """Run (or resume) the study; write results under ``out``; return the summary dict."""
+    out = Path(out)
+    (out / "batches").mkdir(parents=True, exist_ok=True)
+    if settings.realizations < 1 or settings.batch < 1:
+        raise StudyError("realizations and batch must be >= 1")
+    params = settings.params()
+    sea = SeaState(hs=settings.hs, tp=settings.tp)
+    stream = mc.StreamSettings(duration=settings.duration, t_start=settings.t_start, chunk=settings.chunk,
+                               sample_dt=settings.sample_dt, soft_width=settings.soft_width)
+    levels = mc.default_levels(params, settings.level_spacing)
+    meta_path = out / "study.json"
+    meta = {"fingerprint": settings.fingerprint(), "settings": dataclasses.asdict(settings)}
+    if meta_path.exists():
+        old = json.loads(meta_path.read_text())
+        if old.get("fingerprint") != meta["fingerprint"]:
+            raise StudyError(f"{out} holds a study with other settings; choose another --out folder or delete it")
+    meta_path.write_text(json.dumps(meta, indent=1, default=list))
+    keys = jax.random.split(jax.random.PRNGKey(settings.seed), settings.realizations)
+    models = [Compressible()] + ([Incompressible()] if settings.incompressible else [])
+    start = time.perf_counter()
+    results = {}
+    for model in models:
+        run = jax.jit(jax.vmap(lambda k: mc.wear_statistics(params, realize(k, sea, scheme=settings.scheme), levels, model=model, settings=stream)))
+        parts = []
+        bounds = list(range(0, settings.realizations, settings.batch))
+        for b, lo in enumerate(bounds):
+            hi = min(lo + settings.batch, settings.realizations)
+            path = out / "batches" / f"{model.name}_{lo:05d}_{hi:05d}.npz"
+            if path.exists():
+                parts.append(_load_batch(path))
+                progress(f"[{model.name}] realizations {lo}-{hi - 1}: reused from {path.name}")
+                continue
+            t0 = time.perf_counter()
+            sums = jax.block_until_ready(run(keys[lo:hi]))
+            _save_batch(path, sums)
+            parts.append(_load_batch(path))
+            done = hi / settings.realizations
+            progress(f"[{model.name}] realizations {lo}-{hi - 1} done in {time.perf_counter() - t0:.0f} s "
+                     f"({done:.0%} of this model; {time.perf_counter() - start:.0f} s elapsed)")
+        results[model.name] = mc.monte_carlo(_stack(parts), levels)
+    wall = time.perf_counter() - start
+    summary = _summary(settings, results, levels, wall)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    _write_netcdf(out / "results.nc", results, settings, stream, to_dict(params))
+    _plots(out, results, params, stream)
+    return summary
+
+
+def _summary(settings, results, levels, wall):
+    c = results["compressible"]
+    s = {
+        "n_realizations": c["n_realizations"],
+        "n_failed": c["n_failed"],
+        "sea_state": {"hs": settings.hs, "tp": settings.tp},
+        "half_length": settings.half_length,
+        "statistics_window": [settings.t_start, settings.duration],
+        "confidence_level": c["confidence_level"],
+        "levels": levels.tolist(),
+        "bore_wear_rate": c["bore_wear_rate"].tolist(),
+        "bore_wear_rate_ci": c["bore_wear_rate_ci"].tolist(),
+        "crossing_rate": c["crossing_rate"].tolist(),
+        "mean_pressure": np.nan_to_num(c["mean_pressure"]).tolist(),
+        "ring_wear_rate": float(c["ring_wear_rate"]),
+        "ring_wear_rate_ci": float(c["ring_wear_rate_ci"]),
+        "velocity_zero_crossing_rate": float(c["velocity_zero_crossing_rate"]),
+        "mean_power": float(c["mean_power"]),
+        "mean_cylinder_pressure": float(c["mean_cylinder_pressure"]),
+        "wall_seconds": wall,
+        "units": {"levels": "m", "bore_wear_rate": "m/s", "crossing_rate": "1/s", "mean_pressure": "Pa",
+                  "ring_wear_rate": "m/s", "velocity_zero_crossing_rate": "1/s", "mean_power": "W", "wall_seconds": "s"},
+    }
+    if "incompressible" in results:
+        i = results["incompressible"]
+        s["bore_wear_rate_incompressible"] = i["bore_wear_rate"].tolist()
+        s["bore_wear_rate_incompressible_ci"] = i["bore_wear_rate_ci"].tolist()
+        s["crossing_rate_incompressible"] = i["crossing_rate"].tolist()
+        s["ring_wear_rate_incompressible"] = float(i["ring_wear_rate"])
+        s["velocity_zero_crossing_rate_incompressible"] = float(i["velocity_zero_crossing_rate"])
+        k = int(np.argmin(np.abs(levels + 0.02)))
+        s["paper_comparison"] = {
+            "level": float(levels[k]),
+            "bore_wear_rate": [float(c["bore_wear_rate"][k]), 1.58e-14],
+            "bore_wear_rate_incompressible": [float(i["bore_wear_rate"][k]), 1.07e-14],
+            "note": "[ours (Monte Carlo mean), paper] at X = -0.02 m, m/s",
+        }
+    return s
+
+
+def _write_netcdf(path, results, settings, stream, param_table):
+    import xarray as xr
+
+    levels = results["compressible"]["levels"]
+    n = results["compressible"]["psd"].shape[0]
+    omega = np.asarray(2 * np.pi * np.fft.rfftfreq(2 * (n - 1), stream.sample_dt))
+    data = {}
+    for name, r in results.items():
+        for key in ("bore_wear_rate", "crossing_rate", "soft_crossing_rate", "soft_bore_wear_rate", "mean_pressure"):
+            data[f"{key}_{name}"] = ("level", np.asarray(r[key]))
+            if key + "_ci" in r:
+                data[f"{key}_ci_{name}"] = ("level", np.asarray(r[key + "_ci"]))
+        data[f"bore_wear_rate_per_realization_{name}"] = (("realization_" + name, "level"), r["per_realization"]["bore_wear_rate"])
+        for key in ("ring_wear_rate", "velocity_zero_crossing_rate", "mean_power", "mean_cylinder_pressure"):
+            data[f"{key}_per_realization_{name}"] = (("realization_" + name,), r["per_realization"][key])
+        data[f"psd_{name}"] = ("omega", np.asarray(r["psd"]))
+    ds = xr.Dataset(data, coords={"level": levels, "omega": omega})
+    ds.attrs["settings"] = json.dumps(dataclasses.asdict(settings), default=list)
+    ds.attrs["parameters"] = json.dumps(param_table)
+    ds.attrs["units"] = "level m; wear rates m/s; crossing rates 1/s; pressures Pa; power W; psd m^2 s/rad; omega rad/s"
+    ds.to_netcdf(path, engine="h5netcdf")
+
+
+def _plots(out, results, params, stream):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from . import pto
+
+    levels = results["compressible"]["levels"]
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    for name, r in results.items():
+        m, h = r["bore_wear_rate"], r["bore_wear_rate_ci"]
+        ax.plot(levels, m, label=f"{name} oil")
+        ax.fill_between(levels, m - h, m + h, alpha=0.3)
+    ax.set(xlabel="X [m]", ylabel="bore wear rate [m/s]", title=f"Bore wear rate, mean and {results['compressible']['confidence_level']:.0%} CI "
+           f"({results['compressible']['n_realizations']} realizations)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "wear_profile.png", dpi=120)
+    plt.close(fig)
+    if "incompressible" in results:
+        c, i = results["compressible"], results["incompressible"]
+        fig, (a, b) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+        a.plot(levels, c["crossing_rate"], "s-", ms=3, label="compressible oil")
+        a.plot(levels, i["crossing_rate"], "o-", ms=3, label="incompressible oil")
+        a.set(ylabel="crossing rate [1/s]")
+        a.legend()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rel = 100 * (c["bore_wear_rate"] - i["bore_wear_rate"]) / i["bore_wear_rate"]
+        b.plot(levels, rel)
+        b.axhline(0, color="k", lw=0.5)
+        b.set(xlabel="X [m]", ylabel="wear difference [%]")
+        fig.tight_layout()
+        fig.savefig(out / "compressible_vs_incompressible.png", dpi=120)
+        plt.close(fig)
+    n = results["compressible"]["psd"].shape[0]
+    omega = 2 * np.pi * np.fft.rfftfreq(2 * (n - 1), stream.sample_dt)
+    body = params.body
+    wmin = float(pto.natural_frequency(pto.minimum_stiffness_position(params.cylinder), params.cylinder, params.oil.bulk_modulus,
+                                       body.mass + body.added_mass_inf, body.hydrostatic_stiffness))
+    fig, ax = plt.subplots(figsize=(8, 4))
+    keep = (omega >= 3.0) & (omega <= 25.0)
+    ax.plot(omega[keep], 1e6 * results["compressible"]["psd"][keep], label="compressible, high-passed at 3 rad/s")
+    ax.plot([wmin], [0.0], "ro", label=f"omega_min = {wmin:.2f} rad/s")
+    ax.set(xlabel="omega [rad/s]", ylabel="PSD [mm^2 s]", title="HFO spectrum of X")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "hfo_spectrum.png", dpi=120)
+    plt.close(fig)
