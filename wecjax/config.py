@@ -18,7 +18,7 @@ from .hydro import hemisphere
 from .params import WEC, Accumulator, Body, CheckValve, Cylinder, EndStop, Friction, MotorGenerator, Oil, validate
 from .radiation import RadiationFit, fit_state_space
 
-__all__ = ["reference_config", "reference_radiation_fit", "REFERENCE_SOURCES", "to_dict", "from_dict", "PAPER"]
+__all__ = ["reference_config", "cylinder_variant", "reference_radiation_fit", "REFERENCE_SOURCES", "to_dict", "from_dict", "PAPER"]
 
 # Numbers the paper states (Yang, Hals & Moan 2010).
 PAPER = {
@@ -160,3 +160,35 @@ def to_dict(params: WEC) -> dict[str, dict]:
     out["cylinder.diameter"] = {"value": float(cyl.diameter), "unit": "m", "source": "derived: sqrt(4 A_p / pi)"}
     out["body.radiation.order"] = {"value": params.body.radiation.order, "unit": "-", "source": "paper: 6th order"}
     return out
+
+
+def cylinder_variant(half_length: float, volume: float = REFERENCE_VOLUME, *, keep: str = "force", **overrides) -> WEC:
+    """The reference machine with another cylinder, adapted the way a designer would.
+
+    The generator is a linear resistance, so the HP pressure settles where the motor flow
+    D_m omega_m = D_m^2 Delta_P / R_g equals the pumped flow, which is proportional to the
+    piston area A_p. With D_m fixed:
+
+    * ``keep="force"`` (Figs. 17-18, after Falcao's fixed optimum machinery force F_m,opt):
+      F_m ~ A_p Delta_P constant needs Delta_P ~ 1/A_p, so R_g ~ (A_p,ref / A_p)^2; the HP
+      pre-charge and initial pressure scale like Delta_P, by A_p,ref / A_p.
+    * ``keep="pressure"`` (Figs. 9-12, "the same pressure input"): Delta_P constant needs
+      R_g ~ A_p,ref / A_p; pressures as the reference.
+    """
+    ref = reference_config()
+    ap_ref = float(ref.cylinder.piston_area)
+    ap = volume / (2.0 * half_length)
+    ratio = ap_ref / ap
+    rg = float(ref.motor.generator_damping)
+    if keep == "force":
+        scaled = {
+            "motor__generator_damping": rg * ratio**2,
+            "hp__precharge_pressure": float(ref.hp.precharge_pressure) * ratio,
+            "hp__initial_pressure": float(ref.hp.initial_pressure) * ratio,
+        }
+    elif keep == "pressure":
+        scaled = {"motor__generator_damping": rg * ratio}
+    else:
+        raise ValueError(f"keep must be 'force' or 'pressure', got {keep!r}")
+    scaled.update(overrides)
+    return reference_config(half_length=half_length, volume=volume, **scaled)
