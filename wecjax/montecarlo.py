@@ -26,7 +26,7 @@ from .params import WEC
 from .simulate import SimulationResult, _solve
 from .waves import WaveComponents, excitation_history
 
-__all__ = ["StreamSettings", "WearSums", "wear_statistics", "monte_carlo", "default_levels"]
+__all__ = ["StreamSettings", "WearSums", "wear_statistics", "ensemble_statistics", "monte_carlo", "default_levels"]
 
 
 def default_levels(params: WEC, spacing: float = 0.05):
@@ -199,6 +199,16 @@ def wear_statistics(
     init = (model.initial_state(params), _zeros(levels.shape[0], n_freq), jnp.zeros(()), jnp.asarray(True))
     (_, sums, _, _), _ = jax.lax.scan(body, init, jnp.arange(s.n_chunks))
     return sums
+
+
+@eqx.filter_jit
+def ensemble_statistics(params: WEC, sea, keys, levels, *, model: AbstractModel = Compressible(),
+                        settings: StreamSettings = StreamSettings(), scheme: str = "paper") -> WearSums:
+    """:func:`wear_statistics` for every key (vmapped), jitted with the parameters as an
+    argument, so a sweep over parameter values compiles once per shape."""
+    from .waves import realize
+
+    return jax.vmap(lambda k: wear_statistics(params, realize(k, sea, scheme=scheme), levels, model=model, settings=settings))(keys)
 
 
 def _ci(samples, axis=0, level=0.95):

@@ -21,7 +21,7 @@ import numpy as np
 from . import montecarlo as mc
 from .config import reference_config, to_dict
 from .model import Compressible, Incompressible
-from .waves import SeaState, realize
+from .waves import SeaState
 
 __all__ = ["StudySettings", "run_study", "StudyError"]
 
@@ -100,7 +100,6 @@ def run_study(settings: StudySettings, out: str | Path, *, progress=print) -> di
     start = time.perf_counter()
     results = {}
     for model in models:
-        run = jax.jit(jax.vmap(lambda k: mc.wear_statistics(params, realize(k, sea, scheme=settings.scheme), levels, model=model, settings=stream)))
         parts = []
         bounds = list(range(0, settings.realizations, settings.batch))
         for b, lo in enumerate(bounds):
@@ -111,7 +110,9 @@ def run_study(settings: StudySettings, out: str | Path, *, progress=print) -> di
                 progress(f"[{model.name}] realizations {lo}-{hi - 1}: reused from {path.name}")
                 continue
             t0 = time.perf_counter()
-            sums = jax.block_until_ready(run(keys[lo:hi]))
+            sums = jax.block_until_ready(
+                mc.ensemble_statistics(params, sea, keys[lo:hi], levels, model=model, settings=stream, scheme=settings.scheme)
+            )
             _save_batch(path, sums)
             parts.append(_load_batch(path))
             done = hi / settings.realizations

@@ -1,0 +1,17 @@
+"""Small Monte Carlo helper shared by the wear experiments."""
+
+import jax
+import numpy as np
+
+import wecjax
+from wecjax import montecarlo as mc
+
+
+def ensemble(params, hs, *, realizations=4, seed=0, model=None, duration=1500.0, t_start=500.0, levels=None, soft_width=None, tp=9.5):
+    """Monte Carlo statistics (wecjax.montecarlo.monte_carlo) of one machine and sea state."""
+    model = wecjax.Compressible() if model is None else model
+    levels = np.arange(-2.0, 2.0001, 0.05) if levels is None else levels
+    settings = mc.StreamSettings(duration=duration, t_start=t_start, soft_width=soft_width)
+    keys = jax.random.split(jax.random.PRNGKey(seed), realizations)
+    sums = mc.ensemble_statistics(params, wecjax.SeaState(hs=hs, tp=tp), keys, levels, model=model, settings=settings)
+    return mc.monte_carlo(jax.device_get(sums), levels)
