@@ -58,7 +58,7 @@ def main():
     fig.savefig(out / "fig7_motion.png", dpi=120)
     # HFO frequency: velocity zero crossings inside long blocked periods of the compressible run.
     edges = np.flatnonzero(np.diff(stuck.astype(int)))
-    freqs, omega_n = [], []
+    freqs, omega_n, amplitudes = [], [], []
     cyl, body, beta = params.cylinder, params.body, params.oil.bulk_modulus
     for a, b in zip(edges[:-1], edges[1:]):
         if not stuck[a + 1] or ts[a] < 500 or ts[b] - ts[a] < 3.0:
@@ -70,11 +70,15 @@ def main():
             continue
         half_periods = np.diff(ts[seg][crossings])
         freqs.append(np.pi / np.median(half_periods))
+        xs = xc[seg] - np.polyval(np.polyfit(ts[seg], xc[seg], 2), ts[seg])  # remove the slow drift
+        amplitudes.append(0.5 * (xs.max() - xs.min()))
         omega_n.append(float(pto.natural_frequency(np.mean(xc[seg]), cyl, beta, body.mass + body.added_mass_inf, body.hydrostatic_stiffness)))
     if freqs:
         freqs, omega_n = np.array(freqs), np.array(omega_n)
         print(f"HFO in {freqs.size} blocked periods: measured {np.median(freqs):.2f} rad/s (median), "
               f"omega_n(X) {np.median(omega_n):.2f} rad/s, ratio {np.median(freqs / omega_n):.3f}")
+        print(f"HFO amplitude in X (half peak-to-peak after removing the drift): median {1e3 * np.median(amplitudes):.1f} mm, "
+              f"largest {1e3 * np.max(amplitudes):.1f} mm (paper Fig. 7e: a few cm)")
         beta = float(params.oil.bulk_modulus)
         wmin = float(pto.natural_frequency(pto.minimum_stiffness_position(cyl), cyl, beta, body.mass + body.added_mass_inf, body.hydrostatic_stiffness))
         print(f"lowest omega_n(X) over those periods {np.min(omega_n):.2f} rad/s >= omega_min {wmin:.2f} rad/s "

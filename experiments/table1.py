@@ -10,18 +10,10 @@ import matplotlib.pyplot as plt
 
 import wecjax
 from wecjax.cli import TABLE1_LENGTHS
-from wecjax.config import PAPER
+from wecjax.config import PAPER, PAPER_TABLE1
 from wecjax.pto import stiffness_table
 
-PRINTED = {  # L: (D, X_min, K_min [1e7 N/m], omega_min)
-    1.0: (0.2530, -0.0718, 8.7513, 14.77),
-    1.5: (0.2066, -0.1077, 3.8895, 9.90),
-    2.0: (0.1789, -0.1436, 2.1878, 7.48),
-    2.5: (0.1600, -0.1795, 1.4002, 6.04),
-    3.0: (0.1461, -0.2154, 0.9724, 5.10),
-    3.5: (0.1352, -0.2513, 0.7144, 4.43),
-    4.0: (0.1265, -0.2872, 0.5470, 3.93),
-}
+PRINTED = PAPER_TABLE1  # L: (D, X_min, K_min [1e7 N/m], omega_min)
 
 
 def main():

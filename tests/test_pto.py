@@ -7,6 +7,7 @@ import pytest
 
 import wecjax
 from wecjax import pto
+from wecjax.config import PAPER_TABLE1
 
 
 def test_valve_laminar_and_turbulent_limits(params):
@@ -65,16 +66,7 @@ def test_minimum_stiffness_position(params):
     assert float(xmin) == pytest.approx(2.5 * (2 * np.sqrt(a) - (1 + a)) / (1 - a), rel=1e-12)
 
 
-# Table 1 of the paper (V = 0.1005 m^3, alpha = 0.75), as printed.
-TABLE1 = {
-    1.0: (0.2530, -0.0718, 8.7513, 14.77),
-    1.5: (0.2066, -0.1077, 3.8895, 9.90),
-    2.0: (0.1789, -0.1436, 2.1878, 7.48),
-    2.5: (0.1600, -0.1795, 1.4002, 6.04),
-    3.0: (0.1461, -0.2154, 0.9724, 5.10),
-    3.5: (0.1352, -0.2513, 0.7144, 4.43),
-    4.0: (0.1265, -0.2872, 0.5470, 3.93),
-}
+TABLE1 = PAPER_TABLE1  # the paper's Table 1 as printed
 
 
 @pytest.mark.parametrize("length", sorted(TABLE1))

@@ -143,3 +143,16 @@ def test_study_refuses_other_settings_in_the_same_folder(tmp_path, short_study_s
     (tmp_path / "s" / "study.json").write_text(json.dumps({"fingerprint": "something else"}))
     with pytest.raises(StudyError, match="other settings"):
         run_study(dataclasses.replace(short_study_settings, seed=1), tmp_path / "s", progress=lambda m: None)
+
+
+def test_sampling_at_10_ms_misses_no_crossings(params):
+    # The streaming statistics sample every 0.01 s (justified in wecjax.crossings from omega_n
+    # <= 12.3 rad/s inside the end stops). Sampling 5x finer finds the same crossings.
+    exc = wecjax.sea_excitation(jax.random.PRNGKey(2), wecjax.SeaState(4.25, 9.5), params.body, 40.0)
+    sol = wecjax.simulate(params, exc, t1=40.0, save_dt=0.002)
+    x = np.asarray(sol.state("X"))
+    levels = montecarlo.default_levels(params, 0.02)
+    fine = np.asarray(crossings.hard_crossings(x, levels))
+    coarse = np.asarray(crossings.hard_crossings(x[::5], levels))
+    assert fine.sum() > 200
+    assert np.sum(np.abs(fine - coarse)) <= 2

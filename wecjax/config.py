@@ -18,7 +18,7 @@ from .hydro import hemisphere
 from .params import WEC, Accumulator, Body, CheckValve, Cylinder, EndStop, Friction, MotorGenerator, Oil, validate
 from .radiation import RadiationFit, fit_state_space
 
-__all__ = ["reference_config", "cylinder_variant", "reference_radiation_fit", "REFERENCE_SOURCES", "to_dict", "from_dict", "PAPER"]
+__all__ = ["reference_config", "cylinder_variant", "reference_radiation_fit", "REFERENCE_SOURCES", "to_dict", "from_dict", "PAPER", "PAPER_TABLE1"]
 
 # Numbers the paper states (Yang, Hals & Moan 2010).
 PAPER = {
@@ -31,6 +31,17 @@ PAPER = {
     "table1_bulk_modulus": 1.0e9,  # Pa: the value that reproduces every digit of Table 1
     "volume": 0.1005,  # m^3, printed; D = 0.16 m at L = 2.5 m gives 0.100531
     "half_length": 2.5,  # m (D = 0.16 m)
+}
+
+# The paper's Table 1 as printed: L [m] -> (D [m], X_min [m], K_min [1e7 N/m], omega_min [rad/s]).
+PAPER_TABLE1 = {
+    1.0: (0.2530, -0.0718, 8.7513, 14.77),
+    1.5: (0.2066, -0.1077, 3.8895, 9.90),
+    2.0: (0.1789, -0.1436, 2.1878, 7.48),
+    2.5: (0.1600, -0.1795, 1.4002, 6.04),
+    3.0: (0.1461, -0.2154, 0.9724, 5.10),
+    3.5: (0.1352, -0.2513, 0.7144, 4.43),
+    4.0: (0.1265, -0.2872, 0.5470, 3.93),
 }
 
 RHO_SEAWATER = 1025.0  # kg/m^3
