@@ -82,3 +82,24 @@ def test_capytaine_missing_variable_is_reported(hydro):
     ds = _capytaine_like(hydro, True).drop_vars("radiation_damping")
     with pytest.raises(ValueError, match="radiation_damping"):
         wecjax.from_capytaine(ds)
+
+
+def test_a_capytaine_body_drives_the_simulator(params, hydro, tmp_path):
+    # Bring-your-own-body path: Capytaine file -> HydroCoefficients -> Body -> simulate. With
+    # the hemisphere's own coefficients written in Capytaine's layout (plus omega = 0 omitted),
+    # the response to a regular wave must match the built-in body's.
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from helpers import regular
+
+    ds = _capytaine_like(hydro, True)
+    ds.to_netcdf(tmp_path / "body.nc", engine="h5netcdf")
+    loaded = wecjax.from_capytaine(tmp_path / "body.nc")
+    body = wecjax.make_body(loaded, mass=2.7e5, hydrostatic_stiffness=float(params.body.hydrostatic_stiffness), added_mass_inf=1.35e5)
+    p2 = eqx.tree_at(lambda q: q.body, params, body)
+    omega, t1 = 0.9, 120.0
+    model = wecjax.LinearDamper(damping=3e5)
+    x1 = wecjax.simulate(params, regular(params, omega, t1), t1=t1, model=model, save_dt=0.1).raise_for_status().state("X")
+    x2 = wecjax.simulate(p2, regular(p2, omega, t1), t1=t1, model=model, save_dt=0.1).raise_for_status().state("X")
+    assert float(jnp.max(jnp.abs(x2 - x1))) < 0.01 * float(jnp.max(jnp.abs(x1)))

@@ -266,7 +266,10 @@ def cmd_run(args) -> int:
         duration=float(opts["duration"]), t_start=float(opts["t_start"]), chunk=float(opts["chunk"]),
         incompressible=not args.no_incompressible, overrides=tuple(sorted(overrides.items())),
     )
-    settings.params()  # validate before any long work
+    try:
+        settings.params()  # validate before any long work
+    except KeyError as err:
+        raise UsageError(str(err.args[0])) from None
     from .study import StudyError
 
     try:

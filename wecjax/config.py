@@ -18,7 +18,7 @@ from .hydro import hemisphere
 from .params import WEC, Accumulator, Body, CheckValve, Cylinder, EndStop, Friction, MotorGenerator, Oil, validate
 from .radiation import RadiationFit, fit_state_space
 
-__all__ = ["reference_config", "cylinder_variant", "reference_radiation_fit", "REFERENCE_SOURCES", "to_dict", "from_dict", "PAPER", "PAPER_TABLE1"]
+__all__ = ["reference_config", "cylinder_variant", "make_body", "reference_radiation_fit", "REFERENCE_SOURCES", "to_dict", "from_dict", "PAPER", "PAPER_TABLE1"]
 
 # Numbers the paper states (Yang, Hals & Moan 2010).
 PAPER = {
@@ -95,8 +95,21 @@ def reference_radiation_fit(radius: float = 5.0, order: int = 6) -> RadiationFit
     return fit_state_space(hemisphere(radius, rho=RHO_SEAWATER, g=GRAVITY), order)
 
 
-def _value(path: str) -> float:
-    return REFERENCE_SOURCES[path][0]
+def make_body(hydro, mass: float, hydrostatic_stiffness: float, *, order: int = 6, added_mass_inf: float | None = None) -> Body:
+    """A :class:`~wecjax.params.Body` from any heave coefficients (e.g. :func:`wecjax.from_capytaine`).
+
+    Fits the radiation state space of ``order`` to hydro's damping; ``added_mass_inf`` defaults
+    to hydro's. Check ``fit_state_space(hydro, order).summary()`` for the fit quality.
+    """
+    ss = fit_state_space(hydro, order).ss
+    return Body(
+        mass=mass,
+        added_mass_inf=hydro.added_mass_inf if added_mass_inf is None else added_mass_inf,
+        hydrostatic_stiffness=hydrostatic_stiffness,
+        radiation=type(ss)(A=jnp.asarray(ss.A), B=jnp.asarray(ss.B), C=jnp.asarray(ss.C)),
+        excitation_omega=jnp.asarray(hydro.omega),
+        excitation_gain=jnp.asarray(hydro.excitation),
+    )
 
 
 def reference_config(
