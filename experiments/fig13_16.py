@@ -26,7 +26,7 @@ def main():
     folder = args.source
     if folder is None:
         folder = str(out / "fig13_16_study")
-        run_study(StudySettings(realizations=args.realizations), folder)
+        run_study(StudySettings(realizations=args.realizations), folder, progress=print)
     ds = xr.open_dataset(f"{folder}/results.nc", engine="h5netcdf")
     x = ds["level"].values
     kc, ki = ds["crossing_rate_compressible"].values, ds["crossing_rate_incompressible"].values

@@ -5,6 +5,7 @@ wecjax needs float64: call ``jax.config.update("jax_enable_x64", True)`` first (
 change global JAX configuration itself; :func:`simulate` refuses to run without it).
 """
 
+from . import crossings as crossings, montecarlo as montecarlo, spectra as spectra, wear as wear
 from . import observables as observables, hydro as hydro, pto as pto, radiation as radiation, waves as waves
 from .config import PAPER as PAPER, cylinder_variant as cylinder_variant, make_body as make_body, reference_config as reference_config, to_dict as to_dict
 from .hydro import HydroCoefficients as HydroCoefficients, from_capytaine as from_capytaine, hemisphere as hemisphere

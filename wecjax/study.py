@@ -77,8 +77,12 @@ def _stack(parts):
     return jax.tree_util.tree_map(lambda *a: np.concatenate(a, axis=0), *parts)
 
 
-def run_study(settings: StudySettings, out: str | Path, *, progress=print) -> dict:
-    """Run (or resume) the study; write results under ``out``; return the summary dict."""
+def run_study(settings: StudySettings, out: str | Path, *, progress=None) -> dict:
+    """Run (or resume) the study; write results under ``out``; return the summary dict.
+
+    ``progress``, if given, is called with one line of text per finished or reused batch.
+    """
+    progress = progress or (lambda message: None)
     out = Path(out)
     (out / "batches").mkdir(parents=True, exist_ok=True)
     if settings.realizations < 1 or settings.batch < 1:
