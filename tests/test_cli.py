@@ -62,3 +62,24 @@ def test_nan_is_refused_by_the_parser(capsys):
         main(["simulate", "--hs", "nan"])
     assert exc.value.code == 2
     assert "--hs must be finite" in capsys.readouterr().err
+
+
+def test_run_with_a_toml_config(tmp_path, capsys):
+    cfg = tmp_path / "study.toml"
+    cfg.write_text('realizations = 2\nbatch = 2\nduration = 20.0\nt_start = 10.0\nchunk = 10.0\n[parameters]\n"motor.generator_damping" = 25.0\n')
+    out = tmp_path / "run"
+    assert main(["run", "--config", str(cfg), "--out", str(out), "--no-incompressible", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["n_realizations"] == 2 and summary["statistics_window"] == [10.0, 20.0]
+    study = json.loads((out / "study.json").read_text())
+    assert study["settings"]["overrides"] == [["motor.generator_damping", 25.0]]
+    # A different setting in the same folder is refused, not mixed in.
+    assert main(["run", "--config", str(cfg), "--out", str(out), "--no-incompressible", "--seed", "3"]) == 2
+    assert "other settings" in capsys.readouterr().err
+
+
+def test_run_rejects_unknown_config_keys(tmp_path, capsys):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("realisations = 2\n")
+    assert main(["run", "--config", str(cfg), "--out", str(tmp_path / "o")]) == 2
+    assert "realisations" in capsys.readouterr().err

@@ -156,3 +156,26 @@ def test_sampling_at_10_ms_misses_no_crossings(params):
     coarse = np.asarray(crossings.hard_crossings(x[::5], levels))
     assert fine.sum() > 200
     assert np.sum(np.abs(fine - coarse)) <= 2
+
+
+def test_gradient_of_soft_wear_through_the_streaming_solve(params):
+    # The soft sums are differentiable through the chunked diffrax solves: d/dR_g of the soft
+    # bore-wear sum over the bore against a central difference of the same function.
+    import equinox as eqx
+
+    key = jax.random.PRNGKey(1)
+    waves = wecjax.realize(key, wecjax.SeaState(4.25, 9.5))
+    levels = jnp.linspace(-1.0, 1.0, 11)
+    st = montecarlo.StreamSettings(duration=20.0, t_start=5.0, chunk=10.0, soft_width=0.05, rtol=1e-7, atol=1e-7)
+
+    def objective(rg):
+        p = eqx.tree_at(lambda q: q.motor.generator_damping, params, rg)
+        sums = montecarlo.wear_statistics(p, waves, levels, settings=st)
+        return jnp.sum(sums.soft_pressure_at_crossings) * 1e-7
+
+    rg = float(params.motor.generator_damping)
+    g = float(jax.grad(objective)(rg))
+    h = 0.01 * rg
+    fd = float(objective(rg + h) - objective(rg - h)) / (2 * h)
+    assert abs(g) > 0
+    assert g == pytest.approx(fd, rel=0.02)
