@@ -83,3 +83,14 @@ def test_run_rejects_unknown_config_keys(tmp_path, capsys):
     cfg.write_text("realisations = 2\n")
     assert main(["run", "--config", str(cfg), "--out", str(tmp_path / "o")]) == 2
     assert "realisations" in capsys.readouterr().err
+
+
+def test_optimise_json(capsys):
+    argv = ["optimise", "--iterations", "1", "--realizations", "1", "--duration", "20", "--t-start", "10", "--chunk", "10", "--json"]
+    assert main(argv) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert [h["iteration"] for h in result["history"]] == [0, 1]
+    assert all("objective" in h for h in result["history"])
+    for key in ("design", "bore_wear_peak", "ring_wear_rate", "mean_power"):
+        assert key in result and key in result["reference"] or key == "design"
+    assert set(result["design"]) == set(result["reference_design"])

@@ -292,6 +292,38 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_optimise(args) -> int:
+    from .design import design_study
+    from .montecarlo import StreamSettings
+    from .waves import SeaState
+
+    if args.iterations < 0 or args.realizations < 1:
+        raise UsageError("--iterations must be >= 0 and --realizations >= 1")
+    params = _params(args)
+    settings = StreamSettings(duration=args.duration, t_start=args.t_start, chunk=args.chunk, soft_width=args.soft_width)
+
+    def progress(rec):
+        print(f"iteration {rec['iteration']:3d}: objective {rec['objective']:.5f}, bore wear peak {rec['bore_wear_peak']:.4g} m/s, "
+              f"ring {rec['ring_wear_rate']:.4g} m/s, power {rec['mean_power'] / 1e3:.1f} kW"
+              + (f", {rec['failed']} failed" if rec["failed"] else ""), file=sys.stderr, flush=True)
+
+    result = design_study(params, sea=SeaState(hs=args.hs, tp=args.tp), realizations=args.realizations, seed=args.seed,
+                          settings=settings, iterations=args.iterations, learning_rate=args.lr,
+                          power_fraction=args.power_fraction, progress=progress)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "optimise.json").write_text(json.dumps(result, indent=1))
+    if args.json:
+        print(json.dumps(result, indent=1))
+    else:
+        ref = result["reference"]
+        print(f"reference: bore wear peak {ref['bore_wear_peak']:.4g} m/s, ring {ref['ring_wear_rate']:.4g} m/s, power {ref['mean_power'] / 1e3:.1f} kW")
+        print(f"best:      bore wear peak {result['bore_wear_peak']:.4g} m/s, ring {result['ring_wear_rate']:.4g} m/s, power {result['mean_power'] / 1e3:.1f} kW")
+        print("design: " + ", ".join(f"{k} {v:.4g}" for k, v in result["design"].items()))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="wecjax", description="Heaving-buoy WEC with a compressible hydraulic PTO: simulation and wear.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -346,6 +378,23 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print summary.json")
     machine_options(r)
     r.set_defaults(func=cmd_run)
+
+    o = sub.add_parser("optimise", help="gradient-based design for lower bore wear at no less than a target power")
+    o.add_argument("--hs", type=_finite("--hs"), default=4.25)
+    o.add_argument("--tp", type=_finite("--tp"), default=9.5)
+    o.add_argument("--realizations", type=int, default=4, help="sea realizations (common random numbers; default 4)")
+    o.add_argument("--seed", type=int, default=0)
+    o.add_argument("--iterations", type=int, default=15)
+    o.add_argument("--lr", type=_finite("--lr"), default=0.05, help="Adam learning rate in the design coordinates")
+    o.add_argument("--duration", type=_finite("--duration"), default=300.0, help="simulated time per realization [s] (default 300)")
+    o.add_argument("--t-start", dest="t_start", type=_finite("--t-start"), default=100.0)
+    o.add_argument("--chunk", type=_finite("--chunk"), default=50.0)
+    o.add_argument("--soft-width", type=_finite("--soft-width"), default=0.02, help="smoothing width of the soft counts [m]")
+    o.add_argument("--power-fraction", type=_finite("--power-fraction"), default=0.95, help="target power as a fraction of the reference's")
+    o.add_argument("--out", help="folder for optimise.json")
+    o.add_argument("--json", action="store_true", help="print history, design, bore_wear_peak, ring_wear_rate, mean_power and the reference's")
+    machine_options(o)
+    o.set_defaults(func=cmd_optimise)
     return p
 
 

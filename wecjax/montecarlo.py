@@ -197,7 +197,9 @@ def wear_statistics(
         return (y_next, new, sign, ok), None
 
     init = (model.initial_state(params), _zeros(levels.shape[0], n_freq), jnp.zeros(()), jnp.asarray(True))
-    (_, sums, _, _), _ = jax.lax.scan(body, init, jnp.arange(s.n_chunks))
+    # Rematerialise each chunk in reverse mode: the backward pass then stores one carried
+    # state per chunk, not the chunk's whole saved trajectory (memory for 1500 s gradients).
+    (_, sums, _, _), _ = jax.lax.scan(jax.checkpoint(body, prevent_cse=False), init, jnp.arange(s.n_chunks))
     return sums
 
 
