@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from wecjax.cli import main
@@ -91,6 +92,7 @@ def test_optimise_json(capsys):
     result = json.loads(capsys.readouterr().out)
     assert [h["iteration"] for h in result["history"]] == [0, 1]
     assert all("objective" in h for h in result["history"])
-    for key in ("design", "bore_wear_peak", "ring_wear_rate", "mean_power"):
-        assert key in result and key in result["reference"] or key == "design"
-    assert set(result["design"]) == set(result["reference_design"])
+    for key in ("bore_wear_peak", "ring_wear_rate", "mean_power"):
+        assert np.isfinite(result[key]) and np.isfinite(result["reference"][key])
+    assert set(result["design"]) == set(result["reference_design"]) == {"half_length", "volume", "area_ratio", "valve_diameter",
+                                                                         "generator_damping", "hp_precharge", "hp_gas_volume"}
