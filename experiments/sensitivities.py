@@ -1,0 +1,75 @@
+"""Sensitivities of bore wear, ring wear and power to every design parameter at the reference.
+
+For each parameter p of wecjax.design.DESIGN_BOUNDS: the gradient d f / d p and the elasticity
+d log f / d log p of f = smooth peak of the soft bore-wear profile, ring wear rate, and mean
+power. Reverse mode through the chunked diffrax solves, on a fixed ensemble (common random
+numbers). Elasticities are computed from the gradient in the bounded design coordinates u via
+d log p / d u = (log hi - log lo) sigmoid(u) (1 - sigmoid(u)). Writes sensitivities.png.
+(Issue 4, item 5b; the wear figures are short-record estimates, see the printed settings.)
+"""
+
+from _common import outdir, parser
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import matplotlib.pyplot as plt
+import numpy as np
+
+import wecjax
+from wecjax import design as dz
+from wecjax import montecarlo as mc
+
+
+def main():
+    p = parser(__doc__)
+    p.add_argument("--realizations", type=int, default=4)
+    p.add_argument("--duration", type=float, default=300.0)
+    p.add_argument("--t-start", type=float, default=100.0)
+    args = p.parse_args()
+    out = outdir(args.out)
+    base = wecjax.reference_config()
+    settings = mc.StreamSettings(duration=args.duration, t_start=args.t_start, soft_width=0.02)
+    obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=mc.default_levels(base, 0.05), settings=settings)
+    keys = jax.random.split(jax.random.PRNGKey(0), args.realizations)
+    d0 = dz.Design.of(base)
+
+    def quantities(d):
+        _, aux = dz.evaluate(d, keys, obj, base)
+        b = aux["bore_wear_rate"] / obj.bore_ref
+        smooth_peak = obj.bore_ref * obj.temperature * jax.nn.logsumexp(b / obj.temperature)
+        return jnp.stack([smooth_peak, aux["ring_wear_rate"], aux["mean_power"]])
+
+    f0 = np.asarray(eqx.filter_jit(quantities)(d0))
+    jac = eqx.filter_jit(jax.jacrev(quantities))(d0)
+    names = list(dz.DESIGN_BOUNDS)
+    labels = ["bore wear (smooth peak)", "ring wear", "mean power"]
+    phys = {k: float(v) for k, v in d0.physical().items()}
+    print(f"reference, {args.realizations} realizations x {args.duration:g} s (statistics from {args.t_start:g} s), Hs = 4.25 m:")
+    print(f"  bore wear smooth peak {f0[0]:.4g} m/s, ring wear {f0[1]:.4g} m/s, power {f0[2] / 1e3:.1f} kW")
+    elasticity = np.zeros((3, len(names)))
+    print(f"{'parameter':>18s} {'value':>10s} | " + " | ".join(f"{lab:>28s}" for lab in labels))
+    for j, name in enumerate(names):
+        lo, hi, unit, _ = dz.DESIGN_BOUNDS[name]
+        s = float(jax.nn.sigmoid(d0.u[name]))
+        dlogp_du = (np.log(hi) - np.log(lo)) * s * (1 - s)
+        du = np.array([float(jac.u[name][i]) for i in range(3)])
+        grad = du / (dlogp_du * phys[name])  # d f / d p
+        elasticity[:, j] = du / (dlogp_du * f0)
+        cells = " | ".join(f"d/dp {grad[i]:+.3e}, e {elasticity[i, j]:+.3f}" for i in range(3))
+        print(f"{name:>18s} {phys[name]:10.4g} | {cells}   [{unit}]")
+    fig, ax = plt.subplots(figsize=(10, 4))
+    x = np.arange(len(names))
+    for i, lab in enumerate(labels):
+        ax.bar(x + (i - 1) * 0.27, elasticity[i], width=0.27, label=lab)
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xticks(x, names, rotation=20)
+    ax.set(ylabel="elasticity d log f / d log p", title="Sensitivities at the reference design")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "sensitivities.png", dpi=120)
+    print(f"wrote {out / 'sensitivities.png'}")
+
+
+if __name__ == "__main__":
+    main()
