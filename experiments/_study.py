@@ -5,6 +5,7 @@ import numpy as np
 
 import wecjax
 from wecjax import montecarlo as mc
+from wecjax import spectra
 
 
 def ensemble(params, hs, *, realizations=4, seed=0, model=None, duration=1500.0, t_start=500.0, levels=None, soft_width=None, tp=9.5):
@@ -14,4 +15,6 @@ def ensemble(params, hs, *, realizations=4, seed=0, model=None, duration=1500.0,
     settings = mc.StreamSettings(duration=duration, t_start=t_start, soft_width=soft_width)
     keys = jax.random.split(jax.random.PRNGKey(seed), realizations)
     sums = mc.ensemble_statistics(params, wecjax.SeaState(hs=hs, tp=tp), keys, levels, model=model, settings=settings)
-    return mc.monte_carlo(jax.device_get(sums), levels)
+    out = mc.monte_carlo(jax.device_get(sums), levels)
+    out["psd_omega"] = np.asarray(spectra.psd_frequencies(settings.samples_per_chunk, settings.sample_dt))
+    return out

@@ -43,11 +43,11 @@ def main():
     print(f"relative wear difference over |X| <= 0.5 m: {rel[np.abs(x) <= 0.5].min():+.1f} to {rel[np.abs(x) <= 0.5].max():+.1f} % (paper: up to ~+50 %)")
     per = ds["bore_wear_rate_per_realization_compressible"].values[:, k]
     print("CI half-width (95 %) of the bore wear rate at X = -0.02 m against the number of realizations:")
-    from wecjax.montecarlo import _ci
+    from wecjax.montecarlo import confidence_interval
 
     n = 2
     while n <= per.size:
-        m, sd, half = _ci(per[:n])
+        m, sd, half = confidence_interval(per[:n])
         print(f"  n = {n:3d}: mean {m:.4g} m/s, CI half-width {half:.3g} m/s ({half / m:.1%}); sd/sqrt(n) {sd / np.sqrt(n):.3g}")
         n *= 2
     fig, axes = plt.subplots(3, 1, figsize=(9, 10), sharex=True)

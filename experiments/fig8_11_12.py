@@ -34,8 +34,7 @@ def main():
     for ax, length in zip(axes, (2.5, 1.5, 4.0)):
         params = cylinder_variant(length, keep="pressure")
         r = ensemble(params, 4.25, realizations=args.realizations, duration=args.duration, t_start=args.duration / 3)
-        n = r["psd"].shape[0]
-        omega = 2 * np.pi * np.fft.rfftfreq(2 * (n - 1), 0.01)
+        omega = np.asarray(r["psd_omega"])
         body = params.body
         wmin = float(pto.natural_frequency(pto.minimum_stiffness_position(params.cylinder), params.cylinder, params.oil.bulk_modulus,
                                            body.mass + body.added_mass_inf, body.hydrostatic_stiffness))

@@ -81,7 +81,7 @@ def test_confidence_interval_covers_a_known_mean():
     rng = np.random.default_rng(0)
     hits = 0
     for _ in range(2000):
-        m, sd, half = montecarlo._ci(rng.normal(3.0, 2.0, size=8))
+        m, sd, half = montecarlo.confidence_interval(rng.normal(3.0, 2.0, size=8))
         hits += abs(m - 3.0) <= half
     assert 0.93 < hits / 2000 < 0.97
 

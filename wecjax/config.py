@@ -95,13 +95,16 @@ def reference_radiation_fit(radius: float = 5.0, order: int = 6) -> RadiationFit
     return fit_state_space(hemisphere(radius, rho=RHO_SEAWATER, g=GRAVITY), order)
 
 
-def make_body(hydro, mass: float, hydrostatic_stiffness: float, *, order: int = 6, added_mass_inf: float | None = None) -> Body:
+def make_body(
+    hydro, mass: float, hydrostatic_stiffness: float, *, order: int = 6, added_mass_inf: float | None = None, fit: RadiationFit | None = None
+) -> Body:
     """A :class:`~wecjax.params.Body` from any heave coefficients (e.g. :func:`wecjax.from_capytaine`).
 
-    Fits the radiation state space of ``order`` to hydro's damping; ``added_mass_inf`` defaults
-    to hydro's. Check ``fit_state_space(hydro, order).summary()`` for the fit quality.
+    Fits the radiation state space of ``order`` to hydro's damping (or uses ``fit``);
+    ``added_mass_inf`` defaults to hydro's. Check ``fit_state_space(hydro, order).summary()``
+    for the fit quality.
     """
-    ss = fit_state_space(hydro, order).ss
+    ss = (fit_state_space(hydro, order) if fit is None else fit).ss
     return Body(
         mass=mass,
         added_mass_inf=hydro.added_mass_inf if added_mass_inf is None else added_mass_inf,
@@ -136,27 +139,17 @@ def reference_config(
         if path not in flat:
             raise KeyError(f"unknown parameter {path!r}; known: {sorted(flat)}")
         flat[path] = value
-    ss = fit.ss
-    body_extra = {
-        "radiation": type(ss)(A=jnp.asarray(ss.A), B=jnp.asarray(ss.B), C=jnp.asarray(ss.C)),
-        "excitation_omega": jnp.asarray(hydro.omega),
-        "excitation_gain": jnp.asarray(hydro.excitation),
-    }
-    return validate(from_dict(flat, **body_extra))
+    body = make_body(hydro, flat["body.mass"], flat["body.hydrostatic_stiffness"], added_mass_inf=flat["body.added_mass_inf"], fit=fit)
+    return validate(from_dict(flat, body=body))
 
 
-def from_dict(flat: dict, *, radiation, excitation_omega, excitation_gain) -> WEC:
-    """Build a WEC from the flat {dotted path: value} form (plus the body's tables)."""
+def from_dict(flat: dict, *, body: Body) -> WEC:
+    """Build a WEC from the flat {dotted path: value} form; the body comes whole (its
+    radiation and excitation tables are arrays, not flat values)."""
 
     def group(prefix):
         return {k.split(".", 1)[1]: v for k, v in flat.items() if k.startswith(prefix + ".")}
 
-    body = Body(
-        **group("body"),
-        radiation=radiation,
-        excitation_omega=excitation_omega,
-        excitation_gain=excitation_gain,
-    )
     return WEC(
         body=body,
         cylinder=Cylinder(**group("cylinder")),

@@ -31,6 +31,7 @@ import numpy as np
 import optax
 
 from . import montecarlo as mc
+from . import wear
 from .params import WEC
 from .waves import SeaState, realize
 
@@ -111,6 +112,7 @@ class WearObjective(eqx.Module):
         ring_weight: weight of the normalised ring wear.
         temperature: of the smooth maximum, relative to the normalised profile (~1).
         bore_ref [m/s], ring_ref [m/s]: normalisation (e.g. the reference design's values).
+        wear_params: Archard wear coefficient and ring thickness.
     """
 
     sea_states: tuple
@@ -124,6 +126,7 @@ class WearObjective(eqx.Module):
     temperature: float = eqx.field(static=True, default=0.02)
     bore_ref: float = eqx.field(static=True, default=1e-14)
     ring_ref: float = eqx.field(static=True, default=1e-11)
+    wear_params: wear.WearParameters = eqx.field(static=True, default=wear.WearParameters())
 
     def __check_init__(self):
         if self.settings.soft_width is None:
@@ -134,9 +137,8 @@ class WearObjective(eqx.Module):
 
 def _sea_terms(params: WEC, sea: SeaState, keys, obj: WearObjective):
     sums = jax.vmap(lambda k: mc.wear_statistics(params, realize(k, sea), jnp.asarray(obj.levels), settings=obj.settings))(keys)
-    k_wear = 1e-18 * 3e-3
-    bore = jnp.mean(k_wear * sums.soft_pressure_at_crossings / sums.time[:, None], axis=0)  # [m/s] per level
-    ring = jnp.mean(1e-18 * sums.ring / sums.time)
+    bore = jnp.mean(wear.bore_wear_rate(sums.soft_pressure_at_crossings, sums.time[:, None], obj.wear_params), axis=0)  # [m/s] per level
+    ring = jnp.mean(wear.ring_wear_rate(sums.ring, sums.time, obj.wear_params))
     power = jnp.mean(sums.energy / sums.time)
     failed = jnp.sum(sums.result != 0)
     return bore, ring, power, failed

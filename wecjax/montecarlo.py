@@ -26,7 +26,7 @@ from .params import WEC
 from .simulate import SimulationResult, _solve
 from .waves import WaveComponents, excitation_history
 
-__all__ = ["StreamSettings", "WearSums", "wear_statistics", "ensemble_statistics", "monte_carlo", "default_levels"]
+__all__ = ["StreamSettings", "WearSums", "wear_statistics", "ensemble_statistics", "monte_carlo", "confidence_interval", "default_levels"]
 
 
 def default_levels(params: WEC, spacing: float = 0.05):
@@ -213,7 +213,7 @@ def ensemble_statistics(params: WEC, sea, keys, levels, *, model: AbstractModel 
     return jax.vmap(lambda k: wear_statistics(params, realize(k, sea, scheme=scheme), levels, model=model, settings=settings))(keys)
 
 
-def _ci(samples, axis=0, level=0.95):
+def confidence_interval(samples, axis=0, level=0.95):
     """Mean, standard deviation and the half-width of the Student-t confidence interval."""
     from scipy import stats
 
@@ -254,7 +254,7 @@ def monte_carlo(sums: WearSums, levels, *, wear_params: wear.WearParameters = we
     }
     out = {"levels": levels, "n_realizations": int(good.sum()), "n_failed": int((~good).sum()), "confidence_level": level}
     for name, values in per.items():
-        m, sd, half = _ci(values, level=level)
+        m, sd, half = confidence_interval(values, level=level)
         out[name], out[name + "_std"], out[name + "_ci"] = m, sd, half
     # Mean sealed pressure at the crossings of each level, pooled over realizations.
     counts = get(sums.crossings).sum(axis=0)

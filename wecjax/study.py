@@ -19,6 +19,7 @@ import jax
 import numpy as np
 
 from . import montecarlo as mc
+from . import spectra
 from .config import reference_config, to_dict
 from .model import Compressible, Incompressible
 from .waves import SeaState
@@ -175,8 +176,7 @@ def _write_netcdf(path, results, settings, stream, param_table):
     import xarray as xr
 
     levels = results["compressible"]["levels"]
-    n = results["compressible"]["psd"].shape[0]
-    omega = np.asarray(2 * np.pi * np.fft.rfftfreq(2 * (n - 1), stream.sample_dt))
+    omega = np.asarray(spectra.psd_frequencies(stream.samples_per_chunk, stream.sample_dt))
     data = {}
     for name, r in results.items():
         for key in ("bore_wear_rate", "crossing_rate", "soft_crossing_rate", "soft_bore_wear_rate", "mean_pressure"):
@@ -229,8 +229,7 @@ def _plots(out, results, params, stream):
         fig.tight_layout()
         fig.savefig(out / "compressible_vs_incompressible.png", dpi=120)
         plt.close(fig)
-    n = results["compressible"]["psd"].shape[0]
-    omega = 2 * np.pi * np.fft.rfftfreq(2 * (n - 1), stream.sample_dt)
+    omega = np.asarray(spectra.psd_frequencies(stream.samples_per_chunk, stream.sample_dt))
     body = params.body
     wmin = float(pto.natural_frequency(pto.minimum_stiffness_position(params.cylinder), params.cylinder, params.oil.bulk_modulus,
                                        body.mass + body.added_mass_inf, body.hydrostatic_stiffness))
