@@ -68,3 +68,44 @@ def test_optimise_runs_and_records_history(setup):
     assert all(np.isfinite(h["objective"]) for h in history)
     assert history[0]["design"]["half_length"] == pytest.approx(2.5)
     wecjax.validate(dz.to_params(best, params))
+
+
+def test_subset_design_with_constant_force_matches_cylinder_variant(params):
+    from wecjax.config import cylinder_variant
+
+    d = dz.Design.from_physical({"half_length": 2.0, "volume": 0.12}, keep="force")
+    got = dz.to_params(d, params)
+    want = cylinder_variant(2.0, 0.12, keep="force")
+    for path in ("cylinder.half_length", "cylinder.volume", "end_stop.x_end", "motor.generator_damping",
+                 "hp.precharge_pressure", "hp.initial_pressure", "valve.diameter"):
+        g, w = got, want
+        for part in path.split("."):
+            g, w = getattr(g, part), getattr(w, part)
+        assert float(g) == pytest.approx(float(w), rel=1e-12), path
+    # Only the named parameters are free; the cylinder sets the generator under keep="force".
+    assert set(d.u) == {"half_length", "volume"}
+    with pytest.raises(ValueError, match="cylinder sets"):
+        dz.Design.of(params, ["half_length", "generator_damping"], keep="force")
+    with pytest.raises(ValueError, match="unknown design parameter"):
+        dz.Design.from_physical({"bore": 0.2})
+
+
+def test_several_sea_states_weight_linearly(params):
+    # J over sea states is the weighted sum of the single-sea-state objectives, and so is its
+    # gradient (linearity of the expectation; each sea state has its own smooth maximum).
+    st = montecarlo.StreamSettings(duration=12.0, t_start=4.0, chunk=6.0, soft_width=0.05)
+    seas = (wecjax.SeaState(4.25, 9.5), wecjax.SeaState(2.0, 7.0))
+    common = dict(levels=np.linspace(-1.0, 1.0, 11), settings=st, power_target=1e5)
+    keys = jax.random.split(jax.random.PRNGKey(3), 1)
+    d = dz.Design.of(params, ["generator_damping", "volume"])
+    vg = eqx.filter_jit(eqx.filter_value_and_grad(lambda d, obj: dz.evaluate(d, keys, obj, params)[0]))
+    both = dz.WearObjective(sea_states=seas, weights=(0.3, 0.7), **common)
+    j, g = vg(d, both)
+    parts = [vg(d, dz.WearObjective(sea_states=(s,), weights=(1.0,), **common)) for s in seas]
+    assert float(j) == pytest.approx(0.3 * float(parts[0][0]) + 0.7 * float(parts[1][0]), rel=1e-9)
+    for name in d.u:
+        assert float(g.u[name]) == pytest.approx(0.3 * float(parts[0][1].u[name]) + 0.7 * float(parts[1][1].u[name]), rel=1e-6)
+    # The two sea states differ, so the check is not trivially 0.3 x + 0.7 x.
+    assert float(parts[0][0]) != pytest.approx(float(parts[1][0]), rel=0.05)
+    with pytest.raises(ValueError, match="one weight per sea state"):
+        dz.WearObjective(sea_states=seas, weights=(1.0,), **common)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import math
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
@@ -18,7 +19,7 @@ from .hydro import hemisphere
 from .params import WEC, Accumulator, Body, CheckValve, Cylinder, EndStop, Friction, MotorGenerator, Oil, validate
 from .radiation import RadiationFit, fit_state_space
 
-__all__ = ["reference_config", "cylinder_variant", "make_body", "reference_radiation_fit", "REFERENCE_SOURCES", "to_dict", "from_dict", "PAPER", "PAPER_TABLE1"]
+__all__ = ["reference_config", "cylinder_variant", "resize_cylinder", "make_body", "reference_radiation_fit", "REFERENCE_SOURCES", "to_dict", "from_dict", "PAPER", "PAPER_TABLE1"]
 
 # Numbers the paper states (Yang, Hals & Moan 2010).
 PAPER = {
@@ -179,33 +180,47 @@ def to_dict(params: WEC) -> dict[str, dict]:
     return out
 
 
-def cylinder_variant(half_length: float, volume: float = REFERENCE_VOLUME, *, keep: str = "force", **overrides) -> WEC:
-    """The reference machine with another cylinder, adapted the way a designer would.
+def resize_cylinder(params: WEC, half_length, volume, *, keep: str | None = "force", end_stop_margin: float = 0.5) -> WEC:
+    """``params`` with another cylinder (L, V), the machine adapted the way a designer would.
 
-    The generator is a linear resistance, so the HP pressure settles where the motor flow
+    Pure JAX (``half_length`` and ``volume`` may be traced), so gradients flow through the
+    adaptation. The end stop follows the cylinder (x_end = L - ``end_stop_margin``). The
+    generator is a linear resistance, so the HP pressure settles where the motor flow
     D_m omega_m = D_m^2 Delta_P / R_g equals the pumped flow, which is proportional to the
-    piston area A_p. With D_m fixed:
+    piston area A_p. With D_m fixed and r = A_p(params) / A_p(new):
 
     * ``keep="force"`` (Figs. 17-18, after Falcao's fixed optimum machinery force F_m,opt):
-      F_m ~ A_p Delta_P constant needs Delta_P ~ 1/A_p, so R_g ~ (A_p,ref / A_p)^2; the HP
-      pre-charge and initial pressure scale like Delta_P, by A_p,ref / A_p.
+      F_m ~ A_p Delta_P constant needs Delta_P ~ 1/A_p, so R_g -> R_g r^2; the HP pre-charge
+      and initial pressure scale like Delta_P, by r.
     * ``keep="pressure"`` (Figs. 9-12, "the same pressure input"): Delta_P constant needs
-      R_g ~ A_p,ref / A_p; pressures as the reference.
+      R_g -> R_g r; pressures unchanged.
+    * ``keep=None``: nothing else changes.
+    """
+    if keep not in ("force", "pressure", None):
+        raise ValueError(f"keep must be 'force', 'pressure' or None, got {keep!r}")
+    ratio = params.cylinder.piston_area / (volume / (2.0 * half_length))
+    p = eqx.tree_at(lambda q: (q.cylinder.half_length, q.cylinder.volume, q.end_stop.x_end), params,
+                    (half_length, volume, half_length - end_stop_margin))
+    if keep == "force":
+        p = eqx.tree_at(lambda q: (q.motor.generator_damping, q.hp.precharge_pressure, q.hp.initial_pressure), p,
+                        (p.motor.generator_damping * ratio**2, p.hp.precharge_pressure * ratio, p.hp.initial_pressure * ratio))
+    elif keep == "pressure":
+        p = eqx.tree_at(lambda q: q.motor.generator_damping, p, p.motor.generator_damping * ratio)
+    return p
+
+
+def cylinder_variant(half_length: float, volume: float = REFERENCE_VOLUME, *, keep: str | None = "force", **overrides) -> WEC:
+    """The reference machine with another cylinder, adapted as :func:`resize_cylinder` says.
+
+    ``overrides`` (dotted paths with "__", as in :func:`reference_config`) are applied after
+    the adaptation and replace what it set.
     """
     ref = reference_config()
-    ap_ref = float(ref.cylinder.piston_area)
-    ap = volume / (2.0 * half_length)
-    ratio = ap_ref / ap
-    rg = float(ref.motor.generator_damping)
-    if keep == "force":
-        scaled = {
-            "motor__generator_damping": rg * ratio**2,
-            "hp__precharge_pressure": float(ref.hp.precharge_pressure) * ratio,
-            "hp__initial_pressure": float(ref.hp.initial_pressure) * ratio,
-        }
-    elif keep == "pressure":
-        scaled = {"motor__generator_damping": rg * ratio}
-    else:
-        raise ValueError(f"keep must be 'force' or 'pressure', got {keep!r}")
-    scaled.update(overrides)
-    return reference_config(half_length=half_length, volume=volume, **scaled)
+    p = resize_cylinder(ref, half_length, volume, keep=keep)
+    flat = {k: v["value"] for k, v in to_dict(p).items() if k in REFERENCE_SOURCES}
+    for key, value in overrides.items():
+        path = key.replace("__", ".")
+        if path not in flat:
+            raise KeyError(f"unknown parameter {path!r}; known: {sorted(flat)}")
+        flat[path] = value
+    return validate(from_dict(flat, body=p.body))

@@ -32,6 +32,7 @@ import optax
 
 from . import montecarlo as mc
 from . import wear
+from .config import resize_cylinder
 from .params import WEC
 from .waves import SeaState, realize
 
@@ -52,52 +53,86 @@ END_STOP_MARGIN = 0.5  # x_end = L - 0.5 m, as in the reference
 
 
 class Design(eqx.Module):
-    """Unconstrained design coordinates, one scalar per entry of :data:`DESIGN_BOUNDS`."""
+    """Unconstrained design coordinates: one scalar per free parameter of :data:`DESIGN_BOUNDS`.
+
+    Attributes:
+        u: {name: coordinate}; the parameters not named keep the base machine's values.
+        keep: how the rest of the machine follows a new cylinder (L, V), as in
+            :func:`wecjax.config.resize_cylinder`: None (nothing follows), "force" (constant
+            machinery force: R_g, HP pre-charge and pressure scale with the piston area) or
+            "pressure". With "force" or "pressure" the generator and pre-charge are set by the
+            cylinder and cannot be design parameters too.
+    """
 
     u: dict
+    keep: str | None = eqx.field(static=True, default=None)
+
+    def __check_init__(self):
+        unknown = set(self.u) - set(DESIGN_BOUNDS)
+        if unknown:
+            raise ValueError(f"unknown design parameters {sorted(unknown)}; known: {list(DESIGN_BOUNDS)}")
+        if self.keep not in (None, "force", "pressure"):
+            raise ValueError(f"keep must be None, 'force' or 'pressure', got {self.keep!r}")
+        if self.keep is not None:
+            clash = {"generator_damping", "hp_precharge"} & set(self.u)
+            if clash:
+                raise ValueError(f"with keep={self.keep!r} the cylinder sets {sorted(clash)}; leave them out of the design")
 
     def physical(self) -> dict:
         """{name: value} in SI units, strictly inside the bounds."""
         out = {}
-        for name, (lo, hi, _, _) in DESIGN_BOUNDS.items():
-            s = jax.nn.sigmoid(self.u[name])
-            out[name] = jnp.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * s)
+        for name, u in self.u.items():
+            lo, hi = DESIGN_BOUNDS[name][:2]
+            out[name] = jnp.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * jax.nn.sigmoid(u))
         return out
 
     @classmethod
-    def from_physical(cls, values: dict) -> "Design":
+    def from_physical(cls, values: dict, keep: str | None = None) -> "Design":
         """The coordinates of given physical values (each must lie strictly inside its bounds)."""
         u = {}
-        for name, (lo, hi, _, _) in DESIGN_BOUNDS.items():
-            v = float(values[name])
+        for name, v in values.items():
+            if name not in DESIGN_BOUNDS:
+                raise ValueError(f"unknown design parameter {name!r}; known: {list(DESIGN_BOUNDS)}")
+            lo, hi = DESIGN_BOUNDS[name][:2]
+            v = float(v)
             if not lo < v < hi:
                 raise ValueError(f"design parameter {name} = {v} is outside its bounds ({lo}, {hi})")
             s = (math.log(v) - math.log(lo)) / (math.log(hi) - math.log(lo))
             u[name] = jnp.asarray(math.log(s / (1.0 - s)))
-        return cls(u=u)
+        return cls(u=u, keep=keep)
 
     @classmethod
-    def of(cls, params: WEC) -> "Design":
-        """The design coordinates of a machine."""
-        values = {}
-        for name, (_, _, _, path) in DESIGN_BOUNDS.items():
-            obj = params
-            for part in path.split("."):
-                obj = getattr(obj, part)
-            values[name] = float(obj)
-        return cls.from_physical(values)
+    def of(cls, params: WEC, names=None, keep: str | None = None) -> "Design":
+        """The design coordinates of a machine, for the parameters ``names`` (default: all)."""
+        names = list(DESIGN_BOUNDS) if names is None else list(names)
+        return cls.from_physical({name: float(_get(params, DESIGN_BOUNDS[name][3])) for name in names}, keep=keep)
+
+
+def _get(obj, path: str):
+    for part in path.split("."):
+        obj = getattr(obj, part)
+    return obj
 
 
 def to_params(design: Design, base: WEC) -> WEC:
-    """The machine ``base`` with the design's values; the end stop follows the cylinder
-    (x_end = L - 0.5 m) and the initial HP pressure stays above the pre-charge."""
+    """The machine ``base`` with the design's values.
+
+    A new cylinder goes through :func:`wecjax.config.resize_cylinder` with ``design.keep``, so
+    the end stop follows it (x_end = L - 0.5 m); the initial HP pressure stays at or above
+    1.05 x the pre-charge.
+    """
     v = design.physical()
     p = base
-    for name, (_, _, _, path) in DESIGN_BOUNDS.items():
-        parts = path.split(".")
-        p = eqx.tree_at(lambda q, parts=parts: getattr(getattr(q, parts[0]), parts[1]), p, v[name])
-    p = eqx.tree_at(lambda q: q.end_stop.x_end, p, v["half_length"] - END_STOP_MARGIN)
-    p = eqx.tree_at(lambda q: q.hp.initial_pressure, p, jnp.maximum(base.hp.initial_pressure, 1.05 * v["hp_precharge"]))
+    if "half_length" in v or "volume" in v:
+        p = resize_cylinder(p, v.get("half_length", base.cylinder.half_length), v.get("volume", base.cylinder.volume),
+                            keep=design.keep, end_stop_margin=END_STOP_MARGIN)
+    for name, value in v.items():
+        if name in ("half_length", "volume"):
+            continue
+        parts = DESIGN_BOUNDS[name][3].split(".")
+        p = eqx.tree_at(lambda q, parts=parts: getattr(getattr(q, parts[0]), parts[1]), p, value)
+    if "hp_precharge" in v:
+        p = eqx.tree_at(lambda q: q.hp.initial_pressure, p, jnp.maximum(p.hp.initial_pressure, 1.05 * v["hp_precharge"]))
     return p
 
 
@@ -219,24 +254,29 @@ def design_study(
     iterations: int = 15,
     learning_rate: float = 0.05,
     power_fraction: float = 0.95,
+    names=None,
+    keep: str | None = None,
     progress: Callable[[dict], None] | None = None,
 ) -> dict:
     """Minimise bore wear from the reference design at >= ``power_fraction`` of its power.
 
     The reference design fixes the normalisation (bore_ref = its smooth wear peak, ring_ref =
     its ring wear) and the power target. The best design and the reference are then compared
-    on the same realizations with hard counts. Returns a JSON-ready dict.
+    on the same realizations with hard counts. ``names`` picks the free parameters (default:
+    all) and ``keep`` how the machine follows the cylinder (see :class:`Design`). Returns a
+    JSON-ready dict.
     """
+    start = Design.of(base, names, keep)
     levels = mc.default_levels(base, 0.05) if levels is None else levels
     keys = jax.random.split(jax.random.PRNGKey(seed), realizations)
     probe = WearObjective(sea_states=(sea,), weights=(1.0,), levels=levels, settings=settings)
-    _, ref_aux = eqx.filter_jit(lambda d: evaluate(d, keys, probe, base))(Design.of(base))
+    _, ref_aux = eqx.filter_jit(lambda d: evaluate(d, keys, probe, base))(start)
     obj = WearObjective(
         sea_states=(sea,), weights=(1.0,), levels=levels, settings=settings,
         power_target=power_fraction * float(ref_aux["mean_power"]), power_scale=0.02 * float(ref_aux["mean_power"]),
         bore_ref=float(ref_aux["bore_wear_peak"]), ring_ref=float(ref_aux["ring_wear_rate"]),
     )
-    best, history = optimise(base, obj, keys, iterations=iterations, learning_rate=learning_rate, progress=progress)
+    best, history = optimise(base, obj, keys, iterations=iterations, learning_rate=learning_rate, start=start, progress=progress)
 
     def hard(params):
         sums = mc.ensemble_statistics(params, sea, keys, jnp.asarray(levels), settings=settings)
@@ -248,7 +288,7 @@ def design_study(
     return {
         "history": history,
         "design": {k: float(v) for k, v in best.physical().items()},
-        "reference_design": {k: float(v) for k, v in Design.of(base).physical().items()},
+        "reference_design": {k: float(v) for k, v in start.physical().items()},
         **hard(best_params),
         "reference": hard(base),
         "power_target": obj.power_target,
