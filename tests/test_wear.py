@@ -179,3 +179,29 @@ def test_gradient_of_soft_wear_through_the_streaming_solve(params):
     fd = float(objective(rg + h) - objective(rg - h)) / (2 * h)
     assert abs(g) > 0
     assert g == pytest.approx(fd, rel=0.02)
+
+
+def test_dask_results_do_not_depend_on_the_worker_count(tmp_path, short_study_settings):
+    # Each batch is one task and the same computation on whichever worker runs it (Dask's
+    # workers are single-threaded, OMP_NUM_THREADS=1), so one worker and two workers must give
+    # the same batches bit for bit. (In-process runs use XLA's multi-threaded CPU code and can
+    # differ from both in the last digits: rounding, not physics.)
+    import dataclasses
+
+    distributed = pytest.importorskip("dask.distributed")
+    from wecjax.study import run_study
+
+    settings = dataclasses.replace(short_study_settings, incompressible=False)
+    runs = {}
+    for n in (1, 2):
+        with distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+                distributed.Client(cluster) as client:
+            messages = []
+            runs[n] = run_study(settings, tmp_path / f"dask{n}", progress=messages.append, client=client)
+        assert any(f"to {n} Dask workers" in m for m in messages)
+    for path in sorted((tmp_path / "dask1" / "batches").glob("*.npz")):
+        with np.load(path) as a, np.load(tmp_path / "dask2" / "batches" / path.name) as b:
+            for name in a.files:
+                np.testing.assert_array_equal(a[name], b[name], err_msg=f"{path.name}: {name}")
+    np.testing.assert_array_equal(np.asarray(runs[1]["bore_wear_rate"]), np.asarray(runs[2]["bore_wear_rate"]))
+    assert runs[1]["n_realizations"] == 3

@@ -236,6 +236,28 @@ RUN_DEFAULTS = {"hs": 4.25, "tp": 9.5, "length": 2.5, "volume": None, "realizati
                 "duration": 1500.0, "t_start": 500.0, "chunk": 50.0}
 
 
+def _dask_client(args):
+    """A dask.distributed Client for --workers (a LocalCluster) or --scheduler, else None."""
+    if args.workers is None and args.scheduler is None:
+        return None
+    if args.workers is not None and args.scheduler is not None:
+        raise UsageError("give --workers (a local cluster) or --scheduler (an existing one), not both")
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise UsageError("--workers and --scheduler need Dask: pip install 'wecjax[distributed]'") from None
+    if args.scheduler is not None:
+        return Client(args.scheduler)
+    import os
+
+    n = (os.cpu_count() or 1) if args.workers == 0 else args.workers
+    if n < 1:
+        raise UsageError("--workers must be >= 0 (0: one per core)")
+    # One single-threaded worker process per core; XLA in each keeps to its own process.
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+    return Client(cluster)
+
+
 def cmd_run(args) -> int:
     import tomllib
 
@@ -272,10 +294,14 @@ def cmd_run(args) -> int:
         raise UsageError(str(err.args[0])) from None
     from .study import StudyError
 
+    client = _dask_client(args)
     try:
-        summary = run_study(settings, args.out, progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+        summary = run_study(settings, args.out, progress=lambda msg: print(msg, file=sys.stderr, flush=True), client=client)
     except StudyError as err:
         raise UsageError(str(err)) from None
+    finally:
+        if client is not None:
+            client.close()
     if args.json:
         print(json.dumps(summary, indent=1))
     else:
@@ -309,7 +335,8 @@ def cmd_optimise(args) -> int:
 
     result = design_study(params, sea=SeaState(hs=args.hs, tp=args.tp), realizations=args.realizations, seed=args.seed,
                           settings=settings, iterations=args.iterations, learning_rate=args.lr,
-                          power_fraction=args.power_fraction, progress=progress)
+                          power_fraction=args.power_fraction, names=args.params, keep=args.keep,
+                          ring_weight=args.ring_weight, progress=progress)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -374,6 +401,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--chunk", type=_finite("--chunk"), help="streaming chunk [s] (default 50)")
     r.add_argument("--config", help="TOML file: any of the options above as keys, and a [parameters] table of dotted paths")
     r.add_argument("--no-incompressible", action="store_true", help="skip the incompressible comparison")
+    r.add_argument("--workers", type=int, help="run the batches on a local Dask cluster of this many worker processes (0: one per core)")
+    r.add_argument("--scheduler", help="run the batches on an existing Dask cluster, e.g. tcp://host:8786")
     r.add_argument("--out", default="results/run", help="output folder (default results/run); rerun to resume")
     r.add_argument("--json", action="store_true", help="print summary.json")
     machine_options(r)
@@ -391,6 +420,9 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--chunk", type=_finite("--chunk"), default=50.0)
     o.add_argument("--soft-width", type=_finite("--soft-width"), default=0.02, help="smoothing width of the soft counts [m]")
     o.add_argument("--power-fraction", type=_finite("--power-fraction"), default=0.95, help="target power as a fraction of the reference's")
+    o.add_argument("--params", nargs="+", metavar="NAME", help="free design parameters (default: all of half_length volume area_ratio valve_diameter generator_damping hp_precharge hp_gas_volume)")
+    o.add_argument("--keep", choices=("force", "pressure"), help="how the machine follows a new cylinder (see wecjax.config.resize_cylinder); default: nothing follows")
+    o.add_argument("--ring-weight", dest="ring_weight", type=_finite("--ring-weight"), default=0.5, help="weight of the normalised ring wear in the objective (default 0.5)")
     o.add_argument("--out", help="folder for optimise.json")
     o.add_argument("--json", action="store_true", help="print history, design, bore_wear_peak, ring_wear_rate, mean_power and the reference's")
     machine_options(o)

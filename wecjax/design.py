@@ -256,6 +256,7 @@ def design_study(
     power_fraction: float = 0.95,
     names=None,
     keep: str | None = None,
+    ring_weight: float = 0.5,
     progress: Callable[[dict], None] | None = None,
 ) -> dict:
     """Minimise bore wear from the reference design at >= ``power_fraction`` of its power.
@@ -274,7 +275,7 @@ def design_study(
     obj = WearObjective(
         sea_states=(sea,), weights=(1.0,), levels=levels, settings=settings,
         power_target=power_fraction * float(ref_aux["mean_power"]), power_scale=0.02 * float(ref_aux["mean_power"]),
-        bore_ref=float(ref_aux["bore_wear_peak"]), ring_ref=float(ref_aux["ring_wear_rate"]),
+        bore_ref=float(ref_aux["bore_wear_peak"]), ring_ref=float(ref_aux["ring_wear_rate"]), ring_weight=ring_weight,
     )
     best, history = optimise(base, obj, keys, iterations=iterations, learning_rate=learning_rate, start=start, progress=progress)
 
@@ -295,5 +296,6 @@ def design_study(
         "units": {k: u for k, (_, _, u, _) in DESIGN_BOUNDS.items()} | {"bore_wear_peak": "m/s", "ring_wear_rate": "m/s", "mean_power": "W"},
         "settings": {"hs": float(sea.hs), "tp": float(sea.tp), "realizations": realizations, "seed": seed,
                      "duration": settings.duration, "t_start": settings.t_start, "iterations": iterations,
-                     "learning_rate": learning_rate, "power_fraction": power_fraction},
+                     "learning_rate": learning_rate, "power_fraction": power_fraction,
+                     "free_parameters": list(start.u), "keep": keep, "ring_weight": ring_weight},
     }

@@ -4,7 +4,15 @@ Realizations are integrated in batches (``jax.vmap`` within a batch); each finis
 per-realization sums are written to ``OUT/batches/<model>_<k>.npz`` at once, so an interrupted
 study loses at most the batch in flight and a rerun with the same settings reuses every batch
 on disk. Realization i always uses key i of ``jax.random.split(PRNGKey(seed), n)``, so the
-result does not depend on the batch size or on where a run was interrupted.
+result does not depend on where a run was interrupted.
+
+Batches run in this process, or, given a ``dask.distributed`` client (``client=``; the CLI's
+``--workers N`` starts a ``LocalCluster``, ``--scheduler ADDRESS`` joins a cluster), one task
+per batch on the workers, each vmapping its batch. A batch is the same computation wherever
+it runs (Dask workers are single-threaded: OMP_NUM_THREADS=1), so the results do not depend
+on the number of workers, bit for bit on identical CPUs (tested). XLA's CPU code rounds
+differently with another thread count, so an in-process run (multi-threaded) and a Dask run
+agree to the solver tolerance, not bit for bit; so do runs with another batch size.
 """
 
 from __future__ import annotations
@@ -78,10 +86,28 @@ def _stack(parts):
     return jax.tree_util.tree_map(lambda *a: np.concatenate(a, axis=0), *parts)
 
 
-def run_study(settings: StudySettings, out: str | Path, *, progress=None) -> dict:
+def _batch_task(settings: StudySettings, model_name: str, lo: int, hi: int) -> dict:
+    """One batch, as a self-contained task (for Dask workers): numpy arrays of its WearSums."""
+    jax.config.update("jax_enable_x64", True)
+    params = settings.params()
+    model = {"compressible": Compressible(), "incompressible": Incompressible()}[model_name]
+    keys = jax.random.split(jax.random.PRNGKey(settings.seed), settings.realizations)
+    sums = mc.ensemble_statistics(params, SeaState(hs=settings.hs, tp=settings.tp), keys[lo:hi], mc.default_levels(params, settings.level_spacing),
+                                  model=model, settings=_stream(settings), scheme=settings.scheme)
+    return {f.name: np.asarray(getattr(sums, f.name)) for f in dataclasses.fields(sums)}
+
+
+def _stream(settings: StudySettings) -> mc.StreamSettings:
+    return mc.StreamSettings(duration=settings.duration, t_start=settings.t_start, chunk=settings.chunk,
+                             sample_dt=settings.sample_dt, soft_width=settings.soft_width)
+
+
+def run_study(settings: StudySettings, out: str | Path, *, progress=None, client=None) -> dict:
     """Run (or resume) the study; write results under ``out``; return the summary dict.
 
     ``progress``, if given, is called with one line of text per finished or reused batch.
+    ``client``: a ``dask.distributed.Client``; the missing batches then run as tasks on its
+    workers (each batch saved as soon as it arrives).
     """
     progress = progress or (lambda message: None)
     out = Path(out)
@@ -89,9 +115,7 @@ def run_study(settings: StudySettings, out: str | Path, *, progress=None) -> dic
     if settings.realizations < 1 or settings.batch < 1:
         raise StudyError("realizations and batch must be >= 1")
     params = settings.params()
-    sea = SeaState(hs=settings.hs, tp=settings.tp)
-    stream = mc.StreamSettings(duration=settings.duration, t_start=settings.t_start, chunk=settings.chunk,
-                               sample_dt=settings.sample_dt, soft_width=settings.soft_width)
+    stream = _stream(settings)
     levels = mc.default_levels(params, settings.level_spacing)
     meta_path = out / "study.json"
     meta = {"fingerprint": settings.fingerprint(), "settings": dataclasses.asdict(settings)}
@@ -100,29 +124,36 @@ def run_study(settings: StudySettings, out: str | Path, *, progress=None) -> dic
         if old.get("fingerprint") != meta["fingerprint"]:
             raise StudyError(f"{out} holds a study with other settings; choose another --out folder or delete it")
     meta_path.write_text(json.dumps(meta, indent=1, default=list))
-    keys = jax.random.split(jax.random.PRNGKey(settings.seed), settings.realizations)
     models = [Compressible()] + ([Incompressible()] if settings.incompressible else [])
     start = time.perf_counter()
+    bounds = [(lo, min(lo + settings.batch, settings.realizations)) for lo in range(0, settings.realizations, settings.batch)]
+    paths = {(m.name, lo, hi): out / "batches" / f"{m.name}_{lo:05d}_{hi:05d}.npz" for m in models for lo, hi in bounds}
+    todo = []
+    for (name, lo, hi), path in paths.items():
+        if path.exists():
+            progress(f"[{name}] realizations {lo}-{hi - 1}: reused from {path.name}")
+        else:
+            todo.append((name, lo, hi))
+
+    def finished(task, data, seconds):
+        name, lo, hi = task
+        _save_batch(paths[task], mc.WearSums(**data))
+        progress(f"[{name}] realizations {lo}-{hi - 1} done in {seconds:.0f} s ({time.perf_counter() - start:.0f} s elapsed)")
+
+    if client is None:
+        for task in todo:
+            t0 = time.perf_counter()
+            finished(task, _batch_task(settings, *task), time.perf_counter() - t0)
+    elif todo:
+        from dask.distributed import as_completed
+
+        futures = {client.submit(_batch_task, settings, *task, pure=False): task for task in todo}
+        progress(f"{len(todo)} batches submitted to {len(client.scheduler_info().get('workers', {}))} Dask workers")
+        for future in as_completed(futures):
+            finished(futures[future], future.result(), time.perf_counter() - start)
     results = {}
     for model in models:
-        parts = []
-        bounds = list(range(0, settings.realizations, settings.batch))
-        for b, lo in enumerate(bounds):
-            hi = min(lo + settings.batch, settings.realizations)
-            path = out / "batches" / f"{model.name}_{lo:05d}_{hi:05d}.npz"
-            if path.exists():
-                parts.append(_load_batch(path))
-                progress(f"[{model.name}] realizations {lo}-{hi - 1}: reused from {path.name}")
-                continue
-            t0 = time.perf_counter()
-            sums = jax.block_until_ready(
-                mc.ensemble_statistics(params, sea, keys[lo:hi], levels, model=model, settings=stream, scheme=settings.scheme)
-            )
-            _save_batch(path, sums)
-            parts.append(_load_batch(path))
-            done = hi / settings.realizations
-            progress(f"[{model.name}] realizations {lo}-{hi - 1} done in {time.perf_counter() - t0:.0f} s "
-                     f"({done:.0%} of this model; {time.perf_counter() - start:.0f} s elapsed)")
+        parts = [_load_batch(paths[(model.name, lo, hi)]) for lo, hi in bounds]
         results[model.name] = mc.monte_carlo(_stack(parts), levels)
     wall = time.perf_counter() - start
     summary = _summary(settings, results, levels, wall)

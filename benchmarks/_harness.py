@@ -1,0 +1,145 @@
+"""Shared pieces of the performance benchmarks: solver runners and the wear-profile error.
+
+Every solver integrates the compressible model on scaled states from wecjax's initial state
+under the same excitation table (the realization's force and rate every 0.1 s, the table
+wecjax's streaming statistics build chunk by chunk). Its solution is sampled every 0.01 s
+and reduced to the bore wear-rate profile and the ring wear rate with the formulas of
+``wecjax.montecarlo.wear_statistics`` (:func:`wear_from_samples`, a numpy transcription: the
+sealed pressure max(P_A, P_B) at interval midpoints, hard level crossings, the trapezoidal
+int P |V| dt, statistics from ``t_start``).
+
+Error of a run: max over levels of |h_b(X) - h_b,ref(X)| relative to max h_b,ref, and the
+relative ring-wear error; the larger of the two, maximised over the realizations checked.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _numpy_model as npm  # noqa: E402
+
+K_WEAR, T_RING = 1e-18, 3e-3  # wecjax.wear.WearParameters defaults [m^2/N], [m]
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown"
+
+
+def wear_from_samples(ts, x, v, p_a, p_b, levels, t_start):
+    """(bore wear rate per level [m/s], ring wear rate [m/s]) from samples at a fixed interval."""
+    dt = ts[1] - ts[0]
+    w = ts[:-1] >= t_start - 1e-9
+    p = np.maximum(p_a, p_b)
+    p_mid = 0.5 * (p[:-1] + p[1:])[w]
+    speed = 0.5 * (np.abs(v[:-1]) + np.abs(v[1:]))[w]
+    lo = np.minimum(x[:-1], x[1:])[w]
+    hi = np.maximum(x[:-1], x[1:])[w]
+    first = np.searchsorted(levels, lo, side="right")
+    stop = np.searchsorted(levels, hi, side="left")
+    diff = np.zeros(len(levels) + 1)
+    np.add.at(diff, first, p_mid)
+    np.add.at(diff, stop, -p_mid)
+    psum = np.cumsum(diff)[: len(levels)]
+    T = dt * np.count_nonzero(w)
+    return K_WEAR * T_RING * psum / T, K_WEAR * np.sum(p_mid * speed) * dt / T
+
+
+def wear_error(bore, ring, ref_bore, ref_ring) -> float:
+    return max(float(np.max(np.abs(bore - ref_bore)) / np.max(ref_bore)), abs(ring - ref_ring) / ref_ring)
+
+
+def _sampled_wear(ts, u, scale, n_rad, levels, t_start):
+    y = u * scale
+    return wear_from_samples(ts, y[:, 0], y[:, 1], y[:, 2 + n_rad], y[:, 3 + n_rad], levels, t_start)
+
+
+# --- foreign solvers, one realization per call (process-pool workers) -------------------------
+
+def scipy_job(job):
+    """job: dict(method, rtol, atol, d, A, B, C, exc, scale, y0, T, t_start, levels, sample_dt)."""
+    from scipy.integrate import solve_ivp
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    d, A, B, C, exc, scale = job["d"], job["A"], job["B"], job["C"], job["exc"], job["scale"]
+
+    def f(t, u):
+        return npm.rhs_si(t, u * scale, d, A, B, C, exc) / scale
+
+    ts = np.arange(int(round(job["T"] / job["sample_dt"])) + 1) * job["sample_dt"]
+    t0 = time.perf_counter()
+    sol = solve_ivp(f, (0.0, job["T"]), job["y0"], method=job["method"], t_eval=ts, rtol=job["rtol"], atol=job["atol"])
+    wall = time.perf_counter() - t0
+    if not sol.success:
+        return {"ok": False, "wall_s": wall, "message": sol.message}
+    bore, ring = _sampled_wear(ts, sol.y.T, scale, B.shape[0], job["levels"], job["t_start"])
+    return {"ok": True, "wall_s": wall, "bore": bore, "ring": ring, "nfev": int(sol.nfev)}
+
+
+def casadi_job(job):
+    """job: as scipy_job plus force_grid, force (the excitation table)."""
+    import _casadi_model as cm
+
+    ts = np.arange(int(round(job["T"] / job["sample_dt"])) + 1) * job["sample_dt"]
+    t0 = time.perf_counter()
+    scale, y0 = job["scale"], job["y0"]
+    integ = cm.make_integrator(job["d"], job["A"], job["B"], job["C"], scale, job["force_grid"], job["force"], ts,
+                               rtol=job["rtol"], atol=job["atol"])
+    build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    try:
+        u = cm.solve(integ, y0)
+    except RuntimeError as err:
+        return {"ok": False, "wall_s": time.perf_counter() - t0, "build_s": build, "message": str(err)[:300]}
+    wall = time.perf_counter() - t0
+    bore, ring = _sampled_wear(ts, u, scale, job["B"].shape[0], job["levels"], job["t_start"])
+    return {"ok": True, "wall_s": wall, "build_s": build, "bore": bore, "ring": ring}
+
+
+def run_pool(fn, jobs, processes):
+    """Run jobs in a pool of ``processes`` workers (spawned, so no JAX state is forked); return
+    (results in order, wall time of the whole batch)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(processes) as pool:
+        pool.map(_warm, range(processes))  # start-up (imports) outside the timing
+        t0 = time.perf_counter()
+        out = pool.map(fn, jobs, chunksize=1)
+        wall = time.perf_counter() - t0
+    return out, wall
+
+
+def _warm(_):
+    import scipy.integrate  # noqa: F401
+    try:
+        import casadi  # noqa: F401
+    except ImportError:
+        pass
+    return os.getpid()
+
+
+def foreign_inputs(params, exc_list, T, t_start, levels, sample_dt=0.01):
+    """The numpy pieces the workers need, per realization."""
+    p, A, B, C = npm.extract_params(params)
+    d = npm._derived(p)
+    scale = npm.state_scale(params)
+    y0 = npm.initial_state(p, B.shape[0]) / scale
+    out = []
+    for e in exc_list:
+        exc = npm.excitation_arrays(e)
+        grid = exc[0] + exc[1] * np.arange(exc[2].shape[-1])
+        out.append({"d": d, "A": A, "B": B, "C": C, "exc": exc, "scale": scale, "y0": y0, "T": T, "t_start": t_start,
+                    "levels": np.asarray(levels, float), "sample_dt": sample_dt, "force_grid": grid, "force": exc[2]})
+    return out
