@@ -143,3 +143,42 @@ def foreign_inputs(params, exc_list, T, t_start, levels, sample_dt=0.01):
         out.append({"d": d, "A": A, "B": B, "C": C, "exc": exc, "scale": scale, "y0": y0, "T": T, "t_start": t_start,
                     "levels": np.asarray(levels, float), "sample_dt": sample_dt, "force_grid": grid, "force": exc[2]})
     return out
+
+
+# --- wecjax -----------------------------------------------------------------------------------
+
+def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kvaerno3", pcoeff=0.2, icoeff=0.4, repeats=1):
+    """wecjax's streaming statistics (jit + vmap over ``keys``): per-realization bore profiles and
+    ring wear, the best wall time of ``repeats`` calls after the first, and compile time."""
+    import diffrax
+    import equinox as eqx
+    import jax
+
+    import wecjax
+    from wecjax import montecarlo as mc
+
+    settings = mc.StreamSettings(duration=T, t_start=t_start, chunk=50.0, soft_width=None, rtol=rtol, atol=atol,
+                                 pcoeff=pcoeff, icoeff=icoeff, max_steps_per_chunk=400_000)
+    from wecjax import solvers as rosenbrock
+
+    make = getattr(diffrax, solver, None) or getattr(rosenbrock, solver)
+    fn = eqx.filter_jit(lambda p, k: jax.vmap(lambda kk: mc.wear_statistics(p, wecjax.realize(kk, sea), levels, settings=settings,
+                                                                              solver=make()))(k))
+    t0 = time.perf_counter()
+    sums = jax.block_until_ready(fn(params, keys))
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sums = jax.block_until_ready(fn(params, keys))
+        times.append(time.perf_counter() - t0)
+    wall = min(times) if times else first
+    s = jax.device_get(sums)
+    return {"ok": bool(np.all(s.result == 0)), "bore": K_WEAR * T_RING * s.pressure_at_crossings / s.time[:, None],
+            "ring": K_WEAR * s.ring / s.time, "wall_s": wall, "compile_s": max(first - wall, 0.0) if times else None,
+            "failed": int(np.sum(s.result != 0)), "steps": float(np.mean(s.num_steps))}
+
+
+def errors(bores, rings, ref) -> float:
+    """The largest wear error over realizations (see the module docstring)."""
+    return max(wear_error(b, r, rb, rr) for b, r, rb, rr in zip(bores, rings, ref["bore"], ref["ring"]))

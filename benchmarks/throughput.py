@@ -15,13 +15,14 @@ states under the same excitation table (``_harness.py``):
   process per core as well.
 
 Accuracy: every run's bore wear-rate profile and ring wear are compared with a
-tight-tolerance reference (wecjax, Kvaerno5, rtol = atol = 1e-9; cross-checked against
+tight-tolerance reference (wecjax, Kvaerno3, rtol = atol = 1e-9; cross-checked against
 CVODES at 1e-10) on the ``--check-realizations`` realizations; the error is the larger of
 max|dh_b| / max h_b and |d h_ring| / h_ring. For each method the tolerances
 ``--tolerances`` are tried from loose to tight and the first whose error is below
 ``--target`` is the matched one. Throughput is realization-seconds simulated per wall-second
 (compile and integrator build reported apart); the wecjax figure is re-measured at its
-matched tolerance on the full ``--realizations`` ensemble.
+matched tolerance on the full ``--realizations`` ensemble. (Kvaerno4 and Kvaerno5 exhaust
+their step budget at 1e-9 on this problem, so the reference uses Kvaerno3.)
 
     python benchmarks/throughput.py --json > throughput.json   # ~20 min here
     python benchmarks/throughput.py --duration 300 --t-start 100 --realizations 8   # quick look
@@ -34,7 +35,6 @@ import json
 import os
 import platform
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -48,13 +48,9 @@ import scipy  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _harness as hz  # noqa: E402
-import _numpy_model as npm  # noqa: E402
 
 import wecjax  # noqa: E402
 from wecjax import montecarlo as mc  # noqa: E402
-
-SOLVERS = {"Kvaerno3": diffrax.Kvaerno3, "Kvaerno4": diffrax.Kvaerno4, "Kvaerno5": diffrax.Kvaerno5}
-
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -72,30 +68,6 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout, the log on stderr")
     return p.parse_args(argv)
-
-
-def wecjax_run(params, sea, keys, levels, T, t_start, rtol, atol, solver="Kvaerno3", repeats=1):
-    settings = mc.StreamSettings(duration=T, t_start=t_start, chunk=50.0, soft_width=None, rtol=rtol, atol=atol,
-                                 max_steps_per_chunk=400_000)
-    fn = eqx.filter_jit(lambda p, k: jax.vmap(lambda kk: mc.wear_statistics(p, wecjax.realize(kk, sea), levels, settings=settings,
-                                                                              solver=SOLVERS[solver]()))(k))
-    t0 = time.perf_counter()
-    sums = jax.block_until_ready(fn(params, keys))
-    first = time.perf_counter() - t0
-    wall = first
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        sums = jax.block_until_ready(fn(params, keys))
-        wall = min(wall, time.perf_counter() - t0)
-    s = jax.device_get(sums)
-    bore = hz.K_WEAR * hz.T_RING * s.pressure_at_crossings / s.time[:, None]
-    ring = hz.K_WEAR * s.ring / s.time
-    return {"bore": bore, "ring": ring, "wall_s": wall, "compile_s": max(first - wall, 0.0), "failed": int(np.sum(s.result != 0)),
-            "steps": float(np.mean(s.num_steps))}
-
-
-def errors(bores, rings, ref):
-    return max(hz.wear_error(b, r, rb, rr) for b, r, rb, rr in zip(bores, rings, ref["bore"], ref["ring"]))
 
 
 def main(argv=None):
@@ -124,8 +96,8 @@ def main(argv=None):
     log(f"Hs {args.hs} m, Tp {args.tp} s, {T:g} s per realization (statistics from {t0s:g} s); target wear-profile error {args.target:g}")
 
     # Tight reference.
-    ref = wecjax_run(params, sea, check, levels, T, t0s, 1e-9, 1e-9, solver="Kvaerno5", repeats=0)
-    log(f"reference (wecjax Kvaerno5, 1e-9): {ref['wall_s']:.1f} s, {ref['steps']:.0f} steps per realization, failed {ref['failed']}")
+    ref = hz.wecjax_wear(params, sea, check, levels, T, t0s, rtol=1e-9, atol=1e-9, repeats=0)
+    log(f"reference (wecjax Kvaerno3, 1e-9): {ref['wall_s']:.1f} s, {ref['steps']:.0f} steps per realization, failed {ref['failed']}")
     excs = [wecjax.sea_excitation(k, sea, params.body, T) for k in check]
     jobs = hz.foreign_inputs(params, excs, T, t0s, levels)
     rows = []
@@ -133,7 +105,7 @@ def main(argv=None):
     if not args.no_casadi:
         res, _ = hz.run_pool(hz.casadi_job, [dict(j, rtol=1e-10, atol=1e-10) for j in jobs], args.processes)
         if all(r["ok"] for r in res):
-            cross = errors([r["bore"] for r in res], [r["ring"] for r in res], ref)
+            cross = hz.errors([r["bore"] for r in res], [r["ring"] for r in res], ref)
             log(f"reference cross-check: CVODES at 1e-10 differs from it by {cross:.2e} (wear-profile error)")
 
     def ladder(name, run):
@@ -141,7 +113,7 @@ def main(argv=None):
         for tol in args.tolerances:
             r = run(tol)
             row = {"method": name, "tol": tol, **{k: v for k, v in r.items() if k not in ("bore", "ring")}}
-            row["error"] = errors(r["bore"], r["ring"], ref) if r.get("ok", True) and "bore" in r else float("inf")
+            row["error"] = hz.errors(r["bore"], r["ring"], ref) if r.get("ok", True) and "bore" in r else float("inf")
             row["throughput"] = len(check) * T / r["wall_s"]
             rows.append(row)
             log(f"  {name:8s} tol {tol:7.0e}: error {row['error']:.2e}, {row['throughput']:8.1f} realization-s per wall-s"
@@ -152,7 +124,7 @@ def main(argv=None):
         return best
 
     matched = {}
-    matched["wecjax"] = ladder("wecjax", lambda tol: wecjax_run(params, sea, check, levels, T, t0s, tol, tol))
+    matched["wecjax"] = ladder("wecjax", lambda tol: hz.wecjax_wear(params, sea, check, levels, T, t0s, rtol=tol, atol=tol))
     for method in [m for m in args.methods.split(",") if m]:
         def run(tol, method=method):
             res, wall = hz.run_pool(hz.scipy_job, [dict(j, method=method, rtol=tol, atol=tol) for j in jobs], args.processes)
@@ -174,7 +146,7 @@ def main(argv=None):
     w = matched["wecjax"]
     full = None
     if w is not None:
-        full = wecjax_run(params, sea, keys[: args.realizations], levels, T, t0s, w["tol"], w["tol"], repeats=1)
+        full = hz.wecjax_wear(params, sea, keys[: args.realizations], levels, T, t0s, rtol=w["tol"], atol=w["tol"], repeats=1)
         full["throughput"] = args.realizations * T / full["wall_s"]
         log(f"wecjax ensemble of {args.realizations} at tol {w['tol']:g}: {full['wall_s']:.1f} s, {full['throughput']:.1f} realization-s per wall-s, "
             f"compile {full['compile_s']:.1f} s, failed {full['failed']}")

@@ -49,7 +49,7 @@ def main():
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.realizations)
     ref = per_realization(base, sea, keys, levels, settings)
     new = per_realization(params, sea, keys, levels, settings)
-    print(f"design: " + ", ".join(f"{k} {v:.4g}" for k, v in result["design"].items()))
+    print("design: " + ", ".join(f"{k} {v:.4g}" for k, v in result["design"].items()))
     print(f"out of sample: {args.realizations} fresh realizations (PRNGKey({args.seed})) x {args.duration:g} s, statistics from "
           f"{args.t_start:g} s, hard counts; failed: reference {ref['failed']}, design {new['failed']}")
     target = result.get("power_target")

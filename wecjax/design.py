@@ -12,9 +12,13 @@ The objective (:class:`WearObjective`) is built from the *soft* sums of
 states with weights:
 
     J = smoothmax_X(bore wear rate(X) / bore_ref) + w_ring ring wear / ring_ref
-        + w_power softplus((P_target - P) / P_scale)^2
+        + w_power max(0, (P_target - P) / P_scale)^2
 
-with the smooth maximum tau logsumexp(./tau). Gradients are reverse mode through the chunked
+with the smooth maximum tau logsumexp(./tau). The power penalty is a squared hinge: exactly
+zero (with zero gradient) at or above the target, so a feasible design is judged on wear
+alone, and continuously differentiable. (A squared softplus, used first, charged the
+reference design 4.8 at P = P_target; Adam's momentum from that gradient then carried the
+iterates far past the target for ~10 iterations, raising power and wear together.) Gradients are reverse mode through the chunked
 diffrax solves (RecursiveCheckpointAdjoint inside each chunk; the chunk scan's body is
 rematerialised, so memory grows with the number of chunks only by one carried state each).
 """
@@ -188,7 +192,7 @@ def evaluate(design: Design, keys, obj: WearObjective, base: WEC):
         bore, ring, power, failed = _sea_terms(params, sea, keys, obj)
         b = bore / obj.bore_ref
         smax = obj.temperature * jax.nn.logsumexp(b / obj.temperature)
-        shortfall = jax.nn.softplus((obj.power_target - power) / obj.power_scale)
+        shortfall = jnp.maximum((obj.power_target - power) / obj.power_scale, 0.0)
         j = j + w * (smax + obj.ring_weight * ring / obj.ring_ref + obj.power_weight * shortfall**2)
         aux["bore_wear_rate"] = aux["bore_wear_rate"] + w * bore
         aux["ring_wear_rate"] = aux["ring_wear_rate"] + w * ring
@@ -211,15 +215,20 @@ def optimise(
     """Adam with a cosine-decayed learning rate on the design coordinates.
 
     Returns (best design, history): history is a list of {iteration, objective, design,
-    bore_wear_peak, ring_wear_rate, mean_power, failed}. An iterate whose ensemble had a failed
-    solve is recorded but never chosen as best.
+    bore_wear_peak, ring_wear_rate, mean_power, feasible, failed}. The best design is the
+    iterate with the lowest objective among the feasible ones (mean power >= the target, no
+    failed solve); if no iterate is feasible, the lowest objective among those without
+    failures.
+
+    Start from a feasible design: at an infeasible start the penalty's gradient dwarfs the
+    wear terms, and Adam's moment estimates carry that for many iterations.
     """
     design = Design.of(base) if start is None else start
     schedule = optax.cosine_decay_schedule(learning_rate, max(iterations, 1), alpha=0.1)
     opt = optax.adam(schedule)
     state = opt.init(design)
     step = eqx.filter_jit(eqx.filter_value_and_grad(lambda d: evaluate(d, keys, obj, base), has_aux=True))
-    history, best, best_j = [], design, math.inf
+    history, best, best_key = [], design, (False, -math.inf)
     for it in range(iterations + 1):
         (j, aux), grads = step(design)
         record = {
@@ -229,13 +238,15 @@ def optimise(
             "bore_wear_peak": float(aux["bore_wear_peak"]),
             "ring_wear_rate": float(aux["ring_wear_rate"]),
             "mean_power": float(aux["mean_power"]),
+            "feasible": bool(float(aux["mean_power"]) >= obj.power_target),
             "failed": int(aux["failed"]),
         }
         history.append(record)
         if progress is not None:
             progress(record)
-        if record["failed"] == 0 and np.isfinite(record["objective"]) and record["objective"] < best_j:
-            best, best_j = design, record["objective"]
+        key = (record["feasible"], -record["objective"])
+        if record["failed"] == 0 and np.isfinite(record["objective"]) and key > best_key:
+            best, best_key = design, key
         if it == iterations:
             break
         updates, state = opt.update(grads, state, design)

@@ -49,6 +49,8 @@ class StreamSettings(eqx.Module):
         reversal_threshold: |V| below this [m/s] does not count as a sign (the incompressible
             model's stuck V ~ 1e-9 m/s must not count as reversals).
         rtol, atol: solver tolerances on the scaled states.
+        pcoeff, icoeff: the PID step-size controller's coefficients (icoeff 1, pcoeff 0 is
+            the classical integral controller).
         max_steps_per_chunk: step budget of one chunk's solve.
     """
 
@@ -61,6 +63,8 @@ class StreamSettings(eqx.Module):
     reversal_threshold: float = eqx.field(static=True, default=1e-5)
     rtol: float = eqx.field(static=True, default=1e-6)
     atol: float = eqx.field(static=True, default=1e-6)
+    pcoeff: float = eqx.field(static=True, default=0.2)
+    icoeff: float = eqx.field(static=True, default=0.4)
     max_steps_per_chunk: int = eqx.field(static=True, default=100_000)
 
     def __check_init__(self):
@@ -138,7 +142,7 @@ def wear_statistics(
     exc_n = int(round(s.chunk / excitation_dt)) + 1
     n_freq = n // 2 + 1
     solver = diffrax.Kvaerno3() if solver is None else solver
-    controller = diffrax.PIDController(rtol=s.rtol, atol=s.atol, pcoeff=0.2, icoeff=0.4)
+    controller = diffrax.PIDController(rtol=s.rtol, atol=s.atol, pcoeff=s.pcoeff, icoeff=s.icoeff)
     adjoint = diffrax.RecursiveCheckpointAdjoint()
     gain_om, gain = params.body.excitation_omega, params.body.excitation_gain
     local = jnp.arange(n + 1) * s.sample_dt

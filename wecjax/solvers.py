@@ -1,0 +1,161 @@
+"""Rosenbrock (linearly implicit) solvers for diffrax, written for small stiff systems.
+
+A Rosenbrock method replaces the Newton iterations of an implicit Runge-Kutta method with a
+fixed number of linear solves against one matrix per step, W = I / (h gamma) - J with J the
+Jacobian at the step's start. For the 13-state WEC model the Newton loops of Kvaerno3 (three
+implicit stages, each a nested while loop, masked lane by lane under vmap) are a large part
+of the cost of a step; a Rosenbrock step is straight-line code: one Jacobian (forward-mode,
+with the time derivative as one more tangent), one LU factorisation and s triangular solves.
+
+Stage equations (Hairer & Wanner, Solving ODEs II, section IV.7, in the form of Sandu et al.
+1997 and the KPP code):
+
+    (I / (h gamma) - J) u_i = f(t0 + alpha_i h, y0 + sum_{j<i} a_ij u_j)
+                              + sum_{j<i} (c_ij / h) u_j + h gamma_i df/dt(t0, y0)
+    y1 = y0 + sum_i m_i u_i,     error = sum_i e_i u_i.
+
+Methods:
+
+* :class:`Rodas3` (Sandu, Verwer, Blom, Spee, Carmichael & Potra 1997, "Benchmarking stiff
+  ODE solvers for atmospheric chemistry problems II: Rosenbrock solvers", Atmos. Environ.
+  31, 3459): 4 stages, order 3, L-stable and stiffly accurate, embedded order 2.
+* :class:`Ros3p` (Lang & Verwer 2001, BIT 41, 731): 3 stages, order 3, A-stable
+  (|R(inf)| = 0.73), embedded order 2.
+
+Dense output is the cubic Hermite interpolant of (y0, f0, y1, f1), like diffrax's Kvaerno
+solvers. The states must be one flat array (wecjax's scaled state vector). ``tests/test_solvers.py``
+checks the order of both methods on a problem with a closed-form solution and against Kvaerno3
+on the WEC model.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+import numpy as np
+
+__all__ = ["RosenbrockTableau", "Rodas3", "Ros3p"]
+
+
+class RosenbrockTableau:
+    """Coefficients in the form of the module docstring: gamma (the diagonal), a and c (strictly
+    lower triangular, s x s), alpha and gamma_i (s), m and e (s; e = m - m_embedded)."""
+
+    def __init__(self, *, gamma, a, c, alpha, gamma_i, m, e, order):
+        self.gamma = float(gamma)
+        self.a = np.asarray(a, float)
+        self.c = np.asarray(c, float)
+        self.alpha = np.asarray(alpha, float)
+        self.gamma_i = np.asarray(gamma_i, float)
+        self.m = np.asarray(m, float)
+        self.e = np.asarray(e, float)
+        self.order = int(order)
+        s = self.m.shape[0]
+        for name, arr in (("a", self.a), ("c", self.c)):
+            if arr.shape != (s, s) or np.any(np.triu(arr) != 0):
+                raise ValueError(f"{name} must be strictly lower triangular, {s} x {s}")
+        self.stages = s
+
+
+_RODAS3 = RosenbrockTableau(
+    gamma=0.5,
+    a=[[0, 0, 0, 0], [0, 0, 0, 0], [2, 0, 0, 0], [2, 0, 1, 0]],
+    c=[[0, 0, 0, 0], [4, 0, 0, 0], [1, -1, 0, 0], [1, -1, -8 / 3, 0]],
+    alpha=[0, 0, 1, 1],
+    gamma_i=[0.5, 1.5, 0, 0],
+    m=[2, 0, 1, 1],
+    e=[0, 0, 0, 1],
+    order=3,
+)
+
+_ROS3P_GAMMA = 0.5 + np.sqrt(3.0) / 6.0
+_ROS3P = RosenbrockTableau(
+    gamma=_ROS3P_GAMMA,
+    a=[[0, 0, 0], [1.267949192431123, 0, 0], [1.267949192431123, 0, 0]],
+    c=[[0, 0, 0], [-1.607695154586736, 0, 0], [-3.464101615137755, -1.732050807568877, 0]],
+    alpha=[0, 1, 1],
+    gamma_i=[_ROS3P_GAMMA, -0.2113248654051871, -1.077350269189626],
+    m=[2, 0.5773502691896258, 0.4226497308103742],
+    e=np.array([2, 0.5773502691896258, 0.4226497308103742]) - np.array([2.113248654051871, 1.0, 0.4226497308103742]),
+    order=3,
+)
+
+
+class _AbstractRosenbrock(diffrax.AbstractAdaptiveSolver):
+    term_structure: ClassVar = diffrax.AbstractTerm
+    interpolation_cls: ClassVar = diffrax.ThirdOrderHermitePolynomialInterpolation.from_k
+    tableau: ClassVar[RosenbrockTableau]
+
+    def order(self, terms):
+        return self.tableau.order
+
+    def error_order(self, terms):
+        # The embedded solution has order p - 1, so the local error estimate is O(h^p).
+        return self.tableau.order
+
+    def init(self, terms, t0, t1, y0, args):
+        if not (isinstance(y0, jax.Array) or isinstance(y0, np.ndarray)) or jnp.ndim(y0) != 1:
+            raise ValueError("wecjax's Rosenbrock solvers need the state as one flat array")
+        return None
+
+    def func(self, terms, t0, y0, args):
+        return terms.vf(t0, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        del solver_state, made_jump
+        tab = self.tableau
+        h = t1 - t0
+        dtype = y0.dtype
+
+        def f(t, y):
+            return terms.vf(t, y, args)
+
+        # One forward-mode pass gives J = df/dy and df/dt.
+        f0, (dfdt, jac) = _value_and_jacobians(f, t0, y0)
+        n = y0.shape[0]
+        w = jnp.eye(n, dtype=dtype) / (h * tab.gamma) - jac
+        lu = jsl.lu_factor(w)
+        us = []
+        for i in range(tab.stages):
+            y_i = y0 + sum((tab.a[i, j] * us[j] for j in range(i) if tab.a[i, j] != 0), jnp.zeros_like(y0))
+            if i == 0:
+                f_i = f0
+            elif tab.alpha[i] == 0 and not np.any(tab.a[i, :i]):
+                f_i = f0
+            else:
+                f_i = f(t0 + tab.alpha[i] * h, y_i)
+            rhs = f_i + sum(((tab.c[i, j] / h) * us[j] for j in range(i) if tab.c[i, j] != 0), jnp.zeros_like(y0))
+            if tab.gamma_i[i] != 0:
+                rhs = rhs + (h * tab.gamma_i[i]) * dfdt
+            us.append(jsl.lu_solve(lu, rhs))
+        y1 = y0 + sum(tab.m[i] * us[i] for i in range(tab.stages) if tab.m[i] != 0)
+        err = sum(tab.e[i] * us[i] for i in range(tab.stages) if tab.e[i] != 0)
+        f1 = f(t1, y1)
+        dense = dict(y0=y0, y1=y1, k=jnp.stack([f0 * h, f1 * h]))
+        return y1, err, dense, None, diffrax.RESULTS.successful
+
+
+def _value_and_jacobians(f, t, y):
+    """f(t, y), df/dt and df/dy by one vmapped jvp over n + 1 tangents."""
+    n = y.shape[0]
+    tangents_y = jnp.concatenate([jnp.zeros((1, n), y.dtype), jnp.eye(n, dtype=y.dtype)])
+    tangents_t = jnp.concatenate([jnp.ones((1,), y.dtype), jnp.zeros((n,), y.dtype)])
+    f0, cols = jax.vmap(lambda dt, dy: jax.jvp(f, (t, y), (dt.astype(jnp.result_type(t, y)), dy)), out_axes=(None, 0))(tangents_t, tangents_y)
+    return f0, (cols[0], cols[1:].T)
+
+
+class Rodas3(_AbstractRosenbrock):
+    """Rodas3 (Sandu et al. 1997): 4 stages, order 3, L-stable, stiffly accurate; error estimate
+    from an embedded order-2 solution (e = (0, 0, 0, 1))."""
+
+    tableau: ClassVar[RosenbrockTableau] = _RODAS3
+
+
+class Ros3p(_AbstractRosenbrock):
+    """ROS3P (Lang & Verwer 2001): 3 stages, order 3, A-stable; embedded order 2."""
+
+    tableau: ClassVar[RosenbrockTableau] = _ROS3P
