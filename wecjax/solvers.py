@@ -23,7 +23,16 @@ Methods:
   (|R(inf)| = 0.73), embedded order 2.
 
 Dense output is the cubic Hermite interpolant of (y0, f0, y1, f1), like diffrax's Kvaerno
-solvers. The states must be one flat array (wecjax's scaled state vector). ``tests/test_solvers.py``
+solvers.
+
+Limits (measured; see benchmarks/README.md): these are for forward runs. Reverse-mode
+gradients through ``wecjax.montecarlo.wear_statistics`` with them came out NaN (a single
+``simulate`` solve differentiates fine; the cause was not found), so the design code keeps
+Kvaerno3, whose implicit stages are differentiated by the implicit function theorem. A
+Rosenbrock step also freezes the Jacobian over the step, and across the valve and
+stick-slip kinks its error estimate can miss what a Newton iteration would correct: compare
+the wear-profile error at equal tolerance in the work-precision benchmark before relying on
+one. The states must be one flat array (wecjax's scaled state vector). ``tests/test_solvers.py``
 checks the order of both methods on a problem with a closed-form solution and against Kvaerno3
 on the WEC model.
 """
