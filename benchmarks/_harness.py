@@ -182,3 +182,43 @@ def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kv
 def errors(bores, rings, ref) -> float:
     """The largest wear error over realizations (see the module docstring)."""
     return max(wear_error(b, r, rb, rr) for b, r, rb, rr in zip(bores, rings, ref["bore"], ref["ring"]))
+
+
+def check_ports(params, excitation, job, n=50, seed=0):
+    """Max relative difference of the numpy and CasADi right-hand sides from wecjax's at ``n``
+    random scaled states and times (the ports must be the same function), and of the initial
+    states."""
+    import jax
+
+    import wecjax
+
+    model = wecjax.Compressible()
+    scale = job["scale"]
+    jrhs = jax.jit(lambda t, u: model.rhs(t, u * scale, (params, excitation)) / scale)
+    try:
+        import casadi as ca
+
+        import _casadi_model as cm
+
+        t_sym, u_sym = ca.SX.sym("t"), ca.SX.sym("u", scale.size)
+        interp = ca.interpolant("F_exc", "bspline", [[float(v) for v in job["force_grid"]]], [float(v) for v in job["force"]])
+        cas = ca.Function("f", [t_sym, u_sym], [cm._rhs(t_sym, u_sym * ca.DM(scale), job["d"], job["A"], job["B"], job["C"], interp(t_sym)) / ca.DM(scale)])
+    except ImportError:
+        cas = None
+    rng = np.random.default_rng(seed)
+    worst = {"numpy": 0.0, "casadi": 0.0}
+    T = float(job["force_grid"][-1])
+    for _ in range(n):
+        u = job["y0"] + rng.normal(size=scale.size) * 10.0
+        u[0] = rng.uniform(-2.0, 2.0)
+        t = rng.uniform(0.0, T)
+        ref = np.asarray(jrhs(t, u))
+        denom = np.abs(ref) + 1e-12 * np.max(np.abs(ref)) + 1e-300
+        a = npm.rhs_si(t, u * scale, job["d"], job["A"], job["B"], job["C"], job["exc"]) / scale
+        worst["numpy"] = max(worst["numpy"], float(np.max(np.abs(a - ref) / denom)))
+        if cas is not None:
+            # The B-spline excitation differs from wecjax's Hermite one by ~1e-8 relative.
+            b = np.asarray(cas(t, u)).ravel()
+            worst["casadi"] = max(worst["casadi"], float(np.max(np.abs(b - ref) / denom)))
+    worst["y0"] = float(np.max(np.abs(job["y0"] * scale - np.asarray(model.initial_state(params)))))
+    return worst

@@ -100,6 +100,9 @@ def main(argv=None):
     log(f"reference (wecjax Kvaerno3, 1e-9): {ref['wall_s']:.1f} s, {ref['steps']:.0f} steps per realization, failed {ref['failed']}")
     excs = [wecjax.sea_excitation(k, sea, params.body, T) for k in check]
     jobs = hz.foreign_inputs(params, excs, T, t0s, levels)
+    ports = hz.check_ports(params, excs[0], jobs[0])
+    log(f"port check at 50 random states, max relative rhs difference from wecjax: numpy {ports['numpy']:.1e}, "
+        f"CasADi {ports['casadi']:.1e}; initial state {ports['y0']:.1e}")
     rows = []
     cross = None
     if not args.no_casadi:
@@ -166,6 +169,7 @@ def main(argv=None):
         "speedup_vs_compiled": ours / matched["CVODES"]["throughput"] if matched.get("CVODES") else None,
         "matched": {k: v for k, v in matched.items()},
         "reference_cross_check_error": cross,
+        "port_check": ports,
         "ladder": rows,
         "machine": info,
     }
