@@ -222,3 +222,21 @@ def check_ports(params, excitation, job, n=50, seed=0):
             worst["casadi"] = max(worst["casadi"], float(np.max(np.abs(b - ref) / denom)))
     worst["y0"] = float(np.max(np.abs(job["y0"] * scale - np.asarray(model.initial_state(params)))))
     return worst
+
+
+def reference(params, sea, keys, levels, T, t_start, cache=None):
+    """The tight-tolerance reference (Kvaerno3, rtol = atol = 1e-9; Kvaerno4/5 exhaust their step
+    budget at this tolerance here). ``cache``: an .npz path; reused when it holds the same case
+    (the keys, levels, T and t_start), so throughput.py and work_precision.py can share it."""
+    tag = np.concatenate([np.asarray(keys, float).ravel(),
+                          np.asarray(levels, float), [T, t_start, float(params.motor.generator_damping), float(sea.hs), float(sea.tp)]])
+    if cache is not None and Path(cache).exists():
+        with np.load(cache) as data:
+            if data["tag"].shape == tag.shape and np.array_equal(data["tag"], tag):
+                return {"bore": data["bore"], "ring": data["ring"], "wall_s": float(data["wall_s"]), "steps": float(data["steps"]),
+                        "failed": int(data["failed"]), "cached": True}
+    ref = wecjax_wear(params, sea, keys, levels, T, t_start, rtol=1e-9, atol=1e-9, repeats=0)
+    if cache is not None:
+        Path(cache).parent.mkdir(parents=True, exist_ok=True)
+        np.savez(cache, tag=tag, bore=ref["bore"], ring=ref["ring"], wall_s=ref["wall_s"], steps=ref["steps"], failed=ref["failed"])
+    return {**ref, "cached": False}

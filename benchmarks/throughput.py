@@ -66,6 +66,7 @@ def parse_args(argv=None):
     p.add_argument("--methods", default="LSODA,BDF,Radau", help="scipy methods, comma-separated ('' for none)")
     p.add_argument("--no-casadi", action="store_true")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--reference-cache", default="results/benchmarks/reference.npz", help="where the tight reference is kept for reuse")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout, the log on stderr")
     return p.parse_args(argv)
 
@@ -91,13 +92,13 @@ def main(argv=None):
     sea = wecjax.SeaState(args.hs, args.tp)
     T, t0s = args.duration, args.t_start
     levels = mc.default_levels(params, 0.05)
-    keys = jax.random.split(jax.random.PRNGKey(args.seed), max(args.realizations, args.check_realizations))
-    check = keys[: args.check_realizations]
+    keys = jax.random.split(jax.random.PRNGKey(args.seed), args.realizations)
+    check = jax.random.split(jax.random.PRNGKey(args.seed), args.check_realizations)  # the same as work_precision.py's
     log(f"Hs {args.hs} m, Tp {args.tp} s, {T:g} s per realization (statistics from {t0s:g} s); target wear-profile error {args.target:g}")
 
     # Tight reference.
-    ref = hz.wecjax_wear(params, sea, check, levels, T, t0s, rtol=1e-9, atol=1e-9, repeats=0)
-    log(f"reference (wecjax Kvaerno3, 1e-9): {ref['wall_s']:.1f} s, {ref['steps']:.0f} steps per realization, failed {ref['failed']}")
+    ref = hz.reference(params, sea, check, levels, T, t0s, cache=args.reference_cache)
+    log(f"reference (wecjax Kvaerno3, 1e-9{', cached' if ref['cached'] else ''}): {ref['wall_s']:.1f} s, {ref['steps']:.0f} steps per realization, failed {ref['failed']}")
     excs = [wecjax.sea_excitation(k, sea, params.body, T) for k in check]
     jobs = hz.foreign_inputs(params, excs, T, t0s, levels)
     ports = hz.check_ports(params, excs[0], jobs[0])
@@ -149,7 +150,7 @@ def main(argv=None):
     w = matched["wecjax"]
     full = None
     if w is not None:
-        full = hz.wecjax_wear(params, sea, keys[: args.realizations], levels, T, t0s, rtol=w["tol"], atol=w["tol"], repeats=1)
+        full = hz.wecjax_wear(params, sea, keys, levels, T, t0s, rtol=w["tol"], atol=w["tol"], repeats=1)
         full["throughput"] = args.realizations * T / full["wall_s"]
         log(f"wecjax ensemble of {args.realizations} at tol {w['tol']:g}: {full['wall_s']:.1f} s, {full['throughput']:.1f} realization-s per wall-s, "
             f"compile {full['compile_s']:.1f} s, failed {full['failed']}")

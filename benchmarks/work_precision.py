@@ -52,6 +52,7 @@ def main():
     p.add_argument("--tolerances", type=float, nargs="+", default=[1e-3, 1e-4, 1e-5, 1e-6, 1e-7])
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), help="names from VARIANTS")
     p.add_argument("--foreign", help="a throughput.py --json record to overlay")
+    p.add_argument("--reference-cache", default="results/benchmarks/reference.npz", help="shared with throughput.py")
     p.add_argument("--out", default="results")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
@@ -61,8 +62,8 @@ def main():
     levels = mc.default_levels(params, 0.05)
     keys = jax.random.split(jax.random.PRNGKey(0), args.realizations)
     T, t0 = args.duration, args.t_start
-    ref = hz.wecjax_wear(params, sea, keys, levels, T, t0, rtol=1e-9, atol=1e-9, repeats=0)
-    print(f"reference: Kvaerno3 1e-9, {ref['wall_s']:.0f} s, {ref['steps']:.0f} steps per realization", file=log, flush=True)
+    ref = hz.reference(params, sea, keys, levels, T, t0, cache=args.reference_cache)
+    print(f"reference: Kvaerno3 1e-9{' (cached)' if ref['cached'] else ''}, {ref['wall_s']:.0f} s, {ref['steps']:.0f} steps per realization", file=log, flush=True)
     points = []
     for name in args.variants:
         for tol in args.tolerances:

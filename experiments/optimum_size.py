@@ -14,7 +14,9 @@ bore-wear profile, normalised by the reference design, plus the penalty when the
 falls below ``--power-fraction`` of the reference power; no ring term) by Adam on the bounded
 design coordinate, from the reference. The same objective, on the same realizations, is then
 evaluated on a grid of the variable, and the descent's answer is checked against the grid's
-minimum (refined by a parabola through the three lowest points). Writes optimum_<param>.png.
+minimum and against where the grid's mean power crosses the target (with the wear monotone
+in the variable, the constrained optimum sits there). ``--centre X --grid A B`` skips the
+descent for a finer grid. Writes optimum_<param>.png.
 """
 
 from _common import outdir, parser
@@ -79,12 +81,15 @@ def descent(args, out):
               f"soft bore peak {r['bore_wear_peak']:.4g} m/s, power {r['mean_power'] / 1e3:.1f} kW"
               + (f", {r['failed']} failed" if r["failed"] else ""), flush=True)
 
-    best, history = dz.optimise(base, obj, keys, iterations=args.iterations, learning_rate=args.learning_rate,
-                                start=start, progress=progress)
-    x_gd = float(best.physical()[name])
+    if args.centre is None:
+        best, history = dz.optimise(base, obj, keys, iterations=args.iterations, learning_rate=args.learning_rate,
+                                    start=start, progress=progress)
+        x_gd = float(best.physical()[name])
+    else:  # grid only, around a given value (e.g. a finer look at an earlier descent's answer)
+        history, x_gd = [], float(args.centre)
 
     lo, hi = dz.DESIGN_BOUNDS[name][:2]
-    grid = np.linspace(*(args.grid if args.grid else (max(lo * 1.05, 0.6 * x_gd), min(hi * 0.95, 1.4 * x_gd))), args.grid_points)
+    grid = np.linspace(*(args.grid if args.grid else (max(lo * 1.02, 0.85 * x_gd), min(hi * 0.98, 1.15 * x_gd))), args.grid_points)
     f = eqx.filter_jit(lambda d: dz.evaluate(d, keys, obj, base))
     values = []
     for x in grid:
@@ -93,25 +98,28 @@ def descent(args, out):
         print(f"  grid {name} = {x:.4f}: J = {values[-1][0]:.4f}, soft bore peak {values[-1][1]:.4g} m/s, power {values[-1][2] / 1e3:.1f} kW"
               + (f", {int(aux['failed'])} failed" if int(aux["failed"]) else ""), flush=True)
     jv = np.array([v[0] for v in values])
+    pw = np.array([v[2] for v in values])
     k = int(np.argmin(jv))
-    if 0 < k < len(grid) - 1:
-        c = np.polyfit(grid[k - 1:k + 2], jv[k - 1:k + 2], 2)
-        x_grid = float(-c[1] / (2 * c[0])) if c[0] > 0 else float(grid[k])
-        where = "interior"
-    else:
-        x_grid, where = float(grid[k]), "at the end of the grid"
     spacing = float(grid[1] - grid[0])
-    print(f"{name}: gradient descent {x_gd:.4f}, grid minimum {x_grid:.4f} ({where}; grid spacing {spacing:.3g}); "
-          f"difference {x_gd - x_grid:+.4f} = {(x_gd - x_grid) / spacing:+.2f} grid spacings")
-    j_best = min(h["objective"] for h in history if h["failed"] == 0)
-    print(f"J: reference {history[0]['objective']:.4f}, descent {j_best:.4f}, grid minimum {jv[k]:.4f}")
+    where = "interior" if 0 < k < len(grid) - 1 else "at the end of the grid"
+    print(f"{name}: {'gradient descent' if history else 'centre'} {x_gd:.4f}; lowest J on the grid at {grid[k]:.4f} ({where}; "
+          f"grid spacing {spacing:.3g}); difference {x_gd - grid[k]:+.4f} = {(x_gd - grid[k]) / spacing:+.2f} grid spacings")
+    # Where the power constraint binds (linear interpolation of the grid's power): with the
+    # wear monotone in the variable, the constrained optimum sits there.
+    cross = [float(grid[i] + (obj.power_target - pw[i]) * (grid[i + 1] - grid[i]) / (pw[i + 1] - pw[i]))
+             for i in range(len(grid) - 1) if (pw[i] - obj.power_target) * (pw[i + 1] - obj.power_target) < 0]
+    if cross:
+        print(f"{name}: mean power crosses the target at {', '.join(f'{c:.4f}' for c in cross)} (grid interpolation)")
+    if history:
+        j_best = min(h["objective"] for h in history if h["failed"] == 0 and h["feasible"])
+        print(f"J: reference {history[0]['objective']:.4f}, descent (best feasible) {j_best:.4f}, grid minimum {jv[k]:.4f}")
 
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     ax[0].plot(grid, jv, "o-", label="objective on the grid")
     xs = [h["design"][name] for h in history]
     ax[0].plot(xs, [h["objective"] for h in history], "x--", color="C3", label="gradient-descent iterates")
-    ax[0].axvline(x_grid, color="C0", lw=0.8, ls=":")
-    ax[0].set(xlabel=f"{name} [{dz.DESIGN_BOUNDS[name][2]}] (constant machinery force)", ylabel="J", title="power-constrained bore-wear objective")
+    ax[0].axvline(grid[k], color="C0", lw=0.8, ls=":")
+    ax[0].set(xlabel=f"{name} [{dz.DESIGN_BOUNDS[name][2]}] (constant machinery force)", ylabel="J", yscale="log", title="power-constrained bore-wear objective")
     ax[0].legend()
     ax[1].plot(grid, [v[1] for v in values], "o-", color="C1")
     ax[1].set(xlabel=name, ylabel="soft bore-wear peak [m/s]")
@@ -137,8 +145,9 @@ def main():
     p.add_argument("--power-fraction", type=float, default=0.95)
     p.add_argument("--iterations", type=int, default=12)
     p.add_argument("--learning-rate", type=float, default=0.15)
-    p.add_argument("--grid", type=float, nargs=2, default=None, help="descent: grid range (default 0.6-1.4 x the answer)")
+    p.add_argument("--grid", type=float, nargs=2, default=None, help="descent: grid range (default 0.85-1.15 x the descent's answer)")
     p.add_argument("--grid-points", type=int, default=9)
+    p.add_argument("--centre", type=float, default=None, help="descent mode without the descent: only the grid, around this value")
     args = p.parse_args()
     out = outdir(args.out)
     if args.duration is None:
