@@ -68,6 +68,12 @@ def test_optimise_runs_and_records_history(setup):
     assert all(np.isfinite(h["objective"]) for h in history)
     assert history[0]["design"]["half_length"] == pytest.approx(2.5)
     wecjax.validate(dz.to_params(best, params))
+    # The best design is the lowest objective among the feasible iterates (power >= target).
+    feasible = [h for h in history if h["feasible"] and h["failed"] == 0]
+    assert all(h["feasible"] == (h["mean_power"] >= obj.power_target) for h in history)
+    chosen = min(feasible or history, key=lambda h: h["objective"])
+    for name, value in best.physical().items():
+        assert float(value) == pytest.approx(chosen["design"][name], rel=1e-12)
 
 
 def test_subset_design_with_constant_force_matches_cylinder_variant(params):
