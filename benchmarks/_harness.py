@@ -24,8 +24,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _numpy_model as npm  # noqa: E402
 
-K_WEAR, T_RING = 1e-18, 3e-3  # wecjax.wear.WearParameters defaults [m^2/N], [m]
-
 
 def cpu_model() -> str:
     try:
@@ -37,8 +35,10 @@ def cpu_model() -> str:
     return "unknown"
 
 
-def wear_from_samples(ts, x, v, p_a, p_b, levels, t_start):
-    """(bore wear rate per level [m/s], ring wear rate [m/s]) from samples at a fixed interval."""
+def wear_from_samples(ts, x, v, p_a, p_b, levels, t_start, k_wear, t_ring):
+    """(bore wear rate per level [m/s], ring wear rate [m/s]) from samples at a fixed interval;
+    ``k_wear`` [m^2/N] and ``t_ring`` [m] as in ``wecjax.wear.WearParameters`` (passed in, so
+    the pool workers need not import JAX)."""
     dt = ts[1] - ts[0]
     w = ts[:-1] >= t_start - 1e-9
     p = np.maximum(p_a, p_b)
@@ -53,16 +53,18 @@ def wear_from_samples(ts, x, v, p_a, p_b, levels, t_start):
     np.add.at(diff, stop, -p_mid)
     psum = np.cumsum(diff)[: len(levels)]
     T = dt * np.count_nonzero(w)
-    return K_WEAR * T_RING * psum / T, K_WEAR * np.sum(p_mid * speed) * dt / T
+    return k_wear * t_ring * psum / T, k_wear * np.sum(p_mid * speed) * dt / T
 
 
 def wear_error(bore, ring, ref_bore, ref_ring) -> float:
     return max(float(np.max(np.abs(bore - ref_bore)) / np.max(ref_bore)), abs(ring - ref_ring) / ref_ring)
 
 
-def _sampled_wear(ts, u, scale, n_rad, levels, t_start):
-    y = u * scale
-    return wear_from_samples(ts, y[:, 0], y[:, 1], y[:, 2 + n_rad], y[:, 3 + n_rad], levels, t_start)
+def _sampled_wear(ts, u, job):
+    y = u * job["scale"]
+    n_rad = job["B"].shape[0]
+    return wear_from_samples(ts, y[:, 0], y[:, 1], y[:, 2 + n_rad], y[:, 3 + n_rad], job["levels"], job["t_start"],
+                             job["k_wear"], job["t_ring"])
 
 
 # --- foreign solvers, one realization per call (process-pool workers) -------------------------
@@ -83,7 +85,7 @@ def scipy_job(job):
     wall = time.perf_counter() - t0
     if not sol.success:
         return {"ok": False, "wall_s": wall, "message": sol.message}
-    bore, ring = _sampled_wear(ts, sol.y.T, scale, B.shape[0], job["levels"], job["t_start"])
+    bore, ring = _sampled_wear(ts, sol.y.T, job)
     return {"ok": True, "wall_s": wall, "bore": bore, "ring": ring, "nfev": int(sol.nfev)}
 
 
@@ -103,7 +105,7 @@ def casadi_job(job):
     except RuntimeError as err:
         return {"ok": False, "wall_s": time.perf_counter() - t0, "build_s": build, "message": str(err)[:300]}
     wall = time.perf_counter() - t0
-    bore, ring = _sampled_wear(ts, u, scale, job["B"].shape[0], job["levels"], job["t_start"])
+    bore, ring = _sampled_wear(ts, u, job)
     return {"ok": True, "wall_s": wall, "build_s": build, "bore": bore, "ring": ring}
 
 
@@ -132,6 +134,9 @@ def _warm(_):
 
 def foreign_inputs(params, exc_list, T, t_start, levels, sample_dt=0.01):
     """The numpy pieces the workers need, per realization."""
+    from wecjax.wear import WearParameters
+
+    wp = WearParameters()
     p, A, B, C = npm.extract_params(params)
     d = npm._derived(p)
     scale = npm.state_scale(params)
@@ -141,7 +146,8 @@ def foreign_inputs(params, exc_list, T, t_start, levels, sample_dt=0.01):
         exc = npm.excitation_arrays(e)
         grid = exc[0] + exc[1] * np.arange(exc[2].shape[-1])
         out.append({"d": d, "A": A, "B": B, "C": C, "exc": exc, "scale": scale, "y0": y0, "T": T, "t_start": t_start,
-                    "levels": np.asarray(levels, float), "sample_dt": sample_dt, "force_grid": grid, "force": exc[2]})
+                    "levels": np.asarray(levels, float), "sample_dt": sample_dt, "force_grid": grid, "force": exc[2],
+                    "k_wear": wp.wear_coefficient, "t_ring": wp.ring_thickness})
     return out
 
 
@@ -151,19 +157,19 @@ def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kv
     """wecjax's streaming statistics (jit + vmap over ``keys``): per-realization bore profiles and
     ring wear, the best wall time of ``repeats`` calls after the first, and compile time."""
     import diffrax
-    import equinox as eqx
     import jax
 
-    import wecjax
     from wecjax import montecarlo as mc
+    from wecjax import solvers as rosenbrock
+    from wecjax.wear import bore_wear_rate, ring_wear_rate
 
     settings = mc.StreamSettings(duration=T, t_start=t_start, chunk=50.0, soft_width=None, rtol=rtol, atol=atol,
                                  pcoeff=pcoeff, icoeff=icoeff, max_steps_per_chunk=400_000)
-    from wecjax import solvers as rosenbrock
-
     make = getattr(diffrax, solver, None) or getattr(rosenbrock, solver)
-    fn = eqx.filter_jit(lambda p, k: jax.vmap(lambda kk: mc.wear_statistics(p, wecjax.realize(kk, sea), levels, settings=settings,
-                                                                              solver=make()))(k))
+
+    def fn(p, k):
+        return mc.ensemble_statistics(p, sea, k, levels, settings=settings, solver=make())
+
     t0 = time.perf_counter()
     sums = jax.block_until_ready(fn(params, keys))
     first = time.perf_counter() - t0
@@ -174,8 +180,8 @@ def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kv
         times.append(time.perf_counter() - t0)
     wall = min(times) if times else first
     s = jax.device_get(sums)
-    return {"ok": bool(np.all(s.result == 0)), "bore": K_WEAR * T_RING * s.pressure_at_crossings / s.time[:, None],
-            "ring": K_WEAR * s.ring / s.time, "wall_s": wall, "compile_s": max(first - wall, 0.0) if times else None,
+    return {"ok": bool(np.all(s.result == 0)), "bore": bore_wear_rate(s.pressure_at_crossings, s.time[:, None]),
+            "ring": ring_wear_rate(s.ring, s.time), "wall_s": wall, "compile_s": max(first - wall, 0.0) if times else None,
             "failed": int(np.sum(s.result != 0)), "steps": float(np.mean(s.num_steps))}
 
 

@@ -33,9 +33,7 @@ from wecjax import wear
 
 def smooth_peak_fn(obj, base):
     def f(d, key):
-        _, aux = dz.evaluate(d, key[None], obj, base)
-        b = aux["bore_wear_rate"] / obj.bore_ref
-        return obj.bore_ref * obj.temperature * jax.nn.logsumexp(b / obj.temperature)
+        return dz.evaluate(d, key[None], obj, base)[1]["bore_wear_smooth_peak"]
     return f
 
 
@@ -43,15 +41,6 @@ def make_obj(base, duration, t_start, width):
     settings = mc.StreamSettings(duration=duration, t_start=t_start, chunk=50.0, soft_width=width)
     return dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=mc.default_levels(base, 0.05),
                             settings=settings, bore_ref=1.2e-14)
-
-
-def dlogp_du(d0):
-    out = {}
-    for name, u in d0.u.items():
-        lo, hi = dz.DESIGN_BOUNDS[name][:2]
-        s = float(jax.nn.sigmoid(u))
-        out[name] = (np.log(hi) - np.log(lo)) * s * (1 - s)
-    return out
 
 
 def scan_rg(base, key, duration, t_start, widths, rel=0.01, points=41):
@@ -91,7 +80,7 @@ def main():
     base = wecjax.reference_config()
     d0 = dz.Design.of(base)
     names = list(d0.u)
-    scale = dlogp_du(d0)
+    scale = {n: float(v) for n, v in d0.log_derivative().items()}
     keys = jax.random.split(jax.random.PRNGKey(7), args.realizations)
 
     # 1. Nonsmoothness of a single realization.

@@ -4,7 +4,7 @@ For each parameter p of wecjax.design.DESIGN_BOUNDS: the gradient d f / d p and 
 d log f / d log p of f = smooth peak of the soft bore-wear profile, ring wear rate, and mean
 power. Reverse mode through the chunked diffrax solves, on a fixed ensemble (common random
 numbers). Elasticities are computed from the gradient in the bounded design coordinates u via
-d log p / d u = (log hi - log lo) sigmoid(u) (1 - sigmoid(u)). The Jacobian is taken per
+d log p / d u (``Design.log_derivative``). The Jacobian is taken per
 realization (vmap of jacrev), so each entry comes with a 95 % Student-t interval over the
 realizations (the mean gradient's interval, divided by the ensemble-mean f). Prints the time
 and peak memory of the Jacobian. Writes sensitivities.png. (Issue 4, item 5b.)
@@ -43,9 +43,7 @@ def main():
 
     def quantities(d, key):
         _, aux = dz.evaluate(d, key[None], obj, base)
-        b = aux["bore_wear_rate"] / obj.bore_ref
-        smooth_peak = obj.bore_ref * obj.temperature * jax.nn.logsumexp(b / obj.temperature)
-        return jnp.stack([smooth_peak, aux["ring_wear_rate"], aux["mean_power"], aux["failed"].astype(float)])
+        return jnp.stack([aux["bore_wear_smooth_peak"], aux["ring_wear_rate"], aux["mean_power"], aux["failed"].astype(float)])
 
     f_all = np.asarray(eqx.filter_jit(jax.vmap(quantities, in_axes=(None, 0)))(d0, keys))  # [realization, 4]
     t0 = time.perf_counter()
@@ -64,11 +62,11 @@ def main():
           f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     elasticity = np.zeros((3, len(names)))
     half = np.zeros((3, len(names)))
+    log_derivative = d0.log_derivative()
     print(f"{'parameter':>18s} {'value':>10s} | " + " | ".join(f"{lab:>34s}" for lab in labels))
     for j, name in enumerate(names):
-        lo, hi, unit, _ = dz.DESIGN_BOUNDS[name]
-        s = float(jax.nn.sigmoid(d0.u[name]))
-        dlogp_du = (np.log(hi) - np.log(lo)) * s * (1 - s)
+        unit = dz.DESIGN_BOUNDS[name][2]
+        dlogp_du = float(log_derivative[name])
         du = np.asarray(jac.u[name])  # [realization, 3]
         mean, _, ci = mc.confidence_interval(du, axis=0)
         grad = mean / (dlogp_du * phys[name])  # d f / d p

@@ -90,6 +90,16 @@ class Design(eqx.Module):
             out[name] = jnp.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * jax.nn.sigmoid(u))
         return out
 
+    def log_derivative(self) -> dict:
+        """{name: d log p / d u} = (log hi - log lo) sigmoid(u) (1 - sigmoid(u)): turns a
+        gradient in u into an elasticity (divide by f) or a gradient in p (divide by p)."""
+        out = {}
+        for name, u in self.u.items():
+            lo, hi = DESIGN_BOUNDS[name][:2]
+            s = jax.nn.sigmoid(u)
+            out[name] = (math.log(hi) - math.log(lo)) * s * (1.0 - s)
+        return out
+
     @classmethod
     def from_physical(cls, values: dict, keep: str | None = None) -> "Design":
         """The coordinates of given physical values (each must lie strictly inside its bounds)."""
@@ -184,10 +194,11 @@ def _sea_terms(params: WEC, sea: SeaState, keys, obj: WearObjective):
 
 
 def evaluate(design: Design, keys, obj: WearObjective, base: WEC):
-    """J and a dict of its parts (bore profile, smooth peak, ring wear, power, failures)."""
+    """J and a dict of its parts: the bore profile, its peak and its smooth peak [m/s] (the
+    term J uses, times bore_ref), ring wear, power, failures; each weighted over sea states."""
     params = to_params(design, base)
     j = 0.0
-    aux = {"bore_wear_rate": 0.0, "ring_wear_rate": 0.0, "mean_power": 0.0, "failed": 0}
+    aux = {"bore_wear_rate": 0.0, "bore_wear_smooth_peak": 0.0, "ring_wear_rate": 0.0, "mean_power": 0.0, "failed": 0}
     for sea, w in zip(obj.sea_states, obj.weights):
         bore, ring, power, failed = _sea_terms(params, sea, keys, obj)
         b = bore / obj.bore_ref
@@ -195,6 +206,7 @@ def evaluate(design: Design, keys, obj: WearObjective, base: WEC):
         shortfall = jnp.maximum((obj.power_target - power) / obj.power_scale, 0.0)
         j = j + w * (smax + obj.ring_weight * ring / obj.ring_ref + obj.power_weight * shortfall**2)
         aux["bore_wear_rate"] = aux["bore_wear_rate"] + w * bore
+        aux["bore_wear_smooth_peak"] = aux["bore_wear_smooth_peak"] + w * obj.bore_ref * smax
         aux["ring_wear_rate"] = aux["ring_wear_rate"] + w * ring
         aux["mean_power"] = aux["mean_power"] + w * power
         aux["failed"] = aux["failed"] + failed

@@ -209,12 +209,14 @@ def wear_statistics(
 
 @eqx.filter_jit
 def ensemble_statistics(params: WEC, sea, keys, levels, *, model: AbstractModel = Compressible(),
-                        settings: StreamSettings = StreamSettings(), scheme: str = "paper") -> WearSums:
+                        settings: StreamSettings = StreamSettings(), scheme: str = "paper",
+                        solver: diffrax.AbstractSolver | None = None) -> WearSums:
     """:func:`wear_statistics` for every key (vmapped), jitted with the parameters as an
     argument, so a sweep over parameter values compiles once per shape."""
     from .waves import realize
 
-    return jax.vmap(lambda k: wear_statistics(params, realize(k, sea, scheme=scheme), levels, model=model, settings=settings))(keys)
+    return jax.vmap(lambda k: wear_statistics(params, realize(k, sea, scheme=scheme), levels, model=model, settings=settings,
+                                              solver=solver))(keys)
 
 
 def confidence_interval(samples, axis=0, level=0.95):
