@@ -23,7 +23,9 @@ import numpy as np
 from . import crossings, spectra, wear
 from .model import AbstractModel, Compressible
 from .params import WEC
-from .simulate import SimulationResult, _solve
+from . import batched
+from .batched import FusedSolver
+from .simulate import SimulationResult, _cylinder_end_reached, _solve
 from .waves import WaveComponents, excitation_history
 
 __all__ = ["StreamSettings", "WearSums", "wear_statistics", "ensemble_statistics", "monte_carlo", "confidence_interval", "default_levels"]
@@ -120,6 +122,58 @@ def _zeros(n_levels, n_freq):
                     z, z, z, z, z, z, jnp.zeros(n_freq), z, z, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
 
+def _fold_chunk(sums, last_sign, alive, t_a, ts, ys, result, num_steps, params, exc, levels, model, s: StreamSettings):
+    """Fold one chunk's samples ``ys`` (SI, at ``ts``) into the running sums of one realization.
+
+    Returns (sums, last velocity sign, whether the realization is still healthy).
+    """
+    obs = jax.vmap(lambda t, yy: model.observables(t, yy, params, exc))(ts, ys)
+    x, v = ys[:, 0], ys[:, 1]
+    p = jnp.maximum(obs["P_A"], obs["P_B"])
+    # Interval weights: inside the statistics window, and only while the solve is healthy.
+    ok = alive & (result == SimulationResult.SUCCESSFUL)
+    in_window = (ts[:-1] >= s.t_start) & ok
+    dt = s.sample_dt * in_window
+    p_mid = 0.5 * (p[:-1] + p[1:])
+    speed = 0.5 * (jnp.abs(v[:-1]) + jnp.abs(v[1:]))
+    x_safe = jnp.where(jnp.isfinite(x), x, 0.0)
+    v_safe = jnp.where(jnp.isfinite(v), v, 0.0)
+    count = crossings.hard_crossings(x_safe, levels, weights=in_window.astype(jnp.float64))
+    psum = crossings.hard_crossings(x_safe, levels, weights=jnp.where(in_window, p_mid, 0.0))
+    if s.soft_width is not None:
+        soft = crossings.soft_crossings(x_safe, levels, s.soft_width, weights=in_window.astype(jnp.float64))
+        soft_p = crossings.soft_crossings(x_safe, levels, s.soft_width, weights=jnp.where(in_window, p_mid, 0.0))
+        sv = jax.nn.sigmoid(v_safe / s.soft_velocity_width)
+        soft_rev = jnp.sum(jnp.abs(jnp.diff(sv)) * in_window)
+    else:
+        soft = soft_p = jnp.zeros_like(levels)
+        soft_rev = jnp.zeros(())
+    v_window = jnp.where(ts >= s.t_start, v_safe, 0.0)  # zeros carry no sign: outside the window nothing counts
+    rev, sign = crossings.reversals(v_window[:-1], s.reversal_threshold, last_sign)
+    segment_ok = ok & (t_a >= s.t_start)
+    psd = spectra.segment_periodogram(x_safe[:-1], s.sample_dt) * segment_ok
+    gen = jnp.where(jnp.isfinite(obs["generator_power"]), obs["generator_power"], 0.0)
+    new = WearSums(
+        time=sums.time + jnp.sum(dt),
+        crossings=sums.crossings + count,
+        pressure_at_crossings=sums.pressure_at_crossings + psum,
+        soft_crossings=sums.soft_crossings + soft,
+        soft_pressure_at_crossings=sums.soft_pressure_at_crossings + soft_p,
+        reversals=sums.reversals + jnp.where(ok, rev, 0),
+        soft_reversals=sums.soft_reversals + soft_rev,
+        sliding=sums.sliding + jnp.sum(speed * dt),
+        ring=sums.ring + jnp.sum(jnp.where(in_window, p_mid * speed, 0.0) * s.sample_dt),
+        pressure=sums.pressure + jnp.sum(jnp.where(in_window, p_mid, 0.0) * s.sample_dt),
+        energy=sums.energy + jnp.sum(0.5 * (gen[:-1] + gen[1:]) * dt),
+        psd=sums.psd + psd,
+        segments=sums.segments + segment_ok,
+        max_abs_x=jnp.maximum(sums.max_abs_x, jnp.max(jnp.where(in_window, jnp.abs(x_safe[:-1]), 0.0))),
+        num_steps=sums.num_steps + num_steps.astype(jnp.int32),
+        result=jnp.where(sums.result == 0, result, sums.result).astype(jnp.int32),
+    )
+    return new, sign, ok
+
+
 def wear_statistics(
     params: WEC,
     waves: WaveComponents,
@@ -135,7 +189,14 @@ def wear_statistics(
     Pure and traceable: ``jax.vmap`` over ``waves`` for an ensemble, ``jax.grad`` through the
     soft sums for gradients. Failed realizations keep ``result`` != 0 (and the sums stop
     growing at the failing chunk); :func:`monte_carlo` leaves them out and says so.
+
+    ``solver`` is a diffrax solver (default Kvaerno3) or a :class:`wecjax.batched.FusedSolver`
+    (forward only; for ensembles :func:`ensemble_statistics` batches it, which is where it pays).
     """
+    if isinstance(solver, FusedSolver):
+        one = jax.tree_util.tree_map(lambda a: a[None], waves)
+        sums = _fused_wear_statistics(params, one, levels, model=model, settings=settings, excitation_dt=excitation_dt, solver=solver)
+        return jax.tree_util.tree_map(lambda a: a[0], sums)
     levels = jnp.asarray(levels)
     s = settings
     n = s.samples_per_chunk
@@ -153,50 +214,7 @@ def wear_statistics(
         exc = excitation_history(waves, gain_om, gain, None, t0=t_a, dt=excitation_dt, n=exc_n)
         ts = t_a + local
         ys, result, stats = _solve(model, params, exc, y, ts, solver, controller, adjoint, s.max_steps_per_chunk, True)
-        obs = jax.vmap(lambda t, yy: model.observables(t, yy, params, exc))(ts, ys)
-        x, v = ys[:, 0], ys[:, 1]
-        p = jnp.maximum(obs["P_A"], obs["P_B"])
-        # Interval weights: inside the statistics window, and only while the solve is healthy.
-        ok = alive & (result == SimulationResult.SUCCESSFUL)
-        in_window = (ts[:-1] >= s.t_start) & ok
-        dt = s.sample_dt * in_window
-        p_mid = 0.5 * (p[:-1] + p[1:])
-        speed = 0.5 * (jnp.abs(v[:-1]) + jnp.abs(v[1:]))
-        x_safe = jnp.where(jnp.isfinite(x), x, 0.0)
-        v_safe = jnp.where(jnp.isfinite(v), v, 0.0)
-        count = crossings.hard_crossings(x_safe, levels, weights=in_window.astype(jnp.float64))
-        psum = crossings.hard_crossings(x_safe, levels, weights=jnp.where(in_window, p_mid, 0.0))
-        if s.soft_width is not None:
-            soft = crossings.soft_crossings(x_safe, levels, s.soft_width, weights=in_window.astype(jnp.float64))
-            soft_p = crossings.soft_crossings(x_safe, levels, s.soft_width, weights=jnp.where(in_window, p_mid, 0.0))
-            sv = jax.nn.sigmoid(v_safe / s.soft_velocity_width)
-            soft_rev = jnp.sum(jnp.abs(jnp.diff(sv)) * in_window)
-        else:
-            soft = soft_p = jnp.zeros_like(levels)
-            soft_rev = jnp.zeros(())
-        v_window = jnp.where(ts >= s.t_start, v_safe, 0.0)  # zeros carry no sign: outside the window nothing counts
-        rev, sign = crossings.reversals(v_window[:-1], s.reversal_threshold, last_sign)
-        segment_ok = ok & (t_a >= s.t_start)
-        psd = spectra.segment_periodogram(x_safe[:-1], s.sample_dt) * segment_ok
-        gen = jnp.where(jnp.isfinite(obs["generator_power"]), obs["generator_power"], 0.0)
-        new = WearSums(
-            time=sums.time + jnp.sum(dt),
-            crossings=sums.crossings + count,
-            pressure_at_crossings=sums.pressure_at_crossings + psum,
-            soft_crossings=sums.soft_crossings + soft,
-            soft_pressure_at_crossings=sums.soft_pressure_at_crossings + soft_p,
-            reversals=sums.reversals + jnp.where(ok, rev, 0),
-            soft_reversals=sums.soft_reversals + soft_rev,
-            sliding=sums.sliding + jnp.sum(speed * dt),
-            ring=sums.ring + jnp.sum(jnp.where(in_window, p_mid * speed, 0.0) * s.sample_dt),
-            pressure=sums.pressure + jnp.sum(jnp.where(in_window, p_mid, 0.0) * s.sample_dt),
-            energy=sums.energy + jnp.sum(0.5 * (gen[:-1] + gen[1:]) * dt),
-            psd=sums.psd + psd,
-            segments=sums.segments + segment_ok,
-            max_abs_x=jnp.maximum(sums.max_abs_x, jnp.max(jnp.where(in_window, jnp.abs(x_safe[:-1]), 0.0))),
-            num_steps=sums.num_steps + stats["num_steps"].astype(jnp.int32),
-            result=jnp.where(sums.result == 0, result, sums.result).astype(jnp.int32),
-        )
+        new, sign, ok = _fold_chunk(sums, last_sign, alive, t_a, ts, ys, result, stats["num_steps"], params, exc, levels, model, s)
         y_next = jnp.where(ok, ys[-1], y)
         return (y_next, new, sign, ok), None
 
@@ -207,16 +225,72 @@ def wear_statistics(
     return sums
 
 
+def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model: AbstractModel, settings: StreamSettings,
+                           excitation_dt: float, solver: FusedSolver) -> WearSums:
+    """:func:`wear_statistics` for a batch of realizations (leading axis of ``waves``) with the
+    fused ensemble integrator of :mod:`wecjax.batched`: one loop over chunks, each chunk one
+    batched solve whose samples are folded lane by lane. Forward only."""
+    levels = jnp.asarray(levels)
+    s = settings
+    n = s.samples_per_chunk
+    exc_n = int(round(s.chunk / excitation_dt)) + 1
+    n_freq = n // 2 + 1
+    batch = waves.omega.shape[0]
+    scale = model.state_scale(params)
+    gain_om, gain = params.body.excitation_omega, params.body.excitation_gain
+    local = jnp.arange(n + 1) * s.sample_dt
+
+    def rhs(t, u, exc):
+        return model.rhs(t, u * scale, (params, exc)) / scale
+
+    def event(u, exc):
+        return _cylinder_end_reached(None, u * scale, (params, exc))
+
+    fold = jax.vmap(lambda sums, sign, alive, t_a, ys, result, steps, exc: _fold_chunk(
+        sums, sign, alive, t_a, t_a + local, ys, result, steps, params, exc, levels, model, s), in_axes=(0, 0, 0, None, 0, 0, 0, 0))
+
+    def body(carry, k):
+        u, h, sums, last_sign, alive = carry
+        t_a = k * s.chunk
+        exc = jax.vmap(lambda w: excitation_history(w, gain_om, gain, None, t0=t_a, dt=excitation_dt, n=exc_n))(waves)
+        sol = batched.integrate_batch(rhs, exc, u, t_a, s.sample_dt, n, solver, rtol=s.rtol, atol=s.atol, pcoeff=s.pcoeff,
+                                      icoeff=s.icoeff, h0=h, event=event, max_steps=s.max_steps_per_chunk)
+        ys = sol.ys * scale
+        finite = jnp.all(jnp.isfinite(ys), axis=(1, 2))
+        result = jnp.select(
+            [sol.status == batched.DONE, sol.status == batched.EVENT],
+            [jnp.where(finite, SimulationResult.SUCCESSFUL, SimulationResult.NONFINITE), SimulationResult.PISTON_AT_CYLINDER_END],
+            SimulationResult.SOLVER_FAILED,
+        ).astype(jnp.int32)
+        new, sign, ok = fold(sums, last_sign, alive, t_a, ys, result, sol.num_steps, exc)
+        u_next = jnp.where(ok[:, None], sol.ys[:, -1], u)
+        return (u_next, sol.h, new, sign, ok), None
+
+    u0 = jnp.broadcast_to(model.initial_state(params) / scale, (batch, scale.shape[0]))
+    zeros = jax.vmap(lambda _: _zeros(levels.shape[0], n_freq))(jnp.arange(batch))
+    init = (u0, jnp.full((batch,), solver.first_step), zeros, jnp.zeros((batch,)), jnp.ones((batch,), bool))
+    (_, _, sums, _, _), _ = jax.lax.scan(body, init, jnp.arange(s.n_chunks))
+    return sums
+
+
 @eqx.filter_jit
 def ensemble_statistics(params: WEC, sea, keys, levels, *, model: AbstractModel = Compressible(),
                         settings: StreamSettings = StreamSettings(), scheme: str = "paper",
-                        solver: diffrax.AbstractSolver | None = None) -> WearSums:
-    """:func:`wear_statistics` for every key (vmapped), jitted with the parameters as an
-    argument, so a sweep over parameter values compiles once per shape."""
+                        solver: diffrax.AbstractSolver | FusedSolver | None = None) -> WearSums:
+    """:func:`wear_statistics` for every key, jitted with the parameters as an argument, so a
+    sweep over parameter values compiles once per shape.
+
+    ``solver``: a diffrax solver (default ``diffrax.Kvaerno3()``; the ensemble is a ``vmap``
+    of per-realization solves, and reverse-mode gradients work), or a
+    :class:`wecjax.batched.FusedSolver` (one fused solve of the whole ensemble per chunk,
+    several times faster forward, see benchmarks/README.md; no reverse mode).
+    """
     from .waves import realize
 
-    return jax.vmap(lambda k: wear_statistics(params, realize(k, sea, scheme=scheme), levels, model=model, settings=settings,
-                                              solver=solver))(keys)
+    waves = jax.vmap(lambda k: realize(k, sea, scheme=scheme))(keys)
+    if isinstance(solver, FusedSolver):
+        return _fused_wear_statistics(params, waves, levels, model=model, settings=settings, excitation_dt=0.1, solver=solver)
+    return jax.vmap(lambda w: wear_statistics(params, w, levels, model=model, settings=settings, solver=solver))(waves)
 
 
 def confidence_interval(samples, axis=0, level=0.95):

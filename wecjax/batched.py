@@ -1,0 +1,350 @@
+"""A lane-batched stiff integrator for ensembles, fused into one XLA while loop.
+
+Why this exists (benchmarks/README.md, ``profile_step.py``): vmapping a diffrax solve of the
+13-state model spends most of a step in control flow (the nested Newton loops of the implicit
+stages, masked lane by lane) and in LAPACK's LU, which XLA on CPU calls once per lane. Here a
+whole ensemble advances in one ``lax.while_loop`` whose body is straight-line code over the
+batch axis:
+
+* every lane keeps its own time, step size and controller state; one loop iteration is one
+  step *attempt* for every running lane (accepted or rejected per lane, finished lanes idle);
+* a step is a Kvaerno3 ESDIRK step (the default; the same tableau as ``diffrax.Kvaerno3``)
+  whose implicit stages take a fixed number of simplified-Newton iterations against one
+  matrix inverse per step, as straight-line code; a lane whose iteration has not converged
+  rejects its step. Or a Rosenbrock step (:class:`wecjax.solvers.RosenbrockTableau`,
+  "rodas3"/"ros3p"): one Jacobian, one inverse and s mat-vecs, no iterations at all, but
+  see the class for why it is not the default;
+* the Jacobian and df/dt come from one forward-mode pass (n + 1 tangents) at the start of a
+  step, and that pass also gives the f(t1, y1) needed by the step's Hermite dense output, so
+  an accepted step's end values are the next step's start values (first same as last);
+* the matrix inverse is written in jnp with the batch axis last (no pivoting, see
+  :func:`inverse`), so XLA vectorises it across lanes instead of calling LAPACK per lane,
+  and each linear solve is a mat-vec;
+* the solution is written straight into a sample buffer on the uniform grid t0 + i dt by
+  cubic Hermite interpolation, at most ``max_samples_per_step`` samples per step (the step
+  size is capped so a step never holds more); the writes are one scatter per iteration, and
+  no carried array of the sample buffer's size is ever selected lane by lane (which is what
+  a ``jax.vmap`` of a per-lane while loop would do).
+
+Step-size control is diffrax's PID controller (same formula, coefficients and clipping) on the
+RMS norm of err / (atol + rtol max(|y0|, |y1|)), so a tolerance means what it means for
+:func:`wecjax.simulate`. This integrator is forward only
+(the while loop has no reverse-mode rule); gradients go through the diffrax path.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .solvers import RosenbrockTableau, _RODAS3, _ROS3P, _value_and_jacobians
+
+__all__ = ["FusedSolver", "BatchedSolution", "inverse", "matvec", "integrate_batch"]
+
+_TABLEAUS = {"rodas3": _RODAS3, "ros3p": _ROS3P}
+
+# Kvaerno (2004) 3/2 ESDIRK, as diffrax.Kvaerno3: explicit first stage, stiffly accurate, L-stable.
+_KV3_GAMMA = 0.43586652150
+_g = _KV3_GAMMA
+_KV3_A = [[], [_g], [(-4 * _g**2 + 6 * _g - 1) / (4 * _g), (-2 * _g + 1) / (4 * _g)],
+          [(6 * _g - 1) / (12 * _g), -1 / ((24 * _g - 12) * _g), (-6 * _g**2 + 6 * _g - 1) / (6 * _g - 3)]]
+_KV3_C = [0.0, 2 * _g, 1.0, 1.0]
+_KV3_PRED = [[], [1.0], [1.0 - 1 / (2 * _g), 1 / (2 * _g)], [_KV3_A[2][0], _KV3_A[2][1], _g]]  # diffrax's predictor
+_KV3_E = [_KV3_A[3][0] - _KV3_A[2][0], _KV3_A[3][1] - _KV3_A[2][1], _KV3_A[3][2] - _g, _g]
+del _g
+
+# Lane status codes (BatchedSolution.status).
+_RUNNING, DONE, FAILED, EVENT = 0, 1, 2, 3
+_DONE, _FAILED, _EVENT = DONE, FAILED, EVENT
+
+
+class FusedSolver(eqx.Module):
+    """Settings of the fused ensemble integrator (all static).
+
+    Attributes:
+        method: "kvaerno3" (default; ESDIRK, L-stable, order 3 with an order-2 estimate),
+            "rodas3" (Rosenbrock, L-stable, order 3) or "ros3p" (Rosenbrock, A-stable).
+            The Rosenbrock methods cost about half as much per step, but on this model a
+            lane now and then gets trapped at a valve kink: the linearised step crosses the
+            kink, is rejected, and the step size collapses to ~1e-6 s for thousands of steps
+            (measured: one lane of 64 took 30,000 steps in 50 s where the others took
+            ~5,000), and the whole batch waits for it. Kvaerno3's Newton iterations see the
+            kink and do not get trapped.
+        newton_iterations, newton_tolerance: simplified-Newton iterations per implicit stage
+            (all of them are always run) and the convergence test (diffrax's VeryChord test:
+            rate / (1 - rate) |dz| < tolerance in the max norm scaled by atol + rtol |y0|).
+        safety, factor_min, factor_max: as diffrax's PIDController (factormin applies to a
+            rejected step; an accepted step never shrinks the next one).
+        max_samples_per_step: a step holds at most this many sample times (caps the step at
+            (max_samples_per_step - 1) sample intervals).
+        max_steps: step attempts per call (all lanes together) before the call gives up.
+        first_step: the initial step [s] when none is carried in.
+    """
+
+    method: str = eqx.field(static=True, default="kvaerno3")
+    safety: float = eqx.field(static=True, default=0.9)
+    factor_min: float = eqx.field(static=True, default=0.2)
+    factor_max: float = eqx.field(static=True, default=10.0)
+    max_samples_per_step: int = eqx.field(static=True, default=8)
+    max_steps: int = eqx.field(static=True, default=100_000)
+    newton_iterations: int = eqx.field(static=True, default=3)
+    newton_tolerance: float = eqx.field(static=True, default=0.01)
+    first_step: float = eqx.field(static=True, default=1e-4)
+
+    def __check_init__(self):
+        if self.method not in (*_TABLEAUS, "kvaerno3"):
+            raise ValueError(f"method must be 'kvaerno3' or one of {sorted(_TABLEAUS)}, got {self.method!r}")
+        if self.max_samples_per_step < 2:
+            raise ValueError("max_samples_per_step must be at least 2")
+        if not 0 < self.factor_min < 1 < self.factor_max:
+            raise ValueError("need 0 < factor_min < 1 < factor_max")
+
+    @property
+    def tableau(self) -> RosenbrockTableau:
+        return _TABLEAUS[self.method]
+
+    @property
+    def order(self) -> int:
+        return 3
+
+
+class BatchedSolution(eqx.Module):
+    """Samples of a batch of solves on t0 + i sample_dt, i = 0..n_samples.
+
+    ys: scaled states, shape (B, n_samples + 1, n); status: 1 reached the end, 2 failed
+    (step budget or step size collapse or non-finite state), 3 the event fired; num_steps,
+    num_rejected: per lane; h: the step size each lane would take next (carry it into the
+    next call for a warm start).
+    """
+
+    ys: jax.Array
+    status: jax.Array
+    num_steps: jax.Array
+    num_rejected: jax.Array
+    h: jax.Array
+
+
+def inverse(w):
+    """Inverses of a batch of small matrices, batch axis last: ``w`` has shape (n, n, B).
+
+    Gauss-Jordan elimination without pivoting, as n rank-one updates of the whole (n, n, B)
+    array, so XLA runs a few fused element-wise loops over contiguous lanes instead of one
+    LAPACK call per lane (on this CPU: 36 us for 64 lanes of 13 x 13 against 98 us for the
+    batched LAPACK solve; then each solve is a 3 us mat-vec instead of a triangular solve).
+    No pivoting is safe for the Rosenbrock matrix W = I / (h gamma) - J when h is small
+    enough (W is then diagonally dominant); a zero or tiny pivot gives non-finite or huge
+    stages, which the integrator rejects, shrinking h.
+    """
+    n = w.shape[0]
+    for k in range(n):
+        p = 1.0 / w[k, k]
+        row = (w[k] * p).at[k].set(p)
+        col = w[:, k]
+        w = w - col[:, None] * row[None]
+        w = w.at[:, k].set(-col * p)
+        w = w.at[k].set(row)
+    return w
+
+
+def matvec(m, x):
+    """``m @ x`` lane by lane for m (n, n, B) and x (n, B)."""
+    return jnp.einsum("ijb,jb->ib", m, x)
+
+
+class _Lanes(eqx.Module):
+    """The integrator's per-lane state; vectors are (n, B), the Jacobian (n, n, B)."""
+
+    t: jax.Array
+    u: jax.Array
+    f: jax.Array
+    dfdt: jax.Array
+    jac: jax.Array
+    h: jax.Array
+    inv_err_prev: jax.Array
+    rejected_last: jax.Array
+    next_sample: jax.Array
+    status: jax.Array
+    num_steps: jax.Array
+    num_rejected: jax.Array
+
+
+def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integrator: FusedSolver,
+                    *, rtol: float, atol: float, pcoeff: float = 0.2, icoeff: float = 0.4,
+                    h0=None, event=None, max_steps: int | None = None) -> BatchedSolution:
+    """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
+
+    Arguments:
+        rhs: per-lane right-hand side ``rhs(t, u, args) -> du/dt`` on flat (scaled) states.
+        args: per-lane arguments, every leaf with the batch as its leading axis.
+        u0: initial states, shape (B, n); t0: start time [s] (scalar, may be traced).
+        sample_dt, n_samples: the samples are at t0 + i sample_dt, i = 0..n_samples; the
+            solve ends at t0 + n_samples sample_dt.
+        rtol, atol, pcoeff, icoeff: tolerances (RMS norm) and controller coefficients, with
+            the meaning they have in diffrax's ``PIDController``.
+        h0: per-lane initial step sizes (B,), e.g. the ``h`` of a previous call.
+        event: optional ``event(u, args) -> bool``; a lane stops with status 3 at the first
+            accepted step where it is true.
+        max_steps: loop iterations (step attempts of the slowest lane) before giving up;
+            default ``integrator.max_steps``.
+    """
+    batch, n = u0.shape
+    k_max = integrator.max_samples_per_step
+    t_end = t0 + n_samples * sample_dt
+    h_max = (k_max - 1) * sample_dt * (1 - 1e-9)
+    h_min = 1e-12 * n_samples * sample_dt
+    order = float(integrator.order)
+    dtype = u0.dtype
+    eye = jnp.eye(n, dtype=dtype)[:, :, None]
+    sample_offsets = jnp.arange(k_max)[:, None]
+
+    # Per-lane functions, vmapped so that vectors come out batch-last: (n, B), (n, n, B).
+    f_b = jax.vmap(lambda t, u, a: rhs(t, u, a), in_axes=(0, 1, 0), out_axes=1)
+    fj_b = jax.vmap(lambda t, u, a: _value_and_jacobians(lambda tt, y: rhs(tt, y, a), t, u),
+                    in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
+    event_b = None if event is None else jax.vmap(event, in_axes=(1, 0))
+
+    t_init = jnp.full((batch,), t0, dtype)
+    u_init = u0.T
+    f0, (dfdt0, jac0) = fj_b(t_init, u_init, args)
+    h_init = jnp.full((batch,), integrator.first_step, dtype) if h0 is None else jnp.minimum(jnp.asarray(h0, dtype), h_max)
+    lanes = _Lanes(
+        t=t_init, u=u_init, f=f0, dfdt=dfdt0, jac=jac0, h=h_init,
+        inv_err_prev=jnp.ones((batch,), dtype), rejected_last=jnp.zeros((batch,), bool), next_sample=jnp.ones((batch,), jnp.int32),
+        status=jnp.zeros((batch,), jnp.int32), num_steps=jnp.zeros((batch,), jnp.int32),
+        num_rejected=jnp.zeros((batch,), jnp.int32),
+    )
+    buf = jnp.zeros((batch, n_samples + 1, n), dtype).at[:, 0].set(u0)
+    lane_index = jnp.arange(batch)[:, None]
+
+    def rosenbrock_stages(s: _Lanes, h):
+        tab = integrator.tableau
+        w_inv = inverse(eye / (h * tab.gamma) - s.jac)
+        us = []
+        for i in range(tab.stages):
+            if i == 0 or (tab.alpha[i] == 0 and not np.any(tab.a[i, :i])):
+                r = s.f
+            else:
+                y_i = s.u + sum(tab.a[i, j] * us[j] for j in range(i) if tab.a[i, j] != 0)
+                r = f_b(s.t + tab.alpha[i] * h, y_i, args)
+            for j in range(i):
+                if tab.c[i, j] != 0:
+                    r = r + (tab.c[i, j] / h) * us[j]
+            if tab.gamma_i[i] != 0:
+                r = r + (h * tab.gamma_i[i]) * s.dfdt
+            us.append(matvec(w_inv, r))
+        u1 = s.u + sum(tab.m[i] * us[i] for i in range(tab.stages) if tab.m[i] != 0)
+        e = sum(tab.e[i] * us[i] for i in range(tab.stages) if tab.e[i] != 0)
+        return u1, e, jnp.ones(h.shape, bool)
+
+    def esdirk_stages(s: _Lanes, h):
+        # Kvaerno3: z_i = y0 + h sum_j a_ij k_j + h gamma k_i, k_i = f(t0 + c_i h, z_i), by
+        # simplified Newton with M = (I - h gamma J)^-1 from the step's start, all lanes
+        # iterating together until every running lane has converged or the budget is spent.
+        g = _KV3_GAMMA
+        m_inv = inverse(eye - (h * g) * s.jac)
+        ks = [s.f]
+        conv_all = jnp.ones(h.shape, bool)
+        for i in range(1, 4):
+            base = s.u + h * sum(_KV3_A[i][j] * ks[j] for j in range(i))
+            z = s.u + h * sum(_KV3_PRED[i][j] * ks[j] for j in range(i))
+            t_i = s.t + _KV3_C[i] * h
+            sc = atol + rtol * jnp.abs(s.u)
+
+            # A fixed number of iterations, unrolled: straight-line code that XLA fuses (lanes
+            # iterate in lockstep anyway); a lane whose iteration has not converged rejects.
+            dnorm_prev = jnp.full(h.shape, jnp.inf, z.dtype)
+            conv = jnp.zeros(h.shape, bool)
+            ok = jnp.ones(h.shape, bool)
+            for it in range(integrator.newton_iterations):
+                k = f_b(t_i, z, args)
+                dz = -matvec(m_inv, z - base - (h * g) * k)
+                dnorm = jnp.max(jnp.abs(dz / sc), axis=0)
+                rate = dnorm / jnp.maximum(dnorm_prev, 1e-300)
+                z = jnp.where(conv, z, z + dz)
+                if it > 0:
+                    ok = ok & (conv | (rate <= 2.0))
+                    eta = jnp.minimum(rate, 0.99) / (1 - jnp.minimum(rate, 0.99))
+                    conv = conv | (eta * dnorm < integrator.newton_tolerance)
+                conv = conv | (dnorm <= 1e-10)
+                ok = ok & jnp.isfinite(dnorm)
+                dnorm_prev = dnorm
+            conv_all = conv_all & conv & ok
+            # k_i from the stage equation itself (no extra evaluation): k = (z - base) / (h gamma).
+            ks.append((z - base) / (h * g))
+        u1 = z
+        e = h * sum(_KV3_E[j] * ks[j] for j in range(4))
+        return u1, e, conv_all
+
+    stages = rosenbrock_stages if integrator.method in _TABLEAUS else esdirk_stages
+
+    def step(s: _Lanes, buf):
+        running = s.status == _RUNNING
+        remaining = t_end - s.t
+        last = s.h >= remaining * (1 - 1e-12)
+        h = jnp.where(last, remaining, s.h)
+        h = jnp.where(running, h, 1.0)  # finished lanes compute on a harmless step
+        u1, e, solved = stages(s, h)
+        scale = atol + rtol * jnp.maximum(jnp.abs(s.u), jnp.abs(u1))
+        err = jnp.sqrt(jnp.mean((e / scale) ** 2, axis=0))
+        finite = jnp.isfinite(err) & jnp.all(jnp.isfinite(u1), axis=0) & solved
+        t1 = jnp.where(last, t_end, s.t + h)
+        u1 = jnp.where(finite, u1, s.u)
+        # The next step's start values, which are also this step's end values for the dense output.
+        f1, (dfdt1, jac1) = fj_b(t1, u1, args)
+        good_end = jnp.all(jnp.isfinite(f1), axis=0) & jnp.all(jnp.isfinite(jac1), axis=(0, 1))
+        accept = running & finite & (err <= 1.0) & good_end
+
+        # Samples inside (t, t1]: cubic Hermite on (u0, f0, u1, f1); (K, B) then (K, n, B).
+        idx = s.next_sample[None] + sample_offsets
+        ts = t0 + idx * sample_dt
+        inside = accept[None] & (idx <= n_samples) & (ts <= t1[None] + 1e-9 * sample_dt)
+        theta = jnp.clip((ts - s.t[None]) / h[None], 0.0, 1.0)[:, None]
+        th2, th3 = theta * theta, theta * theta * theta
+        vals = ((2 * th3 - 3 * th2 + 1) * s.u[None] + (th3 - 2 * th2 + theta) * (h * s.f)[None]
+                + (-2 * th3 + 3 * th2) * u1[None] + (th3 - th2) * (h * f1)[None])
+        write = jnp.where(inside, idx, n_samples + 1)
+        buf = buf.at[lane_index, write.T].set(jnp.transpose(vals, (2, 0, 1)), mode="drop")
+
+        # Step size: diffrax's PID controller (pcoeff, icoeff; dcoeff = 0), same clipping.
+        inv_err = jnp.where(finite, 1.0 / jnp.maximum(err, 1e-10), 0.0)
+        fac = integrator.safety * inv_err ** ((pcoeff + icoeff) / order) * s.inv_err_prev ** (-pcoeff / order)
+        fac = jnp.clip(fac, jnp.where(accept, 1.0, integrator.factor_min), jnp.where(accept, integrator.factor_max, integrator.safety))
+        fac = jnp.where(finite, fac, integrator.factor_min)
+        # After a rejection, the next accepted step may not grow (Hairer & Wanner's RODAS rule).
+        fac = jnp.where(accept & s.rejected_last, jnp.minimum(fac, 1.0), fac)
+        h_new = jnp.minimum(h * fac, h_max)
+
+        status = jnp.where(accept & (t1 >= t_end), _DONE, s.status)
+        if event_b is not None:
+            status = jnp.where(accept & event_b(u1, args), _EVENT, status)
+        status = jnp.where(running & ~accept & (h_new < h_min), _FAILED, status)
+        pick = lambda new, old: jnp.where(accept, new, old)  # noqa: E731
+        new = _Lanes(
+            t=pick(t1, s.t), u=pick(u1, s.u), f=pick(f1, s.f), dfdt=pick(dfdt1, s.dfdt), jac=pick(jac1, s.jac),
+            # A last, shortened step keeps the step size it would otherwise have taken.
+            h=jnp.where(running, jnp.where(accept & last, jnp.maximum(h_new, s.h), h_new), s.h),
+            inv_err_prev=jnp.where(accept, inv_err, s.inv_err_prev),
+            rejected_last=jnp.where(running, ~accept, s.rejected_last),
+            next_sample=s.next_sample + jnp.sum(inside, axis=0).astype(jnp.int32),
+            status=status,
+            num_steps=s.num_steps + running.astype(jnp.int32),
+            num_rejected=s.num_rejected + (running & ~accept).astype(jnp.int32),
+        )
+        return new, buf
+
+    budget = integrator.max_steps if max_steps is None else max_steps
+
+    def cond(carry):
+        lanes, _, it = carry
+        return jnp.any(lanes.status == _RUNNING) & (it < budget)
+
+    def body(carry):
+        lanes, buf, it = carry
+        lanes, buf = step(lanes, buf)
+        return lanes, buf, it + 1
+
+    lanes, buf, _ = jax.lax.while_loop(cond, body, (lanes, buf, jnp.zeros((), jnp.int32)))
+    status = jnp.where(lanes.status == _RUNNING, _FAILED, lanes.status)
+    return BatchedSolution(ys=buf, status=status, num_steps=lanes.num_steps, num_rejected=lanes.num_rejected, h=lanes.h)
