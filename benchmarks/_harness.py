@@ -153,28 +153,43 @@ def foreign_inputs(params, exc_list, T, t_start, levels, sample_dt=0.01):
 
 # --- wecjax -----------------------------------------------------------------------------------
 
+def make_solver(solver: str):
+    """A wecjax solver by name: a diffrax solver ("Kvaerno3", ...), one of ``wecjax.solvers``
+    ("Rodas3", "Ros3p"), or the fused ensemble integrator "fused" / "fused-rodas3"."""
+    import diffrax
+
+    from wecjax import batched
+    from wecjax import solvers as rosenbrock
+
+    if solver == "fused":
+        return batched.FusedSolver()
+    if solver.startswith("fused-"):
+        return batched.FusedSolver(method=solver.split("-", 1)[1])
+    return (getattr(diffrax, solver, None) or getattr(rosenbrock, solver))()
+
+
 def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kvaerno3", pcoeff=0.2, icoeff=0.4, repeats=1):
     """wecjax's streaming statistics (jit + vmap over ``keys``): per-realization bore profiles and
     ring wear, the best wall time of ``repeats`` calls after the first, and compile time."""
-    import diffrax
     import jax
 
     from wecjax import montecarlo as mc
-    from wecjax import solvers as rosenbrock
     from wecjax.wear import bore_wear_rate, ring_wear_rate
 
     settings = mc.StreamSettings(duration=T, t_start=t_start, chunk=50.0, soft_width=None, rtol=rtol, atol=atol,
                                  pcoeff=pcoeff, icoeff=icoeff, max_steps_per_chunk=400_000)
-    make = getattr(diffrax, solver, None) or getattr(rosenbrock, solver)
+    made = make_solver(solver)
 
     def fn(p, k):
-        return mc.ensemble_statistics(p, sea, k, levels, settings=settings, solver=make())
+        return mc.ensemble_statistics(p, sea, k, levels, settings=settings, solver=made)
 
     t0 = time.perf_counter()
     sums = jax.block_until_ready(fn(params, keys))
     first = time.perf_counter() - t0
     times = []
     for _ in range(repeats):
+        if barrier is not None:
+            barrier.wait()
         t0 = time.perf_counter()
         sums = jax.block_until_ready(fn(params, keys))
         times.append(time.perf_counter() - t0)
@@ -183,6 +198,46 @@ def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kv
     return {"ok": bool(np.all(s.result == 0)), "bore": bore_wear_rate(s.pressure_at_crossings, s.time[:, None]),
             "ring": ring_wear_rate(s.ring, s.time), "wall_s": wall, "compile_s": max(first - wall, 0.0) if times else None,
             "failed": int(np.sum(s.result != 0)), "steps": float(np.mean(s.num_steps))}
+
+
+barrier = None  # set in the pool workers of wecjax_pool, so that their timed calls start together
+
+
+def _wecjax_worker_init(b):
+    global barrier
+    barrier = b
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+def _wecjax_job(job):
+    import wecjax
+
+    params = wecjax.reference_config()
+    sea = wecjax.SeaState(job["hs"], job["tp"])
+    out = wecjax_wear(params, sea, np.asarray(job["keys"], dtype=np.uint32), job["levels"], job["T"], job["t_start"],
+                      rtol=job["tol"], atol=job["tol"], solver=job["solver"], repeats=1)
+    return out
+
+
+def wecjax_pool(keys, levels, T, t_start, *, hs, tp, tol, solver, processes):
+    """The ensemble split over ``processes`` worker processes (one per core), each running its
+    share as one jitted ensemble; each compiles, then all start the timed call together (a
+    barrier). Returns the merged per-realization results, the slowest worker's timed wall and
+    the slowest compile."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    parts = np.array_split(np.asarray(keys), processes)
+    b = ctx.Manager().Barrier(processes)
+    jobs = [dict(keys=k, levels=np.asarray(levels), T=T, t_start=t_start, hs=hs, tp=tp, tol=tol, solver=solver) for k in parts]
+    with ctx.Pool(processes, initializer=_wecjax_worker_init, initargs=(b,)) as pool:
+        res = pool.map(_wecjax_job, jobs, chunksize=1)
+    return {"ok": all(r["ok"] for r in res), "bore": np.concatenate([r["bore"] for r in res]),
+            "ring": np.concatenate([r["ring"] for r in res]), "wall_s": max(r["wall_s"] for r in res),
+            "compile_s": max(r["compile_s"] for r in res), "failed": sum(r["failed"] for r in res),
+            "steps": float(np.mean([r["steps"] for r in res]))}
 
 
 def errors(bores, rings, ref) -> float:

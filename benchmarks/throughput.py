@@ -5,8 +5,11 @@ Hs = 4.25 m, Tp = 9.5 s, 1500 s realizations, wear statistics from 500 s, bore l
 0.05 m inside the end stops. All solvers integrate the same equations on the same scaled
 states under the same excitation table (``_harness.py``):
 
-* **wecjax**: ``montecarlo.ensemble_statistics`` (jit + vmap over the ensemble, 50 s chunks,
-  default solver Kvaerno3 with a PID controller), one process.
+* **wecjax**: ``montecarlo.ensemble_statistics`` (50 s chunks) with the fused ensemble
+  integrator ``wecjax.batched.FusedSolver`` (Kvaerno3, fixed simplified-Newton iterations,
+  diffrax's PID controller), and, as the baseline in the same run, with diffrax's Kvaerno3
+  (jit + vmap of per-realization solves). The ensemble figure runs one process per core,
+  each with its share of the ensemble as one jitted call.
 * **scipy** ``solve_ivp`` Radau, BDF, LSODA on a pure-numpy right-hand side
   (``_numpy_model.py``), one process per core (a ``multiprocessing`` pool, as a user with a
   process pool would run it).
@@ -58,7 +61,10 @@ def parse_args(argv=None):
     p.add_argument("--tp", type=float, default=9.5)
     p.add_argument("--duration", type=float, default=1500.0)
     p.add_argument("--t-start", type=float, default=500.0)
-    p.add_argument("--realizations", type=int, default=16, help="wecjax ensemble size for the throughput figure")
+    p.add_argument("--realizations", type=int, default=64, help="wecjax ensemble size for the throughput figure")
+    p.add_argument("--wecjax-solvers", default="fused,Kvaerno3",
+                   help="wecjax solvers, comma-separated; the first is the headline ('fused' = wecjax.batched.FusedSolver, "
+                        "'fused-rodas3', or a diffrax / wecjax.solvers name)")
     p.add_argument("--check-realizations", type=int, default=2, help="realizations for the accuracy check and the foreign solvers")
     p.add_argument("--processes", type=int, default=os.cpu_count(), help="scipy/CasADi pool size (default: all cores)")
     p.add_argument("--target", type=float, default=0.01, help="matched accuracy: wear-profile error at most this")
@@ -128,7 +134,11 @@ def main(argv=None):
         return best
 
     matched = {}
-    matched["wecjax"] = ladder("wecjax", lambda tol: hz.wecjax_wear(params, sea, check, levels, T, t0s, rtol=tol, atol=tol))
+    wsolvers = [w for w in args.wecjax_solvers.split(",") if w]
+    wname = lambda w: "wecjax" if w == wsolvers[0] else f"wecjax-{w}"  # noqa: E731
+    for wsolver in wsolvers:
+        matched[wname(wsolver)] = ladder(wname(wsolver), lambda tol, w=wsolver: hz.wecjax_wear(
+            params, sea, check, levels, T, t0s, rtol=tol, atol=tol, solver=w))
     for method in [m for m in args.methods.split(",") if m]:
         def run(tol, method=method):
             res, wall = hz.run_pool(hz.scipy_job, [dict(j, method=method, rtol=tol, atol=tol) for j in jobs], args.processes)
@@ -146,14 +156,21 @@ def main(argv=None):
             return out
         matched["CVODES"] = ladder("CVODES", run_c)
 
-    # wecjax throughput on the full ensemble at its matched tolerance.
+    # wecjax throughput on the full ensemble at its matched tolerance, one process per core.
+    fulls = {}
+    for wsolver in wsolvers:
+        w = matched[wname(wsolver)]
+        if w is None:
+            continue
+        f = hz.wecjax_pool(np.asarray(keys), levels, T, t0s, hs=args.hs, tp=args.tp, tol=w["tol"], solver=wsolver,
+                           processes=args.processes)
+        f["throughput"] = args.realizations * T / f["wall_s"]
+        fulls[wname(wsolver)] = {k: v for k, v in f.items() if k not in ("bore", "ring")}
+        log(f"{wname(wsolver)} ensemble of {args.realizations} at tol {w['tol']:g} on {args.processes} processes: {f['wall_s']:.1f} s, "
+            f"{f['throughput']:.1f} realization-s per wall-s, compile {f['compile_s']:.1f} s, failed {f['failed']}, "
+            f"{f['steps']:.0f} steps per realization")
     w = matched["wecjax"]
-    full = None
-    if w is not None:
-        full = hz.wecjax_wear(params, sea, keys, levels, T, t0s, rtol=w["tol"], atol=w["tol"], repeats=1)
-        full["throughput"] = args.realizations * T / full["wall_s"]
-        log(f"wecjax ensemble of {args.realizations} at tol {w['tol']:g}: {full['wall_s']:.1f} s, {full['throughput']:.1f} realization-s per wall-s, "
-            f"compile {full['compile_s']:.1f} s, failed {full['failed']}")
+    full = fulls.get("wecjax")
     scipy_best = max((m for m in args.methods.split(",") if m and matched.get(m)), key=lambda m: matched[m]["throughput"], default=None)
     ours = full["throughput"] if full else float("nan")
     record = {
@@ -168,6 +185,9 @@ def main(argv=None):
         "best_scipy_throughput": matched[scipy_best]["throughput"] if scipy_best else None,
         "speedup_vs_best_scipy": ours / matched[scipy_best]["throughput"] if scipy_best else None,
         "speedup_vs_compiled": ours / matched["CVODES"]["throughput"] if matched.get("CVODES") else None,
+        "wecjax_solver": wsolvers[0],
+        "ensembles": fulls,
+        "wecjax_vs_diffrax_kvaerno3": (ours / fulls["wecjax-Kvaerno3"]["throughput"]) if "wecjax-Kvaerno3" in fulls else None,
         "matched": {k: v for k, v in matched.items()},
         "reference_cross_check_error": cross,
         "port_check": ports,
@@ -177,6 +197,8 @@ def main(argv=None):
     log("matched accuracy (error <= target), realization-s per wall-s on " + f"{args.processes} processes / cores:")
     for k, v in matched.items():
         log(f"  {k:8s}: " + ("not reached" if v is None else f"tol {v['tol']:g}, error {v['error']:.2e}, {v['throughput']:.1f}"))
+    for k, v in fulls.items():
+        log(f"  {k} ensemble: {v['throughput']:.1f}")
     if scipy_best:
         log(f"wecjax / best scipy ({scipy_best}): {record['speedup_vs_best_scipy']:.2f}x")
     if record["speedup_vs_compiled"] is not None:

@@ -1,0 +1,108 @@
+"""The fused ensemble integrator of wecjax.batched: linear algebra, accuracy against closed
+forms, lane independence, status codes, and the WEC statistics against the diffrax path."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import wecjax
+from wecjax import batched
+from wecjax import montecarlo as mc
+
+LAM = -50.0  # a stiff-ish decay, so the implicit stages matter
+
+
+def _f(t, y, lam):
+    # y0' = -y0^2 and y1' = lam (y1 - sin t) + cos t: y0 = 1/(1/y0(0) + t), y1 = sin t + y1(0) e^(lam t).
+    return jnp.stack([-y[0] ** 2, lam * (y[1] - jnp.sin(t)) + jnp.cos(t)])
+
+
+def _exact(t, y0, lam):
+    t = np.asarray(t)
+    return np.stack([1.0 / (1.0 / y0[0] + t), np.sin(t) + y0[1] * np.exp(lam * t)], axis=-1)
+
+
+def test_inverse_matches_numpy():
+    rng = np.random.default_rng(0)
+    n, b = 13, 5
+    w = rng.normal(size=(b, n, n)) + 20.0 * np.eye(n)
+    inv = np.asarray(batched.inverse(jnp.asarray(np.transpose(w, (1, 2, 0)))))
+    np.testing.assert_allclose(np.transpose(inv, (2, 0, 1)), np.linalg.inv(w), rtol=1e-12, atol=1e-14)
+    x = rng.normal(size=(n, b))
+    np.testing.assert_allclose(np.asarray(batched.matvec(jnp.asarray(inv), jnp.asarray(x))),
+                               np.einsum("bij,jb->ib", np.linalg.inv(w), x), rtol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["kvaerno3", "rodas3"])
+def test_samples_match_closed_form_and_tolerance_orders_error(method):
+    y0 = np.array([[1.0, 0.5], [2.0, -0.3], [0.5, 0.0]])
+    lam = jnp.array([LAM, -5.0, -0.5])
+    errs = []
+    for tol in (1e-5, 1e-8):
+        sol = batched.integrate_batch(_f, lam, jnp.asarray(y0), 0.0, 0.05, 40, batched.FusedSolver(method=method),
+                                      rtol=tol, atol=tol)
+        assert np.all(np.asarray(sol.status) == batched.DONE)
+        ts = 0.05 * np.arange(41)
+        err = max(np.max(np.abs(np.asarray(sol.ys[i]) - _exact(ts, y0[i], float(lam[i])))) for i in range(3))
+        errs.append(err)
+    # Every sample (dense output included) is within a small multiple of the tolerance, and
+    # tightening the tolerance by 1e3 reduces the error by at least 1e2.
+    assert errs[0] < 2e-4 and errs[1] < 1e-6, errs
+    assert errs[1] < errs[0] / 100, errs
+
+
+def test_lanes_are_independent():
+    y0 = jnp.array([[1.0, 0.5], [2.0, -0.3], [0.5, 0.0], [1.5, 0.2]])
+    lam = jnp.array([LAM, -5.0, -0.5, -500.0])
+    solver = batched.FusedSolver()
+    together = batched.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, solver, rtol=1e-6, atol=1e-6)
+    for i in range(4):
+        alone = batched.integrate_batch(_f, lam[i : i + 1], y0[i : i + 1], 0.0, 0.1, 20, solver, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(alone.ys[0]), np.asarray(together.ys[i]), rtol=1e-10, atol=1e-12)
+        assert int(alone.num_steps[0]) == int(together.num_steps[i])
+
+
+def test_event_and_step_budget_status():
+    y0 = jnp.array([[1.0, 0.5], [1.0, 0.5]])
+    lam = jnp.array([-1.0, -1.0])
+
+    def below(y, lam):  # y0 = 1/(1 + t) falls below 0.6 at t = 2/3
+        return y[0] < 0.6
+
+    sol = batched.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, batched.FusedSolver(), rtol=1e-6, atol=1e-6, event=below)
+    assert np.all(np.asarray(sol.status) == batched.EVENT)
+    # Samples up to the event are written, later ones are not.
+    assert np.all(np.asarray(sol.ys[0, :6, 0]) > 0.6) and np.all(np.asarray(sol.ys[0, 10:]) == 0.0)
+    starved = batched.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, batched.FusedSolver(), rtol=1e-6, atol=1e-6, max_steps=3)
+    assert np.all(np.asarray(starved.status) == batched.FAILED)
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="method"):
+        batched.FusedSolver(method="euler")
+    with pytest.raises(ValueError, match="max_samples_per_step"):
+        batched.FusedSolver(max_samples_per_step=1)
+
+
+def test_wec_wear_statistics_agree_with_the_diffrax_path(params):
+    sea = wecjax.SeaState(4.25, 9.5)
+    levels = mc.default_levels(params, 0.25)
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    settings = mc.StreamSettings(duration=100.0, t_start=50.0, chunk=25.0, rtol=1e-7, atol=1e-7)
+    ref = mc.ensemble_statistics(params, sea, keys, levels, settings=settings)
+    fused = mc.ensemble_statistics(params, sea, keys, levels, settings=settings, solver=batched.FusedSolver())
+    assert np.all(np.asarray(fused.result) == 0) and np.all(np.asarray(ref.result) == 0)
+    # Two independent solves of the same equations at 1e-7: the sums agree far below the
+    # 1 % accuracy that the throughput benchmark asks for.
+    np.testing.assert_allclose(np.asarray(fused.ring), np.asarray(ref.ring), rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(fused.energy), np.asarray(ref.energy), rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(fused.pressure_at_crossings), np.asarray(ref.pressure_at_crossings),
+                               rtol=1e-3, atol=1e-3 * float(np.max(ref.pressure_at_crossings)))
+    np.testing.assert_allclose(np.asarray(fused.soft_crossings), np.asarray(ref.soft_crossings), rtol=1e-3, atol=1e-3)
+    # One realization through wear_statistics gives its lane of the ensemble. Not bit for bit:
+    # XLA vectorises a batch of 1 and of 2 differently (last-digit differences, which the
+    # adaptive steps carry on); measured 2e-9.
+    waves = wecjax.waves.realize(keys[1], sea)
+    one = mc.wear_statistics(params, waves, levels, settings=settings, solver=batched.FusedSolver())
+    np.testing.assert_allclose(float(one.ring), float(fused.ring[1]), rtol=1e-7)
