@@ -27,6 +27,7 @@ import jax
 import numpy as np
 
 from . import montecarlo as mc
+from .batched import FusedSolver
 from . import spectra
 from .config import reference_config, to_dict
 from .model import Compressible, Incompressible
@@ -58,6 +59,7 @@ class StudySettings:
     soft_width: float = 0.01
     incompressible: bool = True
     scheme: str = "paper"
+    solver: str = "diffrax"  # "diffrax" (vmapped Kvaerno3) or "fused" (wecjax.batched.FusedSolver)
     overrides: tuple = ()  # ((dotted path, value), ...)
 
     def params(self):
@@ -93,8 +95,16 @@ def _batch_task(settings: StudySettings, model_name: str, lo: int, hi: int) -> d
     model = {"compressible": Compressible(), "incompressible": Incompressible()}[model_name]
     keys = jax.random.split(jax.random.PRNGKey(settings.seed), settings.realizations)
     sums = mc.ensemble_statistics(params, SeaState(hs=settings.hs, tp=settings.tp), keys[lo:hi], mc.default_levels(params, settings.level_spacing),
-                                  model=model, settings=_stream(settings), scheme=settings.scheme)
+                                  model=model, settings=_stream(settings), scheme=settings.scheme, solver=_solver(settings))
     return {f.name: np.asarray(getattr(sums, f.name)) for f in dataclasses.fields(sums)}
+
+
+def _solver(settings: StudySettings):
+    if settings.solver == "fused":
+        return FusedSolver()
+    if settings.solver == "diffrax":
+        return None
+    raise ValueError(f"solver must be 'diffrax' or 'fused', got {settings.solver!r}")
 
 
 def _stream(settings: StudySettings) -> mc.StreamSettings:
