@@ -1,0 +1,129 @@
+"""Where does a step of the fused ensemble integrator (``wecjax.batched``) spend its time?
+
+For one batch of ``--batch`` lanes (reference machine, Hs = 4.25 m, from rest, ``--duration``
+s) this measures the whole fused solve (``integrate_batch``, Kvaerno3, the default settings)
+and its wall time per loop iteration (one step attempt of every lane), then times in
+isolation, with the same batch and layout, each piece a Kvaerno3 step is made of, repeated
+``--reps`` times in a compiled loop:
+
+* one right-hand-side evaluation (excitation lookup included);
+* the value, df/dt and the Jacobian (one forward-mode pass with n + 1 tangents);
+* the batch-last Gauss-Jordan inverse of the 13 x 13 Newton matrix;
+* one mat-vec with the inverse (a linear solve);
+* the scatter of up to ``max_samples_per_step`` samples into the sample buffer.
+
+A step takes one Jacobian pass (at the new point, shared by the dense output and the next
+step), one inverse, and per implicit stage (3) ``newton_iterations`` rhs evaluations and
+mat-vecs. The script prints each component's estimated share of an iteration; the rest is
+element-wise work (predictors, norms, the error estimate, dense output, step-size control)
+and loop overhead.
+
+    python benchmarks/profile_fused.py [--batch 64] [--duration 50] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import wecjax  # noqa: E402
+from wecjax import batched  # noqa: E402
+from wecjax.model import Compressible  # noqa: E402
+from wecjax.simulate import _cylinder_end_reached, sea_excitation  # noqa: E402
+from wecjax.solvers import _value_and_jacobians  # noqa: E402
+
+
+def loop_time(step, x0, reps):
+    f = jax.jit(lambda x: jax.lax.fori_loop(0, reps, lambda i, x: step(x), x))
+    jax.block_until_ready(f(x0))
+    t0 = time.perf_counter()
+    jax.block_until_ready(f(x0))
+    return (time.perf_counter() - t0) / reps
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--duration", type=float, default=50.0)
+    p.add_argument("--tol", type=float, default=1e-4)
+    p.add_argument("--reps", type=int, default=2000)
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args()
+    log = sys.stderr if args.json else sys.stdout
+    params = wecjax.reference_config()
+    model = Compressible()
+    sea = wecjax.SeaState(4.25, 9.5)
+    B, T, dt = args.batch, args.duration, 0.01
+    solver = batched.FusedSolver()
+    scale = model.state_scale(params)
+    keys = jax.random.split(jax.random.PRNGKey(0), B)
+    exc = jax.vmap(lambda k: sea_excitation(k, sea, params.body, T + 1.0))(keys)
+
+    def rhs(t, u, e):
+        return model.rhs(t, u * scale, (params, e)) / scale
+
+    def event(u, e):
+        return _cylinder_end_reached(None, u * scale, (params, e))
+
+    u0 = jnp.broadcast_to(model.initial_state(params) / scale, (B, scale.shape[0]))
+    solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, dt, int(round(T / dt)), solver, rtol=args.tol,
+                                                         atol=args.tol, event=event))
+    jax.block_until_ready(solve(u0, exc))
+    t0 = time.perf_counter()
+    sol = jax.block_until_ready(solve(u0, exc))
+    wall = time.perf_counter() - t0
+    iters = int(np.max(sol.num_steps))
+    per_iter = wall / iters
+    print(f"fused solve: {B} lanes x {T:g} s at tol {args.tol:g}: {wall:.2f} s, {iters} iterations "
+          f"(mean lane {np.mean(sol.num_steps):.0f} steps, {np.mean(sol.num_rejected):.0f} rejected), "
+          f"{per_iter * 1e6:.1f} us per iteration, {per_iter / B * 1e6:.2f} us per lane-step", file=log)
+
+    # Components, batch-last as inside the loop: vectors (n, B), the Jacobian (n, n, B).
+    ut = jnp.asarray(u0.T) * (1 + 0.01 * jax.random.normal(jax.random.PRNGKey(1), u0.T.shape))
+    ts = jnp.full((B,), 10.0)
+    f_b = jax.vmap(rhs, in_axes=(0, 1, 0), out_axes=1)
+    fj_b = jax.vmap(lambda t, u, a: _value_and_jacobians(lambda tt, y: rhs(tt, y, a), t, u), in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
+    _, (_, jac) = fj_b(ts, ut, exc)
+    n = ut.shape[0]
+    m = jnp.eye(n)[:, :, None] - 1e-3 * jac
+    inv = batched.inverse(m)
+    buf = jnp.zeros((B, int(round(T / dt)) + 1, n))
+    k = solver.max_samples_per_step
+    idx = jnp.broadcast_to(jnp.arange(k), (B, k))
+    vals = jnp.ones((B, k, n))
+    lane = jnp.arange(B)[:, None]
+    parts = {
+        "rhs": loop_time(lambda u: u + 1e-12 * f_b(ts, u, exc), ut, args.reps),
+        "value + Jacobian": loop_time(lambda u: u + 1e-12 * jnp.sum(fj_b(ts, u, exc)[1][1], axis=1), ut, args.reps),
+        "inverse": loop_time(lambda w: w + 1e-12 * batched.inverse(w), m, args.reps),
+        "mat-vec (a solve)": loop_time(lambda u: batched.matvec(inv, u), ut, args.reps),
+        "sample scatter": loop_time(lambda c: (c[0].at[lane, c[1]].set(vals, mode="drop"), (c[1] + 1) % buf.shape[1]), (buf, idx), args.reps),
+    }
+    per_step_counts = {"rhs": 3 * solver.newton_iterations, "value + Jacobian": 1, "inverse": 1,
+                       "mat-vec (a solve)": 3 * solver.newton_iterations, "sample scatter": 1}
+    shares = {}
+    for name, t in parts.items():
+        c = per_step_counts[name]
+        shares[name] = c * t / per_iter
+        print(f"  {name:20s} {t * 1e6:8.2f} us per call x {c:2d} per step = {100 * shares[name]:5.1f} % of an iteration", file=log)
+    rest = 1 - sum(shares.values())
+    print(f"  rest (element-wise work, control, loop) {100 * rest:5.1f} %", file=log)
+    if args.json:
+        print(json.dumps({"batch": B, "duration_s": T, "tol": args.tol, "wall_s": wall, "iterations": iters,
+                          "mean_steps": float(np.mean(sol.num_steps)), "mean_rejected": float(np.mean(sol.num_rejected)),
+                          "us_per_iteration": per_iter * 1e6, "us_per_lane_step": per_iter / B * 1e6,
+                          "components_us": {k: v * 1e6 for k, v in parts.items()}, "per_step_counts": per_step_counts,
+                          "shares": shares, "rest_share": rest}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
