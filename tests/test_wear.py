@@ -205,3 +205,24 @@ def test_dask_results_do_not_depend_on_the_worker_count(tmp_path, short_study_se
                 np.testing.assert_array_equal(a[name], b[name], err_msg=f"{path.name}: {name}")
     np.testing.assert_array_equal(np.asarray(runs[1]["bore_wear_rate"]), np.asarray(runs[2]["bore_wear_rate"]))
     assert runs[1]["n_realizations"] == 3
+
+
+def test_study_with_the_fused_solver_matches_the_default(tmp_path, short_study_settings):
+    import dataclasses
+
+    from wecjax.study import run_study
+
+    assert short_study_settings.solver == "fused"  # the default
+    slow = dataclasses.replace(short_study_settings, solver="diffrax")
+    # A study run with another solver is another study: its batches are never reused.
+    assert slow.fingerprint() != short_study_settings.fingerprint()
+    a = run_study(slow, tmp_path / "diffrax", progress=lambda m: None)
+    b = run_study(short_study_settings, tmp_path / "fused", progress=lambda m: None)
+    # Two solvers of the same equations at rtol = atol = 1e-6 (independent implementations of
+    # Kvaerno3's tableau with different Newton iterations and step histories).
+    for key in ("ring_wear_rate", "mean_power", "ring_wear_rate_incompressible"):
+        np.testing.assert_allclose(np.asarray(b[key]), np.asarray(a[key]), rtol=1e-4, err_msg=key)
+    np.testing.assert_allclose(np.asarray(b["bore_wear_rate"]), np.asarray(a["bore_wear_rate"]), rtol=1e-3,
+                               atol=1e-3 * float(np.max(a["bore_wear_rate"])))
+    with pytest.raises(ValueError, match="solver"):
+        dataclasses.replace(short_study_settings, solver="rk4")

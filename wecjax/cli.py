@@ -233,7 +233,7 @@ def _plot(path, sols, summary):
 
 
 RUN_DEFAULTS = {"hs": 4.25, "tp": 9.5, "length": 2.5, "volume": None, "realizations": 16, "batch": 8, "seed": 0,
-                "duration": 1500.0, "t_start": 500.0, "chunk": 50.0, "solver": "diffrax"}
+                "duration": 1500.0, "t_start": 500.0, "chunk": 50.0, "solver": "fused"}
 
 
 def _dask_client(args):
@@ -399,9 +399,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=_finite("--duration"), help="simulated time [s] (default 1500)")
     r.add_argument("--t-start", dest="t_start", type=_finite("--t-start"), help="statistics start [s] (default 500)")
     r.add_argument("--chunk", type=_finite("--chunk"), help="streaming chunk [s] (default 50)")
-    r.add_argument("--solver", choices=("diffrax", "fused"),
-                   help="diffrax: vmapped diffrax Kvaerno3 solves (default); fused: wecjax.batched.FusedSolver, one fused "
-                        "solve per batch, several times faster (see benchmarks/README.md)")
+    r.add_argument("--solver", choices=("fused", "diffrax"),
+                   help="fused (default): wecjax.batched.FusedSolver, each batch one fused solve, about 3x faster than "
+                        "diffrax: vmapped diffrax Kvaerno3 solves (see benchmarks/README.md)")
     r.add_argument("--config", help="TOML file: any of the options above as keys, and a [parameters] table of dotted paths")
     r.add_argument("--no-incompressible", action="store_true", help="skip the incompressible comparison")
     r.add_argument("--workers", type=int, help="run the batches on a local Dask cluster of this many worker processes (0: one per core)")

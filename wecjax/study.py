@@ -59,8 +59,12 @@ class StudySettings:
     soft_width: float = 0.01
     incompressible: bool = True
     scheme: str = "paper"
-    solver: str = "diffrax"  # "diffrax" (vmapped Kvaerno3) or "fused" (wecjax.batched.FusedSolver)
+    solver: str = "fused"  # "fused" (wecjax.batched.FusedSolver) or "diffrax" (vmapped diffrax Kvaerno3)
     overrides: tuple = ()  # ((dotted path, value), ...)
+
+    def __post_init__(self):
+        if self.solver not in ("diffrax", "fused"):
+            raise ValueError(f"solver must be 'diffrax' or 'fused', got {self.solver!r}")
 
     def params(self):
         kw = {k.replace(".", "__"): v for k, v in self.overrides}
@@ -100,11 +104,7 @@ def _batch_task(settings: StudySettings, model_name: str, lo: int, hi: int) -> d
 
 
 def _solver(settings: StudySettings):
-    if settings.solver == "fused":
-        return FusedSolver()
-    if settings.solver == "diffrax":
-        return None
-    raise ValueError(f"solver must be 'diffrax' or 'fused', got {settings.solver!r}")
+    return FusedSolver() if settings.solver == "fused" else None
 
 
 def _stream(settings: StudySettings) -> mc.StreamSettings:
