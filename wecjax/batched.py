@@ -133,9 +133,9 @@ def inverse(w):
     array, so XLA runs a few fused element-wise loops over contiguous lanes instead of one
     LAPACK call per lane (on this CPU: 36 us for 64 lanes of 13 x 13 against 98 us for the
     batched LAPACK solve; then each solve is a 3 us mat-vec instead of a triangular solve).
-    No pivoting is safe for the Rosenbrock matrix W = I / (h gamma) - J when h is small
-    enough (W is then diagonally dominant); a zero or tiny pivot gives non-finite or huge
-    stages, which the integrator rejects, shrinking h.
+    No pivoting is safe for the Newton matrix I - h gamma J (and the Rosenbrock matrix
+    I / (h gamma) - J) when h is small enough: the matrix is then diagonally dominant. A zero
+    or tiny pivot gives non-finite stages, which the integrator rejects, shrinking h.
     """
     n = w.shape[0]
     for k in range(n):
