@@ -5,7 +5,7 @@ model, Hs = 4.25 m, 50 s chunks, soft counts on) and reports its peak resident s
 should not grow with the duration (the statistics stream) and should grow about linearly with
 the number of realizations. ``--full`` adds the 256 x 1500 s run of issue 3 (~20 min here).
 
-    python benchmarks/memory.py [--json] [--full]
+    python benchmarks/memory.py [--json] [--full] [--solver fused]
 """
 
 import argparse
@@ -19,13 +19,14 @@ import jax
 jax.config.update("jax_enable_x64", True)
 import wecjax
 from wecjax import montecarlo as mc
-n, duration = int(sys.argv[1]), float(sys.argv[2])
+n, duration, solver = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3]
 params = wecjax.reference_config()
 levels = mc.default_levels(params, 0.02)
 settings = mc.StreamSettings(duration=duration, t_start=min(500.0, duration / 3))
 keys = jax.random.split(jax.random.PRNGKey(0), n)
 t = time.perf_counter()
-sums = jax.block_until_ready(mc.ensemble_statistics(params, wecjax.SeaState(4.25, 9.5), keys, levels, settings=settings))
+solver = wecjax.batched.FusedSolver() if solver == "fused" else None
+sums = jax.block_until_ready(mc.ensemble_statistics(params, wecjax.SeaState(4.25, 9.5), keys, levels, settings=settings, solver=solver))
 wall = time.perf_counter() - t
 print(json.dumps({"realizations": n, "duration_s": duration, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                   "wall_s": wall, "failed": int((sums.result != 0).sum())}))
@@ -36,11 +37,13 @@ def main():
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--json", action="store_true")
     p.add_argument("--full", action="store_true", help="also run 256 realizations x 1500 s")
+    p.add_argument("--solver", choices=("diffrax", "fused"), default="diffrax",
+                   help="the vmapped diffrax path (ensemble_statistics' default) or wecjax.batched.FusedSolver")
     args = p.parse_args()
     configs = [(16, 100.0), (16, 400.0), (16, 1500.0), (64, 100.0)] + ([(256, 1500.0)] if args.full else [])
     rows = []
     for n, duration in configs:
-        out = subprocess.run([sys.executable, "-c", CHILD, str(n), str(duration)], capture_output=True, text=True, check=True)
+        out = subprocess.run([sys.executable, "-c", CHILD, str(n), str(duration), args.solver], capture_output=True, text=True, check=True)
         row = json.loads(out.stdout.strip().splitlines()[-1])
         rows.append(row)
         print(f"{n:4d} realizations x {duration:6.0f} s: peak RSS {row['peak_rss_mb']:7.0f} MB, wall {row['wall_s']:6.1f} s (incl. compile), "
