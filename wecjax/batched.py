@@ -75,6 +75,9 @@ class FusedSolver(eqx.Module):
         newton_iterations, newton_tolerance: simplified-Newton iterations per implicit stage
             (all of them are always run) and the convergence test (diffrax's VeryChord test:
             rate / (1 - rate) |dz| < tolerance in the max norm scaled by atol + rtol |y0|).
+            More iterations reject fewer steps but cost more per step: on 64 lanes x 50 s at
+            1e-5, 3 iterations gave 1755 realization-s per wall-s, 4 gave 1374 (unrolled);
+            at 1e-3, 2 iterations were 11 % faster than 3 (accuracy not checked), so 3 it is.
         safety, factor_min, factor_max: as diffrax's PIDController (factormin applies to a
             rejected step; an accepted step never shrinks the next one).
         max_samples_per_step: a step holds at most this many sample times (caps the step at
