@@ -72,13 +72,17 @@ def test_event_and_step_budget_status():
 
     sol = batched.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, batched.FusedSolver(), rtol=1e-6, atol=1e-6, event=below)
     assert np.all(np.asarray(sol.status) == batched.EVENT)
-    # Samples up to the event are written, later ones are not.
-    assert np.all(np.asarray(sol.ys[0, :6, 0]) > 0.6) and np.all(np.asarray(sol.ys[0, 10:]) == 0.0)
+    # Samples up to the event are written; later ones are NaN.
+    assert np.all(np.asarray(sol.ys[0, :6, 0]) > 0.6) and np.all(np.isnan(np.asarray(sol.ys[0, 10:])))
     starved = batched.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, batched.FusedSolver(), rtol=1e-6, atol=1e-6, max_steps=3)
     assert np.all(np.asarray(starved.status) == batched.FAILED)
 
 
 def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="u0"):
+        batched.integrate_batch(_f, jnp.array([-1.0]), jnp.array([1.0, 0.5]), 0.0, 0.1, 5, batched.FusedSolver(), rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match="positive"):
+        batched.integrate_batch(_f, jnp.array([-1.0]), jnp.array([[1.0, 0.5]]), 0.0, -0.1, 5, batched.FusedSolver(), rtol=1e-6, atol=1e-6)
     with pytest.raises(ValueError, match="method"):
         batched.FusedSolver(method="euler")
     with pytest.raises(ValueError, match="max_samples_per_step"):

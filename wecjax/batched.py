@@ -77,7 +77,9 @@ class FusedSolver(eqx.Module):
             rate / (1 - rate) |dz| < tolerance in the max norm scaled by atol + rtol |y0|).
             More iterations reject fewer steps but cost more per step: on 64 lanes x 50 s at
             1e-5, 3 iterations gave 1755 realization-s per wall-s, 4 gave 1374 (unrolled);
-            at 1e-3, 2 iterations were 11 % faster than 3 (accuracy not checked), so 3 it is.
+            on the throughput case (2 x 1500 s against the 1e-9 reference), 2 iterations lost
+            accuracy at 1e-3 (wear-profile error 1.6e-2 against 6.9e-3 with 3) and kept it at
+            1e-5 (2.8e-4 either way, 1.3x faster there): 3 is the safe default.
         safety, factor_min, factor_max: as diffrax's PIDController (factormin applies to a
             rejected step; an accepted step never shrinks the next one).
         max_samples_per_step: a step holds at most this many sample times (caps the step at
@@ -116,7 +118,8 @@ class FusedSolver(eqx.Module):
 class BatchedSolution(eqx.Module):
     """Samples of a batch of solves on t0 + i sample_dt, i = 0..n_samples.
 
-    ys: scaled states, shape (B, n_samples + 1, n); status: 1 reached the end, 2 failed
+    ys: scaled states, shape (B, n_samples + 1, n), NaN where a lane never got (after a
+    failure or its event); status: 1 reached the end, 2 failed
     (step budget or step size collapse or non-finite state), 3 the event fired; num_steps,
     num_rejected: per lane; h: the step size each lane would take next (carry it into the
     next call for a warm start).
@@ -192,6 +195,10 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         max_steps: loop iterations (step attempts of the slowest lane) before giving up;
             default ``integrator.max_steps``.
     """
+    if jnp.ndim(u0) != 2:
+        raise ValueError(f"u0 must have shape (batch, n_states), got {jnp.shape(u0)}")
+    if not (n_samples >= 1 and sample_dt > 0 and rtol > 0 and atol > 0):
+        raise ValueError("need n_samples >= 1 and positive sample_dt, rtol and atol")
     batch, n = u0.shape
     k_max = integrator.max_samples_per_step
     t_end = t0 + n_samples * sample_dt
@@ -218,7 +225,8 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         status=jnp.zeros((batch,), jnp.int32), num_steps=jnp.zeros((batch,), jnp.int32),
         num_rejected=jnp.zeros((batch,), jnp.int32),
     )
-    buf = jnp.zeros((batch, n_samples + 1, n), dtype).at[:, 0].set(u0)
+    # Samples never reached (after a failure or an event) stay NaN, so they cannot pass for data.
+    buf = jnp.full((batch, n_samples + 1, n), jnp.nan, dtype).at[:, 0].set(u0)
     lane_index = jnp.arange(batch)[:, None]
 
     def rosenbrock_stages(s: _Lanes, h):
