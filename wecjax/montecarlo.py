@@ -7,6 +7,10 @@ each chunk from the wave components inside the scan, samples the solution every
 proportional to the simulated duration is ever held, so memory depends on the chunk length,
 not on the record length. ``jax.vmap`` over wave components gives an ensemble.
 
+With ``solver=wecjax.batched.FusedSolver()`` (:func:`ensemble_statistics`), each chunk of the
+whole ensemble is instead one fused batched solve (:mod:`wecjax.batched`), and the same fold
+(:func:`_fold_chunk`) runs lane by lane on its samples: about 3x faster, forward only.
+
 :func:`monte_carlo` turns per-realization sums into rates (crossing rate kappa(X), mean sealed
 pressure at crossings P_bar(X), bore wear rate, ring wear rate, velocity reversal rate,
 power) with ensemble means, standard deviations and Student-t confidence intervals.
