@@ -34,6 +34,7 @@ RMS norm of err / (atol + rtol max(|y0|, |y1|)), so a tolerance means what it me
 
 from __future__ import annotations
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -45,19 +46,15 @@ __all__ = ["FusedSolver", "BatchedSolution", "inverse", "matvec", "integrate_bat
 
 _TABLEAUS = {"rodas3": _RODAS3, "ros3p": _ROS3P}
 
-# Kvaerno (2004) 3/2 ESDIRK, as diffrax.Kvaerno3: explicit first stage, stiffly accurate, L-stable.
-_KV3_GAMMA = 0.43586652150
-_g = _KV3_GAMMA
-_KV3_A = [[], [_g], [(-4 * _g**2 + 6 * _g - 1) / (4 * _g), (-2 * _g + 1) / (4 * _g)],
-          [(6 * _g - 1) / (12 * _g), -1 / ((24 * _g - 12) * _g), (-6 * _g**2 + 6 * _g - 1) / (6 * _g - 3)]]
-_KV3_C = [0.0, 2 * _g, 1.0, 1.0]
-_KV3_PRED = [[], [1.0], [1.0 - 1 / (2 * _g), 1 / (2 * _g)], [_KV3_A[2][0], _KV3_A[2][1], _g]]  # diffrax's predictor
-_KV3_E = [_KV3_A[3][0] - _KV3_A[2][0], _KV3_A[3][1] - _KV3_A[2][1], _KV3_A[3][2] - _g, _g]
-del _g
+# Kvaerno (2004) 3/2 ESDIRK, diffrax's own tableau: explicit first stage, one diagonal
+# coefficient, stiffly accurate (the solution is the last stage), L-stable.
+_KV3 = diffrax.Kvaerno3.tableau
+_KV3_GAMMA = float(_KV3.a_diagonal[1])
+assert np.allclose(_KV3.a_diagonal[1:], _KV3_GAMMA) and _KV3.a_diagonal[0] == 0
+assert np.allclose(_KV3.b_sol, [*_KV3.a_lower[-1], _KV3_GAMMA])
 
 # Lane status codes (BatchedSolution.status).
 _RUNNING, DONE, FAILED, EVENT = 0, 1, 2, 3
-_DONE, _FAILED, _EVENT = DONE, FAILED, EVENT
 
 
 class FusedSolver(eqx.Module):
@@ -210,7 +207,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     sample_offsets = jnp.arange(k_max)[:, None]
 
     # Per-lane functions, vmapped so that vectors come out batch-last: (n, B), (n, n, B).
-    f_b = jax.vmap(lambda t, u, a: rhs(t, u, a), in_axes=(0, 1, 0), out_axes=1)
+    f_b = jax.vmap(rhs, in_axes=(0, 1, 0), out_axes=1)
     fj_b = jax.vmap(lambda t, u, a: _value_and_jacobians(lambda tt, y: rhs(tt, y, a), t, u),
                     in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
     event_b = None if event is None else jax.vmap(event, in_axes=(1, 0))
@@ -251,16 +248,15 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
 
     def esdirk_stages(s: _Lanes, h):
         # Kvaerno3: z_i = y0 + h sum_j a_ij k_j + h gamma k_i, k_i = f(t0 + c_i h, z_i), by
-        # simplified Newton with M = (I - h gamma J)^-1 from the step's start, all lanes
-        # iterating together until every running lane has converged or the budget is spent.
+        # simplified Newton with M = (I - h gamma J)^-1 from the step's start.
         g = _KV3_GAMMA
         m_inv = inverse(eye - (h * g) * s.jac)
         ks = [s.f]
         conv_all = jnp.ones(h.shape, bool)
-        for i in range(1, 4):
-            base = s.u + h * sum(_KV3_A[i][j] * ks[j] for j in range(i))
-            z = s.u + h * sum(_KV3_PRED[i][j] * ks[j] for j in range(i))
-            t_i = s.t + _KV3_C[i] * h
+        for i in range(1, len(_KV3.b_sol)):
+            base = s.u + h * sum(float(_KV3.a_lower[i - 1][j]) * ks[j] for j in range(i))
+            z = s.u + h * sum(float(_KV3.a_predictor[i - 1][j]) * ks[j] for j in range(i))
+            t_i = s.t + float(_KV3.c[i - 1]) * h
             sc = atol + rtol * jnp.abs(s.u)
 
             # A fixed number of iterations, unrolled: straight-line code that XLA fuses (lanes
@@ -285,7 +281,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             # k_i from the stage equation itself (no extra evaluation): k = (z - base) / (h gamma).
             ks.append((z - base) / (h * g))
         u1 = z
-        e = h * sum(_KV3_E[j] * ks[j] for j in range(4))
+        e = h * sum(float(_KV3.b_error[j]) * ks[j] for j in range(len(ks)))
         return u1, e, conv_all
 
     stages = rosenbrock_stages if integrator.method in _TABLEAUS else esdirk_stages
@@ -327,10 +323,10 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         fac = jnp.where(accept & s.rejected_last, jnp.minimum(fac, 1.0), fac)
         h_new = jnp.minimum(h * fac, h_max)
 
-        status = jnp.where(accept & (t1 >= t_end), _DONE, s.status)
+        status = jnp.where(accept & (t1 >= t_end), DONE, s.status)
         if event_b is not None:
-            status = jnp.where(accept & event_b(u1, args), _EVENT, status)
-        status = jnp.where(running & ~accept & (h_new < h_min), _FAILED, status)
+            status = jnp.where(accept & event_b(u1, args), EVENT, status)
+        status = jnp.where(running & ~accept & (h_new < h_min), FAILED, status)
         pick = lambda new, old: jnp.where(accept, new, old)  # noqa: E731
         new = _Lanes(
             t=pick(t1, s.t), u=pick(u1, s.u), f=pick(f1, s.f), dfdt=pick(dfdt1, s.dfdt), jac=pick(jac1, s.jac),
@@ -357,5 +353,5 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         return lanes, buf, it + 1
 
     lanes, buf, _ = jax.lax.while_loop(cond, body, (lanes, buf, jnp.zeros((), jnp.int32)))
-    status = jnp.where(lanes.status == _RUNNING, _FAILED, lanes.status)
+    status = jnp.where(lanes.status == _RUNNING, FAILED, lanes.status)
     return BatchedSolution(ys=buf, status=status, num_steps=lanes.num_steps, num_rejected=lanes.num_rejected, h=lanes.h)
