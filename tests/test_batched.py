@@ -52,6 +52,26 @@ def test_samples_match_closed_form_and_tolerance_orders_error(method):
     assert errs[1] < errs[0] / 100, errs
 
 
+def test_forward_mode_sensitivities_match_closed_form():
+    # d/d lam of y1 = sin t + y1(0) e^(lam t) is y1(0) t e^(lam t); d/d y0(0) of
+    # y0 = 1/(1/y0(0) + t) is 1/(1 + y0(0) t)^2. One jvp, tangents in lam and in the first state.
+    y0 = np.array([[1.0, 0.5], [2.0, -0.3], [0.5, 0.8]])
+    lam = np.array([LAM, -5.0, -0.5])
+    ts = 0.05 * np.arange(41)
+    want_lam = y0[:, 1:2] * ts * np.exp(lam[:, None] * ts)
+    want_y0 = 1.0 / (1.0 + y0[:, :1] * ts) ** 2
+    tangent_u = np.zeros_like(y0)
+    tangent_u[:, 0] = 1.0
+    errs = []
+    for tol in (1e-5, 1e-8):
+        solve = lambda lm, u: batched.integrate_batch(_f, lm, u, 0.0, 0.05, 40, batched.FusedSolver(), rtol=tol, atol=tol).ys  # noqa: E731
+        _, dys = jax.jvp(solve, (jnp.asarray(lam), jnp.asarray(y0)), (jnp.ones(3), jnp.asarray(tangent_u)))
+        dys = np.asarray(dys)
+        errs.append(max(np.max(np.abs(dys[:, :, 1] - want_lam)), np.max(np.abs(dys[:, :, 0] - want_y0))))
+    assert errs[0] < 2e-4 and errs[1] < 1e-6, errs
+    assert errs[1] < errs[0] / 100, errs
+
+
 def test_lanes_are_independent():
     y0 = jnp.array([[1.0, 0.5], [2.0, -0.3], [0.5, 0.0], [1.5, 0.2]])
     lam = jnp.array([LAM, -5.0, -0.5, -500.0])

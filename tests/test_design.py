@@ -9,6 +9,7 @@ import pytest
 import wecjax
 from wecjax import design as dz
 from wecjax import montecarlo
+from wecjax.batched import FusedSolver
 
 
 @pytest.fixture(scope="module")
@@ -36,17 +37,36 @@ def test_design_round_trip_and_bounds(params):
         dz.Design.from_physical({**{k: float(v) for k, v in values.items()}, "volume": 1.0})
 
 
-def test_objective_gradient_matches_finite_differences_for_every_parameter(setup):
+@pytest.fixture(scope="module")
+def reverse_gradient(setup):
+    params, obj, keys = setup
+    return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params))(dz.Design.of(params))
+
+
+def test_objective_gradient_matches_finite_differences_for_every_parameter(setup, reverse_gradient):
     params, obj, keys = setup
     d = dz.Design.of(params)
     f = eqx.filter_jit(lambda d: dz.evaluate(d, keys, obj, params)[0])
-    g = eqx.filter_jit(eqx.filter_grad(lambda d: dz.evaluate(d, keys, obj, params)[0]))(d)
+    _, g = reverse_gradient
     h = 1e-3
     for name in dz.DESIGN_BOUNDS:
         up = eqx.tree_at(lambda q: q.u[name], d, d.u[name] + h)
         down = eqx.tree_at(lambda q: q.u[name], d, d.u[name] - h)
         fd = (float(f(up)) - float(f(down))) / (2 * h)
         assert float(g.u[name]) == pytest.approx(fd, rel=0.03, abs=1e-4), name
+
+
+def test_forward_mode_gradient_through_the_fused_solver_matches_reverse_mode(setup, reverse_gradient):
+    # Two independent routes to dJ/du: forward mode through the fused ensemble solver against
+    # reverse mode through the diffrax solves (itself checked against finite differences above).
+    params, obj, keys = setup
+    (j_ref, _), g_ref = reverse_gradient
+    (j, aux), g = eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=FusedSolver()))(dz.Design.of(params))
+    assert int(aux["failed"]) == 0
+    assert float(j) == pytest.approx(float(j_ref), rel=1e-5)
+    assert set(g.u) == set(dz.DESIGN_BOUNDS)
+    for name in dz.DESIGN_BOUNDS:
+        assert float(g.u[name]) == pytest.approx(float(g_ref.u[name]), rel=0.01, abs=1e-4), name
 
 
 def test_vmap_of_grad_over_realizations(setup):

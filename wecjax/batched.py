@@ -208,14 +208,20 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
 
     # Per-lane functions, vmapped so that vectors come out batch-last: (n, B), (n, n, B).
     f_b = jax.vmap(rhs, in_axes=(0, 1, 0), out_axes=1)
-    fj_b = jax.vmap(lambda t, u, a: _value_and_jacobians(lambda tt, y: rhs(tt, y, a), t, u),
-                    in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
+    def value_and_frozen_jacobians(t, u, a):
+        # Under jax.jvp the value carries tangents; the Jacobian and df/dt only build the
+        # iteration matrices, and are held fixed (no second derivatives are ever formed).
+        f, derivs = _value_and_jacobians(lambda tt, y: rhs(tt, y, a), t, u)
+        return f, jax.lax.stop_gradient(derivs)
+
+    fj_b = jax.vmap(value_and_frozen_jacobians, in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
     event_b = None if event is None else jax.vmap(event, in_axes=(1, 0))
 
     t_init = jnp.full((batch,), t0, dtype)
     u_init = u0.T
     f0, (dfdt0, jac0) = fj_b(t_init, u_init, args)
     h_init = jnp.full((batch,), integrator.first_step, dtype) if h0 is None else jnp.minimum(jnp.asarray(h0, dtype), h_max)
+    h_init = jax.lax.stop_gradient(h_init)
     lanes = _Lanes(
         t=t_init, u=u_init, f=f0, dfdt=dfdt0, jac=jac0, h=h_init,
         inv_err_prev=jnp.ones((batch,), dtype), rejected_last=jnp.zeros((batch,), bool), next_sample=jnp.ones((batch,), jnp.int32),
@@ -315,7 +321,8 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         buf = buf.at[lane_index, write.T].set(jnp.transpose(vals, (2, 0, 1)), mode="drop")
 
         # Step size: diffrax's PID controller (pcoeff, icoeff; dcoeff = 0), same clipping.
-        inv_err = jnp.where(finite, 1.0 / jnp.maximum(err, 1e-10), 0.0)
+        # The step sizes are held fixed under differentiation, as diffrax's controller does.
+        inv_err = jax.lax.stop_gradient(jnp.where(finite, 1.0 / jnp.maximum(err, 1e-10), 0.0))
         fac = integrator.safety * inv_err ** ((pcoeff + icoeff) / order) * s.inv_err_prev ** (-pcoeff / order)
         fac = jnp.clip(fac, jnp.where(accept, 1.0, integrator.factor_min), jnp.where(accept, integrator.factor_max, integrator.safety))
         fac = jnp.where(finite, fac, integrator.factor_min)

@@ -18,9 +18,19 @@ with the smooth maximum tau logsumexp(./tau). The power penalty is a squared hin
 zero (with zero gradient) at or above the target, so a feasible design is judged on wear
 alone, and continuously differentiable. (A squared softplus, used first, charged the
 reference design 4.8 at P = P_target; Adam's momentum from that gradient then carried the
-iterates far past the target for ~10 iterations, raising power and wear together.) Gradients are reverse mode through the chunked
-diffrax solves (RecursiveCheckpointAdjoint inside each chunk; the chunk scan's body is
-rematerialised, so memory grows with the number of chunks only by one carried state each).
+iterates far past the target for ~10 iterations, raising power and wear together.)
+
+Gradients (:func:`value_and_grad`) come one of two ways, chosen by the solver:
+
+* ``solver=None`` (or a diffrax solver): reverse mode through the chunked diffrax solves
+  (RecursiveCheckpointAdjoint inside each chunk; the chunk scan's body is rematerialised, so
+  memory grows with the number of chunks only by one carried state each);
+* ``solver=wecjax.batched.FusedSolver()``: forward mode through the fused ensemble solver, one
+  tangent per design coordinate pushed through the same loop as the solution (``jax.jacfwd``).
+  The step sizes and the Newton matrices are held fixed under differentiation, so this is the
+  exact derivative of the discrete solution along its step sequence, as with diffrax. It
+  stores nothing per step, so memory does not grow with the duration at all, and its cost
+  grows with the number of design coordinates (see benchmarks/README.md for what it costs).
 """
 
 from __future__ import annotations
@@ -36,11 +46,13 @@ import optax
 
 from . import montecarlo as mc
 from . import wear
+from .batched import FusedSolver
 from .config import resize_cylinder
+from .model import Compressible
 from .params import WEC
 from .waves import SeaState, realize
 
-__all__ = ["DESIGN_BOUNDS", "Design", "to_params", "WearObjective", "evaluate", "optimise", "design_study"]
+__all__ = ["DESIGN_BOUNDS", "Design", "to_params", "WearObjective", "evaluate", "value_and_grad", "optimise", "design_study"]
 
 # name: (lower, upper, unit, path in WEC)
 DESIGN_BOUNDS: dict[str, tuple[float, float, str, str]] = {
@@ -184,8 +196,14 @@ class WearObjective(eqx.Module):
             raise ValueError("one weight per sea state, at least one sea state")
 
 
-def _sea_terms(params: WEC, sea: SeaState, keys, obj: WearObjective):
-    sums = jax.vmap(lambda k: mc.wear_statistics(params, realize(k, sea), jnp.asarray(obj.levels), settings=obj.settings))(keys)
+def _sea_terms(params: WEC, sea: SeaState, keys, obj: WearObjective, solver):
+    if isinstance(solver, FusedSolver):
+        waves = jax.vmap(lambda k: realize(k, sea))(keys)
+        sums = mc._fused_wear_statistics(params, waves, jnp.asarray(obj.levels), model=Compressible(), settings=obj.settings,
+                                         excitation_dt=0.1, solver=solver)
+    else:
+        sums = jax.vmap(lambda k: mc.wear_statistics(params, realize(k, sea), jnp.asarray(obj.levels), settings=obj.settings,
+                                                     solver=solver))(keys)
     bore = jnp.mean(wear.bore_wear_rate(sums.soft_pressure_at_crossings, sums.time[:, None], obj.wear_params), axis=0)  # [m/s] per level
     ring = jnp.mean(wear.ring_wear_rate(sums.ring, sums.time, obj.wear_params))
     power = jnp.mean(sums.energy / sums.time)
@@ -193,14 +211,17 @@ def _sea_terms(params: WEC, sea: SeaState, keys, obj: WearObjective):
     return bore, ring, power, failed
 
 
-def evaluate(design: Design, keys, obj: WearObjective, base: WEC):
+def evaluate(design: Design, keys, obj: WearObjective, base: WEC, solver: FusedSolver | None = None):
     """J and a dict of its parts: the bore profile, its peak and its smooth peak [m/s] (the
-    term J uses, times bore_ref), ring wear, power, failures; each weighted over sea states."""
+    term J uses, times bore_ref), ring wear, power, failures; each weighted over sea states.
+
+    ``solver``: None (diffrax Kvaerno3, one solve per realization, vmapped) or a
+    :class:`wecjax.batched.FusedSolver` (the whole ensemble in one fused solve per chunk)."""
     params = to_params(design, base)
     j = 0.0
     aux = {"bore_wear_rate": 0.0, "bore_wear_smooth_peak": 0.0, "ring_wear_rate": 0.0, "mean_power": 0.0, "failed": 0}
     for sea, w in zip(obj.sea_states, obj.weights):
-        bore, ring, power, failed = _sea_terms(params, sea, keys, obj)
+        bore, ring, power, failed = _sea_terms(params, sea, keys, obj, solver)
         b = bore / obj.bore_ref
         smax = obj.temperature * jax.nn.logsumexp(b / obj.temperature)
         shortfall = jnp.maximum((obj.power_target - power) / obj.power_scale, 0.0)
@@ -214,6 +235,20 @@ def evaluate(design: Design, keys, obj: WearObjective, base: WEC):
     return j, aux
 
 
+def value_and_grad(design: Design, keys, obj: WearObjective, base: WEC, solver: FusedSolver | None = None):
+    """((J, aux), dJ/du) for :func:`evaluate`; the gradient has the structure of ``design``.
+
+    With ``solver=None`` by reverse mode through the diffrax solves; with a
+    :class:`wecjax.batched.FusedSolver` by forward mode (``jax.jacfwd``, one tangent per design
+    coordinate) through the fused solver, which has no reverse mode. Jit it (``eqx.filter_jit``).
+    """
+    f = lambda d: evaluate(d, keys, obj, base, solver=solver)  # noqa: E731
+    if isinstance(solver, FusedSolver):
+        grads, out = jax.jacfwd(lambda d: (lambda r: (r[0], r))(f(d)), has_aux=True)(design)
+        return out, grads
+    return eqx.filter_value_and_grad(f, has_aux=True)(design)
+
+
 def optimise(
     base: WEC,
     obj: WearObjective,
@@ -223,6 +258,7 @@ def optimise(
     learning_rate: float = 0.05,
     start: Design | None = None,
     progress: Callable[[dict], None] | None = None,
+    solver: FusedSolver | None = None,
 ):
     """Adam with a cosine-decayed learning rate on the design coordinates.
 
@@ -232,6 +268,8 @@ def optimise(
     failed solve); if no iterate is feasible, the lowest objective among those without
     failures.
 
+    ``solver``: see :func:`value_and_grad`.
+
     Start from a feasible design: at an infeasible start the penalty's gradient dwarfs the
     wear terms, and Adam's moment estimates carry that for many iterations.
     """
@@ -239,7 +277,7 @@ def optimise(
     schedule = optax.cosine_decay_schedule(learning_rate, max(iterations, 1), alpha=0.1)
     opt = optax.adam(schedule)
     state = opt.init(design)
-    step = eqx.filter_jit(eqx.filter_value_and_grad(lambda d: evaluate(d, keys, obj, base), has_aux=True))
+    step = eqx.filter_jit(lambda d: value_and_grad(d, keys, obj, base, solver=solver))
     history, best, best_key = [], design, (False, -math.inf)
     for it in range(iterations + 1):
         (j, aux), grads = step(design)
@@ -281,29 +319,32 @@ def design_study(
     keep: str | None = None,
     ring_weight: float = 0.5,
     progress: Callable[[dict], None] | None = None,
+    solver: FusedSolver | None = None,
 ) -> dict:
     """Minimise bore wear from the reference design at >= ``power_fraction`` of its power.
 
     The reference design fixes the normalisation (bore_ref = its smooth wear peak, ring_ref =
     its ring wear) and the power target. The best design and the reference are then compared
     on the same realizations with hard counts. ``names`` picks the free parameters (default:
-    all) and ``keep`` how the machine follows the cylinder (see :class:`Design`). Returns a
+    all) and ``keep`` how the machine follows the cylinder (see :class:`Design`), ``solver``
+    the solver of every solve and so the gradient mode (see :func:`value_and_grad`). Returns a
     JSON-ready dict.
     """
     start = Design.of(base, names, keep)
     levels = mc.default_levels(base, 0.05) if levels is None else levels
     keys = jax.random.split(jax.random.PRNGKey(seed), realizations)
     probe = WearObjective(sea_states=(sea,), weights=(1.0,), levels=levels, settings=settings)
-    _, ref_aux = eqx.filter_jit(lambda d: evaluate(d, keys, probe, base))(start)
+    _, ref_aux = eqx.filter_jit(lambda d: evaluate(d, keys, probe, base, solver=solver))(start)
     obj = WearObjective(
         sea_states=(sea,), weights=(1.0,), levels=levels, settings=settings,
         power_target=power_fraction * float(ref_aux["mean_power"]), power_scale=0.02 * float(ref_aux["mean_power"]),
         bore_ref=float(ref_aux["bore_wear_peak"]), ring_ref=float(ref_aux["ring_wear_rate"]), ring_weight=ring_weight,
     )
-    best, history = optimise(base, obj, keys, iterations=iterations, learning_rate=learning_rate, start=start, progress=progress)
+    best, history = optimise(base, obj, keys, iterations=iterations, learning_rate=learning_rate, start=start, progress=progress,
+                             solver=solver)
 
     def hard(params):
-        sums = mc.ensemble_statistics(params, sea, keys, jnp.asarray(levels), settings=settings)
+        sums = mc.ensemble_statistics(params, sea, keys, jnp.asarray(levels), settings=settings, solver=solver)
         r = mc.monte_carlo(jax.device_get(sums), levels)
         return {"bore_wear_peak": float(np.max(r["bore_wear_rate"])), "ring_wear_rate": float(r["ring_wear_rate"]),
                 "mean_power": float(r["mean_power"]), "n_failed": r["n_failed"]}
