@@ -130,3 +130,32 @@ def test_wec_wear_statistics_agree_with_the_diffrax_path(params):
     waves = wecjax.waves.realize(keys[1], sea)
     one = mc.wear_statistics(params, waves, levels, settings=settings, solver=batched.FusedSolver())
     np.testing.assert_allclose(float(one.ring), float(fused.ring[1]), rtol=1e-7)
+
+
+def test_forward_mode_wear_sensitivities_match_central_differences(params):
+    # d(wear sums)/d(half-length coordinate) by jax.jvp through the fused solver against central
+    # differences of the same solver, 4 realizations x 50 s. The valve events make some Newton
+    # iterations converge early; the tangent must still take every iteration (frozen alongside
+    # the primal, lane 1's sums were 1-12 % off here; see batched._freeze_converged).
+    from wecjax import design as dz
+
+    sea = wecjax.SeaState(4.25, 9.5)
+    levels = jnp.asarray(mc.default_levels(params, 0.05))
+    waves = jax.vmap(lambda k: wecjax.waves.realize(k, sea))(jax.random.split(jax.random.PRNGKey(0), 4))
+    settings = mc.StreamSettings(duration=50.0, t_start=0.0, chunk=50.0, soft_width=0.02, rtol=1e-6, atol=1e-6)
+    x0 = dz.Design.of(params, ["half_length"]).u["half_length"]
+
+    def sums(x):
+        p = dz.to_params(dz.Design(u={"half_length": x}), params)
+        s = mc._fused_wear_statistics(p, waves, levels, model=wecjax.model.Compressible(), settings=settings,
+                                      excitation_dt=0.1, solver=batched.FusedSolver())
+        return jnp.stack([s.ring, s.energy, s.sliding, jnp.sum(s.soft_pressure_at_crossings, axis=-1)], axis=-1)
+
+    _, tangent = jax.jit(lambda x: jax.jvp(sums, (x,), (jnp.ones_like(x),)))(x0)
+    f = jax.jit(sums)
+    fd = [np.asarray((f(x0 + h) - f(x0 - h)) / (2 * h)) for h in (3e-3, 3e-4)]
+    tangent = np.asarray(tangent)
+    # Ring, energy, sliding to 1 %, the soft pressure sums (whose differences move by ~1 % with h) to 2 %.
+    np.testing.assert_allclose(fd[0], fd[1], rtol=2e-2)
+    np.testing.assert_allclose(tangent[:, :3], fd[1][:, :3], rtol=1e-2)
+    np.testing.assert_allclose(tangent[:, 3], fd[1][:, 3], rtol=2e-2)

@@ -96,3 +96,4 @@ def test_optimise_json(capsys):
         assert np.isfinite(result[key]) and np.isfinite(result["reference"][key])
     assert set(result["design"]) == set(result["reference_design"]) == {"half_length", "volume", "area_ratio", "valve_diameter",
                                                                          "generator_damping", "hp_precharge", "hp_gas_volume"}
+    assert result["settings"]["solver"] == "fused"  # the default: forward-mode gradients through the fused solver

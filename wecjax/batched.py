@@ -28,8 +28,16 @@ batch axis:
 
 Step-size control is diffrax's PID controller (same formula, coefficients and clipping) on the
 RMS norm of err / (atol + rtol max(|y0|, |y1|)), so a tolerance means what it means for
-:func:`wecjax.simulate`. This integrator is forward only
-(the while loop has no reverse-mode rule); gradients go through the diffrax path.
+:func:`wecjax.simulate`.
+
+Differentiation: forward mode (``jax.jvp``, ``jax.jacfwd``) works through the whole loop, in
+the arguments, the initial states and anything ``rhs`` closes over. The step sizes and the
+Newton/Rosenbrock matrices are held fixed (``stop_gradient``, as diffrax's step-size controller
+does), so the tangent is the exact derivative of the discrete solution along its step
+sequence, with each implicit stage's tangent taking every Newton iteration
+(:func:`_freeze_converged`). No second derivatives are formed, nothing is stored per step, and
+a tangent costs a fraction of the solve (benchmarks/README.md). Reverse mode does not work
+(``lax.while_loop`` has no transpose); :mod:`wecjax.design` uses forward mode here.
 """
 
 from __future__ import annotations
@@ -156,6 +164,22 @@ def matvec(m, x):
     return jnp.einsum("ijb,jb->ib", m, x)
 
 
+@jax.custom_jvp
+def _freeze_converged(converged, z, z_next):
+    """``where(converged, z, z_next)``: a lane's Newton iterate stops moving once it has
+    converged. Its tangent is always ``z_next``'s, so under ``jax.jvp`` the tangent (the stage's
+    sensitivity) takes every iteration: a converged primal says nothing about its tangent, which
+    from the predictor needs iterations of its own (frozen after one, a lane's gradient of the
+    wear sums was measured 5-12 % off central differences over 50 s; with all three, 0.02-0.6 %)."""
+    return jnp.where(converged, z, z_next)
+
+
+@_freeze_converged.defjvp
+def _freeze_converged_jvp(primals, tangents):
+    converged, z, z_next = primals
+    return _freeze_converged(converged, z, z_next), tangents[2]
+
+
 class _Lanes(eqx.Module):
     """The integrator's per-lane state; vectors are (n, B), the Jacobian (n, n, B)."""
 
@@ -275,7 +299,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
                 dz = -matvec(m_inv, z - base - (h * g) * k)
                 dnorm = jnp.max(jnp.abs(dz / sc), axis=0)
                 rate = dnorm / jnp.maximum(dnorm_prev, 1e-300)
-                z = jnp.where(conv, z, z + dz)
+                z = _freeze_converged(conv, z, z + dz)
                 if it > 0:
                     ok = ok & (conv | (rate <= 2.0))
                     eta = jnp.minimum(rate, 0.99) / (1 - jnp.minimum(rate, 0.99))
@@ -317,8 +341,11 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         th2, th3 = theta * theta, theta * theta * theta
         vals = ((2 * th3 - 3 * th2 + 1) * s.u[None] + (th3 - 2 * th2 + theta) * (h * s.f)[None]
                 + (-2 * th3 + 3 * th2) * u1[None] + (th3 - th2) * (h * f1)[None])
-        write = jnp.where(inside, idx, n_samples + 1)
-        buf = buf.at[lane_index, write.T].set(jnp.transpose(vals, (2, 0, 1)), mode="drop")
+        # Slots with nothing to write go to distinct out-of-range rows (dropped), so the indices
+        # are unique, and the scatter's jvp is a plain scatter of the tangents (with repeated
+        # indices JAX's jvp of a scatter costs several passes over the whole buffer per step).
+        write = jnp.where(inside, idx, n_samples + 1 + sample_offsets)
+        buf = buf.at[lane_index, write.T].set(jnp.transpose(vals, (2, 0, 1)), mode="drop", unique_indices=True)
 
         # Step size: diffrax's PID controller (pcoeff, icoeff; dcoeff = 0), same clipping.
         # The step sizes are held fixed under differentiation, as diffrax's controller does.

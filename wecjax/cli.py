@@ -319,6 +319,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_optimise(args) -> int:
+    from .batched import FusedSolver
     from .design import design_study
     from .montecarlo import StreamSettings
     from .waves import SeaState
@@ -336,7 +337,8 @@ def cmd_optimise(args) -> int:
     result = design_study(params, sea=SeaState(hs=args.hs, tp=args.tp), realizations=args.realizations, seed=args.seed,
                           settings=settings, iterations=args.iterations, learning_rate=args.lr,
                           power_fraction=args.power_fraction, names=args.params, keep=args.keep,
-                          ring_weight=args.ring_weight, progress=progress)
+                          ring_weight=args.ring_weight, progress=progress,
+                          solver=FusedSolver() if args.solver == "fused" else None)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -426,6 +428,9 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--params", nargs="+", metavar="NAME", help="free design parameters (default: all of half_length volume area_ratio valve_diameter generator_damping hp_precharge hp_gas_volume)")
     o.add_argument("--keep", choices=("force", "pressure"), help="how the machine follows a new cylinder (see wecjax.config.resize_cylinder); default: nothing follows")
     o.add_argument("--ring-weight", dest="ring_weight", type=_finite("--ring-weight"), default=0.5, help="weight of the normalised ring wear in the objective (default 0.5)")
+    o.add_argument("--solver", choices=("fused", "diffrax"), default="fused",
+                   help="fused (default): the fused ensemble solver, gradient by forward mode; diffrax: vmapped diffrax "
+                        "Kvaerno3 solves, gradient by reverse mode (several times slower, see benchmarks/README.md)")
     o.add_argument("--out", help="folder for optimise.json")
     o.add_argument("--json", action="store_true", help="print history, design, bore_wear_peak, ring_wear_rate, mean_power and the reference's")
     machine_options(o)

@@ -361,5 +361,6 @@ def design_study(
         "settings": {"hs": float(sea.hs), "tp": float(sea.tp), "realizations": realizations, "seed": seed,
                      "duration": settings.duration, "t_start": settings.t_start, "iterations": iterations,
                      "learning_rate": learning_rate, "power_fraction": power_fraction,
-                     "free_parameters": list(start.u), "keep": keep, "ring_weight": ring_weight},
+                     "free_parameters": list(start.u), "keep": keep, "ring_weight": ring_weight,
+                     "solver": "fused" if isinstance(solver, FusedSolver) else "diffrax"},
     }

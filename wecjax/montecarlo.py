@@ -9,7 +9,8 @@ not on the record length. ``jax.vmap`` over wave components gives an ensemble.
 
 With ``solver=wecjax.batched.FusedSolver()`` (:func:`ensemble_statistics`), each chunk of the
 whole ensemble is instead one fused batched solve (:mod:`wecjax.batched`), and the same fold
-(:func:`_fold_chunk`) runs lane by lane on its samples: about 3x faster, forward only.
+(:func:`_fold_chunk`) runs lane by lane on its samples: about 3x faster, and differentiable in
+forward mode only (``jax.jvp``/``jax.jacfwd``; :func:`wecjax.design.value_and_grad` does that).
 
 :func:`monte_carlo` turns per-realization sums into rates (crossing rate kappa(X), mean sealed
 pressure at crossings P_bar(X), bore wear rate, ring wear rate, velocity reversal rate,
@@ -195,7 +196,8 @@ def wear_statistics(
     growing at the failing chunk); :func:`monte_carlo` leaves them out and says so.
 
     ``solver`` is a diffrax solver (default Kvaerno3) or a :class:`wecjax.batched.FusedSolver`
-    (forward only; for ensembles :func:`ensemble_statistics` batches it, which is where it pays).
+    (forward mode only under differentiation; for ensembles :func:`ensemble_statistics` batches
+    it, which is where it pays).
     """
     if isinstance(solver, FusedSolver):
         one = jax.tree_util.tree_map(lambda a: a[None], waves)
@@ -233,7 +235,7 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
                            excitation_dt: float, solver: FusedSolver) -> WearSums:
     """:func:`wear_statistics` for a batch of realizations (leading axis of ``waves``) with the
     fused ensemble integrator of :mod:`wecjax.batched`: one loop over chunks, each chunk one
-    batched solve whose samples are folded lane by lane. Forward only."""
+    batched solve whose samples are folded lane by lane. Forward-mode differentiable only."""
     levels = jnp.asarray(levels)
     s = settings
     n = s.samples_per_chunk
@@ -287,7 +289,8 @@ def ensemble_statistics(params: WEC, sea, keys, levels, *, model: AbstractModel 
     ``solver``: a diffrax solver (default ``diffrax.Kvaerno3()``; the ensemble is a ``vmap``
     of per-realization solves, and reverse-mode gradients work), or a
     :class:`wecjax.batched.FusedSolver` (one fused solve of the whole ensemble per chunk,
-    several times faster forward, see benchmarks/README.md; no reverse mode).
+    several times faster, see benchmarks/README.md; forward-mode derivatives (``jax.jacfwd``)
+    but no reverse mode).
     """
     from .waves import realize
 
