@@ -54,6 +54,12 @@ print(json.dumps({"realizations": n, "duration_s": duration, "mode": mode, "solv
 """
 
 
+def _difference(g, h):
+    """max_k |g_k - h_k| / max_k |h_k|: componentwise relative differences would blow up on the
+    components that are nearly zero (d J / d area_ratio is 3e-5 of the largest at 1500 s)."""
+    return max(abs(g[k] - h[k]) for k in g) / max(abs(v) for v in h.values())
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--json", action="store_true")
@@ -82,7 +88,7 @@ def main():
             others = [s for s in args.solvers if s != solver]
             if others:
                 g, h = grad["gradient"], runs[others[0], "gradient"]["gradient"]
-                row["max_relative_difference_to_" + others[0]] = max(abs(g[k] - h[k]) / max(abs(h[k]), 1e-12) for k in g)
+                row["difference_to_" + others[0]] = _difference(g, h)
             rows.append(row)
             print(f"{args.realizations} x {duration:.0f} s, {solver}: forward {fwd['wall_s']:.1f} s ({fwd['peak_rss_mb']:.0f} MB), "
                   f"value+gradient {grad['wall_s']:.1f} s ({grad['peak_rss_mb']:.0f} MB); gradient / forward "
@@ -90,7 +96,8 @@ def main():
                   f"central differences over 7 parameters (fastest forward) would cost "
                   f"{row['central_fd_over_gradient']:.1f}x the gradient; compile+first call {fwd['first_call_s']:.0f} s / "
                   f"{grad['first_call_s']:.0f} s; failed {fwd['failed']}/{grad['failed']}"
-                  + (f"; gradient differs from {others[0]}'s by {row['max_relative_difference_to_' + others[0]]:.1e}" if others else ""),
+                  + (f"; gradient differs from {others[0]}'s by {row['difference_to_' + others[0]]:.1e} of its largest component"
+                     if others else ""),
                   file=log, flush=True)
     if args.json:
         print(json.dumps({"runs": rows}, indent=1))
