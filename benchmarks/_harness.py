@@ -155,8 +155,7 @@ def foreign_inputs(params, exc_list, T, t_start, levels, sample_dt=0.01):
 
 def make_solver(solver: str):
     """A wecjax solver by name: a diffrax solver ("Kvaerno3", ...), one of ``wecjax.solvers``
-    ("Rodas3", "Ros3p"), or the fused ensemble integrator "fused" / "fused-<method>"
-    (e.g. "fused-rodas3", "fused-trbdf2")."""
+    ("Rodas3", "Ros3p"), or the fused ensemble integrator "fused" / "fused-rodas3"."""
     import diffrax
 
     from wecjax import batched

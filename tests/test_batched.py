@@ -34,7 +34,7 @@ def test_inverse_matches_numpy():
                                np.einsum("bij,jb->ib", np.linalg.inv(w), x), rtol=1e-12)
 
 
-@pytest.mark.parametrize("method", ["kvaerno3", "trbdf2", "rodas3"])
+@pytest.mark.parametrize("method", ["kvaerno3", "rodas3"])
 def test_samples_match_closed_form_and_tolerance_orders_error(method):
     y0 = np.array([[1.0, 0.5], [2.0, -0.3], [0.5, 0.0]])
     lam = jnp.array([LAM, -5.0, -0.5])
@@ -48,7 +48,7 @@ def test_samples_match_closed_form_and_tolerance_orders_error(method):
         errs.append(err)
     # Every sample (dense output included) is within a small multiple of the tolerance, and
     # tightening the tolerance by 1e3 reduces the error by at least 1e2.
-    assert errs[0] < 2e-4 and errs[1] < (2e-6 if method == "trbdf2" else 1e-6), errs  # trbdf2 is order 2
+    assert errs[0] < 2e-4 and errs[1] < 1e-6, errs
     assert errs[1] < errs[0] / 100, errs
 
 
@@ -68,7 +68,7 @@ def test_forward_mode_sensitivities_match_closed_form():
         _, dys = jax.jvp(solve, (jnp.asarray(lam), jnp.asarray(y0)), (jnp.ones(3), jnp.asarray(tangent_u)))
         dys = np.asarray(dys)
         errs.append(max(np.max(np.abs(dys[:, :, 1] - want_lam)), np.max(np.abs(dys[:, :, 0] - want_y0))))
-    assert errs[0] < 2e-4 and errs[1] < (2e-6 if method == "trbdf2" else 1e-6), errs  # trbdf2 is order 2
+    assert errs[0] < 2e-4 and errs[1] < 1e-6, errs
     assert errs[1] < errs[0] / 100, errs
 
 

@@ -61,34 +61,6 @@ _KV3_GAMMA = float(_KV3.a_diagonal[1])
 assert np.allclose(_KV3.a_diagonal[1:], _KV3_GAMMA) and _KV3.a_diagonal[0] == 0
 assert np.allclose(_KV3.b_sol, [*_KV3.a_lower[-1], _KV3_GAMMA])
 
-
-class _ESDIRK(eqx.Module):
-    """An ESDIRK tableau as the fused loop uses it: explicit first stage, one diagonal
-    coefficient, stiffly accurate. Stage i (1-based past the first) solves
-    z_i = y0 + h sum_{j<i} a[i-1][j] k_j + h gamma k_i at t0 + c[i-1] h, from the predictor
-    y0 + h sum_j predictor[i-1][j] k_j; the error estimate is h sum_j b_error[j] k_j."""
-
-    gamma: float = eqx.field(static=True)
-    a: tuple = eqx.field(static=True)
-    predictor: tuple = eqx.field(static=True)
-    c: tuple = eqx.field(static=True)
-    b_error: tuple = eqx.field(static=True)
-
-
-_KVAERNO3 = _ESDIRK(_KV3_GAMMA, tuple(tuple(map(float, r)) for r in _KV3.a_lower),
-                    tuple(tuple(map(float, r)) for r in _KV3.a_predictor), tuple(map(float, _KV3.c)),
-                    tuple(map(float, _KV3.b_error)))
-
-# TR-BDF2 (Hosea & Shampine 1996) as an ESDIRK: a trapezoidal stage to gamma = 2 - sqrt 2,
-# then BDF2; order 2, L-stable, with an order-3 embedded solution for the error estimate.
-_G = 2.0 - np.sqrt(2.0)
-_D, _W = _G / 2.0, np.sqrt(2.0) / 4.0
-_TRBDF2 = _ESDIRK(float(_D), ((float(_D),), (float(_W), float(_W))),
-                  ((float(_G),), (float(_W + _D * (1 - 1 / _G)), float(_W + _D / _G))), (float(_G), 1.0),
-                  (float((4 * _W - 1) / 3), -1.0 / 3.0, float(2 * _D / 3)))
-assert abs(sum(_TRBDF2.b_error)) < 1e-14 and all(abs(sum(p) - c) < 1e-14 for p, c in zip(_TRBDF2.predictor, _TRBDF2.c))
-_ESDIRKS = {"kvaerno3": _KVAERNO3, "trbdf2": _TRBDF2}
-
 # Lane status codes (BatchedSolution.status).
 _RUNNING, DONE, FAILED, EVENT = 0, 1, 2, 3
 
@@ -132,8 +104,8 @@ class FusedSolver(eqx.Module):
     first_step: float = eqx.field(static=True, default=1e-4)
 
     def __check_init__(self):
-        if self.method not in (*_ESDIRKS, *_TABLEAUS):
-            raise ValueError(f"method must be one of {sorted(_ESDIRKS)} or {sorted(_TABLEAUS)}, got {self.method!r}")
+        if self.method not in (*_TABLEAUS, "kvaerno3"):
+            raise ValueError(f"method must be 'kvaerno3' or one of {sorted(_TABLEAUS)}, got {self.method!r}")
         if self.max_samples_per_step < 2:
             raise ValueError("max_samples_per_step must be at least 2")
         if not 0 < self.factor_min < 1 < self.factor_max:
@@ -305,20 +277,19 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         return u1, e, jnp.ones(h.shape, bool)
 
     def esdirk_stages(s: _Lanes, h):
-        # z_i = y0 + h sum_j a_ij k_j + h gamma k_i, k_i = f(t0 + c_i h, z_i), by simplified
-        # Newton with M = (I - h gamma J)^-1 from the step's start.
-        tab = _ESDIRKS[integrator.method]
-        g = tab.gamma
+        # Kvaerno3: z_i = y0 + h sum_j a_ij k_j + h gamma k_i, k_i = f(t0 + c_i h, z_i), by
+        # simplified Newton with M = (I - h gamma J)^-1 from the step's start.
+        g = _KV3_GAMMA
         m_inv = inverse(eye - (h * g) * s.jac)
         ks = [s.f]
         conv_all = jnp.ones(h.shape, bool)
-        for i in range(1, len(tab.c) + 1):
-            base = s.u + h * sum(tab.a[i - 1][j] * ks[j] for j in range(i))
+        for i in range(1, len(_KV3.b_sol)):
+            base = s.u + h * sum(float(_KV3.a_lower[i - 1][j]) * ks[j] for j in range(i))
             # Predictor z = y0 + h sum_j a_pred_ij k_j. (diffrax's own use of a_pred, extrapolating
             # k_i so that z = base + h gamma k_i, was measured worse on 64 lanes x 100 s: 14 %
             # more steps at 1e-3, 5 % at 1e-5, and more rejections.)
-            z = s.u + h * sum(tab.predictor[i - 1][j] * ks[j] for j in range(i))
-            t_i = s.t + tab.c[i - 1] * h
+            z = s.u + h * sum(float(_KV3.a_predictor[i - 1][j]) * ks[j] for j in range(i))
+            t_i = s.t + float(_KV3.c[i - 1]) * h
             sc = atol + rtol * jnp.abs(s.u)
 
             # A fixed number of iterations, unrolled: straight-line code that XLA fuses (lanes
@@ -343,7 +314,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             # k_i from the stage equation itself (no extra evaluation): k = (z - base) / (h gamma).
             ks.append((z - base) / (h * g))
         u1 = z
-        e = h * sum(tab.b_error[j] * ks[j] for j in range(len(ks)))
+        e = h * sum(float(_KV3.b_error[j]) * ks[j] for j in range(len(ks)))
         return u1, e, conv_all
 
     stages = rosenbrock_stages if integrator.method in _TABLEAUS else esdirk_stages
