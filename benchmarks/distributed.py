@@ -4,18 +4,19 @@ Runs the compressible Monte Carlo study (``wecjax.study.run_study``, reference m
 Hs = 4.25 m) of ``--realizations`` x ``--duration`` s in batches of ``--batch``, each
 configuration in a fresh subprocess and a fresh output folder:
 
-* ``in-process``: one process, batches one after another (XLA's CPU code may use several
-  threads for one batch);
+* ``in-process``: one process, one JAX device, batches one after another (XLA's CPU code may
+  use several threads for one batch);
+* ``devices-D``: one process with D JAX CPU devices (``jax_num_cpu_devices``; ``wecjax run
+  --devices D``), the fused solver running D batches at once, one per device
+  (``montecarlo.sharded_ensemble_statistics``, a ``jax.shard_map``);
 * ``dask-N``: a Dask ``LocalCluster`` of N single-threaded worker processes, one task per
-  batch (``wecjax run --workers N``; on a cluster, ``--scheduler ADDRESS``);
-* ``sharded-D``: JAX alone, the whole ensemble as one vmapped call whose realizations are
-  sharded over D host devices (``XLA_FLAGS=--xla_force_host_platform_device_count=D``).
+  batch (``wecjax run --workers N``; on a cluster, ``--scheduler ADDRESS``).
 
 Reports the wall time (compile included: each worker compiles once), the speed-up over the
 in-process run and over one Dask worker, and whether the Dask runs with 1 and N workers gave
-bit-identical batches.
+bit-identical batches, and how far the D-device batches are from the one-device ones.
 
-    python benchmarks/distributed.py [--realizations 16 --batch 4 --duration 300 --workers 1 2] [--json]
+    python benchmarks/distributed.py [--realizations 16 --batch 4 --duration 300 --workers 1 2 --devices 2] [--json]
 """
 
 from __future__ import annotations
@@ -31,9 +32,10 @@ from pathlib import Path
 STUDY = r"""
 import json, sys, time
 import jax
+n, batch, duration, workers, devices, out = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), sys.argv[6]
+jax.config.update("jax_num_cpu_devices", devices)
 jax.config.update("jax_enable_x64", True)
 from wecjax.study import StudySettings, run_study
-n, batch, duration, workers, out = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
 s = StudySettings(realizations=n, batch=batch, duration=duration, t_start=duration / 3, incompressible=False)
 client = None
 if workers > 0:
@@ -47,33 +49,23 @@ if client is not None:
 print(json.dumps({"wall_s": wall, "bore_peak": max(summary["bore_wear_rate"]), "n": summary["n_realizations"]}))
 """
 
-SHARDED = r"""
-import json, os, sys, time
-import jax
-jax.config.update("jax_enable_x64", True)
-import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
-import wecjax
-from wecjax import montecarlo as mc
-n, duration = int(sys.argv[1]), float(sys.argv[2])
-params = wecjax.reference_config()
-levels = mc.default_levels(params, 0.02)
-settings = mc.StreamSettings(duration=duration, t_start=duration / 3)
-keys = jax.random.split(jax.random.PRNGKey(0), n)
-mesh = Mesh(np.array(jax.devices()), ("r",))
-keys = jax.device_put(keys, NamedSharding(mesh, P("r")))
-t = time.perf_counter()
-sums = jax.block_until_ready(mc.ensemble_statistics(params, wecjax.SeaState(4.25, 9.5), keys, levels, settings=settings))
-wall = time.perf_counter() - t
-print(json.dumps({"wall_s": wall, "devices": jax.device_count(), "failed": int((np.asarray(sums.result) != 0).sum())}))
-"""
-
-
 def run(code, args, env=None):
     out = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True, env=env)
     if out.returncode:
         sys.exit(f"child failed:\n{out.stderr[-3000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _difference(a: Path, b: Path) -> float:
+    """Largest relative difference of the ring wear and energy sums between two studies' batches."""
+    import numpy as np
+
+    worst = 0.0
+    for f in sorted((a / "batches").glob("*.npz")):
+        with np.load(f) as x, np.load(b / "batches" / f.name) as y:
+            for k in ("ring", "energy"):
+                worst = max(worst, float(np.max(np.abs(y[k] / x[k] - 1))))
+    return worst
 
 
 def main():
@@ -82,16 +74,21 @@ def main():
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--duration", type=float, default=300.0)
     p.add_argument("--workers", type=int, nargs="+", default=[1, os.cpu_count() or 1])
-    p.add_argument("--devices", type=int, nargs="+", default=[1, os.cpu_count() or 1])
+    p.add_argument("--devices", type=int, nargs="+", default=[os.cpu_count() or 1], help="in-process device counts besides 1")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     log = sys.stderr if args.json else sys.stdout
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
-        rows["in-process"] = run(STUDY, [args.realizations, args.batch, args.duration, 0, f"{tmp}/inproc"])
-        print(f"in-process: {rows['in-process']['wall_s']:.1f} s", file=log, flush=True)
+        rows["in-process"] = run(STUDY, [args.realizations, args.batch, args.duration, 0, 1, f"{tmp}/inproc"])
+        print(f"in-process, 1 device: {rows['in-process']['wall_s']:.1f} s", file=log, flush=True)
+        for d in (d for d in args.devices if d > 1):
+            rows[f"devices-{d}"] = run(STUDY, [args.realizations, args.batch, args.duration, 0, d, f"{tmp}/dev{d}"])
+            rows[f"devices-{d}"]["max_relative_difference_to_one_device"] = _difference(Path(tmp) / "inproc", Path(tmp) / f"dev{d}")
+            print(f"in-process, {d} devices: {rows[f'devices-{d}']['wall_s']:.1f} s; batches differ from the 1-device ones by "
+                  f"{rows[f'devices-{d}']['max_relative_difference_to_one_device']:.1e} at most (ring, energy)", file=log, flush=True)
         for w in args.workers:
-            rows[f"dask-{w}"] = run(STUDY, [args.realizations, args.batch, args.duration, w, f"{tmp}/dask{w}"])
+            rows[f"dask-{w}"] = run(STUDY, [args.realizations, args.batch, args.duration, w, 1, f"{tmp}/dask{w}"])
             print(f"dask, {w} workers: {rows[f'dask-{w}']['wall_s']:.1f} s", file=log, flush=True)
         import numpy as np
 
@@ -103,10 +100,6 @@ def main():
                 with np.load(f) as x, np.load(b / f.name) as y:
                     identical &= all(np.array_equal(x[k], y[k]) for k in x.files)
             print(f"dask {args.workers[0]} vs {args.workers[-1]} workers: batches bit-identical: {identical}", file=log)
-    for d in args.devices:
-        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={d}")
-        rows[f"sharded-{d}"] = run(SHARDED, [args.realizations, args.duration], env=env)
-        print(f"JAX sharding over {d} host devices: {rows[f'sharded-{d}']['wall_s']:.1f} s", file=log, flush=True)
     base = rows["in-process"]["wall_s"]
     one = rows.get(f"dask-{args.workers[0]}", {}).get("wall_s")
     for k, r in rows.items():

@@ -226,3 +226,58 @@ def test_study_with_the_fused_solver_matches_the_default(tmp_path, short_study_s
                                atol=1e-3 * float(np.max(a["bore_wear_rate"])))
     with pytest.raises(ValueError, match="solver"):
         dataclasses.replace(short_study_settings, solver="rk4")
+
+
+def test_study_on_two_devices_runs_batches_together_and_matches_one_device(tmp_path, short_study_settings):
+    # In a fresh process with 2 JAX CPU devices (what `wecjax run --devices 2` sets up), the
+    # fused study runs its two equal batches at once, one per device. The per-device program is
+    # compiled differently from the one-device one (threading), so the batches agree with the
+    # one-device run's to rounding carried by the adaptive steps, not bit for bit.
+    import dataclasses
+    import subprocess
+    import sys
+    import textwrap
+
+    from wecjax.study import run_study
+
+    settings = dataclasses.replace(short_study_settings, realizations=4, incompressible=False)
+    run_study(settings, tmp_path / "one", progress=lambda m: None)
+    child = textwrap.dedent(f"""
+        import jax
+        jax.config.update("jax_num_cpu_devices", 2)
+        jax.config.update("jax_enable_x64", True)
+        import json
+        import wecjax
+        from wecjax import montecarlo as mc
+        from wecjax.batched import FusedSolver
+        from wecjax.study import StudySettings, run_study
+        messages = []
+        run_study({settings!r}, {str(tmp_path / "two")!r}, progress=messages.append)
+        params = wecjax.reference_config()
+        keys = jax.random.split(jax.random.PRNGKey(0), 4)
+        st = mc.StreamSettings(duration=10.0, t_start=0.0, chunk=10.0)
+        sums = mc.sharded_ensemble_statistics(params, wecjax.SeaState(4.25, 9.5), keys, mc.default_levels(params, 0.1),
+                                              settings=st, solver=FusedSolver())
+        try:
+            mc.sharded_ensemble_statistics(params, wecjax.SeaState(4.25, 9.5), keys[:3], mc.default_levels(params, 0.1),
+                                           settings=st, solver=FusedSolver())
+            refused = False
+        except ValueError as err:
+            refused = "split evenly" in str(err)
+        print(json.dumps({{"devices": jax.local_device_count(), "output_devices": len(sums.ring.sharding.device_set),
+                           "refused": refused, "together": sum("2 batches at once on 2 devices" in m for m in messages)}}))
+    """)
+    out = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-3000:]
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    assert report == {"devices": 2, "output_devices": 2, "refused": True, "together": 2}
+    files = sorted((tmp_path / "one" / "batches").glob("*.npz"))
+    assert len(files) == 2
+    for path in files:
+        with np.load(path) as a, np.load(tmp_path / "two" / "batches" / path.name) as b:
+            np.testing.assert_array_equal(a["result"], b["result"])
+            for name in ("ring", "energy", "sliding", "pressure"):
+                np.testing.assert_allclose(b[name], a[name], rtol=2e-5, err_msg=f"{path.name}: {name}")  # 5e-6 seen
+            # Per-level soft sums move more where few crossings fall inside a soft width (5e-5 seen).
+            np.testing.assert_allclose(b["soft_pressure_at_crossings"], a["soft_pressure_at_crossings"], rtol=1e-4,
+                                       atol=1e-4 * float(np.max(a["soft_pressure_at_crossings"])))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -22,10 +23,24 @@ class UsageError(Exception):
     pass
 
 
-def _setup_jax():
+def _setup_jax(args=None):
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    devices = getattr(args, "devices", None)
+    if devices is None or getattr(args, "workers", None) is not None or getattr(args, "scheduler", None) is not None:
+        return
+    if devices < 0:
+        raise UsageError("--devices must be >= 0 (0: one per core)")
+    from jax._src import xla_bridge
+
+    n = (os.cpu_count() or 1) if devices == 0 else devices
+    if xla_bridge.backends_are_initialized():  # e.g. main() called from a process that already used JAX
+        if jax.local_device_count() != n:
+            print(f"wecjax: JAX is already initialised with {jax.local_device_count()} device(s); --devices {devices} "
+                  "cannot change that in this process", file=sys.stderr)
+        return
+    jax.config.update("jax_num_cpu_devices", n)  # no computation has run yet, so this still takes effect
 
 
 def _finite(name):
@@ -408,6 +423,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-incompressible", action="store_true", help="skip the incompressible comparison")
     r.add_argument("--workers", type=int, help="run the batches on a local Dask cluster of this many worker processes (0: one per core)")
     r.add_argument("--scheduler", help="run the batches on an existing Dask cluster, e.g. tcp://host:8786")
+    r.add_argument("--devices", type=int, default=0,
+                   help="in-process: JAX CPU devices, one batch on each at once with the fused solver (default 0: one per core; "
+                        "1: one batch at a time)")
     r.add_argument("--out", default="results/run", help="output folder (default results/run); rerun to resume")
     r.add_argument("--json", action="store_true", help="print summary.json")
     machine_options(r)
@@ -441,10 +459,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    _setup_jax()
     from .params import ParameterError
 
     try:
+        _setup_jax(args)
         return args.func(args)
     except (UsageError, ParameterError, ValueError) as err:
         print(f"wecjax: error: {err}", file=sys.stderr)

@@ -33,7 +33,8 @@ from .batched import FusedSolver
 from .simulate import SimulationResult, _cylinder_end_reached, _solve
 from .waves import WaveComponents, excitation_history
 
-__all__ = ["StreamSettings", "WearSums", "wear_statistics", "ensemble_statistics", "monte_carlo", "confidence_interval", "default_levels"]
+__all__ = ["StreamSettings", "WearSums", "wear_statistics", "ensemble_statistics", "sharded_ensemble_statistics", "monte_carlo",
+           "confidence_interval", "default_levels"]
 
 
 def default_levels(params: WEC, spacing: float = 0.05):
@@ -298,6 +299,50 @@ def ensemble_statistics(params: WEC, sea, keys, levels, *, model: AbstractModel 
     if isinstance(solver, FusedSolver):
         return _fused_wear_statistics(params, waves, levels, model=model, settings=settings, excitation_dt=0.1, solver=solver)
     return jax.vmap(lambda w: wear_statistics(params, w, levels, model=model, settings=settings, solver=solver))(waves)
+
+
+@eqx.filter_jit
+def _sharded_statistics(params, keys, levels, sea, mesh, model, settings, scheme, solver):
+    from jax.sharding import PartitionSpec
+
+    axis = mesh.axis_names[0]
+
+    def local(k):  # one device's share, as ensemble_statistics of that share alone
+        return ensemble_statistics(params, sea, k, levels, model=model, settings=settings, scheme=scheme, solver=solver)
+
+    # check_vma=False: the solver's loop carries start replicated (constants) and become per-device.
+    return jax.shard_map(local, mesh=mesh, in_specs=PartitionSpec(axis), out_specs=PartitionSpec(axis), check_vma=False)(keys)
+
+
+def sharded_ensemble_statistics(params: WEC, sea, keys, levels, *, devices=None, model: AbstractModel = Compressible(),
+                                settings: StreamSettings = StreamSettings(), scheme: str = "paper",
+                                solver: diffrax.AbstractSolver | FusedSolver | None = None) -> WearSums:
+    """:func:`ensemble_statistics` with the realizations split evenly over ``devices`` (default:
+    every local device), each device running its share independently (``jax.shard_map``; no
+    communication inside the solve, so no device waits for another's steps).
+
+    On a CPU, ``jax.config.update("jax_num_cpu_devices", N)`` right after importing jax gives
+    N host devices, and this then uses N cores from one process (``wecjax run`` does this with
+    ``--devices``). ``len(keys)`` must be a multiple of the number of devices; ``solver`` must
+    be a :class:`wecjax.batched.FusedSolver`.
+
+    On one device this is bit for bit :func:`ensemble_statistics`. On several, XLA compiles the
+    per-device program differently (threading), and the adaptive steps carry the last-digit
+    differences on: measured 6e-7 relative in ring wear (8 x 100 s at 1e-6 on 2 devices against
+    two 4-realization calls on one). Dask workers (:mod:`wecjax.study`) are the route that is
+    bit-identical whatever the worker count.
+    """
+    from jax.sharding import Mesh
+
+    if not isinstance(solver, FusedSolver):
+        # diffrax's root finder checks pytree structures that shard_map's per-device types change.
+        raise ValueError("sharded_ensemble_statistics needs solver=FusedSolver(); for diffrax solvers use ensemble_statistics")
+    devices = jax.local_devices() if devices is None else list(devices)
+    n = len(devices)
+    if n < 1 or keys.shape[0] % n:
+        raise ValueError(f"{keys.shape[0]} realizations do not split evenly over {n} devices")
+    mesh = Mesh(np.array(devices), ("realization",))
+    return _sharded_statistics(params, keys, jnp.asarray(levels), sea, mesh, model, settings, scheme, solver)
 
 
 def confidence_interval(samples, axis=0, level=0.95):

@@ -13,6 +13,11 @@ it runs (Dask workers are single-threaded: OMP_NUM_THREADS=1), so the results do
 on the number of workers, bit for bit on identical CPUs (tested). XLA's CPU code rounds
 differently with another thread count, so an in-process run (multi-threaded) and a Dask run
 agree to the solver tolerance, not bit for bit; so do runs with another batch size.
+
+In process, with several local devices (on a CPU: ``jax_num_cpu_devices``, which ``wecjax run
+--devices`` sets, one per core by default) the fused solver runs one batch per device at once
+(:func:`wecjax.montecarlo.sharded_ensemble_statistics`): every core from one process and one
+compile. Those results also agree with a one-device run to the solver tolerance, not bit for bit.
 """
 
 from __future__ import annotations
@@ -103,6 +108,33 @@ def _batch_task(settings: StudySettings, model_name: str, lo: int, hi: int) -> d
     return {f.name: np.asarray(getattr(sums, f.name)) for f in dataclasses.fields(sums)}
 
 
+def _round_task(settings: StudySettings, model_name: str, bounds) -> list[dict]:
+    """Equal-sized batches at once, one per local device (``montecarlo.sharded_ensemble_statistics``)."""
+    params = settings.params()
+    model = {"compressible": Compressible(), "incompressible": Incompressible()}[model_name]
+    keys = jax.random.split(jax.random.PRNGKey(settings.seed), settings.realizations)
+    keys = jax.numpy.concatenate([keys[lo:hi] for lo, hi in bounds])
+    sums = mc.sharded_ensemble_statistics(params, SeaState(hs=settings.hs, tp=settings.tp), keys,
+                                          mc.default_levels(params, settings.level_spacing), devices=jax.local_devices()[:len(bounds)],
+                                          model=model, settings=_stream(settings), scheme=settings.scheme, solver=_solver(settings))
+    data = {f.name: np.asarray(getattr(sums, f.name)) for f in dataclasses.fields(sums)}
+    size = bounds[0][1] - bounds[0][0]
+    return [{k: v[i * size:(i + 1) * size] for k, v in data.items()} for i in range(len(bounds))]
+
+
+def _rounds(todo, n_devices: int):
+    """Consecutive tasks of one model and one batch size, at most ``n_devices`` per round."""
+    rounds = []
+    for task in todo:
+        name, lo, hi = task
+        last = rounds[-1] if rounds else None
+        if last and len(last) < n_devices and last[0][0] == name and last[0][2] - last[0][1] == hi - lo:
+            last.append(task)
+        else:
+            rounds.append([task])
+    return rounds
+
+
 def _solver(settings: StudySettings):
     return FusedSolver() if settings.solver == "fused" else None
 
@@ -145,15 +177,24 @@ def run_study(settings: StudySettings, out: str | Path, *, progress=None, client
         else:
             todo.append((name, lo, hi))
 
-    def finished(task, data, seconds):
+    def finished(task, data, seconds, together=1):
         name, lo, hi = task
         _save_batch(paths[task], mc.WearSums(**data))
-        progress(f"[{name}] realizations {lo}-{hi - 1} done in {seconds:.0f} s ({time.perf_counter() - start:.0f} s elapsed)")
+        note = f", {together} batches at once on {together} devices" if together > 1 else ""
+        progress(f"[{name}] realizations {lo}-{hi - 1} done in {seconds:.0f} s ({time.perf_counter() - start:.0f} s elapsed{note})")
 
     if client is None:
-        for task in todo:
+        # With several local devices (``jax_num_cpu_devices``; the CLI's --devices), the fused
+        # solver runs one batch per device at once; otherwise batch after batch.
+        n_devices = jax.local_device_count() if settings.solver == "fused" else 1
+        for group in _rounds(todo, n_devices):
             t0 = time.perf_counter()
-            finished(task, _batch_task(settings, *task), time.perf_counter() - t0)
+            if n_devices == 1:
+                results = [_batch_task(settings, *group[0])]
+            else:
+                results = _round_task(settings, group[0][0], [(lo, hi) for _, lo, hi in group])
+            for task, data in zip(group, results):
+                finished(task, data, time.perf_counter() - t0, together=len(group))
     elif todo:
         from dask.distributed import as_completed
 
