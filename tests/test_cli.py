@@ -97,3 +97,10 @@ def test_optimise_json(capsys):
     assert set(result["design"]) == set(result["reference_design"]) == {"half_length", "volume", "area_ratio", "valve_diameter",
                                                                          "generator_damping", "hp_precharge", "hp_gas_volume"}
     assert result["settings"]["solver"] == "fused"  # the default: forward-mode gradients through the fused solver
+
+
+def test_run_refuses_a_negative_device_count(tmp_path, capsys):
+    assert main(["run", "--devices", "-1", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("wecjax: error:") and "--devices" in err
+    assert not (tmp_path / "o").exists()  # refused before any work

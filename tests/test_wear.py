@@ -281,3 +281,13 @@ def test_study_on_two_devices_runs_batches_together_and_matches_one_device(tmp_p
             # Per-level soft sums move more where few crossings fall inside a soft width (5e-5 seen).
             np.testing.assert_allclose(b["soft_pressure_at_crossings"], a["soft_pressure_at_crossings"], rtol=1e-4,
                                        atol=1e-4 * float(np.max(a["soft_pressure_at_crossings"])))
+
+
+def test_batches_are_grouped_by_model_and_size_for_the_devices():
+    from wecjax.study import _rounds
+
+    todo = [("compressible", 0, 8), ("compressible", 8, 16), ("compressible", 16, 24), ("compressible", 24, 28),
+            ("incompressible", 0, 8), ("incompressible", 8, 16)]
+    assert _rounds(todo, 2) == [todo[0:2], [todo[2]], [todo[3]], todo[4:6]]
+    assert _rounds(todo, 3) == [todo[0:3], [todo[3]], todo[4:6]]
+    assert _rounds(todo, 1) == [[t] for t in todo]
