@@ -135,3 +135,42 @@ def test_several_sea_states_weight_linearly(params):
     assert float(parts[0][0]) != pytest.approx(float(parts[1][0]), rel=0.05)
     with pytest.raises(ValueError, match="one weight per sea state"):
         dz.WearObjective(sea_states=seas, weights=(1.0,), **common)
+
+
+def test_fused_gradient_on_two_devices_matches_one_device(setup):
+    # In a fresh process with 2 JAX CPU devices, value_and_grad with the fused solver splits the
+    # realizations over the devices (jacfwd through a shard_map); J and dJ/du must match the
+    # one-device values of this process to the solver's rounding noise.
+    import json
+    import subprocess
+    import sys
+
+    params, obj, keys = setup
+    (j, _), g = eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=FusedSolver()))(dz.Design.of(params))
+    assert obj.settings.duration == 20.0 and keys.shape == (2, 2)  # as rebuilt in the child
+    child = """
+import jax
+jax.config.update("jax_num_cpu_devices", 2)
+jax.config.update("jax_enable_x64", True)
+import json
+import numpy as np
+import wecjax
+from wecjax import design as dz, montecarlo
+from wecjax.batched import FusedSolver
+# the setup fixture's objective and keys:
+st = montecarlo.StreamSettings(duration=20.0, t_start=5.0, chunk=10.0, soft_width=0.05, rtol=1e-7, atol=1e-7)
+obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.5, 1.5, 31),
+                       settings=st, power_target=1e5)
+keys = jax.random.split(jax.random.PRNGKey(0), 2)
+params = wecjax.reference_config()
+(j, aux), g = dz.value_and_grad(dz.Design.of(params), keys, obj, params, solver=FusedSolver())
+print(json.dumps({"devices": jax.local_device_count(), "j": float(j), "g": {k: float(v) for k, v in g.u.items()}}))
+"""
+    out = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-3000:]
+    two = json.loads(out.stdout.strip().splitlines()[-1])
+    assert two["devices"] == 2
+    assert two["j"] == pytest.approx(float(j), rel=1e-6)
+    largest = max(abs(float(v)) for v in g.u.values())
+    for name, value in g.u.items():
+        assert two["g"][name] == pytest.approx(float(value), abs=2e-3 * largest), name

@@ -36,7 +36,7 @@ def _setup_jax(args=None):
 
     n = (os.cpu_count() or 1) if devices == 0 else devices
     if xla_bridge.backends_are_initialized():  # e.g. main() called from a process that already used JAX
-        if jax.local_device_count() != n:
+        if devices != 0 and jax.local_device_count() != n:  # said only when asked for explicitly
             print(f"wecjax: JAX is already initialised with {jax.local_device_count()} device(s); --devices {devices} "
                   "cannot change that in this process", file=sys.stderr)
         return
@@ -449,6 +449,9 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--solver", choices=("fused", "diffrax"), default="fused",
                    help="fused (default): the fused ensemble solver, gradient by forward mode; diffrax: vmapped diffrax "
                         "Kvaerno3 solves, gradient by reverse mode (several times slower, see benchmarks/README.md)")
+    o.add_argument("--devices", type=int, default=0,
+                   help="JAX CPU devices, each taking an equal share of the realizations with the fused solver "
+                        "(default 0: one per core, when they divide --realizations)")
     o.add_argument("--out", help="folder for optimise.json")
     o.add_argument("--json", action="store_true", help="print history, design, bore_wear_peak, ring_wear_rate, mean_power and the reference's")
     machine_options(o)

@@ -27,6 +27,9 @@ Gradients (:func:`value_and_grad`) come one of two ways, chosen by the solver:
   memory grows with the number of chunks only by one carried state each);
 * ``solver=wecjax.batched.FusedSolver()``: forward mode through the fused ensemble solver, one
   tangent per design coordinate pushed through the same loop as the solution (``jax.jacfwd``).
+  With several local devices (``jax_num_cpu_devices``; ``wecjax optimise --devices``) and a
+  number of realizations they divide, each device takes an equal share of the realizations
+  (:func:`wecjax.montecarlo.sharded_ensemble_statistics`): 1.55x on 2 cores for 4 x 300 s.
   The step sizes and the Newton matrices are held fixed under differentiation, so this is the
   exact derivative of the discrete solution along its step sequence, as with diffrax. It
   stores nothing per step, so memory does not grow with the duration at all, and its cost
@@ -197,7 +200,10 @@ class WearObjective(eqx.Module):
 
 
 def _sea_terms(params: WEC, sea: SeaState, keys, obj: WearObjective, solver):
-    if isinstance(solver, FusedSolver):
+    if isinstance(solver, FusedSolver) and jax.local_device_count() > 1 and keys.shape[0] % jax.local_device_count() == 0:
+        # One share of the realizations per local device (every core; see montecarlo.sharded_ensemble_statistics).
+        sums = mc.sharded_ensemble_statistics(params, sea, keys, jnp.asarray(obj.levels), settings=obj.settings, solver=solver)
+    elif isinstance(solver, FusedSolver):
         waves = jax.vmap(lambda k: realize(k, sea))(keys)
         sums = mc._fused_wear_statistics(params, waves, jnp.asarray(obj.levels), model=Compressible(), settings=obj.settings,
                                          excitation_dt=0.1, solver=solver)
