@@ -51,7 +51,6 @@ from . import montecarlo as mc
 from . import wear
 from .batched import FusedSolver
 from .config import resize_cylinder
-from .model import Compressible
 from .params import WEC
 from .waves import SeaState, realize
 
@@ -200,13 +199,12 @@ class WearObjective(eqx.Module):
 
 
 def _sea_terms(params: WEC, sea: SeaState, keys, obj: WearObjective, solver):
-    if isinstance(solver, FusedSolver) and jax.local_device_count() > 1 and keys.shape[0] % jax.local_device_count() == 0:
-        # One share of the realizations per local device (every core; see montecarlo.sharded_ensemble_statistics).
-        sums = mc.sharded_ensemble_statistics(params, sea, keys, jnp.asarray(obj.levels), settings=obj.settings, solver=solver)
-    elif isinstance(solver, FusedSolver):
-        waves = jax.vmap(lambda k: realize(k, sea))(keys)
-        sums = mc._fused_wear_statistics(params, waves, jnp.asarray(obj.levels), model=Compressible(), settings=obj.settings,
-                                         excitation_dt=0.1, solver=solver)
+    if isinstance(solver, FusedSolver):
+        # One share of the realizations per local device when they divide evenly (every core;
+        # see montecarlo.sharded_ensemble_statistics), else the whole ensemble as one fused solve.
+        n = jax.local_device_count()
+        statistics = mc.sharded_ensemble_statistics if n > 1 and keys.shape[0] % n == 0 else mc.ensemble_statistics
+        sums = statistics(params, sea, keys, jnp.asarray(obj.levels), settings=obj.settings, solver=solver)
     else:
         sums = jax.vmap(lambda k: mc.wear_statistics(params, realize(k, sea), jnp.asarray(obj.levels), settings=obj.settings,
                                                      solver=solver))(keys)
@@ -250,7 +248,11 @@ def value_and_grad(design: Design, keys, obj: WearObjective, base: WEC, solver: 
     """
     f = lambda d: evaluate(d, keys, obj, base, solver=solver)  # noqa: E731
     if isinstance(solver, FusedSolver):
-        grads, out = jax.jacfwd(lambda d: (lambda r: (r[0], r))(f(d)), has_aux=True)(design)
+        def j_and_all(d):  # jacfwd differentiates J and passes (J, aux) through untouched
+            out = f(d)
+            return out[0], out
+
+        grads, out = jax.jacfwd(j_and_all, has_aux=True)(design)
         return out, grads
     return eqx.filter_value_and_grad(f, has_aux=True)(design)
 

@@ -316,7 +316,7 @@ def _sharded_statistics(params, keys, levels, sea, mesh, model, settings, scheme
 
 def sharded_ensemble_statistics(params: WEC, sea, keys, levels, *, devices=None, model: AbstractModel = Compressible(),
                                 settings: StreamSettings = StreamSettings(), scheme: str = "paper",
-                                solver: diffrax.AbstractSolver | FusedSolver | None = None) -> WearSums:
+                                solver: FusedSolver = FusedSolver()) -> WearSums:
     """:func:`ensemble_statistics` with the realizations split evenly over ``devices`` (default:
     every local device), each device running its share independently (``jax.shard_map``; no
     communication inside the solve, so no device waits for another's steps).

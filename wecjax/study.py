@@ -97,27 +97,32 @@ def _stack(parts):
     return jax.tree_util.tree_map(lambda *a: np.concatenate(a, axis=0), *parts)
 
 
-def _batch_task(settings: StudySettings, model_name: str, lo: int, hi: int) -> dict:
-    """One batch, as a self-contained task (for Dask workers): numpy arrays of its WearSums."""
-    jax.config.update("jax_enable_x64", True)
+def _task_inputs(settings: StudySettings, model_name: str):
+    """What a batch task needs: the machine, the model, every realization's key, the sea, the levels."""
     params = settings.params()
     model = {"compressible": Compressible(), "incompressible": Incompressible()}[model_name]
     keys = jax.random.split(jax.random.PRNGKey(settings.seed), settings.realizations)
-    sums = mc.ensemble_statistics(params, SeaState(hs=settings.hs, tp=settings.tp), keys[lo:hi], mc.default_levels(params, settings.level_spacing),
-                                  model=model, settings=_stream(settings), scheme=settings.scheme, solver=_solver(settings))
+    return params, model, keys, SeaState(hs=settings.hs, tp=settings.tp), mc.default_levels(params, settings.level_spacing)
+
+
+def _arrays(sums: mc.WearSums) -> dict:
     return {f.name: np.asarray(getattr(sums, f.name)) for f in dataclasses.fields(sums)}
+
+
+def _batch_task(settings: StudySettings, model_name: str, lo: int, hi: int) -> dict:
+    """One batch, as a self-contained task (for Dask workers): numpy arrays of its WearSums."""
+    jax.config.update("jax_enable_x64", True)
+    params, model, keys, sea, levels = _task_inputs(settings, model_name)
+    return _arrays(mc.ensemble_statistics(params, sea, keys[lo:hi], levels, model=model, settings=_stream(settings),
+                                          scheme=settings.scheme, solver=_solver(settings)))
 
 
 def _round_task(settings: StudySettings, model_name: str, bounds) -> list[dict]:
     """Equal-sized batches at once, one per local device (``montecarlo.sharded_ensemble_statistics``)."""
-    params = settings.params()
-    model = {"compressible": Compressible(), "incompressible": Incompressible()}[model_name]
-    keys = jax.random.split(jax.random.PRNGKey(settings.seed), settings.realizations)
+    params, model, keys, sea, levels = _task_inputs(settings, model_name)
     keys = jax.numpy.concatenate([keys[lo:hi] for lo, hi in bounds])
-    sums = mc.sharded_ensemble_statistics(params, SeaState(hs=settings.hs, tp=settings.tp), keys,
-                                          mc.default_levels(params, settings.level_spacing), devices=jax.local_devices()[:len(bounds)],
-                                          model=model, settings=_stream(settings), scheme=settings.scheme, solver=_solver(settings))
-    data = {f.name: np.asarray(getattr(sums, f.name)) for f in dataclasses.fields(sums)}
+    data = _arrays(mc.sharded_ensemble_statistics(params, sea, keys, levels, devices=jax.local_devices()[:len(bounds)], model=model,
+                                                  settings=_stream(settings), scheme=settings.scheme, solver=_solver(settings)))
     size = bounds[0][1] - bounds[0][0]
     return [{k: v[i * size:(i + 1) * size] for k, v in data.items()} for i in range(len(bounds))]
 
