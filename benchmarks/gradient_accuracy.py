@@ -17,8 +17,9 @@ chunks, all 7 design parameters, n realizations x D s, fused solver), and its co
 
 The error of a gradient g is max_k |g_k - ref_k| / max_k |ref_k| (componentwise relative errors
 blow up on components near zero). Printed: each method's error and wall time, and, for the
-default forward-mode gradient (the first tolerance), the cheapest central-difference gradient at
-least as accurate and the cost ratio; also the ratio at equal tolerance (``gradient.py``'s figure).
+forward-mode gradient at each tolerance, the most accurate central differences at the same
+tolerance with their cost ratio (``gradient.py``'s figure), and the cheapest central differences,
+at any tolerance and step tried, at least as accurate, with their cost ratio.
 
     python benchmarks/gradient_accuracy.py [--json] [--realizations 4] [--duration 300]
         [--tolerances 1e-6 1e-7 1e-8] [--deltas 1e-2 1e-3 1e-4] [--reference-tol 1e-9]
@@ -55,6 +56,35 @@ def _timed(fn, *args):
 
 def _error(g, ref):
     return max(abs(g[k] - ref[k]) for k in ref) / max(abs(v) for v in ref.values())
+
+
+def summarise(rows):
+    """For the forward-mode gradient at each tolerance: the most accurate central differences at
+    the same tolerance, and the cheapest at any tolerance and step tried that are at least as
+    accurate, with cost ratios (and a printable line under "line")."""
+    out = []
+    for row in rows:
+        fm = row["forward_mode"]
+        same = min(row["central_differences"], key=lambda fd: fd["error"])
+        entry = {"tol": fm["tol"], "error": fm["error"], "wall_s": fm["wall_s"],
+                 "same_tol_best_fd": {"delta": same["delta"], "error": same["error"], "wall_s": same["wall_s"]},
+                 "central_fd_over_gradient_same_tol": same["wall_s"] / fm["wall_s"]}
+        line = (f"forward mode at {fm['tol']:g}: error {fm['error']:.1e} in {fm['wall_s']:.2f} s. At the same tolerance the "
+                f"most accurate central differences (delta {same['delta']:g}) have error {same['error']:.1e} and cost "
+                f"{entry['central_fd_over_gradient_same_tol']:.1f}x the gradient. ")
+        matched = [(fd, r["tol"]) for r in rows for fd in r["central_differences"] if fd["error"] <= fm["error"]]
+        if matched:
+            fd, tol = min(matched, key=lambda m: m[0]["wall_s"])
+            entry["matched_fd"] = {"tol": tol, "delta": fd["delta"], "error": fd["error"], "wall_s": fd["wall_s"]}
+            entry["central_fd_over_gradient_matched"] = fd["wall_s"] / fm["wall_s"]
+            line += (f"The cheapest at least as accurate: tol {tol:g}, delta {fd['delta']:g}, error {fd['error']:.1e}, "
+                     f"{fd['wall_s']:.1f} s = {entry['central_fd_over_gradient_matched']:.1f}x the gradient.")
+        else:
+            entry["matched_fd"] = entry["central_fd_over_gradient_matched"] = None
+            line += "No central-difference gradient tried is as accurate."
+        entry["line"] = line
+        out.append(entry)
+    return out
 
 
 def main():
@@ -118,27 +148,10 @@ def main():
         rows.append({"tol": tol, "forward_mode": fm, "forward_wall_s": wall0, "forward_first_call_s": first,
                      "objective": float(j0), "central_differences": fds})
 
-    default = rows[0]["forward_mode"]
-    same_tol = min(rows[0]["central_differences"], key=lambda fd: fd["error"])
-    matched = [(fd, row["tol"]) for row in rows for fd in row["central_differences"] if fd["error"] <= default["error"]]
-    summary = {
-        "forward_mode_tol": default["tol"], "forward_mode_error": default["error"], "forward_mode_wall_s": default["wall_s"],
-        "central_fd_over_gradient_same_tol": same_tol["wall_s"] / default["wall_s"],
-        "same_tol_best_fd_error": same_tol["error"], "same_tol_best_fd_delta": same_tol["delta"],
-        "reference_tol": args.reference_tol, "reference_error_bound": ref_error,
-    }
-    print(f"\nforward mode at {default['tol']:g}: error {default['error']:.1e} in {default['wall_s']:.2f} s. "
-          f"At the same tolerance the best central differences (delta {same_tol['delta']:g}) have error "
-          f"{same_tol['error']:.1e} and cost {summary['central_fd_over_gradient_same_tol']:.1f}x the gradient.", file=log)
-    if matched:
-        fd, tol = min(matched, key=lambda m: m[0]["wall_s"])
-        summary.update({"matched_fd_tol": tol, "matched_fd_delta": fd["delta"], "matched_fd_error": fd["error"],
-                        "central_fd_over_gradient_matched": fd["wall_s"] / default["wall_s"]})
-        print(f"The cheapest central differences at least as accurate: tol {tol:g}, delta {fd['delta']:g}, error "
-              f"{fd['error']:.1e}, {fd['wall_s']:.1f} s = {summary['central_fd_over_gradient_matched']:.1f}x the gradient.", file=log)
-    else:
-        summary["central_fd_over_gradient_matched"] = None
-        print("No central-difference gradient tried is as accurate as the forward-mode one.", file=log)
+    summary = {"reference_tol": args.reference_tol, "reference_error_bound": ref_error, "forward_mode": summarise(rows)}
+    print(file=log)
+    for entry in summary["forward_mode"]:
+        print(entry.pop("line"), file=log)
     if args.json:
         print(json.dumps({"realizations": args.realizations, "duration_s": args.duration, "parameters": names,
                           "reference": ref, "reference_check": check, "rows": rows, "summary": summary}, indent=1))
