@@ -91,14 +91,6 @@ class FusedSolver(eqx.Module):
             (max_samples_per_step - 1) sample intervals).
         max_steps: step attempts per call (all lanes together) before the call gives up.
         first_step: the initial step [s] when none is carried in.
-        locate_switches: for a model with switching functions (``n_switches > 0``: the
-            check valves), step to each switch instead of across it (``integrate_batch``'s
-            ``switch``; Kvaerno3 only, the Rosenbrock methods ignore it). Across a valve
-            opening the frozen-Jacobian Newton iteration cannot converge unless
-            h gamma / tau < 1, with tau = 1.3 us the open valve's pressure time constant, so
-            without it the step size collapses to ~1e-6 s at every opening (benchmarks/README).
-        switch_iterations: Illinois (regula falsi) iterations that locate a switch on the step's
-            Hermite interpolant.
     """
 
     method: str = eqx.field(static=True, default="kvaerno3")
@@ -110,8 +102,6 @@ class FusedSolver(eqx.Module):
     newton_iterations: int = eqx.field(static=True, default=3)
     newton_tolerance: float = eqx.field(static=True, default=0.01)
     first_step: float = eqx.field(static=True, default=1e-4)
-    locate_switches: bool = eqx.field(static=True, default=True)
-    switch_iterations: int = eqx.field(static=True, default=10)
 
     def __check_init__(self):
         if self.method not in (*_TABLEAUS, "kvaerno3"):
@@ -202,7 +192,6 @@ class _Lanes(eqx.Module):
     inv_err_prev: jax.Array
     rejected_last: jax.Array
     next_sample: jax.Array
-    on: jax.Array
     status: jax.Array
     num_steps: jax.Array
     num_rejected: jax.Array
@@ -210,7 +199,7 @@ class _Lanes(eqx.Module):
 
 def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integrator: FusedSolver,
                     *, rtol: float, atol: float, pcoeff: float = 0.2, icoeff: float = 0.4,
-                    h0=None, event=None, max_steps: int | None = None, switch=None) -> BatchedSolution:
+                    h0=None, event=None, max_steps: int | None = None) -> BatchedSolution:
     """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
 
     Arguments:
@@ -226,24 +215,12 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             accepted step where it is true.
         max_steps: loop iterations (step attempts of the slowest lane) before giving up;
             default ``integrator.max_steps``.
-        switch: optional ``switch(u, args) -> g``, shape (m,), for a right-hand side that
-            switches between smooth laws where a g_i changes sign (check valves). ``rhs`` is
-            then called as ``rhs(t, u, args, on)`` with ``on`` (m,) bool, each law continued
-            smoothly past its switch; a lane's ``on`` starts as g(u0) > 0. A step that carries
-            some g_i across 0 (an accepted step, on the wrong side at its end) is cut at the
-            first crossing, located on the step's Hermite interpolant, and the switches
-            crossed flip there, so no step integrates across a switch and every step's Newton
-            matrix belongs to the law it integrates. The cut point is held fixed under
-            differentiation, like the step sizes (exact where f is continuous across the
-            switch, as for check valves). Kvaerno3 only.
     """
     if jnp.ndim(u0) != 2:
         raise ValueError(f"u0 must have shape (batch, n_states), got {jnp.shape(u0)}")
     if not (n_samples >= 1 and sample_dt > 0 and rtol > 0 and atol > 0):
         raise ValueError("need n_samples >= 1 and positive sample_dt, rtol and atol")
     batch, n = u0.shape
-    if switch is not None and integrator.method != "kvaerno3":
-        raise ValueError(f"switch needs method 'kvaerno3', got {integrator.method!r}")
     k_max = integrator.max_samples_per_step
     t_end = t0 + n_samples * sample_dt
     h_max = (k_max - 1) * sample_dt * (1 - 1e-9)
@@ -253,29 +230,25 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     eye = jnp.eye(n, dtype=dtype)[:, :, None]
     sample_offsets = jnp.arange(k_max)[:, None]
 
-    # Per-lane functions, vmapped so that vectors come out batch-last: (n, B), (n, n, B); the
-    # switch states ``on`` are (m, B), m = 0 without switching.
-    rhs_on = rhs if switch is not None else (lambda t, u, a, on: rhs(t, u, a))
-    f_b = jax.vmap(rhs_on, in_axes=(0, 1, 0, 1), out_axes=1)
-    def value_and_frozen_jacobians(t, u, a, on):
+    # Per-lane functions, vmapped so that vectors come out batch-last: (n, B), (n, n, B).
+    f_b = jax.vmap(rhs, in_axes=(0, 1, 0), out_axes=1)
+    def value_and_frozen_jacobians(t, u, a):
         # Under jax.jvp the value carries tangents; the Jacobian and df/dt only build the
         # iteration matrices, and are held fixed (no second derivatives are ever formed).
-        f, derivs = _value_and_jacobians(lambda tt, y: rhs_on(tt, y, a, on), t, u)
+        f, derivs = _value_and_jacobians(lambda tt, y: rhs(tt, y, a), t, u)
         return f, jax.lax.stop_gradient(derivs)
 
-    fj_b = jax.vmap(value_and_frozen_jacobians, in_axes=(0, 1, 0, 1), out_axes=(1, (1, 2)))
-    switch_b = None if switch is None else jax.vmap(switch, in_axes=(1, 0), out_axes=1)
+    fj_b = jax.vmap(value_and_frozen_jacobians, in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
     event_b = None if event is None else jax.vmap(event, in_axes=(1, 0))
 
     t_init = jnp.full((batch,), t0, dtype)
     u_init = u0.T
-    on_init = jnp.zeros((0, batch), bool) if switch is None else switch_b(u_init, args) > 0
-    f0, (dfdt0, jac0) = fj_b(t_init, u_init, args, on_init)
+    f0, (dfdt0, jac0) = fj_b(t_init, u_init, args)
     h_init = jnp.full((batch,), integrator.first_step, dtype) if h0 is None else jnp.minimum(jnp.asarray(h0, dtype), h_max)
     h_init = jax.lax.stop_gradient(h_init)
     lanes = _Lanes(
         t=t_init, u=u_init, f=f0, dfdt=dfdt0, jac=jac0, h=h_init,
-        inv_err_prev=jnp.ones((batch,), dtype), rejected_last=jnp.zeros((batch,), bool), next_sample=jnp.ones((batch,), jnp.int32), on=on_init,
+        inv_err_prev=jnp.ones((batch,), dtype), rejected_last=jnp.zeros((batch,), bool), next_sample=jnp.ones((batch,), jnp.int32),
         status=jnp.zeros((batch,), jnp.int32), num_steps=jnp.zeros((batch,), jnp.int32),
         num_rejected=jnp.zeros((batch,), jnp.int32),
     )
@@ -292,7 +265,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
                 r = s.f
             else:
                 y_i = s.u + sum(tab.a[i, j] * us[j] for j in range(i) if tab.a[i, j] != 0)
-                r = f_b(s.t + tab.alpha[i] * h, y_i, args, s.on)
+                r = f_b(s.t + tab.alpha[i] * h, y_i, args)
             for j in range(i):
                 if tab.c[i, j] != 0:
                     r = r + (tab.c[i, j] / h) * us[j]
@@ -301,7 +274,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             us.append(matvec(w_inv, r))
         u1 = s.u + sum(tab.m[i] * us[i] for i in range(tab.stages) if tab.m[i] != 0)
         e = sum(tab.e[i] * us[i] for i in range(tab.stages) if tab.e[i] != 0)
-        return u1, e, jnp.ones(h.shape, bool), None
+        return u1, e, jnp.ones(h.shape, bool)
 
     def esdirk_stages(s: _Lanes, h):
         # Kvaerno3: z_i = y0 + h sum_j a_ij k_j + h gamma k_i, k_i = f(t0 + c_i h, z_i), by
@@ -325,7 +298,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             conv = jnp.zeros(h.shape, bool)
             ok = jnp.ones(h.shape, bool)
             for it in range(integrator.newton_iterations):
-                k = f_b(t_i, z, args, s.on)
+                k = f_b(t_i, z, args)
                 dz = -matvec(m_inv, z - base - (h * g) * k)
                 dnorm = jnp.max(jnp.abs(dz / sc), axis=0)
                 rate = dnorm / jnp.maximum(dnorm_prev, 1e-300)
@@ -342,56 +315,9 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             ks.append((z - base) / (h * g))
         u1 = z
         e = h * sum(float(_KV3.b_error[j]) * ks[j] for j in range(len(ks)))
-        return u1, e, conv_all, ks[-1]  # stiffly accurate: ks[-1] = f(t0 + h, u1)
+        return u1, e, conv_all
 
     stages = rosenbrock_stages if integrator.method in _TABLEAUS else esdirk_stages
-
-    def hermite(theta, s: _Lanes, h, u1, f1):
-        """Cubic Hermite on (u0, f0, u1, f1) over [t, t + h] at theta (..., B): (..., n, B)."""
-        theta = theta[..., None, :]
-        th2, th3 = theta * theta, theta * theta * theta
-        return ((2 * th3 - 3 * th2 + 1) * s.u + (th3 - 2 * th2 + theta) * (h * s.f)
-                + (-2 * th3 + 3 * th2) * u1 + (th3 - th2) * (h * f1))
-
-    def first_switch(s: _Lanes, h, u1, k1, ok):
-        """Where an accepted step first carries a switching function across 0: (cut, theta,
-        flip) per lane: cut = the step crosses, theta in (0, 1] the fraction of the step kept,
-        flip (m, B) the switches that have crossed by then. Root of psi(theta) = min over the
-        crossing switches of side * g(u(theta)), side = +1 for an "on" switch, which is >= 0
-        at theta = 0 and < 0 at 1; theta is the bracket's right end, where psi < 0. flip is
-        decided from the values psi was computed from: at the root g is at rounding level
-        (P_A - P_HP with both ~2e7 Pa), and a second evaluation of the same point may give
-        the other sign, which would leave the lane cut at the same point for ever. Held
-        fixed under differentiation."""
-        s, h, u1, k1 = jax.lax.stop_gradient((s, h, u1, k1))
-        side = jnp.where(s.on, 1.0, -1.0)
-        g1 = side * switch_b(u1, args)
-        crossing = g1 < 0
-        cut = ok & jnp.any(crossing, axis=0)
-
-        def psi(theta):
-            g = side * switch_b(hermite(theta, s, h, u1, k1), args)
-            return jnp.where(cut, jnp.min(jnp.where(crossing, g, jnp.inf), axis=0), -1.0), g
-
-        # Illinois: regula falsi that halves the value at an end kept twice in a row; the new
-        # point is kept 1e-3 of the bracket inside it, so a root at an end is still bracketed.
-        a, b = jnp.zeros(h.shape, h.dtype), jnp.ones(h.shape, h.dtype)
-        fa = jnp.maximum(psi(a)[0], 0.0)
-        fb = jnp.where(cut, jnp.min(jnp.where(crossing, g1, jnp.inf), axis=0), -1.0)
-        gb = g1
-        kept = jnp.zeros(h.shape, jnp.int32)
-        for _ in range(integrator.switch_iterations):
-            w = b - a
-            c = jnp.clip(b - fb * w / (fb - fa), a + 1e-3 * w, b - 1e-3 * w)
-            fc, gc = psi(c)
-            left = fc < 0  # the crossing is in [a, c]
-            gb = jnp.where(left[None], gc, gb)
-            fa_kept = jnp.where(kept == 1, 0.5 * fa, fa)
-            fb_kept = jnp.where(kept == -1, 0.5 * fb, fb)
-            a, fa = jnp.where(left, a, c), jnp.where(left, fa_kept, fc)
-            b, fb = jnp.where(left, c, b), jnp.where(left, fc, fb_kept)
-            kept = jnp.where(left, 1, -1)
-        return cut, jnp.where(cut, b, 1.0), cut[None] & (gb < 0)
 
     def step(s: _Lanes, buf):
         running = s.status == _RUNNING
@@ -399,30 +325,25 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         last = s.h >= remaining * (1 - 1e-12)
         h = jnp.where(last, remaining, s.h)
         h = jnp.where(running, h, 1.0)  # finished lanes compute on a harmless step
-        u1, e, solved, k1 = stages(s, h)
+        u1, e, solved = stages(s, h)
         scale = atol + rtol * jnp.maximum(jnp.abs(s.u), jnp.abs(u1))
         err = jnp.sqrt(jnp.mean((e / scale) ** 2, axis=0))
         finite = jnp.isfinite(err) & jnp.all(jnp.isfinite(u1), axis=0) & solved
         t1 = jnp.where(last, t_end, s.t + h)
         u1 = jnp.where(finite, u1, s.u)
-        u_end, on_end = u1, s.on
-        if switch is not None:
-            cut, theta, flip = first_switch(s, h, u1, k1, running & finite & (err <= 1.0))
-            t1 = jnp.where(cut, s.t + theta * h, t1)
-            u_end = jnp.where(cut, hermite(theta, s, h, u1, k1), u1)
-            on_end = jnp.where(flip, ~s.on, s.on)
-        # The next step's start values, which are also this step's end values for the dense
-        # output (except on a cut step, whose samples come from the whole step's interpolant).
-        f1, (dfdt1, jac1) = fj_b(t1, u_end, args, on_end)
+        # The next step's start values, which are also this step's end values for the dense output.
+        f1, (dfdt1, jac1) = fj_b(t1, u1, args)
         good_end = jnp.all(jnp.isfinite(f1), axis=0) & jnp.all(jnp.isfinite(jac1), axis=(0, 1))
         accept = running & finite & (err <= 1.0) & good_end
-        f_dense = f1 if switch is None else jnp.where(cut, k1, f1)
 
         # Samples inside (t, t1]: cubic Hermite on (u0, f0, u1, f1); (K, B) then (K, n, B).
         idx = s.next_sample[None] + sample_offsets
         ts = t0 + idx * sample_dt
         inside = accept[None] & (idx <= n_samples) & (ts <= t1[None] + 1e-9 * sample_dt)
-        vals = hermite(jnp.clip((ts - s.t[None]) / h[None], 0.0, 1.0), s, h, u1, f_dense)
+        theta = jnp.clip((ts - s.t[None]) / h[None], 0.0, 1.0)[:, None]
+        th2, th3 = theta * theta, theta * theta * theta
+        vals = ((2 * th3 - 3 * th2 + 1) * s.u[None] + (th3 - 2 * th2 + theta) * (h * s.f)[None]
+                + (-2 * th3 + 3 * th2) * u1[None] + (th3 - th2) * (h * f1)[None])
         # Slots with nothing to write go to distinct out-of-range rows (dropped), so the indices
         # are unique, and the scatter's jvp is a plain scatter of the tangents (with repeated
         # indices JAX's jvp of a scatter costs several passes over the whole buffer per step).
@@ -441,17 +362,16 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
 
         status = jnp.where(accept & (t1 >= t_end), DONE, s.status)
         if event_b is not None:
-            status = jnp.where(accept & event_b(u_end, args), EVENT, status)
+            status = jnp.where(accept & event_b(u1, args), EVENT, status)
         status = jnp.where(running & ~accept & (h_new < h_min), FAILED, status)
         pick = lambda new, old: jnp.where(accept, new, old)  # noqa: E731
         new = _Lanes(
-            t=pick(t1, s.t), u=pick(u_end, s.u), f=pick(f1, s.f), dfdt=pick(dfdt1, s.dfdt), jac=pick(jac1, s.jac),
+            t=pick(t1, s.t), u=pick(u1, s.u), f=pick(f1, s.f), dfdt=pick(dfdt1, s.dfdt), jac=pick(jac1, s.jac),
             # A last, shortened step keeps the step size it would otherwise have taken.
             h=jnp.where(running, jnp.where(accept & last, jnp.maximum(h_new, s.h), h_new), s.h),
             inv_err_prev=jnp.where(accept, inv_err, s.inv_err_prev),
             rejected_last=jnp.where(running, ~accept, s.rejected_last),
             next_sample=s.next_sample + jnp.sum(inside, axis=0).astype(jnp.int32),
-            on=jnp.where(accept[None], on_end, s.on),
             status=status,
             num_steps=s.num_steps + running.astype(jnp.int32),
             num_rejected=s.num_rejected + (running & ~accept).astype(jnp.int32),

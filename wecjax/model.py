@@ -38,25 +38,9 @@ def _hydro_forces(t, x, v, z, params: WEC, excitation: ExcitationHistory):
 
 
 class AbstractModel(eqx.Module):
-    """A WEC model: ``rhs``, ``initial_state``, ``state_names``, ``state_scale``, ``observables``.
-
-    A model whose right-hand side switches between smooth laws (check valves opening and
-    closing) may also give ``n_switches > 0``, ``switching_functions`` and ``switched_rhs``;
-    the fused integrator (:mod:`wecjax.batched`) then steps to each switch instead of across it.
-    """
+    """A WEC model: ``rhs``, ``initial_state``, ``state_names``, ``state_scale``, ``observables``."""
 
     name: ClassVar[str]
-    n_switches: ClassVar[int] = 0
-
-    def switching_functions(self, y, params: WEC):
-        """(n_switches,) values g: switch i is "on" where g_i > 0, and ``rhs`` is
-        ``switched_rhs`` with ``on = g > 0``."""
-        raise NotImplementedError
-
-    def switched_rhs(self, t, y, args, on):
-        """The right-hand side with the switches held at ``on`` (bool, (n_switches,)), each law
-        continued smoothly past its switching surface."""
-        raise NotImplementedError
 
     def state_names(self, params: WEC) -> tuple[str, ...]:
         raise NotImplementedError
@@ -93,7 +77,6 @@ class Compressible(AbstractModel):
     """
 
     name: ClassVar[str] = "compressible"
-    n_switches: ClassVar[int] = 4  # the check valves A1 (A to HP), A2 (LP to A), B1, B2
 
     def state_names(self, params):
         n = _radiation_states(params)
@@ -103,41 +86,21 @@ class Compressible(AbstractModel):
         n = _radiation_states(params)
         return y[0], y[1], y[2 : 2 + n], y[2 + n], y[3 + n], y[4 + n], y[5 + n], y[6 + n]
 
-    @staticmethod
-    def _valve_drops(p_a, p_b, p_hp, p_lp):
-        """Pressure drops across the valves A1 (A to HP), A2 (LP to A), B1, B2 in their flow direction."""
-        return jnp.stack([p_a - p_hp, p_lp - p_a, p_b - p_hp, p_lp - p_b])
-
-    def _valve_flows(self, drops, params, on=None):
-        """(q_A1, q_A2, q_B1, q_B2) into the chambers [m^3/s]; with ``on``, the switched laws."""
-        if on is None:
-            q = [pto.valve_flow(d, params.valve, params.oil) for d in drops]
-        else:
-            q = [jnp.where(on[i], pto.open_valve_flow(d, params.valve, params.oil), 0.0) for i, d in enumerate(drops)]
-        return -q[0], q[1], -q[2], q[3]
-
-    def switching_functions(self, y, params):
-        """The valves' pressure drops in their flow direction [Pa]: (P_A - P_HP, P_LP - P_A,
-        P_B - P_HP, P_LP - P_B); a valve is open where its drop is positive."""
-        _, _, _, p_a, p_b, _, q_hp, q_lp = self._unpack(y, params)
-        return self._valve_drops(p_a, p_b, pto.accumulator_pressure(q_hp, params.hp), pto.accumulator_pressure(q_lp, params.lp))
-
-    def switched_rhs(self, t, y, args, on):
-        """``rhs`` with valve i open (:func:`wecjax.pto.open_valve_flow`, continued to dp < 0)
-        where ``on[i]`` and shut (no flow) elsewhere; ``rhs`` itself where
-        ``on = switching_functions(y) > 0``."""
-        return self._rhs(t, y, args, on)
+    def _valve_flows(self, p_a, p_b, p_hp, p_lp, params):
+        valve, oil = params.valve, params.oil
+        q_a1 = -pto.valve_flow(p_a - p_hp, valve, oil)
+        q_a2 = pto.valve_flow(p_lp - p_a, valve, oil)
+        q_b1 = -pto.valve_flow(p_b - p_hp, valve, oil)
+        q_b2 = pto.valve_flow(p_lp - p_b, valve, oil)
+        return q_a1, q_a2, q_b1, q_b2
 
     def rhs(self, t, y, args):
-        return self._rhs(t, y, args, None)
-
-    def _rhs(self, t, y, args, on):
         params, excitation = args
         x, v, z, p_a, p_b, w_m, q_hp, q_lp = self._unpack(y, params)
         cyl, body = params.cylinder, params.body
         p_hp = pto.accumulator_pressure(q_hp, params.hp)
         p_lp = pto.accumulator_pressure(q_lp, params.lp)
-        q_a1, q_a2, q_b1, q_b2 = self._valve_flows(self._valve_drops(p_a, p_b, p_hp, p_lp), params, on)
+        q_a1, q_a2, q_b1, q_b2 = self._valve_flows(p_a, p_b, p_hp, p_lp, params)
         hydro, dz = _hydro_forces(t, x, v, z, params, excitation)
         force = (
             hydro

@@ -247,18 +247,8 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
     gain_om, gain = params.body.excitation_omega, params.body.excitation_gain
     local = jnp.arange(n + 1) * s.sample_dt
 
-    # Models with switching laws (the compressible model's check valves) are integrated switch
-    # to switch (batched.integrate_batch's ``switch``).
-    switched = model.n_switches > 0 and solver.locate_switches and solver.method == "kvaerno3"
-    if switched:
-        def rhs(t, u, exc, on):
-            return model.switched_rhs(t, u * scale, (params, exc), on) / scale
-    else:
-        def rhs(t, u, exc):
-            return model.rhs(t, u * scale, (params, exc)) / scale
-
-    def switch(u, exc):
-        return model.switching_functions(u * scale, params)
+    def rhs(t, u, exc):
+        return model.rhs(t, u * scale, (params, exc)) / scale
 
     def event(u, exc):
         return _cylinder_end_reached(None, u * scale, (params, exc))
@@ -271,8 +261,7 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
         t_a = k * s.chunk
         exc = jax.vmap(lambda w: excitation_history(w, gain_om, gain, None, t0=t_a, dt=excitation_dt, n=exc_n))(waves)
         sol = batched.integrate_batch(rhs, exc, u, t_a, s.sample_dt, n, solver, rtol=s.rtol, atol=s.atol, pcoeff=s.pcoeff,
-                                      icoeff=s.icoeff, h0=h, event=event, max_steps=s.max_steps_per_chunk,
-                                      switch=switch if switched else None)
+                                      icoeff=s.icoeff, h0=h, event=event, max_steps=s.max_steps_per_chunk)
         ys = sol.ys * scale
         finite = jnp.all(jnp.isfinite(ys), axis=(1, 2))
         result = jnp.select(

@@ -51,19 +51,6 @@ def valve_flow(dp, valve: CheckValve, oil: Oil):
     return valve.discharge_coefficient * valve.area * (jnp.sqrt(2.0 / oil.density * jnp.maximum(dp, 0.0) + w * w) - w)
 
 
-def open_valve_flow(dp, valve: CheckValve, oil: Oil):
-    """:func:`valve_flow`'s open-valve law continued to dp < 0 as an odd function [m^3/s]:
-    sign(dp) c_t A_v (sqrt(2 |dp|/rho + w^2) - w). Equal to :func:`valve_flow` for dp >= 0,
-    once differentiable at 0 (slope c_t A_v / (rho w) from both sides).
-
-    For integrators that locate the valve switches (:mod:`wecjax.batched`): within a step
-    that crosses dp = 0 they integrate the open (or closed) law on both sides of the switch
-    and then stop the step at it, so the law on the far side only has to be smooth, and the
-    solution they keep only ever sees the physical law."""
-    w = _laminar_velocity(valve, oil)
-    return jnp.sign(dp) * valve.discharge_coefficient * valve.area * (jnp.sqrt(2.0 / oil.density * jnp.abs(dp) + w * w) - w)
-
-
 def valve_pressure_drop(q, valve: CheckValve, oil: Oil):
     """Inverse of :func:`valve_flow` for q >= 0: dp = rho/2 (u^2 + 2 u w), u = q/(c_t A_v) [Pa]."""
     w = _laminar_velocity(valve, oil)
