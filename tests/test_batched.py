@@ -98,6 +98,73 @@ def test_event_and_step_budget_status():
     assert np.all(np.asarray(starved.status) == batched.FAILED)
 
 
+K_VALVE = 1e6  # the slope of a stiff one-sided law, like an open check valve's (1/tau ~ 1e6 /s)
+
+
+def _valve(t, y, k):
+    # y' = 1 - K max(y, 0) from y = -1: y = t - 1 until t = 1, then y = (1 - exp(-K (t - 1))) / K.
+    return 1.0 - k * jnp.maximum(y, 0.0)
+
+
+def _valve_low_rank(y, k):
+    # d rhs / dy = a diag(kappa) b^T with kappa = K [y > 0], a = -1, b = 1 (and nothing else).
+    return jnp.where(y[:1] > 0, k, 0.0), -jnp.ones((1, 1)), jnp.ones((1, 1))
+
+
+def test_low_rank_newton_steps_across_a_one_sided_stiff_law():
+    """A law that becomes stiff as it switches on, like a check valve opening, integrated with
+    and without the low-rank correction of the Newton matrix (the slope at the iterate instead
+    of the step start's 0): both must match the closed form to the tolerance."""
+    k = jnp.array([K_VALVE])
+    y0 = jnp.array([[-1.0]])
+    for low_rank in (None, _valve_low_rank):
+        sol = batched.integrate_batch(_valve, k, y0, 0.0, 0.05, 40, batched.FusedSolver(), rtol=1e-8, atol=1e-8,
+                                      low_rank_jacobian=low_rank)
+        assert int(sol.status[0]) == batched.DONE
+        t = np.arange(41) * 0.05
+        exact = np.where(t <= 1.0, t - 1.0, (1.0 - np.exp(-K_VALVE * np.clip(t - 1.0, 0.0, None))) / K_VALVE)
+        np.testing.assert_allclose(np.asarray(sol.ys[0, :, 0]), exact, atol=1e-7)
+
+
+def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
+    """The compressible model's valve part of the Jacobian (Compressible.low_rank_jacobian) in
+    the fused solver, 4 lanes x 20 s from rest at 1e-6: fewer step attempts, fewer rejections,
+    and the same solution to within the two solves' own errors, both against a 1e-9 solve
+    without the correction (1.3e-3 and 6.9e-4 of the scaled states, i.e. ~1 kPa, when written)."""
+    from wecjax.model import Compressible
+    from wecjax.simulate import sea_excitation
+
+    model, T = Compressible(), 20.0
+    scale = model.state_scale(params)
+    exc = jax.vmap(lambda k: sea_excitation(k, wecjax.SeaState(4.25, 9.5), params.body, T + 1.0))(jax.random.split(jax.random.PRNGKey(3), 4))
+    u0 = jnp.broadcast_to(model.initial_state(params) / scale, (4, scale.shape[0]))
+
+    def rhs(t, u, e):
+        return model.rhs(t, u * scale, (params, e)) / scale
+
+    def low_rank(u, e):
+        kappa, a, b = model.low_rank_jacobian(u * scale, params)
+        return kappa, a / scale[:, None], b * scale[:, None]
+
+    def solve(tol, lr):
+        return batched.integrate_batch(rhs, exc, u0, 0.0, 0.01, int(T / 0.01), batched.FusedSolver(), rtol=tol, atol=tol,
+                                       low_rank_jacobian=lr)
+
+    ref, plain, corrected = solve(1e-9, None), solve(1e-6, None), solve(1e-6, low_rank)
+    for sol in (ref, plain, corrected):
+        assert np.all(np.asarray(sol.status) == batched.DONE)
+    assert int(corrected.num_steps.sum()) < int(plain.num_steps.sum())
+    assert int(corrected.num_rejected.sum()) < int(plain.num_rejected.sum())
+    err = lambda sol: float(jnp.max(jnp.abs(sol.ys - ref.ys)))  # noqa: E731
+    assert err(corrected) < 5e-3 and err(plain) < 5e-3
+
+
+def test_low_rank_jacobian_needs_kvaerno3():
+    with pytest.raises(ValueError, match="kvaerno3"):
+        batched.integrate_batch(_valve, jnp.array([K_VALVE]), jnp.array([[-1.0]]), 0.0, 0.1, 5,
+                                batched.FusedSolver(method="rodas3"), rtol=1e-6, atol=1e-6, low_rank_jacobian=_valve_low_rank)
+
+
 def test_bad_settings_are_refused():
     with pytest.raises(ValueError, match="u0"):
         batched.integrate_batch(_f, jnp.array([-1.0]), jnp.array([1.0, 0.5]), 0.0, 0.1, 5, batched.FusedSolver(), rtol=1e-6, atol=1e-6)

@@ -150,3 +150,31 @@ def test_incompressible_is_the_infinite_bulk_modulus_limit(params):
     assert errors[1] < 0.45 * errors[0]
     assert errors[2] < 0.45 * errors[1]
     assert errors[2] < 0.03
+
+
+def test_low_rank_jacobian_is_the_valve_part_of_the_jacobian():
+    """Compressible.low_rank_jacobian's a diag(kappa) b^T against forward-mode AD of the whole
+    rhs minus the same with every valve shut (valve_flow = 0): equal in every column but X's,
+    where the flows also enter through d(beta/V)/dX, with valves A1 + B2 open, A2 + B1 open,
+    and all shut."""
+    from unittest import mock
+
+    from wecjax.model import Compressible
+
+    params = wecjax.reference_config()
+    model = Compressible()
+    names = model.state_names(params)
+    exc = wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(4.25, 9.5), params.body, 20.0)
+    base = model.initial_state(params).at[0].set(0.3).at[1].set(0.4)
+    p_hp, p_lp = float(params.hp.initial_pressure), float(params.lp.initial_pressure)
+    states = {"A1+B2": (p_hp + 3e4, p_lp - 2e3), "A2+B1": (p_lp - 5e3, p_hp + 1e5), "shut": (0.5 * (p_hp + p_lp), 0.5 * (p_hp + p_lp))}
+    for label, (p_a, p_b) in states.items():
+        y = base.at[names.index("P_A")].set(p_a).at[names.index("P_B")].set(p_b)
+        full = jax.jacfwd(lambda yy: model.rhs(1.0, yy, (params, exc)))(y)
+        with mock.patch.object(pto, "valve_flow", lambda dp, valve, oil: 0.0 * dp):
+            shut = jax.jacfwd(lambda yy: model.rhs(1.0, yy, (params, exc)))(y)
+        kappa, a, b = model.low_rank_jacobian(y, params)
+        assert int(jnp.sum(kappa > 0)) == (0 if label == "shut" else 2), label
+        valves = full - shut
+        np.testing.assert_allclose(np.asarray((a * kappa) @ b.T)[:, 1:], np.asarray(valves)[:, 1:],
+                                   rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(valves)) + 1.0), err_msg=label)

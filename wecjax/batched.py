@@ -91,6 +91,13 @@ class FusedSolver(eqx.Module):
             (max_samples_per_step - 1) sample intervals).
         max_steps: step attempts per call (all lanes together) before the call gives up.
         first_step: the initial step [s] when none is carried in.
+        low_rank_newton: for a model with a ``low_rank_jacobian`` (the compressible model's
+            check valves), correct the Newton matrix at every iteration for the valve slopes
+            at the iterate (``integrate_batch``'s ``low_rank_jacobian``; Kvaerno3 only). A
+            valve that opens within a step makes the pressure stiff at once (time constant
+            1.3 us), and the Jacobian from the step's start, with the valve shut, then cannot
+            converge unless h is ~1e-6 s; with the correction the step does not collapse.
+            On 64 lanes x 50 s: 20 % fewer steps, and 1.1-1.4x faster (benchmarks/README).
     """
 
     method: str = eqx.field(static=True, default="kvaerno3")
@@ -102,6 +109,7 @@ class FusedSolver(eqx.Module):
     newton_iterations: int = eqx.field(static=True, default=3)
     newton_tolerance: float = eqx.field(static=True, default=0.01)
     first_step: float = eqx.field(static=True, default=1e-4)
+    low_rank_newton: bool = eqx.field(static=True, default=True)
 
     def __check_init__(self):
         if self.method not in (*_TABLEAUS, "kvaerno3"):
@@ -199,7 +207,7 @@ class _Lanes(eqx.Module):
 
 def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integrator: FusedSolver,
                     *, rtol: float, atol: float, pcoeff: float = 0.2, icoeff: float = 0.4,
-                    h0=None, event=None, max_steps: int | None = None) -> BatchedSolution:
+                    h0=None, event=None, max_steps: int | None = None, low_rank_jacobian=None) -> BatchedSolution:
     """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
 
     Arguments:
@@ -215,12 +223,22 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             accepted step where it is true.
         max_steps: loop iterations (step attempts of the slowest lane) before giving up;
             default ``integrator.max_steps``.
+        low_rank_jacobian: optional ``low_rank_jacobian(u, args) -> (kappa, a, b)``, shapes
+            (m,), (n, m), (n, m), such that d rhs/du = (a part that varies slowly) +
+            a diag(kappa) b^T, where kappa may jump (slopes of switching laws, e.g. check
+            valves). Each Newton iteration then uses M corrected, term by term by
+            Sherman-Morrison, for kappa at the iterate against kappa at the step's start. The
+            solution is the same (the iteration converges to the same stage values under the
+            same test); only the iteration matrix changes, and it is held fixed under
+            differentiation. Kvaerno3 only.
     """
     if jnp.ndim(u0) != 2:
         raise ValueError(f"u0 must have shape (batch, n_states), got {jnp.shape(u0)}")
     if not (n_samples >= 1 and sample_dt > 0 and rtol > 0 and atol > 0):
         raise ValueError("need n_samples >= 1 and positive sample_dt, rtol and atol")
     batch, n = u0.shape
+    if low_rank_jacobian is not None and integrator.method != "kvaerno3":
+        raise ValueError(f"low_rank_jacobian needs method 'kvaerno3' (it corrects Newton iterations), got {integrator.method!r}")
     k_max = integrator.max_samples_per_step
     t_end = t0 + n_samples * sample_dt
     h_max = (k_max - 1) * sample_dt * (1 - 1e-9)
@@ -239,6 +257,8 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         return f, jax.lax.stop_gradient(derivs)
 
     fj_b = jax.vmap(value_and_frozen_jacobians, in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
+    lr_b = None if low_rank_jacobian is None else jax.vmap(
+        lambda u, a: jax.lax.stop_gradient(low_rank_jacobian(u, a)), in_axes=(1, 0), out_axes=(1, 2, 2))
     event_b = None if event is None else jax.vmap(event, in_axes=(1, 0))
 
     t_init = jnp.full((batch,), t0, dtype)
@@ -281,6 +301,13 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         # simplified Newton with M = (I - h gamma J)^-1 from the step's start.
         g = _KV3_GAMMA
         m_inv = inverse(eye - (h * g) * s.jac)
+        if lr_b is not None:
+            # J = (rest) + a diag(kappa) b^T, with kappa jumping as valves open and shut: each
+            # iteration corrects M for kappa at its iterate, term by term (Sherman-Morrison; exact
+            # when one kappa has changed since the step's start, an approximation when several have).
+            kappa0, lr_a, lr_bv = lr_b(s.u, args)
+            m_a = jnp.einsum("ijb,jkb->ikb", m_inv, lr_a)  # M a_k
+            b_m_a = jnp.einsum("jkb,jkb->kb", lr_bv, m_a)  # b_k^T M a_k
         ks = [s.f]
         conv_all = jnp.ones(h.shape, bool)
         for i in range(1, len(_KV3.b_sol)):
@@ -299,7 +326,12 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             ok = jnp.ones(h.shape, bool)
             for it in range(integrator.newton_iterations):
                 k = f_b(t_i, z, args)
-                dz = -matvec(m_inv, z - base - (h * g) * k)
+                dz = matvec(m_inv, z - base - (h * g) * k)
+                if lr_b is not None:
+                    dk = (lr_b(z, args)[0] - kappa0) * (h * g)
+                    # (M^-1 - h gamma dk_k a_k b_k^T)^-1 r = M r + M a_k h gamma dk_k b_k^T M r / (1 - h gamma dk_k b_k^T M a_k)
+                    dz = dz + jnp.einsum("ikb,kb->ib", m_a, dk * jnp.einsum("jkb,jb->kb", lr_bv, dz) / (1.0 - b_m_a * dk))
+                dz = -dz
                 dnorm = jnp.max(jnp.abs(dz / sc), axis=0)
                 rate = dnorm / jnp.maximum(dnorm_prev, 1e-300)
                 z = _freeze_converged(conv, z, z + dz)

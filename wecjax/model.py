@@ -17,6 +17,7 @@ from __future__ import annotations
 from typing import ClassVar
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 
 from . import pto
@@ -58,6 +59,11 @@ class AbstractModel(eqx.Module):
         """Derived quantities at one time (vmap over a trajectory): pressures [Pa], forces [N]."""
         raise NotImplementedError
 
+    def low_rank_jacobian(self, y, params: WEC):
+        """None, or (kappa, a, b): a part a diag(kappa) b^T of d rhs / dy whose kappa can jump
+        (switching laws); see :meth:`Compressible.low_rank_jacobian`."""
+        return None
+
 
 def _steady_motor_speed(params: WEC):
     """omega_m with zero shaft acceleration at the initial accumulator pressures (no loss torque:
@@ -93,6 +99,34 @@ class Compressible(AbstractModel):
         q_b1 = -pto.valve_flow(p_b - p_hp, valve, oil)
         q_b2 = pto.valve_flow(p_lp - p_b, valve, oil)
         return q_a1, q_a2, q_b1, q_b2
+
+    def low_rank_jacobian(self, y, params):
+        """The check valves' part of the Jacobian of ``rhs``: (kappa, a, b) with
+        d rhs / dy = (the rest) + a diag(kappa) b^T (the rest still depends on the flows, through
+        d(beta/V)/dX, but continuously), where kappa (4,) are the valves' slopes
+        dq/d(dp) [m^3/s/Pa] (0 while shut; they jump as a valve opens), a (n, 4) the
+        rhs's derivatives in each valve's flow and b (n, 4) the gradients of each valve's
+        pressure drop. Valve order A1 (A to HP), A2 (LP to A), B1 (B to HP), B2 (LP to B).
+        Used by the fused integrator to correct its Newton matrix when valves switch."""
+        n = _radiation_states(params)
+        i_pa, i_pb, i_hp, i_lp = 2 + n, 3 + n, 5 + n, 6 + n
+
+        def drops(y):
+            _, _, _, p_a, p_b, _, q_hp, q_lp = self._unpack(y, params)
+            p_hp = pto.accumulator_pressure(q_hp, params.hp)
+            p_lp = pto.accumulator_pressure(q_lp, params.lp)
+            return jnp.stack([p_a - p_hp, p_lp - p_a, p_b - p_hp, p_lp - p_b])
+
+        d, jvp_rows = drops(y), jax.jacfwd(drops)(y)
+        kappa = jax.vmap(jax.grad(lambda dp: pto.valve_flow(dp, params.valve, params.oil)))(d)
+        va, vb = pto.chamber_volumes(y[0], params.cylinder)
+        ka, kb = params.oil.bulk_modulus / va, params.oil.bulk_modulus / vb
+        a = jnp.zeros((y.shape[0], 4), y.dtype)
+        a = a.at[i_pa, 0].set(-ka).at[i_hp, 0].set(1.0)  # A1: flow out of A into HP
+        a = a.at[i_pa, 1].set(ka).at[i_lp, 1].set(-1.0)  # A2: out of LP into A
+        a = a.at[i_pb, 2].set(-kb).at[i_hp, 2].set(1.0)  # B1
+        a = a.at[i_pb, 3].set(kb).at[i_lp, 3].set(-1.0)  # B2
+        return kappa, a, jvp_rows.T
 
     def rhs(self, t, y, args):
         params, excitation = args

@@ -253,6 +253,13 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
     def event(u, exc):
         return _cylinder_end_reached(None, u * scale, (params, exc))
 
+    def low_rank(u, exc):  # the model's (kappa, a, b) in the scaled states
+        kappa, a, b = model.low_rank_jacobian(u * scale, params)
+        return kappa, a / scale[:, None], b * scale[:, None]
+
+    use_low_rank = (solver.low_rank_newton and solver.method == "kvaerno3"
+                    and type(model).low_rank_jacobian is not AbstractModel.low_rank_jacobian)
+
     fold = jax.vmap(lambda sums, sign, alive, t_a, ys, result, steps, exc: _fold_chunk(
         sums, sign, alive, t_a, t_a + local, ys, result, steps, params, exc, levels, model, s), in_axes=(0, 0, 0, None, 0, 0, 0, 0))
 
@@ -261,7 +268,8 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
         t_a = k * s.chunk
         exc = jax.vmap(lambda w: excitation_history(w, gain_om, gain, None, t0=t_a, dt=excitation_dt, n=exc_n))(waves)
         sol = batched.integrate_batch(rhs, exc, u, t_a, s.sample_dt, n, solver, rtol=s.rtol, atol=s.atol, pcoeff=s.pcoeff,
-                                      icoeff=s.icoeff, h0=h, event=event, max_steps=s.max_steps_per_chunk)
+                                      icoeff=s.icoeff, h0=h, event=event, max_steps=s.max_steps_per_chunk,
+                                      low_rank_jacobian=low_rank if use_low_rank else None)
         ys = sol.ys * scale
         finite = jnp.all(jnp.isfinite(ys), axis=(1, 2))
         result = jnp.select(
