@@ -175,6 +175,7 @@ def test_low_rank_jacobian_is_the_valve_part_of_the_jacobian():
             shut = jax.jacfwd(lambda yy: model.rhs(1.0, yy, (params, exc)))(y)
         kappa, a, b = model.low_rank_jacobian(y, params)
         assert int(jnp.sum(kappa > 0)) == (0 if label == "shut" else 2), label
+        np.testing.assert_array_equal(np.asarray(model.low_rank_slopes(y, params)), np.asarray(kappa))
         valves = full - shut
         np.testing.assert_allclose(np.asarray((a * kappa) @ b.T)[:, 1:], np.asarray(valves)[:, 1:],
                                    rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(valves)) + 1.0), err_msg=label)

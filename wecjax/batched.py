@@ -207,7 +207,8 @@ class _Lanes(eqx.Module):
 
 def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integrator: FusedSolver,
                     *, rtol: float, atol: float, pcoeff: float = 0.2, icoeff: float = 0.4,
-                    h0=None, event=None, max_steps: int | None = None, low_rank_jacobian=None) -> BatchedSolution:
+                    h0=None, event=None, max_steps: int | None = None, low_rank_jacobian=None,
+                    low_rank_slopes=None) -> BatchedSolution:
     """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
 
     Arguments:
@@ -231,6 +232,8 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             solution is the same (the iteration converges to the same stage values under the
             same test); only the iteration matrix changes, and it is held fixed under
             differentiation. Kvaerno3 only.
+        low_rank_slopes: optional ``low_rank_slopes(u, args) -> kappa`` alone, evaluated at every
+            iteration (default: ``low_rank_jacobian``'s first output).
     """
     if jnp.ndim(u0) != 2:
         raise ValueError(f"u0 must have shape (batch, n_states), got {jnp.shape(u0)}")
@@ -259,6 +262,10 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     fj_b = jax.vmap(value_and_frozen_jacobians, in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
     lr_b = None if low_rank_jacobian is None else jax.vmap(
         lambda u, a: jax.lax.stop_gradient(low_rank_jacobian(u, a)), in_axes=(1, 0), out_axes=(1, 2, 2))
+    if low_rank_slopes is None and low_rank_jacobian is not None:
+        low_rank_slopes = lambda u, a: low_rank_jacobian(u, a)[0]  # noqa: E731
+    kappa_b = None if low_rank_slopes is None else jax.vmap(
+        lambda u, a: jax.lax.stop_gradient(low_rank_slopes(u, a)), in_axes=(1, 0), out_axes=1)
     event_b = None if event is None else jax.vmap(event, in_axes=(1, 0))
 
     t_init = jnp.full((batch,), t0, dtype)
@@ -328,7 +335,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
                 k = f_b(t_i, z, args)
                 dz = matvec(m_inv, z - base - (h * g) * k)
                 if lr_b is not None:
-                    dk = (lr_b(z, args)[0] - kappa0) * (h * g)
+                    dk = (kappa_b(z, args) - kappa0) * (h * g)
                     # (M^-1 - h gamma dk_k a_k b_k^T)^-1 r = M r + M a_k h gamma dk_k b_k^T M r / (1 - h gamma dk_k b_k^T M a_k)
                     dz = dz + jnp.einsum("ikb,kb->ib", m_a, dk * jnp.einsum("jkb,jb->kb", lr_bv, dz) / (1.0 - b_m_a * dk))
                 dz = -dz

@@ -64,6 +64,10 @@ class AbstractModel(eqx.Module):
         (switching laws); see :meth:`Compressible.low_rank_jacobian`."""
         return None
 
+    def low_rank_slopes(self, y, params: WEC):
+        """``low_rank_jacobian(y, params)[0]`` alone (cheaper: evaluated every Newton iteration)."""
+        return None
+
 
 def _steady_motor_speed(params: WEC):
     """omega_m with zero shaft acceleration at the initial accumulator pressures (no loss torque:
@@ -100,6 +104,16 @@ class Compressible(AbstractModel):
         q_b2 = pto.valve_flow(p_lp - p_b, valve, oil)
         return q_a1, q_a2, q_b1, q_b2
 
+    def _drops(self, y, params):
+        _, _, _, p_a, p_b, _, q_hp, q_lp = self._unpack(y, params)
+        p_hp = pto.accumulator_pressure(q_hp, params.hp)
+        p_lp = pto.accumulator_pressure(q_lp, params.lp)
+        return jnp.stack([p_a - p_hp, p_lp - p_a, p_b - p_hp, p_lp - p_b])
+
+    def low_rank_slopes(self, y, params):
+        """The valves' slopes dq/d(dp) [m^3/s/Pa] (0 while shut), as in :meth:`low_rank_jacobian`."""
+        return jax.vmap(jax.grad(lambda dp: pto.valve_flow(dp, params.valve, params.oil)))(self._drops(y, params))
+
     def low_rank_jacobian(self, y, params):
         """The check valves' part of the Jacobian of ``rhs``: (kappa, a, b) with
         d rhs / dy = (the rest) + a diag(kappa) b^T (the rest still depends on the flows, through
@@ -110,15 +124,6 @@ class Compressible(AbstractModel):
         Used by the fused integrator to correct its Newton matrix when valves switch."""
         n = _radiation_states(params)
         i_pa, i_pb, i_hp, i_lp = 2 + n, 3 + n, 5 + n, 6 + n
-
-        def drops(y):
-            _, _, _, p_a, p_b, _, q_hp, q_lp = self._unpack(y, params)
-            p_hp = pto.accumulator_pressure(q_hp, params.hp)
-            p_lp = pto.accumulator_pressure(q_lp, params.lp)
-            return jnp.stack([p_a - p_hp, p_lp - p_a, p_b - p_hp, p_lp - p_b])
-
-        d, jvp_rows = drops(y), jax.jacfwd(drops)(y)
-        kappa = jax.vmap(jax.grad(lambda dp: pto.valve_flow(dp, params.valve, params.oil)))(d)
         va, vb = pto.chamber_volumes(y[0], params.cylinder)
         ka, kb = params.oil.bulk_modulus / va, params.oil.bulk_modulus / vb
         a = jnp.zeros((y.shape[0], 4), y.dtype)
@@ -126,7 +131,7 @@ class Compressible(AbstractModel):
         a = a.at[i_pa, 1].set(ka).at[i_lp, 1].set(-1.0)  # A2: out of LP into A
         a = a.at[i_pb, 2].set(-kb).at[i_hp, 2].set(1.0)  # B1
         a = a.at[i_pb, 3].set(kb).at[i_lp, 3].set(-1.0)  # B2
-        return kappa, a, jvp_rows.T
+        return self.low_rank_slopes(y, params), a, jax.jacfwd(self._drops)(y, params).T
 
     def rhs(self, t, y, args):
         params, excitation = args

@@ -269,7 +269,8 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
         exc = jax.vmap(lambda w: excitation_history(w, gain_om, gain, None, t0=t_a, dt=excitation_dt, n=exc_n))(waves)
         sol = batched.integrate_batch(rhs, exc, u, t_a, s.sample_dt, n, solver, rtol=s.rtol, atol=s.atol, pcoeff=s.pcoeff,
                                       icoeff=s.icoeff, h0=h, event=event, max_steps=s.max_steps_per_chunk,
-                                      low_rank_jacobian=low_rank if use_low_rank else None)
+                                      low_rank_jacobian=low_rank if use_low_rank else None,
+                                      low_rank_slopes=(lambda u, exc: model.low_rank_slopes(u * scale, params)) if use_low_rank else None)
         ys = sol.ys * scale
         finite = jnp.all(jnp.isfinite(ys), axis=(1, 2))
         result = jnp.select(

@@ -1,0 +1,94 @@
+"""The fused solver with and without its valve-aware Newton iteration (FusedSolver.low_rank_newton).
+
+One fused solve of ``--batch`` lanes x ``--duration`` s from rest (reference machine,
+Hs = 4.25 m), at each tolerance, with the Newton matrix (a) fixed at the step's start, as before,
+and (b) corrected at every iteration for the check valves' slopes at the iterate
+(``Compressible.low_rank_jacobian``, Sherman-Morrison). Reported for each: the wall time (second
+call), the mean and largest step attempts per lane (the largest sets a lockstep batch's
+iterations), rejections, and the largest sample difference from a solve at 1e-9 without the
+correction (scaled states: MPa for pressures). The wall is the fastest of ``--repeats`` calls
+(the machine is shared and single 2 s timings vary by 30 %).
+
+    python benchmarks/valve_newton.py [--batch 64] [--duration 50] [--tolerances 1e-3 1e-5 1e-6] [--json]
+"""
+
+import argparse
+import json
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import wecjax  # noqa: E402
+from wecjax import batched  # noqa: E402
+from wecjax.model import Compressible  # noqa: E402
+from wecjax.simulate import _cylinder_end_reached, sea_excitation  # noqa: E402
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--duration", type=float, default=50.0)
+    p.add_argument("--tolerances", type=float, nargs="+", default=[1e-3, 1e-5, 1e-6])
+    p.add_argument("--repeats", type=int, default=5, help="timed calls per configuration; the fastest is reported")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args()
+    log = sys.stderr if args.json else sys.stdout
+    params, model = wecjax.reference_config(), Compressible()
+    scale = model.state_scale(params)
+    keys = jax.random.split(jax.random.PRNGKey(0), args.batch)
+    exc = jax.vmap(lambda k: sea_excitation(k, wecjax.SeaState(4.25, 9.5), params.body, args.duration + 1.0))(keys)
+    u0 = jnp.broadcast_to(model.initial_state(params) / scale, (args.batch, scale.shape[0]))
+    n_samples = int(round(args.duration / 0.01))
+
+    def rhs(t, u, e):
+        return model.rhs(t, u * scale, (params, e)) / scale
+
+    def low_rank(u, e):
+        kappa, a, b = model.low_rank_jacobian(u * scale, params)
+        return kappa, a / scale[:, None], b * scale[:, None]
+
+    def event(u, e):
+        return _cylinder_end_reached(None, u * scale, (params, e))
+
+    def run(tol, corrected):
+        f = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, 0.01, n_samples, batched.FusedSolver(), rtol=tol,
+                                                         atol=tol, event=event, low_rank_jacobian=low_rank if corrected else None,
+                                                         max_steps=2_000_000))
+        jax.block_until_ready(f(u0, exc))
+        walls = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            sol = jax.block_until_ready(f(u0, exc))
+            walls.append(time.perf_counter() - t0)
+        return sol, min(walls)
+
+    ref, _ = run(1e-9, False)
+    rows = []
+    for tol in args.tolerances:
+        pair = {}
+        for corrected in (False, True):
+            sol, wall = run(tol, corrected)
+            steps = np.asarray(sol.num_steps)
+            pair[corrected] = row = {
+                "tol": tol, "low_rank_newton": corrected, "wall_s": wall, "mean_steps": float(steps.mean()),
+                "max_steps": int(steps.max()), "mean_rejected": float(np.asarray(sol.num_rejected).mean()),
+                "all_done": bool(np.all(np.asarray(sol.status) == batched.DONE)),
+                "max_sample_error": float(np.nanmax(np.abs(np.asarray(sol.ys - ref.ys))))}
+            rows.append(row)
+            print(f"tol {tol:g}, valve-aware Newton {'on ' if corrected else 'off'}: {wall:.2f} s, steps per lane mean "
+                  f"{row['mean_steps']:.0f} max {row['max_steps']}, rejected {row['mean_rejected']:.0f}, "
+                  f"max sample error {row['max_sample_error']:.1e}, all done {row['all_done']}", file=log, flush=True)
+        print(f"  speed-up {pair[False]['wall_s'] / pair[True]['wall_s']:.2f}x, steps of the slowest lane "
+              f"{pair[True]['max_steps'] / pair[False]['max_steps']:.2f}x", file=log, flush=True)
+    if args.json:
+        print(json.dumps({"batch": args.batch, "duration_s": args.duration, "rows": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
