@@ -14,6 +14,10 @@ batch axis:
   rejects its step. Or a Rosenbrock step (:class:`wecjax.solvers.RosenbrockTableau`,
   "rodas3"/"ros3p"): one Jacobian, one inverse and s mat-vecs, no iterations at all, but
   see the class for why it is not the default;
+* with ``low_rank_jacobian`` (the compressible model's check valves, a rank-4 part of the
+  Jacobian whose slopes jump as a valve opens), each Newton iteration corrects that matrix for
+  the slopes at its iterate by Sherman-Morrison, so a valve opening within a step does not make
+  the iteration fail;
 * the Jacobian and df/dt come from one forward-mode pass (n + 1 tangents) at the start of a
   step, and that pass also gives the f(t1, y1) needed by the step's Hermite dense output, so
   an accepted step's end values are the next step's start values (first same as last);
@@ -97,7 +101,8 @@ class FusedSolver(eqx.Module):
             valve that opens within a step makes the pressure stiff at once (time constant
             1.3 us), and the Jacobian from the step's start, with the valve shut, then cannot
             converge unless h is ~1e-6 s; with the correction the step does not collapse.
-            On 64 lanes x 50 s: 20 % fewer steps, and 1.1-1.4x faster (benchmarks/README).
+            On 64 lanes x 50 s: 14-30 % fewer steps for the slowest lane, 1.2-1.6x faster
+            (``benchmarks/valve_newton.py``).
     """
 
     method: str = eqx.field(static=True, default="kvaerno3")
