@@ -370,5 +370,6 @@ def design_study(
                      "duration": settings.duration, "t_start": settings.t_start, "iterations": iterations,
                      "learning_rate": learning_rate, "power_fraction": power_fraction,
                      "free_parameters": list(start.u), "keep": keep, "ring_weight": ring_weight,
-                     "solver": "fused" if isinstance(solver, FusedSolver) else "diffrax"},
+                     "solver": "fused" if isinstance(solver, FusedSolver) else "diffrax",
+                     "low_rank_newton": solver.low_rank_newton if isinstance(solver, FusedSolver) else None},
     }
