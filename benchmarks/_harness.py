@@ -155,7 +155,7 @@ def foreign_inputs(params, exc_list, T, t_start, levels, sample_dt=0.01):
 
 def make_solver(solver: str):
     """A wecjax solver by name: a diffrax solver ("Kvaerno3", ...), one of ``wecjax.solvers``
-    ("Rodas3", "Ros3p"), or the fused ensemble integrator "fused" / "fused-rodas3"."""
+    ("Rodas3", "Ros3p"), or the fused ensemble integrator "fused" / "fused-plain" (no valve-aware Newton) / "fused-rodas3"."""
     import diffrax
 
     from wecjax import batched
@@ -163,6 +163,8 @@ def make_solver(solver: str):
 
     if solver == "fused":
         return batched.FusedSolver()
+    if solver == "fused-plain":  # without the valve-aware Newton iteration
+        return batched.FusedSolver(low_rank_newton=False)
     if solver.startswith("fused-"):
         return batched.FusedSolver(method=solver.split("-", 1)[1])
     return (getattr(diffrax, solver, None) or getattr(rosenbrock, solver))()

@@ -102,7 +102,9 @@ class FusedSolver(eqx.Module):
             1.3 us), and the Jacobian from the step's start, with the valve shut, then cannot
             converge unless h is ~1e-6 s; with the correction the step does not collapse.
             On 64 lanes x 50 s: 14-30 % fewer steps for the slowest lane, 1.2-1.6x faster
-            (``benchmarks/valve_newton.py``).
+            (``benchmarks/valve_newton.py``); on 2 lanes 14-19 % fewer steps but no faster,
+            and forward-mode gradients of small batches are 1.3-1.5x slower with it (each
+            iteration costs more), so ``wecjax optimise`` turns it off.
     """
 
     method: str = eqx.field(static=True, default="kvaerno3")
