@@ -26,6 +26,7 @@ import numpy as np  # noqa: E402
 
 import wecjax  # noqa: E402
 from wecjax import batched  # noqa: E402
+from wecjax import montecarlo as mc  # noqa: E402
 from wecjax.model import Compressible  # noqa: E402
 from wecjax.simulate import _cylinder_end_reached, sea_excitation  # noqa: E402
 
@@ -49,9 +50,7 @@ def main():
     def rhs(t, u, e):
         return model.rhs(t, u * scale, (params, e)) / scale
 
-    def low_rank(u, e):
-        kappa, a, b = model.low_rank_jacobian(u * scale, params)
-        return kappa, a / scale[:, None], b * scale[:, None]
+    low_rank, slopes = mc._scaled_low_rank(model, params, scale)
 
     def event(u, e):
         return _cylinder_end_reached(None, u * scale, (params, e))
@@ -59,6 +58,7 @@ def main():
     def run(tol, corrected):
         f = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, 0.01, n_samples, batched.FusedSolver(), rtol=tol,
                                                          atol=tol, event=event, low_rank_jacobian=low_rank if corrected else None,
+                                                         low_rank_slopes=slopes if corrected else None,
                                                          max_steps=2_000_000))
         jax.block_until_ready(f(u0, exc))
         walls = []

@@ -142,15 +142,13 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     def rhs(t, u, e):
         return model.rhs(t, u * scale, (params, e)) / scale
 
-    def low_rank(u, e):
-        kappa, a, b = model.low_rank_jacobian(u * scale, params)
-        return kappa, a / scale[:, None], b * scale[:, None]
+    low_rank, slopes = mc._scaled_low_rank(model, params, scale)
 
-    def solve(tol, lr):
+    def solve(tol, lr, sl):
         return batched.integrate_batch(rhs, exc, u0, 0.0, 0.01, int(T / 0.01), batched.FusedSolver(), rtol=tol, atol=tol,
-                                       low_rank_jacobian=lr)
+                                       low_rank_jacobian=lr, low_rank_slopes=sl)
 
-    ref, plain, corrected = solve(1e-9, None), solve(1e-6, None), solve(1e-6, low_rank)
+    ref, plain, corrected = solve(1e-9, None, None), solve(1e-6, None, None), solve(1e-6, low_rank, slopes)
     for sol in (ref, plain, corrected):
         assert np.all(np.asarray(sol.status) == batched.DONE)
     assert int(corrected.num_steps.sum()) < int(plain.num_steps.sum())

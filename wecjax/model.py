@@ -96,19 +96,25 @@ class Compressible(AbstractModel):
         n = _radiation_states(params)
         return y[0], y[1], y[2 : 2 + n], y[2 + n], y[3 + n], y[4 + n], y[5 + n], y[6 + n]
 
+    @staticmethod
+    def _valve_drops(p_a, p_b, p_hp, p_lp):
+        """Pressure drops across the valves A1 (A to HP), A2 (LP to A), B1, B2 in their flow direction."""
+        return p_a - p_hp, p_lp - p_a, p_b - p_hp, p_lp - p_b
+
     def _valve_flows(self, p_a, p_b, p_hp, p_lp, params):
         valve, oil = params.valve, params.oil
-        q_a1 = -pto.valve_flow(p_a - p_hp, valve, oil)
-        q_a2 = pto.valve_flow(p_lp - p_a, valve, oil)
-        q_b1 = -pto.valve_flow(p_b - p_hp, valve, oil)
-        q_b2 = pto.valve_flow(p_lp - p_b, valve, oil)
+        d_a1, d_a2, d_b1, d_b2 = self._valve_drops(p_a, p_b, p_hp, p_lp)
+        q_a1 = -pto.valve_flow(d_a1, valve, oil)
+        q_a2 = pto.valve_flow(d_a2, valve, oil)
+        q_b1 = -pto.valve_flow(d_b1, valve, oil)
+        q_b2 = pto.valve_flow(d_b2, valve, oil)
         return q_a1, q_a2, q_b1, q_b2
 
     def _drops(self, y, params):
         _, _, _, p_a, p_b, _, q_hp, q_lp = self._unpack(y, params)
         p_hp = pto.accumulator_pressure(q_hp, params.hp)
         p_lp = pto.accumulator_pressure(q_lp, params.lp)
-        return jnp.stack([p_a - p_hp, p_lp - p_a, p_b - p_hp, p_lp - p_b])
+        return jnp.stack(self._valve_drops(p_a, p_b, p_hp, p_lp))
 
     def low_rank_slopes(self, y, params):
         """The valves' slopes dq/d(dp) [m^3/s/Pa] (0 while shut), as in :meth:`low_rank_jacobian`."""

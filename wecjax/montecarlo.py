@@ -232,6 +232,23 @@ def wear_statistics(
     return sums
 
 
+def _scaled_low_rank(model: AbstractModel, params: WEC, scale):
+    """The model's ``low_rank_jacobian`` and ``low_rank_slopes`` on the scaled states u = y / scale,
+    as ``integrate_batch`` takes them (``(u, args)``; args unused), or (None, None) for a model
+    without them. With d f_u / du = S^-1 (d f_y / dy) S, a scales as a / scale and b as b * scale."""
+    if type(model).low_rank_jacobian is AbstractModel.low_rank_jacobian:
+        return None, None
+
+    def jacobian(u, _):
+        kappa, a, b = model.low_rank_jacobian(u * scale, params)
+        return kappa, a / scale[:, None], b * scale[:, None]
+
+    def slopes(u, _):
+        return model.low_rank_slopes(u * scale, params)
+
+    return jacobian, slopes
+
+
 def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model: AbstractModel, settings: StreamSettings,
                            excitation_dt: float, solver: FusedSolver) -> WearSums:
     """:func:`wear_statistics` for a batch of realizations (leading axis of ``waves``) with the
@@ -253,12 +270,7 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
     def event(u, exc):
         return _cylinder_end_reached(None, u * scale, (params, exc))
 
-    def low_rank(u, exc):  # the model's (kappa, a, b) in the scaled states
-        kappa, a, b = model.low_rank_jacobian(u * scale, params)
-        return kappa, a / scale[:, None], b * scale[:, None]
-
-    use_low_rank = (solver.low_rank_newton and solver.method == "kvaerno3"
-                    and type(model).low_rank_jacobian is not AbstractModel.low_rank_jacobian)
+    low_rank, slopes = _scaled_low_rank(model, params, scale) if solver.low_rank_newton and solver.method == "kvaerno3" else (None, None)
 
     fold = jax.vmap(lambda sums, sign, alive, t_a, ys, result, steps, exc: _fold_chunk(
         sums, sign, alive, t_a, t_a + local, ys, result, steps, params, exc, levels, model, s), in_axes=(0, 0, 0, None, 0, 0, 0, 0))
@@ -269,8 +281,7 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
         exc = jax.vmap(lambda w: excitation_history(w, gain_om, gain, None, t0=t_a, dt=excitation_dt, n=exc_n))(waves)
         sol = batched.integrate_batch(rhs, exc, u, t_a, s.sample_dt, n, solver, rtol=s.rtol, atol=s.atol, pcoeff=s.pcoeff,
                                       icoeff=s.icoeff, h0=h, event=event, max_steps=s.max_steps_per_chunk,
-                                      low_rank_jacobian=low_rank if use_low_rank else None,
-                                      low_rank_slopes=(lambda u, exc: model.low_rank_slopes(u * scale, params)) if use_low_rank else None)
+                                      low_rank_jacobian=low_rank, low_rank_slopes=slopes)
         ys = sol.ys * scale
         finite = jnp.all(jnp.isfinite(ys), axis=(1, 2))
         result = jnp.select(

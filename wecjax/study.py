@@ -80,7 +80,8 @@ class StudySettings:
     def fingerprint(self) -> str:
         fields = {k: v for k, v in dataclasses.asdict(self).items() if k != "batch"}
         if self.solver == "fused":  # the fused solver's own settings are part of what a batch was computed with
-            fields["fused_solver"] = {f.name: getattr(FusedSolver(), f.name) for f in dataclasses.fields(FusedSolver)}
+            solver = _solver(self)
+            fields["fused_solver"] = {f.name: getattr(solver, f.name) for f in dataclasses.fields(solver)}
         return hashlib.sha256(json.dumps(fields, sort_keys=True, default=list).encode()).hexdigest()[:16]
 
 
