@@ -105,6 +105,14 @@ class FusedSolver(eqx.Module):
             (``benchmarks/valve_newton.py``); on 2 lanes 14-19 % fewer steps but no faster,
             and forward-mode gradients of small batches are 1.3-1.5x slower with it (each
             iteration costs more), so ``wecjax optimise`` turns it off.
+        solve_length: in the streaming statistics (:func:`wecjax.montecarlo.ensemble_statistics`),
+            one batched solve spans the longest whole number of streaming chunks that is at most
+            this long [s] (at least one chunk), and its samples are folded chunk by chunk. The
+            lanes wait for the slowest one only at the end of a solve, so longer solves waste
+            less: on 32 lanes x 500 s at 1e-5, 12 % more loop iterations than the mean lane's
+            steps with 250 s solves against 17 % with 50 s solves (``benchmarks/solve_length.py``).
+            The sample buffer holds a solve's samples: (solve length / sample_dt) x n states per
+            lane (3.1 MB for 300 s of the 13-state model), times the tangents under forward mode.
     """
 
     method: str = eqx.field(static=True, default="kvaerno3")
@@ -117,6 +125,7 @@ class FusedSolver(eqx.Module):
     newton_tolerance: float = eqx.field(static=True, default=0.01)
     first_step: float = eqx.field(static=True, default=1e-4)
     low_rank_newton: bool = eqx.field(static=True, default=True)
+    solve_length: float = eqx.field(static=True, default=300.0)
 
     def __check_init__(self):
         if self.method not in (*_TABLEAUS, "kvaerno3"):
@@ -125,6 +134,14 @@ class FusedSolver(eqx.Module):
             raise ValueError("max_samples_per_step must be at least 2")
         if not 0 < self.factor_min < 1 < self.factor_max:
             raise ValueError("need 0 < factor_min < 1 < factor_max")
+        if not self.solve_length > 0:
+            raise ValueError(f"solve_length must be positive [s], got {self.solve_length}")
+
+    def chunks_per_solve(self, n_chunks: int, chunk: float) -> int:
+        """How many of ``n_chunks`` streaming chunks of ``chunk`` seconds one batched solve spans:
+        the largest divisor of ``n_chunks`` whose span is at most ``solve_length`` (at least 1)."""
+        fits = [k for k in range(1, n_chunks + 1) if n_chunks % k == 0 and k * chunk <= self.solve_length * (1 + 1e-12)]
+        return max(fits, default=1)
 
     @property
     def tableau(self) -> RosenbrockTableau:

@@ -257,7 +257,8 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
     levels = jnp.asarray(levels)
     s = settings
     n = s.samples_per_chunk
-    exc_n = int(round(s.chunk / excitation_dt)) + 1
+    per_solve = solver.chunks_per_solve(s.n_chunks, s.chunk)
+    exc_n = int(round(per_solve * s.chunk / excitation_dt)) + 1
     n_freq = n // 2 + 1
     batch = waves.omega.shape[0]
     scale = model.state_scale(params)
@@ -275,28 +276,40 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
     fold = jax.vmap(lambda sums, sign, alive, t_a, ys, result, steps, exc: _fold_chunk(
         sums, sign, alive, t_a, t_a + local, ys, result, steps, params, exc, levels, model, s), in_axes=(0, 0, 0, None, 0, 0, 0, 0))
 
-    def body(carry, k):
+    def body(carry, j):
+        # One batched solve over per_solve chunks; the lanes synchronise only at its end.
         u, h, sums, last_sign, alive = carry
-        t_a = k * s.chunk
+        t_a = j * (per_solve * s.chunk)
         exc = jax.vmap(lambda w: excitation_history(w, gain_om, gain, None, t0=t_a, dt=excitation_dt, n=exc_n))(waves)
-        sol = batched.integrate_batch(rhs, exc, u, t_a, s.sample_dt, n, solver, rtol=s.rtol, atol=s.atol, pcoeff=s.pcoeff,
-                                      icoeff=s.icoeff, h0=h, event=event, max_steps=s.max_steps_per_chunk,
-                                      low_rank_jacobian=low_rank, low_rank_slopes=slopes)
+        sol = batched.integrate_batch(rhs, exc, u, t_a, s.sample_dt, per_solve * n, solver, rtol=s.rtol, atol=s.atol,
+                                      pcoeff=s.pcoeff, icoeff=s.icoeff, h0=h, event=event,
+                                      max_steps=per_solve * s.max_steps_per_chunk, low_rank_jacobian=low_rank,
+                                      low_rank_slopes=slopes)
         ys = sol.ys * scale
-        finite = jnp.all(jnp.isfinite(ys), axis=(1, 2))
-        result = jnp.select(
+        # A chunk whose samples are all finite was integrated before any failure (samples after
+        # a lane stops stay NaN); the first one that is not gets the lane's outcome.
+        failure = jnp.select(
             [sol.status == batched.DONE, sol.status == batched.EVENT],
-            [jnp.where(finite, SimulationResult.SUCCESSFUL, SimulationResult.NONFINITE), SimulationResult.PISTON_AT_CYLINDER_END],
+            [SimulationResult.NONFINITE, SimulationResult.PISTON_AT_CYLINDER_END],
             SimulationResult.SOLVER_FAILED,
         ).astype(jnp.int32)
-        new, sign, ok = fold(sums, last_sign, alive, t_a, ys, result, sol.num_steps, exc)
+
+        def fold_one(c, i):
+            sums, sign, alive = c
+            part = jax.lax.dynamic_slice_in_dim(ys, i * n, n + 1, axis=1)
+            finite = jnp.all(jnp.isfinite(part), axis=(1, 2))
+            result = jnp.where(finite, SimulationResult.SUCCESSFUL, failure).astype(jnp.int32)
+            steps = jnp.where(i == 0, sol.num_steps, 0)  # the solve's steps, counted once
+            return fold(sums, sign, alive, t_a + i * s.chunk, part, result, steps, exc), None
+
+        (new, sign, ok), _ = jax.lax.scan(fold_one, (sums, last_sign, alive), jnp.arange(per_solve))
         u_next = jnp.where(ok[:, None], sol.ys[:, -1], u)
         return (u_next, sol.h, new, sign, ok), None
 
     u0 = jnp.broadcast_to(model.initial_state(params) / scale, (batch, scale.shape[0]))
     zeros = jax.vmap(lambda _: _zeros(levels.shape[0], n_freq))(jnp.arange(batch))
     init = (u0, jnp.full((batch,), solver.first_step), zeros, jnp.zeros((batch,)), jnp.ones((batch,), bool))
-    (_, _, sums, _, _), _ = jax.lax.scan(body, init, jnp.arange(s.n_chunks))
+    (_, _, sums, _, _), _ = jax.lax.scan(body, init, jnp.arange(s.n_chunks // per_solve))
     return sums
 
 
