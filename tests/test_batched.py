@@ -9,6 +9,7 @@ import pytest
 import wecjax
 from wecjax import batched
 from wecjax import montecarlo as mc
+from wecjax.simulate import SimulationResult
 
 LAM = -50.0  # a stiff-ish decay, so the implicit stages matter
 
@@ -172,6 +173,8 @@ def test_bad_settings_are_refused():
         batched.FusedSolver(method="euler")
     with pytest.raises(ValueError, match="max_samples_per_step"):
         batched.FusedSolver(max_samples_per_step=1)
+    with pytest.raises(ValueError, match="solve_length"):
+        batched.FusedSolver(solve_length=0.0)
 
 
 def test_wec_wear_statistics_agree_with_the_diffrax_path(params):
@@ -195,6 +198,30 @@ def test_wec_wear_statistics_agree_with_the_diffrax_path(params):
     waves = wecjax.waves.realize(keys[1], sea)
     one = mc.wear_statistics(params, waves, levels, settings=settings, solver=batched.FusedSolver())
     np.testing.assert_allclose(float(one.ring), float(fused.ring[1]), rtol=1e-7)
+
+
+def test_a_solve_over_several_chunks_keeps_the_chunks_before_a_failure(params):
+    # With a short cylinder (L = 1.2 m) two of three pistons reach a cylinder end, in the third
+    # and fourth 10 s chunk. One solve over all four chunks (solve_length 40 s) must fold the
+    # chunks before each failure and stop there, as one solve per chunk does; the sums then
+    # agree to the solver's accuracy (different step sequences, same equations).
+    import equinox as eqx
+
+    short = eqx.tree_at(lambda q: q.cylinder.half_length, params, 1.2)
+    settings = mc.StreamSettings(duration=40.0, t_start=0.0, chunk=10.0, rtol=1e-6, atol=1e-6, soft_width=None)
+    keys = jax.random.split(jax.random.PRNGKey(1), 3)
+    levels = mc.default_levels(params, 0.25)
+    out = [mc.ensemble_statistics(short, wecjax.SeaState(4.25, 9.5), keys, levels, settings=settings,
+                                  solver=batched.FusedSolver(solve_length=length)) for length in (10.0, 40.0)]
+    assert batched.FusedSolver(solve_length=40.0).chunks_per_solve(settings.n_chunks, settings.chunk) == 4
+    per_chunk, spanning = (jax.device_get(o) for o in out)
+    piston = int(SimulationResult.PISTON_AT_CYLINDER_END)
+    np.testing.assert_array_equal(spanning.result, [0, piston, piston])
+    np.testing.assert_array_equal(spanning.result, per_chunk.result)
+    np.testing.assert_allclose(spanning.time, [40.0, 20.0, 30.0], rtol=1e-12)  # whole chunks before the failure
+    np.testing.assert_array_equal(spanning.time, per_chunk.time)
+    np.testing.assert_allclose(spanning.ring, per_chunk.ring, rtol=1e-5)
+    np.testing.assert_allclose(spanning.crossings, per_chunk.crossings, atol=1)
 
 
 def test_forward_mode_wear_sensitivities_match_central_differences(params):
