@@ -220,7 +220,8 @@ def evaluate(design: Design, keys, obj: WearObjective, base: WEC, solver: FusedS
     term J uses, times bore_ref), ring wear, power, failures; each weighted over sea states.
 
     ``solver``: None (diffrax Kvaerno3, one solve per realization, vmapped) or a
-    :class:`wecjax.batched.FusedSolver` (the whole ensemble in one fused solve per chunk)."""
+    :class:`wecjax.batched.FusedSolver` (the whole ensemble in fused solves of up to
+    ``solve_length`` seconds each)."""
     params = to_params(design, base)
     j = 0.0
     aux = {"bore_wear_rate": 0.0, "bore_wear_smooth_peak": 0.0, "ring_wear_rate": 0.0, "mean_power": 0.0, "failed": 0}

@@ -7,10 +7,12 @@ each chunk from the wave components inside the scan, samples the solution every
 proportional to the simulated duration is ever held, so memory depends on the chunk length,
 not on the record length. ``jax.vmap`` over wave components gives an ensemble.
 
-With ``solver=wecjax.batched.FusedSolver()`` (:func:`ensemble_statistics`), each chunk of the
-whole ensemble is instead one fused batched solve (:mod:`wecjax.batched`), and the same fold
-(:func:`_fold_chunk`) runs lane by lane on its samples: about 3x faster, and differentiable in
-forward mode only (``jax.jvp``/``jax.jacfwd``; :func:`wecjax.design.value_and_grad` does that).
+With ``solver=wecjax.batched.FusedSolver()`` (:func:`ensemble_statistics`), the whole ensemble
+is instead integrated by fused batched solves (:mod:`wecjax.batched`), each spanning several
+chunks (``FusedSolver.solve_length``, default 300 s, so the lanes wait for the slowest one only
+at the end of a solve), and the same fold (:func:`_fold_chunk`) runs lane by lane on each
+chunk's samples: about 3x faster, and differentiable in forward mode only
+(``jax.jvp``/``jax.jacfwd``; :func:`wecjax.design.value_and_grad` does that).
 
 :func:`monte_carlo` turns per-realization sums into rates (crossing rate kappa(X), mean sealed
 pressure at crossings P_bar(X), bore wear rate, ring wear rate, velocity reversal rate,
@@ -252,8 +254,10 @@ def _scaled_low_rank(model: AbstractModel, params: WEC, scale):
 def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model: AbstractModel, settings: StreamSettings,
                            excitation_dt: float, solver: FusedSolver) -> WearSums:
     """:func:`wear_statistics` for a batch of realizations (leading axis of ``waves``) with the
-    fused ensemble integrator of :mod:`wecjax.batched`: one loop over chunks, each chunk one
-    batched solve whose samples are folded lane by lane. Forward-mode differentiable only."""
+    fused ensemble integrator of :mod:`wecjax.batched`: one loop over batched solves of
+    ``solver.chunks_per_solve`` chunks each, whose samples are folded chunk by chunk, lane by
+    lane. A lane that fails within a solve keeps the chunks before its failure, as with one solve
+    per chunk. Forward-mode differentiable only."""
     levels = jnp.asarray(levels)
     s = settings
     n = s.samples_per_chunk
@@ -322,8 +326,8 @@ def ensemble_statistics(params: WEC, sea, keys, levels, *, model: AbstractModel 
 
     ``solver``: a diffrax solver (default ``diffrax.Kvaerno3()``; the ensemble is a ``vmap``
     of per-realization solves, and reverse-mode gradients work), or a
-    :class:`wecjax.batched.FusedSolver` (one fused solve of the whole ensemble per chunk,
-    several times faster, see benchmarks/README.md; forward-mode derivatives (``jax.jacfwd``)
+    :class:`wecjax.batched.FusedSolver` (fused solves of the whole ensemble, each over
+    ``solve_length`` seconds of chunks, several times faster, see benchmarks/README.md; forward-mode derivatives (``jax.jacfwd``)
     but no reverse mode).
     """
     from .waves import realize
