@@ -3,11 +3,13 @@
 Integrates one reference-case realization (compressible machine, Hs = 4.25 m, Tp = 9.5 s, from
 rest) with diffrax Kvaerno3 and the PID controller of the fused solver (rtol = atol = ``--tol``
 on the scaled states, steps capped at 0.07 s as the fused solver's 8 samples per step cap
-them), saving every accepted step, and classifies the steps after ``--t-start`` by which check
+them), saving every accepted step, or (``--solver fused``) with the fused solver itself
+(``FusedSolver()``, its valve-aware Newton iteration included; ``integrate_batch``'s
+``trace_steps``), and classifies the steps after ``--t-start`` by which check
 valves are open (A1: A to HP, A2: LP to A, B1: B to HP, B2: LP to B; open where the pressure
 drop in the flow direction is positive) and by their distance to the nearest valve switch.
 
-    python benchmarks/step_anatomy.py [--tol 1e-3] [--duration 200] [--t-start 100] [--json]
+    python benchmarks/step_anatomy.py [--tol 1e-3] [--duration 200] [--t-start 100] [--solver diffrax|fused] [--json]
 """
 
 import argparse
@@ -19,6 +21,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import diffrax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import wecjax  # noqa: E402
@@ -35,6 +38,7 @@ def main():
     p.add_argument("--t-start", type=float, default=100.0)
     p.add_argument("--window", type=float, default=0.05, help="a step this close to a switch [s] counts as near it")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--solver", choices=("diffrax", "fused"), default="diffrax")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     if not 0 <= args.t_start < args.duration or args.tol <= 0:
@@ -47,13 +51,33 @@ def main():
     def rhs(t, u, _):
         return model.rhs(t, u * scale, (params, exc)) / scale
 
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(rhs), diffrax.Kvaerno3(), 0.0, args.duration, 1e-4, model.initial_state(params) / scale,
-        stepsize_controller=diffrax.PIDController(rtol=args.tol, atol=args.tol, pcoeff=0.2, icoeff=0.4, dtmax=0.07),
-        saveat=diffrax.SaveAt(steps=True), max_steps=2_000_000)
-    n = int(sol.stats["num_accepted_steps"])
-    ts = np.asarray(sol.ts[:n])
-    ys = np.asarray(sol.ys[:n]) * np.asarray(scale)
+    u0 = model.initial_state(params) / scale
+    if args.solver == "diffrax":
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(rhs), diffrax.Kvaerno3(), 0.0, args.duration, 1e-4, u0,
+            stepsize_controller=diffrax.PIDController(rtol=args.tol, atol=args.tol, pcoeff=0.2, icoeff=0.4, dtmax=0.07),
+            saveat=diffrax.SaveAt(steps=True), max_steps=2_000_000)
+        n, rejected = int(sol.stats["num_accepted_steps"]), int(sol.stats["num_rejected_steps"])
+        ts, us = sol.ts[:n], sol.ys[:n]
+    else:
+        from wecjax import batched
+        from wecjax import montecarlo as mc
+        from wecjax.simulate import _cylinder_end_reached
+
+        low_rank, slopes = mc._scaled_low_rank(model, params, scale)
+        n_samples = int(round(args.duration / 0.01))
+        sol = batched.integrate_batch(
+            rhs, jnp.zeros((1,)), u0[None], 0.0, 0.01, n_samples, batched.FusedSolver(), rtol=args.tol, atol=args.tol,
+            event=lambda u, _: _cylinder_end_reached(None, u * scale, (params, exc)), max_steps=2_000_000,
+            low_rank_jacobian=low_rank, low_rank_slopes=slopes, trace_steps=200_000)
+        if int(sol.status[0]) != batched.DONE:
+            sys.exit(f"the fused solve did not finish (status {int(sol.status[0])})")
+        n, rejected = int(sol.num_steps[0] - sol.num_rejected[0]), int(sol.num_rejected[0])
+        if n > sol.step_t.shape[1]:
+            sys.exit("more accepted steps than traced; raise trace_steps")
+        ts, us = sol.step_t[0, :n], sol.step_u[0, :n]
+    ts = np.asarray(ts)
+    ys = np.asarray(us) * np.asarray(scale)
     h = np.diff(np.concatenate([[0.0], ts]))
     p_a, p_b, p_hp, p_lp = (np.asarray(x) for x in jax.vmap(lambda y: _pressures(model, y, params))(ys))
     drops = np.stack([p_a - p_hp, p_lp - p_a, p_b - p_hp, p_lp - p_b], axis=1)
@@ -69,8 +93,8 @@ def main():
         m = sel & (code == c)
         states.append({"open": [v for i, v in enumerate(VALVES) if c >> i & 1], "steps": int(m.sum()),
                        "time_s": float(h[m].sum()), "mean_h_s": float(h[m].mean()), "median_h_s": float(np.median(h[m]))})
-    out = {"tol": args.tol, "duration_s": args.duration, "t_start_s": args.t_start,
-           "accepted_steps": n, "rejected_steps": int(sol.stats["num_rejected_steps"]),
+    out = {"solver": args.solver, "tol": args.tol, "duration_s": args.duration, "t_start_s": args.t_start,
+           "accepted_steps": n, "rejected_steps": rejected,
            "steps_after_t_start": int(sel.sum()), "switches_after_t_start": int((switch & sel).sum()),
            "steps_near_switches": int(near.sum()), "time_near_switches_s": float(h[near].sum()),
            "fraction_at_step_cap": float((h[sel] > 0.069).mean()),

@@ -53,6 +53,20 @@ def test_samples_match_closed_form_and_tolerance_orders_error(method):
     assert errs[1] < errs[0] / 100, errs
 
 
+def test_traced_steps_lie_on_the_closed_form():
+    # trace_steps keeps each accepted step's end: increasing times ending at t_end, one per
+    # accepted step, and states on the exact solution to the tolerance's order.
+    y0 = np.array([[1.0, 0.5], [2.0, -0.3]])
+    lam = jnp.array([LAM, -0.5])
+    sol = batched.integrate_batch(_f, lam, jnp.asarray(y0), 0.0, 0.05, 40, batched.FusedSolver(), rtol=1e-7, atol=1e-7,
+                                  trace_steps=500)
+    for i in range(2):
+        n = int(sol.num_steps[i] - sol.num_rejected[i])
+        t, u = np.asarray(sol.step_t[i]), np.asarray(sol.step_u[i])
+        assert 5 < n < 500 and np.all(np.isnan(t[n:])) and np.all(np.diff(t[:n]) > 0) and t[n - 1] == pytest.approx(2.0)
+        np.testing.assert_allclose(u[:n], _exact(t[:n], y0[i], float(lam[i])), atol=1e-5)
+
+
 def test_forward_mode_sensitivities_match_closed_form():
     # d/d lam of y1 = sin t + y1(0) e^(lam t) is y1(0) t e^(lam t); d/d y0(0) of
     # y0 = 1/(1/y0(0) + t) is 1/(1 + y0(0) t)^2. One jvp, tangents in lam and in the first state.

@@ -159,7 +159,9 @@ class BatchedSolution(eqx.Module):
     failure or its event); status: 1 reached the end, 2 failed
     (step budget or step size collapse or non-finite state), 3 the event fired; num_steps,
     num_rejected: per lane; h: the step size each lane would take next (carry it into the
-    next call for a warm start).
+    next call for a warm start). step_t, step_u: with ``trace_steps`` = N > 0, the end time
+    and scaled state of each lane's first N accepted steps, (B, N) and (B, N, n), NaN past the
+    last one (a diagnostic: ``benchmarks/step_anatomy.py``); None otherwise.
     """
 
     ys: jax.Array
@@ -167,6 +169,8 @@ class BatchedSolution(eqx.Module):
     num_steps: jax.Array
     num_rejected: jax.Array
     h: jax.Array
+    step_t: jax.Array | None = None
+    step_u: jax.Array | None = None
 
 
 def inverse(w):
@@ -232,7 +236,7 @@ class _Lanes(eqx.Module):
 def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integrator: FusedSolver,
                     *, rtol: float, atol: float, pcoeff: float = 0.2, icoeff: float = 0.4,
                     h0=None, event=None, max_steps: int | None = None, low_rank_jacobian=None,
-                    low_rank_slopes=None) -> BatchedSolution:
+                    low_rank_slopes=None, trace_steps: int = 0) -> BatchedSolution:
     """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
 
     Arguments:
@@ -258,6 +262,8 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             differentiation. Kvaerno3 only.
         low_rank_slopes: optional ``low_rank_slopes(u, args) -> kappa`` alone, evaluated at every
             iteration (default: ``low_rank_jacobian``'s first output).
+        trace_steps: keep the end time and state of each lane's first ``trace_steps`` accepted
+            steps (``BatchedSolution.step_t``, ``step_u``); 0, the default, keeps none.
     """
     if jnp.ndim(u0) != 2:
         raise ValueError(f"u0 must have shape (batch, n_states), got {jnp.shape(u0)}")
@@ -444,14 +450,23 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     budget = integrator.max_steps if max_steps is None else max_steps
 
     def cond(carry):
-        lanes, _, it = carry
+        lanes, _, it, _ = carry
         return jnp.any(lanes.status == _RUNNING) & (it < budget)
 
     def body(carry):
-        lanes, buf, it = carry
-        lanes, buf = step(lanes, buf)
-        return lanes, buf, it + 1
+        lanes, buf, it, trace = carry
+        new, buf = step(lanes, buf)
+        if trace_steps:
+            # Accepted steps are those whose time moved; each lane writes at its count of them.
+            moved = new.t != lanes.t
+            slot = jnp.where(moved, lanes.num_steps - lanes.num_rejected, trace_steps)
+            trace = (trace[0].at[lane_index[:, 0], slot].set(new.t, mode="drop"),
+                     trace[1].at[lane_index[:, 0], slot].set(new.u.T, mode="drop"))
+        return new, buf, it + 1, trace
 
-    lanes, buf, _ = jax.lax.while_loop(cond, body, (lanes, buf, jnp.zeros((), jnp.int32)))
+    trace = (jnp.full((batch, trace_steps), jnp.nan, dtype), jnp.full((batch, trace_steps, n), jnp.nan, dtype)) if trace_steps else None
+    lanes, buf, _, trace = jax.lax.while_loop(cond, body, (lanes, buf, jnp.zeros((), jnp.int32), trace))
     status = jnp.where(lanes.status == _RUNNING, FAILED, lanes.status)
-    return BatchedSolution(ys=buf, status=status, num_steps=lanes.num_steps, num_rejected=lanes.num_rejected, h=lanes.h)
+    step_t, step_u = trace if trace_steps else (None, None)
+    return BatchedSolution(ys=buf, status=status, num_steps=lanes.num_steps, num_rejected=lanes.num_rejected, h=lanes.h,
+                           step_t=step_t, step_u=step_u)
