@@ -155,14 +155,16 @@ def foreign_inputs(params, exc_list, T, t_start, levels, sample_dt=0.01):
 
 def make_solver(solver: str):
     """A wecjax solver by name: a diffrax solver ("Kvaerno3", ...), one of ``wecjax.solvers``
-    ("Rodas3", "Ros3p"), or the fused ensemble integrator "fused" / "fused-plain" (no valve-aware Newton) / "fused-rodas3"."""
+    ("Rodas3", "Ros3p"), or the fused ensemble integrator: "fused" (Kvaerno4, as ``wecjax run`` uses it for the
+    compressible model), "fused-plain" (Kvaerno3 without the valve-aware Newton iteration, as ``wecjax optimise``
+    uses it), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-rodas3"."""
     import diffrax
 
     from wecjax import batched
     from wecjax import solvers as rosenbrock
 
     if solver == "fused":
-        return batched.FusedSolver()
+        return batched.FusedSolver(method="kvaerno4")
     if solver == "fused-plain":  # without the valve-aware Newton iteration
         return batched.FusedSolver(low_rank_newton=False)
     if solver.startswith("fused-"):

@@ -10,7 +10,8 @@ call, for each solver of ``--solvers``:
 * ``fused``: the fused ensemble solver (wecjax.batched), gradient by forward mode (jacfwd, 7
   tangents through the same loop);
 * ``fused-plain``: the same without the valve-aware Newton iteration
-  (``FusedSolver(low_rank_newton=False)``), as ``wecjax optimise`` uses it.
+  (``FusedSolver(low_rank_newton=False)``), as ``wecjax optimise`` uses it;
+  ``fused-kvaerno4-plain``: the same with Kvaerno4 (which ``wecjax run`` uses).
 
 Reported per configuration and solver: the wall time of each, gradient / forward (same
 solver), gradient / the fastest forward solve in the run, central finite differences over the
@@ -35,7 +36,8 @@ import wecjax
 from wecjax import design as dz, montecarlo as mc
 from wecjax.batched import FusedSolver
 n, duration, mode, solver_name = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3], sys.argv[4]
-solver = {"fused": FusedSolver(), "fused-plain": FusedSolver(low_rank_newton=False)}.get(solver_name)
+solver = {"fused": FusedSolver(), "fused-plain": FusedSolver(low_rank_newton=False),
+          "fused-kvaerno4-plain": FusedSolver(method="kvaerno4", low_rank_newton=False)}.get(solver_name)
 base = wecjax.reference_config()
 settings = mc.StreamSettings(duration=duration, t_start=duration / 3, chunk=50.0, soft_width=0.02)
 obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=mc.default_levels(base, 0.05),
@@ -67,7 +69,7 @@ def main():
     p.add_argument("--json", action="store_true")
     p.add_argument("--realizations", type=int, default=4)
     p.add_argument("--durations", type=float, nargs="+", default=[300.0, 1500.0])
-    p.add_argument("--solvers", nargs="+", choices=("diffrax", "fused", "fused-plain"), default=["diffrax", "fused"])
+    p.add_argument("--solvers", nargs="+", choices=("diffrax", "fused", "fused-plain", "fused-kvaerno4-plain"), default=["diffrax", "fused"])
     args = p.parse_args()
     log = sys.stderr if args.json else sys.stdout
     rows = []

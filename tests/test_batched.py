@@ -35,7 +35,7 @@ def test_inverse_matches_numpy():
                                np.einsum("bij,jb->ib", np.linalg.inv(w), x), rtol=1e-12)
 
 
-@pytest.mark.parametrize("method", ["kvaerno3", "rodas3"])
+@pytest.mark.parametrize("method", ["kvaerno3", "kvaerno4", "rodas3"])
 def test_samples_match_closed_form_and_tolerance_orders_error(method):
     y0 = np.array([[1.0, 0.5], [2.0, -0.3], [0.5, 0.0]])
     lam = jnp.array([LAM, -5.0, -0.5])
@@ -172,8 +172,8 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     assert err(corrected) < 5e-3 and err(plain) < 5e-3
 
 
-def test_low_rank_jacobian_needs_kvaerno3():
-    with pytest.raises(ValueError, match="kvaerno3"):
+def test_low_rank_jacobian_needs_a_kvaerno_method():
+    with pytest.raises(ValueError, match="Kvaerno"):
         batched.integrate_batch(_valve, jnp.array([K_VALVE]), jnp.array([[-1.0]]), 0.0, 0.1, 5,
                                 batched.FusedSolver(method="rodas3"), rtol=1e-6, atol=1e-6, low_rank_jacobian=_valve_low_rank)
 

@@ -8,10 +8,10 @@ batch axis:
 
 * every lane keeps its own time, step size and controller state; one loop iteration is one
   step *attempt* for every running lane (accepted or rejected per lane, finished lanes idle);
-* a step is a Kvaerno3 ESDIRK step (the default; the same tableau as ``diffrax.Kvaerno3``)
-  whose implicit stages take a fixed number of simplified-Newton iterations against one
-  matrix inverse per step, as straight-line code; a lane whose iteration has not converged
-  rejects its step. Or a Rosenbrock step (:class:`wecjax.solvers.RosenbrockTableau`,
+* a step is a Kvaerno ESDIRK step (Kvaerno3 by default, or Kvaerno4; the same tableaus as
+  ``diffrax.Kvaerno3/4``) whose implicit stages take a fixed number of
+  simplified-Newton iterations against one matrix inverse per step, as straight-line code; a
+  lane whose iteration has not converged rejects its step. Or a Rosenbrock step (:class:`wecjax.solvers.RosenbrockTableau`,
   "rodas3"/"ros3p"): one Jacobian, one inverse and s mat-vecs, no iterations at all, but
   see the class for why it is not the default;
 * with ``low_rank_jacobian`` (the compressible model's check valves, a rank-4 part of the
@@ -60,10 +60,10 @@ _TABLEAUS = {"rodas3": _RODAS3, "ros3p": _ROS3P}
 
 # Kvaerno (2004) 3/2 ESDIRK, diffrax's own tableau: explicit first stage, one diagonal
 # coefficient, stiffly accurate (the solution is the last stage), L-stable.
-_KV3 = diffrax.Kvaerno3.tableau
-_KV3_GAMMA = float(_KV3.a_diagonal[1])
-assert np.allclose(_KV3.a_diagonal[1:], _KV3_GAMMA) and _KV3.a_diagonal[0] == 0
-assert np.allclose(_KV3.b_sol, [*_KV3.a_lower[-1], _KV3_GAMMA])
+_ESDIRK = {"kvaerno3": (diffrax.Kvaerno3.tableau, 3), "kvaerno4": (diffrax.Kvaerno4.tableau, 4)}
+for _tab, _ in _ESDIRK.values():
+    assert np.allclose(_tab.a_diagonal[1:], _tab.a_diagonal[1]) and _tab.a_diagonal[0] == 0
+    assert np.allclose(_tab.b_sol, [*_tab.a_lower[-1], _tab.a_diagonal[1]])
 
 # Lane status codes (BatchedSolution.status).
 _RUNNING, DONE, FAILED, EVENT = 0, 1, 2, 3
@@ -73,14 +73,25 @@ class FusedSolver(eqx.Module):
     """Settings of the fused ensemble integrator (all static).
 
     Attributes:
-        method: "kvaerno3" (default; ESDIRK, L-stable, order 3 with an order-2 estimate),
+        method: "kvaerno3" (default; ESDIRK, L-stable, order 3 with an order-2 estimate, 3
+            implicit stages), "kvaerno4" (order 4 with an order-3 estimate, 4 implicit stages),
             "rodas3" (Rosenbrock, L-stable, order 3) or "ros3p" (Rosenbrock, A-stable).
+            On the compressible model Kvaerno4 costs about 1.3x Kvaerno3 per step and takes
+            fewer steps: on the throughput case (4 x 1500 s against the 1e-9 reference) it is
+            more accurate at every tolerance from 1e-5 down (4.6e-7 against 3.6e-6 at 1e-6) and
+            1.1x, 1.4x, 1.8x as fast at 1e-5, 1e-6, 1e-7 (``benchmarks/work_precision.py``), so
+            ``wecjax run`` uses it there. It is not the default because on the incompressible
+            model's stick band (a discontinuous right-hand side whose edge |V| = 1e-3 m/s can
+            attract the solution from both sides) its step size collapses: 4 of 4 realizations
+            x 600 s failed at 1e-7 and 1 of 4 at 1e-6, where Kvaerno3 got through them all. Kvaerno5 was tried and is not offered: its wear-profile error stalls (7e-5 at
+            1e-6) and its samples miss a 1e-8 tolerance on a closed form by 2x, because the
+            cubic Hermite samples cannot follow its long steps.
             The Rosenbrock methods cost about half as much per step, but on this model a
             lane now and then gets trapped at a valve kink: the linearised step crosses the
             kink, is rejected, and the step size collapses to ~1e-6 s for thousands of steps
             (measured: one lane of 64 took 30,000 steps in 50 s where the others took
-            ~5,000), and the whole batch waits for it. Kvaerno3's Newton iterations see the
-            kink and do not get trapped.
+            ~5,000), and the whole batch waits for it. The Kvaerno methods' Newton iterations
+            see the kink and do not get trapped.
         newton_iterations, newton_tolerance: simplified-Newton iterations per implicit stage
             (all of them are always run) and the convergence test (diffrax's VeryChord test:
             rate / (1 - rate) |dz| < tolerance in the max norm scaled by atol + rtol |y0|).
@@ -97,7 +108,7 @@ class FusedSolver(eqx.Module):
         first_step: the initial step [s] when none is carried in.
         low_rank_newton: for a model with a ``low_rank_jacobian`` (the compressible model's
             check valves), correct the Newton matrix at every iteration for the valve slopes
-            at the iterate (``integrate_batch``'s ``low_rank_jacobian``; Kvaerno3 only). A
+            at the iterate (``integrate_batch``'s ``low_rank_jacobian``; Kvaerno methods only). A
             valve that opens within a step makes the pressure stiff at once (time constant
             1.3 us), and the Jacobian from the step's start, with the valve shut, then cannot
             converge unless h is ~1e-6 s; with the correction the step does not collapse.
@@ -128,8 +139,8 @@ class FusedSolver(eqx.Module):
     solve_length: float = eqx.field(static=True, default=300.0)
 
     def __check_init__(self):
-        if self.method not in (*_TABLEAUS, "kvaerno3"):
-            raise ValueError(f"method must be 'kvaerno3' or one of {sorted(_TABLEAUS)}, got {self.method!r}")
+        if self.method not in (*_TABLEAUS, *_ESDIRK):
+            raise ValueError(f"method must be one of {sorted(_ESDIRK)} or {sorted(_TABLEAUS)}, got {self.method!r}")
         if self.max_samples_per_step < 2:
             raise ValueError("max_samples_per_step must be at least 2")
         if not 0 < self.factor_min < 1 < self.factor_max:
@@ -148,8 +159,13 @@ class FusedSolver(eqx.Module):
         return _TABLEAUS[self.method]
 
     @property
+    def uses_newton(self) -> bool:
+        """Whether the method has implicit stages solved by Newton iterations (the ESDIRKs)."""
+        return self.method in _ESDIRK
+
+    @property
     def order(self) -> int:
-        return 3
+        return _ESDIRK[self.method][1] if self.method in _ESDIRK else 3
 
 
 class BatchedSolution(eqx.Module):
@@ -259,7 +275,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             Sherman-Morrison, for kappa at the iterate against kappa at the step's start. The
             solution is the same (the iteration converges to the same stage values under the
             same test); only the iteration matrix changes, and it is held fixed under
-            differentiation. Kvaerno3 only.
+            differentiation. Kvaerno methods only.
         low_rank_slopes: optional ``low_rank_slopes(u, args) -> kappa`` alone, evaluated at every
             iteration (default: ``low_rank_jacobian``'s first output).
         trace_steps: keep the end time and state of each lane's first ``trace_steps`` accepted
@@ -270,8 +286,8 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     if not (n_samples >= 1 and sample_dt > 0 and rtol > 0 and atol > 0):
         raise ValueError("need n_samples >= 1 and positive sample_dt, rtol and atol")
     batch, n = u0.shape
-    if low_rank_jacobian is not None and integrator.method != "kvaerno3":
-        raise ValueError(f"low_rank_jacobian needs method 'kvaerno3' (it corrects Newton iterations), got {integrator.method!r}")
+    if low_rank_jacobian is not None and integrator.method not in _ESDIRK:
+        raise ValueError(f"low_rank_jacobian needs a Kvaerno method (it corrects Newton iterations), got {integrator.method!r}")
     k_max = integrator.max_samples_per_step
     t_end = t0 + n_samples * sample_dt
     h_max = (k_max - 1) * sample_dt * (1 - 1e-9)
@@ -334,9 +350,10 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         return u1, e, jnp.ones(h.shape, bool)
 
     def esdirk_stages(s: _Lanes, h):
-        # Kvaerno3: z_i = y0 + h sum_j a_ij k_j + h gamma k_i, k_i = f(t0 + c_i h, z_i), by
+        # Kvaerno ESDIRK: z_i = y0 + h sum_j a_ij k_j + h gamma k_i, k_i = f(t0 + c_i h, z_i), by
         # simplified Newton with M = (I - h gamma J)^-1 from the step's start.
-        g = _KV3_GAMMA
+        tab = _ESDIRK[integrator.method][0]
+        g = float(tab.a_diagonal[1])
         m_inv = inverse(eye - (h * g) * s.jac)
         if lr_b is not None:
             # J = (rest) + a diag(kappa) b^T, with kappa jumping as valves open and shut: each
@@ -347,13 +364,13 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             b_m_a = jnp.einsum("jkb,jkb->kb", lr_bv, m_a)  # b_k^T M a_k
         ks = [s.f]
         conv_all = jnp.ones(h.shape, bool)
-        for i in range(1, len(_KV3.b_sol)):
-            base = s.u + h * sum(float(_KV3.a_lower[i - 1][j]) * ks[j] for j in range(i))
+        for i in range(1, len(tab.b_sol)):
+            base = s.u + h * sum(float(tab.a_lower[i - 1][j]) * ks[j] for j in range(i))
             # Predictor z = y0 + h sum_j a_pred_ij k_j. (diffrax's own use of a_pred, extrapolating
             # k_i so that z = base + h gamma k_i, was measured worse on 64 lanes x 100 s: 14 %
             # more steps at 1e-3, 5 % at 1e-5, and more rejections.)
-            z = s.u + h * sum(float(_KV3.a_predictor[i - 1][j]) * ks[j] for j in range(i))
-            t_i = s.t + float(_KV3.c[i - 1]) * h
+            z = s.u + h * sum(float(tab.a_predictor[i - 1][j]) * ks[j] for j in range(i))
+            t_i = s.t + float(tab.c[i - 1]) * h
             sc = atol + rtol * jnp.abs(s.u)
 
             # A fixed number of iterations, unrolled: straight-line code that XLA fuses (lanes
@@ -383,7 +400,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             # k_i from the stage equation itself (no extra evaluation): k = (z - base) / (h gamma).
             ks.append((z - base) / (h * g))
         u1 = z
-        e = h * sum(float(_KV3.b_error[j]) * ks[j] for j in range(len(ks)))
+        e = h * sum(float(tab.b_error[j]) * ks[j] for j in range(len(ks)))
         return u1, e, conv_all
 
     stages = rosenbrock_stages if integrator.method in _TABLEAUS else esdirk_stages

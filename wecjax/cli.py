@@ -353,10 +353,11 @@ def cmd_optimise(args) -> int:
                           settings=settings, iterations=args.iterations, learning_rate=args.lr,
                           power_fraction=args.power_fraction, names=args.params, keep=args.keep,
                           ring_weight=args.ring_weight, progress=progress,
-                          # Without the valve-aware Newton iteration: for the forward-mode gradient of a
-                          # small ensemble its tangent work costs more than the steps it saves
-                          # (4 x 300 s: 1.3-1.5x the gradient's wall, benchmarks/README).
-                          solver=FusedSolver(low_rank_newton=False) if args.solver == "fused" else None)
+                          # Kvaerno3 without the valve-aware Newton iteration: for the forward-mode gradient
+                          # of a small ensemble the extra tangent work of either costs more than the steps
+                          # it saves (4 x 300 s: the valve-aware iteration 1.3-1.5x the gradient's wall,
+                          # Kvaerno4 1.15x; benchmarks/README).
+                          solver=FusedSolver(method="kvaerno3", low_rank_newton=False) if args.solver == "fused" else None)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

@@ -372,5 +372,6 @@ def design_study(
                      "learning_rate": learning_rate, "power_fraction": power_fraction,
                      "free_parameters": list(start.u), "keep": keep, "ring_weight": ring_weight,
                      "solver": "fused" if isinstance(solver, FusedSolver) else "diffrax",
-                     "low_rank_newton": solver.low_rank_newton if isinstance(solver, FusedSolver) else None},
+                     "low_rank_newton": solver.low_rank_newton if isinstance(solver, FusedSolver) else None,
+                     "method": solver.method if isinstance(solver, FusedSolver) else "Kvaerno3 (diffrax)"},
     }

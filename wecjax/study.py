@@ -80,8 +80,8 @@ class StudySettings:
     def fingerprint(self) -> str:
         fields = {k: v for k, v in dataclasses.asdict(self).items() if k != "batch"}
         if self.solver == "fused":  # the fused solver's own settings are part of what a batch was computed with
-            solver = _solver(self)
-            fields["fused_solver"] = {f.name: getattr(solver, f.name) for f in dataclasses.fields(solver)}
+            fields["fused_solver"] = {name: {f.name: getattr(solver, f.name) for f in dataclasses.fields(solver)}
+                                      for name in ("compressible", "incompressible") for solver in [_solver(self, name)]}
         return hashlib.sha256(json.dumps(fields, sort_keys=True, default=list).encode()).hexdigest()[:16]
 
 
@@ -117,7 +117,7 @@ def _batch_task(settings: StudySettings, model_name: str, lo: int, hi: int) -> d
     jax.config.update("jax_enable_x64", True)
     params, model, keys, sea, levels = _task_inputs(settings, model_name)
     return _arrays(mc.ensemble_statistics(params, sea, keys[lo:hi], levels, model=model, settings=_stream(settings),
-                                          scheme=settings.scheme, solver=_solver(settings)))
+                                          scheme=settings.scheme, solver=_solver(settings, model_name)))
 
 
 def _round_task(settings: StudySettings, model_name: str, bounds) -> list[dict]:
@@ -125,7 +125,7 @@ def _round_task(settings: StudySettings, model_name: str, bounds) -> list[dict]:
     params, model, keys, sea, levels = _task_inputs(settings, model_name)
     keys = jax.numpy.concatenate([keys[lo:hi] for lo, hi in bounds])
     data = _arrays(mc.sharded_ensemble_statistics(params, sea, keys, levels, devices=jax.local_devices()[:len(bounds)], model=model,
-                                                  settings=_stream(settings), scheme=settings.scheme, solver=_solver(settings)))
+                                                  settings=_stream(settings), scheme=settings.scheme, solver=_solver(settings, model_name)))
     size = bounds[0][1] - bounds[0][0]
     return [{k: v[i * size:(i + 1) * size] for k, v in data.items()} for i in range(len(bounds))]
 
@@ -143,8 +143,13 @@ def _rounds(todo, n_devices: int):
     return rounds
 
 
-def _solver(settings: StudySettings):
-    return FusedSolver() if settings.solver == "fused" else None
+def _solver(settings: StudySettings, model_name: str):
+    """The fused solver for ``model_name``: Kvaerno4 for the compressible model (faster and more
+    accurate there), Kvaerno3 for the incompressible one (Kvaerno4's step collapses on its stick
+    band; see ``FusedSolver.method``); None for the diffrax path."""
+    if settings.solver != "fused":
+        return None
+    return FusedSolver(method="kvaerno4") if model_name == "compressible" else FusedSolver()
 
 
 def _stream(settings: StudySettings) -> mc.StreamSettings:
