@@ -120,8 +120,9 @@ class FusedSolver(eqx.Module):
             one batched solve spans the longest whole number of streaming chunks that is at most
             this long [s] (at least one chunk), and its samples are folded chunk by chunk. The
             lanes wait for the slowest one only at the end of a solve, so longer solves waste
-            less: on 32 lanes x 500 s at 1e-5, 12 % more loop iterations than the mean lane's
-            steps with 250 s solves against 17 % with 50 s solves (``benchmarks/solve_length.py``).
+            less: on 32 lanes x 500 s at 1e-5, 5 % more loop iterations than the mean lane's
+            steps with 250 s solves against 17 % with 50 s solves; on 32 x 1500 s, 300 s solves
+            were 1.11-1.26x as fast as 50 s ones (``benchmarks/solve_length.py``).
             The sample buffer holds a solve's samples: (solve length / sample_dt) x n states per
             lane (3.1 MB for 300 s of the 13-state model), times the tangents under forward mode.
     """
