@@ -9,11 +9,11 @@ batch axis:
 * every lane keeps its own time, step size and controller state; one loop iteration is one
   step *attempt* for every running lane (accepted or rejected per lane, finished lanes idle);
 * a step is a Kvaerno ESDIRK step (Kvaerno3 by default, or Kvaerno4; the same tableaus as
-  ``diffrax.Kvaerno3/4``) whose implicit stages take a fixed number of
-  simplified-Newton iterations against one matrix inverse per step, as straight-line code; a
-  lane whose iteration has not converged rejects its step. Or a Rosenbrock step (:class:`wecjax.solvers.RosenbrockTableau`,
-  "rodas3"/"ros3p"): one Jacobian, one inverse and s mat-vecs, no iterations at all, but
-  see the class for why it is not the default;
+  ``diffrax.Kvaerno3/4``) whose implicit stages take a fixed number of simplified-Newton
+  iterations against one matrix inverse per step, as straight-line code; a lane whose
+  iteration has not converged rejects its step. Or a Rosenbrock step
+  (:class:`wecjax.solvers.RosenbrockTableau`, "rodas3"/"ros3p"): one Jacobian, one inverse
+  and s mat-vecs, no iterations at all, but see the class for why it is not the default;
 * with ``low_rank_jacobian`` (the compressible model's check valves, a rank-4 part of the
   Jacobian whose slopes jump as a valve opens), each Newton iteration corrects that matrix for
   the slopes at its iterate by Sherman-Morrison, so a valve opening within a step does not make
@@ -58,8 +58,8 @@ __all__ = ["FusedSolver", "BatchedSolution", "inverse", "matvec", "integrate_bat
 
 _TABLEAUS = {"rodas3": _RODAS3, "ros3p": _ROS3P}
 
-# Kvaerno (2004) 3/2 ESDIRK, diffrax's own tableau: explicit first stage, one diagonal
-# coefficient, stiffly accurate (the solution is the last stage), L-stable.
+# Kvaerno's (2004) 3/2 and 4/3 ESDIRKs, diffrax's own tableaus, with the order of each: explicit
+# first stage, one diagonal coefficient, stiffly accurate (the solution is the last stage), L-stable.
 _ESDIRK = {"kvaerno3": (diffrax.Kvaerno3.tableau, 3), "kvaerno4": (diffrax.Kvaerno4.tableau, 4)}
 for _tab, _ in _ESDIRK.values():
     assert np.allclose(_tab.a_diagonal[1:], _tab.a_diagonal[1]) and _tab.a_diagonal[0] == 0
@@ -83,9 +83,10 @@ class FusedSolver(eqx.Module):
             ``wecjax run`` uses it there. It is not the default because on the incompressible
             model's stick band (a discontinuous right-hand side whose edge |V| = 1e-3 m/s can
             attract the solution from both sides) its step size collapses: 4 of 4 realizations
-            x 600 s failed at 1e-7 and 1 of 4 at 1e-6, where Kvaerno3 got through them all. Kvaerno5 was tried and is not offered: its wear-profile error stalls (7e-5 at
-            1e-6) and its samples miss a 1e-8 tolerance on a closed form by 2x, because the
-            cubic Hermite samples cannot follow its long steps.
+            x 600 s failed at 1e-7 and 1 of 4 at 1e-6, where Kvaerno3 got through them all.
+            Kvaerno5 was tried and is not offered: its wear-profile error stalls (7e-5 at 1e-6)
+            and its samples miss a 1e-8 tolerance on a closed form by 2x, because the cubic
+            Hermite samples cannot follow its long steps.
             The Rosenbrock methods cost about half as much per step, but on this model a
             lane now and then gets trapped at a valve kink: the linearised step crosses the
             kink, is rejected, and the step size collapses to ~1e-6 s for thousands of steps
@@ -108,8 +109,8 @@ class FusedSolver(eqx.Module):
         first_step: the initial step [s] when none is carried in.
         low_rank_newton: for a model with a ``low_rank_jacobian`` (the compressible model's
             check valves), correct the Newton matrix at every iteration for the valve slopes
-            at the iterate (``integrate_batch``'s ``low_rank_jacobian``; Kvaerno methods only). A
-            valve that opens within a step makes the pressure stiff at once (time constant
+            at the iterate (``integrate_batch``'s ``low_rank_jacobian``; Kvaerno methods only).
+            A valve that opens within a step makes the pressure stiff at once (time constant
             1.3 us), and the Jacobian from the step's start, with the valve shut, then cannot
             converge unless h is ~1e-6 s; with the correction the step does not collapse.
             On 64 lanes x 50 s: 14-30 % fewer steps for the slowest lane, 1.2-1.6x faster
