@@ -218,8 +218,9 @@ def test_study_with_the_fused_solver_matches_the_default(tmp_path, short_study_s
     assert slow.fingerprint() != short_study_settings.fingerprint()
     a = run_study(slow, tmp_path / "diffrax", progress=lambda m: None)
     b = run_study(short_study_settings, tmp_path / "fused", progress=lambda m: None)
-    # Two solvers of the same equations at rtol = atol = 1e-6 (independent implementations of
-    # Kvaerno3's tableau with different Newton iterations and step histories).
+    # Two solvers of the same equations at rtol = atol = 1e-6: diffrax's Kvaerno3 against the
+    # fused loop's Kvaerno4 (compressible) and Kvaerno3 (incompressible), with different Newton
+    # iterations and step histories.
     for key in ("ring_wear_rate", "mean_power", "ring_wear_rate_incompressible"):
         np.testing.assert_allclose(np.asarray(b[key]), np.asarray(a[key]), rtol=1e-4, err_msg=key)
     np.testing.assert_allclose(np.asarray(b["bore_wear_rate"]), np.asarray(a["bore_wear_rate"]), rtol=1e-3,
