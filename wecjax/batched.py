@@ -290,7 +290,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     if not (n_samples >= 1 and sample_dt > 0 and rtol > 0 and atol > 0):
         raise ValueError("need n_samples >= 1 and positive sample_dt, rtol and atol")
     batch, n = u0.shape
-    if low_rank_jacobian is not None and integrator.method not in _ESDIRK:
+    if low_rank_jacobian is not None and not integrator.uses_newton:
         raise ValueError(f"low_rank_jacobian needs a Kvaerno method (it corrects Newton iterations), got {integrator.method!r}")
     k_max = integrator.max_samples_per_step
     t_end = t0 + n_samples * sample_dt

@@ -327,8 +327,8 @@ def ensemble_statistics(params: WEC, sea, keys, levels, *, model: AbstractModel 
     ``solver``: a diffrax solver (default ``diffrax.Kvaerno3()``; the ensemble is a ``vmap``
     of per-realization solves, and reverse-mode gradients work), or a
     :class:`wecjax.batched.FusedSolver` (fused solves of the whole ensemble, each over
-    ``solve_length`` seconds of chunks, several times faster, see benchmarks/README.md; forward-mode derivatives (``jax.jacfwd``)
-    but no reverse mode).
+    ``solve_length`` seconds of chunks, several times faster, see benchmarks/README.md;
+    forward-mode derivatives (``jax.jacfwd``) but no reverse mode).
     """
     from .waves import realize
 

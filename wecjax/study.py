@@ -80,8 +80,9 @@ class StudySettings:
     def fingerprint(self) -> str:
         fields = {k: v for k, v in dataclasses.asdict(self).items() if k != "batch"}
         if self.solver == "fused":  # the fused solver's own settings are part of what a batch was computed with
+            solvers = {name: _solver(self, name) for name in ("compressible", "incompressible")}
             fields["fused_solver"] = {name: {f.name: getattr(solver, f.name) for f in dataclasses.fields(solver)}
-                                      for name in ("compressible", "incompressible") for solver in [_solver(self, name)]}
+                                      for name, solver in solvers.items()}
         return hashlib.sha256(json.dumps(fields, sort_keys=True, default=list).encode()).hexdigest()[:16]
 
 
