@@ -61,11 +61,13 @@ def _rhs(t, y, d, A, B, C, f_exc):
     return ca.vertcat(v, dv, dz, dp_a, dp_b, dw, -q_a1 - q_b1 - q_m, q_m - q_a2 - q_b2)
 
 
-def make_integrator(d: dict, A, B, C, scale, t_grid_exc, force, t_out, *, rtol: float, atol: float, max_num_steps: int = 10_000_000):
+def make_integrator(d: dict, A, B, C, scale, t_grid_exc, force, t_out, *, rtol: float, atol: float, max_num_steps: int = 10_000_000,
+                    options: dict | None = None):
     """The CVODES integrator of one realization: x0 (scaled initial state) to the scaled
     states at ``t_out[1:]`` (``t_out[0]`` is the initial time). ``d, A, B, C``:
     ``_numpy_model._derived(extract_params(params)[0])`` and the radiation matrices;
-    ``scale``: the state scale; ``force``: the excitation table on ``t_grid_exc``.
+    ``scale``: the state scale; ``force``: the excitation table on ``t_grid_exc``; ``options``:
+    further CasADi CVODES options, overriding these (None: CasADi's default; ``cvodes_options.py``).
 
     The excitation is a (non-parametric) cubic B-spline interpolant of the table, built with
     the integrator; a parametric one (the table as an integrator input) re-fits the spline at
@@ -76,9 +78,15 @@ def make_integrator(d: dict, A, B, C, scale, t_grid_exc, force, t_out, *, rtol: 
     interp = ca.interpolant("F_exc", "bspline", [[float(v) for v in t_grid_exc]], [float(v) for v in force])
     ode = _rhs(t, u * ca.DM(scale), d, A, B, C, interp(t)) / ca.DM(scale)
     dae = {"t": t, "x": u, "ode": ode}
-    # CasADi's defaults otherwise (BDF, Newton, dense direct linear solver with the AD
-    # Jacobian). Asking for linear_solver="csparse" explicitly made every solve fail here.
-    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_num_steps}
+    # BDF, Newton, dense direct linear solver with the AD Jacobian (CasADi's defaults), with the
+    # Newton convergence coefficient tightened from SUNDIALS's 0.1 to 1e-3: with CasADi's defaults
+    # CVODES stops ("the error test failed repeatedly" with h ~ 1e-6 s, an open valve's time scale) on one of
+    # the 4 check realizations at every tolerance from 1e-5 to 1e-7, and lowering the maximum
+    # BDF order or capping the step does not help; with 1e-3 it finishes all of them from 1e-5
+    # to 1e-8, and is no slower (cvodes_options.py, cvodes_options*_2026-12-13.json).
+    # Asking for linear_solver="csparse" explicitly made every solve fail here.
+    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_num_steps, "nonlin_conv_coeff": 1e-3, **(options or {})}
+    opts = {k: v for k, v in opts.items() if v is not None}  # None: CasADi's default
     return ca.integrator("cvodes_wec", "cvodes", dae, float(t_out[0]), [float(v) for v in t_out[1:]], opts)
 
 

@@ -90,14 +90,15 @@ def scipy_job(job):
 
 
 def casadi_job(job):
-    """job: as scipy_job plus force_grid, force (the excitation table)."""
+    """job: as scipy_job plus force_grid, force (the excitation table) and optionally
+    cvodes_options (further CVODES options)."""
     import _casadi_model as cm
 
     ts = np.arange(int(round(job["T"] / job["sample_dt"])) + 1) * job["sample_dt"]
     t0 = time.perf_counter()
     scale, y0 = job["scale"], job["y0"]
     integ = cm.make_integrator(job["d"], job["A"], job["B"], job["C"], scale, job["force_grid"], job["force"], ts,
-                               rtol=job["rtol"], atol=job["atol"])
+                               rtol=job["rtol"], atol=job["atol"], options=job.get("cvodes_options"))
     build = time.perf_counter() - t0
     t0 = time.perf_counter()
     try:
