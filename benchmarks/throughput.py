@@ -14,8 +14,9 @@ states under the same excitation table (``_harness.py``):
   (``_numpy_model.py``), one process per core (a ``multiprocessing`` pool, as a user with a
   process pool would run it).
 * **CasADi + CVODES** (``_casadi_model.py``): the right-hand side as a CasADi expression,
-  the excitation as a CasADi B-spline interpolant, the exact Jacobian by CasADi's AD; one
-  process per core as well.
+  the excitation as a CasADi B-spline interpolant, the exact Jacobian by CasADi's AD, the
+  Newton convergence coefficient tightened to 1e-3 (with the default 0.1 it fails on some
+  realizations: ``cvodes_options.py``); one process per core as well.
 
 Accuracy: every run's bore wear-rate profile and ring wear are compared with a
 tight-tolerance reference (wecjax, Kvaerno3, rtol = atol = 1e-9; cross-checked against
