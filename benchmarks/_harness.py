@@ -158,7 +158,8 @@ def make_solver(solver: str):
     """A wecjax solver by name: a diffrax solver ("Kvaerno3", ...), one of ``wecjax.solvers``
     ("Rodas3", "Ros3p"), or the fused ensemble integrator: "fused" (Kvaerno4, as ``wecjax run`` uses it for the
     compressible model), "fused-plain" (Kvaerno3 without the valve-aware Newton iteration, as ``wecjax optimise``
-    uses it), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-rodas3"."""
+    uses it), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-rodas3", "fused-kvaerno4-newton2" (Kvaerno4
+    with 2 Newton iterations per stage instead of 3)."""
     import diffrax
 
     from wecjax import batched
@@ -168,6 +169,8 @@ def make_solver(solver: str):
         return batched.FusedSolver(method="kvaerno4")
     if solver == "fused-plain":  # without the valve-aware Newton iteration
         return batched.FusedSolver(low_rank_newton=False)
+    if solver == "fused-kvaerno4-newton2":
+        return batched.FusedSolver(method="kvaerno4", newton_iterations=2)
     if solver.startswith("fused-"):
         return batched.FusedSolver(method=solver.split("-", 1)[1])
     return (getattr(diffrax, solver, None) or getattr(rosenbrock, solver))()

@@ -1,6 +1,11 @@
+import os
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
+# The wecjax command keeps JAX's compilation cache in the user's cache folder; tests that call
+# cli.main in this process must not write there (tests/test_cli.py checks the cache itself).
+os.environ["WECJAX_COMPILE_CACHE"] = "off"
 
 import pytest  # noqa: E402
 

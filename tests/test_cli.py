@@ -104,3 +104,32 @@ def test_run_refuses_a_negative_device_count(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("wecjax: error:") and "--devices" in err
     assert not (tmp_path / "o").exists()  # refused before any work
+
+
+def test_compilation_cache_folder_from_the_environment(tmp_path):
+    from wecjax.cli import compilation_cache_dir
+
+    assert compilation_cache_dir({"WECJAX_COMPILE_CACHE": str(tmp_path)}) == str(tmp_path)
+    for off in ("off", "0", "", "OFF"):
+        assert compilation_cache_dir({"WECJAX_COMPILE_CACHE": off}) is None
+    assert compilation_cache_dir({"JAX_COMPILATION_CACHE_DIR": "/elsewhere"}) is None  # left to JAX
+    assert compilation_cache_dir({"XDG_CACHE_HOME": str(tmp_path)}) == str(tmp_path / "wecjax" / "xla")
+
+
+def test_the_command_fills_and_reuses_its_compilation_cache(tmp_path):
+    """A fresh process writes its compiled programs into WECJAX_COMPILE_CACHE, and a second one
+    gives the same output from it (every compile cached here, however short)."""
+    import os
+    import subprocess
+    import sys
+
+    cache = tmp_path / "xla"
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env.update(WECJAX_COMPILE_CACHE=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    run = lambda: subprocess.run([sys.executable, "-m", "wecjax.cli", "table1", "--json"], env=env,  # noqa: E731
+                                 capture_output=True, text=True, timeout=300, check=True).stdout
+    first = run()
+    entries = sorted(p.name for p in cache.iterdir())
+    assert entries, "nothing was cached"
+    assert run() == first
+    assert sorted(p.name for p in cache.iterdir()) == entries  # the second process compiled nothing new

@@ -292,3 +292,36 @@ def test_batches_are_grouped_by_model_and_size_for_the_devices():
     assert _rounds(todo, 2) == [todo[0:2], [todo[2]], [todo[3]], todo[4:6]]
     assert _rounds(todo, 3) == [todo[0:3], [todo[3]], todo[4:6]]
     assert _rounds(todo, 1) == [[t] for t in todo]
+
+
+def test_a_new_sea_state_or_cylinder_reuses_the_compiled_ensemble(params):
+    """Float parameters are traced, not baked in: after one call, another Hs and another cylinder
+    compile nothing (counted by JAX's compile events), and give what a program compiled for
+    those values as constants gives."""
+    from wecjax.batched import FusedSolver
+    from wecjax.config import resize_cylinder
+
+    compiles = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda event, _secs, **kw: compiles.append(event) if event == "/jax/core/compile/backend_compile_duration" else None)
+    settings = montecarlo.StreamSettings(duration=4.0, t_start=2.0, chunk=2.0)
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    levels = montecarlo.default_levels(params, 0.25)
+    run = lambda p, sea: montecarlo.ensemble_statistics(p, sea, keys, levels, settings=settings, solver=FusedSolver())  # noqa: E731
+    jax.block_until_ready(run(params, wecjax.SeaState(4.25, 9.5)))
+    other, sea = resize_cylinder(params, 2.0, params.cylinder.volume), wecjax.SeaState(3.0, 8.0)
+    before = len(compiles)
+    got = run(other, sea)
+    assert len(compiles) == before
+    # The same values as compile-time constants (Python floats are static under eqx.filter_jit).
+    baked = montecarlo._ensemble_statistics(other, sea, keys, levels, model=wecjax.Compressible(), settings=settings,
+                                            scheme="paper", solver=FusedSolver())
+    assert len(compiles) > before
+    assert float(got.energy[0]) > 0
+    # Another program (constants folded) agrees to within the solver tolerance (1e-6), not bit for
+    # bit, and its adaptive steps differ (so num_steps is not compared).
+    np.testing.assert_array_equal(got.result, baked.result)
+    for name in ("time", "crossings", "pressure_at_crossings", "soft_crossings", "soft_pressure_at_crossings", "reversals", "soft_reversals",
+                 "sliding", "ring", "pressure", "energy", "psd", "max_abs_x"):
+        a, b = np.asarray(getattr(got, name), float), np.asarray(getattr(baked, name), float)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-6 * np.max(np.abs(b)), err_msg=name)

@@ -23,10 +23,39 @@ class UsageError(Exception):
     pass
 
 
+def compilation_cache_dir(environ=os.environ) -> str | None:
+    """Where the ``wecjax`` command keeps JAX's persistent compilation cache, or None for none.
+
+    ``WECJAX_COMPILE_CACHE`` names the folder; "off" (or "0", or empty) turns the cache off.
+    Unset, it is ``$XDG_CACHE_HOME/wecjax/xla`` (``~/.cache/wecjax/xla``), unless JAX's own
+    ``JAX_COMPILATION_CACHE_DIR`` is set, which is then left to JAX. A compiled program is
+    reused whenever the same function, shapes, settings, JAX version and machine come again
+    (the machine's parameters are traced values, so another sea state or cylinder reuses it):
+    a second ``wecjax run`` took 20 s of study wall instead of 30 s here (benchmarks/README.md).
+    """
+    value = environ.get("WECJAX_COMPILE_CACHE")
+    if value is not None:
+        return None if value.strip().lower() in ("", "0", "off", "false", "no") else value
+    if environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return None
+    base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "wecjax", "xla")
+
+
 def _setup_jax(args=None):
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    cache = compilation_cache_dir()
+    if cache is not None:
+        try:
+            os.makedirs(cache, exist_ok=True)
+        except OSError as err:
+            print(f"wecjax: no compilation cache ({err}); set WECJAX_COMPILE_CACHE to a writable folder or to off",
+                  file=sys.stderr)
+        else:
+            jax.config.update("jax_compilation_cache_dir", cache)
+            os.environ["JAX_COMPILATION_CACHE_DIR"] = cache  # Dask LocalCluster workers inherit it
     devices = getattr(args, "devices", None)
     if devices is None or getattr(args, "workers", None) is not None or getattr(args, "scheduler", None) is not None:
         return
@@ -126,7 +155,6 @@ def cmd_config(args) -> int:
 
 def cmd_simulate(args) -> int:
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     from . import observables

@@ -317,12 +317,20 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
     return sums
 
 
-@eqx.filter_jit
+def _traced(tree):
+    """A parameter pytree with its Python-float leaves as float64 arrays. ``eqx.filter_jit``
+    keeps Python floats static (baked into the compiled program), so without this every new
+    cylinder length or sea state would compile the whole solve again (~15 s), in-process and in
+    the persistent compilation cache alike; with it, one compile serves every value."""
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64) if isinstance(x, float) else x, tree)
+
+
 def ensemble_statistics(params: WEC, sea, keys, levels, *, model: AbstractModel = Compressible(),
                         settings: StreamSettings = StreamSettings(), scheme: str = "paper",
                         solver: diffrax.AbstractSolver | FusedSolver | None = None) -> WearSums:
-    """:func:`wear_statistics` for every key, jitted with the parameters as an argument, so a
-    sweep over parameter values compiles once per shape.
+    """:func:`wear_statistics` for every key, jitted with the parameters and the sea state as
+    traced arguments (their float values too), so a sweep over parameter values or sea states
+    compiles once per shape.
 
     ``solver``: a diffrax solver (default ``diffrax.Kvaerno3()``; the ensemble is a ``vmap``
     of per-realization solves, and reverse-mode gradients work), or a
@@ -330,6 +338,12 @@ def ensemble_statistics(params: WEC, sea, keys, levels, *, model: AbstractModel 
     ``solve_length`` seconds of chunks, several times faster, see benchmarks/README.md;
     forward-mode derivatives (``jax.jacfwd``) but no reverse mode).
     """
+    return _ensemble_statistics(_traced(params), _traced(sea), keys, levels, model=model, settings=settings, scheme=scheme,
+                                solver=solver)
+
+
+@eqx.filter_jit
+def _ensemble_statistics(params, sea, keys, levels, *, model, settings, scheme, solver):
     from .waves import realize
 
     waves = jax.vmap(lambda k: realize(k, sea, scheme=scheme))(keys)
@@ -379,7 +393,7 @@ def sharded_ensemble_statistics(params: WEC, sea, keys, levels, *, devices=None,
     if n < 1 or keys.shape[0] % n:
         raise ValueError(f"{keys.shape[0]} realizations do not split evenly over {n} devices")
     mesh = Mesh(np.array(devices), ("realization",))
-    return _sharded_statistics(params, keys, jnp.asarray(levels), sea, mesh, model, settings, scheme, solver)
+    return _sharded_statistics(_traced(params), keys, jnp.asarray(levels), _traced(sea), mesh, model, settings, scheme, solver)
 
 
 def confidence_interval(samples, axis=0, level=0.95):
