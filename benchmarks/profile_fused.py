@@ -1,24 +1,27 @@
 """Where does a step of the fused ensemble integrator (``wecjax.batched``) spend its time?
 
 For one batch of ``--batch`` lanes (reference machine, Hs = 4.25 m, from rest, ``--duration``
-s) this measures the whole fused solve (``integrate_batch``, Kvaerno3, the default settings)
-and its wall time per loop iteration (one step attempt of every lane), then times in
-isolation, with the same batch and layout, each piece a Kvaerno3 step is made of, repeated
-``--reps`` times in a compiled loop:
+s) this measures the whole fused solve (``integrate_batch``; ``--method``, default Kvaerno4 with
+the valve-aware Newton iteration, as ``wecjax run`` integrates the compressible model) and its
+wall time per loop iteration (one step attempt of every lane), then times in isolation, with
+the same batch and layout, each piece a step is made of, repeated ``--reps`` times in a
+compiled loop:
 
 * one right-hand-side evaluation (excitation lookup included);
 * the value, df/dt and the Jacobian (one forward-mode pass with n + 1 tangents);
 * the batch-last Gauss-Jordan inverse of the 13 x 13 Newton matrix;
 * one mat-vec with the inverse (a linear solve);
-* the scatter of up to ``max_samples_per_step`` samples into the sample buffer.
+* the scatter of up to ``max_samples_per_step`` samples into the sample buffer;
+* with the valve-aware iteration: the valve slopes (every Newton iteration), the low-rank
+  factors (once per step) and the Sherman-Morrison correction (every iteration).
 
 A step takes one Jacobian pass (at the new point, shared by the dense output and the next
-step), one inverse, and per implicit stage (3) ``newton_iterations`` rhs evaluations and
-mat-vecs. The script prints each component's estimated share of an iteration; the rest is
+step), one inverse, and per implicit stage (3 for Kvaerno3, 4 for Kvaerno4)
+``newton_iterations`` rhs evaluations and mat-vecs (and slopes and corrections). The script prints each component's estimated share of an iteration; the rest is
 element-wise work (predictors, norms, the error estimate, dense output, step-size control)
 and loop overhead.
 
-    python benchmarks/profile_fused.py [--batch 64] [--duration 50] [--json]
+    python benchmarks/profile_fused.py [--batch 64] [--duration 50] [--method kvaerno4] [--no-low-rank] [--json]
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import numpy as np  # noqa: E402
 
 import wecjax  # noqa: E402
 from wecjax import batched  # noqa: E402
+from wecjax import montecarlo as mc  # noqa: E402
 from wecjax.model import Compressible  # noqa: E402
 from wecjax.simulate import _cylinder_end_reached, sea_excitation  # noqa: E402
 from wecjax.solvers import _value_and_jacobians  # noqa: E402
@@ -56,6 +60,8 @@ def main():
     p.add_argument("--duration", type=float, default=50.0)
     p.add_argument("--tol", type=float, default=1e-4)
     p.add_argument("--reps", type=int, default=2000)
+    p.add_argument("--method", default="kvaerno4", help="FusedSolver method (kvaerno3, kvaerno4)")
+    p.add_argument("--no-low-rank", action="store_true", help="without the valve-aware Newton iteration")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     log = sys.stderr if args.json else sys.stdout
@@ -63,7 +69,8 @@ def main():
     model = Compressible()
     sea = wecjax.SeaState(4.25, 9.5)
     B, T, dt = args.batch, args.duration, 0.01
-    solver = batched.FusedSolver()
+    solver = batched.FusedSolver(method=args.method, low_rank_newton=not args.no_low_rank)
+    stages = len(batched._ESDIRK[args.method][0].b_sol) - 1
     scale = model.state_scale(params)
     keys = jax.random.split(jax.random.PRNGKey(0), B)
     exc = jax.vmap(lambda k: sea_excitation(k, sea, params.body, T + 1.0))(keys)
@@ -75,8 +82,10 @@ def main():
         return _cylinder_end_reached(None, u * scale, (params, e))
 
     u0 = jnp.broadcast_to(model.initial_state(params) / scale, (B, scale.shape[0]))
+    low_rank, slopes = mc._scaled_low_rank(model, params, scale) if solver.low_rank_newton else (None, None)
     solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, dt, int(round(T / dt)), solver, rtol=args.tol,
-                                                         atol=args.tol, event=event))
+                                                         atol=args.tol, event=event, low_rank_jacobian=low_rank,
+                                                         low_rank_slopes=slopes))
     jax.block_until_ready(solve(u0, exc))
     t0 = time.perf_counter()
     sol = jax.block_until_ready(solve(u0, exc))
@@ -108,8 +117,29 @@ def main():
         "mat-vec (a solve)": loop_time(lambda u: batched.matvec(inv, u), ut, args.reps),
         "sample scatter": loop_time(lambda c: (c[0].at[lane, c[1]].set(vals, mode="drop"), (c[1] + 1) % buf.shape[1]), (buf, idx), args.reps),
     }
-    per_step_counts = {"rhs": 3 * solver.newton_iterations, "value + Jacobian": 1, "inverse": 1,
-                       "mat-vec (a solve)": 3 * solver.newton_iterations, "sample scatter": 1}
+    iterations = stages * solver.newton_iterations
+    per_step_counts = {"rhs": iterations, "value + Jacobian": 1, "inverse": 1,
+                       "mat-vec (a solve)": iterations, "sample scatter": 1}
+    if low_rank is not None:
+        # As in batched.esdirk_stages: the factors and M a once per step; slopes and the correction per iteration.
+        lr_b = jax.vmap(lambda u: low_rank(u, None), in_axes=1, out_axes=(1, 2, 2))
+        kappa_b = jax.vmap(lambda u: slopes(u, None), in_axes=1, out_axes=1)
+        kappa0, lr_a, lr_bv = lr_b(ut)
+        m_a = jnp.einsum("ijb,jkb->ikb", inv, lr_a)
+        b_m_a = jnp.einsum("jkb,jkb->kb", lr_bv, m_a)
+        dk = kappa0 * 1e-3
+
+        def factors(u):
+            _, a, b = lr_b(u)
+            return u + 1e-12 * jnp.sum(jnp.einsum("ijb,jkb->ikb", inv, a) + b, axis=1)
+
+        def correction(dz):
+            return dz + 1e-12 * jnp.einsum("ikb,kb->ib", m_a, dk * jnp.einsum("jkb,jb->kb", lr_bv, dz) / (1.0 - b_m_a * dk))
+
+        parts["valve slopes"] = loop_time(lambda u: u + 1e-12 * jnp.sum(kappa_b(u)), ut, args.reps)
+        parts["low-rank factors and M a"] = loop_time(factors, ut, args.reps)
+        parts["Sherman-Morrison correction"] = loop_time(correction, ut, args.reps)
+        per_step_counts.update({"valve slopes": iterations, "low-rank factors and M a": 1, "Sherman-Morrison correction": iterations})
     shares = {}
     for name, t in parts.items():
         c = per_step_counts[name]
@@ -118,7 +148,8 @@ def main():
     rest = 1 - sum(shares.values())
     print(f"  rest (element-wise work, control, loop) {100 * rest:5.1f} %", file=log)
     if args.json:
-        print(json.dumps({"batch": B, "duration_s": T, "tol": args.tol, "wall_s": wall, "iterations": iters,
+        print(json.dumps({"batch": B, "duration_s": T, "tol": args.tol, "method": args.method,
+                          "low_rank_newton": solver.low_rank_newton, "wall_s": wall, "iterations": iters,
                           "mean_steps": float(np.mean(sol.num_steps)), "mean_rejected": float(np.mean(sol.num_rejected)),
                           "us_per_iteration": per_iter * 1e6, "us_per_lane_step": per_iter / B * 1e6,
                           "components_us": {k: v * 1e6 for k, v in parts.items()}, "per_step_counts": per_step_counts,
