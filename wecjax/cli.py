@@ -28,7 +28,8 @@ def compilation_cache_dir(environ=os.environ) -> str | None:
 
     ``WECJAX_COMPILE_CACHE`` names the folder; "off" (or "0", or empty) turns the cache off.
     Unset, it is ``$XDG_CACHE_HOME/wecjax/xla`` (``~/.cache/wecjax/xla``), unless JAX's own
-    ``JAX_COMPILATION_CACHE_DIR`` is set, which is then left to JAX. A compiled program is
+    ``JAX_COMPILATION_CACHE_DIR`` is set, which is then left to JAX. The cache holds at most
+    1 GiB (about 2000 programs; the least recently used go first). A compiled program is
     reused whenever the same function, shapes, settings, JAX version and machine come again
     (the machine's parameters are traced values, so another sea state or cylinder reuses it):
     a second ``wecjax run`` took 20 s of study wall instead of 30 s here (benchmarks/README.md).
@@ -55,6 +56,8 @@ def _setup_jax(args=None):
                   file=sys.stderr)
         else:
             jax.config.update("jax_compilation_cache_dir", cache)
+            if jax.config.jax_compilation_cache_max_size < 0:  # JAX's default: unbounded
+                jax.config.update("jax_compilation_cache_max_size", 1 << 30)  # 1 GiB, least recently used evicted
             os.environ["JAX_COMPILATION_CACHE_DIR"] = cache  # Dask LocalCluster workers inherit it
     devices = getattr(args, "devices", None)
     if devices is None or getattr(args, "workers", None) is not None or getattr(args, "scheduler", None) is not None:
