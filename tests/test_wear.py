@@ -296,7 +296,7 @@ def test_batches_are_grouped_by_model_and_size_for_the_devices():
 
 def test_a_new_sea_state_or_cylinder_reuses_the_compiled_ensemble(params):
     """Float parameters are traced, not baked in: after one call, another Hs and another cylinder
-    compile nothing (counted by JAX's compile events), and give what a program compiled for
+    compile nothing (nor does another cylinder for ``simulate``) (counted by JAX's compile events), and give what a program compiled for
     those values as constants gives."""
     from wecjax.batched import FusedSolver
     from wecjax.config import resize_cylinder
@@ -318,6 +318,12 @@ def test_a_new_sea_state_or_cylinder_reuses_the_compiled_ensemble(params):
                                             scheme="paper", solver=FusedSolver())
     assert len(compiles) > before
     assert float(got.energy[0]) > 0
+    # The same for a single simulation.
+    exc = wecjax.sea_excitation(keys[0], sea, params.body, 2.0)
+    jax.block_until_ready(wecjax.simulate(params, exc, t1=2.0).ys)
+    before = len(compiles)
+    jax.block_until_ready(wecjax.simulate(other, exc, t1=2.0).ys)
+    assert len(compiles) == before
     # Another program (constants folded) agrees to within the solver tolerance (1e-6), not bit for
     # bit, and its adaptive steps differ (so num_steps is not compared).
     np.testing.assert_array_equal(got.result, baked.result)

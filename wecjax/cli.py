@@ -31,7 +31,8 @@ def compilation_cache_dir(environ=os.environ) -> str | None:
     ``JAX_COMPILATION_CACHE_DIR`` is set, which is then left to JAX. The cache holds at most
     1 GiB (about 2000 programs; the least recently used go first). A compiled program is
     reused whenever the same function, shapes, settings, JAX version and machine come again
-    (the machine's parameters are traced values, so another sea state or cylinder reuses it):
+    (the machine's and the sea's values are traced, so another sea state or cylinder volume
+    reuses it; another cylinder length changes the number of bore levels ``wecjax run`` uses):
     a second ``wecjax run`` took 20 s of study wall instead of 30 s here (benchmarks/README.md).
     """
     value = environ.get("WECJAX_COMPILE_CACHE")

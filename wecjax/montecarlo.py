@@ -29,7 +29,7 @@ import numpy as np
 
 from . import crossings, spectra, wear
 from .model import AbstractModel, Compressible
-from .params import WEC
+from .params import WEC, traced_floats
 from . import batched
 from .batched import FusedSolver
 from .simulate import SimulationResult, _cylinder_end_reached, _solve
@@ -317,14 +317,6 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
     return sums
 
 
-def _traced(tree):
-    """A parameter pytree with its Python-float leaves as float64 arrays. ``eqx.filter_jit``
-    keeps Python floats static (baked into the compiled program), so without this every new
-    cylinder length or sea state would compile the whole solve again (~15 s), in-process and in
-    the persistent compilation cache alike; with it, one compile serves every value."""
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64) if isinstance(x, float) else x, tree)
-
-
 def ensemble_statistics(params: WEC, sea, keys, levels, *, model: AbstractModel = Compressible(),
                         settings: StreamSettings = StreamSettings(), scheme: str = "paper",
                         solver: diffrax.AbstractSolver | FusedSolver | None = None) -> WearSums:
@@ -338,8 +330,8 @@ def ensemble_statistics(params: WEC, sea, keys, levels, *, model: AbstractModel 
     ``solve_length`` seconds of chunks, several times faster, see benchmarks/README.md;
     forward-mode derivatives (``jax.jacfwd``) but no reverse mode).
     """
-    return _ensemble_statistics(_traced(params), _traced(sea), keys, levels, model=model, settings=settings, scheme=scheme,
-                                solver=solver)
+    return _ensemble_statistics(traced_floats(params), traced_floats(sea), keys, levels, model=model, settings=settings,
+                                scheme=scheme, solver=solver)
 
 
 @eqx.filter_jit
@@ -393,7 +385,8 @@ def sharded_ensemble_statistics(params: WEC, sea, keys, levels, *, devices=None,
     if n < 1 or keys.shape[0] % n:
         raise ValueError(f"{keys.shape[0]} realizations do not split evenly over {n} devices")
     mesh = Mesh(np.array(devices), ("realization",))
-    return _sharded_statistics(_traced(params), keys, jnp.asarray(levels), _traced(sea), mesh, model, settings, scheme, solver)
+    return _sharded_statistics(traced_floats(params), keys, jnp.asarray(levels), traced_floats(sea), mesh, model, settings,
+                               scheme, solver)
 
 
 def confidence_interval(samples, axis=0, level=0.95):

@@ -15,6 +15,7 @@ import math
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from .radiation import RadiationStateSpace
@@ -194,6 +195,15 @@ class WEC(eqx.Module):
 
 class ParameterError(ValueError):
     """A physical parameter is outside the range where the model means anything."""
+
+
+def traced_floats(tree):
+    """A parameter pytree with its Python-float leaves as float64 arrays, for a jit boundary.
+    ``eqx.filter_jit`` keeps Python floats static (baked into the compiled program), so without
+    this every new cylinder, machine or sea state would compile the whole solve again (6-16 s
+    here), in-process and in the persistent compilation cache alike; with it, one compile per
+    shape serves every value (``tests/test_wear.py`` counts the compiles)."""
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64) if isinstance(x, float) else x, tree)
 
 
 def _concrete(x):

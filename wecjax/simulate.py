@@ -31,7 +31,7 @@ import numpy as np
 
 from . import pto
 from .model import AbstractModel, Compressible
-from .params import WEC, Body, validate
+from .params import WEC, Body, traced_floats, validate
 from .waves import ExcitationHistory, SeaState, excitation_history, realize
 
 __all__ = ["SimulationResult", "SimulationError", "Solution", "simulate", "sea_excitation", "check_float64"]
@@ -256,7 +256,7 @@ def simulate(
     controller = diffrax.PIDController(rtol=rtol, atol=atol, pcoeff=pcoeff, icoeff=icoeff, dtmax=dtmax)
     ys, result, stats = _solve(
         model,
-        params,
+        traced_floats(params),  # one compile for every machine of the same shape
         excitation,
         y0,
         ts,
