@@ -24,7 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
+from pathlib import Path
 
 import jax
 
@@ -37,13 +37,8 @@ from wecjax.model import Compressible  # noqa: E402
 from wecjax.params import traced_floats  # noqa: E402
 from wecjax.simulate import sea_excitation  # noqa: E402
 
-
-def loop_time(step, x0, reps):
-    f = jax.jit(lambda x: jax.lax.fori_loop(0, reps, lambda i, x: step(x), x))
-    jax.block_until_ready(f(x0))
-    t0 = time.perf_counter()
-    jax.block_until_ready(f(x0))
-    return (time.perf_counter() - t0) / reps
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from profile_fused import loop_time  # noqa: E402  (the same timing as the step profile)
 
 
 def main():
