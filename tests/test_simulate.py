@@ -66,8 +66,9 @@ def test_gradient_matches_finite_differences(params, where, rel_step):
     # For the bulk modulus (|g| ~ 3e-11) pytest.approx's default abs = 1e-12 governs, not rel:
     # the bound there is 3.5 %. The reverse-mode gradient was measured 1.8 % off this central
     # difference, and 1.6-2 % off after a rounding-level change of the rhs (C z and A z as
-    # element-wise sums), which then failed this test; at rtol 1e-9 it is far off, while the
-    # central differences converge (issue 5's closing note, 2026-12-13). Not yet understood.
+    # element-wise sums), which then failed this test; at rtol 1e-9 it is far off, while forward
+    # mode through diffrax and the central differences converge together
+    # (experiments/gradient_bulk_modulus.py, 2026-12-13). Not yet understood.
     assert g == pytest.approx(fd, rel=5e-3)
     assert abs(g) > 0
 
