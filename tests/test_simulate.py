@@ -65,10 +65,11 @@ def test_gradient_matches_finite_differences(params, where, rel_step):
     fd = float(up - down) / (2 * h)
     # For the bulk modulus (|g| ~ 3e-11) pytest.approx's default abs = 1e-12 governs, not rel:
     # the bound there is 3.5 %. The reverse-mode gradient was measured 1.8 % off this central
-    # difference, and 1.6-2 % off after a rounding-level change of the rhs (C z and A z as
-    # element-wise sums), which then failed this test; at rtol 1e-9 it is far off, while forward
-    # mode through diffrax and the central differences converge together
-    # (experiments/gradient_bulk_modulus.py, 2026-12-13). Not yet understood.
+    # difference, whose 1e-2 step is itself 2 % off the converged one (-2.84e-11 against
+    # -2.90e-11), and 3.7 % off after a rounding-level change of the rhs, which then failed
+    # this test. The fault is diffrax's checkpoint recomputation: with every step checkpointed
+    # the gradient equals forward mode and converges with the tolerance
+    # (experiments/gradient_bulk_modulus.py, README's known issue, 2026-12-13).
     assert g == pytest.approx(fd, rel=5e-3)
     assert abs(g) > 0
 
