@@ -1,5 +1,6 @@
 """The public simulate API: vmap, jit, grad, failure reporting, input validation."""
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -38,7 +39,11 @@ def test_jit_through_public_api(params):
 
 
 def _objective(params, exc, t1):
-    sol = wecjax.simulate(params, exc, t1=t1, save_dt=0.25, rtol=1e-7, atol=1e-7, max_steps=20_000)
+    # Every step checkpointed: with diffrax's default checkpointing the backward pass recomputes
+    # forward segments, which on this stiff, kinked model can take other adaptive steps and give
+    # a wrong gradient (experiments/gradient_bulk_modulus.py; README's known issue).
+    sol = wecjax.simulate(params, exc, t1=t1, save_dt=0.25, rtol=1e-7, atol=1e-7, max_steps=20_000,
+                          adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=20_000))
     return jnp.mean(sol.state("X") ** 2) + 1e-14 * jnp.mean(sol.state("P_A") ** 2)
 
 
@@ -49,7 +54,7 @@ def _objective(params, exc, t1):
     [
         (lambda p: p.motor.generator_damping, 1e-2),
         (lambda p: p.cylinder.half_length, 1e-3),
-        (lambda p: p.oil.bulk_modulus, 1e-2),
+        (lambda p: p.oil.bulk_modulus, 1e-3),  # a 1e-2 step is 2 % off the converged difference
     ],
     ids=["generator_damping", "half_length", "bulk_modulus"],
 )
@@ -63,14 +68,7 @@ def test_gradient_matches_finite_differences(params, where, rel_step):
     up = _objective(eqx.tree_at(where, params, v + h), exc, t1)
     down = _objective(eqx.tree_at(where, params, v - h), exc, t1)
     fd = float(up - down) / (2 * h)
-    # For the bulk modulus (|g| ~ 3e-11) pytest.approx's default abs = 1e-12 governs, not rel:
-    # the bound there is 3.5 %. The reverse-mode gradient was measured 1.8 % off this central
-    # difference, whose 1e-2 step is itself 2 % off the converged one (-2.84e-11 against
-    # -2.90e-11), and 3.7 % off after a rounding-level change of the rhs, which then failed
-    # this test. The fault is diffrax's checkpoint recomputation: with every step checkpointed
-    # the gradient equals forward mode and converges with the tolerance
-    # (experiments/gradient_bulk_modulus.py, README's known issue, 2026-12-13).
-    assert g == pytest.approx(fd, rel=5e-3)
+    assert g == pytest.approx(fd, rel=5e-3, abs=0)  # abs=0: |g| is ~3e-11 for the bulk modulus
     assert abs(g) > 0
 
 
