@@ -23,7 +23,7 @@ import collections
 import json
 import re
 import sys
-import time
+from pathlib import Path
 
 import jax
 
@@ -31,11 +31,10 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 
-import wecjax  # noqa: E402
 from wecjax import batched  # noqa: E402
-from wecjax import montecarlo as mc  # noqa: E402
-from wecjax.model import Compressible  # noqa: E402
-from wecjax.simulate import _cylinder_end_reached, sea_excitation  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from profile_fused import fused_case, timed_solve  # noqa: E402  (the same case as the step profile)
 
 
 def while_body_ops(hlo_text: str) -> collections.Counter:
@@ -69,29 +68,10 @@ def main():
     p.add_argument("--method", default="kvaerno4")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
-    params, model = wecjax.reference_config(), Compressible()
-    sea, B, T = wecjax.SeaState(4.25, 9.5), args.batch, args.duration
-    scale = model.state_scale(params)
-    keys = jax.random.split(jax.random.PRNGKey(0), B)
-    exc = jax.vmap(lambda k: sea_excitation(k, sea, params.body, T + 1.0))(keys)
-
-    def rhs(t, u, e):
-        return model.rhs(t, u * scale, (params, e)) / scale
-
-    def event(u, e):
-        return _cylinder_end_reached(None, u * scale, (params, e))
-
-    solver = batched.FusedSolver(method=args.method)
-    low_rank, slopes = mc._scaled_low_rank(model, params, scale)
-    u0 = jnp.broadcast_to(model.initial_state(params) / scale, (B, scale.shape[0]))
-    solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, 0.01, int(round(T / 0.01)), solver, rtol=args.tol,
-                                                         atol=args.tol, event=event, low_rank_jacobian=low_rank,
-                                                         low_rank_slopes=slopes))
-    ops = while_body_ops(solve.lower(u0, exc).compile().as_text())
-    jax.block_until_ready(solve(u0, exc))
-    t0 = time.perf_counter()
-    sol = jax.block_until_ready(solve(u0, exc))
-    wall = time.perf_counter() - t0
+    B, T = args.batch, args.duration
+    case = fused_case(B, T, args.tol, batched.FusedSolver(method=args.method))
+    ops = while_body_ops(case.solve.lower(case.u0, case.exc).compile().as_text())
+    sol, wall = timed_solve(case)
     iters = int(jnp.max(sol.num_steps))
     log = sys.stderr if args.json else sys.stdout
     print(f"while body: {sum(ops.values())} instructions, {dict(ops.most_common())}", file=log)

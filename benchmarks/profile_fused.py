@@ -30,6 +30,7 @@ import argparse
 import json
 import sys
 import time
+from types import SimpleNamespace
 
 import jax
 
@@ -54,6 +55,38 @@ def loop_time(step, x0, reps):
     return (time.perf_counter() - t0) / reps
 
 
+def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSolver, dt: float = 0.01):
+    """One fused solve of ``batch`` reference-machine lanes (Hs = 4.25 m, from rest, ``duration`` s)
+    as the study runs it: scaled states, the cylinder-end event and, when the solver asks for it,
+    the valve-aware iteration's low-rank hooks. Returns the pieces and the jitted ``solve(u0, exc)``."""
+    params, model = wecjax.reference_config(), Compressible()
+    sea = wecjax.SeaState(4.25, 9.5)
+    scale = model.state_scale(params)
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    exc = jax.vmap(lambda k: sea_excitation(k, sea, params.body, duration + 1.0))(keys)
+
+    def rhs(t, u, e):
+        return model.rhs(t, u * scale, (params, e)) / scale
+
+    def event(u, e):
+        return _cylinder_end_reached(None, u * scale, (params, e))
+
+    u0 = jnp.broadcast_to(model.initial_state(params) / scale, (batch, scale.shape[0]))
+    low_rank, slopes = mc._scaled_low_rank(model, params, scale) if solver.low_rank_newton else (None, None)
+    solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, dt, int(round(duration / dt)), solver, rtol=tol,
+                                                         atol=tol, event=event, low_rank_jacobian=low_rank,
+                                                         low_rank_slopes=slopes))
+    return SimpleNamespace(exc=exc, rhs=rhs, u0=u0, low_rank=low_rank, slopes=slopes, solve=solve)
+
+
+def timed_solve(case):
+    """The case's solve, called once to compile, then timed: (solution, wall [s])."""
+    jax.block_until_ready(case.solve(case.u0, case.exc))
+    t0 = time.perf_counter()
+    sol = jax.block_until_ready(case.solve(case.u0, case.exc))
+    return sol, time.perf_counter() - t0
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--batch", type=int, default=64)
@@ -65,31 +98,12 @@ def main():
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     log = sys.stderr if args.json else sys.stdout
-    params = wecjax.reference_config()
-    model = Compressible()
-    sea = wecjax.SeaState(4.25, 9.5)
     B, T, dt = args.batch, args.duration, 0.01
     solver = batched.FusedSolver(method=args.method, low_rank_newton=not args.no_low_rank)
     stages = len(batched._ESDIRK[args.method][0].b_sol) - 1
-    scale = model.state_scale(params)
-    keys = jax.random.split(jax.random.PRNGKey(0), B)
-    exc = jax.vmap(lambda k: sea_excitation(k, sea, params.body, T + 1.0))(keys)
-
-    def rhs(t, u, e):
-        return model.rhs(t, u * scale, (params, e)) / scale
-
-    def event(u, e):
-        return _cylinder_end_reached(None, u * scale, (params, e))
-
-    u0 = jnp.broadcast_to(model.initial_state(params) / scale, (B, scale.shape[0]))
-    low_rank, slopes = mc._scaled_low_rank(model, params, scale) if solver.low_rank_newton else (None, None)
-    solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, dt, int(round(T / dt)), solver, rtol=args.tol,
-                                                         atol=args.tol, event=event, low_rank_jacobian=low_rank,
-                                                         low_rank_slopes=slopes))
-    jax.block_until_ready(solve(u0, exc))
-    t0 = time.perf_counter()
-    sol = jax.block_until_ready(solve(u0, exc))
-    wall = time.perf_counter() - t0
+    case = fused_case(B, T, args.tol, solver, dt)
+    exc, rhs, u0, low_rank, slopes = case.exc, case.rhs, case.u0, case.low_rank, case.slopes
+    sol, wall = timed_solve(case)
     iters = int(np.max(sol.num_steps))
     per_iter = wall / iters
     print(f"fused solve: {B} lanes x {T:g} s at tol {args.tol:g}: {wall:.2f} s, {iters} iterations "

@@ -296,14 +296,25 @@ def test_batches_are_grouped_by_model_and_size_for_the_devices():
 
 def test_a_new_sea_state_or_cylinder_reuses_the_compiled_ensemble(params):
     """Float parameters are traced, not baked in: after one call, another Hs and another cylinder
-    compile nothing (nor does another cylinder for ``simulate``) (counted by JAX's compile events), and give what a program compiled for
-    those values as constants gives."""
+    compile nothing (counted by JAX's compile events), for the ensemble and for ``simulate``, and
+    the ensemble gives what a program compiled for those values as constants gives."""
+    compiles = []
+
+    def listen(event, _secs, **kw):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        _check_compiles_and_values(params, compiles)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+
+
+def _check_compiles_and_values(params, compiles):
     from wecjax.batched import FusedSolver
     from wecjax.config import resize_cylinder
 
-    compiles = []
-    jax.monitoring.register_event_duration_secs_listener(
-        lambda event, _secs, **kw: compiles.append(event) if event == "/jax/core/compile/backend_compile_duration" else None)
     settings = montecarlo.StreamSettings(duration=4.0, t_start=2.0, chunk=2.0)
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
     levels = montecarlo.default_levels(params, 0.25)
@@ -327,7 +338,7 @@ def test_a_new_sea_state_or_cylinder_reuses_the_compiled_ensemble(params):
     # Another program (constants folded) agrees to within the solver tolerance (1e-6), not bit for
     # bit, and its adaptive steps differ (so num_steps is not compared).
     np.testing.assert_array_equal(got.result, baked.result)
-    for name in ("time", "crossings", "pressure_at_crossings", "soft_crossings", "soft_pressure_at_crossings", "reversals", "soft_reversals",
-                 "sliding", "ring", "pressure", "energy", "psd", "max_abs_x"):
+    for name in ("time", "crossings", "pressure_at_crossings", "soft_crossings", "soft_pressure_at_crossings", "reversals",
+                 "soft_reversals", "sliding", "ring", "pressure", "energy", "psd", "max_abs_x"):
         a, b = np.asarray(getattr(got, name), float), np.asarray(getattr(baked, name), float)
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-6 * np.max(np.abs(b)), err_msg=name)
