@@ -38,13 +38,33 @@ def test_jit_through_public_api(params):
     assert float(f(params, exc)) == pytest.approx(eager, abs=5e-5)
 
 
-def _objective(params, exc, t1):
-    # Every step checkpointed: with diffrax's default checkpointing the backward pass recomputes
-    # forward segments, which on this stiff, kinked model can take other adaptive steps and give
-    # a wrong gradient (experiments/gradient_bulk_modulus.py; README's known issue).
-    sol = wecjax.simulate(params, exc, t1=t1, save_dt=0.25, rtol=1e-7, atol=1e-7, max_steps=20_000,
-                          adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=20_000))
+def _objective(params, exc, t1, rtol=1e-7, adjoint=None):
+    sol = wecjax.simulate(params, exc, t1=t1, save_dt=0.25, rtol=rtol, atol=rtol, max_steps=20_000, adjoint=adjoint)
     return jnp.mean(sol.state("X") ** 2) + 1e-14 * jnp.mean(sol.state("P_A") ** 2)
+
+
+def test_bulk_modulus_gradient_by_reverse_mode_forward_mode_and_central_differences(params):
+    """jax.grad (the default ReplayAdjoint) and forward mode differentiate the same discrete
+    solve, so they agree to rounding; at rtol 1e-9 both are converged to the central difference.
+    Here diffrax's default checkpoint recomputation gave -7.6e-11, against forward mode's
+    -2.902e-11 (wecjax/adjoint.py). The bulk modulus is checked at 1e-9, not 1e-7 like the
+    parameters below: at 1e-7 the discrete derivative of this kinked solve is only good to about
+    1 % in it (-2.895e-11 against -2.903e-11 here, and 1.5 % off after a rounding-level change of
+    the rhs)."""
+    t1 = 4.0
+    exc = sea(params, t1=t1)
+
+    def of_beta(beta, adjoint=None):
+        return _objective(eqx.tree_at(lambda p: p.oil.bulk_modulus, params, beta), exc, t1, 1e-9, adjoint)
+
+    beta = jnp.asarray(params.oil.bulk_modulus)
+    reverse = float(jax.grad(of_beta)(beta))
+    forward = float(jax.jacfwd(of_beta)(beta, diffrax.ForwardMode()))
+    assert reverse == pytest.approx(forward, rel=1e-7, abs=0)
+    h = 1e-3 * float(beta)  # a 1e-2 step is 2 % off the converged difference
+    central = float(of_beta(beta + h) - of_beta(beta - h)) / (2 * h)
+    assert reverse == pytest.approx(central, rel=5e-3, abs=0)  # abs=0: |g| is ~3e-11
+    assert abs(reverse) > 0
 
 
 # Steps chosen where the central difference is stable to ~1e-3 against h/10 and 10 h (adaptive
@@ -54,9 +74,8 @@ def _objective(params, exc, t1):
     [
         (lambda p: p.motor.generator_damping, 1e-2),
         (lambda p: p.cylinder.half_length, 1e-3),
-        (lambda p: p.oil.bulk_modulus, 1e-3),  # a 1e-2 step is 2 % off the converged difference
     ],
-    ids=["generator_damping", "half_length", "bulk_modulus"],
+    ids=["generator_damping", "half_length"],
 )
 def test_gradient_matches_finite_differences(params, where, rel_step):
     t1 = 4.0
@@ -68,7 +87,7 @@ def test_gradient_matches_finite_differences(params, where, rel_step):
     up = _objective(eqx.tree_at(where, params, v + h), exc, t1)
     down = _objective(eqx.tree_at(where, params, v - h), exc, t1)
     fd = float(up - down) / (2 * h)
-    assert g == pytest.approx(fd, rel=5e-3, abs=0)  # abs=0: |g| is ~3e-11 for the bulk modulus
+    assert g == pytest.approx(fd, rel=5e-3, abs=0)
     assert abs(g) > 0
 
 

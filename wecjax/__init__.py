@@ -6,7 +6,7 @@ change global JAX configuration itself; :func:`simulate` refuses to run without 
 """
 
 from . import crossings as crossings, montecarlo as montecarlo, spectra as spectra, wear as wear
-from . import batched as batched, observables as observables, hydro as hydro, pto as pto, radiation as radiation, solvers as solvers, waves as waves
+from . import adjoint as adjoint, batched as batched, observables as observables, hydro as hydro, pto as pto, radiation as radiation, solvers as solvers, waves as waves
 from .config import PAPER as PAPER, cylinder_variant as cylinder_variant, make_body as make_body, reference_config as reference_config, to_dict as to_dict
 from .hydro import HydroCoefficients as HydroCoefficients, from_capytaine as from_capytaine, hemisphere as hemisphere
 from .model import (
@@ -29,6 +29,7 @@ from .params import (
     validate as validate,
 )
 from .radiation import RadiationStateSpace as RadiationStateSpace, fit_state_space as fit_state_space, retardation_kernel as retardation_kernel
+from .adjoint import ReplayAdjoint as ReplayAdjoint
 from .simulate import (
     SimulationError as SimulationError,
     SimulationResult as SimulationResult,

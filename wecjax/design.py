@@ -23,7 +23,7 @@ iterates far past the target for ~10 iterations, raising power and wear together
 Gradients (:func:`value_and_grad`) come one of two ways, chosen by the solver:
 
 * ``solver=None`` (or a diffrax solver): reverse mode through the chunked diffrax solves
-  (RecursiveCheckpointAdjoint inside each chunk; the chunk scan's body is rematerialised, so
+  (``wecjax.adjoint.ReplayAdjoint`` inside each chunk; the chunk scan's body is rematerialised, so
   memory grows with the number of chunks only by one carried state each);
 * ``solver=wecjax.batched.FusedSolver()``: forward mode through the fused ensemble solver, one
   tangent per design coordinate pushed through the same loop as the solution (``jax.jacfwd``).

@@ -31,6 +31,7 @@ from . import crossings, spectra, wear
 from .model import AbstractModel, Compressible
 from .params import WEC, traced_floats
 from . import batched
+from .adjoint import ReplayAdjoint
 from .batched import FusedSolver
 from .simulate import SimulationResult, _cylinder_end_reached, _solve
 from .waves import WaveComponents, excitation_history
@@ -213,7 +214,7 @@ def wear_statistics(
     n_freq = n // 2 + 1
     solver = diffrax.Kvaerno3() if solver is None else solver
     controller = diffrax.PIDController(rtol=s.rtol, atol=s.atol, pcoeff=s.pcoeff, icoeff=s.icoeff)
-    adjoint = diffrax.RecursiveCheckpointAdjoint()
+    adjoint = ReplayAdjoint()
     gain_om, gain = params.body.excitation_omega, params.body.excitation_gain
     local = jnp.arange(n + 1) * s.sample_dt
 

@@ -1,7 +1,8 @@
 """Time integration: one jitted diffrax solve of one model for one sea realization.
 
 ``jax.vmap`` over excitations (built from split PRNG keys) gives an ensemble; ``jax.jit``
-and ``jax.grad`` go through it (reverse mode by diffrax's ``RecursiveCheckpointAdjoint``).
+and ``jax.grad`` go through it (reverse mode along the steps the solve took:
+:class:`wecjax.adjoint.ReplayAdjoint`).
 
 The solver works in scaled states y / model.state_scale(params) (pressures in MPa, oil
 volumes in litres, ...), so one rtol/atol means the same for every state. The default is
@@ -30,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import pto
+from .adjoint import ReplayAdjoint, replayed_solve
 from .model import AbstractModel, Compressible
 from .params import WEC, Body, traced_floats, validate
 from .waves import ExcitationHistory, SeaState, excitation_history, realize
@@ -153,8 +155,11 @@ def _cylinder_end_reached(t, y, args, **kwargs):
     return (va < 0.01 * va0) | (vb < 0.01 * vb0)
 
 
-@eqx.filter_jit
-def _solve(model, params, excitation, y0, ts, solver, controller, adjoint, max_steps, check_end):
+def _diffeqsolve(diff, arrays, controller, adjoint, record, *, model, solver, max_steps, check_end):
+    """The diffrax solve itself: ``(ys, result, stats), step_ts, ok`` (``step_ts``: the accepted
+    step ends, padded with inf, when ``record``; else None)."""
+    params, excitation, y0 = diff
+    (ts,) = arrays
     scale = model.state_scale(params)
 
     def scaled_rhs(t, u, args):
@@ -163,25 +168,26 @@ def _solve(model, params, excitation, y0, ts, solver, controller, adjoint, max_s
     def end_event(t, u, args, **kwargs):
         return _cylinder_end_reached(t, u * scale, args)
 
-    t0, t1 = ts[0], ts[-1]
-    t1 = eqx.error_if(t1, t1 > excitation.t1 + 1e-9 * jnp.abs(excitation.t1), "t1 is beyond the excitation history's end")
-    t0 = eqx.error_if(t0, t0 < excitation.t0 - 1e-9, "t0 is before the excitation history's start")
+    saveat = diffrax.SaveAt(ts=ts)
+    if record:
+        saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(steps=True, fn=lambda t, y, args: t)])
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(scaled_rhs),
         solver,
-        t0=t0,
-        t1=t1,
+        t0=ts[0],
+        t1=ts[-1],
         dt0=None,
         y0=y0 / scale,
         args=(params, excitation),
-        saveat=diffrax.SaveAt(ts=ts),
+        saveat=saveat,
         stepsize_controller=controller,
         adjoint=adjoint,
         event=diffrax.Event(end_event) if check_end else None,
         max_steps=max_steps,
         throw=False,
     )
-    ys = sol.ys * scale
+    ys, step_ts = (sol.ys[0], sol.ts[1]) if record else (sol.ys, None)
+    ys = ys * scale
     finite = jnp.all(jnp.isfinite(ys))
     result = jnp.where(
         sol.result == diffrax.RESULTS.successful,
@@ -192,7 +198,19 @@ def _solve(model, params, excitation, y0, ts, solver, controller, adjoint, max_s
             SimulationResult.SOLVER_FAILED,
         ),
     ).astype(jnp.int32)
-    return ys, result, sol.stats
+    return (ys, result, sol.stats), step_ts, sol.result == diffrax.RESULTS.successful
+
+
+@eqx.filter_jit
+def _solve(model, params, excitation, y0, ts, solver, controller, adjoint, max_steps, check_end):
+    ts = eqx.error_if(ts, ts[-1] > excitation.t1 + 1e-9 * jnp.abs(excitation.t1), "t1 is beyond the excitation history's end")
+    ts = eqx.error_if(ts, ts[0] < excitation.t0 - 1e-9, "t0 is before the excitation history's start")
+    solve = eqx.Partial(_diffeqsolve, model=model, solver=solver, max_steps=max_steps, check_end=check_end)
+    diff = (params, excitation, y0)
+    if isinstance(adjoint, ReplayAdjoint):
+        return replayed_solve(diff, (ts,), solve, controller, adjoint)
+    out, _, _ = solve(diff, (ts,), controller, adjoint, False)
+    return out
 
 
 def simulate(
@@ -225,7 +243,9 @@ def simulate(
         pcoeff, icoeff, dtmax: PID step-size controller settings.
         max_steps: step budget; default 1000 per simulated second plus 4096 (the reference case
             takes 200-300 per second; a rare realization has taken 6x that under vmap).
-        adjoint: diffrax adjoint; default ``RecursiveCheckpointAdjoint()``.
+        adjoint: :class:`~wecjax.adjoint.ReplayAdjoint` (default: reverse mode along the steps
+            the solve took; see :mod:`wecjax.adjoint` for why not diffrax's default) or any
+            diffrax adjoint, e.g. ``diffrax.ForwardMode()`` for ``jax.jvp``/``jax.jacfwd``.
 
     Returns a :class:`Solution`; check ``result`` or call ``raise_for_status()``.
     """
@@ -262,7 +282,7 @@ def simulate(
         ts,
         diffrax.Kvaerno3() if solver is None else solver,
         controller,
-        diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        ReplayAdjoint() if adjoint is None else adjoint,
         max_steps,
         model.name != "linear",
     )

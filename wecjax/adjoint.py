@@ -1,0 +1,113 @@
+"""Reverse mode through an adaptive diffrax solve that differentiates the steps the solve took.
+
+Why this exists. diffrax's ``RecursiveCheckpointAdjoint`` keeps a few checkpoints of the loop
+state and, in the backward pass, re-runs the forward steps between them. That re-run is another
+compiled program, so it can round differently; on this stiff, kinked system a last-digit
+difference can flip an adaptive decision (accept or reject, a Newton failure), and the backward
+pass then differentiates a step sequence the forward pass never took. On
+``tests/test_simulate.py``'s 4 s objective the bulk-modulus gradient came out -7.6e-11 at
+rtol = 1e-9, against -2.90e-11 from forward mode and from converged central differences; with
+16, 64, 256, 1024 or 4096 checkpoints it was -9.1e-11, -2.900e-11, -3.14e-11, -5.3e-11 and
+-2.9015e-11 (the solve takes 8546 step attempts); at rtol = 1e-7, with 16 checkpoints, -1.03e-11
+against -2.895e-11; and over 60 s at rtol = 1e-7 it was 2.5 % off the central difference, where
+the replayed gradient was within 0.01 % (``experiments/gradient_bulk_modulus.py``).
+
+What :class:`ReplayAdjoint` does instead. The forward pass runs the adaptive solve as usual and
+records the times of its accepted steps. The backward pass solves again along exactly those
+steps, with a controller that accepts every step (:class:`_Replay`), and differentiates that
+solve with ``RecursiveCheckpointAdjoint``. The replay has no decisions left to flip, so its
+recomputations agree with each other, and its steps are the forward pass's. diffrax's PID
+controller stops gradients through its step-size factor, so the step times carry no derivative
+and the replayed gradient is the discrete derivative of the adaptive solve: the one that forward
+mode (``diffrax.ForwardMode``) and reverse mode with every step checkpointed compute.
+
+Cost: one extra forward solve (the replay's) per gradient, and the recorded step times
+(``max_steps`` float64 values per solve). Without differentiation nothing changes: the plain
+solve runs, and records nothing. If a replayed step's implicit solve fails (it converged in the
+forward pass, so only a rounding-level difference can make it fail) the gradient is NaN, not
+silently wrong.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+__all__ = ["ReplayAdjoint"]
+
+
+class ReplayAdjoint(eqx.Module):
+    """Reverse mode that replays the forward pass's accepted steps (the default of ``simulate``).
+
+    Arguments:
+        checkpoints: checkpoints of the replayed solve for diffrax's ``RecursiveCheckpointAdjoint``
+            (default: diffrax's choice). More cost memory and save recomputation; the gradient is
+            the same whatever the number, which is the point of replaying.
+    """
+
+    checkpoints: int | None = eqx.field(static=True, default=None)
+
+
+class _Replay(diffrax.AbstractAdaptiveStepSizeController):
+    """Step along recorded accepted step ends ``step_ts`` (padded with inf), accepting each step.
+
+    It is "adaptive" only so that diffrax gives the implicit solver's Newton iteration the same
+    rtol, atol and norm as the forward pass's controller.
+    """
+
+    step_ts: jax.Array
+    rtol: float | jax.Array
+    atol: float | jax.Array
+    norm: Callable = eqx.field(static=True)
+
+    def wrap(self, direction):
+        return self
+
+    def init(self, terms, t0, t1, y0, dt0, args, func, error_order):
+        return self.step_ts[0], jnp.asarray(0)
+
+    def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state):
+        index = controller_state + 1
+        # diffrax's implicit Runge-Kutta solvers report a failed stage solve as an infinite error.
+        converged = jnp.all(jnp.stack([jnp.all(jnp.isfinite(e)) for e in jax.tree_util.tree_leaves(y_error)]))
+        result = diffrax.RESULTS.where(converged, diffrax.RESULTS.successful, diffrax.RESULTS.dt_min_reached)
+        return jnp.asarray(True), t1, self.step_ts[index], jnp.asarray(False), index, result
+
+
+@eqx.filter_custom_vjp
+def replayed_solve(diff, arrays, solve: Callable, controller, adjoint: ReplayAdjoint):
+    """``solve(diff, arrays, controller, diffrax_adjoint, record)`` with :class:`ReplayAdjoint`'s VJP.
+
+    ``solve`` returns ``(out, step_ts, ok)``: its outputs, the recorded accepted step ends
+    (padded with inf; None unless ``record``) and whether it succeeded. ``diff`` holds what may
+    be differentiated (parameters, excitation, initial state); ``arrays`` the other arrays (save
+    times), which may not be. ``controller`` is the forward pass's adaptive controller. Returns
+    ``out``.
+    """
+    out, _, _ = solve(diff, arrays, controller, diffrax.RecursiveCheckpointAdjoint(), False)
+    return out
+
+
+@replayed_solve.def_fwd
+def _replayed_solve_fwd(perturbed, diff, arrays, solve, controller, adjoint):
+    out, step_ts, _ = solve(diff, arrays, controller, diffrax.RecursiveCheckpointAdjoint(), True)
+    return out, step_ts
+
+
+@replayed_solve.def_bwd
+def _replayed_solve_bwd(step_ts, grad_out, perturbed, diff, arrays, solve, controller, adjoint):
+    replay = _Replay(step_ts, controller.rtol, controller.atol, controller.norm)
+
+    def along_recorded_steps(d):
+        out, _, ok = solve(d, arrays, replay, diffrax.RecursiveCheckpointAdjoint(adjoint.checkpoints), False)
+        return out, ok
+
+    (_, ok), vjp = eqx.filter_vjp(along_recorded_steps, diff)
+    (grad,) = vjp((grad_out, None))
+    grad = jax.tree_util.tree_map(lambda g, p: jnp.where(ok, g, jnp.nan) if p else None, grad, perturbed,
+                                  is_leaf=lambda x: x is None)
+    return grad
