@@ -34,8 +34,11 @@ def _radiation_states(params: WEC) -> int:
 def _hydro_forces(t, x, v, z, params: WEC, excitation: ExcitationHistory):
     """Excitation - radiation memory - hydrostatics [N], and dz/dt."""
     rad = params.body.radiation
-    force = excitation(t) - rad.C @ z - params.body.hydrostatic_stiffness * x
-    return force, rad.A @ z + rad.B * v
+    # C z and A z as element-wise sums, not matmuls: vmapped over lanes, XLA:CPU runs a tiny dot
+    # as its own kernel (one product per lane) and fuses nothing across it. Measured 12-17 % off
+    # a fused Kvaerno4 step (32 lanes) and 12 % off a vmapped diffrax solve (8 lanes).
+    force = excitation(t) - jnp.sum(rad.C * z) - params.body.hydrostatic_stiffness * x
+    return force, sum(rad.A[:, j] * z[j] for j in range(z.shape[0])) + rad.B * v
 
 
 class AbstractModel(eqx.Module):
