@@ -104,7 +104,9 @@ class FusedSolver(eqx.Module):
             accuracy at 1e-3 (wear-profile error 1.6e-2 against 6.9e-3 with 3) and kept it at
             1e-5 (2.8e-4 either way, 1.3x faster there): 3 is the safe default.
         safety, factor_min, factor_max: as diffrax's PIDController (factormin applies to a
-            rejected step; an accepted step never shrinks the next one).
+            rejected step).
+        factor_min_accepted: the smallest factor from an accepted step to the next (diffrax: 1,
+            an accepted step never shrinks the next one).
         max_samples_per_step: a step holds at most this many sample times (caps the step at
             (max_samples_per_step - 1) sample intervals).
         max_steps: step attempts per call (all lanes together) before the call gives up.
@@ -134,6 +136,7 @@ class FusedSolver(eqx.Module):
     safety: float = eqx.field(static=True, default=0.9)
     factor_min: float = eqx.field(static=True, default=0.2)
     factor_max: float = eqx.field(static=True, default=10.0)
+    factor_min_accepted: float = eqx.field(static=True, default=1.0)
     max_samples_per_step: int = eqx.field(static=True, default=8)
     max_steps: int = eqx.field(static=True, default=100_000)
     newton_iterations: int = eqx.field(static=True, default=3)
@@ -149,6 +152,8 @@ class FusedSolver(eqx.Module):
             raise ValueError("max_samples_per_step must be at least 2")
         if not 0 < self.factor_min < 1 < self.factor_max:
             raise ValueError("need 0 < factor_min < 1 < factor_max")
+        if not self.factor_min <= self.factor_min_accepted <= 1:
+            raise ValueError("need factor_min <= factor_min_accepted <= 1")
         if not self.solve_length > 0:
             raise ValueError(f"solve_length must be positive [s], got {self.solve_length}")
 
@@ -444,7 +449,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         # The step sizes are held fixed under differentiation, as diffrax's controller does.
         inv_err = jax.lax.stop_gradient(jnp.where(finite, 1.0 / jnp.maximum(err, 1e-10), 0.0))
         fac = integrator.safety * inv_err ** ((pcoeff + icoeff) / order) * s.inv_err_prev ** (-pcoeff / order)
-        fac = jnp.clip(fac, jnp.where(accept, 1.0, integrator.factor_min), jnp.where(accept, integrator.factor_max, integrator.safety))
+        fac = jnp.clip(fac, jnp.where(accept, integrator.factor_min_accepted, integrator.factor_min), jnp.where(accept, integrator.factor_max, integrator.safety))
         fac = jnp.where(finite, fac, integrator.factor_min)
         # After a rejection, the next accepted step may not grow (Hairer & Wanner's RODAS rule).
         fac = jnp.where(accept & s.rejected_last, jnp.minimum(fac, 1.0), fac)
