@@ -10,22 +10,35 @@ rtol = 1e-9, against -2.90e-11 from forward mode and from converged central diff
 16, 64, 256, 1024 or 4096 checkpoints it was -9.1e-11, -2.900e-11, -3.14e-11, -5.3e-11 and
 -2.9015e-11 (the solve takes 8546 step attempts); at rtol = 1e-7, with 16 checkpoints, -1.03e-11
 against -2.895e-11; and over 60 s at rtol = 1e-7 it was 2.5 % off the central difference, where
-the replayed gradient was within 0.01 % (``experiments/gradient_bulk_modulus.py``).
+the gradient with every step checkpointed (nothing recomputed) was within 0.01 %
+(``experiments/gradient_bulk_modulus.py``).
 
 What :class:`ReplayAdjoint` does instead. The forward pass runs the adaptive solve as usual and
-records the times of its accepted steps. The backward pass solves again along exactly those
-steps, with a controller that accepts every step (:class:`_Replay`), and differentiates that
-solve with ``RecursiveCheckpointAdjoint``. The replay has no decisions left to flip, so its
-recomputations agree with each other, and its steps are the forward pass's. diffrax's PID
-controller stops gradients through its step-size factor, so the step times carry no derivative
-and the replayed gradient is the discrete derivative of the adaptive solve: the one that forward
-mode (``diffrax.ForwardMode``) and reverse mode with every step checkpointed compute.
+records its accepted steps: their end times, and the (scaled) state at the start of each. The
+backward pass solves again along exactly those steps, with a controller that accepts every step
+(:class:`_Replay`), each step starting from the recorded state as its value
+(:class:`ReplaySolver`), and differentiates that solve with ``RecursiveCheckpointAdjoint``. The
+replay has no decisions left to flip and cannot drift from the recorded trajectory, so its
+recomputations agree with each other and with the forward pass. diffrax's PID controller stops
+gradients through its step-size factor, so the step times carry no derivative, and the replayed
+gradient is the discrete derivative of the adaptive solve: the one that forward mode
+(``diffrax.ForwardMode``) and reverse mode with every step checkpointed compute, to every digit
+on the test objective.
 
-Cost: one extra forward solve (the replay's) per gradient, and the recorded step times
-(``max_steps`` float64 values per solve). Without differentiation nothing changes: the plain
-solve runs, and records nothing. If a replayed step's implicit solve fails (it converged in the
-forward pass, so only a rounding-level difference can make it fail) the gradient is NaN, not
-silently wrong.
+Why the states and not only the times. A first version replayed the recorded step times from
+the initial state alone. Under ``vmap`` in the streaming statistics (2 realizations x 100 s) the
+replayed trajectory of one realization drifted by rounding from the recorded one, a valve opened
+a few ulps later, and the recorded microsecond steps around the opening no longer converged
+(the replay failed at t = 96.29 s, step 5379 of 5829, and the gradient was NaN). Newton's method
+with a fresh Jacobian at every iteration (``optimistix.Newton``) in the replay failed on every
+realization. Starting each step from the recorded state removes the drift.
+
+Cost: one extra forward solve (the replay's) per gradient, and the record: ``max_steps`` step
+times and states per solve (``max_steps`` x 14 float64 values for the 13-state model). Without
+differentiation nothing changes: the plain solve runs, and records nothing. If a replayed step's
+implicit solve still fails (it converged in the forward pass from the same state, so only a
+rounding-level difference between the two compiled programs can make it fail) the gradient is
+NaN, not silently wrong.
 """
 
 from __future__ import annotations
@@ -50,6 +63,51 @@ class ReplayAdjoint(eqx.Module):
     """
 
     checkpoints: int | None = eqx.field(static=True, default=None)
+
+
+class ReplaySolver(diffrax.AbstractWrappedSolver):
+    """``solver``, each of whose steps starts from the recorded state ``states[k]`` (the forward
+    pass's, at the start of its k-th accepted step) as its value, and from the replayed state
+    for its derivatives: ``y = states[k] + (y - stop_gradient(y))``. So the replay cannot drift
+    from the forward pass's trajectory (a drift of a few ulps moves a valve opening, and the
+    recorded microsecond steps there then no longer converge), and its derivatives are those
+    of the chain of steps, as with every step checkpointed."""
+
+    solver: diffrax.AbstractSolver
+    states: jax.Array
+
+    @property
+    def term_structure(self):
+        return self.solver.term_structure
+
+    @property
+    def interpolation_cls(self):  # pyright: ignore
+        return self.solver.interpolation_cls
+
+    @property
+    def root_finder(self):  # diffrax fills its tolerances from the controller's, as for `solver`
+        return self.solver.root_finder
+
+    def order(self, terms):
+        return self.solver.order(terms)
+
+    def strong_order(self, terms):
+        return self.solver.strong_order(terms)
+
+    def error_order(self, terms):
+        return self.solver.error_order(terms)
+
+    def init(self, terms, t0, t1, y0, args):
+        return self.solver.init(terms, t0, t1, y0, args), jnp.asarray(0)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        inner, index = solver_state
+        y0 = self.states[index] + (y0 - jax.lax.stop_gradient(y0))
+        y1, y_error, dense_info, inner, result = self.solver.step(terms, t0, t1, y0, args, inner, made_jump)
+        return y1, y_error, dense_info, (inner, index + 1), result
+
+    def func(self, terms, t0, y0, args):
+        return self.solver.func(terms, t0, y0, args)
 
 
 class _Replay(diffrax.AbstractAdaptiveStepSizeController):
@@ -94,16 +152,17 @@ def replayed_solve(diff, arrays, solve: Callable, controller, adjoint: ReplayAdj
 
 @replayed_solve.def_fwd
 def _replayed_solve_fwd(perturbed, diff, arrays, solve, controller, adjoint):
-    out, step_ts, _ = solve(diff, arrays, controller, diffrax.RecursiveCheckpointAdjoint(), True)
-    return out, step_ts
+    out, recorded, _ = solve(diff, arrays, controller, diffrax.RecursiveCheckpointAdjoint(), True)
+    return out, recorded
 
 
 @replayed_solve.def_bwd
-def _replayed_solve_bwd(step_ts, grad_out, perturbed, diff, arrays, solve, controller, adjoint):
+def _replayed_solve_bwd(recorded, grad_out, perturbed, diff, arrays, solve, controller, adjoint):
+    step_ts, states = recorded
     replay = _Replay(step_ts, controller.rtol, controller.atol, controller.norm)
 
     def along_recorded_steps(d):
-        out, _, ok = solve(d, arrays, replay, diffrax.RecursiveCheckpointAdjoint(adjoint.checkpoints), False)
+        out, _, ok = solve(d, arrays, replay, diffrax.RecursiveCheckpointAdjoint(adjoint.checkpoints), False, states)
         return out, ok
 
     (_, ok), vjp = eqx.filter_vjp(along_recorded_steps, diff)

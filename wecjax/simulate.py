@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import pto
-from .adjoint import ReplayAdjoint, replayed_solve
+from .adjoint import ReplayAdjoint, ReplaySolver, replayed_solve
 from .model import AbstractModel, Compressible
 from .params import WEC, Body, traced_floats, validate
 from .waves import ExcitationHistory, SeaState, excitation_history, realize
@@ -155,11 +155,15 @@ def _cylinder_end_reached(t, y, args, **kwargs):
     return (va < 0.01 * va0) | (vb < 0.01 * vb0)
 
 
-def _diffeqsolve(diff, arrays, controller, adjoint, record, *, model, solver, max_steps, check_end):
-    """The diffrax solve itself: ``(ys, result, stats), step_ts, ok`` (``step_ts``: the accepted
-    step ends, padded with inf, when ``record``; else None)."""
+def _diffeqsolve(diff, arrays, controller, adjoint, record, replay=None, *, model, solver, max_steps, check_end):
+    """The diffrax solve itself: ``(ys, result, stats), recorded, ok``. ``record``: also return
+    the accepted steps as ``recorded = (step ends, scaled states at their starts)``, padded with
+    inf (else None). ``replay``: such recorded states, to start each step from
+    (:class:`wecjax.adjoint.ReplaySolver`; with the replaying controller)."""
     params, excitation, y0 = diff
     (ts,) = arrays
+    if replay is not None:
+        solver = ReplaySolver(solver, replay)
     scale = model.state_scale(params)
 
     def scaled_rhs(t, u, args):
@@ -170,7 +174,7 @@ def _diffeqsolve(diff, arrays, controller, adjoint, record, *, model, solver, ma
 
     saveat = diffrax.SaveAt(ts=ts)
     if record:
-        saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(steps=True, fn=lambda t, y, args: t)])
+        saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t0=True, steps=True)])
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(scaled_rhs),
         solver,
@@ -186,7 +190,7 @@ def _diffeqsolve(diff, arrays, controller, adjoint, record, *, model, solver, ma
         max_steps=max_steps,
         throw=False,
     )
-    ys, step_ts = (sol.ys[0], sol.ts[1]) if record else (sol.ys, None)
+    ys, recorded = (sol.ys[0], (sol.ts[1][1:], sol.ys[1])) if record else (sol.ys, None)
     ys = ys * scale
     finite = jnp.all(jnp.isfinite(ys))
     result = jnp.where(
@@ -198,7 +202,7 @@ def _diffeqsolve(diff, arrays, controller, adjoint, record, *, model, solver, ma
             SimulationResult.SOLVER_FAILED,
         ),
     ).astype(jnp.int32)
-    return (ys, result, sol.stats), step_ts, sol.result == diffrax.RESULTS.successful
+    return (ys, result, sol.stats), recorded, sol.result == diffrax.RESULTS.successful
 
 
 @eqx.filter_jit
