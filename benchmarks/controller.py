@@ -16,19 +16,18 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-import wecjax  # noqa: E402
 from wecjax import batched  # noqa: E402
-from wecjax import montecarlo as mc  # noqa: E402
-from wecjax.model import Compressible  # noqa: E402
-from wecjax.simulate import _cylinder_end_reached, sea_excitation  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from profile_fused import fused_case  # noqa: E402  (the same case as the step profile)
 
 _CONTROLLER = ("pcoeff", "icoeff")
 
@@ -54,31 +53,16 @@ def main():
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     log = sys.stderr if args.json else sys.stdout
-    params, model = wecjax.reference_config(), Compressible()
-    scale = model.state_scale(params)
-    keys = jax.random.split(jax.random.PRNGKey(0), args.batch)
-    exc = jax.vmap(lambda k: sea_excitation(k, wecjax.SeaState(4.25, 9.5), params.body, args.duration + 1.0))(keys)
-    u0 = jnp.broadcast_to(model.initial_state(params) / scale, (args.batch, scale.shape[0]))
-    n_samples = int(round(args.duration / 0.01))
-    low_rank, slopes = mc._scaled_low_rank(model, params, scale)
-
-    def rhs(t, u, e):
-        return model.rhs(t, u * scale, (params, e)) / scale
-
-    def event(u, e):
-        return _cylinder_end_reached(None, u * scale, (params, e))
 
     def run(tol, fields):
         solver = batched.FusedSolver(method=args.method, **{k: v for k, v in fields.items() if k not in _CONTROLLER})
         ctrl = {k: v for k, v in fields.items() if k in _CONTROLLER}
-        f = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, 0.01, n_samples, solver, rtol=tol, atol=tol, event=event,
-                                                         low_rank_jacobian=low_rank, low_rank_slopes=slopes, max_steps=2_000_000,
-                                                         **ctrl))
-        jax.block_until_ready(f(u0, exc))
+        case = fused_case(args.batch, args.duration, tol, solver, max_steps=2_000_000, **ctrl)
+        jax.block_until_ready(case.solve(case.u0, case.exc))
         walls = []
         for _ in range(args.repeats):
             t0 = time.perf_counter()
-            sol = jax.block_until_ready(f(u0, exc))
+            sol = jax.block_until_ready(case.solve(case.u0, case.exc))
             walls.append(time.perf_counter() - t0)
         return sol, min(walls)
 

@@ -55,10 +55,11 @@ def loop_time(step, x0, reps):
     return (time.perf_counter() - t0) / reps
 
 
-def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSolver, dt: float = 0.01):
+def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSolver, dt: float = 0.01, **options):
     """One fused solve of ``batch`` reference-machine lanes (Hs = 4.25 m, from rest, ``duration`` s)
     as the study runs it: scaled states, the cylinder-end event and, when the solver asks for it,
-    the valve-aware iteration's low-rank hooks. Returns the pieces and the jitted ``solve(u0, exc)``."""
+    the valve-aware iteration's low-rank hooks; ``options`` go to ``integrate_batch`` (pcoeff,
+    icoeff, max_steps). Returns the pieces and the jitted ``solve(u0, exc)``."""
     params, model = wecjax.reference_config(), Compressible()
     sea = wecjax.SeaState(4.25, 9.5)
     scale = model.state_scale(params)
@@ -75,7 +76,7 @@ def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSol
     low_rank, slopes = mc._scaled_low_rank(model, params, scale) if solver.low_rank_newton else (None, None)
     solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, dt, int(round(duration / dt)), solver, rtol=tol,
                                                          atol=tol, event=event, low_rank_jacobian=low_rank,
-                                                         low_rank_slopes=slopes))
+                                                         low_rank_slopes=slopes, **options))
     return SimpleNamespace(exc=exc, rhs=rhs, u0=u0, low_rank=low_rank, slopes=slopes, solve=solve)
 
 

@@ -83,7 +83,9 @@ def test_vmap_of_grad_over_realizations(setup):
 
 def test_optimise_runs_and_records_history(setup):
     params, obj, keys = setup
-    best, history = dz.optimise(params, obj, keys[:1], iterations=2, learning_rate=0.05)
+    # The fused solver's forward mode, as `wecjax optimise` uses it (the diffrax reverse-mode
+    # gradient is checked by the tests above).
+    best, history = dz.optimise(params, obj, keys[:1], iterations=2, learning_rate=0.05, solver=FusedSolver(low_rank_newton=False))
     assert [h["iteration"] for h in history] == [0, 1, 2]
     assert all(np.isfinite(h["objective"]) for h in history)
     assert history[0]["design"]["half_length"] == pytest.approx(2.5)
@@ -124,7 +126,13 @@ def test_several_sea_states_weight_linearly(params):
     common = dict(levels=np.linspace(-1.0, 1.0, 11), settings=st, power_target=1e5)
     keys = jax.random.split(jax.random.PRNGKey(3), 1)
     d = dz.Design.of(params, ["generator_damping", "volume"])
-    vg = eqx.filter_jit(eqx.filter_value_and_grad(lambda d, obj: dz.evaluate(d, keys, obj, params)[0]))
+    # Forward mode through the fused solver (the CLI's route), the cheapest to compile here.
+    solver = FusedSolver(low_rank_newton=False)
+
+    def vg(d, obj):
+        (j, _), g = eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=solver))(d)
+        return j, g
+
     both = dz.WearObjective(sea_states=seas, weights=(0.3, 0.7), **common)
     j, g = vg(d, both)
     parts = [vg(d, dz.WearObjective(sea_states=(s,), weights=(1.0,), **common)) for s in seas]

@@ -158,27 +158,31 @@ def test_sampling_at_10_ms_misses_no_crossings(params):
     assert np.sum(np.abs(fine - coarse)) <= 2
 
 
-def test_gradient_of_soft_wear_through_the_streaming_solve(params):
-    # The soft sums are differentiable through the chunked diffrax solves: d/dR_g of the soft
-    # bore-wear sum over the bore against a central difference of the same function.
+def test_reverse_mode_through_the_vmapped_streaming_solve_matches_central_differences(params):
+    # The hard ring sum and the soft bore-wear sum are differentiable through the chunked diffrax
+    # solves: d/dR_g against a central difference of the same function. This is the case where replaying the recorded step times alone failed (wecjax/adjoint.py): under
+    # vmap, realization 0's replay drifted by rounding in its second chunk, a valve opened a few
+    # ulps later, the recorded microsecond steps there no longer converged, and the gradient was
+    # NaN. Replayed from the recorded states it must be finite and agree with central differences.
     import equinox as eqx
 
-    key = jax.random.PRNGKey(1)
-    waves = wecjax.realize(key, wecjax.SeaState(4.25, 9.5))
-    levels = jnp.linspace(-1.0, 1.0, 11)
-    st = montecarlo.StreamSettings(duration=20.0, t_start=5.0, chunk=10.0, soft_width=0.05, rtol=1e-7, atol=1e-7)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    waves = jax.vmap(lambda k: wecjax.realize(k, wecjax.SeaState(4.25, 9.5)))(keys)
+    levels = montecarlo.default_levels(params, 0.05)
+    st = montecarlo.StreamSettings(duration=100.0, t_start=100.0 / 3, chunk=50.0, soft_width=0.02)
 
+    @jax.jit
     def objective(rg):
         p = eqx.tree_at(lambda q: q.motor.generator_damping, params, rg)
-        sums = montecarlo.wear_statistics(p, waves, levels, settings=st)
-        return jnp.sum(sums.soft_pressure_at_crossings) * 1e-7
+        sums = jax.vmap(lambda w: montecarlo.wear_statistics(p, w, levels, settings=st))(waves)
+        return jnp.stack([jnp.sum(sums.ring), jnp.sum(sums.soft_pressure_at_crossings)]) * 1e-7
 
     rg = float(params.motor.generator_damping)
-    g = float(jax.grad(objective)(rg))
+    g = np.asarray(jax.jit(jax.jacrev(objective))(rg))
     h = 0.01 * rg
-    fd = float(objective(rg + h) - objective(rg - h)) / (2 * h)
-    assert abs(g) > 0
-    assert g == pytest.approx(fd, rel=0.02)
+    fd = np.asarray(objective(rg + h) - objective(rg - h)) / (2 * h)
+    assert np.all(np.isfinite(g)) and np.all(np.abs(g) > 0)
+    np.testing.assert_allclose(g, fd, rtol=0.02)
 
 
 def test_dask_results_do_not_depend_on_the_worker_count(tmp_path, short_study_settings):

@@ -202,6 +202,10 @@ def wear_statistics(
     ``solver`` is a diffrax solver (default Kvaerno3) or a :class:`wecjax.batched.FusedSolver`
     (forward mode only under differentiation; for ensembles :func:`ensemble_statistics` batches
     it, which is where it pays).
+
+    Reverse mode through the diffrax solves replays each chunk's accepted steps
+    (:class:`wecjax.ReplayAdjoint`): while the backward pass is in a chunk it holds that chunk's
+    record, ``settings.max_steps_per_chunk`` states per realization (10 MB each at the default).
     """
     if isinstance(solver, FusedSolver):
         one = jax.tree_util.tree_map(lambda a: a[None], waves)
