@@ -49,8 +49,9 @@ def test_bulk_modulus_gradient_by_reverse_mode_forward_mode_and_central_differen
     Here diffrax's default checkpoint recomputation gave -7.6e-11, against forward mode's
     -2.902e-11 (wecjax/adjoint.py). The bulk modulus is checked at 1e-9, not 1e-7 like the
     parameters below: at 1e-7 the discrete derivative of this kinked solve is only good to about
-    1 % in it (-2.895e-11 against -2.903e-11 here, and 1.5 % off after a rounding-level change of
-    the rhs)."""
+    1 % in it, and where within that depends on rounding (-2.895e-11 against the central
+    difference's -2.903e-11 with the radiation terms as matmuls, -2.949e-11 against -2.904e-11
+    with them as element-wise sums)."""
     t1 = 4.0
     exc = sea(params, t1=t1)
 
