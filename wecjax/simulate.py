@@ -250,6 +250,10 @@ def simulate(
         adjoint: :class:`~wecjax.adjoint.ReplayAdjoint` (default: reverse mode along the steps
             the solve took; see :mod:`wecjax.adjoint` for why not diffrax's default) or any
             diffrax adjoint, e.g. ``diffrax.ForwardMode()`` for ``jax.jvp``/``jax.jacfwd``.
+            Under ``jax.grad`` the default records ``max_steps`` states per solve (8 (n + 1)
+            bytes each: 112 MB for the default budget of a 1000 s compressible solve), so for
+            long solves lower ``max_steps`` or use the streaming statistics
+            (:mod:`wecjax.montecarlo`), which record one 50 s chunk at a time.
 
     Returns a :class:`Solution`; check ``result`` or call ``raise_for_status()``.
     """
