@@ -68,6 +68,35 @@ def test_bulk_modulus_gradient_by_reverse_mode_forward_mode_and_central_differen
     assert abs(reverse) > 0
 
 
+def test_a_failed_member_leaves_the_ensemble_gradient_finite(params):
+    """A member whose solve fails (here its step budget: 1382 steps needed, 1100 allowed) is left
+    out of an ensemble objective with a zero cotangent. Its replay stops where its forward pass
+    stopped, so the ensemble's reverse-mode gradient stays finite and is that of the member
+    that finished (against a central difference)."""
+    t1 = 4.0
+    excs = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), sea(params, hs=1.0, t1=t1), sea(params, hs=4.25, t1=t1))
+
+    def total(rg):
+        p = eqx.tree_at(lambda q: q.motor.generator_damping, params, rg)
+
+        def member(e):
+            sol = wecjax.simulate(p, e, t1=t1, save_dt=0.25, max_steps=1100)
+            return jnp.where(sol.ok, jnp.mean(sol.state("X") ** 2), 0.0), sol.ok
+
+        values, ok = jax.vmap(member)(excs)
+        return jnp.sum(values), ok
+
+    rg = float(params.motor.generator_damping)
+    (_, ok), g = jax.jit(jax.value_and_grad(total, has_aux=True))(rg)
+    assert np.asarray(ok).tolist() == [True, False]
+    # At rtol 1e-6 over 4 s from rest the discrete derivative is good to a few % here: the
+    # central difference is -1.08e-9 with a 1e-3 step and -0.98e-9 with 1e-2.
+    h = 1e-3 * rg
+    fd = float(total(rg + h)[0] - total(rg - h)[0]) / (2 * h)
+    assert np.isfinite(float(g)) and abs(float(g)) > 0
+    assert float(g) == pytest.approx(fd, rel=0.03)
+
+
 # Steps chosen where the central difference is stable to ~1e-3 against h/10 and 10 h (adaptive
 # steps make the discrete solution only piecewise smooth in the parameters at tolerance 1e-7).
 @pytest.mark.parametrize(

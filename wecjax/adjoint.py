@@ -111,13 +111,15 @@ class ReplaySolver(diffrax.AbstractWrappedSolver):
 
 
 class _Replay(diffrax.AbstractAdaptiveStepSizeController):
-    """Step along recorded accepted step ends ``step_ts`` (padded with inf), accepting each step.
+    """Step along recorded accepted step ends ``step_ts`` (padded with inf), accepting each step,
+    and stop with a failure where the record ends before ``t_end``.
 
     It is "adaptive" only so that diffrax gives the implicit solver's Newton iteration the same
     rtol, atol and norm as the forward pass's controller.
     """
 
     step_ts: jax.Array
+    t_end: jax.Array
     rtol: float | jax.Array
     atol: float | jax.Array
     norm: Callable = eqx.field(static=True)
@@ -132,19 +134,27 @@ class _Replay(diffrax.AbstractAdaptiveStepSizeController):
         index = controller_state + 1
         # diffrax's implicit Runge-Kutta solvers report a failed stage solve as an infinite error.
         converged = jnp.all(jnp.stack([jnp.all(jnp.isfinite(e)) for e in jax.tree_util.tree_leaves(y_error)]))
-        result = diffrax.RESULTS.where(converged, diffrax.RESULTS.successful, diffrax.RESULTS.dt_min_reached)
+        # The record ends before the end time where the forward pass stopped early (a failure or
+        # an event): stop there too, rather than take a step that was never taken.
+        exhausted = ~jnp.isfinite(self.step_ts[index]) & (t1 < self.t_end)
+        result = diffrax.RESULTS.where(
+            converged,
+            diffrax.RESULTS.where(exhausted, diffrax.RESULTS.max_steps_reached, diffrax.RESULTS.successful),
+            diffrax.RESULTS.dt_min_reached,
+        )
         return jnp.asarray(True), t1, self.step_ts[index], jnp.asarray(False), index, result
 
 
 @eqx.filter_custom_vjp
 def replayed_solve(diff, arrays, solve: Callable, controller, adjoint: ReplayAdjoint):
-    """``solve(diff, arrays, controller, diffrax_adjoint, record)`` with :class:`ReplayAdjoint`'s VJP.
+    """``solve(diff, arrays, controller, diffrax_adjoint, record, replay=None)`` with
+    :class:`ReplayAdjoint`'s VJP.
 
-    ``solve`` returns ``(out, step_ts, ok)``: its outputs, the recorded accepted step ends
-    (padded with inf; None unless ``record``) and whether it succeeded. ``diff`` holds what may
-    be differentiated (parameters, excitation, initial state); ``arrays`` the other arrays (save
-    times), which may not be. ``controller`` is the forward pass's adaptive controller. Returns
-    ``out``.
+    ``solve`` returns ``(out, recorded, ok)``: its outputs; when ``record``, the accepted steps as
+    ``(step ends, states at their starts)``, padded with inf (else None); and whether it
+    succeeded. ``replay``: recorded states to start each step from. ``diff`` holds what may be
+    differentiated (parameters, excitation, initial state); ``arrays = (save times,)``, which
+    may not be. ``controller`` is the forward pass's adaptive controller. Returns ``out``.
     """
     out, _, _ = solve(diff, arrays, controller, diffrax.RecursiveCheckpointAdjoint(), False)
     return out
@@ -152,21 +162,25 @@ def replayed_solve(diff, arrays, solve: Callable, controller, adjoint: ReplayAdj
 
 @replayed_solve.def_fwd
 def _replayed_solve_fwd(perturbed, diff, arrays, solve, controller, adjoint):
-    out, recorded, _ = solve(diff, arrays, controller, diffrax.RecursiveCheckpointAdjoint(), True)
-    return out, recorded
+    out, recorded, ok = solve(diff, arrays, controller, diffrax.RecursiveCheckpointAdjoint(), True)
+    return out, (recorded, ok)
 
 
 @replayed_solve.def_bwd
-def _replayed_solve_bwd(recorded, grad_out, perturbed, diff, arrays, solve, controller, adjoint):
-    step_ts, states = recorded
-    replay = _Replay(step_ts, controller.rtol, controller.atol, controller.norm)
+def _replayed_solve_bwd(residuals, grad_out, perturbed, diff, arrays, solve, controller, adjoint):
+    (step_ts, states), forward_ok = residuals
+    replay = _Replay(step_ts, arrays[0][-1], controller.rtol, controller.atol, controller.norm)
 
     def along_recorded_steps(d):
         out, _, ok = solve(d, arrays, replay, diffrax.RecursiveCheckpointAdjoint(adjoint.checkpoints), False, states)
         return out, ok
 
-    (_, ok), vjp = eqx.filter_vjp(along_recorded_steps, diff)
+    (_, replay_ok), vjp = eqx.filter_vjp(along_recorded_steps, diff)
     (grad,) = vjp((grad_out, None))
+    # NaN where the replay failed a solve the forward pass finished. A solve that failed in the
+    # forward pass is replayed up to where it stopped: its gradient stays finite, so that an
+    # ensemble that leaves failed realizations out (zero cotangents) keeps a finite gradient.
+    ok = replay_ok | ~forward_ok
     grad = jax.tree_util.tree_map(lambda g, p: jnp.where(ok, g, jnp.nan) if p else None, grad, perturbed,
                                   is_leaf=lambda x: x is None)
     return grad
