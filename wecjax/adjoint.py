@@ -38,7 +38,9 @@ times and states per solve (``max_steps`` x 14 float64 values for the 13-state m
 differentiation nothing changes: the plain solve runs, and records nothing. If a replayed step's
 implicit solve still fails (it converged in the forward pass from the same state, so only a
 rounding-level difference between the two compiled programs can make it fail) the gradient is
-NaN, not silently wrong.
+NaN, not silently wrong. A solve that failed in the forward pass (its step budget, the cylinder
+end) is replayed up to where it stopped and keeps a finite gradient, so that an ensemble that
+leaves it out (a zero cotangent) keeps a finite one too.
 """
 
 from __future__ import annotations
