@@ -15,7 +15,6 @@ with the default settings (scaled states: MPa for the pressures). A variant is
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -27,7 +26,7 @@ import numpy as np  # noqa: E402
 from wecjax import batched  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from profile_fused import fused_case  # noqa: E402  (the same case as the step profile)
+from profile_fused import fused_case, timed_solve  # noqa: E402  (the same case as the step profile)
 
 _CONTROLLER = ("pcoeff", "icoeff")
 
@@ -57,14 +56,7 @@ def main():
     def run(tol, fields):
         solver = batched.FusedSolver(method=args.method, **{k: v for k, v in fields.items() if k not in _CONTROLLER})
         ctrl = {k: v for k, v in fields.items() if k in _CONTROLLER}
-        case = fused_case(args.batch, args.duration, tol, solver, max_steps=2_000_000, **ctrl)
-        jax.block_until_ready(case.solve(case.u0, case.exc))
-        walls = []
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            sol = jax.block_until_ready(case.solve(case.u0, case.exc))
-            walls.append(time.perf_counter() - t0)
-        return sol, min(walls)
+        return timed_solve(fused_case(args.batch, args.duration, tol, solver, max_steps=2_000_000, **ctrl), args.repeats)
 
     ref, _ = run(1e-9, {})
     rows = []

@@ -12,8 +12,9 @@ Compare two commits by running it at each, alternating, several times (the machi
 Measured this way (2026-12-13, 32 lanes x 200 s, 3 alternating pairs): the radiation terms
 C z and A z as element-wise sums instead of matmuls took the body from 408 to 374 instructions
 (50 to 37 dots) and the solve from 2.47-2.83 s to 2.11-2.41 s. That change was reverted the
-same day: its rounding-level differences moved a fragile gradient check in
-tests/test_simulate.py (the bulk-modulus one) past its bound (benchmarks/README.md).
+same day, because its rounding-level differences moved a fragile gradient check in
+tests/test_simulate.py (the bulk-modulus one) past its bound, and re-applied once that check
+ran at rtol 1e-9 (benchmarks/README.md).
 """
 
 from __future__ import annotations

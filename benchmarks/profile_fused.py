@@ -80,12 +80,16 @@ def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSol
     return SimpleNamespace(exc=exc, rhs=rhs, u0=u0, low_rank=low_rank, slopes=slopes, solve=solve)
 
 
-def timed_solve(case):
-    """The case's solve, called once to compile, then timed: (solution, wall [s])."""
+def timed_solve(case, repeats: int = 1):
+    """The case's solve, called once to compile, then timed ``repeats`` times: (solution, the
+    fastest wall [s])."""
     jax.block_until_ready(case.solve(case.u0, case.exc))
-    t0 = time.perf_counter()
-    sol = jax.block_until_ready(case.solve(case.u0, case.exc))
-    return sol, time.perf_counter() - t0
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sol = jax.block_until_ready(case.solve(case.u0, case.exc))
+        walls.append(time.perf_counter() - t0)
+    return sol, min(walls)
 
 
 def main():

@@ -15,20 +15,18 @@ correction (scaled states: MPa for pressures). The wall is the fastest of ``--re
 import argparse
 import json
 import sys
-import time
+from pathlib import Path
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-import wecjax  # noqa: E402
 from wecjax import batched  # noqa: E402
-from wecjax import montecarlo as mc  # noqa: E402
-from wecjax.model import Compressible  # noqa: E402
-from wecjax.simulate import _cylinder_end_reached, sea_excitation  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from profile_fused import fused_case, timed_solve  # noqa: E402  (the same case as the step profile)
 
 
 def main():
@@ -40,33 +38,10 @@ def main():
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     log = sys.stderr if args.json else sys.stdout
-    params, model = wecjax.reference_config(), Compressible()
-    scale = model.state_scale(params)
-    keys = jax.random.split(jax.random.PRNGKey(0), args.batch)
-    exc = jax.vmap(lambda k: sea_excitation(k, wecjax.SeaState(4.25, 9.5), params.body, args.duration + 1.0))(keys)
-    u0 = jnp.broadcast_to(model.initial_state(params) / scale, (args.batch, scale.shape[0]))
-    n_samples = int(round(args.duration / 0.01))
-
-    def rhs(t, u, e):
-        return model.rhs(t, u * scale, (params, e)) / scale
-
-    low_rank, slopes = mc._scaled_low_rank(model, params, scale)
-
-    def event(u, e):
-        return _cylinder_end_reached(None, u * scale, (params, e))
 
     def run(tol, corrected):
-        f = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, 0.01, n_samples, batched.FusedSolver(), rtol=tol,
-                                                         atol=tol, event=event, low_rank_jacobian=low_rank if corrected else None,
-                                                         low_rank_slopes=slopes if corrected else None,
-                                                         max_steps=2_000_000))
-        jax.block_until_ready(f(u0, exc))
-        walls = []
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            sol = jax.block_until_ready(f(u0, exc))
-            walls.append(time.perf_counter() - t0)
-        return sol, min(walls)
+        case = fused_case(args.batch, args.duration, tol, batched.FusedSolver(low_rank_newton=corrected), max_steps=2_000_000)
+        return timed_solve(case, args.repeats)
 
     ref, _ = run(1e-9, False)
     rows = []
