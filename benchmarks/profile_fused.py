@@ -8,7 +8,8 @@ the same batch and layout, each piece a step is made of, repeated ``--reps`` tim
 compiled loop:
 
 * one right-hand-side evaluation (excitation lookup included);
-* the value, df/dt and the Jacobian (one forward-mode pass with n + 1 tangents);
+* the value, df/dt and the Jacobian (one forward-mode pass with a tangent along t and one
+  along each state whose Jacobian column is not constant: 7 + 1 of the 13 + 1 here);
 * the batch-last Gauss-Jordan inverse of the 13 x 13 Newton matrix;
 * one mat-vec with the inverse (a linear solve);
 * the scatter of up to ``max_samples_per_step`` samples into the sample buffer;
@@ -44,7 +45,6 @@ from wecjax import batched  # noqa: E402
 from wecjax import montecarlo as mc  # noqa: E402
 from wecjax.model import Compressible  # noqa: E402
 from wecjax.simulate import _cylinder_end_reached, sea_excitation  # noqa: E402
-from wecjax.solvers import _value_and_jacobians  # noqa: E402
 
 
 def loop_time(step, x0, reps):
@@ -74,10 +74,12 @@ def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSol
 
     u0 = jnp.broadcast_to(model.initial_state(params) / scale, (batch, scale.shape[0]))
     low_rank, slopes = mc._scaled_low_rank(model, params, scale) if solver.low_rank_newton else (None, None)
+    options.setdefault("constant_jacobian", mc._scaled_constant_jacobian(model, params, scale))
     solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, dt, int(round(duration / dt)), solver, rtol=tol,
                                                          atol=tol, event=event, low_rank_jacobian=low_rank,
                                                          low_rank_slopes=slopes, **options))
-    return SimpleNamespace(exc=exc, rhs=rhs, u0=u0, low_rank=low_rank, slopes=slopes, solve=solve)
+    return SimpleNamespace(exc=exc, rhs=rhs, u0=u0, low_rank=low_rank, slopes=slopes, solve=solve,
+                           constant_jacobian=options["constant_jacobian"])
 
 
 def timed_solve(case, repeats: int = 1):
@@ -119,7 +121,7 @@ def main():
     ut = jnp.asarray(u0.T) * (1 + 0.01 * jax.random.normal(jax.random.PRNGKey(1), u0.T.shape))
     ts = jnp.full((B,), 10.0)
     f_b = jax.vmap(rhs, in_axes=(0, 1, 0), out_axes=1)
-    fj_b = jax.vmap(lambda t, u, a: _value_and_jacobians(lambda tt, y: rhs(tt, y, a), t, u), in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
+    fj_b = jax.vmap(batched.jacobian_pass(rhs, ut.shape[0], case.constant_jacobian), in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
     _, (_, jac) = fj_b(ts, ut, exc)
     n = ut.shape[0]
     m = jnp.eye(n)[:, :, None] - 1e-3 * jac

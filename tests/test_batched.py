@@ -172,6 +172,31 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     assert err(corrected) < 5e-3 and err(plain) < 5e-3
 
 
+def test_constant_jacobian_columns_replace_those_tangents():
+    """``constant_jacobian`` declares columns of d rhs / du that need no tangents. _f's column
+    in y1 is (0, lam) everywhere: declared right, the solve is the one without the declaration
+    (the same Jacobian, so the same steps); declared as (0, 0), without the stiff term, the
+    Newton iteration fails on long steps and the solve takes more of them, so the declared
+    column is the one used."""
+    lam = jnp.full((2,), -2000.0)
+    y0 = jnp.array([[1.0, 0.5], [2.0, -0.3]])
+
+    def solve(constant):
+        return batched.integrate_batch(_f, lam, y0, 0.0, 0.05, 40, batched.FusedSolver(), rtol=1e-6, atol=1e-6,
+                                       constant_jacobian=constant)
+
+    plain, right, wrong = solve(None), solve(((1,), jnp.array([[0.0], [-2000.0]]))), solve(((1,), jnp.zeros((2, 1))))
+    for sol in (plain, right, wrong):
+        assert np.all(np.asarray(sol.status) == batched.DONE)
+    np.testing.assert_array_equal(np.asarray(right.num_steps), np.asarray(plain.num_steps))
+    np.testing.assert_allclose(np.asarray(right.ys), np.asarray(plain.ys), rtol=1e-12, atol=1e-14)
+    assert int(wrong.num_steps.sum()) > 2 * int(plain.num_steps.sum())
+    with pytest.raises(ValueError, match="columns"):
+        solve(((1,), jnp.zeros((2, 2))))
+    with pytest.raises(ValueError, match="indices"):
+        solve(((2,), jnp.zeros((2, 1))))
+
+
 def test_low_rank_jacobian_needs_a_kvaerno_method():
     with pytest.raises(ValueError, match="Kvaerno"):
         batched.integrate_batch(_valve, jnp.array([K_VALVE]), jnp.array([[-1.0]]), 0.0, 0.1, 5,

@@ -152,6 +152,30 @@ def test_incompressible_is_the_infinite_bulk_modulus_limit(params):
     assert errors[2] < 0.03
 
 
+def test_constant_jacobian_columns_are_those_of_the_jacobian():
+    """Compressible.constant_jacobian_columns (the radiation states' columns) against forward-mode
+    AD of the whole rhs, at states with valves open and shut, the buoy off centre, radiation
+    states non-zero and three times; Incompressible declares none (in the
+    switched model the force on the buoy depends on z only while it slides)."""
+    from wecjax.model import Compressible
+
+    params = wecjax.reference_config()
+    model = Compressible()
+    names = model.state_names(params)
+    exc = wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(4.25, 9.5), params.body, 20.0)
+    idx, cols = model.constant_jacobian_columns(params)
+    assert [names[j] for j in idx] == [f"z{i + 1}" for i in range(len(idx))] and cols.shape == (len(names), len(idx))
+    rng = np.random.default_rng(1)
+    p_hp, p_lp = float(params.hp.initial_pressure), float(params.lp.initial_pressure)
+    for t, (p_a, p_b) in zip((1.0, 7.3, 12.0), ((p_hp + 3e4, p_lp - 2e3), (p_lp - 5e3, p_hp + 1e5), (0.5 * (p_hp + p_lp),) * 2)):
+        y = model.initial_state(params).at[0].set(rng.uniform(-1, 1)).at[1].set(rng.uniform(-1, 1))
+        y = y.at[jnp.asarray(idx)].set(jnp.asarray(rng.normal(size=len(idx))))
+        y = y.at[names.index("P_A")].set(p_a).at[names.index("P_B")].set(p_b)
+        full = jax.jacfwd(lambda yy: model.rhs(t, yy, (params, exc)))(y)
+        np.testing.assert_allclose(np.asarray(cols), np.asarray(full)[:, list(idx)], rtol=1e-13, atol=0)
+    assert wecjax.Incompressible().constant_jacobian_columns(params) is None
+
+
 def test_low_rank_jacobian_is_the_valve_part_of_the_jacobian():
     """Compressible.low_rank_jacobian's a diag(kappa) b^T against forward-mode AD of the whole
     rhs minus the same with every valve shut (valve_flow = 0): equal in every column but X's,

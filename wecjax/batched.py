@@ -54,7 +54,7 @@ import numpy as np
 
 from .solvers import RosenbrockTableau, _RODAS3, _ROS3P, _value_and_jacobians
 
-__all__ = ["FusedSolver", "BatchedSolution", "inverse", "matvec", "integrate_batch"]
+__all__ = ["FusedSolver", "BatchedSolution", "inverse", "matvec", "jacobian_pass", "integrate_batch"]
 
 _TABLEAUS = {"rodas3": _RODAS3, "ros3p": _ROS3P}
 
@@ -241,6 +241,33 @@ def _freeze_converged_jvp(primals, tangents):
     return _freeze_converged(converged, z, z_next), tangents[2]
 
 
+def jacobian_pass(rhs, n: int, constant_jacobian=None):
+    """The per-lane ``(t, u, args) -> (f, (df/dt, df/du))`` of a step's start: one forward-mode
+    pass, with tangents along t and the states whose columns ``constant_jacobian`` (see
+    :func:`integrate_batch`) does not give. Under ``jax.jvp`` the value carries tangents; df/dt
+    and the Jacobian only build the iteration matrices and are held fixed (no second
+    derivatives are ever formed)."""
+    if constant_jacobian is None:
+        def full(t, u, a):
+            f, derivs = _value_and_jacobians(lambda tt, y: rhs(tt, y, a), t, u)
+            return f, jax.lax.stop_gradient(derivs)
+        return full
+    constant_idx, constant_cols = tuple(int(j) for j in constant_jacobian[0]), jax.lax.stop_gradient(constant_jacobian[1])
+    if len(set(constant_idx)) != len(constant_idx) or not all(0 <= j < n for j in constant_idx):
+        raise ValueError(f"constant_jacobian's indices must be distinct states in [0, {n}), got {constant_idx}")
+    if jnp.shape(constant_cols) != (n, len(constant_idx)):
+        raise ValueError(f"constant_jacobian's columns must have shape ({n}, {len(constant_idx)}), got {jnp.shape(constant_cols)}")
+    varying = [j for j in range(n) if j not in constant_idx]
+    sel = np.asarray(varying)
+
+    def reduced(t, u, a):
+        f, (dfdt, jac_v) = _value_and_jacobians(lambda tt, uv: rhs(tt, u.at[sel].set(uv), a), t, u[sel])
+        cols = {j: jac_v[:, i] for i, j in enumerate(varying)} | {j: constant_cols[:, i] for i, j in enumerate(constant_idx)}
+        return f, jax.lax.stop_gradient((dfdt, jnp.stack([cols[j] for j in range(n)], axis=1)))
+
+    return reduced
+
+
 class _Lanes(eqx.Module):
     """The integrator's per-lane state; vectors are (n, B), the Jacobian (n, n, B)."""
 
@@ -261,7 +288,7 @@ class _Lanes(eqx.Module):
 def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integrator: FusedSolver,
                     *, rtol: float, atol: float, pcoeff: float = 0.2, icoeff: float = 0.4,
                     h0=None, event=None, max_steps: int | None = None, low_rank_jacobian=None,
-                    low_rank_slopes=None, trace_steps: int = 0) -> BatchedSolution:
+                    low_rank_slopes=None, constant_jacobian=None, trace_steps: int = 0) -> BatchedSolution:
     """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
 
     Arguments:
@@ -287,6 +314,11 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             differentiation. Kvaerno methods only.
         low_rank_slopes: optional ``low_rank_slopes(u, args) -> kappa`` alone, evaluated at every
             iteration (default: ``low_rank_jacobian``'s first output).
+        constant_jacobian: optional ``(indices, columns)``: states whose Jacobian columns
+            d rhs / du_j are the same at every t, u and lane (a static sequence of k indices and
+            an (n, k) array, e.g. :meth:`wecjax.model.AbstractModel.constant_jacobian_columns`
+            on the scaled states). The step's forward-mode pass then carries only the other
+            n - k state tangents (and df/dt's); the Jacobian is the same.
         trace_steps: keep the end time and state of each lane's first ``trace_steps`` accepted
             steps (``BatchedSolution.step_t``, ``step_u``); 0, the default, keeps none.
     """
@@ -308,11 +340,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
 
     # Per-lane functions, vmapped so that vectors come out batch-last: (n, B), (n, n, B).
     f_b = jax.vmap(rhs, in_axes=(0, 1, 0), out_axes=1)
-    def value_and_frozen_jacobians(t, u, a):
-        # Under jax.jvp the value carries tangents; the Jacobian and df/dt only build the
-        # iteration matrices, and are held fixed (no second derivatives are ever formed).
-        f, derivs = _value_and_jacobians(lambda tt, y: rhs(tt, y, a), t, u)
-        return f, jax.lax.stop_gradient(derivs)
+    value_and_frozen_jacobians = jacobian_pass(rhs, n, constant_jacobian)
 
     fj_b = jax.vmap(value_and_frozen_jacobians, in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
     lr_b = None if low_rank_jacobian is None else jax.vmap(

@@ -71,6 +71,13 @@ class AbstractModel(eqx.Module):
         """``low_rank_jacobian(y, params)[0]`` alone (cheaper: evaluated every Newton iteration)."""
         return None
 
+    def constant_jacobian_columns(self, params: WEC):
+        """None, or ``(indices, columns)``: states j whose Jacobian column d rhs / d y_j is the
+        same at every t and y (states entering the equations linearly with constant
+        coefficients), as a static tuple of k indices and an (n, k) array. The fused integrator
+        then forms the Jacobian with k fewer tangents."""
+        return None
+
 
 def _steady_motor_speed(params: WEC):
     """omega_m with zero shaft acceleration at the initial accumulator pressures (no loss torque:
@@ -141,6 +148,15 @@ class Compressible(AbstractModel):
         a = a.at[i_pb, 2].set(-kb).at[i_hp, 2].set(1.0)  # B1
         a = a.at[i_pb, 3].set(kb).at[i_lp, 3].set(-1.0)  # B2
         return self.low_rank_slopes(y, params), a, jax.jacfwd(self._drops)(y, params).T
+
+    def constant_jacobian_columns(self, params):
+        """The radiation states z: they enter only dz/dt = A z + B V and the force - C z on the
+        buoy, so d rhs / dz_j is (0, -C_j / (m + A_inf), A[:, j], 0, ...) everywhere."""
+        n = _radiation_states(params)
+        rad, body = params.body.radiation, params.body
+        cols = jnp.zeros((7 + n, n), rad.A.dtype)
+        cols = cols.at[1].set(-rad.C / (body.mass + body.added_mass_inf)).at[2 : 2 + n].set(rad.A)
+        return tuple(range(2, 2 + n)), cols
 
     def rhs(self, t, y, args):
         params, excitation = args
