@@ -74,12 +74,12 @@ def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSol
 
     u0 = jnp.broadcast_to(model.initial_state(params) / scale, (batch, scale.shape[0]))
     low_rank, slopes = mc._scaled_low_rank(model, params, scale) if solver.low_rank_newton else (None, None)
-    options.setdefault("constant_jacobian", mc._scaled_constant_jacobian(model, params, scale))
+    options.setdefault("linear_block", mc._scaled_linear_block(model, params, scale))
     solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, dt, int(round(duration / dt)), solver, rtol=tol,
                                                          atol=tol, event=event, low_rank_jacobian=low_rank,
                                                          low_rank_slopes=slopes, **options))
     return SimpleNamespace(exc=exc, rhs=rhs, u0=u0, low_rank=low_rank, slopes=slopes, solve=solve,
-                           constant_jacobian=options["constant_jacobian"])
+                           linear_block=options["linear_block"])
 
 
 def timed_solve(case, repeats: int = 1):
@@ -121,7 +121,7 @@ def main():
     ut = jnp.asarray(u0.T) * (1 + 0.01 * jax.random.normal(jax.random.PRNGKey(1), u0.T.shape))
     ts = jnp.full((B,), 10.0)
     f_b = jax.vmap(rhs, in_axes=(0, 1, 0), out_axes=1)
-    fj_b = jax.vmap(batched.jacobian_pass(rhs, ut.shape[0], case.constant_jacobian), in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
+    fj_b = jax.vmap(batched.jacobian_pass(rhs, ut.shape[0], case.linear_block), in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
     _, (_, jac) = fj_b(ts, ut, exc)
     n = ut.shape[0]
     m = jnp.eye(n)[:, :, None] - 1e-3 * jac

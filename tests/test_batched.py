@@ -9,6 +9,7 @@ import pytest
 import wecjax
 from wecjax import batched
 from wecjax import montecarlo as mc
+from wecjax.model import LinearBlock
 from wecjax.simulate import SimulationResult
 
 LAM = -50.0  # a stiff-ish decay, so the implicit stages matter
@@ -172,29 +173,59 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     assert err(corrected) < 5e-3 and err(plain) < 5e-3
 
 
-def test_constant_jacobian_columns_replace_those_tangents():
-    """``constant_jacobian`` declares columns of d rhs / du that need no tangents. _f's column
-    in y1 is (0, lam) everywhere: declared right, the solve is the one without the declaration
-    (the same Jacobian, so the same steps); declared as (0, 0), without the stiff term, the
-    Newton iteration fails on long steps and the solve takes more of them, so the declared
-    column is the one used."""
-    lam = jnp.full((2,), -2000.0)
-    y0 = jnp.array([[1.0, 0.5], [2.0, -0.3]])
+_A_BLOCK = np.array([[-1500.0, 200.0], [-300.0, -800.0]])
 
-    def solve(constant):
-        return batched.integrate_batch(_f, lam, y0, 0.0, 0.05, 40, batched.FusedSolver(), rtol=1e-6, atol=1e-6,
-                                       constant_jacobian=constant)
 
-    plain, right, wrong = solve(None), solve(((1,), jnp.array([[0.0], [-2000.0]]))), solve(((1,), jnp.zeros((2, 1))))
-    for sol in (plain, right, wrong):
+def _with_block(t, u, _):
+    # x' = -x|x| + z1 - z2 + cos t, z' = A z + (1, 2) x: a stiff linear block (z) driven by x
+    # and felt by x' only.
+    x, z = u[0], u[1:]
+    return jnp.concatenate([jnp.stack([-x * jnp.abs(x) + z[0] - z[1] + jnp.cos(t)]), jnp.asarray(_A_BLOCK) @ z + jnp.array([1.0, 2.0]) * x])
+
+
+def _block(a):
+    return LinearBlock(indices=(1, 2), columns=jnp.asarray(np.vstack([[1.0, -1.0], a])), input=0, output=0)
+
+
+def test_block_inverse_matches_numpy():
+    rng = np.random.default_rng(2)
+    n, b, r = 9, 4, [2, 3, 5, 6]
+    w = rng.normal(size=(b, n, n)) + 20.0 * np.eye(n)
+    c = [j for j in range(n) if j not in r]
+    w[:, np.ix_(r, c)[0], np.ix_(r, c)[1]] = 0.0
+    w[:, np.ix_(c, r)[0], np.ix_(c, r)[1]] = 0.0
+    w[:, r, 7] = rng.normal(size=(b, len(r)))  # the input's column
+    w[:, 4, r] = rng.normal(size=(b, len(r)))  # the output's row
+    block = LinearBlock(indices=tuple(r), columns=jnp.zeros((n, len(r))), input=7, output=4)
+    inv = np.asarray(batched.block_inverse(jnp.asarray(np.transpose(w, (1, 2, 0))), block))
+    np.testing.assert_allclose(np.transpose(inv, (2, 0, 1)), np.linalg.inv(w), rtol=1e-12, atol=1e-14)
+
+
+def test_linear_block_gives_the_same_solution():
+    """A declared linear block (its Jacobian columns given, not differentiated; the Newton
+    matrix inverted by blocks): the same solution as without, to the solves' own error against a
+    1e-10 solve. Declared with A = 0 instead, the Newton iteration misses the block's stiffness
+    (eigenvalues ~ -1e3), fails on long steps, and the solve takes far more of them: the
+    declared columns are the ones used."""
+    y0 = jnp.array([[1.0, 0.2, -0.1], [-0.5, 0.0, 0.3]])
+
+    def solve(block, tol=1e-6):
+        sol = batched.integrate_batch(_with_block, jnp.zeros(2), y0, 0.0, 0.05, 40, batched.FusedSolver(), rtol=tol, atol=tol,
+                                      linear_block=block)
         assert np.all(np.asarray(sol.status) == batched.DONE)
-    np.testing.assert_array_equal(np.asarray(right.num_steps), np.asarray(plain.num_steps))
-    np.testing.assert_allclose(np.asarray(right.ys), np.asarray(plain.ys), rtol=1e-12, atol=1e-14)
+        return sol
+
+    ref, plain, blocked, wrong = solve(None, 1e-10), solve(None), solve(_block(_A_BLOCK)), solve(_block(np.zeros((2, 2))))
+    err = lambda sol: float(np.max(np.abs(np.asarray(sol.ys - ref.ys))))  # noqa: E731
+    assert err(plain) < 1e-5 and err(blocked) < 1e-5, (err(plain), err(blocked))
+    assert abs(int(blocked.num_steps.sum()) - int(plain.num_steps.sum())) <= 2
     assert int(wrong.num_steps.sum()) > 2 * int(plain.num_steps.sum())
     with pytest.raises(ValueError, match="columns"):
-        solve(((1,), jnp.zeros((2, 2))))
+        solve(_block(_A_BLOCK)._replace(columns=jnp.zeros((3, 3))))
     with pytest.raises(ValueError, match="indices"):
-        solve(((2,), jnp.zeros((2, 1))))
+        solve(_block(_A_BLOCK)._replace(indices=(1, 3)))
+    with pytest.raises(ValueError, match="outside"):
+        solve(_block(_A_BLOCK)._replace(input=1))
 
 
 def test_low_rank_jacobian_needs_a_kvaerno_method():

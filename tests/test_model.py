@@ -152,28 +152,35 @@ def test_incompressible_is_the_infinite_bulk_modulus_limit(params):
     assert errors[2] < 0.03
 
 
-def test_constant_jacobian_columns_are_those_of_the_jacobian():
-    """Compressible.constant_jacobian_columns (the radiation states' columns) against forward-mode
-    AD of the whole rhs, at states with valves open and shut, the buoy off centre, radiation
-    states non-zero and three times; Incompressible declares none (in the
-    switched model the force on the buoy depends on z only while it slides)."""
+def test_linear_block_is_that_of_the_jacobian():
+    """Compressible.linear_block (the radiation states) against forward-mode AD of the whole rhs,
+    at states with valves open and shut, the buoy off centre, radiation states non-zero and three
+    times: the declared columns are the Jacobian's, the block's rows meet the other states only
+    in V's column and its columns meet them only in dV/dt's row. Incompressible declares none
+    (its buoy force depends on z only while the buoy slides)."""
     from wecjax.model import Compressible
 
     params = wecjax.reference_config()
     model = Compressible()
     names = model.state_names(params)
     exc = wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(4.25, 9.5), params.body, 20.0)
-    idx, cols = model.constant_jacobian_columns(params)
-    assert [names[j] for j in idx] == [f"z{i + 1}" for i in range(len(idx))] and cols.shape == (len(names), len(idx))
+    block = model.linear_block(params)
+    r = list(block.indices)
+    c = [j for j in range(len(names)) if j not in r]
+    assert [names[j] for j in r] == [f"z{i + 1}" for i in range(len(r))] and block.columns.shape == (len(names), len(r))
+    assert names[block.input] == "V" and names[block.output] == "V"
     rng = np.random.default_rng(1)
     p_hp, p_lp = float(params.hp.initial_pressure), float(params.lp.initial_pressure)
     for t, (p_a, p_b) in zip((1.0, 7.3, 12.0), ((p_hp + 3e4, p_lp - 2e3), (p_lp - 5e3, p_hp + 1e5), (0.5 * (p_hp + p_lp),) * 2)):
         y = model.initial_state(params).at[0].set(rng.uniform(-1, 1)).at[1].set(rng.uniform(-1, 1))
-        y = y.at[jnp.asarray(idx)].set(jnp.asarray(rng.normal(size=len(idx))))
+        y = y.at[jnp.asarray(r)].set(jnp.asarray(rng.normal(size=len(r))))
         y = y.at[names.index("P_A")].set(p_a).at[names.index("P_B")].set(p_b)
-        full = jax.jacfwd(lambda yy: model.rhs(t, yy, (params, exc)))(y)
-        np.testing.assert_allclose(np.asarray(cols), np.asarray(full)[:, list(idx)], rtol=1e-13, atol=0)
-    assert wecjax.Incompressible().constant_jacobian_columns(params) is None
+        full = np.asarray(jax.jacfwd(lambda yy: model.rhs(t, yy, (params, exc)))(y))
+        np.testing.assert_allclose(np.asarray(block.columns), full[:, r], rtol=1e-13, atol=0)
+        assert np.all(full[np.ix_(r, [j for j in c if j != block.input])] == 0)
+        assert np.all(full[np.ix_([i for i in c if i != block.output], r)] == 0)
+        assert np.any(full[r, block.input] != 0) and np.any(full[block.output, r] != 0)
+    assert wecjax.Incompressible().linear_block(params) is None
 
 
 def test_low_rank_jacobian_is_the_valve_part_of_the_jacobian():

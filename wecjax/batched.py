@@ -54,7 +54,7 @@ import numpy as np
 
 from .solvers import RosenbrockTableau, _RODAS3, _ROS3P, _value_and_jacobians
 
-__all__ = ["FusedSolver", "BatchedSolution", "inverse", "matvec", "jacobian_pass", "integrate_batch"]
+__all__ = ["FusedSolver", "BatchedSolution", "inverse", "block_inverse", "matvec", "jacobian_pass", "integrate_batch"]
 
 _TABLEAUS = {"rodas3": _RODAS3, "ros3p": _ROS3P}
 
@@ -241,31 +241,69 @@ def _freeze_converged_jvp(primals, tangents):
     return _freeze_converged(converged, z, z_next), tangents[2]
 
 
-def jacobian_pass(rhs, n: int, constant_jacobian=None):
+def _check_block(block, n: int):
+    """The block's static structure, checked: (indices, the other states)."""
+    idx = tuple(int(j) for j in block.indices)
+    rest = [j for j in range(n) if j not in idx]
+    if not idx or len(set(idx)) != len(idx) or not all(0 <= j < n for j in idx):
+        raise ValueError(f"linear_block's indices must be distinct states in [0, {n}), got {idx}")
+    if block.input not in rest or block.output not in rest:
+        raise ValueError(f"linear_block's input and output must be states outside the block, got {block.input}, {block.output}")
+    if jnp.shape(block.columns) != (n, len(idx)):
+        raise ValueError(f"linear_block's columns must have shape ({n}, {len(idx)}), got {jnp.shape(block.columns)}")
+    return idx, rest
+
+
+def jacobian_pass(rhs, n: int, linear_block=None):
     """The per-lane ``(t, u, args) -> (f, (df/dt, df/du))`` of a step's start: one forward-mode
-    pass, with tangents along t and the states whose columns ``constant_jacobian`` (see
-    :func:`integrate_batch`) does not give. Under ``jax.jvp`` the value carries tangents; df/dt
-    and the Jacobian only build the iteration matrices and are held fixed (no second
-    derivatives are ever formed)."""
-    if constant_jacobian is None:
+    pass, with tangents along t and every state, or with a ``linear_block``
+    (:class:`wecjax.model.LinearBlock`) along t and the states outside it only (the block's
+    columns are given). Under ``jax.jvp`` the value carries tangents; df/dt and the Jacobian
+    only build the iteration matrices and are held fixed (no second derivatives are formed)."""
+    if linear_block is None:
         def full(t, u, a):
             f, derivs = _value_and_jacobians(lambda tt, y: rhs(tt, y, a), t, u)
             return f, jax.lax.stop_gradient(derivs)
         return full
-    constant_idx, constant_cols = tuple(int(j) for j in constant_jacobian[0]), jax.lax.stop_gradient(constant_jacobian[1])
-    if len(set(constant_idx)) != len(constant_idx) or not all(0 <= j < n for j in constant_idx):
-        raise ValueError(f"constant_jacobian's indices must be distinct states in [0, {n}), got {constant_idx}")
-    if jnp.shape(constant_cols) != (n, len(constant_idx)):
-        raise ValueError(f"constant_jacobian's columns must have shape ({n}, {len(constant_idx)}), got {jnp.shape(constant_cols)}")
-    varying = [j for j in range(n) if j not in constant_idx]
-    sel = np.asarray(varying)
+    idx, rest = _check_block(linear_block, n)
+    block_cols = jax.lax.stop_gradient(linear_block.columns)
+    sel = np.asarray(rest)
 
     def reduced(t, u, a):
-        f, (dfdt, jac_v) = _value_and_jacobians(lambda tt, uv: rhs(tt, u.at[sel].set(uv), a), t, u[sel])
-        cols = {j: jac_v[:, i] for i, j in enumerate(varying)} | {j: constant_cols[:, i] for i, j in enumerate(constant_idx)}
+        f, (dfdt, jac_rest) = _value_and_jacobians(lambda tt, uv: rhs(tt, u.at[sel].set(uv), a), t, u[sel])
+        cols = {j: jac_rest[:, i] for i, j in enumerate(rest)} | {j: block_cols[:, i] for i, j in enumerate(idx)}
         return f, jax.lax.stop_gradient((dfdt, jnp.stack([cols[j] for j in range(n)], axis=1)))
 
     return reduced
+
+
+def block_inverse(w, linear_block):
+    """``inverse(w)`` for w = alpha I + beta J, batch axis last (n, n, B), where J has the
+    structure of a :class:`wecjax.model.LinearBlock` (r: its states, c: the others): the rows
+    r of w meet c only in the input's column and the columns r meet c only in the output's row.
+    So w_rc = w_r,in e_in^T and w_cr = e_out w_out,r^T are rank one, and by the Schur complement
+
+        S = w_cc - w_cr w_rr^-1 w_rc   (w_cc with w_out,r . p taken off its (out, in) entry),
+        p = w_rr^-1 w_r,in,   q^T = w_out,r^T w_rr^-1,
+        w^-1 = [[S^-1, -S^-1 e_out q^T], [-p e_in^T S^-1, w_rr^-1 + (S^-1)_in,out p q^T]]
+
+    it takes two Gauss-Jordan inverses of sizes k and n - k and outer products, instead of one
+    of size n: 13 us against 28 us for 32 lanes of the 13-state model (k = 6; 16 against 29
+    us for 64). Without pivoting, as :func:`inverse`."""
+    n = w.shape[0]
+    idx, rest = _check_block(linear_block, n)
+    r, c = np.asarray(idx), np.asarray(rest)
+    c_in, c_out = rest.index(linear_block.input), rest.index(linear_block.output)
+    inv_rr = inverse(w[np.ix_(r, r)])
+    p = jnp.einsum("ijb,jb->ib", inv_rr, w[r, linear_block.input])
+    q = jnp.einsum("jb,jkb->kb", w[linear_block.output, r], inv_rr)
+    inv_cc = inverse(w[np.ix_(c, c)].at[c_out, c_in].add(-jnp.sum(w[linear_block.output, r] * p, axis=0)))
+    inv_cr = -inv_cc[:, c_out][:, None] * q[None]
+    inv_rc = -p[:, None] * inv_cc[c_in][None]
+    inv_rr = inv_rr + p[:, None] * (inv_cc[c_in, c_out] * q)[None]
+    full = jnp.concatenate([jnp.concatenate([inv_cc, inv_cr], axis=1), jnp.concatenate([inv_rc, inv_rr], axis=1)], axis=0)
+    back = np.argsort(np.concatenate([c, r]))
+    return full[back][:, back]
 
 
 class _Lanes(eqx.Module):
@@ -288,7 +326,7 @@ class _Lanes(eqx.Module):
 def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integrator: FusedSolver,
                     *, rtol: float, atol: float, pcoeff: float = 0.2, icoeff: float = 0.4,
                     h0=None, event=None, max_steps: int | None = None, low_rank_jacobian=None,
-                    low_rank_slopes=None, constant_jacobian=None, trace_steps: int = 0) -> BatchedSolution:
+                    low_rank_slopes=None, linear_block=None, trace_steps: int = 0) -> BatchedSolution:
     """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
 
     Arguments:
@@ -314,11 +352,10 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             differentiation. Kvaerno methods only.
         low_rank_slopes: optional ``low_rank_slopes(u, args) -> kappa`` alone, evaluated at every
             iteration (default: ``low_rank_jacobian``'s first output).
-        constant_jacobian: optional ``(indices, columns)``: states whose Jacobian columns
-            d rhs / du_j are the same at every t, u and lane (a static sequence of k indices and
-            an (n, k) array, e.g. :meth:`wecjax.model.AbstractModel.constant_jacobian_columns`
-            on the scaled states). The step's forward-mode pass then carries only the other
-            n - k state tangents (and df/dt's); the Jacobian is the same.
+        linear_block: optional :class:`wecjax.model.LinearBlock` of the (scaled) states (e.g.
+            the radiation states of the compressible model): the Jacobian is then formed with
+            tangents along the other states only, and the Newton (or Rosenbrock) matrix is
+            inverted by blocks (:func:`block_inverse`). The same matrices up to rounding.
         trace_steps: keep the end time and state of each lane's first ``trace_steps`` accepted
             steps (``BatchedSolution.step_t``, ``step_u``); 0, the default, keeps none.
     """
@@ -340,7 +377,8 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
 
     # Per-lane functions, vmapped so that vectors come out batch-last: (n, B), (n, n, B).
     f_b = jax.vmap(rhs, in_axes=(0, 1, 0), out_axes=1)
-    value_and_frozen_jacobians = jacobian_pass(rhs, n, constant_jacobian)
+    value_and_frozen_jacobians = jacobian_pass(rhs, n, linear_block)
+    invert = inverse if linear_block is None else (lambda w: block_inverse(w, linear_block))
 
     fj_b = jax.vmap(value_and_frozen_jacobians, in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
     lr_b = None if low_rank_jacobian is None else jax.vmap(
@@ -368,7 +406,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
 
     def rosenbrock_stages(s: _Lanes, h):
         tab = integrator.tableau
-        w_inv = inverse(eye / (h * tab.gamma) - s.jac)
+        w_inv = invert(eye / (h * tab.gamma) - s.jac)
         us = []
         for i in range(tab.stages):
             if i == 0 or (tab.alpha[i] == 0 and not np.any(tab.a[i, :i])):
@@ -391,7 +429,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         # simplified Newton with M = (I - h gamma J)^-1 from the step's start.
         tab = _ESDIRK[integrator.method][0]
         g = float(tab.a_diagonal[1])
-        m_inv = inverse(eye - (h * g) * s.jac)
+        m_inv = invert(eye - (h * g) * s.jac)
         if lr_b is not None:
             # J = (rest) + a diag(kappa) b^T, with kappa jumping as valves open and shut: each
             # iteration corrects M for kappa at its iterate, term by term (Sherman-Morrison; exact

@@ -14,7 +14,7 @@ the same for pressures (1e7 Pa) and displacements (1 m).
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
@@ -24,7 +24,33 @@ from . import pto
 from .params import WEC
 from .waves import ExcitationHistory
 
-__all__ = ["AbstractModel", "Compressible", "Incompressible", "LinearDamper"]
+__all__ = ["AbstractModel", "Compressible", "Incompressible", "LinearDamper", "LinearBlock"]
+
+
+class LinearBlock(NamedTuple):
+    """States r of a model that form a linear subsystem with constant coefficients, coupled to
+    the other states through one of them each way (the radiation states: driven by V, felt
+    through dV/dt). In the Jacobian J = d rhs / dy:
+
+    * the columns of r are the same at every t and y: ``columns`` (n, k);
+    * rows r have non-zero entries outside the block only in the column of ``input``;
+    * columns r have non-zero entries outside the block only in the row of ``output``.
+
+    The fused integrator (:func:`wecjax.batched.integrate_batch`) then takes tangents only
+    along the other states when it forms J, and inverts its Newton matrix by the Schur
+    complement of the block, whose coupling is then rank one
+    (:func:`wecjax.batched.block_inverse`).
+
+    Attributes:
+        indices: the block's states (a tuple of distinct ints).
+        columns: d rhs / dy_r, shape (n, k).
+        input, output: the state indices described above (outside the block).
+    """
+
+    indices: tuple
+    columns: jax.Array
+    input: int
+    output: int
 
 
 def _radiation_states(params: WEC) -> int:
@@ -71,11 +97,10 @@ class AbstractModel(eqx.Module):
         """``low_rank_jacobian(y, params)[0]`` alone (cheaper: evaluated every Newton iteration)."""
         return None
 
-    def constant_jacobian_columns(self, params: WEC):
-        """None, or ``(indices, columns)``: states j whose Jacobian column d rhs / d y_j is the
-        same at every t and y (states entering the equations linearly with constant
-        coefficients), as a static tuple of k indices and an (n, k) array. The fused integrator
-        then forms the Jacobian with k fewer tangents."""
+    def linear_block(self, params: WEC) -> LinearBlock | None:
+        """None, or the :class:`LinearBlock` of states that form a linear subsystem with constant
+        coefficients (the fused integrator then forms the Jacobian with fewer tangents and
+        inverts its Newton matrix by blocks)."""
         return None
 
 
@@ -149,14 +174,15 @@ class Compressible(AbstractModel):
         a = a.at[i_pb, 3].set(kb).at[i_lp, 3].set(-1.0)  # B2
         return self.low_rank_slopes(y, params), a, jax.jacfwd(self._drops)(y, params).T
 
-    def constant_jacobian_columns(self, params):
-        """The radiation states z: they enter only dz/dt = A z + B V and the force - C z on the
-        buoy, so d rhs / dz_j is (0, -C_j / (m + A_inf), A[:, j], 0, ...) everywhere."""
+    def linear_block(self, params):
+        """The radiation states z: dz/dt = A z + B V, and they enter the rest only through the
+        force - C z on the buoy. So d rhs / dz_j is (0, -C_j / (m + A_inf), A[:, j], 0, ...)
+        everywhere, V is the block's input and dV/dt its output."""
         n = _radiation_states(params)
         rad, body = params.body.radiation, params.body
         cols = jnp.zeros((7 + n, n), rad.A.dtype)
         cols = cols.at[1].set(-rad.C / (body.mass + body.added_mass_inf)).at[2 : 2 + n].set(rad.A)
-        return tuple(range(2, 2 + n)), cols
+        return LinearBlock(indices=tuple(range(2, 2 + n)), columns=cols, input=1, output=1)
 
     def rhs(self, t, y, args):
         params, excitation = args

@@ -256,14 +256,13 @@ def _scaled_low_rank(model: AbstractModel, params: WEC, scale):
     return jacobian, slopes
 
 
-def _scaled_constant_jacobian(model: AbstractModel, params: WEC, scale):
-    """The model's ``constant_jacobian_columns`` on the scaled states u = y / scale (entry (i, j)
-    of d f_u / du is that of d f_y / dy times scale_j / scale_i), or None."""
-    constant = model.constant_jacobian_columns(params)
-    if constant is None:
+def _scaled_linear_block(model: AbstractModel, params: WEC, scale):
+    """The model's ``linear_block`` on the scaled states u = y / scale (entry (i, j) of d f_u / du
+    is that of d f_y / dy times scale_j / scale_i), or None."""
+    block = model.linear_block(params)
+    if block is None:
         return None
-    idx, cols = constant
-    return idx, cols * scale[jnp.asarray(idx)][None, :] / scale[:, None]
+    return block._replace(columns=block.columns * scale[jnp.asarray(block.indices)][None, :] / scale[:, None])
 
 
 def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model: AbstractModel, settings: StreamSettings,
@@ -291,7 +290,7 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
         return _cylinder_end_reached(None, u * scale, (params, exc))
 
     low_rank, slopes = _scaled_low_rank(model, params, scale) if solver.low_rank_newton and solver.uses_newton else (None, None)
-    constant_jacobian = _scaled_constant_jacobian(model, params, scale)
+    linear_block = _scaled_linear_block(model, params, scale)
 
     fold = jax.vmap(lambda sums, sign, alive, t_a, ys, result, steps, exc: _fold_chunk(
         sums, sign, alive, t_a, t_a + local, ys, result, steps, params, exc, levels, model, s), in_axes=(0, 0, 0, None, 0, 0, 0, 0))
@@ -304,7 +303,7 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
         sol = batched.integrate_batch(rhs, exc, u, t_a, s.sample_dt, per_solve * n, solver, rtol=s.rtol, atol=s.atol,
                                       pcoeff=s.pcoeff, icoeff=s.icoeff, h0=h, event=event,
                                       max_steps=per_solve * s.max_steps_per_chunk, low_rank_jacobian=low_rank,
-                                      low_rank_slopes=slopes, constant_jacobian=constant_jacobian)
+                                      low_rank_slopes=slopes, linear_block=linear_block)
         ys = sol.ys * scale
         # A chunk whose samples are all finite was integrated before any failure (samples after
         # a lane stops stay NaN); the first one that is not gets the lane's outcome.
