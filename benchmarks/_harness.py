@@ -110,13 +110,21 @@ def casadi_job(job):
     return {"ok": True, "wall_s": wall, "build_s": build, "bore": bore, "ring": ring}
 
 
-def run_pool(fn, jobs, processes):
+def _pin_worker(cpus):
+    """Pin this pool worker (the i-th of its pool) to the i-th of ``cpus``."""
+    import multiprocessing as mp
+
+    os.sched_setaffinity(0, {cpus[(mp.current_process()._identity[0] - 1) % len(cpus)]})
+
+
+def run_pool(fn, jobs, processes, pin=False):
     """Run jobs in a pool of ``processes`` workers (spawned, so no JAX state is forked); return
-    (results in order, wall time of the whole batch)."""
+    (results in order, wall time of the whole batch). With ``pin``, each worker is pinned to
+    its own CPU, as ``wecjax_pool(pin=True)`` does."""
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")
-    with ctx.Pool(processes) as pool:
+    with ctx.Pool(processes, initializer=_pin_worker if pin else None, initargs=(sorted(os.sched_getaffinity(0)),) if pin else ()) as pool:
         pool.map(_warm, range(processes))  # start-up (imports) outside the timing
         t0 = time.perf_counter()
         out = pool.map(fn, jobs, chunksize=1)
@@ -158,7 +166,8 @@ def make_solver(solver: str):
     """A wecjax solver by name: a diffrax solver ("Kvaerno3", ...), one of ``wecjax.solvers``
     ("Rodas3", "Ros3p"), or the fused ensemble integrator: "fused" (Kvaerno4, as ``wecjax run`` uses it for the
     compressible model), "fused-plain" (Kvaerno3 without the valve-aware Newton iteration, as ``wecjax optimise``
-    uses it), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-rodas3", "fused-kvaerno4-newton2" (Kvaerno4
+    uses it), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
+    the radiation states: every state's Jacobian tangent and one 13 x 13 inverse), "fused-rodas3", "fused-kvaerno4-newton2" (Kvaerno4
     with 2 Newton iterations per stage instead of 3)."""
     import diffrax
 
@@ -169,6 +178,8 @@ def make_solver(solver: str):
         return batched.FusedSolver(method="kvaerno4")
     if solver == "fused-plain":  # without the valve-aware Newton iteration
         return batched.FusedSolver(low_rank_newton=False)
+    if solver == "fused-full-jacobian":  # "fused" without the radiation states' linear block
+        return batched.FusedSolver(method="kvaerno4", linear_block=False)
     if solver == "fused-kvaerno4-newton2":
         return batched.FusedSolver(method="kvaerno4", newton_iterations=2)
     if solver.startswith("fused-"):
@@ -211,9 +222,11 @@ def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kv
 barrier = None  # set in the pool workers of wecjax_pool, so that their timed calls start together
 
 
-def _wecjax_worker_init(b):
+def _wecjax_worker_init(b, cpus=None):
     global barrier
     barrier = b
+    if cpus:
+        _pin_worker(cpus)  # before JAX starts: XLA then runs this worker on one thread
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -229,18 +242,19 @@ def _wecjax_job(job):
     return out
 
 
-def wecjax_pool(keys, levels, T, t_start, *, hs, tp, tol, solver, processes):
+def wecjax_pool(keys, levels, T, t_start, *, hs, tp, tol, solver, processes, pin=False):
     """The ensemble split over ``processes`` worker processes (one per core), each running its
     share as one jitted ensemble; each compiles, then all start the timed call together (a
-    barrier). Returns the merged per-realization results, the slowest worker's timed wall and
-    the slowest compile."""
+    barrier). With ``pin``, worker i is pinned to the i-th CPU of this process's affinity set
+    before JAX starts, so XLA runs it on one thread. Returns the merged per-realization results,
+    the slowest worker's timed wall and the slowest compile."""
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")
     parts = np.array_split(np.asarray(keys), processes)
     b = ctx.Manager().Barrier(processes)
     jobs = [dict(keys=k, levels=np.asarray(levels), T=T, t_start=t_start, hs=hs, tp=tp, tol=tol, solver=solver) for k in parts]
-    with ctx.Pool(processes, initializer=_wecjax_worker_init, initargs=(b,)) as pool:
+    with ctx.Pool(processes, initializer=_wecjax_worker_init, initargs=(b, sorted(os.sched_getaffinity(0)) if pin else None)) as pool:
         res = pool.map(_wecjax_job, jobs, chunksize=1)
     return {"ok": all(r["ok"] for r in res), "bore": np.concatenate([r["bore"] for r in res]),
             "ring": np.concatenate([r["ring"] for r in res]), "wall_s": max(r["wall_s"] for r in res),

@@ -74,7 +74,7 @@ def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSol
 
     u0 = jnp.broadcast_to(model.initial_state(params) / scale, (batch, scale.shape[0]))
     low_rank, slopes = mc._scaled_low_rank(model, params, scale) if solver.low_rank_newton else (None, None)
-    options.setdefault("linear_block", mc._scaled_linear_block(model, params, scale))
+    options.setdefault("linear_block", mc._scaled_linear_block(model, params, scale) if solver.linear_block else None)
     solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, dt, int(round(duration / dt)), solver, rtol=tol,
                                                          atol=tol, event=event, low_rank_jacobian=low_rank,
                                                          low_rank_slopes=slopes, **options))

@@ -13,6 +13,10 @@ states under the same excitation table (``_harness.py``):
 * **scipy** ``solve_ivp`` Radau, BDF, LSODA on a pure-numpy right-hand side
   (``_numpy_model.py``), one process per core (a ``multiprocessing`` pool, as a user with a
   process pool would run it).
+* **Pinning.** Every pool worker (all methods) is pinned to its own CPU unless ``--no-pin``.
+  For wecjax this matters: an unpinned JAX process spreads its tiny XLA kernels over the
+  machine's threads, and the 2-process ensemble ran 1.48x faster pinned
+  (``ensemble_ab.py``); scipy and CVODES workers are single-threaded anyway.
 * **CasADi + CVODES** (``_casadi_model.py``): the right-hand side as a CasADi expression,
   the excitation as a CasADi B-spline interpolant, the exact Jacobian by CasADi's AD, the
   Newton convergence coefficient tightened to 1e-3 (with the default 0.1 it fails on some
@@ -72,6 +76,7 @@ def parse_args(argv=None):
     p.add_argument("--tolerances", type=float, nargs="+", default=[1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8])
     p.add_argument("--methods", default="LSODA,BDF,Radau", help="scipy methods, comma-separated ('' for none)")
     p.add_argument("--no-casadi", action="store_true")
+    p.add_argument("--no-pin", action="store_true", help="do not pin each pool worker (all methods) to its own CPU")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--reference-cache", default="results/benchmarks/reference.npz", help="where the tight reference is kept for reuse")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout, the log on stderr")
@@ -81,6 +86,7 @@ def parse_args(argv=None):
 def main(argv=None):
     args = parse_args(argv)
     out = sys.stderr if args.json else sys.stdout
+    pin = not args.no_pin
 
     def log(*a):
         print(*a, file=out, flush=True)
@@ -114,7 +120,7 @@ def main(argv=None):
     rows = []
     cross = None
     if not args.no_casadi:
-        res, _ = hz.run_pool(hz.casadi_job, [dict(j, rtol=1e-10, atol=1e-10) for j in jobs], args.processes)
+        res, _ = hz.run_pool(hz.casadi_job, [dict(j, rtol=1e-10, atol=1e-10) for j in jobs], args.processes, pin=pin)
         if all(r["ok"] for r in res):
             cross = hz.errors([r["bore"] for r in res], [r["ring"] for r in res], ref)
             log(f"reference cross-check: CVODES at 1e-10 differs from it by {cross:.2e} (wear-profile error)")
@@ -142,14 +148,14 @@ def main(argv=None):
             params, sea, check, levels, T, t0s, rtol=tol, atol=tol, solver=w))
     for method in [m for m in args.methods.split(",") if m]:
         def run(tol, method=method):
-            res, wall = hz.run_pool(hz.scipy_job, [dict(j, method=method, rtol=tol, atol=tol) for j in jobs], args.processes)
+            res, wall = hz.run_pool(hz.scipy_job, [dict(j, method=method, rtol=tol, atol=tol) for j in jobs], args.processes, pin=pin)
             ok = all(r["ok"] for r in res)
             return {"ok": ok, "wall_s": wall, "bore": [r.get("bore") for r in res], "ring": [r.get("ring") for r in res],
                     "message": "; ".join(r.get("message", "") for r in res if not r["ok"])} if ok else {"ok": False, "wall_s": wall, "message": res[0].get("message", "")}
         matched[method] = ladder(method, run)
     if not args.no_casadi:
         def run_c(tol):
-            res, wall = hz.run_pool(hz.casadi_job, [dict(j, rtol=tol, atol=tol) for j in jobs], args.processes)
+            res, wall = hz.run_pool(hz.casadi_job, [dict(j, rtol=tol, atol=tol) for j in jobs], args.processes, pin=pin)
             ok = all(r["ok"] for r in res)
             out = {"ok": ok, "wall_s": wall, "build_s": float(np.mean([r["build_s"] for r in res]))}
             if ok:
@@ -164,7 +170,7 @@ def main(argv=None):
         if w is None:
             continue
         f = hz.wecjax_pool(np.asarray(keys), levels, T, t0s, hs=args.hs, tp=args.tp, tol=w["tol"], solver=wsolver,
-                           processes=args.processes)
+                           processes=args.processes, pin=pin)
         f["throughput"] = args.realizations * T / f["wall_s"]
         fulls[wname(wsolver)] = {k: v for k, v in f.items() if k not in ("bore", "ring")}
         log(f"{wname(wsolver)} ensemble of {args.realizations} at tol {w['tol']:g} on {args.processes} processes: {f['wall_s']:.1f} s, "
@@ -176,7 +182,7 @@ def main(argv=None):
     ours = full["throughput"] if full else float("nan")
     record = {
         "n_realizations": args.realizations,
-        "duration_s": T, "t_start_s": t0s, "hs": args.hs, "tp": args.tp, "processes": args.processes,
+        "duration_s": T, "t_start_s": t0s, "hs": args.hs, "tp": args.tp, "processes": args.processes, "pinned": pin,
         "target_error": args.target,
         "wear_profile_error": w["error"] if w else None,
         "wecjax_tolerance": w["tol"] if w else None,

@@ -24,6 +24,11 @@ batch axis:
 * the matrix inverse is written in jnp with the batch axis last (no pivoting, see
   :func:`inverse`), so XLA vectorises it across lanes instead of calling LAPACK per lane,
   and each linear solve is a mat-vec;
+* with ``linear_block`` (:class:`wecjax.model.LinearBlock`: the compressible model's six
+  radiation states, linear with constant coefficients, driven by V and felt through dV/dt),
+  the forward-mode pass carries tangents only along the other states (8 instead of 14 for
+  the 13-state model), and the inverse is taken by the Schur complement of the block, whose
+  coupling is then rank one (:func:`block_inverse`); a 32-lane step is ~15 % cheaper;
 * the solution is written straight into a sample buffer on the uniform grid t0 + i dt by
   cubic Hermite interpolation, at most ``max_samples_per_step`` samples per step (the step
   size is capped so a step never holds more); the writes are one scatter per iteration, and
@@ -121,6 +126,9 @@ class FusedSolver(eqx.Module):
             (``benchmarks/valve_newton.py``); on 2 lanes 14-19 % fewer steps but no faster,
             and forward-mode gradients of small batches are 1.3-1.5x slower with it (each
             iteration costs more), so ``wecjax optimise`` turns it off.
+        linear_block: for a model with a ``linear_block`` (the compressible model's radiation
+            states), form the Jacobian without their tangents and invert the Newton matrix by
+            blocks (``integrate_batch``'s ``linear_block``); the same matrices up to rounding.
         solve_length: in the streaming statistics (:func:`wecjax.montecarlo.ensemble_statistics`),
             one batched solve spans the longest whole number of streaming chunks that is at most
             this long [s] (at least one chunk), and its samples are folded chunk by chunk. The
@@ -143,6 +151,7 @@ class FusedSolver(eqx.Module):
     newton_tolerance: float = eqx.field(static=True, default=0.01)
     first_step: float = eqx.field(static=True, default=1e-4)
     low_rank_newton: bool = eqx.field(static=True, default=True)
+    linear_block: bool = eqx.field(static=True, default=True)
     solve_length: float = eqx.field(static=True, default=300.0)
 
     def __check_init__(self):

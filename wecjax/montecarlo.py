@@ -290,7 +290,7 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
         return _cylinder_end_reached(None, u * scale, (params, exc))
 
     low_rank, slopes = _scaled_low_rank(model, params, scale) if solver.low_rank_newton and solver.uses_newton else (None, None)
-    linear_block = _scaled_linear_block(model, params, scale)
+    linear_block = _scaled_linear_block(model, params, scale) if solver.linear_block else None
 
     fold = jax.vmap(lambda sums, sign, alive, t_a, ys, result, steps, exc: _fold_chunk(
         sums, sign, alive, t_a, t_a + local, ys, result, steps, params, exc, levels, model, s), in_axes=(0, 0, 0, None, 0, 0, 0, 0))

@@ -1,0 +1,106 @@
+"""Matched accuracy on the whole throughput ensemble, not only on the check realizations.
+
+``throughput.py`` matches accuracy on a few check realizations against a 1e-9 reference (226 s
+per realization). This script asks whether the matched tolerances hold on the whole ensemble
+it then times (the same keys: ``--realizations`` x 1500 s, Hs = 4.25 m, statistics from 500 s):
+
+* the reference is wecjax's fused Kvaerno4 at ``--ref-tol`` (1e-6 by default; on the 4 check
+  realizations it is within 4.6e-7 of the 1e-9 reference, ``work_precision.py``), cross-checked
+  by CVODES at the same tolerance;
+* each solver at each listed tolerance is compared realization by realization, with the error
+  of ``throughput.py`` (the larger of max|dh_b| / max h_b and |dh_ring| / h_ring), and on the
+  ensemble mean of the bore profile and ring wear, which is what a wear estimate uses.
+
+    python benchmarks/ensemble_accuracy.py [--realizations 64] [--wecjax-tols 1e-4 1e-5]
+        [--lsoda-tols 1e-7] [--cvodes-tols 1e-6] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+import wecjax  # noqa: E402
+from wecjax import montecarlo as mc  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _harness as hz  # noqa: E402
+
+
+def summary(bores, rings, ref_bores, ref_rings):
+    """Per-realization errors (median, 90th percentile, max, how many above 1e-3 and 1e-2) and
+    the error of the ensemble means."""
+    e = np.array([hz.wear_error(b, r, rb, rr) for b, r, rb, rr in zip(bores, rings, ref_bores, ref_rings)])
+    mean = hz.wear_error(np.mean(bores, axis=0), np.mean(rings), np.mean(ref_bores, axis=0), np.mean(ref_rings))
+    return {"median": float(np.median(e)), "p90": float(np.quantile(e, 0.9)), "max": float(e.max()), "argmax": int(e.argmax()),
+            "above_1e-3": int(np.sum(e > 1e-3)), "above_1e-2": int(np.sum(e > 1e-2)), "ensemble_mean_error": float(mean),
+            "per_realization": e.tolist()}
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--realizations", type=int, default=64)
+    p.add_argument("--duration", type=float, default=1500.0)
+    p.add_argument("--t-start", type=float, default=500.0)
+    p.add_argument("--ref-tol", type=float, default=1e-6)
+    p.add_argument("--wecjax-tols", type=float, nargs="*", default=[1e-4, 1e-5])
+    p.add_argument("--lsoda-tols", type=float, nargs="*", default=[1e-7])
+    p.add_argument("--cvodes-tols", type=float, nargs="*", default=[1e-6])
+    p.add_argument("--processes", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args()
+    log = (lambda *a: print(*a, file=sys.stderr, flush=True)) if args.json else print
+    params = wecjax.reference_config()
+    sea = wecjax.SeaState(4.25, 9.5)
+    T, t0s = args.duration, args.t_start
+    levels = mc.default_levels(params, 0.05)
+    keys = jax.random.split(jax.random.PRNGKey(args.seed), args.realizations)  # throughput.py's ensemble
+    record = {"realizations": args.realizations, "duration_s": T, "t_start_s": t0s, "ref_tol": args.ref_tol,
+              "machine": {"cpu_model": hz.cpu_model(), "nproc": os.cpu_count(), "load_average_at_start": os.getloadavg()[0]},
+              "date": time.strftime("%Y-%m-%d %H:%M"), "results": []}
+
+    def wecjax_run(tol):
+        return hz.wecjax_pool(np.asarray(keys), levels, T, t0s, hs=4.25, tp=9.5, tol=tol, solver="fused", processes=args.processes)
+
+    ref = wecjax_run(args.ref_tol)
+    log(f"reference: wecjax fused Kvaerno4 at {args.ref_tol:g}, {args.realizations} x {T:g} s, {ref['wall_s']:.1f} s, failed {ref['failed']}")
+    rb, rr = ref["bore"], ref["ring"]
+
+    def report(name, tol, bores, rings, wall):
+        s = summary(bores, rings, rb, rr)
+        record["results"].append({"solver": name, "tol": tol, "wall_s": wall, **s})
+        log(f"  {name:8s} {tol:7.0e}: per realization median {s['median']:.1e}, 90 % {s['p90']:.1e}, max {s['max']:.2e} "
+            f"(#{s['argmax']}), {s['above_1e-3']} above 1e-3, {s['above_1e-2']} above 1e-2; ensemble mean {s['ensemble_mean_error']:.1e}")
+
+    for tol in args.wecjax_tols:
+        f = wecjax_run(tol)
+        report("wecjax", tol, f["bore"], f["ring"], f["wall_s"])
+    if args.lsoda_tols or args.cvodes_tols:
+        excs = [wecjax.sea_excitation(k, sea, params.body, T) for k in keys]
+        jobs = hz.foreign_inputs(params, excs, T, t0s, levels)
+        for name, fn, tols in (("CVODES", hz.casadi_job, [args.ref_tol, *args.cvodes_tols]), ("LSODA", hz.scipy_job, args.lsoda_tols)):
+            for tol in dict.fromkeys(tols):
+                extra = {"method": "LSODA"} if name == "LSODA" else {}
+                res, wall = hz.run_pool(fn, [dict(j, rtol=tol, atol=tol, **extra) for j in jobs], args.processes)
+                if not all(r["ok"] for r in res):
+                    log(f"  {name} {tol:g}: {sum(not r['ok'] for r in res)} realizations failed")
+                    record["results"].append({"solver": name, "tol": tol, "wall_s": wall, "failed": sum(not r["ok"] for r in res)})
+                    continue
+                report(name, tol, [r["bore"] for r in res], [r["ring"] for r in res], wall)
+    if args.json:
+        print(json.dumps(record, indent=1))
+
+
+if __name__ == "__main__":
+    main()
