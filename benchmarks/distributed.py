@@ -9,14 +9,16 @@ configuration in a fresh subprocess and a fresh output folder:
 * ``devices-D``: one process with D JAX CPU devices (``jax_num_cpu_devices``; ``wecjax run
   --devices D``), the fused solver running D batches at once, one per device
   (``montecarlo.sharded_ensemble_statistics``, a ``jax.shard_map``);
-* ``dask-N``: a Dask ``LocalCluster`` of N single-threaded worker processes, one task per
-  batch (``wecjax run --workers N``; on a cluster, ``--scheduler ADDRESS``).
+* ``dask-N``: a Dask ``LocalCluster`` of N single-threaded worker processes, each pinned to its
+  own CPU, one task per batch (``wecjax run --workers N``, ``wecjax.cluster.local_client``; on a
+  cluster, ``--scheduler ADDRESS``); with ``--unpinned``, also ``dask-N-unpinned``, the same
+  without pinning (``wecjax run --workers N --no-pin``).
 
 Reports the wall time (compile included: each worker compiles once), the speed-up over the
 in-process run and over one Dask worker, and whether the Dask runs with 1 and N workers gave
 bit-identical batches, and how far the D-device batches are from the one-device ones.
 
-    python benchmarks/distributed.py [--realizations 16 --batch 4 --duration 300 --workers 1 2 --devices 2] [--json]
+    python benchmarks/distributed.py [--realizations 16 --batch 4 --duration 300 --workers 1 2 --devices 2] [--unpinned] [--json]
 """
 
 from __future__ import annotations
@@ -32,20 +34,22 @@ from pathlib import Path
 STUDY = r"""
 import json, sys, time
 import jax
-n, batch, duration, workers, devices, out = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), sys.argv[6]
+n, batch, duration, workers, devices, out, pin = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), sys.argv[6], sys.argv[7] == "pin"
 jax.config.update("jax_num_cpu_devices", devices)
 jax.config.update("jax_enable_x64", True)
 from wecjax.study import StudySettings, run_study
 s = StudySettings(realizations=n, batch=batch, duration=duration, t_start=duration / 3, incompressible=False)
 client = None
 if workers > 0:
-    from dask.distributed import Client, LocalCluster
-    client = Client(LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None))
+    from wecjax.cluster import local_client
+    client = local_client(workers, pin=pin)
 t = time.perf_counter()
 summary = run_study(s, out, client=client)
 wall = time.perf_counter() - t
 if client is not None:
+    cluster = client.cluster
     client.close()
+    cluster.close()
 print(json.dumps({"wall_s": wall, "bore_peak": max(summary["bore_wear_rate"]), "n": summary["n_realizations"]}))
 """
 
@@ -75,36 +79,39 @@ def main():
     p.add_argument("--duration", type=float, default=300.0)
     p.add_argument("--workers", type=int, nargs="+", default=[1, os.cpu_count() or 1])
     p.add_argument("--devices", type=int, nargs="+", default=[os.cpu_count() or 1], help="in-process device counts besides 1")
+    p.add_argument("--unpinned", action="store_true", help="also run each Dask configuration with unpinned workers")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     log = sys.stderr if args.json else sys.stdout
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
-        rows["in-process"] = run(STUDY, [args.realizations, args.batch, args.duration, 0, 1, f"{tmp}/inproc"])
+        rows["in-process"] = run(STUDY, [args.realizations, args.batch, args.duration, 0, 1, f"{tmp}/inproc", "-"])
         print(f"in-process, 1 device: {rows['in-process']['wall_s']:.1f} s", file=log, flush=True)
         for d in (d for d in args.devices if d > 1):
-            rows[f"devices-{d}"] = run(STUDY, [args.realizations, args.batch, args.duration, 0, d, f"{tmp}/dev{d}"])
+            rows[f"devices-{d}"] = run(STUDY, [args.realizations, args.batch, args.duration, 0, d, f"{tmp}/dev{d}", "-"])
             rows[f"devices-{d}"]["max_relative_difference_to_one_device"] = _difference(Path(tmp) / "inproc", Path(tmp) / f"dev{d}")
             print(f"in-process, {d} devices: {rows[f'devices-{d}']['wall_s']:.1f} s; batches differ from the 1-device ones by "
                   f"{rows[f'devices-{d}']['max_relative_difference_to_one_device']:.1e} at most (ring, energy)", file=log, flush=True)
         for w in args.workers:
-            rows[f"dask-{w}"] = run(STUDY, [args.realizations, args.batch, args.duration, w, 1, f"{tmp}/dask{w}"])
-            print(f"dask, {w} workers: {rows[f'dask-{w}']['wall_s']:.1f} s", file=log, flush=True)
+            for suffix in ("", "-unpinned") if args.unpinned else ("",):
+                key = f"dask-{w}{suffix}"
+                rows[key] = run(STUDY, [args.realizations, args.batch, args.duration, w, 1, f"{tmp}/{key}", "-" if suffix else "pin"])
+                print(f"dask, {w} workers{', unpinned' if suffix else ', pinned'}: {rows[key]['wall_s']:.1f} s", file=log, flush=True)
         import numpy as np
 
         identical = None
         if len(args.workers) > 1:
-            a, b = Path(tmp) / f"dask{args.workers[0]}" / "batches", Path(tmp) / f"dask{args.workers[-1]}" / "batches"
+            a, b = Path(tmp) / f"dask-{args.workers[0]}" / "batches", Path(tmp) / f"dask-{args.workers[-1]}" / "batches"
             identical = True
             for f in sorted(a.glob("*.npz")):
                 with np.load(f) as x, np.load(b / f.name) as y:
                     identical &= all(np.array_equal(x[k], y[k]) for k in x.files)
-            print(f"dask {args.workers[0]} vs {args.workers[-1]} workers: batches bit-identical: {identical}", file=log)
+            print(f"dask {args.workers[0]} vs {args.workers[-1]} workers (pinned): batches bit-identical: {identical}", file=log)
     base = rows["in-process"]["wall_s"]
     one = rows.get(f"dask-{args.workers[0]}", {}).get("wall_s")
     for k, r in rows.items():
         r["speedup_vs_in_process"] = base / r["wall_s"]
-        if one and k.startswith("dask"):
+        if one and k.startswith("dask") and not k.endswith("unpinned"):
             r["speedup_vs_one_worker"] = one / r["wall_s"]
         print(f"  {k:12s}: {r['wall_s']:7.1f} s, x{r['speedup_vs_in_process']:.2f} vs in-process"
               + (f", x{r['speedup_vs_one_worker']:.2f} vs 1 worker" if "speedup_vs_one_worker" in r else ""), file=log)

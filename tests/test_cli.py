@@ -99,10 +99,11 @@ def test_optimise_json(capsys):
     assert result["settings"]["solver"] == "fused"  # the default: forward-mode gradients through the fused solver
 
 
-def test_run_refuses_a_negative_device_count(tmp_path, capsys):
-    assert main(["run", "--devices", "-1", "--out", str(tmp_path / "o")]) == 2
+@pytest.mark.parametrize("flag", ["--devices", "--workers"])
+def test_run_refuses_a_negative_device_or_worker_count(flag, tmp_path, capsys):
+    assert main(["run", flag, "-1", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("wecjax: error:") and "--devices" in err
+    assert err.startswith("wecjax: error:") and flag in err
     assert not (tmp_path / "o").exists()  # refused before any work
 
 

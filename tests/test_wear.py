@@ -187,21 +187,34 @@ def test_reverse_mode_through_the_vmapped_streaming_solve_matches_central_differ
 
 def test_dask_results_do_not_depend_on_the_worker_count(tmp_path, short_study_settings):
     # Each batch is one task and the same computation on whichever worker runs it (Dask's
-    # workers are single-threaded, OMP_NUM_THREADS=1), so one worker and two workers must give
-    # the same batches bit for bit. (In-process runs use XLA's multi-threaded CPU code and can
-    # differ from both in the last digits: rounding, not physics.)
+    # workers are single-threaded, OMP_NUM_THREADS=1, and each is pinned to one CPU, so XLA's
+    # thread pool has the same size in each), so one worker and two workers must give the same
+    # batches bit for bit. (In-process runs use XLA's multi-threaded CPU code and can differ
+    # from both in the last digits: rounding, not physics.)
     import dataclasses
+    import os
 
-    distributed = pytest.importorskip("dask.distributed")
+    pytest.importorskip("dask.distributed")
+    if not hasattr(os, "sched_getaffinity"):
+        pytest.skip("pinning needs os.sched_getaffinity (Linux)")
+    from wecjax.cluster import local_client
     from wecjax.study import run_study
 
     settings = dataclasses.replace(short_study_settings, incompressible=False)
+    cpus = sorted(os.sched_getaffinity(0))
     runs = {}
     for n in (1, 2):
-        with distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
-                distributed.Client(cluster) as client:
+        client = local_client(n)
+        try:
+            # wecjax.cluster pins worker i to the i-th CPU, every thread of it.
+            pinned = client.run(lambda: sorted({tuple(sorted(os.sched_getaffinity(int(t)))) for t in os.listdir("/proc/self/task")}))
+            assert sorted(pinned.values()) == [[(cpus[i % len(cpus)],)] for i in range(n)]
             messages = []
             runs[n] = run_study(settings, tmp_path / f"dask{n}", progress=messages.append, client=client)
+        finally:
+            cluster = client.cluster
+            client.close()
+            cluster.close()
         assert any(f"to {n} Dask workers" in m for m in messages)
     for path in sorted((tmp_path / "dask1" / "batches").glob("*.npz")):
         with np.load(path) as a, np.load(tmp_path / "dask2" / "batches" / path.name) as b:

@@ -290,19 +290,17 @@ def _dask_client(args):
     if args.workers is not None and args.scheduler is not None:
         raise UsageError("give --workers (a local cluster) or --scheduler (an existing one), not both")
     try:
-        from dask.distributed import Client, LocalCluster
+        from dask.distributed import Client
+
+        from wecjax.cluster import local_client
     except ImportError:
         raise UsageError("--workers and --scheduler need Dask: pip install 'wecjax[distributed]'") from None
     if args.scheduler is not None:
         return Client(args.scheduler)
-    import os
-
-    n = (os.cpu_count() or 1) if args.workers == 0 else args.workers
-    if n < 1:
+    if args.workers < 0:
         raise UsageError("--workers must be >= 0 (0: one per core)")
-    # One single-threaded worker process per core; XLA in each keeps to its own process.
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
-    return Client(cluster)
+    # One single-threaded worker process per core, each pinned to its own CPU (wecjax.cluster).
+    return local_client(args.workers, pin=not args.no_pin)
 
 
 def cmd_run(args) -> int:
@@ -348,7 +346,10 @@ def cmd_run(args) -> int:
         raise UsageError(str(err)) from None
     finally:
         if client is not None:
+            cluster = client.cluster  # the LocalCluster of --workers; None for --scheduler
             client.close()
+            if cluster is not None:
+                cluster.close()
     if args.json:
         print(json.dumps(summary, indent=1))
     else:
@@ -459,6 +460,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-incompressible", action="store_true", help="skip the incompressible comparison")
     r.add_argument("--workers", type=int, help="run the batches on a local Dask cluster of this many worker processes (0: one per core)")
     r.add_argument("--scheduler", help="run the batches on an existing Dask cluster, e.g. tcp://host:8786")
+    r.add_argument("--no-pin", dest="no_pin", action="store_true",
+                   help="with --workers: do not pin each worker process to its own CPU (pinned is ~1.5x faster here, see wecjax.cluster)")
     r.add_argument("--devices", type=int, default=0,
                    help="in-process: JAX CPU devices, one batch on each at once with the fused solver (default 0: one per core; "
                         "1: one batch at a time)")

@@ -1,0 +1,71 @@
+"""A local Dask cluster for the study: one single-threaded worker process per core, each pinned
+to its own CPU (``wecjax run --workers N``).
+
+Why pin. XLA's CPU runtime sizes its thread pool from the CPUs the process may run on when JAX
+starts, and hands the fused solver's many small kernels to that pool. On the 2-core sandbox the
+hand-offs cost more than the parallelism gives (``benchmarks/README.md``; ``pinning.py``,
+``ensemble_ab.py``, ``distributed.py``): one 32-lane x 50 s fused solve took 0.79 s in an
+unpinned process and 0.39 s in a process pinned to one CPU before JAX started (0.53 s pinned
+before JAX started and unpinned after, 0.58 s pinned only after); two pinned processes ran the
+throughput ensemble 1.48x faster than two unpinned ones, and a 32 x 1500 s study on 2 Dask
+workers took 42.9 s pinned against 58.9 s unpinned, with bit-identical results. So each worker
+is pinned before its first task, which is before its JAX starts.
+
+Pinning uses ``os.sched_setaffinity`` (Linux). Where that does not exist, or where a worker's
+name is not the integer a ``LocalCluster`` gives it, the worker is left as it is. Workers of an
+existing cluster (``--scheduler``) are not touched: how they are placed is the cluster's
+business (e.g. ``taskset`` around ``dask worker --nthreads 1``).
+"""
+
+from __future__ import annotations
+
+import os
+
+from dask.distributed import Client, LocalCluster, WorkerPlugin
+
+__all__ = ["PinWorkers", "local_client", "pin_process"]
+
+
+def pin_process(cpu: int) -> bool:
+    """Pin every thread of this process to ``cpu`` (threads started later inherit it from
+    their parent). Returns False where the OS has no ``sched_setaffinity``."""
+    if not hasattr(os, "sched_setaffinity"):
+        return False
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), {cpu})
+        except (ProcessLookupError, PermissionError):  # a thread that ended meanwhile
+            pass
+    return True
+
+
+class PinWorkers(WorkerPlugin):
+    """Pin worker ``i`` of a ``LocalCluster`` (its name is ``i``) to the i-th CPU it may run on
+    (modulo their number)."""
+
+    name = "wecjax-pin-workers"
+
+    def setup(self, worker):
+        if not hasattr(os, "sched_getaffinity"):
+            return
+        try:
+            index = int(worker.name)
+        except (TypeError, ValueError):
+            return
+        cpus = sorted(os.sched_getaffinity(0))
+        pin_process(cpus[index % len(cpus)])
+
+
+def local_client(n_workers: int = 0, *, pin: bool = True) -> Client:
+    """A ``dask.distributed.Client`` on a new ``LocalCluster`` of ``n_workers`` single-threaded
+    worker processes (0: one per core), each pinned to its own CPU unless ``pin`` is False.
+    Close it (``client.close(); client.cluster.close()``, or use it as a context manager and
+    close the cluster after) when done."""
+    n = (os.cpu_count() or 1) if n_workers == 0 else n_workers
+    if n < 1:
+        raise ValueError(f"n_workers must be >= 0 (0: one per core), got {n_workers}")
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+    client = Client(cluster)
+    if pin:
+        client.register_plugin(PinWorkers())
+    return client
