@@ -72,9 +72,10 @@ def test_forward_mode_gradient_through_the_fused_solver_matches_reverse_mode(set
 def test_vmap_of_grad_over_realizations(setup):
     params, obj, keys = setup
     d = dz.Design.of(params)
-    per = jax.vmap(lambda k: eqx.filter_grad(lambda d: dz.evaluate(d, k[None], obj, params)[0])(d))(keys)
+    # Each under one jit, as a user would call them (97 s unjitted against 77 s, one run).
+    per = eqx.filter_jit(jax.vmap(lambda k: eqx.filter_grad(lambda d: dz.evaluate(d, k[None], obj, params)[0])(d)))(keys)
     assert per.u["half_length"].shape == (2,)
-    one = eqx.filter_grad(lambda d: dz.evaluate(d, keys[1:], obj, params)[0])(d)
+    one = eqx.filter_jit(eqx.filter_grad(lambda d: dz.evaluate(d, keys[1:], obj, params)[0]))(d)
     # Agreement to the gradient's own accuracy (~1-3 % against finite differences): batched
     # linear algebra rounds differently and moves adaptive steps relative to the valve kinks.
     assert float(per.u["volume"][1]) == pytest.approx(float(one.u["volume"]), rel=0.05)
