@@ -204,7 +204,7 @@ def test_dask_results_do_not_depend_on_the_worker_count(tmp_path, short_study_se
     cpus = sorted(os.sched_getaffinity(0))
     runs = {}
     for n in (1, 2):
-        client = local_client(n)
+        client = local_client(n, pin=True)
         try:
             # wecjax.cluster pins worker i to the i-th CPU, every thread of it.
             pinned = client.run(lambda: sorted({tuple(sorted(os.sched_getaffinity(int(t)))) for t in os.listdir("/proc/self/task")}))
@@ -222,6 +222,20 @@ def test_dask_results_do_not_depend_on_the_worker_count(tmp_path, short_study_se
                 np.testing.assert_array_equal(a[name], b[name], err_msg=f"{path.name}: {name}")
     np.testing.assert_array_equal(np.asarray(runs[1]["bore_wear_rate"]), np.asarray(runs[2]["bore_wear_rate"]))
     assert runs[1]["n_realizations"] == 3
+
+
+def test_local_clusters_pin_by_default_only_when_they_take_every_cpu():
+    import os
+
+    pytest.importorskip("dask.distributed")
+    if not hasattr(os, "sched_getaffinity"):
+        pytest.skip("pinning needs os.sched_getaffinity (Linux)")
+    from wecjax.cluster import should_pin
+
+    n = len(os.sched_getaffinity(0))
+    assert should_pin(n) and should_pin(n + 1)
+    assert not should_pin(n - 1) or n == 1  # fewer workers than CPUs: left free ...
+    assert should_pin(1, True) and not should_pin(n, False)  # ... unless asked
 
 
 def test_study_with_the_fused_solver_matches_the_default(tmp_path, short_study_settings):

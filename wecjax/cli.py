@@ -300,7 +300,7 @@ def _dask_client(args):
     if args.workers < 0:
         raise UsageError("--workers must be >= 0 (0: one per core)")
     # One single-threaded worker process per core, each pinned to its own CPU (wecjax.cluster).
-    return local_client(args.workers, pin=not args.no_pin)
+    return local_client(args.workers, pin=args.pin)
 
 
 def cmd_run(args) -> int:
@@ -460,8 +460,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-incompressible", action="store_true", help="skip the incompressible comparison")
     r.add_argument("--workers", type=int, help="run the batches on a local Dask cluster of this many worker processes (0: one per core)")
     r.add_argument("--scheduler", help="run the batches on an existing Dask cluster, e.g. tcp://host:8786")
-    r.add_argument("--no-pin", dest="no_pin", action="store_true",
-                   help="with --workers: do not pin each worker process to its own CPU (pinned is ~1.5x faster here, see wecjax.cluster)")
+    r.add_argument("--pin", dest="pin", action=argparse.BooleanOptionalAction, default=None,
+                   help="with --workers: pin each worker process to its own CPU (1.3-1.4x faster here, see wecjax.cluster); "
+                        "default: only when the workers take every CPU")
     r.add_argument("--devices", type=int, default=0,
                    help="in-process: JAX CPU devices, one batch on each at once with the fused solver (default 0: one per core; "
                         "1: one batch at a time)")

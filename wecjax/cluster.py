@@ -1,5 +1,5 @@
 """A local Dask cluster for the study: one single-threaded worker process per core, each pinned
-to its own CPU (``wecjax run --workers N``).
+to its own CPU when the workers take every CPU (``wecjax run --workers N``).
 
 Why pin. XLA's CPU runtime sizes its thread pool from the CPUs the process may run on when JAX
 starts, and hands the fused solver's many small kernels to that pool. On the 2-core sandbox the
@@ -8,8 +8,9 @@ hand-offs cost more than the parallelism gives (``benchmarks/README.md``; ``pinn
 unpinned process and 0.39 s in a process pinned to one CPU before JAX started (0.53 s pinned
 before JAX started and unpinned after, 0.58 s pinned only after); two pinned processes ran the
 throughput ensemble 1.48x faster than two unpinned ones, and a 32 x 1500 s study on 2 Dask
-workers took 42.9 s pinned against 58.9 s unpinned, with bit-identical results. So each worker
-is pinned before its first task, which is before its JAX starts.
+workers took 42.9 s pinned against 58.9 s unpinned, with the same bore-wear peak to every digit. So each worker
+is pinned before its first task, which is before its JAX starts; by default only when the
+cluster's workers take every CPU (:func:`should_pin`).
 
 Pinning uses ``os.sched_setaffinity`` (Linux). Where that does not exist, or where a worker's
 name is not the integer a ``LocalCluster`` gives it, the worker is left as it is. Workers of an
@@ -23,7 +24,7 @@ import os
 
 from dask.distributed import Client, LocalCluster, WorkerPlugin
 
-__all__ = ["PinWorkers", "local_client", "pin_process"]
+__all__ = ["PinWorkers", "local_client", "pin_process", "should_pin"]
 
 
 def pin_process(cpu: int) -> bool:
@@ -56,16 +57,28 @@ class PinWorkers(WorkerPlugin):
         pin_process(cpus[index % len(cpus)])
 
 
-def local_client(n_workers: int = 0, *, pin: bool = True) -> Client:
+def should_pin(n_workers: int, pin: bool | None = None) -> bool:
+    """Whether a local cluster of ``n_workers`` pins them. ``pin=None`` (the default) pins only
+    when the workers take every CPU this process may use: a cluster with fewer workers than
+    CPUs would put worker 0 on the first CPU whatever else runs there, so two such studies at
+    once (say two ``--workers 1``) would share one CPU and leave the others idle."""
+    if pin is not None:
+        return bool(pin)
+    if not hasattr(os, "sched_getaffinity"):
+        return False
+    return n_workers >= len(os.sched_getaffinity(0))
+
+
+def local_client(n_workers: int = 0, *, pin: bool | None = None) -> Client:
     """A ``dask.distributed.Client`` on a new ``LocalCluster`` of ``n_workers`` single-threaded
-    worker processes (0: one per core), each pinned to its own CPU unless ``pin`` is False.
-    Close it (``client.close(); client.cluster.close()``, or use it as a context manager and
-    close the cluster after) when done."""
+    worker processes (0: one per core), each pinned to its own CPU as :func:`should_pin` decides
+    (``pin=None``: when they take every CPU; True or False to choose). Close it
+    (``client.close(); client.cluster.close()``) when done."""
     n = (os.cpu_count() or 1) if n_workers == 0 else n_workers
     if n < 1:
         raise ValueError(f"n_workers must be >= 0 (0: one per core), got {n_workers}")
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
     client = Client(cluster)
-    if pin:
+    if should_pin(n, pin):
         client.register_plugin(PinWorkers())
     return client
