@@ -47,9 +47,7 @@ t = time.perf_counter()
 summary = run_study(s, out, client=client)
 wall = time.perf_counter() - t
 if client is not None:
-    cluster = client.cluster
-    client.close()
-    cluster.close()
+    client.close()  # and its LocalCluster
 print(json.dumps({"wall_s": wall, "bore_peak": max(summary["bore_wear_rate"]), "n": summary["n_realizations"]}))
 """
 

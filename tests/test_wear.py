@@ -204,17 +204,12 @@ def test_dask_results_do_not_depend_on_the_worker_count(tmp_path, short_study_se
     cpus = sorted(os.sched_getaffinity(0))
     runs = {}
     for n in (1, 2):
-        client = local_client(n, pin=True)
-        try:
+        with local_client(n, pin=True) as client:
             # wecjax.cluster pins worker i to the i-th CPU, every thread of it.
             pinned = client.run(lambda: sorted({tuple(sorted(os.sched_getaffinity(int(t)))) for t in os.listdir("/proc/self/task")}))
             assert sorted(pinned.values()) == [[(cpus[i % len(cpus)],)] for i in range(n)]
             messages = []
             runs[n] = run_study(settings, tmp_path / f"dask{n}", progress=messages.append, client=client)
-        finally:
-            cluster = client.cluster
-            client.close()
-            cluster.close()
         assert any(f"to {n} Dask workers" in m for m in messages)
     for path in sorted((tmp_path / "dask1" / "batches").glob("*.npz")):
         with np.load(path) as a, np.load(tmp_path / "dask2" / "batches" / path.name) as b:

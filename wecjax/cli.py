@@ -346,10 +346,7 @@ def cmd_run(args) -> int:
         raise UsageError(str(err)) from None
     finally:
         if client is not None:
-            cluster = client.cluster  # the LocalCluster of --workers; None for --scheduler
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            client.close()  # and the LocalCluster of --workers, which the client owns
     if args.json:
         print(json.dumps(summary, indent=1))
     else:

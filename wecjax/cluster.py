@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import os
 
-from dask.distributed import Client, LocalCluster, WorkerPlugin
+from dask.distributed import Client, WorkerPlugin
 
 __all__ = ["PinWorkers", "local_client", "pin_process", "should_pin"]
 
@@ -72,13 +72,12 @@ def should_pin(n_workers: int, pin: bool | None = None) -> bool:
 def local_client(n_workers: int = 0, *, pin: bool | None = None) -> Client:
     """A ``dask.distributed.Client`` on a new ``LocalCluster`` of ``n_workers`` single-threaded
     worker processes (0: one per core), each pinned to its own CPU as :func:`should_pin` decides
-    (``pin=None``: when they take every CPU; True or False to choose). Close it
-    (``client.close(); client.cluster.close()``) when done."""
+    (``pin=None``: when they take every CPU; True or False to choose). The client owns the
+    cluster: ``client.close()`` (or leaving ``with local_client(...) as client:``) shuts both."""
     n = (os.cpu_count() or 1) if n_workers == 0 else n_workers
     if n < 1:
         raise ValueError(f"n_workers must be >= 0 (0: one per core), got {n_workers}")
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
-    client = Client(cluster)
+    client = Client(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)  # starts its own LocalCluster
     if should_pin(n, pin):
         client.register_plugin(PinWorkers())
     return client
