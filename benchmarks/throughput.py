@@ -17,6 +17,9 @@ states under the same excitation table (``_harness.py``):
   For wecjax this matters: an unpinned JAX process spreads its tiny XLA kernels over the
   machine's threads, and the 2-process ensemble ran 1.48x faster pinned
   (``ensemble_ab.py``); scipy and CVODES workers are single-threaded anyway.
+* **Loop kernels.** As ``wecjax run`` does, XLA is asked to compile the fused solver's inner
+  loops as one kernel each (``wecjax.batched.request_loop_kernels``, ``loop_kernels.py``)
+  unless ``--no-loop-kernels``.
 * **CasADi + CVODES** (``_casadi_model.py``): the right-hand side as a CasADi expression,
   the excitation as a CasADi B-spline interpolant, the exact Jacobian by CasADi's AD, the
   Newton convergence coefficient tightened to 1e-3 (with the default 0.1 it fails on some
@@ -58,7 +61,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _harness as hz  # noqa: E402
 
 import wecjax  # noqa: E402
+from wecjax import batched  # noqa: E402
 from wecjax import montecarlo as mc  # noqa: E402
+
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -77,6 +82,8 @@ def parse_args(argv=None):
     p.add_argument("--methods", default="LSODA,BDF,Radau", help="scipy methods, comma-separated ('' for none)")
     p.add_argument("--no-casadi", action="store_true")
     p.add_argument("--no-pin", action="store_true", help="do not pin each pool worker (all methods) to its own CPU")
+    p.add_argument("--no-loop-kernels", action="store_true",
+                   help="leave XLA's small-while-loop threshold at its default (wecjax.batched.request_loop_kernels)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--reference-cache", default="results/benchmarks/reference.npz", help="where the tight reference is kept for reuse")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout, the log on stderr")
@@ -87,6 +94,12 @@ def main(argv=None):
     args = parse_args(argv)
     out = sys.stderr if args.json else sys.stdout
     pin = not args.no_pin
+    from jax._src import xla_bridge
+
+    if not args.no_loop_kernels:
+        if xla_bridge.backends_are_initialized():
+            sys.exit("request_loop_kernels needs a process whose JAX backend has not started")
+        batched.request_loop_kernels()  # as the wecjax command does; the pools' workers inherit it
 
     def log(*a):
         print(*a, file=out, flush=True)
@@ -183,6 +196,7 @@ def main(argv=None):
     record = {
         "n_realizations": args.realizations,
         "duration_s": T, "t_start_s": t0s, "hs": args.hs, "tp": args.tp, "processes": args.processes, "pinned": pin,
+        "loop_kernels": batched.loop_kernels_active(),
         "target_error": args.target,
         "wear_profile_error": w["error"] if w else None,
         "wecjax_tolerance": w["tol"] if w else None,

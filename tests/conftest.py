@@ -1,4 +1,6 @@
 import os
+import shutil
+import tempfile
 
 import jax
 
@@ -6,10 +8,34 @@ jax.config.update("jax_enable_x64", True)
 # The wecjax command keeps JAX's compilation cache in the user's cache folder; tests that call
 # cli.main in this process must not write there (tests/test_cli.py checks the cache itself).
 os.environ["WECJAX_COMPILE_CACHE"] = "off"
+# Nor may cli.main change XLA_FLAGS of this process (and so every program compiled after it):
+# the loop-kernel request is tested in a fresh process (test_batched.py).
+os.environ["WECJAX_LOOP_KERNELS"] = "off"
+
+# Most of the suite's time is XLA compiling, and several tests compile the same programs in
+# different processes: both pytest-xdist workers (a module's tests are spread over them), Dask
+# workers and the fresh processes some tests start. They share one persistent compilation cache
+# for the run: a temporary folder made by the first process that loads this file (the xdist
+# controller), inherited by the others through the environment, and removed by its maker at
+# the end. Programs that compile in under a second are not written. Tests that count compiles
+# turn the cache off around themselves (test_wear.py).
+_CACHE = os.environ.get("WECJAX_TEST_XLA_CACHE")
+_MADE_HERE = _CACHE is None
+if _MADE_HERE:
+    _CACHE = os.environ["WECJAX_TEST_XLA_CACHE"] = tempfile.mkdtemp(prefix="wecjax-pytest-xla-")
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "1.0"
 
 import pytest  # noqa: E402
 
 import wecjax  # noqa: E402
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if _MADE_HERE:
+        shutil.rmtree(_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

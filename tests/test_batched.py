@@ -245,6 +245,83 @@ def test_bad_settings_are_refused():
         batched.FusedSolver(max_samples_per_step=1)
     with pytest.raises(ValueError, match="solve_length"):
         batched.FusedSolver(solve_length=0.0)
+    with pytest.raises(ValueError, match="steps_per_write"):
+        batched.FusedSolver(steps_per_write=-1)
+    with pytest.raises(ValueError, match="threshold"):
+        batched.request_loop_kernels(0, environ={})
+
+
+def test_grouped_sample_writes_give_the_solution_of_a_write_per_step():
+    # steps_per_write only regroups the loop (attempts in an inner loop, their samples scattered
+    # after it): the same steps, samples and statuses, also when a lane stops at an event inside
+    # a group and when the last group is cut short (5 does not divide the attempts).
+    y0 = jnp.array([[1.0, 0.5], [2.0, -0.3], [1.0, 0.2]])
+    lam = jnp.array([LAM, -5.0, -1.0])
+
+    def below(y, lam):  # only the last lane's (lam = -1), at t = 2/3
+        return (y[0] < 0.6) & (lam > -2.0)
+
+    out = {}
+    for k in (0, 1, 5, 32):
+        sol = jax.jit(lambda y: batched.integrate_batch(_f, lam, y, 0.0, 0.05, 40, batched.FusedSolver(steps_per_write=k),
+                                                        rtol=1e-6, atol=1e-6, event=below))(y0)
+        out[k] = sol
+    assert list(np.asarray(out[0].status)) == [batched.DONE, batched.DONE, batched.EVENT]
+    for k in (1, 5, 32):
+        np.testing.assert_array_equal(np.asarray(out[k].status), np.asarray(out[0].status))
+        np.testing.assert_array_equal(np.asarray(out[k].num_steps), np.asarray(out[0].num_steps))
+        np.testing.assert_allclose(np.asarray(out[k].ys), np.asarray(out[0].ys), rtol=1e-12, atol=1e-14, equal_nan=True)
+
+
+LOOP_KERNEL_CHILD = r"""
+import json, sys
+import numpy as np
+from wecjax import batched
+assert batched.request_loop_kernels()
+import jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+sys.path.insert(0, sys.argv[1])
+from test_batched import _exact, _f
+y0 = np.array([[1.0, 0.5], [2.0, -0.3], [0.5, 0.0]])
+lam = jnp.array([-50.0, -5.0, -0.5])
+out = {"active": batched.loop_kernels_active()}
+for k in (0, 32):
+    solve = jax.jit(lambda y: batched.integrate_batch(_f, lam, y, 0.0, 0.05, 40, batched.FusedSolver(steps_per_write=k),
+                                                      rtol=1e-8, atol=1e-8))
+    compiled = solve.lower(jnp.asarray(y0)).compile()
+    sol = compiled(jnp.asarray(y0))
+    ts = 0.05 * np.arange(41)
+    err = max(float(np.max(np.abs(np.asarray(sol.ys[i]) - _exact(ts, y0[i], float(lam[i]))))) for i in range(3))
+    out[k] = {"hoisted": compiled.as_text().count("xla_cpu_small_call"), "error": err, "done": bool(np.all(np.asarray(sol.status) == 1))}
+print(json.dumps(out))
+"""
+
+
+def test_requested_loop_kernels_compile_the_inner_loop_whole_with_the_same_solution():
+    # In a fresh process that asks for loop kernels before JAX starts (as the wecjax command
+    # does), the grouped loop is compiled as one kernel (the hoisted call in the program) and
+    # the one-loop form, whose body scatters, is not; both stay on the closed form. A scatter
+    # creeping into the step would show here as hoisted == 0.
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    proc = subprocess.run([sys.executable, "-c", LOOP_KERNEL_CHILD, str(Path(__file__).parent)], capture_output=True,
+                          text=True, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["active"]
+    assert out["0"]["hoisted"] == 0 and out["32"]["hoisted"] >= 1, out
+    for k in ("0", "32"):
+        assert out[k]["done"] and out[k]["error"] < 1e-6, out
+    env = {}
+    assert batched.request_loop_kernels(environ=env) and batched.LOOP_KERNEL_OPTION in env["XLA_FLAGS"]
+    mine = {"XLA_FLAGS": "--xla_backend_extra_options=other=1"}
+    assert not batched.request_loop_kernels(environ=mine) and mine["XLA_FLAGS"] == "--xla_backend_extra_options=other=1"
 
 
 def test_wec_wear_statistics_agree_with_the_diffrax_path(params):

@@ -117,6 +117,14 @@ def test_compilation_cache_folder_from_the_environment(tmp_path):
     assert compilation_cache_dir({"XDG_CACHE_HOME": str(tmp_path)}) == str(tmp_path / "wecjax" / "xla")
 
 
+def test_loop_kernels_are_asked_for_unless_turned_off():
+    from wecjax.cli import loop_kernels_wanted
+
+    assert loop_kernels_wanted({}) and loop_kernels_wanted({"WECJAX_LOOP_KERNELS": "on"})
+    for off in ("off", "0", "", "no", "OFF"):
+        assert not loop_kernels_wanted({"WECJAX_LOOP_KERNELS": off})
+
+
 def test_the_command_fills_and_reuses_its_compilation_cache(tmp_path):
     """A fresh process writes its compiled programs into WECJAX_COMPILE_CACHE, and a second one
     gives the same output from it (every compile cached here, however short)."""

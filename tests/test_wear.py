@@ -322,12 +322,14 @@ def test_batches_are_grouped_by_model_and_size_for_the_devices():
 
 def test_a_new_sea_state_or_cylinder_reuses_the_compiled_ensemble(params):
     """Float parameters are traced, not baked in: after one call, another Hs and another cylinder
-    compile nothing (counted by JAX's compile events), for the ensemble and for ``simulate``, and
+    compile nothing (counted by JAX's compile and cache-load events), for the ensemble and for ``simulate``, and
     the ensemble gives what a program compiled for those values as constants gives."""
     compiles = []
 
     def listen(event, _secs, **kw):
-        if event == "/jax/core/compile/backend_compile_duration":
+        # A program compiled, or loaded from the persistent compilation cache (tests/conftest.py):
+        # either way one that was not already in this process.
+        if event in ("/jax/core/compile/backend_compile_duration", "/jax/compilation_cache/cache_retrieval_time_sec"):
             compiles.append(event)
 
     jax.monitoring.register_event_duration_secs_listener(listen)

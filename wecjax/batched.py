@@ -51,6 +51,8 @@ a tangent costs a fraction of the solve (benchmarks/README.md). Reverse mode doe
 
 from __future__ import annotations
 
+import os
+
 import diffrax
 import equinox as eqx
 import jax
@@ -59,7 +61,8 @@ import numpy as np
 
 from .solvers import RosenbrockTableau, _RODAS3, _ROS3P, _value_and_jacobians
 
-__all__ = ["FusedSolver", "BatchedSolution", "inverse", "block_inverse", "matvec", "jacobian_pass", "integrate_batch"]
+__all__ = ["FusedSolver", "BatchedSolution", "inverse", "block_inverse", "matvec", "jacobian_pass", "integrate_batch",
+           "request_loop_kernels", "loop_kernels_active"]
 
 _TABLEAUS = {"rodas3": _RODAS3, "ros3p": _ROS3P}
 
@@ -69,6 +72,52 @@ _ESDIRK = {"kvaerno3": (diffrax.Kvaerno3.tableau, 3), "kvaerno4": (diffrax.Kvaer
 for _tab, _ in _ESDIRK.values():
     assert np.allclose(_tab.a_diagonal[1:], _tab.a_diagonal[1]) and _tab.a_diagonal[0] == 0
     assert np.allclose(_tab.b_sol, [*_tab.a_lower[-1], _tab.a_diagonal[1]])
+
+# XLA's CPU backend compiles a while loop as one kernel (SmallWhileLoopHoistingPass: the loop
+# becomes a call emitted whole, without the thunk runtime's dispatch of each kernel) when the
+# bytes its body and condition access are under this backend option, default 1024, and it holds
+# no scatter, sort, custom call (LAPACK) or Eigen dot. It is read from XLA_FLAGS once, when the
+# backend starts.
+LOOP_KERNEL_OPTION = "xla_cpu_small_while_loop_byte_threshold"
+
+
+def request_loop_kernels(threshold: int = 1 << 30, environ=None) -> bool:
+    """Ask XLA's CPU backend to compile every while loop that accesses fewer than ``threshold``
+    bytes per iteration, and has no scatter, sort or custom call, as one kernel: the fused
+    solver's inner loops (:attr:`FusedSolver.steps_per_write`) then run without the runtime's
+    kernel-by-kernel dispatch, 1.51x, 1.13x, 1.11x faster per lane-step pinned to one core at 8, 32, 64 lanes, and
+    3.26x, 2.06x, 1.66x unpinned
+    (``benchmarks/loop_kernels.py``). Such a loop runs on one thread, so a loop over large
+    arrays that XLA would have split across threads can get slower; the fused solver's loop
+    lanes are few enough not to be.
+
+    It adds ``--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=<threshold>``
+    to ``XLA_FLAGS`` in ``environ`` (default ``os.environ``, which processes started later,
+    e.g. Dask workers, inherit). It takes effect only in processes whose JAX backend has not
+    started yet: call it before the first JAX computation. Returns whether XLA_FLAGS now asks
+    for it; if ``XLA_FLAGS`` already has ``--xla_backend_extra_options``, it is left as it is.
+    :func:`loop_kernels_active` says whether the running backend took it.
+    """
+    if not (isinstance(threshold, int) and threshold > 0):
+        raise ValueError(f"threshold must be a positive number of bytes, got {threshold!r}")
+    environ = os.environ if environ is None else environ
+    flags = environ.get("XLA_FLAGS", "")
+    if "--xla_backend_extra_options" in flags:
+        return LOOP_KERNEL_OPTION in flags
+    environ["XLA_FLAGS"] = f"{flags} --xla_backend_extra_options={LOOP_KERNEL_OPTION}={threshold}".strip()
+    return True
+
+
+def loop_kernels_active() -> bool:
+    """Whether this process's CPU backend compiles loops as one kernel (:func:`request_loop_kernels`):
+    compiles a scatter-free loop over 2048 floats (16 kB a pass, above XLA's default threshold)
+    and looks for the hoisted call in the compiled program."""
+    def loop(x):
+        return jax.lax.while_loop(lambda c: c[1] < 3, lambda c: (jnp.sin(c[0]) * 1.5, c[1] + 1), (x, 0))[0]
+
+    text = jax.jit(loop).lower(jax.ShapeDtypeStruct((2048,), jnp.float32)).compile().as_text()
+    return "xla_cpu_small_call" in text
+
 
 # Lane status codes (BatchedSolution.status).
 _RUNNING, DONE, FAILED, EVENT = 0, 1, 2, 3
@@ -138,6 +187,12 @@ class FusedSolver(eqx.Module):
             were 1.11-1.26x as fast as 50 s ones (``benchmarks/solve_length.py``).
             The sample buffer holds a solve's samples: (solve length / sample_dt) x n states per
             lane (3.1 MB for 300 s of the 13-state model), times the tangents under forward mode.
+        steps_per_write: step attempts per inner loop, whose samples are kept in a small buffer
+            and then written to the sample buffer by one scatter (0: a scatter after every
+            attempt, one loop). The inner loop has no scatter, so XLA's CPU backend can compile
+            it as one kernel when asked to (:func:`request_loop_kernels`), instead of running
+            its few hundred small kernels one by one through the runtime's thread pool.
+            Without that request the two forms run at the same speed (measured, 32 lanes).
     """
 
     method: str = eqx.field(static=True, default="kvaerno3")
@@ -153,8 +208,11 @@ class FusedSolver(eqx.Module):
     low_rank_newton: bool = eqx.field(static=True, default=True)
     linear_block: bool = eqx.field(static=True, default=True)
     solve_length: float = eqx.field(static=True, default=300.0)
+    steps_per_write: int = eqx.field(static=True, default=32)
 
     def __check_init__(self):
+        if self.steps_per_write < 0:
+            raise ValueError(f"steps_per_write must be >= 0, got {self.steps_per_write}")
         if self.method not in (*_TABLEAUS, *_ESDIRK):
             raise ValueError(f"method must be one of {sorted(_ESDIRK)} or {sorted(_TABLEAUS)}, got {self.method!r}")
         if self.max_samples_per_step < 2:
@@ -279,7 +337,12 @@ def jacobian_pass(rhs, n: int, linear_block=None):
     sel = np.asarray(rest)
 
     def reduced(t, u, a):
-        f, (dfdt, jac_rest) = _value_and_jacobians(lambda tt, uv: rhs(tt, u.at[sel].set(uv), a), t, u[sel])
+        def with_rest(uv):
+            # u with its `rest` entries replaced by uv, built by slicing and concatenation (no
+            # scatter: a loop body free of scatters can be compiled as one kernel on CPU).
+            return jnp.concatenate([uv[rest.index(j), None] if j in rest else u[j, None] for j in range(n)])
+
+        f, (dfdt, jac_rest) = _value_and_jacobians(lambda tt, uv: rhs(tt, with_rest(uv), a), t, u[sel])
         cols = {j: jac_rest[:, i] for i, j in enumerate(rest)} | {j: block_cols[:, i] for i, j in enumerate(idx)}
         return f, jax.lax.stop_gradient((dfdt, jnp.stack([cols[j] for j in range(n)], axis=1)))
 
@@ -489,7 +552,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
 
     stages = rosenbrock_stages if integrator.method in _TABLEAUS else esdirk_stages
 
-    def step(s: _Lanes, buf):
+    def step(s: _Lanes):
         running = s.status == _RUNNING
         remaining = t_end - s.t
         last = s.h >= remaining * (1 - 1e-12)
@@ -518,7 +581,6 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         # are unique, and the scatter's jvp is a plain scatter of the tangents (with repeated
         # indices JAX's jvp of a scatter costs several passes over the whole buffer per step).
         write = jnp.where(inside, idx, n_samples + 1 + sample_offsets)
-        buf = buf.at[lane_index, write.T].set(jnp.transpose(vals, (2, 0, 1)), mode="drop", unique_indices=True)
 
         # Step size: diffrax's PID controller (pcoeff, icoeff; dcoeff = 0), same clipping.
         # The step sizes are held fixed under differentiation, as diffrax's controller does.
@@ -546,7 +608,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             num_steps=s.num_steps + running.astype(jnp.int32),
             num_rejected=s.num_rejected + (running & ~accept).astype(jnp.int32),
         )
-        return new, buf
+        return new, vals, write
 
     budget = integrator.max_steps if max_steps is None else max_steps
 
@@ -554,16 +616,45 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         lanes, _, it, _ = carry
         return jnp.any(lanes.status == _RUNNING) & (it < budget)
 
+    def write_samples(buf, vals, write):
+        return buf.at[lane_index, write.T].set(jnp.transpose(vals, (2, 0, 1)), mode="drop", unique_indices=True)
+
+    group = 0 if trace_steps else integrator.steps_per_write  # a trace records step by step
+
     def body(carry):
         lanes, buf, it, trace = carry
-        new, buf = step(lanes, buf)
+        if not group:
+            new, vals, write = step(lanes)
+            buf = write_samples(buf, vals, write)
+            it = it + 1
+        else:
+            # `group` step attempts in an inner loop without a scatter (their samples are kept in a
+            # small buffer by dynamic_update_slice), then one scatter: a loop body free of scatters
+            # can be compiled by XLA's CPU backend as one kernel (the small-while-loop hoisting).
+            drop = n_samples + 1 + jnp.arange(group * k_max).reshape(group, k_max, 1)
+            init = (lanes, jnp.zeros((), jnp.int32), it, jnp.zeros((group, k_max, n, batch), dtype),
+                    jnp.broadcast_to(drop, (group, k_max, batch)).astype(jnp.int32))
+
+            def inner_cond(c):
+                s, j, i, _, _ = c
+                return (j < group) & jnp.any(s.status == _RUNNING) & (i < budget)
+
+            def inner_body(c):
+                s, j, i, vs, ws = c
+                s_new, v, w = step(s)
+                w = jnp.where(w <= n_samples, w, drop[j])
+                return (s_new, j + 1, i + 1, jax.lax.dynamic_update_index_in_dim(vs, v, j, 0),
+                        jax.lax.dynamic_update_index_in_dim(ws, w.astype(jnp.int32), j, 0))
+
+            new, _, it, vs, ws = jax.lax.while_loop(inner_cond, inner_body, init)
+            buf = write_samples(buf, vs.reshape(group * k_max, n, batch), ws.reshape(group * k_max, batch))
         if trace_steps:
             # Accepted steps are those whose time moved; each lane writes at its count of them.
             moved = new.t != lanes.t
             slot = jnp.where(moved, lanes.num_steps - lanes.num_rejected, trace_steps)
             trace = (trace[0].at[lane_index[:, 0], slot].set(new.t, mode="drop"),
                      trace[1].at[lane_index[:, 0], slot].set(new.u.T, mode="drop"))
-        return new, buf, it + 1, trace
+        return new, buf, it, trace
 
     trace = (jnp.full((batch, trace_steps), jnp.nan, dtype), jnp.full((batch, trace_steps, n), jnp.nan, dtype)) if trace_steps else None
     lanes, buf, _, trace = jax.lax.while_loop(cond, body, (lanes, buf, jnp.zeros((), jnp.int32), trace))

@@ -44,9 +44,21 @@ def compilation_cache_dir(environ=os.environ) -> str | None:
     return os.path.join(base, "wecjax", "xla")
 
 
+def loop_kernels_wanted(environ=os.environ) -> bool:
+    """Whether the ``wecjax`` command asks XLA to compile the fused solver's inner loops as one
+    kernel each (:func:`wecjax.batched.request_loop_kernels`): yes, unless
+    ``WECJAX_LOOP_KERNELS`` is "off" (or "0", or empty)."""
+    return environ.get("WECJAX_LOOP_KERNELS", "on").strip().lower() not in ("", "0", "off", "false", "no")
+
+
 def _setup_jax(args=None):
     import jax
+    from jax._src import xla_bridge
 
+    from .batched import request_loop_kernels
+
+    if loop_kernels_wanted() and not xla_bridge.backends_are_initialized():
+        request_loop_kernels()  # read when the backend starts; Dask LocalCluster workers inherit it
     jax.config.update("jax_enable_x64", True)
     cache = compilation_cache_dir()
     if cache is not None:
@@ -65,8 +77,6 @@ def _setup_jax(args=None):
         return
     if devices < 0:
         raise UsageError("--devices must be >= 0 (0: one per core)")
-    from jax._src import xla_bridge
-
     n = (os.cpu_count() or 1) if devices == 0 else devices
     if xla_bridge.backends_are_initialized():  # e.g. main() called from a process that already used JAX
         if devices != 0 and jax.local_device_count() != n:  # said only when asked for explicitly
