@@ -19,7 +19,10 @@ solver), gradient / the fastest forward solve in the run, central finite differe
 the other solver's, and the peak resident set size of each process (memory must not grow with
 D).
 
-    python benchmarks/gradient.py [--json] [--realizations 4] [--durations 300 1500] [--solvers diffrax fused]
+With ``--loop-kernels`` every child first calls ``wecjax.batched.request_loop_kernels()``, as
+the ``wecjax`` command does (``loop_kernels.py``).
+
+    python benchmarks/gradient.py [--json] [--realizations 4] [--durations 300 1500] [--solvers diffrax fused] [--loop-kernels]
 """
 
 import argparse
@@ -29,6 +32,9 @@ import sys
 
 CHILD = r"""
 import json, resource, sys, time
+from wecjax import batched
+if sys.argv[5] == "loop-kernels":
+    batched.request_loop_kernels()  # as the wecjax command does, before JAX starts
 import jax
 jax.config.update("jax_enable_x64", True)
 import equinox as eqx
@@ -53,6 +59,7 @@ t = time.perf_counter(); out = jax.block_until_ready(fn(d)); second = time.perf_
 j, aux = out if mode == "forward" else out[0]
 grad = {} if mode == "forward" else {k: float(v) for k, v in out[1].u.items()}
 print(json.dumps({"realizations": n, "duration_s": duration, "mode": mode, "solver": solver_name, "first_call_s": first,
+                  "loop_kernels": batched.loop_kernels_active(),
                   "wall_s": second, "objective": float(j), "failed": int(aux["failed"]), "gradient": grad,
                   "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
@@ -70,6 +77,8 @@ def main():
     p.add_argument("--realizations", type=int, default=4)
     p.add_argument("--durations", type=float, nargs="+", default=[300.0, 1500.0])
     p.add_argument("--solvers", nargs="+", choices=("diffrax", "fused", "fused-plain", "fused-kvaerno4-plain"), default=["diffrax", "fused"])
+    p.add_argument("--loop-kernels", action="store_true",
+                   help="each child calls wecjax.batched.request_loop_kernels() first, as the wecjax command does")
     args = p.parse_args()
     log = sys.stderr if args.json else sys.stdout
     rows = []
@@ -77,7 +86,8 @@ def main():
         runs = {}
         for solver in args.solvers:
             for mode in ("forward", "gradient"):
-                out = subprocess.run([sys.executable, "-c", CHILD, str(args.realizations), str(duration), mode, solver],
+                out = subprocess.run([sys.executable, "-c", CHILD, str(args.realizations), str(duration), mode, solver,
+                                      "loop-kernels" if args.loop_kernels else "default"],
                                      capture_output=True, text=True)
                 if out.returncode:
                     sys.exit(f"child failed ({solver} {mode}, {duration} s):\n{out.stderr[-3000:]}")
@@ -104,7 +114,7 @@ def main():
                      if others else ""),
                   file=log, flush=True)
     if args.json:
-        print(json.dumps({"runs": rows}, indent=1))
+        print(json.dumps({"runs": rows, "loop_kernels": args.loop_kernels}, indent=1))
 
 
 if __name__ == "__main__":

@@ -2,7 +2,16 @@ import os
 import shutil
 import tempfile
 
-import jax
+# XLA's newer (MLIR) fusion emitters compile the suite's large programs 1.4-1.5x slower than
+# the older emitters (a diffrax reverse-mode design gradient: 26.6 s against 18.3 s; a fused
+# ensemble: 7.5 against 4.9 s) for the same speed of the compiled code, and most of the suite's
+# time is compiling. This only changes which code generator XLA uses, so results differ in
+# rounding; the wecjax command and a user's process keep XLA's default. Read when the backend
+# starts, so set before anything computes.
+if "--xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_cpu_use_fusion_emitters=false".strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 # The wecjax command keeps JAX's compilation cache in the user's cache folder; tests that call

@@ -89,10 +89,14 @@ def test_a_failed_member_leaves_the_ensemble_gradient_finite(params):
     rg = float(params.motor.generator_damping)
     (_, ok), g = jax.jit(jax.value_and_grad(total, has_aux=True))(rg)
     assert np.asarray(ok).tolist() == [True, False]
-    # At rtol 1e-6 over 4 s from rest the discrete derivative is good to a few % here: the
-    # central difference is -1.08e-9 with a 1e-3 step and -0.98e-9 with 1e-2.
-    h = 1e-3 * rg
-    fd = float(total(rg + h)[0] - total(rg - h)[0]) / (2 * h)
+    # A single central difference is at the mercy of the adaptive steps here: with a 1e-3
+    # relative step it moved from -1.08e-9 to -1.27e-9 and -1.37e-9 between builds that only
+    # round differently (the gradient stayed at -1.0655e-9 to 5 digits), with 3e-3 to 3e-2 it
+    # gave -0.96e-9 to -1.05e-9. So the reference is the slope at rg of a least-squares
+    # quadratic through 11 values within +-2 % (-1.054e-9 in both builds).
+    f = jax.jit(lambda r: total(r)[0])
+    steps = np.linspace(-0.02, 0.02, 11) * rg
+    fd = np.polyfit(steps, [float(f(rg + s)) for s in steps], 2)[1]
     assert np.isfinite(float(g)) and abs(float(g)) > 0
     assert float(g) == pytest.approx(fd, rel=0.03)
 
