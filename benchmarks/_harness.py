@@ -174,8 +174,8 @@ def make_solver(solver: str):
     from wecjax import batched
     from wecjax import solvers as rosenbrock
 
-    if solver == "fused":
-        return batched.FusedSolver(method="kvaerno4")
+    if solver == "fused":  # as wecjax run's study builds it
+        return batched.FusedSolver(method="kvaerno4", steps_per_write=32)
     if solver == "fused-plain":  # without the valve-aware Newton iteration
         return batched.FusedSolver(low_rank_newton=False)
     if solver == "fused-full-jacobian":  # "fused" without the radiation states' linear block

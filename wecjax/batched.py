@@ -85,11 +85,12 @@ def request_loop_kernels(threshold: int = 1 << 30, environ=None) -> bool:
     """Ask XLA's CPU backend to compile every while loop that accesses fewer than ``threshold``
     bytes per iteration, and has no scatter, sort or custom call, as one kernel: the fused
     solver's inner loops (:attr:`FusedSolver.steps_per_write`) then run without the runtime's
-    kernel-by-kernel dispatch, 1.51x, 1.13x, 1.11x faster per lane-step pinned to one core at 8, 32, 64 lanes, and
-    3.26x, 2.06x, 1.66x unpinned
+    kernel-by-kernel dispatch (with ``steps_per_write=32``), 1.51x, 1.13x, 1.11x faster per
+    lane-step pinned to one core at 8, 32, 64 lanes, and 3.26x, 2.06x, 1.66x unpinned
     (``benchmarks/loop_kernels.py``). Such a loop runs on one thread, so a loop over large
-    arrays that XLA would have split across threads can get slower; the fused solver's loop
-    lanes are few enough not to be.
+    arrays that XLA would have split across threads can get slower: the forward-mode design
+    gradient (7 tangents) through the fused solver did (11.5 s against 8.7 s for 4 x 300 s),
+    which is why only ``wecjax run`` asks for it.
 
     It adds ``--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=<threshold>``
     to ``XLA_FLAGS`` in ``environ`` (default ``os.environ``, which processes started later,
@@ -188,11 +189,15 @@ class FusedSolver(eqx.Module):
             The sample buffer holds a solve's samples: (solve length / sample_dt) x n states per
             lane (3.1 MB for 300 s of the 13-state model), times the tangents under forward mode.
         steps_per_write: step attempts per inner loop, whose samples are kept in a small buffer
-            and then written to the sample buffer by one scatter (0: a scatter after every
-            attempt, one loop). The inner loop has no scatter, so XLA's CPU backend can compile
-            it as one kernel when asked to (:func:`request_loop_kernels`), instead of running
-            its few hundred small kernels one by one through the runtime's thread pool.
-            Without that request the two forms run at the same speed (measured, 32 lanes).
+            and then written to the sample buffer by one scatter (0, the default: a scatter
+            after every attempt, one loop). The inner loop has no scatter, so XLA's CPU backend
+            can compile it as one kernel when asked to (:func:`request_loop_kernels`), instead
+            of running its few hundred small kernels one by one through the runtime's thread
+            pool: ``wecjax run`` uses 32 with that request (1.1-1.5x pinned, 1.7-3.3x
+            unpinned, ``benchmarks/loop_kernels.py``). Without the request the two forms run
+            at the same speed. Not for forward-mode gradients: the 4-realization x 300 s design
+            gradient took 12.9 s with 32 against 8.7 s with 0 (and 11.5 s with 32 and the
+            request; measured 2026-12-16), so ``wecjax optimise`` keeps 0.
     """
 
     method: str = eqx.field(static=True, default="kvaerno3")
@@ -208,7 +213,7 @@ class FusedSolver(eqx.Module):
     low_rank_newton: bool = eqx.field(static=True, default=True)
     linear_block: bool = eqx.field(static=True, default=True)
     solve_length: float = eqx.field(static=True, default=300.0)
-    steps_per_write: int = eqx.field(static=True, default=32)
+    steps_per_write: int = eqx.field(static=True, default=0)
 
     def __check_init__(self):
         if self.steps_per_write < 0:

@@ -45,7 +45,7 @@ def compilation_cache_dir(environ=os.environ) -> str | None:
 
 
 def loop_kernels_wanted(environ=os.environ) -> bool:
-    """Whether the ``wecjax`` command asks XLA to compile the fused solver's inner loops as one
+    """Whether ``wecjax run`` asks XLA to compile the fused solver's inner loops as one
     kernel each (:func:`wecjax.batched.request_loop_kernels`): yes, unless
     ``WECJAX_LOOP_KERNELS`` is "off" (or "0", or empty)."""
     return environ.get("WECJAX_LOOP_KERNELS", "on").strip().lower() not in ("", "0", "off", "false", "no")
@@ -57,7 +57,8 @@ def _setup_jax(args=None):
 
     from .batched import request_loop_kernels
 
-    if loop_kernels_wanted() and not xla_bridge.backends_are_initialized():
+    # Only for `run`, whose study's fused solves are forward only (FusedSolver.steps_per_write).
+    if getattr(args, "func", None) is cmd_run and loop_kernels_wanted() and not xla_bridge.backends_are_initialized():
         request_loop_kernels()  # read when the backend starts; Dask LocalCluster workers inherit it
     jax.config.update("jax_enable_x64", True)
     cache = compilation_cache_dir()

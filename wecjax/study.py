@@ -150,7 +150,10 @@ def _solver(settings: StudySettings, model_name: str):
     band; see ``FusedSolver.method``); None for the diffrax path."""
     if settings.solver != "fused":
         return None
-    return FusedSolver(method="kvaerno4") if model_name == "compressible" else FusedSolver()
+    # steps_per_write: the inner loops that the command's loop-kernel request compiles whole
+    # (wecjax.batched.request_loop_kernels; the same speed without it).
+    method = "kvaerno4" if model_name == "compressible" else "kvaerno3"
+    return FusedSolver(method=method, steps_per_write=32)
 
 
 def _stream(settings: StudySettings) -> mc.StreamSettings:
