@@ -18,7 +18,11 @@ Reports the wall time (compile included: each worker compiles once), the speed-u
 in-process run and over one Dask worker, and whether the Dask runs with 1 and N workers gave
 bit-identical batches, and how far the D-device batches are from the one-device ones.
 
-    python benchmarks/distributed.py [--realizations 16 --batch 4 --duration 300 --workers 1 2 --devices 2] [--unpinned] [--json]
+With ``--loop-kernels`` every configuration first asks for loop kernels, as ``wecjax run`` does
+(``wecjax.batched.request_loop_kernels``; the study's fused solves use ``steps_per_write=32``
+either way).
+
+    python benchmarks/distributed.py [--realizations 16 --batch 4 --duration 300 --workers 1 2 --devices 2] [--unpinned] [--loop-kernels] [--json]
 """
 
 from __future__ import annotations
@@ -33,6 +37,9 @@ from pathlib import Path
 
 STUDY = r"""
 import json, sys, time
+if sys.argv[8] == "loop-kernels":
+    from wecjax.batched import request_loop_kernels
+    request_loop_kernels()  # as wecjax run does, before JAX starts; LocalCluster workers inherit it
 import jax
 n, batch, duration, workers, devices, out, pin = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), sys.argv[6], sys.argv[7] == "pin"
 jax.config.update("jax_num_cpu_devices", devices)
@@ -78,22 +85,25 @@ def main():
     p.add_argument("--workers", type=int, nargs="+", default=[1, os.cpu_count() or 1])
     p.add_argument("--devices", type=int, nargs="+", default=[os.cpu_count() or 1], help="in-process device counts besides 1")
     p.add_argument("--unpinned", action="store_true", help="also run each Dask configuration with unpinned workers")
+    p.add_argument("--loop-kernels", action="store_true",
+                   help="every configuration asks for loop kernels first (wecjax.batched.request_loop_kernels), as wecjax run does")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
+    lk = "loop-kernels" if args.loop_kernels else "-"
     log = sys.stderr if args.json else sys.stdout
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
-        rows["in-process"] = run(STUDY, [args.realizations, args.batch, args.duration, 0, 1, f"{tmp}/inproc", "-"])
+        rows["in-process"] = run(STUDY, [args.realizations, args.batch, args.duration, 0, 1, f"{tmp}/inproc", "-", lk])
         print(f"in-process, 1 device: {rows['in-process']['wall_s']:.1f} s", file=log, flush=True)
         for d in (d for d in args.devices if d > 1):
-            rows[f"devices-{d}"] = run(STUDY, [args.realizations, args.batch, args.duration, 0, d, f"{tmp}/dev{d}", "-"])
+            rows[f"devices-{d}"] = run(STUDY, [args.realizations, args.batch, args.duration, 0, d, f"{tmp}/dev{d}", "-", lk])
             rows[f"devices-{d}"]["max_relative_difference_to_one_device"] = _difference(Path(tmp) / "inproc", Path(tmp) / f"dev{d}")
             print(f"in-process, {d} devices: {rows[f'devices-{d}']['wall_s']:.1f} s; batches differ from the 1-device ones by "
                   f"{rows[f'devices-{d}']['max_relative_difference_to_one_device']:.1e} at most (ring, energy)", file=log, flush=True)
         for w in args.workers:
             for suffix in ("", "-unpinned") if args.unpinned else ("",):
                 key = f"dask-{w}{suffix}"
-                rows[key] = run(STUDY, [args.realizations, args.batch, args.duration, w, 1, f"{tmp}/{key}", "-" if suffix else "pin"])
+                rows[key] = run(STUDY, [args.realizations, args.batch, args.duration, w, 1, f"{tmp}/{key}", "-" if suffix else "pin", lk])
                 print(f"dask, {w} workers{', unpinned' if suffix else ', pinned'}: {rows[key]['wall_s']:.1f} s", file=log, flush=True)
         import numpy as np
 
@@ -115,7 +125,8 @@ def main():
               + (f", x{r['speedup_vs_one_worker']:.2f} vs 1 worker" if "speedup_vs_one_worker" in r else ""), file=log)
     if args.json:
         print(json.dumps({"runs": rows, "identical_across_worker_counts": identical, "realizations": args.realizations,
-                          "batch": args.batch, "duration_s": args.duration, "nproc": os.cpu_count()}, indent=1))
+                          "batch": args.batch, "duration_s": args.duration, "nproc": os.cpu_count(),
+                          "loop_kernels": args.loop_kernels}, indent=1))
 
 
 if __name__ == "__main__":
