@@ -25,6 +25,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _numpy_model as npm  # noqa: E402
 
 
+def run_child(code: str, args, env=None, what: str = "child") -> dict:
+    """Run ``python -c code *args`` in a fresh process (environment ``env``, default this one's)
+    and return the JSON object on its last line of output; exit with its stderr if it fails."""
+    import json
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True, env=env)
+    if out.returncode:
+        sys.exit(f"{what} failed (rc {out.returncode}):\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():

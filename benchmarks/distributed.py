@@ -30,10 +30,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _harness import run_child  # noqa: E402
 
 STUDY = r"""
 import json, sys, time
@@ -57,13 +59,6 @@ if client is not None:
     client.close()  # and its LocalCluster
 print(json.dumps({"wall_s": wall, "bore_peak": max(summary["bore_wear_rate"]), "n": summary["n_realizations"]}))
 """
-
-def run(code, args, env=None):
-    out = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True, env=env)
-    if out.returncode:
-        sys.exit(f"child failed:\n{out.stderr[-3000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
-
 
 def _difference(a: Path, b: Path) -> float:
     """Largest relative difference of the ring wear and energy sums between two studies' batches."""
@@ -93,17 +88,17 @@ def main():
     log = sys.stderr if args.json else sys.stdout
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
-        rows["in-process"] = run(STUDY, [args.realizations, args.batch, args.duration, 0, 1, f"{tmp}/inproc", "-", lk])
+        rows["in-process"] = run_child(STUDY, [args.realizations, args.batch, args.duration, 0, 1, f"{tmp}/inproc", "-", lk])
         print(f"in-process, 1 device: {rows['in-process']['wall_s']:.1f} s", file=log, flush=True)
         for d in (d for d in args.devices if d > 1):
-            rows[f"devices-{d}"] = run(STUDY, [args.realizations, args.batch, args.duration, 0, d, f"{tmp}/dev{d}", "-", lk])
+            rows[f"devices-{d}"] = run_child(STUDY, [args.realizations, args.batch, args.duration, 0, d, f"{tmp}/dev{d}", "-", lk])
             rows[f"devices-{d}"]["max_relative_difference_to_one_device"] = _difference(Path(tmp) / "inproc", Path(tmp) / f"dev{d}")
             print(f"in-process, {d} devices: {rows[f'devices-{d}']['wall_s']:.1f} s; batches differ from the 1-device ones by "
                   f"{rows[f'devices-{d}']['max_relative_difference_to_one_device']:.1e} at most (ring, energy)", file=log, flush=True)
         for w in args.workers:
             for suffix in ("", "-unpinned") if args.unpinned else ("",):
                 key = f"dask-{w}{suffix}"
-                rows[key] = run(STUDY, [args.realizations, args.batch, args.duration, w, 1, f"{tmp}/{key}", "-" if suffix else "pin", lk])
+                rows[key] = run_child(STUDY, [args.realizations, args.batch, args.duration, w, 1, f"{tmp}/{key}", "-" if suffix else "pin", lk])
                 print(f"dask, {w} workers{', unpinned' if suffix else ', pinned'}: {rows[key]['wall_s']:.1f} s", file=log, flush=True)
         import numpy as np
 

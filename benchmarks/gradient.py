@@ -27,8 +27,11 @@ the ``wecjax`` command does (``loop_kernels.py``).
 
 import argparse
 import json
-import subprocess
 import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _harness import run_child  # noqa: E402
 
 CHILD = r"""
 import json, resource, sys, time
@@ -86,12 +89,9 @@ def main():
         runs = {}
         for solver in args.solvers:
             for mode in ("forward", "gradient"):
-                out = subprocess.run([sys.executable, "-c", CHILD, str(args.realizations), str(duration), mode, solver,
-                                      "loop-kernels" if args.loop_kernels else "default"],
-                                     capture_output=True, text=True)
-                if out.returncode:
-                    sys.exit(f"child failed ({solver} {mode}, {duration} s):\n{out.stderr[-3000:]}")
-                runs[solver, mode] = json.loads(out.stdout.strip().splitlines()[-1])
+                runs[solver, mode] = run_child(CHILD, [args.realizations, duration, mode, solver,
+                                                       "loop-kernels" if args.loop_kernels else "default"],
+                                               what=f"{solver} {mode}, {duration} s")
         fastest = min(runs[s, "forward"]["wall_s"] for s in args.solvers)
         for solver in args.solvers:
             fwd, grad = runs[solver, "forward"], runs[solver, "gradient"]

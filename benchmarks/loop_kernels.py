@@ -28,8 +28,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _harness import run_child  # noqa: E402
 
 CHILD = r"""
 import json, os, sys, time
@@ -63,11 +66,8 @@ print(json.dumps({"form": form, "pinned": pin, "batch": batch, "active": batched
 
 
 def run(form, pin, batch, duration, repeats):
-    proc = subprocess.run([sys.executable, "-c", CHILD, form, pin, str(batch), str(duration), str(repeats)],
-                          capture_output=True, text=True, env={k: v for k, v in os.environ.items() if k != "XLA_FLAGS"})
-    if proc.returncode:
-        sys.exit(f"child failed (rc {proc.returncode}):\n{proc.stderr[-2000:]}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # each child chooses its own
+    return run_child(CHILD, [form, pin, batch, duration, repeats], env, what=f"{form}, {pin}, {batch} lanes")
 
 
 def main():
