@@ -20,7 +20,7 @@ the other solver's, and the peak resident set size of each process (memory must 
 D).
 
 With ``--loop-kernels`` every child first calls ``wecjax.batched.request_loop_kernels()``, as
-the ``wecjax`` command does (``loop_kernels.py``).
+``wecjax run`` does (``loop_kernels.py``; ``wecjax optimise`` does not, see there).
 
     python benchmarks/gradient.py [--json] [--realizations 4] [--durations 300 1500] [--solvers diffrax fused] [--loop-kernels]
 """
@@ -37,7 +37,7 @@ CHILD = r"""
 import json, resource, sys, time
 from wecjax import batched
 if sys.argv[5] == "loop-kernels":
-    batched.request_loop_kernels()  # as the wecjax command does, before JAX starts
+    batched.request_loop_kernels()  # as wecjax run does, before JAX starts
 import jax
 jax.config.update("jax_enable_x64", True)
 import equinox as eqx
@@ -81,7 +81,7 @@ def main():
     p.add_argument("--durations", type=float, nargs="+", default=[300.0, 1500.0])
     p.add_argument("--solvers", nargs="+", choices=("diffrax", "fused", "fused-plain", "fused-kvaerno4-plain"), default=["diffrax", "fused"])
     p.add_argument("--loop-kernels", action="store_true",
-                   help="each child calls wecjax.batched.request_loop_kernels() first, as the wecjax command does")
+                   help="each child calls wecjax.batched.request_loop_kernels() first, as wecjax run does")
     args = p.parse_args()
     log = sys.stderr if args.json else sys.stdout
     rows = []

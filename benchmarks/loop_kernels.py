@@ -5,8 +5,8 @@ XLA's CPU runtime runs a while loop's body as a sequence of small kernels (thunk
 through its thread pool; the fused solver's step is a few hundred of them, each a few kB of
 work. A loop with no scatter, sort or custom call whose body accesses fewer bytes than the
 backend option ``xla_cpu_small_while_loop_byte_threshold`` (default 1024) is instead emitted
-whole, as one function. ``FusedSolver.steps_per_write`` (default 32) puts the step attempts in
-such an inner loop, with one scatter of their samples after it, and
+whole, as one function. ``FusedSolver.steps_per_write`` (32 in ``wecjax run``'s study; default 0)
+puts the step attempts in such an inner loop, with one scatter of their samples after it, and
 ``request_loop_kernels()`` raises the threshold.
 
 Each row is one fresh process running a fused Kvaerno4 solve of ``--batch`` lanes x

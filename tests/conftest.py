@@ -26,8 +26,8 @@ os.environ["WECJAX_LOOP_KERNELS"] = "off"
 # workers and the fresh processes some tests start. They share one persistent compilation cache
 # for the run: a temporary folder made by the first process that loads this file (the xdist
 # controller), inherited by the others through the environment, and removed by its maker at
-# the end. Programs that compile in under a second are not written. Tests that count compiles
-# turn the cache off around themselves (test_wear.py).
+# the end. Programs that compile in under a second are not written. A test that counts compiles
+# counts loads from this cache as well (test_wear.py).
 _CACHE = os.environ.get("WECJAX_TEST_XLA_CACHE")
 _MADE_HERE = _CACHE is None
 if _MADE_HERE:

@@ -299,7 +299,7 @@ print(json.dumps(out))
 
 
 def test_requested_loop_kernels_compile_the_inner_loop_whole_with_the_same_solution():
-    # In a fresh process that asks for loop kernels before JAX starts (as the wecjax command
+    # In a fresh process that asks for loop kernels before JAX starts (as `wecjax run`
     # does), the grouped loop is compiled as one kernel (the hoisted call in the program) and
     # the one-loop form, whose body scatters, is not; both stay on the closed form. A scatter
     # creeping into the step would show here as hoisted == 0.
