@@ -94,12 +94,8 @@ def main(argv=None):
     args = parse_args(argv)
     out = sys.stderr if args.json else sys.stdout
     pin = not args.no_pin
-    from jax._src import xla_bridge
-
-    if not args.no_loop_kernels:
-        if xla_bridge.backends_are_initialized():
-            sys.exit("request_loop_kernels needs a process whose JAX backend has not started")
-        batched.request_loop_kernels()  # as the wecjax command does; the pools' workers inherit it
+    if not args.no_loop_kernels and not batched.request_loop_kernels():  # as wecjax run does; the pools inherit it
+        sys.exit("request_loop_kernels needs a process whose JAX backend has not started")
 
     def log(*a):
         print(*a, file=out, flush=True)

@@ -320,6 +320,10 @@ def test_requested_loop_kernels_compile_the_inner_loop_whole_with_the_same_solut
         assert out[k]["done"] and out[k]["error"] < 1e-6, out
     env = {}
     assert batched.request_loop_kernels(environ=env) and batched.LOOP_KERNEL_OPTION in env["XLA_FLAGS"]
+    # Here the backend is running: too late, so nothing is changed.
+    before = os.environ.get("XLA_FLAGS")
+    jax.devices()
+    assert not batched.request_loop_kernels() and os.environ.get("XLA_FLAGS") == before
     mine = {"XLA_FLAGS": "--xla_backend_extra_options=other=1"}
     assert not batched.request_loop_kernels(environ=mine) and mine["XLA_FLAGS"] == "--xla_backend_extra_options=other=1"
 

@@ -95,13 +95,19 @@ def request_loop_kernels(threshold: int = 1 << 30, environ=None) -> bool:
     It adds ``--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=<threshold>``
     to ``XLA_FLAGS`` in ``environ`` (default ``os.environ``, which processes started later,
     e.g. Dask workers, inherit). It takes effect only in processes whose JAX backend has not
-    started yet: call it before the first JAX computation. Returns whether XLA_FLAGS now asks
-    for it; if ``XLA_FLAGS`` already has ``--xla_backend_extra_options``, it is left as it is.
-    :func:`loop_kernels_active` says whether the running backend took it.
+    started yet: call it before the first JAX computation; with the default ``environ`` and a
+    backend already running it changes nothing and returns False. Otherwise it returns whether
+    XLA_FLAGS now asks for it; if ``XLA_FLAGS`` already has ``--xla_backend_extra_options``, it
+    is left as it is. :func:`loop_kernels_active` says whether the running backend took it.
     """
     if not (isinstance(threshold, int) and threshold > 0):
         raise ValueError(f"threshold must be a positive number of bytes, got {threshold!r}")
-    environ = os.environ if environ is None else environ
+    if environ is None:
+        from jax._src import xla_bridge
+
+        if xla_bridge.backends_are_initialized():  # too late for this process's backend
+            return False
+        environ = os.environ
     flags = environ.get("XLA_FLAGS", "")
     if "--xla_backend_extra_options" in flags:
         return LOOP_KERNEL_OPTION in flags

@@ -58,8 +58,8 @@ def _setup_jax(args=None):
     from .batched import request_loop_kernels
 
     # Only for `run`, whose study's fused solves are forward only (FusedSolver.steps_per_write).
-    if getattr(args, "func", None) is cmd_run and loop_kernels_wanted() and not xla_bridge.backends_are_initialized():
-        request_loop_kernels()  # read when the backend starts; Dask LocalCluster workers inherit it
+    if getattr(args, "func", None) is cmd_run and loop_kernels_wanted():
+        request_loop_kernels()  # read when the backend starts (none if it has); LocalCluster workers inherit it
     jax.config.update("jax_enable_x64", True)
     cache = compilation_cache_dir()
     if cache is not None:
