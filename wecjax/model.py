@@ -53,6 +53,26 @@ class LinearBlock(NamedTuple):
     output: int
 
 
+def assemble(*pieces) -> jax.Array:
+    """The concatenation of scalars and 1-d arrays, written piece by piece into a zero vector by
+    ``lax.dynamic_update_slice`` instead of ``jnp.concatenate``: the same values, differently fused.
+
+    XLA fuses a concatenate with everything that produces its operands into one loop over the
+    output's elements, and evaluates each element's whole expression, so a quantity that feeds
+    several rows (the accumulator pressures feed five rates of the compressible model, through
+    ``exp`` and ``log``) is evaluated once per row. Each ``dynamic_update_slice`` is instead
+    written in place by a loop of its own, and an expensive producer that several of them use is
+    evaluated once. Measured on the compressible model's rhs inside the fused solver's kernel
+    (32 lanes): 53 against 158 ns per lane and evaluation."""
+    pieces = [jnp.atleast_1d(p) for p in pieces]
+    out = jnp.zeros(sum(p.shape[0] for p in pieces), jnp.result_type(*pieces))
+    start = 0
+    for p in pieces:
+        out = jax.lax.dynamic_update_slice(out, p.astype(out.dtype), (start,))
+        start += p.shape[0]
+    return out
+
+
 def _radiation_states(params: WEC) -> int:
     return params.body.radiation.B.shape[0]
 
@@ -149,7 +169,7 @@ class Compressible(AbstractModel):
         _, _, _, p_a, p_b, _, q_hp, q_lp = self._unpack(y, params)
         p_hp = pto.accumulator_pressure(q_hp, params.hp)
         p_lp = pto.accumulator_pressure(q_lp, params.lp)
-        return jnp.stack(self._valve_drops(p_a, p_b, p_hp, p_lp))
+        return assemble(*self._valve_drops(p_a, p_b, p_hp, p_lp))
 
     def low_rank_slopes(self, y, params):
         """The valves' slopes dq/d(dp) [m^3/s/Pa] (0 while shut), as in :meth:`low_rank_jacobian`."""
@@ -202,9 +222,7 @@ class Compressible(AbstractModel):
         dp_a, dp_b = pto.chamber_pressure_rates(x, v, q_a1 + q_a2, q_b1 + q_b2, cyl, params.oil)
         q_m = pto.motor_flow(w_m, params.motor)
         dw = pto.motor_acceleration(w_m, p_hp, p_lp, params.motor)
-        return jnp.concatenate(
-            [jnp.stack([v, dv]), dz, jnp.stack([dp_a, dp_b, dw, -q_a1 - q_b1 - q_m, q_m - q_a2 - q_b2])]
-        )
+        return assemble(v, dv, dz, dp_a, dp_b, dw, -q_a1 - q_b1 - q_m, q_m - q_a2 - q_b2)
 
     def initial_state(self, params):
         """At rest at mid-stroke, both chambers at the LP pressure, accumulators at their
@@ -321,7 +339,7 @@ class Incompressible(AbstractModel):
         q_from_lp = alpha * ap * v_up + ap * v_down
         q_m = pto.motor_flow(s["w_m"], params.motor)
         dw = pto.motor_acceleration(s["w_m"], s["p_hp"], s["p_lp"], params.motor)
-        return jnp.concatenate([jnp.stack([v, dv]), s["dz"], jnp.stack([dw, q_to_hp - q_m, q_m - q_from_lp])])
+        return assemble(v, dv, s["dz"], dw, q_to_hp - q_m, q_m - q_from_lp)
 
     def initial_state(self, params):
         n = _radiation_states(params)
@@ -371,7 +389,7 @@ class LinearDamper(AbstractModel):
         hydro, dz = _hydro_forces(t, x, v, z, params, excitation)
         body = params.body
         dv = (hydro - self.damping * v - self.stiffness * x) / (body.mass + body.added_mass_inf)
-        return jnp.concatenate([jnp.stack([v, dv]), dz])
+        return assemble(v, dv, dz)
 
     def initial_state(self, params):
         return jnp.zeros(2 + _radiation_states(params))

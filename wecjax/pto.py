@@ -61,7 +61,7 @@ def valve_pressure_drop(q, valve: CheckValve, oil: Oil):
 def accumulator_pressure(q_in, acc: Accumulator):
     """Gas pressure P = P0 (V0 / (V0 - Q))^gamma [Pa] with Q [m^3] of oil inside."""
     gas = jnp.maximum(acc.gas_volume - q_in, _VOLUME_FLOOR * acc.gas_volume)
-    return acc.precharge_pressure * (acc.gas_volume / gas) ** acc.gamma
+    return acc.precharge_pressure * jnp.exp(acc.gamma * jnp.log(acc.gas_volume / gas))
 
 
 def accumulator_volume_at(pressure, acc: Accumulator):

@@ -25,6 +25,8 @@ Everything is jnp, so F is differentiable with respect to Hs, Tp and the body's 
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -191,20 +193,37 @@ def excitation_history(
     ``omega_table``/``excitation_table`` give |F_exc|/zeta [N/m] of the body (e.g.
     :class:`~wecjax.hydro.HydroCoefficients` ``omega``/``excitation``), linearly interpolated
     at the wave frequencies (differentiably in the table values). The sum over harmonics runs
-    in time blocks so memory stays at n_harmonics x ``block`` per realization. Passing the
+    in time blocks of ``block`` points (see the comment below for how), so memory stays at
+    n_harmonics x sqrt(``block``) per realization besides the table itself. Passing the
     number of grid points ``n`` instead (``t1`` is then ignored) lets ``t0`` be traced, as when
     a long record is tabulated chunk by chunk inside a scan.
     """
     if n is None:
         n = int(round((t1 - t0) / dt)) + 1
-    n_blocks = -(-n // block)
+    if block < 1:
+        raise ValueError(f"block must be a positive number of grid points, got {block}")
+    # Each block of grid points t0 + dt (b L + s j1 + j0), j0 < s, j1 < L / s, is tabulated by the
+    # angle-addition formula, cos(A + B) = cos A cos B - sin A sin B with A = omega (t0 + dt (b L
+    # + s j1)) + phi and B = omega dt j0: cosines and sines of A (per block) and of B (once)
+    # instead of one per grid point and harmonic, and the sums over harmonics as two matrix
+    # products. With L = 512 (s = 32) that is 16 + 32 trigonometric pairs per harmonic where
+    # there were 512, for a rounding error of a few ulp of the amplitude (measured against the
+    # direct sum in tests/test_waves.py).
+    sub = max(1, math.isqrt(block))
+    per_block = -(-block // sub)
+    length = sub * per_block
+    n_blocks = -(-n // length)
     gain = jnp.interp(waves.omega, jnp.asarray(omega_table), jnp.asarray(excitation_table))
     fa = waves.amplitude * gain
+    b_arg = (dt * jnp.arange(sub))[:, None] * waves.omega[None, :]
+    cos_b, sin_b = jnp.cos(b_arg).T, jnp.sin(b_arg).T  # (harmonics, sub)
 
     def one_block(b):
-        t = t0 + dt * (b * block + jnp.arange(block))
-        arg = waves.omega[None, :] * t[:, None] + waves.phase[None, :]
-        return jnp.cos(arg) @ fa, -(jnp.sin(arg) @ (fa * waves.omega))
+        a_arg = (t0 + dt * (b * length + sub * jnp.arange(per_block)))[:, None] * waves.omega[None, :] + waves.phase[None, :]
+        cos_a, sin_a = jnp.cos(a_arg), jnp.sin(a_arg)  # (per_block, harmonics)
+        force = (cos_a * fa) @ cos_b - (sin_a * fa) @ sin_b
+        rate = -((sin_a * (fa * waves.omega)) @ cos_b + (cos_a * (fa * waves.omega)) @ sin_b)
+        return force.reshape(-1), rate.reshape(-1)
 
     force, rate = jax.lax.map(one_block, jnp.arange(n_blocks))
     return ExcitationHistory(
