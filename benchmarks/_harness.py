@@ -186,14 +186,15 @@ def make_solver(solver: str):
     from wecjax import batched
     from wecjax import solvers as rosenbrock
 
-    if solver == "fused":  # as wecjax run's study builds it
-        return batched.FusedSolver(method="kvaerno4", steps_per_write=32)
+    if solver == "fused":  # as wecjax run's study builds it (with loop kernels)
+        return batched.FusedSolver(method="kvaerno4", steps_per_write=32, max_lanes=8 if batched.loop_kernels_active() else None)
     if solver == "fused-plain":  # without the valve-aware Newton iteration
         return batched.FusedSolver(low_rank_newton=False)
     if solver == "fused-full-jacobian":  # "fused" without the radiation states' linear block
         return batched.FusedSolver(method="kvaerno4", linear_block=False)
     if solver == "fused-kvaerno4-newton2":
-        return batched.FusedSolver(method="kvaerno4", newton_iterations=2)
+        return batched.FusedSolver(method="kvaerno4", newton_iterations=2, steps_per_write=32,
+                                   max_lanes=8 if batched.loop_kernels_active() else None)
     if solver.startswith("fused-"):
         return batched.FusedSolver(method=solver.split("-", 1)[1])
     return (getattr(diffrax, solver, None) or getattr(rosenbrock, solver))()
@@ -209,7 +210,7 @@ def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kv
 
     settings = mc.StreamSettings(duration=T, t_start=t_start, chunk=50.0, soft_width=None, rtol=rtol, atol=atol,
                                  pcoeff=pcoeff, icoeff=icoeff, max_steps_per_chunk=400_000)
-    made = make_solver(solver)
+    made = make_solver(solver) if isinstance(solver, str) else solver
 
     def fn(p, k):
         return mc.ensemble_statistics(p, sea, k, levels, settings=settings, solver=made)

@@ -249,6 +249,9 @@ def test_bad_settings_are_refused():
         batched.FusedSolver(steps_per_write=-1)
     with pytest.raises(ValueError, match="threshold"):
         batched.request_loop_kernels(0, environ={})
+    for lanes in (0, 2.5):
+        with pytest.raises(ValueError, match="max_lanes"):
+            batched.FusedSolver(max_lanes=lanes)
 
 
 def test_grouped_sample_writes_give_the_solution_of_a_write_per_step():
@@ -362,10 +365,19 @@ def test_a_solve_over_several_chunks_keeps_the_chunks_before_a_failure(params):
     settings = mc.StreamSettings(duration=40.0, t_start=0.0, chunk=10.0, rtol=1e-6, atol=1e-6, soft_width=None)
     keys = jax.random.split(jax.random.PRNGKey(1), 3)
     levels = mc.default_levels(params, 0.25)
-    out = [mc.ensemble_statistics(short, wecjax.SeaState(4.25, 9.5), keys, levels, settings=settings,
-                                  solver=batched.FusedSolver(solve_length=length)) for length in (10.0, 40.0)]
+    # The third: groups of at most 2 lanes (2 + 1, the last realization repeated to fill the
+    # second group), which must keep each realization's outcome in its place.
+    solvers = [batched.FusedSolver(solve_length=10.0), batched.FusedSolver(solve_length=40.0),
+               batched.FusedSolver(solve_length=40.0, max_lanes=2)]
+    out = [mc.ensemble_statistics(short, wecjax.SeaState(4.25, 9.5), keys, levels, settings=settings, solver=solver)
+           for solver in solvers]
     assert batched.FusedSolver(solve_length=40.0).chunks_per_solve(settings.n_chunks, settings.chunk) == 4
-    per_chunk, spanning = (jax.device_get(o) for o in out)
+    per_chunk, spanning, grouped = (jax.device_get(o) for o in out)
+    np.testing.assert_array_equal(grouped.result, spanning.result)
+    np.testing.assert_array_equal(grouped.time, spanning.time)
+    # The same steps but for rounding (XLA vectorises 2 and 3 lanes differently).
+    np.testing.assert_allclose(grouped.ring, spanning.ring, rtol=1e-7)
+    np.testing.assert_allclose(grouped.num_steps, spanning.num_steps, rtol=0.02)
     piston = int(SimulationResult.PISTON_AT_CYLINDER_END)
     np.testing.assert_array_equal(spanning.result, [0, piston, piston])
     np.testing.assert_array_equal(spanning.result, per_chunk.result)

@@ -204,6 +204,12 @@ class FusedSolver(eqx.Module):
             at the same speed. Not for forward-mode gradients: the 4-realization x 300 s design
             gradient took 12.9 s with 32 against 8.7 s with 0 (and 11.5 s with 32 and the
             request; measured 2026-12-16), so ``wecjax optimise`` keeps 0.
+        max_lanes: in the streaming statistics, integrate an ensemble in groups of at most this
+            many lanes, one group after another (None, the default: all lanes in one batch).
+            With loop kernels a lane-step costs less in small groups (their arrays stay in the
+            L1 cache, and fewer lanes wait for the slowest one at the end of each solve):
+            ``wecjax run`` uses 8 (``benchmarks/lanes.py``). Without them, the thread pool's
+            hand-offs cost per kernel, so bigger batches are cheaper per lane.
     """
 
     method: str = eqx.field(static=True, default="kvaerno3")
@@ -220,10 +226,13 @@ class FusedSolver(eqx.Module):
     linear_block: bool = eqx.field(static=True, default=True)
     solve_length: float = eqx.field(static=True, default=300.0)
     steps_per_write: int = eqx.field(static=True, default=0)
+    max_lanes: int | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         if self.steps_per_write < 0:
             raise ValueError(f"steps_per_write must be >= 0, got {self.steps_per_write}")
+        if self.max_lanes is not None and not (isinstance(self.max_lanes, int) and self.max_lanes >= 1):
+            raise ValueError(f"max_lanes must be None or a positive int, got {self.max_lanes!r}")
         if self.method not in (*_TABLEAUS, *_ESDIRK):
             raise ValueError(f"method must be one of {sorted(_ESDIRK)} or {sorted(_TABLEAUS)}, got {self.method!r}")
         if self.max_samples_per_step < 2:

@@ -271,7 +271,29 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
     fused ensemble integrator of :mod:`wecjax.batched`: one loop over batched solves of
     ``solver.chunks_per_solve`` chunks each, whose samples are folded chunk by chunk, lane by
     lane. A lane that fails within a solve keeps the chunks before its failure, as with one solve
-    per chunk. Forward-mode differentiable only."""
+    per chunk. With ``solver.max_lanes``, the batch is split into that many lanes or fewer per
+    group, as equal as they can be, and the groups run one after another (``lax.map``; the last
+    realization repeated to fill the last group, its copies dropped). Each lane's solution does
+    not depend on the others, so the grouping changes the results only by rounding.
+    Forward-mode differentiable only."""
+    batch = waves.omega.shape[0]
+    lanes = solver.max_lanes
+    if lanes is None or batch <= lanes:
+        return _fused_group_statistics(params, waves, levels, model=model, settings=settings, excitation_dt=excitation_dt,
+                                       solver=solver)
+    groups = -(-batch // lanes)
+    size = -(-batch // groups)
+    pad = groups * size - batch
+    grouped = jax.tree_util.tree_map(
+        lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]).reshape(groups, size, *a.shape[1:]), waves)
+    sums = jax.lax.map(lambda w: _fused_group_statistics(params, w, levels, model=model, settings=settings,
+                                                         excitation_dt=excitation_dt, solver=solver), grouped)
+    return jax.tree_util.tree_map(lambda a: a.reshape(groups * size, *a.shape[2:])[:batch], sums)
+
+
+def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model: AbstractModel, settings: StreamSettings,
+                            excitation_dt: float, solver: FusedSolver) -> WearSums:
+    """:func:`_fused_wear_statistics` for one group of lanes, all in one fused batch."""
     levels = jnp.asarray(levels)
     s = settings
     n = s.samples_per_chunk

@@ -32,7 +32,7 @@ import jax
 import numpy as np
 
 from . import montecarlo as mc
-from .batched import FusedSolver
+from .batched import FusedSolver, loop_kernels_active
 from . import spectra
 from .config import reference_config, to_dict
 from .model import Compressible, Incompressible
@@ -151,9 +151,11 @@ def _solver(settings: StudySettings, model_name: str):
     if settings.solver != "fused":
         return None
     # steps_per_write: the inner loops that the command's loop-kernel request compiles whole
-    # (wecjax.batched.request_loop_kernels; the same speed without it).
+    # (wecjax.batched.request_loop_kernels; the same speed without it). With those kernels,
+    # groups of 8 lanes are cheaper per lane than bigger batches (benchmarks/lanes.py); without
+    # them, bigger batches are.
     method = "kvaerno4" if model_name == "compressible" else "kvaerno3"
-    return FusedSolver(method=method, steps_per_write=32)
+    return FusedSolver(method=method, steps_per_write=32, max_lanes=8 if loop_kernels_active() else None)
 
 
 def _stream(settings: StudySettings) -> mc.StreamSettings:
