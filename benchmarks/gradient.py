@@ -11,7 +11,10 @@ call, for each solver of ``--solvers``:
   tangents through the same loop);
 * ``fused-plain``: the same without the valve-aware Newton iteration
   (``FusedSolver(low_rank_newton=False)``), as ``wecjax optimise`` uses it;
-  ``fused-kvaerno4-plain``: the same with Kvaerno4 (which ``wecjax run`` uses).
+  ``fused-kvaerno4-plain``: the same with Kvaerno4 (which ``wecjax run`` uses);
+  ``fused-plain-kernel``: ``fused-plain`` with the inner loops and lane groups that loop
+  kernels compile whole (``steps_per_write=32, max_lanes=8``; run it with ``--loop-kernels``):
+  the fastest forward solve of the optimiser's objective.
 
 Reported per configuration and solver: the wall time of each, gradient / forward (same
 solver), gradient / the fastest forward solve in the run, central finite differences over the
@@ -46,7 +49,8 @@ from wecjax import design as dz, montecarlo as mc
 from wecjax.batched import FusedSolver
 n, duration, mode, solver_name = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3], sys.argv[4]
 solver = {"fused": FusedSolver(), "fused-plain": FusedSolver(low_rank_newton=False),
-          "fused-kvaerno4-plain": FusedSolver(method="kvaerno4", low_rank_newton=False)}.get(solver_name)
+          "fused-kvaerno4-plain": FusedSolver(method="kvaerno4", low_rank_newton=False),
+          "fused-plain-kernel": FusedSolver(low_rank_newton=False, steps_per_write=32, max_lanes=8)}.get(solver_name)
 base = wecjax.reference_config()
 settings = mc.StreamSettings(duration=duration, t_start=duration / 3, chunk=50.0, soft_width=0.02)
 obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=mc.default_levels(base, 0.05),
@@ -79,7 +83,7 @@ def main():
     p.add_argument("--json", action="store_true")
     p.add_argument("--realizations", type=int, default=4)
     p.add_argument("--durations", type=float, nargs="+", default=[300.0, 1500.0])
-    p.add_argument("--solvers", nargs="+", choices=("diffrax", "fused", "fused-plain", "fused-kvaerno4-plain"), default=["diffrax", "fused"])
+    p.add_argument("--solvers", nargs="+", choices=("diffrax", "fused", "fused-plain", "fused-kvaerno4-plain", "fused-plain-kernel"), default=["diffrax", "fused"])
     p.add_argument("--loop-kernels", action="store_true",
                    help="each child calls wecjax.batched.request_loop_kernels() first, as wecjax run does")
     args = p.parse_args()

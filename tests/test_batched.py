@@ -297,6 +297,13 @@ for k in (0, 32):
     ts = 0.05 * np.arange(41)
     err = max(float(np.max(np.abs(np.asarray(sol.ys[i]) - _exact(ts, y0[i], float(lam[i]))))) for i in range(3))
     out[k] = {"hoisted": compiled.as_text().count("xla_cpu_small_call"), "error": err, "done": bool(np.all(np.asarray(sol.status) == 1))}
+# Forward mode with a tangent per lane: the tangents' mat-vecs must not become library fusions
+# (YNNPACK), which the hoisting refuses; the loop is then hoisted as in the forward solve.
+y9, lam9 = jnp.asarray(np.tile(y0, (3, 1))), jnp.tile(lam, 3)
+total = lambda lam: jnp.sum(batched.integrate_batch(_f, lam, y9, 0.0, 0.05, 40, batched.FusedSolver(steps_per_write=32),
+                                                    rtol=1e-8, atol=1e-8).ys[:, -1] ** 2)
+text = jax.jit(jax.jacfwd(total)).lower(lam9).compile().as_text()
+out["jacfwd"] = {"hoisted": text.count("xla_cpu_small_call"), "library_fusions": text.count("ynn_fusion")}
 print(json.dumps(out))
 """
 
@@ -319,6 +326,7 @@ def test_requested_loop_kernels_compile_the_inner_loop_whole_with_the_same_solut
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["active"]
     assert out["0"]["hoisted"] == 0 and out["32"]["hoisted"] >= 1, out
+    assert out["jacfwd"]["hoisted"] >= 1 and out["jacfwd"]["library_fusions"] == 0, out
     for k in ("0", "32"):
         assert out[k]["done"] and out[k]["error"] < 1e-6, out
     env = {}
@@ -327,8 +335,9 @@ def test_requested_loop_kernels_compile_the_inner_loop_whole_with_the_same_solut
     before = os.environ.get("XLA_FLAGS")
     jax.devices()
     assert not batched.request_loop_kernels() and os.environ.get("XLA_FLAGS") == before
-    mine = {"XLA_FLAGS": "--xla_backend_extra_options=other=1"}
-    assert not batched.request_loop_kernels(environ=mine) and mine["XLA_FLAGS"] == "--xla_backend_extra_options=other=1"
+    mine = {"XLA_FLAGS": "--xla_backend_extra_options=other=1 --xla_cpu_experimental_ynn_fusion_type=dot"}
+    assert not batched.request_loop_kernels(environ=mine)
+    assert mine["XLA_FLAGS"] == "--xla_backend_extra_options=other=1 --xla_cpu_experimental_ynn_fusion_type=dot"
 
 
 def test_wec_wear_statistics_agree_with_the_diffrax_path(params):

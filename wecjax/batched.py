@@ -79,6 +79,12 @@ for _tab, _ in _ESDIRK.values():
 # no scatter, sort, custom call (LAPACK) or Eigen dot. It is read from XLA_FLAGS once, when the
 # backend starts.
 LOOP_KERNEL_OPTION = "xla_cpu_small_while_loop_byte_threshold"
+# XLA's CPU backend hands some dots, element-wise and reduce subgraphs to the YNNPACK library as
+# custom fusions, which the hoisting pass refuses. A fused step's mat-vecs under forward mode
+# (a tangent per design parameter) become such fusions, so its loop ran kernel by kernel: the
+# 4 x 300 s design gradient took 10.6 s with them against 2.9 s without (benchmarks/gradient.py).
+# request_loop_kernels turns them off.
+YNN_OFF = "--xla_cpu_experimental_ynn_fusion_type=-individual_dot,-dot,-eltwise,-reduce"
 
 
 def request_loop_kernels(threshold: int = 1 << 30, environ=None) -> bool:
@@ -87,14 +93,17 @@ def request_loop_kernels(threshold: int = 1 << 30, environ=None) -> bool:
     solver's inner loops (:attr:`FusedSolver.steps_per_write`) then run without the runtime's
     kernel-by-kernel dispatch (with ``steps_per_write=32``), 1.51x, 1.13x, 1.11x faster per
     lane-step pinned to one core at 8, 32, 64 lanes, and 3.26x, 2.06x, 1.66x unpinned
-    (``benchmarks/loop_kernels.py``). Such a loop runs on one thread, so a loop over large
-    arrays that XLA would have split across threads can get slower: the forward-mode design
-    gradient (7 tangents) through the fused solver did (11.5 s against 8.7 s for 4 x 300 s),
-    which is why only ``wecjax run`` asks for it.
+    (``benchmarks/loop_kernels.py``); under forward mode (the 4 x 300 s design gradient, 7
+    tangents) 2.9 s against 7.8 s without (``benchmarks/gradient.py``). Such a loop runs on one
+    thread, so a user's loop over large arrays that XLA would have split across threads can get
+    slower, which is why the library does not ask on import; ``wecjax run`` and ``wecjax
+    optimise`` do.
 
     It adds ``--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=<threshold>``
     to ``XLA_FLAGS`` in ``environ`` (default ``os.environ``, which processes started later,
-    e.g. Dask workers, inherit). It takes effect only in processes whose JAX backend has not
+    e.g. Dask workers, inherit), and turns off XLA's YNNPACK fusions (:data:`YNN_OFF`), which
+    the hoisting refuses and which forward-mode tangents of the step's mat-vecs become (unless
+    ``XLA_FLAGS`` already sets ``--xla_cpu_experimental_ynn_fusion_type``). It takes effect only in processes whose JAX backend has not
     started yet: call it before the first JAX computation; with the default ``environ`` and a
     backend already running it changes nothing and returns False. Otherwise it returns whether
     XLA_FLAGS now asks for it; if ``XLA_FLAGS`` already has ``--xla_backend_extra_options``, it
@@ -109,7 +118,10 @@ def request_loop_kernels(threshold: int = 1 << 30, environ=None) -> bool:
             return False
         environ = os.environ
     flags = environ.get("XLA_FLAGS", "")
+    if "--xla_cpu_experimental_ynn_fusion_type" not in flags:
+        flags = f"{flags} {YNN_OFF}".strip()
     if "--xla_backend_extra_options" in flags:
+        environ["XLA_FLAGS"] = flags
         return LOOP_KERNEL_OPTION in flags
     environ["XLA_FLAGS"] = f"{flags} --xla_backend_extra_options={LOOP_KERNEL_OPTION}={threshold}".strip()
     return True
@@ -199,11 +211,11 @@ class FusedSolver(eqx.Module):
             after every attempt, one loop). The inner loop has no scatter, so XLA's CPU backend
             can compile it as one kernel when asked to (:func:`request_loop_kernels`), instead
             of running its few hundred small kernels one by one through the runtime's thread
-            pool: ``wecjax run`` uses 32 with that request (1.1-1.5x pinned, 1.7-3.3x
-            unpinned, ``benchmarks/loop_kernels.py``). Without the request the two forms run
-            at the same speed. Not for forward-mode gradients: the 4-realization x 300 s design
-            gradient took 12.9 s with 32 against 8.7 s with 0 (and 11.5 s with 32 and the
-            request; measured 2026-12-16), so ``wecjax optimise`` keeps 0.
+            pool: ``wecjax run`` and ``wecjax optimise`` use 32 with that request (1.1-1.5x
+            pinned, 1.7-3.3x unpinned, ``benchmarks/loop_kernels.py``; the forward-mode design
+            gradient, 4 x 300 s, 2.9 s against 7.8 s with 0, ``benchmarks/gradient.py``).
+            Without the request the two forms run at the same speed, but forward mode is slower
+            grouped (12.9 s against 8.7 s for that gradient, 2026-12-16), so 0 is the default.
         max_lanes: in the streaming statistics, integrate an ensemble in groups of at most this
             many lanes, one group after another (None, the default: all lanes in one batch).
             With loop kernels a lane-step costs less in small groups (their arrays stay in the

@@ -57,8 +57,8 @@ def _setup_jax(args=None):
 
     from .batched import request_loop_kernels
 
-    # Only for `run`, whose study's fused solves are forward only (FusedSolver.steps_per_write).
-    if getattr(args, "func", None) is cmd_run and loop_kernels_wanted():
+    # For `run` and `optimise`, whose fused solves use the inner loops (FusedSolver.steps_per_write).
+    if getattr(args, "func", None) in (cmd_run, cmd_optimise) and loop_kernels_wanted():
         request_loop_kernels()  # read when the backend starts (none if it has); LocalCluster workers inherit it
     jax.config.update("jax_enable_x64", True)
     cache = compilation_cache_dir()
@@ -374,8 +374,15 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _optimise_solver():
+    from .batched import FusedSolver, loop_kernels_active
+
+    if loop_kernels_active():
+        return FusedSolver(method="kvaerno3", low_rank_newton=False, steps_per_write=32, max_lanes=8)
+    return FusedSolver(method="kvaerno3", low_rank_newton=False)
+
+
 def cmd_optimise(args) -> int:
-    from .batched import FusedSolver
     from .design import design_study
     from .montecarlo import StreamSettings
     from .waves import SeaState
@@ -397,8 +404,9 @@ def cmd_optimise(args) -> int:
                           # Kvaerno3 without the valve-aware Newton iteration: for the forward-mode gradient
                           # of a small ensemble the extra tangent work of either costs more than the steps
                           # it saves (4 x 300 s: the valve-aware iteration 1.3-1.5x the gradient's wall,
-                          # Kvaerno4 1.15x; benchmarks/README).
-                          solver=FusedSolver(method="kvaerno3", low_rank_newton=False) if args.solver == "fused" else None)
+                          # Kvaerno4 1.15x; benchmarks/README). The inner loops that loop kernels compile
+                          # whole: the 4 x 300 s gradient 2.9 s against 7.8 s (benchmarks/gradient.py).
+                          solver=_optimise_solver() if args.solver == "fused" else None)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
