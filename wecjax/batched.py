@@ -220,7 +220,7 @@ class FusedSolver(eqx.Module):
             many lanes, one group after another (None, the default: all lanes in one batch).
             With loop kernels a lane-step costs less in small groups (their arrays stay in the
             L1 cache, and fewer lanes wait for the slowest one at the end of each solve):
-            ``wecjax run`` uses 8 (``benchmarks/lanes.py``). Without them, the thread pool's
+            ``wecjax run`` and ``wecjax optimise`` use 8 (``benchmarks/lanes.py``). Without them, the thread pool's
             hand-offs cost per kernel, so bigger batches are cheaper per lane.
     """
 
