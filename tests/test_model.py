@@ -210,3 +210,23 @@ def test_low_rank_jacobian_is_the_valve_part_of_the_jacobian():
         valves = full - shut
         np.testing.assert_allclose(np.asarray((a * kappa) @ b.T)[:, 1:], np.asarray(valves)[:, 1:],
                                    rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(valves)) + 1.0), err_msg=label)
+
+
+def test_assemble_is_a_concatenation_under_vmap_and_jvp():
+    from wecjax.model import assemble
+
+    def parts(x):
+        return x[0] * 2.0, x[1:4] ** 2, jnp.sin(x[4])
+
+    def by_concat(x):
+        a, b, c = parts(x)
+        return jnp.concatenate([a[None], b, c[None]])
+
+    x = jnp.linspace(0.1, 1.3, 5)
+    xs = jnp.stack([x, 2 * x, -x])
+    np.testing.assert_array_equal(np.asarray(assemble(*parts(x))), np.asarray(by_concat(x)))
+    np.testing.assert_array_equal(np.asarray(jax.vmap(lambda y: assemble(*parts(y)))(xs)), np.asarray(jax.vmap(by_concat)(xs)))
+    np.testing.assert_allclose(np.asarray(jax.jacfwd(lambda y: assemble(*parts(y)))(x)), np.asarray(jax.jacfwd(by_concat)(x)),
+                               rtol=1e-15)
+    with pytest.raises(ValueError, match="1-d"):
+        assemble(jnp.ones((2, 2)))

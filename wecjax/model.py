@@ -24,7 +24,7 @@ from . import pto
 from .params import WEC
 from .waves import ExcitationHistory
 
-__all__ = ["AbstractModel", "Compressible", "Incompressible", "LinearDamper", "LinearBlock"]
+__all__ = ["AbstractModel", "Compressible", "Incompressible", "LinearDamper", "LinearBlock", "assemble"]
 
 
 class LinearBlock(NamedTuple):
@@ -65,6 +65,8 @@ def assemble(*pieces) -> jax.Array:
     evaluated once. Measured on the compressible model's rhs inside the fused solver's kernel
     (32 lanes): 53 against 158 ns per lane and evaluation."""
     pieces = [jnp.atleast_1d(p) for p in pieces]
+    if not pieces or any(p.ndim != 1 for p in pieces):
+        raise ValueError(f"assemble takes scalars and 1-d arrays, got shapes {[p.shape for p in pieces]}")
     out = jnp.zeros(sum(p.shape[0] for p in pieces), jnp.result_type(*pieces))
     start = 0
     for p in pieces:
