@@ -51,6 +51,7 @@ a tangent costs a fraction of the solve (benchmarks/README.md). Reverse mode doe
 
 from __future__ import annotations
 
+import functools
 import os
 
 import diffrax
@@ -233,6 +234,7 @@ class FusedSolver(eqx.Module):
     max_steps: int = eqx.field(static=True, default=100_000)
     newton_iterations: int = eqx.field(static=True, default=3)
     newton_tolerance: float = eqx.field(static=True, default=0.01)
+    sensitivity_iterations: int | None = eqx.field(static=True, default=None)
     first_step: float = eqx.field(static=True, default=1e-4)
     low_rank_newton: bool = eqx.field(static=True, default=True)
     linear_block: bool = eqx.field(static=True, default=True)
@@ -338,6 +340,103 @@ def _freeze_converged(converged, z, z_next):
 def _freeze_converged_jvp(primals, tangents):
     converged, z, z_next = primals
     return _freeze_converged(converged, z, z_next), tangents[2]
+
+
+def _newton(f, kappa, newton, z, base, t_i, hg, sc, m_inv, correction, args, f_consts=(), k_consts=(),
+            freeze=jnp.where):
+    """Simplified Newton on the stage equation z - base - hg f(t_i, z) = 0 from the predictor z,
+    lane by lane (arrays batch-last), with the iteration matrix ``m_inv`` = (I - hg J)^-1:
+    ``newton`` = (iterations, tolerance, ...) of :class:`FusedSolver`. A fixed number of
+    iterations, unrolled: straight-line code that XLA fuses (lanes iterate in lockstep anyway);
+    a lane whose iteration has not converged rejects its step. ``correction``: None, or
+    (kappa0, M a, b, b^T M a) of the valve-aware iteration, with ``kappa(z, args, *k_consts)``
+    the slopes at an iterate. ``freeze(converged, z, z_next)`` keeps a converged lane's iterate.
+    Returns (z, converged and finite)."""
+    iterations, tolerance = newton[0], newton[1]
+    dnorm_prev = jnp.full(hg.shape, jnp.inf, z.dtype)
+    conv = jnp.zeros(hg.shape, bool)
+    ok = jnp.ones(hg.shape, bool)
+    for it in range(iterations):
+        dz = -_newton_update(f, kappa, z, z - base - hg * f(t_i, z, args, *f_consts), hg, m_inv, correction, args, k_consts)
+        dnorm = jnp.max(jnp.abs(dz / sc), axis=0)
+        rate = dnorm / jnp.maximum(dnorm_prev, 1e-300)
+        z = freeze(conv, z, z + dz)
+        if it > 0:
+            ok = ok & (conv | (rate <= 2.0))
+            eta = jnp.minimum(rate, 0.99) / (1 - jnp.minimum(rate, 0.99))
+            conv = conv | (eta * dnorm < tolerance)
+        conv = conv | (dnorm <= 1e-10)
+        ok = ok & jnp.isfinite(dnorm)
+        dnorm_prev = dnorm
+    return z, conv & ok
+
+
+def _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts):
+    """The iteration matrix applied to a residual r at the iterate z: M r, or with the valve-aware
+    correction (M^-1 - hg dk_k a_k b_k^T)^-1 r = M r + M a_k hg dk_k b_k^T M r / (1 - hg dk_k b_k^T M a_k)
+    for the slopes' change dk = kappa(z) - kappa0 (Sherman-Morrison, term by term)."""
+    dz = matvec(m_inv, r)
+    if correction is not None:
+        kappa0, m_a, lr_bv, b_m_a = correction
+        dk = (kappa(z, args, *k_consts) - kappa0) * hg
+        dz = dz + jnp.einsum("ikb,kb->ib", m_a, dk * jnp.einsum("jkb,jb->kb", lr_bv, dz) / (1.0 - b_m_a * dk))
+    return dz
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2))
+def _staggered_newton(f, kappa, newton, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts):
+    """:func:`_newton`, whose tangent is not that of its iterations but the staggered one (as
+    CVODES's staggered corrector): after the stage has converged to z*, ``newton[2]``
+    iterations of the linearised stage equation at z*,
+    dz - dbase - d(hg) f - hg (J(z*) dz + f_args dargs + ...) = 0, with the same iteration
+    matrix, from the predictor's tangent. The primal solve carries no tangents."""
+    return _newton(f, kappa, newton, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts)
+
+
+def _is_zero(t):
+    return isinstance(t, jax.custom_derivatives.SymbolicZero)
+
+
+def _jvp_nonzero(fun, primals, tangents):
+    """``jax.jvp(fun, primals, tangents)`` along the leaves whose tangents are not symbolic zeros
+    only (the others held at their primal values); (fun(*primals), None) if there are none."""
+    leaves, tree = jax.tree_util.tree_flatten(primals)
+    dleaves = jax.tree_util.tree_leaves(tangents, is_leaf=_is_zero)
+    live = [i for i, d in enumerate(dleaves) if not _is_zero(d)]
+    if not live:
+        return fun(*primals), None
+
+    def along(*xs):
+        full = list(leaves)
+        for i, x in zip(live, xs):
+            full[i] = x
+        return fun(*jax.tree_util.tree_unflatten(tree, full))
+
+    return jax.jvp(along, [leaves[i] for i in live], [dleaves[i] for i in live])
+
+
+def _staggered_newton_jvp(f, kappa, newton, primals, tangents):
+    # Symbolic zeros: most of the arguments (the excitation table, often the time) have no
+    # tangent, and instantiating zeros the size of the table at every stage would cost more
+    # than the tangent itself.
+    z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts = primals
+    dz0, dbase, dt_i, dhg, _, _, _, dargs, df_consts, _ = tangents
+    z, good = _newton(f, kappa, newton, z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts)
+    fz, f_others = _jvp_nonzero(lambda tt, aa, cc: f(tt, z, aa, *cc), (t_i, args, f_consts), (dt_i, dargs, df_consts))
+    forcing = jnp.zeros_like(z) if _is_zero(dbase) else dbase
+    if not _is_zero(dhg):
+        forcing = forcing + dhg * fz
+    if f_others is not None:
+        forcing = forcing + hg * f_others
+    _, jac_z = jax.linearize(lambda zz: f(t_i, zz, args, *f_consts), z)
+    w = jnp.zeros_like(z) if _is_zero(dz0) else dz0
+    for _ in range(newton[2]):
+        r = w - forcing - hg * jac_z(w)
+        w = w - _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts)
+    return (z, good), (w, np.zeros(good.shape, jax.dtypes.float0))
+
+
+_staggered_newton.defjvp(_staggered_newton_jvp, symbolic_zeros=True)
 
 
 def _check_block(block, n: int):
@@ -534,13 +633,15 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         tab = _ESDIRK[integrator.method][0]
         g = float(tab.a_diagonal[1])
         m_inv = invert(eye - (h * g) * s.jac)
+        correction = None
         if lr_b is not None:
             # J = (rest) + a diag(kappa) b^T, with kappa jumping as valves open and shut: each
             # iteration corrects M for kappa at its iterate, term by term (Sherman-Morrison; exact
             # when one kappa has changed since the step's start, an approximation when several have).
             kappa0, lr_a, lr_bv = lr_b(s.u, args)
             m_a = jnp.einsum("ijb,jkb->ikb", m_inv, lr_a)  # M a_k
-            b_m_a = jnp.einsum("jkb,jkb->kb", lr_bv, m_a)  # b_k^T M a_k
+            correction = (kappa0, m_a, lr_bv, jnp.einsum("jkb,jkb->kb", lr_bv, m_a))  # ..., b_k^T M a_k
+        newton = (integrator.newton_iterations, integrator.newton_tolerance, integrator.sensitivity_iterations)
         ks = [s.f]
         conv_all = jnp.ones(h.shape, bool)
         for i in range(1, len(tab.b_sol)):
@@ -552,30 +653,16 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             t_i = s.t + float(tab.c[i - 1]) * h
             sc = atol + rtol * jnp.abs(s.u)
 
-            # A fixed number of iterations, unrolled: straight-line code that XLA fuses (lanes
-            # iterate in lockstep anyway); a lane whose iteration has not converged rejects.
-            dnorm_prev = jnp.full(h.shape, jnp.inf, z.dtype)
-            conv = jnp.zeros(h.shape, bool)
-            ok = jnp.ones(h.shape, bool)
-            for it in range(integrator.newton_iterations):
-                k = f_b(t_i, z, args)
-                dz = matvec(m_inv, z - base - (h * g) * k)
-                if lr_b is not None:
-                    dk = (kappa_b(z, args) - kappa0) * (h * g)
-                    # (M^-1 - h gamma dk_k a_k b_k^T)^-1 r = M r + M a_k h gamma dk_k b_k^T M r / (1 - h gamma dk_k b_k^T M a_k)
-                    dz = dz + jnp.einsum("ikb,kb->ib", m_a, dk * jnp.einsum("jkb,jb->kb", lr_bv, dz) / (1.0 - b_m_a * dk))
-                dz = -dz
-                dnorm = jnp.max(jnp.abs(dz / sc), axis=0)
-                rate = dnorm / jnp.maximum(dnorm_prev, 1e-300)
-                z = _freeze_converged(conv, z, z + dz)
-                if it > 0:
-                    ok = ok & (conv | (rate <= 2.0))
-                    eta = jnp.minimum(rate, 0.99) / (1 - jnp.minimum(rate, 0.99))
-                    conv = conv | (eta * dnorm < integrator.newton_tolerance)
-                conv = conv | (dnorm <= 1e-10)
-                ok = ok & jnp.isfinite(dnorm)
-                dnorm_prev = dnorm
-            conv_all = conv_all & conv & ok
+            stage = (z, base, t_i, h * g, sc, m_inv, correction, args)
+            if integrator.sensitivity_iterations is None:
+                z, good = _newton(f_b, kappa_b, newton, *stage, freeze=_freeze_converged)
+            else:
+                # The stage's tangent from the linearised stage equation at the converged stage
+                # (custom_jvp; the functions' closed-over values become explicit arguments).
+                f_c, f_consts = jax.closure_convert(f_b, t_i, z, args)
+                k_c, k_consts = (None, ()) if kappa_b is None else jax.closure_convert(kappa_b, z, args)
+                z, good = _staggered_newton(f_c, k_c, newton, *stage, f_consts, k_consts)
+            conv_all = conv_all & good
             # k_i from the stage equation itself (no extra evaluation): k = (z - base) / (h gamma).
             ks.append((z - base) / (h * g))
         u1 = z
@@ -606,9 +693,8 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         ts = t0 + idx * sample_dt
         inside = accept[None] & (idx <= n_samples) & (ts <= t1[None] + 1e-9 * sample_dt)
         theta = jnp.clip((ts - s.t[None]) / h[None], 0.0, 1.0)[:, None]
-        th2, th3 = theta * theta, theta * theta * theta
-        vals = ((2 * th3 - 3 * th2 + 1) * s.u[None] + (th3 - 2 * th2 + theta) * (h * s.f)[None]
-                + (-2 * th3 + 3 * th2) * u1[None] + (th3 - th2) * (h * f1)[None])
+        # The samples themselves are formed by `hermite`, from the step's ends (4, n, B).
+        ends = jnp.stack([s.u, h * s.f, u1, h * f1])
         # Slots with nothing to write go to distinct out-of-range rows (dropped), so the indices
         # are unique, and the scatter's jvp is a plain scatter of the tangents (with repeated
         # indices JAX's jvp of a scatter costs several passes over the whole buffer per step).
@@ -640,13 +726,20 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             num_steps=s.num_steps + running.astype(jnp.int32),
             num_rejected=s.num_rejected + (running & ~accept).astype(jnp.int32),
         )
-        return new, vals, write
+        return new, (theta, ends), write
 
     budget = integrator.max_steps if max_steps is None else max_steps
 
     def cond(carry):
         lanes, _, it, _ = carry
         return jnp.any(lanes.status == _RUNNING) & (it < budget)
+
+    def hermite(theta, ends):
+        """Cubic Hermite samples (..., K, n, B) at theta (..., K, 1, B) on the ends (..., 4, n, B)
+        (u0, h f0, u1, h f1) of steps."""
+        th2, th3 = theta * theta, theta * theta * theta
+        e = lambda i: ends[..., i, None, :, :]  # noqa: E731
+        return (2 * th3 - 3 * th2 + 1) * e(0) + (th3 - 2 * th2 + theta) * e(1) + (-2 * th3 + 3 * th2) * e(2) + (th3 - th2) * e(3)
 
     def write_samples(buf, vals, write):
         return buf.at[lane_index, write.T].set(jnp.transpose(vals, (2, 0, 1)), mode="drop", unique_indices=True)
@@ -656,30 +749,35 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     def body(carry):
         lanes, buf, it, trace = carry
         if not group:
-            new, vals, write = step(lanes)
-            buf = write_samples(buf, vals, write)
+            new, (theta, ends), write = step(lanes)
+            buf = write_samples(buf, hermite(theta, ends), write)
             it = it + 1
         else:
-            # `group` step attempts in an inner loop without a scatter (their samples are kept in a
-            # small buffer by dynamic_update_slice), then one scatter: a loop body free of scatters
-            # can be compiled by XLA's CPU backend as one kernel (the small-while-loop hoisting).
+            # `group` step attempts in an inner loop without a scatter (the ends of their steps and
+            # their sample positions are kept in small buffers by dynamic_update_slice), then the
+            # samples of all of them at once and one scatter: a loop body free of scatters can be
+            # compiled by XLA's CPU backend as one kernel (the small-while-loop hoisting), and the
+            # samples are formed outside it by a few wide loops over the whole group (under
+            # forward mode, with 7 tangents, forming them step by step inside the loop cost more
+            # than a quarter of a design gradient).
             drop = n_samples + 1 + jnp.arange(group * k_max).reshape(group, k_max, 1)
-            init = (lanes, jnp.zeros((), jnp.int32), it, jnp.zeros((group, k_max, n, batch), dtype),
-                    jnp.broadcast_to(drop, (group, k_max, batch)).astype(jnp.int32))
+            init = (lanes, jnp.zeros((), jnp.int32), it, jnp.zeros((group, k_max, 1, batch), dtype),
+                    jnp.zeros((group, 4, n, batch), dtype), jnp.broadcast_to(drop, (group, k_max, batch)).astype(jnp.int32))
 
             def inner_cond(c):
-                s, j, i, _, _ = c
+                s, j, i = c[:3]
                 return (j < group) & jnp.any(s.status == _RUNNING) & (i < budget)
 
             def inner_body(c):
-                s, j, i, vs, ws = c
-                s_new, v, w = step(s)
+                s, j, i, thetas, ends, ws = c
+                s_new, (theta, e), w = step(s)
                 w = jnp.where(w <= n_samples, w, drop[j])
-                return (s_new, j + 1, i + 1, jax.lax.dynamic_update_index_in_dim(vs, v, j, 0),
-                        jax.lax.dynamic_update_index_in_dim(ws, w.astype(jnp.int32), j, 0))
+                put = lambda buf, x: jax.lax.dynamic_update_index_in_dim(buf, x, j, 0)  # noqa: E731
+                return s_new, j + 1, i + 1, put(thetas, theta), put(ends, e), put(ws, w.astype(jnp.int32))
 
-            new, _, it, vs, ws = jax.lax.while_loop(inner_cond, inner_body, init)
-            buf = write_samples(buf, vs.reshape(group * k_max, n, batch), ws.reshape(group * k_max, batch))
+            new, _, it, thetas, ends, ws = jax.lax.while_loop(inner_cond, inner_body, init)
+            vals = hermite(thetas, ends)
+            buf = write_samples(buf, vals.reshape(group * k_max, n, batch), ws.reshape(group * k_max, batch))
         if trace_steps:
             # Accepted steps are those whose time moved; each lane writes at its count of them.
             moved = new.t != lanes.t
