@@ -247,6 +247,9 @@ def test_bad_settings_are_refused():
         batched.FusedSolver(solve_length=0.0)
     with pytest.raises(ValueError, match="steps_per_write"):
         batched.FusedSolver(steps_per_write=-1)
+    for iterations in (1, None, 2.0):
+        with pytest.raises(ValueError, match="sensitivity_iterations"):
+            batched.FusedSolver(sensitivity_iterations=iterations)
     with pytest.raises(ValueError, match="threshold"):
         batched.request_loop_kernels(0, environ={})
     for lanes in (0, 2.5):
@@ -398,9 +401,10 @@ def test_a_solve_over_several_chunks_keeps_the_chunks_before_a_failure(params):
 
 def test_forward_mode_wear_sensitivities_match_central_differences(params):
     # d(wear sums)/d(half-length coordinate) by jax.jvp through the fused solver against central
-    # differences of the same solver, 4 realizations x 50 s. The valve events make some Newton
-    # iterations converge early; the tangent must still take every iteration (frozen alongside
-    # the primal, lane 1's sums were 1-12 % off here; see batched._freeze_converged).
+    # differences of the same solver, 4 realizations x 50 s, with the valve-aware iteration. The
+    # valve events make some Newton iterations converge early; the stage tangents come from the
+    # staggered iterations at the converged stages (batched._staggered_newton). (Frozen alongside
+    # the primal when tangents went through the Newton iterations, lane 1's sums were 1-12 % off.)
     from wecjax import design as dz
 
     sea = wecjax.SeaState(4.25, 9.5)

@@ -42,10 +42,12 @@ RMS norm of err / (atol + rtol max(|y0|, |y1|)), so a tolerance means what it me
 Differentiation: forward mode (``jax.jvp``, ``jax.jacfwd``) works through the whole loop, in
 the arguments, the initial states and anything ``rhs`` closes over. The step sizes and the
 Newton/Rosenbrock matrices are held fixed (``stop_gradient``, as diffrax's step-size controller
-does), so the tangent is the exact derivative of the discrete solution along its step
-sequence, with each implicit stage's tangent taking every Newton iteration
-(:func:`_freeze_converged`). No second derivatives are formed, nothing is stored per step, and
-a tangent costs a fraction of the solve (benchmarks/README.md). Reverse mode does not work
+does), so the tangent is the derivative of the discrete solution along its step sequence. An
+implicit stage's tangent is not that of its Newton iterations: once the stage has converged,
+``FusedSolver.sensitivity_iterations`` iterations of the stage equation linearised at the
+converged stage give it (:func:`_staggered_newton`, CVODES's staggered corrector). No second
+derivatives are formed, nothing is stored per step, and a tangent costs a fraction of the solve
+(benchmarks/README.md). Reverse mode does not work
 (``lax.while_loop`` has no transpose); :mod:`wecjax.design` uses forward mode here.
 """
 
@@ -177,6 +179,18 @@ class FusedSolver(eqx.Module):
             on the throughput case (2 x 1500 s against the 1e-9 reference), 2 iterations lost
             accuracy at 1e-3 (wear-profile error 1.6e-2 against 6.9e-3 with 3) and kept it at
             1e-5 (2.8e-4 either way, 1.3x faster there): 3 is the safe default.
+        sensitivity_iterations: under forward mode, iterations of the linearised stage equation
+            at each converged implicit stage that give the stage's tangent, with the Newton
+            matrix, from the predictor's tangent (CVODES's staggered corrector); at least 2.
+            The tangents do not go through the Newton iterations themselves: the primal
+            iterations carry none, and the linearisation is at the converged stage rather than
+            at each iterate. On the design gradient (4 x 300 s, against forward mode at 1e-9,
+            ``benchmarks/gradient_sensitivity.py``) 2 iterations were as accurate as
+            differentiating the 3 Newton iterations at 1e-6 (7.9e-4 against 7.3e-4 of the
+            largest component) and 6x more accurate at 1e-7 (6.8e-5 against 4.2e-4), and
+            cheaper; 3 gave the same accuracy as 2 at more cost, and 1 made the tangents
+            blow up (NaN): what is left of a stage tangent's iteration is divided by h gamma in
+            the stage slope k = (z - base) / (h gamma).
         safety, factor_min, factor_max: as diffrax's PIDController (factormin applies to a
             rejected step).
         factor_min_accepted: the smallest factor from an accepted step to the next (diffrax: 1,
@@ -234,7 +248,7 @@ class FusedSolver(eqx.Module):
     max_steps: int = eqx.field(static=True, default=100_000)
     newton_iterations: int = eqx.field(static=True, default=3)
     newton_tolerance: float = eqx.field(static=True, default=0.01)
-    sensitivity_iterations: int | None = eqx.field(static=True, default=None)
+    sensitivity_iterations: int = eqx.field(static=True, default=2)
     first_step: float = eqx.field(static=True, default=1e-4)
     low_rank_newton: bool = eqx.field(static=True, default=True)
     linear_block: bool = eqx.field(static=True, default=True)
@@ -249,6 +263,8 @@ class FusedSolver(eqx.Module):
             raise ValueError(f"max_lanes must be None or a positive int, got {self.max_lanes!r}")
         if self.method not in (*_TABLEAUS, *_ESDIRK):
             raise ValueError(f"method must be one of {sorted(_ESDIRK)} or {sorted(_TABLEAUS)}, got {self.method!r}")
+        if not (isinstance(self.sensitivity_iterations, int) and self.sensitivity_iterations >= 2):
+            raise ValueError(f"sensitivity_iterations must be an int >= 2, got {self.sensitivity_iterations!r}")
         if self.max_samples_per_step < 2:
             raise ValueError("max_samples_per_step must be at least 2")
         if not 0 < self.factor_min < 1 < self.factor_max:
@@ -326,31 +342,14 @@ def matvec(m, x):
     return jnp.einsum("ijb,jb->ib", m, x)
 
 
-@jax.custom_jvp
-def _freeze_converged(converged, z, z_next):
-    """``where(converged, z, z_next)``: a lane's Newton iterate stops moving once it has
-    converged. Its tangent is always ``z_next``'s, so under ``jax.jvp`` the tangent (the stage's
-    sensitivity) takes every iteration: a converged primal says nothing about its tangent, which
-    from the predictor needs iterations of its own (frozen after one, a lane's gradient of the
-    wear sums was measured 5-12 % off central differences over 50 s; with all three, 0.02-0.6 %)."""
-    return jnp.where(converged, z, z_next)
-
-
-@_freeze_converged.defjvp
-def _freeze_converged_jvp(primals, tangents):
-    converged, z, z_next = primals
-    return _freeze_converged(converged, z, z_next), tangents[2]
-
-
-def _newton(f, kappa, newton, z, base, t_i, hg, sc, m_inv, correction, args, f_consts=(), k_consts=(),
-            freeze=jnp.where):
+def _newton(f, kappa, newton, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts):
     """Simplified Newton on the stage equation z - base - hg f(t_i, z) = 0 from the predictor z,
     lane by lane (arrays batch-last), with the iteration matrix ``m_inv`` = (I - hg J)^-1:
     ``newton`` = (iterations, tolerance, ...) of :class:`FusedSolver`. A fixed number of
     iterations, unrolled: straight-line code that XLA fuses (lanes iterate in lockstep anyway);
     a lane whose iteration has not converged rejects its step. ``correction``: None, or
     (kappa0, M a, b, b^T M a) of the valve-aware iteration, with ``kappa(z, args, *k_consts)``
-    the slopes at an iterate. ``freeze(converged, z, z_next)`` keeps a converged lane's iterate.
+    the slopes at an iterate. A lane's iterate stops moving once it has converged.
     Returns (z, converged and finite)."""
     iterations, tolerance = newton[0], newton[1]
     dnorm_prev = jnp.full(hg.shape, jnp.inf, z.dtype)
@@ -360,7 +359,7 @@ def _newton(f, kappa, newton, z, base, t_i, hg, sc, m_inv, correction, args, f_c
         dz = -_newton_update(f, kappa, z, z - base - hg * f(t_i, z, args, *f_consts), hg, m_inv, correction, args, k_consts)
         dnorm = jnp.max(jnp.abs(dz / sc), axis=0)
         rate = dnorm / jnp.maximum(dnorm_prev, 1e-300)
-        z = freeze(conv, z, z + dz)
+        z = jnp.where(conv, z, z + dz)
         if it > 0:
             ok = ok & (conv | (rate <= 2.0))
             eta = jnp.minimum(rate, 0.99) / (1 - jnp.minimum(rate, 0.99))
@@ -653,18 +652,17 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             t_i = s.t + float(tab.c[i - 1]) * h
             sc = atol + rtol * jnp.abs(s.u)
 
-            stage = (z, base, t_i, h * g, sc, m_inv, correction, args)
-            if integrator.sensitivity_iterations is None:
-                z, good = _newton(f_b, kappa_b, newton, *stage, freeze=_freeze_converged)
-            else:
-                # The stage's tangent from the linearised stage equation at the converged stage
-                # (custom_jvp; the functions' closed-over values become explicit arguments).
-                f_c, f_consts = jax.closure_convert(f_b, t_i, z, args)
-                k_c, k_consts = (None, ()) if kappa_b is None else jax.closure_convert(kappa_b, z, args)
-                z, good = _staggered_newton(f_c, k_c, newton, *stage, f_consts, k_consts)
-            conv_all = conv_all & good
+            # Under jax.jvp the stage's tangent comes from the linearised stage equation at the
+            # converged stage (a custom_jvp; the functions' closed-over values, the parameters
+            # among them, become explicit arguments).
+            f_c, f_consts = jax.closure_convert(f_b, t_i, z, args)
+            k_c, k_consts = (None, ()) if kappa_b is None else jax.closure_convert(kappa_b, z, args)
+            z, good = _staggered_newton(f_c, k_c, newton, z, base, t_i, h * g, sc, m_inv, correction, args, f_consts, k_consts)
             # k_i from the stage equation itself (no extra evaluation): k = (z - base) / (h gamma).
+            # (Its tangent so too: from the linearisation, dk = J dz + ..., the stiff J multiplies
+            # what is left of the tangent's iteration, and the tangents blew up to NaN.)
             ks.append((z - base) / (h * g))
+            conv_all = conv_all & good
         u1 = z
         e = h * sum(float(tab.b_error[j]) * ks[j] for j in range(len(ks)))
         return u1, e, conv_all
