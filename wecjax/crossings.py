@@ -50,7 +50,9 @@ def soft_crossings(x, levels, width, weights=None):
         s = jax.nn.sigmoid((x - level) / width)
         return jnp.sum(jnp.abs(jnp.diff(s)) * w)
 
-    return jax.lax.map(one, jnp.asarray(levels))
+    # Nine levels at a time: on 4 lanes x 5001 samples and 81 levels, 1.2x the one-at-a-time
+    # map's speed, 1.6x with 7 tangents; 27 at a time was slower (benchmarks/soft_crossings.py).
+    return jax.lax.map(one, jnp.asarray(levels), batch_size=9)
 
 
 def reversals(v, threshold, last_sign=0.0):
