@@ -342,20 +342,19 @@ def matvec(m, x):
     return jnp.einsum("ijb,jb->ib", m, x)
 
 
-def _newton(f, kappa, newton, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts):
-    """Simplified Newton on the stage equation z - base - hg f(t_i, z) = 0 from the predictor z,
-    lane by lane (arrays batch-last), with the iteration matrix ``m_inv`` = (I - hg J)^-1:
-    ``newton`` = (iterations, tolerance, ...) of :class:`FusedSolver`. A fixed number of
+def _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts):
+    """Simplified Newton on the stage equation z - base - hg f(t_i, z, args, *f_consts) = 0 from
+    the predictor z, lane by lane (arrays batch-last), with the iteration matrix ``m_inv`` =
+    (I - hg J)^-1, ``integrator.newton_iterations`` and ``.newton_tolerance``. A fixed number of
     iterations, unrolled: straight-line code that XLA fuses (lanes iterate in lockstep anyway);
     a lane whose iteration has not converged rejects its step. ``correction``: None, or
     (kappa0, M a, b, b^T M a) of the valve-aware iteration, with ``kappa(z, args, *k_consts)``
     the slopes at an iterate. A lane's iterate stops moving once it has converged.
     Returns (z, converged and finite)."""
-    iterations, tolerance = newton[0], newton[1]
     dnorm_prev = jnp.full(hg.shape, jnp.inf, z.dtype)
     conv = jnp.zeros(hg.shape, bool)
     ok = jnp.ones(hg.shape, bool)
-    for it in range(iterations):
+    for it in range(integrator.newton_iterations):
         dz = -_newton_update(f, kappa, z, z - base - hg * f(t_i, z, args, *f_consts), hg, m_inv, correction, args, k_consts)
         dnorm = jnp.max(jnp.abs(dz / sc), axis=0)
         rate = dnorm / jnp.maximum(dnorm_prev, 1e-300)
@@ -363,7 +362,7 @@ def _newton(f, kappa, newton, z, base, t_i, hg, sc, m_inv, correction, args, f_c
         if it > 0:
             ok = ok & (conv | (rate <= 2.0))
             eta = jnp.minimum(rate, 0.99) / (1 - jnp.minimum(rate, 0.99))
-            conv = conv | (eta * dnorm < tolerance)
+            conv = conv | (eta * dnorm < integrator.newton_tolerance)
         conv = conv | (dnorm <= 1e-10)
         ok = ok & jnp.isfinite(dnorm)
         dnorm_prev = dnorm
@@ -383,13 +382,13 @@ def _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts):
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2))
-def _staggered_newton(f, kappa, newton, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts):
+def _staggered_newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts):
     """:func:`_newton`, whose tangent is not that of its iterations but the staggered one (as
-    CVODES's staggered corrector): after the stage has converged to z*, ``newton[2]``
-    iterations of the linearised stage equation at z*,
+    CVODES's staggered corrector): after the stage has converged to z*,
+    ``integrator.sensitivity_iterations`` iterations of the linearised stage equation at z*,
     dz - dbase - d(hg) f - hg (J(z*) dz + f_args dargs + ...) = 0, with the same iteration
     matrix, from the predictor's tangent. The primal solve carries no tangents."""
-    return _newton(f, kappa, newton, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts)
+    return _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts)
 
 
 def _is_zero(t):
@@ -414,13 +413,13 @@ def _jvp_nonzero(fun, primals, tangents):
     return jax.jvp(along, [leaves[i] for i in live], [dleaves[i] for i in live])
 
 
-def _staggered_newton_jvp(f, kappa, newton, primals, tangents):
+def _staggered_newton_jvp(f, kappa, integrator, primals, tangents):
     # Symbolic zeros: most of the arguments (the excitation table, often the time) have no
     # tangent, and instantiating zeros the size of the table at every stage would cost more
     # than the tangent itself.
     z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts = primals
     dz0, dbase, dt_i, dhg, _, _, _, dargs, df_consts, _ = tangents
-    z, good = _newton(f, kappa, newton, z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts)
+    z, good = _newton(f, kappa, integrator, z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts)
     fz, f_others = _jvp_nonzero(lambda tt, aa, cc: f(tt, z, aa, *cc), (t_i, args, f_consts), (dt_i, dargs, df_consts))
     forcing = jnp.zeros_like(z) if _is_zero(dbase) else dbase
     if not _is_zero(dhg):
@@ -429,7 +428,7 @@ def _staggered_newton_jvp(f, kappa, newton, primals, tangents):
         forcing = forcing + hg * f_others
     _, jac_z = jax.linearize(lambda zz: f(t_i, zz, args, *f_consts), z)
     w = jnp.zeros_like(z) if _is_zero(dz0) else dz0
-    for _ in range(newton[2]):
+    for _ in range(integrator.sensitivity_iterations):
         r = w - forcing - hg * jac_z(w)
         w = w - _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts)
     return (z, good), (w, np.zeros(good.shape, jax.dtypes.float0))
@@ -640,7 +639,11 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             kappa0, lr_a, lr_bv = lr_b(s.u, args)
             m_a = jnp.einsum("ijb,jkb->ikb", m_inv, lr_a)  # M a_k
             correction = (kappa0, m_a, lr_bv, jnp.einsum("jkb,jkb->kb", lr_bv, m_a))  # ..., b_k^T M a_k
-        newton = (integrator.newton_iterations, integrator.newton_tolerance, integrator.sensitivity_iterations)
+        # Under jax.jvp a stage's tangent comes from the linearised stage equation at the converged
+        # stage (a custom_jvp, to which the functions' closed-over values, the parameters among
+        # them, are passed as explicit arguments).
+        f_c, f_consts = jax.closure_convert(f_b, s.t, s.u, args)
+        k_c, k_consts = (None, ()) if kappa_b is None else jax.closure_convert(kappa_b, s.u, args)
         ks = [s.f]
         conv_all = jnp.ones(h.shape, bool)
         for i in range(1, len(tab.b_sol)):
@@ -652,12 +655,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             t_i = s.t + float(tab.c[i - 1]) * h
             sc = atol + rtol * jnp.abs(s.u)
 
-            # Under jax.jvp the stage's tangent comes from the linearised stage equation at the
-            # converged stage (a custom_jvp; the functions' closed-over values, the parameters
-            # among them, become explicit arguments).
-            f_c, f_consts = jax.closure_convert(f_b, t_i, z, args)
-            k_c, k_consts = (None, ()) if kappa_b is None else jax.closure_convert(kappa_b, z, args)
-            z, good = _staggered_newton(f_c, k_c, newton, z, base, t_i, h * g, sc, m_inv, correction, args, f_consts, k_consts)
+            z, good = _staggered_newton(f_c, k_c, integrator, z, base, t_i, h * g, sc, m_inv, correction, args, f_consts, k_consts)
             # k_i from the stage equation itself (no extra evaluation): k = (z - base) / (h gamma).
             # (Its tangent so too: from the linearisation, dk = J dz + ..., the stiff J multiplies
             # what is left of the tangent's iteration, and the tangents blew up to NaN.)
