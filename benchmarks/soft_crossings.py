@@ -5,12 +5,11 @@ The design objective (``gradient.py``) folds each 50 s chunk's samples into soft
 ``lax.map`` over the levels), twice per chunk (counts and pressure-weighted counts). This times
 one call for ``--lanes`` lanes x ``--samples`` samples (vmapped over lanes, as the fold is) with
 the default levels of the reference machine (81), alone and with 7 tangents (``jvp`` vmapped, as
-``jacfwd`` runs it), against the same sum written with ``lax.map(..., batch_size=k)`` for each
-``--batch-sizes`` k (k levels at once). (``soft_crossings`` itself took one level at a time until
-2026-12-18, when this script's record, ``soft_crossings_2026-12-18.json``, made it 9; its "current"
-row now means 9.) Each figure is the mean of 10 calls after the compile.
-Printed: ms per call, the ratio against the current form, and the largest relative difference
-(there should be none beyond rounding).
+``jacfwd`` runs it), for ``batch_size`` 1 (one level at a time, as before 2026-12-18) and each of
+``--batch-sizes`` k (k levels at once; the default is 9 since this script's record,
+``soft_crossings_2026-12-18.json``). Each figure is the mean of 10 calls after the compile.
+Printed: ms per call, the ratio against one level at a time, and the largest relative
+difference (there should be none beyond rounding).
 
     python benchmarks/soft_crossings.py [--lanes 4] [--samples 5001] [--batch-sizes 3 9 27] [--json]
 """
@@ -42,14 +41,6 @@ def _mean_call(fn, *args, reps=10):
     return (time.perf_counter() - t0) / reps
 
 
-def _batched(x, levels, width, weights, batch_size):
-    def one(level):
-        s = jax.nn.sigmoid((x - level) / width)
-        return jnp.sum(jnp.abs(jnp.diff(s)) * weights)
-
-    return jax.lax.map(one, levels, batch_size=batch_size)
-
-
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--lanes", type=int, default=4)
@@ -64,15 +55,13 @@ def main():
     w = jnp.ones((args.lanes, args.samples - 1))
     tangents = jax.random.normal(jax.random.PRNGKey(0), (7, *x.shape))
 
-    def forms(batch_size):
-        if batch_size is None:
-            return jax.vmap(lambda xx, ww: crossings.soft_crossings(xx, levels, 0.02, weights=ww))
-        return jax.vmap(lambda xx, ww: _batched(xx, levels, 0.02, ww, batch_size))
+    def form(batch_size):
+        return jax.vmap(lambda xx, ww: crossings.soft_crossings(xx, levels, 0.02, weights=ww, batch_size=batch_size))
 
     rows = []
-    ref = forms(None)(x, w)
-    for bs in [None, *args.batch_sizes]:
-        f = forms(bs)
+    ref = form(1)(x, w)
+    for bs in [1, *args.batch_sizes]:
+        f = form(bs)
         primal = _mean_call(f, x, w)
         tangent = _mean_call(lambda x, t, f=f: jax.vmap(lambda d: jax.jvp(lambda y: f(y, w), (x,), (d,))[1])(t), x, tangents)
         diff = float(jnp.max(jnp.abs(f(x, w) - ref)) / jnp.max(jnp.abs(ref)))
@@ -81,8 +70,7 @@ def main():
     for r in rows:
         r["primal_speedup"] = base["primal_ms"] / r["primal_ms"]
         r["tangents7_speedup"] = base["tangents7_ms"] / r["tangents7_ms"]
-        name = "lax.map (current)" if r["batch_size"] is None else f"batch_size {r['batch_size']}"
-        print(f"{name}: {r['primal_ms']:.2f} ms ({r['primal_speedup']:.2f}x), with 7 tangents {r['tangents7_ms']:.2f} ms "
+        print(f"batch_size {r['batch_size']}: {r['primal_ms']:.2f} ms ({r['primal_speedup']:.2f}x), with 7 tangents {r['tangents7_ms']:.2f} ms "
               f"({r['tangents7_speedup']:.2f}x), difference {r['max_rel_diff']:.1e}", file=log)
     if args.json:
         print(json.dumps({"lanes": args.lanes, "samples": args.samples, "levels": int(levels.shape[0]), "rows": rows}, indent=1))

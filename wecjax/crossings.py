@@ -41,8 +41,12 @@ def hard_crossings(x, levels, weights=None):
     return jnp.cumsum(diff)[:n]
 
 
-def soft_crossings(x, levels, width, weights=None):
-    """Smooth crossing counts (see module docstring) of each level; differentiable in ``x``."""
+def soft_crossings(x, levels, width, weights=None, batch_size: int = 9):
+    """Smooth crossing counts (see module docstring) of each level; differentiable in ``x``.
+
+    ``batch_size``: levels evaluated at once (``lax.map``'s); only the speed depends on it. The
+    default 9: on 4 lanes x 5001 samples and 81 levels, 1.2x taking one level at a time, 1.6x
+    with 7 tangents; 27 at a time was slower (``benchmarks/soft_crossings.py``)."""
     x = jnp.asarray(x)
     w = jnp.ones(x.shape[0] - 1) if weights is None else jnp.asarray(weights)
 
@@ -50,9 +54,7 @@ def soft_crossings(x, levels, width, weights=None):
         s = jax.nn.sigmoid((x - level) / width)
         return jnp.sum(jnp.abs(jnp.diff(s)) * w)
 
-    # Nine levels at a time: on 4 lanes x 5001 samples and 81 levels, 1.2x the one-at-a-time
-    # map's speed, 1.6x with 7 tangents; 27 at a time was slower (benchmarks/soft_crossings.py).
-    return jax.lax.map(one, jnp.asarray(levels), batch_size=9)
+    return jax.lax.map(one, jnp.asarray(levels), batch_size=batch_size)
 
 
 def reversals(v, threshold, last_sign=0.0):
