@@ -26,15 +26,39 @@ import _numpy_model as npm  # noqa: E402
 
 
 def run_child(code: str, args, env=None, what: str = "child") -> dict:
-    """Run ``python -c code *args`` in a fresh process (environment ``env``, default this one's)
-    and return the JSON object on its last line of output; exit with its stderr if it fails."""
+    """Run ``python -c code *args`` in a fresh process (environment ``env``, default this one's,
+    with this folder first on its PYTHONPATH, so that the code can import ``_harness``) and return
+    the JSON object on its last line of output; exit with its stderr if it fails."""
     import json
     import subprocess
 
+    env = dict(os.environ if env is None else env)
+    here = str(Path(__file__).resolve().parent)
+    env["PYTHONPATH"] = here + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     out = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True, env=env)
     if out.returncode:
         sys.exit(f"{what} failed (rc {out.returncode}):\n{out.stderr[-3000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def design_objective(base, duration: float, tol: float = 1e-6):
+    """The design objective of the gradient benchmarks (``gradient.py``, ``gradient_accuracy.py``,
+    ``gradient_sensitivity.py``): wecjax.design.WearObjective at Hs = 4.25 m, Tp = 9.5 s, soft
+    counts, 50 s chunks, statistics from duration / 3, rtol = atol = ``tol``, for ``base``."""
+    import wecjax
+    from wecjax import design as dz
+    from wecjax import montecarlo as mc
+
+    settings = mc.StreamSettings(duration=duration, t_start=duration / 3, chunk=50.0, soft_width=0.02, rtol=tol, atol=tol)
+    return dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=mc.default_levels(base, 0.05),
+                            settings=settings, power_target=1.4e5, power_scale=3e3, bore_ref=1.2e-14, ring_ref=9e-12)
+
+
+def gradient_difference(g: dict, ref: dict) -> float:
+    """max_k |g_k - ref_k| / max_k |ref_k| of two gradients keyed by parameter: componentwise
+    relative differences would blow up on the components that are nearly zero (d J / d
+    area_ratio is 3e-5 of the largest at 1500 s)."""
+    return max(abs(g[k] - ref[k]) for k in ref) / max(abs(v) for v in ref.values())
 
 
 def cpu_model() -> str:

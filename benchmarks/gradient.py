@@ -34,7 +34,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _harness import run_child  # noqa: E402
+from _harness import gradient_difference, run_child  # noqa: E402
 
 CHILD = r"""
 import json, resource, sys, time
@@ -45,16 +45,15 @@ import jax
 jax.config.update("jax_enable_x64", True)
 import equinox as eqx
 import wecjax
-from wecjax import design as dz, montecarlo as mc
+from wecjax import design as dz
 from wecjax.batched import FusedSolver
 n, duration, mode, solver_name = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3], sys.argv[4]
 solver = {"fused": FusedSolver(), "fused-plain": FusedSolver(low_rank_newton=False),
           "fused-kvaerno4-plain": FusedSolver(method="kvaerno4", low_rank_newton=False),
           "fused-plain-kernel": FusedSolver(low_rank_newton=False, steps_per_write=32, max_lanes=8)}.get(solver_name)
+from _harness import design_objective
 base = wecjax.reference_config()
-settings = mc.StreamSettings(duration=duration, t_start=duration / 3, chunk=50.0, soft_width=0.02)
-obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=mc.default_levels(base, 0.05),
-                       settings=settings, power_target=1.4e5, power_scale=3e3, bore_ref=1.2e-14, ring_ref=9e-12)
+obj = design_objective(base, duration)
 keys = jax.random.split(jax.random.PRNGKey(0), n)
 d = dz.Design.of(base)
 if mode == "forward":
@@ -70,12 +69,6 @@ print(json.dumps({"realizations": n, "duration_s": duration, "mode": mode, "solv
                   "wall_s": second, "objective": float(j), "failed": int(aux["failed"]), "gradient": grad,
                   "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
-
-
-def _difference(g, h):
-    """max_k |g_k - h_k| / max_k |h_k|: componentwise relative differences would blow up on the
-    components that are nearly zero (d J / d area_ratio is 3e-5 of the largest at 1500 s)."""
-    return max(abs(g[k] - h[k]) for k in g) / max(abs(v) for v in h.values())
 
 
 def main():
@@ -106,7 +99,7 @@ def main():
             others = [s for s in args.solvers if s != solver]
             if others:
                 g, h = grad["gradient"], runs[others[0], "gradient"]["gradient"]
-                row["difference_to_" + others[0]] = _difference(g, h)
+                row["difference_to_" + others[0]] = gradient_difference(g, h)
             rows.append(row)
             print(f"{args.realizations} x {duration:.0f} s, {solver}: forward {fwd['wall_s']:.1f} s ({fwd['peak_rss_mb']:.0f} MB), "
                   f"value+gradient {grad['wall_s']:.1f} s ({grad['peak_rss_mb']:.0f} MB); gradient / forward "

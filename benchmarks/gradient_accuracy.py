@@ -29,6 +29,7 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import jax
 
@@ -38,24 +39,16 @@ import equinox as eqx  # noqa: E402
 
 import wecjax  # noqa: E402
 from wecjax import design as dz  # noqa: E402
-from wecjax import montecarlo as mc  # noqa: E402
 from wecjax.batched import FusedSolver  # noqa: E402
 
-
-def _objective(base, duration, tol):
-    settings = mc.StreamSettings(duration=duration, t_start=duration / 3, chunk=50.0, soft_width=0.02, rtol=tol, atol=tol)
-    return dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=mc.default_levels(base, 0.05),
-                            settings=settings, power_target=1.4e5, power_scale=3e3, bore_ref=1.2e-14, ring_ref=9e-12)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _harness import design_objective, gradient_difference  # noqa: E402
 
 
 def _timed(fn, *args):
     t = time.perf_counter()
     out = jax.block_until_ready(fn(*args))
     return out, time.perf_counter() - t
-
-
-def _error(g, ref):
-    return max(abs(g[k] - ref[k]) for k in ref) / max(abs(v) for v in ref.values())
 
 
 def summarise(rows):
@@ -106,7 +99,7 @@ def main():
     solver = FusedSolver()
 
     def gradient(tol):
-        obj = _objective(base, args.duration, tol)
+        obj = design_objective(base, args.duration, tol)
         fn = eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, base, solver=solver))
         (_, first) = _timed(fn, d0)
         ((j, aux), g), wall = _timed(fn, d0)
@@ -116,16 +109,16 @@ def main():
     ref = gradient(args.reference_tol)
     print(f"reference: forward mode at {args.reference_tol:g}, J = {ref['objective']:.8f}, {ref['wall_s']:.1f} s", file=log, flush=True)
     check = gradient(10 * args.reference_tol)
-    ref_error = _error(check["gradient"], ref["gradient"])
+    ref_error = gradient_difference(check["gradient"], ref["gradient"])
     print(f"  at {10 * args.reference_tol:g} it differs by {ref_error:.1e} (a bound on the reference's own error)", file=log, flush=True)
 
     rows = []
     for tol in args.tolerances:
         fm = gradient(tol)
-        fm["error"] = _error(fm["gradient"], ref["gradient"])
+        fm["error"] = gradient_difference(fm["gradient"], ref["gradient"])
         print(f"tol {tol:g}: forward mode error {fm['error']:.1e}, value + gradient {fm['wall_s']:.2f} s "
               f"(compile + first call {fm['first_call_s']:.0f} s)", file=log, flush=True)
-        obj = _objective(base, args.duration, tol)
+        obj = design_objective(base, args.duration, tol)
         fwd = eqx.filter_jit(lambda d, obj=obj: dz.evaluate(d, keys, obj, base, solver=solver)[0])
         _, first = _timed(fwd, d0)
         (j0, wall0) = _timed(fwd, d0)
@@ -141,7 +134,7 @@ def main():
                     vals.append(float(jv))
                     walls.append(w)
                 g[k] = (vals[0] - vals[1]) / (2 * delta)
-            fd = {"delta": delta, "gradient": g, "wall_s": sum(walls), "error": _error(g, ref["gradient"])}
+            fd = {"delta": delta, "gradient": g, "wall_s": sum(walls), "error": gradient_difference(g, ref["gradient"])}
             fds.append(fd)
             print(f"  central differences, delta {delta:g}: error {fd['error']:.1e}, {fd['wall_s']:.2f} s "
                   f"({len(walls)} forward solves)", file=log, flush=True)

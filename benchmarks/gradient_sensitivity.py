@@ -29,7 +29,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _harness import cpu_model, run_child  # noqa: E402
+from _harness import cpu_model, gradient_difference, run_child  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
@@ -41,7 +41,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 import equinox as eqx
 import wecjax
-from wecjax import design as dz, montecarlo as mc
+from wecjax import design as dz
 n, duration, tol, variant = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
 kw = dict(low_rank_newton=False, steps_per_write=32, max_lanes=8)
 if variant == "through":
@@ -49,10 +49,9 @@ if variant == "through":
 elif variant != "forward":
     kw["sensitivity_iterations"] = int(variant)
 solver = batched.FusedSolver(**kw)
+from _harness import design_objective
 base = wecjax.reference_config()
-settings = mc.StreamSettings(duration=duration, t_start=duration / 3, chunk=50.0, soft_width=0.02, rtol=tol, atol=tol)
-obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=mc.default_levels(base, 0.05),
-                       settings=settings, power_target=1.4e5, power_scale=3e3, bore_ref=1.2e-14, ring_ref=9e-12)
+obj = design_objective(base, duration, tol)
 keys = jax.random.split(jax.random.PRNGKey(0), n)
 d = dz.Design.of(base)
 if variant == "forward":
@@ -68,10 +67,6 @@ grad = {} if variant == "forward" else {k: float(v) for k, v in out[1].u.items()
 print(json.dumps({"variant": variant, "tol": tol, "first_call_s": first, "walls_s": walls, "wall_s": min(walls),
                   "objective": float(j), "failed": int(aux["failed"]), "gradient": grad}))
 """
-
-
-def _error(g, ref):
-    return max(abs(g[k] - ref[k]) for k in ref) / max(abs(v) for v in ref.values())
 
 
 def main():
@@ -96,7 +91,7 @@ def main():
         print(f"tol {tol:g}: forward solve {fwd['wall_s']:.2f} s", file=log, flush=True)
         for variant in args.variants:
             r = run_child(CHILD, [args.realizations, args.duration, tol, variant], what=f"{variant}, {tol:g}")
-            r["error"] = _error(r["gradient"], ref)
+            r["error"] = gradient_difference(r["gradient"], ref)
             r["gradient_over_forward"] = r["wall_s"] / fwd["wall_s"]
             r["forward_wall_s"] = fwd["wall_s"]
             rows.append(r)
