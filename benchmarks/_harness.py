@@ -202,7 +202,7 @@ def make_solver(solver: str):
     """A wecjax solver by name: a diffrax solver ("Kvaerno3", ...), one of ``wecjax.solvers``
     ("Rodas3", "Ros3p"), or the fused ensemble integrator: "fused" (Kvaerno4, as ``wecjax run`` uses it for the
     compressible model), "fused-plain" (Kvaerno3 without the valve-aware Newton iteration, as ``wecjax optimise``
-    uses it), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
+    uses it), "fused-newton3" ("fused" with at most 3 Newton iterations instead of 5), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
     the radiation states: every state's Jacobian tangent and one 13 x 13 inverse), "fused-rodas3", "fused-kvaerno4-newton2" (Kvaerno4
     with 2 Newton iterations per stage instead of 3)."""
     import diffrax
@@ -211,6 +211,9 @@ def make_solver(solver: str):
     from wecjax import solvers as rosenbrock
 
     if solver == "fused":  # as wecjax run's study builds it (with loop kernels)
+        return batched.FusedSolver(method="kvaerno4", newton_iterations=5, steps_per_write=32,
+                                   max_lanes=8 if batched.loop_kernels_active() else None)
+    if solver == "fused-newton3":  # "fused" with at most 3 Newton iterations per stage (before 2026-12-18, 3 always)
         return batched.FusedSolver(method="kvaerno4", steps_per_write=32, max_lanes=8 if batched.loop_kernels_active() else None)
     if solver == "fused-plain":  # without the valve-aware Newton iteration
         return batched.FusedSolver(low_rank_newton=False)

@@ -55,10 +55,12 @@ def loop_time(step, x0, reps):
     return (time.perf_counter() - t0) / reps
 
 
-def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSolver, dt: float = 0.01, **options):
+def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSolver, dt: float = 0.01, cut: bool = True,
+               **options):
     """One fused solve of ``batch`` reference-machine lanes (Hs = 4.25 m, from rest, ``duration`` s)
     as the study runs it: scaled states, the cylinder-end event and, when the solver asks for it,
-    the valve-aware iteration's low-rank hooks; ``options`` go to ``integrate_batch`` (pcoeff,
+    the valve-aware iteration's low-rank hooks (``cut=False``: without the valves' pressure drops,
+    so no Newton step is cut at a valve's kink); ``options`` go to ``integrate_batch`` (pcoeff,
     icoeff, max_steps). Returns the pieces and the jitted ``solve(u0, exc)``."""
     params, model = wecjax.reference_config(), Compressible()
     sea = wecjax.SeaState(4.25, 9.5)
@@ -73,12 +75,14 @@ def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSol
         return _cylinder_end_reached(None, u * scale, (params, e))
 
     u0 = jnp.broadcast_to(model.initial_state(params) / scale, (batch, scale.shape[0]))
-    low_rank, slopes = mc._scaled_low_rank(model, params, scale) if solver.low_rank_newton else (None, None)
+    low_rank, switches = mc._scaled_low_rank(model, params, scale) if solver.low_rank_newton else (None, None)
+    if switches is not None and not cut:
+        switches = (lambda f: lambda u, a: (f(u, a)[0], None))(switches)
     options.setdefault("linear_block", mc._scaled_linear_block(model, params, scale) if solver.linear_block else None)
     solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, dt, int(round(duration / dt)), solver, rtol=tol,
                                                          atol=tol, event=event, low_rank_jacobian=low_rank,
-                                                         low_rank_slopes=slopes, **options))
-    return SimpleNamespace(exc=exc, rhs=rhs, u0=u0, low_rank=low_rank, slopes=slopes, solve=solve,
+                                                         low_rank_switches=switches, **options))
+    return SimpleNamespace(exc=exc, rhs=rhs, u0=u0, low_rank=low_rank, switches=switches, solve=solve,
                            linear_block=options["linear_block"])
 
 
@@ -109,7 +113,7 @@ def main():
     solver = batched.FusedSolver(method=args.method, low_rank_newton=not args.no_low_rank)
     stages = len(batched._ESDIRK[args.method][0].b_sol) - 1
     case = fused_case(B, T, args.tol, solver, dt)
-    exc, rhs, u0, low_rank, slopes = case.exc, case.rhs, case.u0, case.low_rank, case.slopes
+    exc, rhs, u0, low_rank, switches = case.exc, case.rhs, case.u0, case.low_rank, case.switches
     sol, wall = timed_solve(case)
     iters = int(np.max(sol.num_steps))
     per_iter = wall / iters
@@ -144,7 +148,7 @@ def main():
     if low_rank is not None:
         # As in batched.esdirk_stages: the factors and M a once per step; slopes and the correction per iteration.
         lr_b = jax.vmap(lambda u: low_rank(u, None), in_axes=1, out_axes=(1, 2, 2))
-        kappa_b = jax.vmap(lambda u: slopes(u, None), in_axes=1, out_axes=1)
+        kappa_b = jax.vmap(lambda u: switches(u, None), in_axes=1, out_axes=1)
         kappa0, lr_a, lr_bv = lr_b(ut)
         m_a = jnp.einsum("ijb,jkb->ikb", inv, lr_a)
         b_m_a = jnp.einsum("jkb,jkb->kb", lr_bv, m_a)
@@ -157,7 +161,7 @@ def main():
         def correction(dz):
             return dz + 1e-12 * jnp.einsum("ikb,kb->ib", m_a, dk * jnp.einsum("jkb,jb->kb", lr_bv, dz) / (1.0 - b_m_a * dk))
 
-        parts["valve slopes"] = loop_time(lambda u: u + 1e-12 * jnp.sum(kappa_b(u)), ut, args.reps)
+        parts["valve slopes"] = loop_time(lambda u: u + 1e-12 * jnp.sum(kappa_b(u)[0] + kappa_b(u)[1]), ut, args.reps)
         parts["low-rank factors and M a"] = loop_time(factors, ut, args.reps)
         parts["Sherman-Morrison correction"] = loop_time(correction, ut, args.reps)
         per_step_counts.update({"valve slopes": iterations, "low-rank factors and M a": 1, "Sherman-Morrison correction": iterations})

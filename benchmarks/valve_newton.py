@@ -1,13 +1,20 @@
 """The fused solver with and without its valve-aware Newton iteration (FusedSolver.low_rank_newton).
 
 One fused solve of ``--batch`` lanes x ``--duration`` s from rest (reference machine,
-Hs = 4.25 m), at each tolerance, with the Newton matrix (a) fixed at the step's start, as before,
-and (b) corrected at every iteration for the check valves' slopes at the iterate
-(``Compressible.low_rank_jacobian``, Sherman-Morrison). Reported for each: the wall time (second
-call), the mean and largest step attempts per lane (the largest sets a lockstep batch's
-iterations), rejections, and the largest sample difference from a solve at 1e-9 without the
-correction (scaled states: MPa for pressures). The wall is the fastest of ``--repeats`` calls
-(the machine is shared and single 2 s timings vary by 30 %).
+Hs = 4.25 m, ``--method``), at each tolerance, with the Newton matrix
+(a) fixed at the step's start;
+(b) corrected at every iteration for the check valves' slopes at the iterate
+    (``Compressible.low_rank_jacobian``, Sherman-Morrison), with no step cut at the valves' kinks
+    (the model's pressure drops withheld from ``integrate_batch``'s ``low_rank_switches``);
+(c) corrected, and each Newton step that would take a valve across its kink cut short there
+    (``batched._newton``), as ``wecjax.batched.FusedSolver`` does by default;
+(d) as (c) with up to ``--more-iterations`` Newton iterations per stage (the first 3 always), as
+    ``wecjax run`` does.
+Reported for each: the wall time, the mean and largest step attempts per lane (the largest sets
+a lockstep batch's iterations), rejections, and the largest sample difference from a solve at
+1e-9 with the fixed matrix (scaled states: MPa for pressures). The wall is the fastest of
+``--repeats`` calls (the machine is shared and single 2 s timings vary by 30 %). Without loop
+kernels (``request_loop_kernels``), as one batch: the step counts, not the walls, are the point.
 
     python benchmarks/valve_newton.py [--batch 64] [--duration 50] [--tolerances 1e-3 1e-5 1e-6] [--json]
 """
@@ -35,34 +42,40 @@ def main():
     p.add_argument("--duration", type=float, default=50.0)
     p.add_argument("--tolerances", type=float, nargs="+", default=[1e-3, 1e-5, 1e-6])
     p.add_argument("--repeats", type=int, default=5, help="timed calls per configuration; the fastest is reported")
+    p.add_argument("--method", default="kvaerno4", help="FusedSolver.method")
+    p.add_argument("--more-iterations", type=int, default=5, help="Newton iterations at most in (d)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     log = sys.stderr if args.json else sys.stdout
 
-    def run(tol, corrected):
-        case = fused_case(args.batch, args.duration, tol, batched.FusedSolver(low_rank_newton=corrected), max_steps=2_000_000)
+    variants = {"fixed": (False, True, 3), "valve-aware, no cut": (True, False, 3), "valve-aware + cut": (True, True, 3),
+                f"valve-aware + cut, up to {args.more_iterations} iterations": (True, True, args.more_iterations)}
+
+    def run(tol, corrected, cut, iterations):
+        solver = batched.FusedSolver(method=args.method, low_rank_newton=corrected, newton_iterations=iterations)
+        case = fused_case(args.batch, args.duration, tol, solver, cut=cut, max_steps=2_000_000)
         return timed_solve(case, args.repeats)
 
-    ref, _ = run(1e-9, False)
+    ref, _ = run(1e-9, False, True, 3)
     rows = []
     for tol in args.tolerances:
-        pair = {}
-        for corrected in (False, True):
-            sol, wall = run(tol, corrected)
+        walls = {}
+        for name, (corrected, cut, iterations) in variants.items():
+            sol, wall = run(tol, corrected, cut, iterations)
             steps = np.asarray(sol.num_steps)
-            pair[corrected] = row = {
-                "tol": tol, "low_rank_newton": corrected, "wall_s": wall, "mean_steps": float(steps.mean()),
+            row = {
+                "tol": tol, "variant": name, "low_rank_newton": corrected, "cut": cut, "newton_iterations": iterations,
+                "wall_s": wall, "mean_steps": float(steps.mean()),
                 "max_steps": int(steps.max()), "mean_rejected": float(np.asarray(sol.num_rejected).mean()),
                 "all_done": bool(np.all(np.asarray(sol.status) == batched.DONE)),
                 "max_sample_error": float(np.nanmax(np.abs(np.asarray(sol.ys - ref.ys))))}
             rows.append(row)
-            print(f"tol {tol:g}, valve-aware Newton {'on ' if corrected else 'off'}: {wall:.2f} s, steps per lane mean "
+            walls[name] = wall
+            print(f"tol {tol:g}, {name:>36}: {wall:.2f} s (x{walls['fixed'] / wall:.2f}), steps per lane mean "
                   f"{row['mean_steps']:.0f} max {row['max_steps']}, rejected {row['mean_rejected']:.0f}, "
                   f"max sample error {row['max_sample_error']:.1e}, all done {row['all_done']}", file=log, flush=True)
-        print(f"  speed-up {pair[False]['wall_s'] / pair[True]['wall_s']:.2f}x, steps of the slowest lane "
-              f"{pair[True]['max_steps'] / pair[False]['max_steps']:.2f}x", file=log, flush=True)
     if args.json:
-        print(json.dumps({"batch": args.batch, "duration_s": args.duration, "rows": rows}, indent=1))
+        print(json.dumps({"batch": args.batch, "duration_s": args.duration, "method": args.method, "rows": rows}, indent=1))
 
 
 if __name__ == "__main__":

@@ -40,6 +40,7 @@ VARIANTS = {
     "fused Rodas3 (wecjax.batched), PID (0.2, 0.4)": dict(solver="fused-rodas3", pcoeff=0.2, icoeff=0.4),
     "fused Kvaerno4 (wecjax.batched), PID (0.2, 0.4) [fast path]": dict(solver="fused", pcoeff=0.2, icoeff=0.4),
     "fused Kvaerno4, 2 Newton iterations": dict(solver="fused-kvaerno4-newton2", pcoeff=0.2, icoeff=0.4),
+    "fused Kvaerno4, at most 3 Newton iterations": dict(solver="fused-newton3", pcoeff=0.2, icoeff=0.4),
     "Kvaerno3, PID (0.2, 0.4) [default]": dict(solver="Kvaerno3", pcoeff=0.2, icoeff=0.4),
     "Kvaerno3, I controller": dict(solver="Kvaerno3", pcoeff=0.0, icoeff=1.0),
     "Kvaerno4, PID (0.2, 0.4)": dict(solver="Kvaerno4", pcoeff=0.2, icoeff=0.4),

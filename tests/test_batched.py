@@ -142,6 +142,93 @@ def test_low_rank_newton_steps_across_a_one_sided_stiff_law():
         np.testing.assert_allclose(np.asarray(sol.ys[0, :, 0]), exact, atol=1e-7)
 
 
+W_TURB = 1e-3  # where a valve-like law turns from laminar (linear) to turbulent (square root)
+
+
+def _turbulent(t, y, k):
+    # y' = 1 - K q(y), q = sqrt(max(y, 0) + w^2) - w: q = 0 for y <= 0 (shut), then laminar
+    # (slope K / 2w) near 0 and concave beyond, as a check valve's flow in its pressure drop.
+    return 1.0 - k * (jnp.sqrt(jnp.maximum(y, 0.0) + W_TURB ** 2) - W_TURB)
+
+
+def _turbulent_slope(y, k):
+    return jnp.where(y > 0, k / (2 * jnp.sqrt(jnp.maximum(y, 0.0) + W_TURB ** 2)), 0.0)
+
+
+def _turbulent_low_rank(y, k):
+    return _turbulent_slope(y[:1], k), -jnp.ones((1, 1)), jnp.ones((1, 1))
+
+
+def _turbulent_exact(t, k):
+    # y = t - 1 until t = 1; then with s = sqrt(y + w^2) and A = 1 + K w, dt = 2 s ds / (A - K s):
+    # t - 1 = F(s) - F(w), F(s) = -(2/K) (s + (A/K) log(A - K s)), solved for s by bisection.
+    import scipy.optimize
+
+    a = 1.0 + k * W_TURB
+    big_f = lambda s: -(2 / k) * (s + (a / k) * np.log(a - k * s))  # noqa: E731
+    out = []
+    for ti in np.asarray(t):
+        g = lambda s: big_f(s) - big_f(W_TURB) - (ti - 1.0)  # noqa: E731
+        if ti <= 1.0:
+            out.append(ti - 1.0)
+        elif g(a / k * (1 - 1e-15)) < 0:  # at the equilibrium s = A / K to rounding
+            out.append((a / k) ** 2 - W_TURB ** 2)
+        else:
+            s = scipy.optimize.brentq(g, W_TURB, a / k * (1 - 1e-15), xtol=1e-16, rtol=1e-15)
+            out.append(s * s - W_TURB ** 2)
+    return np.array(out)
+
+
+def test_newton_step_cut_at_a_kink_stops_the_iteration_cycling():
+    """One implicit stage z - base - hg (1 - K q(z)) = 0 with a valve-like law q from a shut
+    predictor, by batched._newton with the slope at each iterate: without the switch, simplified
+    Newton cycles (the shut side's step lands far on the open side, where the concave law's
+    tangent throws it back shut), even in 10 iterations; with the switch z its step is cut at the
+    kink and it converges, in at most 5 iterations, to the root found by bisection."""
+    import scipy.optimize
+
+    k, hg, base = 1e4, 0.01, 0.5
+    root = scipy.optimize.brentq(lambda z: z - base - hg * float(_turbulent(0.0, jnp.array(z), k)), -1.0, 1.0, xtol=1e-15)
+    assert 0 < root < 1e-3  # the valve opens, just
+
+    def solve(iterations, switched):
+        slopes = (lambda z, _: (_turbulent_slope(z, k), z)) if switched else (lambda z, _: (_turbulent_slope(z, k), None))
+        # Shut at the step's start: M = 1, and the law's part a diag(kappa) b^T has a = -1, b = 1.
+        correction = (jnp.zeros((1, 1)), -jnp.ones((1, 1, 1)), jnp.ones((1, 1, 1)), -jnp.ones((1, 1)))
+        return batched._newton(lambda t, z, _: _turbulent(t, z, k), slopes, batched.FusedSolver(newton_iterations=iterations),
+                               jnp.full((1, 1), -0.1), jnp.full((1, 1), base), 0.0, jnp.full((1,), hg), jnp.full((1, 1), 1e-6),
+                               jnp.ones((1, 1, 1)), correction, None, (), (), jnp.ones((1,), bool))
+
+    for iterations in (3, 10):
+        z, good = solve(iterations, False)
+        assert not bool(good[0]) and abs(float(z[0, 0]) - root) > 0.1
+    z, good = solve(5, True)
+    assert bool(good[0])
+    np.testing.assert_allclose(float(z[0, 0]), root, rtol=1e-6)
+
+
+def test_step_cut_at_a_kink_takes_fewer_steps_for_the_same_solution():
+    """y' = 1 - K q(y) from y = -1 (the law switches on at t = 1, then y relaxes to its
+    equilibrium within microseconds) integrated with the valve-aware iteration, with and without
+    the switch: both match the closed form at every sample but the one at the switching instant,
+    which is interpolated across the kink (there the step with the cut, longer, is off by
+    2.4e-5 at this tolerance), and the cut takes fewer steps and rejects fewer."""
+    k = 1e4
+    t = np.arange(41) * 0.05
+    exact = _turbulent_exact(t, k)
+    away = t != 1.0
+    sols = {}
+    for switched in (False, True):
+        switches = (lambda y, kk: (_turbulent_slope(y[:1], kk), y[:1])) if switched else None
+        sol = batched.integrate_batch(_turbulent, jnp.array([k]), jnp.array([[-1.0]]), 0.0, 0.05, 40, batched.FusedSolver(),
+                                      rtol=1e-6, atol=1e-6, low_rank_jacobian=_turbulent_low_rank, low_rank_switches=switches)
+        assert int(sol.status[0]) == batched.DONE
+        np.testing.assert_allclose(np.asarray(sol.ys[0, away, 0]), exact[away], rtol=1e-6, atol=1e-12)
+        sols[switched] = sol
+    assert int(sols[True].num_steps[0]) < int(sols[False].num_steps[0])
+    assert int(sols[True].num_rejected[0]) < int(sols[False].num_rejected[0])
+
+
 def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     """The compressible model's valve part of the Jacobian (Compressible.low_rank_jacobian) in
     the fused solver, 4 lanes x 20 s from rest at 1e-6: fewer step attempts, fewer rejections,
@@ -162,7 +249,7 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
 
     def solve(tol, lr, sl):
         return batched.integrate_batch(rhs, exc, u0, 0.0, 0.01, int(T / 0.01), batched.FusedSolver(), rtol=tol, atol=tol,
-                                       low_rank_jacobian=lr, low_rank_slopes=sl)
+                                       low_rank_jacobian=lr, low_rank_switches=sl)
 
     ref, plain, corrected = solve(1e-9, None, None), solve(1e-6, None, None), solve(1e-6, low_rank, slopes)
     for sol in (ref, plain, corrected):

@@ -187,7 +187,7 @@ def test_low_rank_jacobian_is_the_valve_part_of_the_jacobian():
     """Compressible.low_rank_jacobian's a diag(kappa) b^T against forward-mode AD of the whole
     rhs minus the same with every valve shut (valve_flow = 0): equal in every column but X's,
     where the flows also enter through d(beta/V)/dX, with valves A1 + B2 open, A2 + B1 open,
-    and all shut."""
+    and all shut; and low_rank_switches' slopes and pressure drops."""
     from unittest import mock
 
     from wecjax.model import Compressible
@@ -206,7 +206,13 @@ def test_low_rank_jacobian_is_the_valve_part_of_the_jacobian():
             shut = jax.jacfwd(lambda yy: model.rhs(1.0, yy, (params, exc)))(y)
         kappa, a, b = model.low_rank_jacobian(y, params)
         assert int(jnp.sum(kappa > 0)) == (0 if label == "shut" else 2), label
-        np.testing.assert_array_equal(np.asarray(model.low_rank_slopes(y, params)), np.asarray(kappa))
+        slopes, drops = model.low_rank_switches(y, params)
+        np.testing.assert_array_equal(np.asarray(slopes), np.asarray(kappa))
+        # The switches are the valves' pressure drops in their flow directions, open where positive.
+        p_hp_y = float(pto.accumulator_pressure(y[names.index("Q_HP")], params.hp))
+        p_lp_y = float(pto.accumulator_pressure(y[names.index("Q_LP")], params.lp))
+        np.testing.assert_allclose(np.asarray(drops), [p_a - p_hp_y, p_lp_y - p_a, p_b - p_hp_y, p_lp_y - p_b], rtol=1e-12)
+        np.testing.assert_array_equal(np.asarray(drops > 0), np.asarray(kappa > 0))
         valves = full - shut
         np.testing.assert_allclose(np.asarray((a * kappa) @ b.T)[:, 1:], np.asarray(valves)[:, 1:],
                                    rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(valves)) + 1.0), err_msg=label)

@@ -171,14 +171,19 @@ class FusedSolver(eqx.Module):
             (measured: one lane of 64 took 30,000 steps in 50 s where the others took
             ~5,000), and the whole batch waits for it. The Kvaerno methods' Newton iterations
             see the kink and do not get trapped.
-        newton_iterations, newton_tolerance: simplified-Newton iterations per implicit stage
-            (all of them are always run) and the convergence test (diffrax's VeryChord test:
-            rate / (1 - rate) |dz| < tolerance in the max norm scaled by atol + rtol |y0|).
-            More iterations reject fewer steps but cost more per step: on 64 lanes x 50 s at
-            1e-5, 3 iterations gave 1755 realization-s per wall-s, 4 gave 1374 (unrolled);
-            on the throughput case (2 x 1500 s against the 1e-9 reference), 2 iterations lost
-            accuracy at 1e-3 (wear-profile error 1.6e-2 against 6.9e-3 with 3) and kept it at
-            1e-5 (2.8e-4 either way, 1.3x faster there): 3 is the safe default.
+        newton_iterations, newton_tolerance: simplified-Newton iterations per implicit stage, at
+            most (the first 3 always run, the rest only while a lane has not converged) and the
+            convergence test (diffrax's VeryChord test: rate / (1 - rate) |dz| < tolerance in
+            the max norm scaled by atol + rtol |y0|). With 3 iterations, all of them run
+            unrolled: on 64 lanes x 50 s at 1e-5, 3 iterations gave 1755 realization-s per
+            wall-s, 4 gave 1374; on the throughput case (2 x 1500 s against the 1e-9 reference),
+            2 iterations lost accuracy at 1e-3 (wear-profile error 1.6e-2 against 6.9e-3 with
+            3) and kept it at 1e-5 (2.8e-4 either way, 1.3x faster there): 3 is the default.
+            With the valve-aware iteration and its cut at the valves' kinks (``integrate_batch``'s
+            ``low_rank_switches``) a few stages need more: ``wecjax run`` uses up to 5 for the
+            compressible model (64 x 1500 s at 1e-4 on 2 processes: 13245 realization-s per
+            wall-s and 43.6k steps per realization, against 11817 and more steps with at most 3,
+            and 11020 and 73.9k steps before the cut, 2026-12-18; ``benchmarks/throughput.py``).
         sensitivity_iterations: under forward mode, iterations of the linearised stage equation
             at each converged implicit stage that give the stage's tangent, with the Newton
             matrix, from the predictor's tangent (CVODES's staggered corrector); at least 2.
@@ -208,7 +213,12 @@ class FusedSolver(eqx.Module):
             On 64 lanes x 50 s: 14-30 % fewer steps for the slowest lane, 1.2-1.6x faster
             (``benchmarks/valve_newton.py``); on 2 lanes 14-19 % fewer steps but no faster,
             and forward-mode gradients of small batches are 1.3-1.5x slower with it (each
-            iteration costs more), so ``wecjax optimise`` turns it off.
+            iteration costs more), so ``wecjax optimise`` turns it off. With the model's
+            ``low_rank_switches`` (the valves' pressure drops), a Newton step that would take a
+            valve across its kink is also cut short at the kink (:func:`_newton`): without
+            the cut, on 8 lanes x 100 s at 1e-4, 19 % of step attempts were rejected, 95 % of
+            them because the iteration cycled between a valve's two sides; with it and up to 5
+            iterations, 42 % fewer step attempts (2918 against 5000 per lane).
         linear_block: for a model with a ``linear_block`` (the compressible model's radiation
             states), form the Jacobian without their tangents and invert the Newton matrix by
             blocks (``integrate_batch``'s ``linear_block``); the same matrices up to rounding.
@@ -342,53 +352,103 @@ def matvec(m, x):
     return jnp.einsum("ijb,jb->ib", m, x)
 
 
-def _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts):
+# A Newton step that would take a check valve across its kink (its pressure drop through zero) is
+# cut short, once per valve and stage, to land this fraction of the drop short of the kink, on the
+# open side (see _newton).
+_KINK_MARGIN = 1e-3
+
+
+def _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live):
     """Simplified Newton on the stage equation z - base - hg f(t_i, z, args, *f_consts) = 0 from
     the predictor z, lane by lane (arrays batch-last), with the iteration matrix ``m_inv`` =
-    (I - hg J)^-1, ``integrator.newton_iterations`` and ``.newton_tolerance``. A fixed number of
-    iterations, unrolled: straight-line code that XLA fuses (lanes iterate in lockstep anyway);
-    a lane whose iteration has not converged rejects its step. ``correction``: None, or
-    (kappa0, M a, b, b^T M a) of the valve-aware iteration, with ``kappa(z, args, *k_consts)``
-    the slopes at an iterate. A lane's iterate stops moving once it has converged.
+    (I - hg J)^-1, at most ``integrator.newton_iterations`` iterations and the convergence test
+    ``.newton_tolerance``; a lane whose iteration has not converged rejects its step.
+    Straight-line code that XLA fuses, lanes iterating in lockstep. The first three iterations
+    always run; the rest run, all lanes together, only if a lane in ``live`` has neither
+    converged nor failed by then (a converged lane's iterate stops moving, so skipping them
+    changes no lane's result). One conditional for all of them: on 8 lanes x 300 s at 1e-4 with
+    5 iterations, the rest under one conditional took 0.345 s, each iteration after the second
+    under its own 0.36 s, and all 5 unconditionally 0.376 s (3 iterations: 0.38 s).
+
+    ``correction``: None, or (kappa0, M a, b, b^T M a) of the valve-aware iteration, with
+    ``kappa(z, args, *k_consts)`` -> (slopes, switches) at an iterate. Each iteration then uses
+    the iteration matrix corrected for the slopes at its iterate (:func:`_newton_update`), and a
+    step that takes a switch s_k (a valve's pressure drop, b_k^T z to first order) across zero
+    is cut to land a fraction ``_KINK_MARGIN`` of s_k short of zero on the open side (s > 0),
+    once per valve and stage. Without the cut the iteration cycles: from a shut valve the
+    iterate jumps far into the open side, where the turbulent law's tangent, concave, throws it
+    back shut, and so on (measured on 8 lanes x 100 s at 1e-4: 95 % of rejected steps were
+    Newton failures, nearly all such two-cycles). From the kink the open (laminar) slope takes
+    it to the stage in one more iteration, or a little past it into the shut side when the valve
+    stays shut, where the next iteration is linear. The contraction rate is not measured across
+    a cut step (it would read as divergence or convergence where there is neither).
     Returns (z, converged and finite)."""
-    dnorm_prev = jnp.full(hg.shape, jnp.inf, z.dtype)
-    conv = jnp.zeros(hg.shape, bool)
-    ok = jnp.ones(hg.shape, bool)
-    for it in range(integrator.newton_iterations):
-        dz = -_newton_update(f, kappa, z, z - base - hg * f(t_i, z, args, *f_consts), hg, m_inv, correction, args, k_consts)
+    kinks = correction is not None
+
+    def iterate(c):
+        z, dnorm_prev, conv, ok, fresh, cut = c
+        slopes = switch = None
+        if kinks:
+            slopes, switch = kappa(z, args, *k_consts)
+        dz = -_newton_update(f, kappa, z, z - base - hg * f(t_i, z, args, *f_consts), hg, m_inv, correction, args, k_consts,
+                             slopes)
+        was_cut = jnp.zeros(hg.shape, bool)
+        if switch is not None:
+            switch_new = switch + jnp.einsum("jkb,jb->kb", correction[2], dz)
+            cross = ((switch > 0) != (switch_new > 0)) & ~cut
+            frac = switch / jnp.where(cross, switch - switch_new, 1.0) * (1.0 - _KINK_MARGIN * jnp.sign(switch))
+            a = jnp.min(jnp.where(cross, frac, 1.0), axis=0)
+            cut = cut | (cross & (frac <= a[None]))
+            was_cut = a < 1.0
+            dz = dz * jnp.clip(a, 0.0, 1.0)[None]
         dnorm = jnp.max(jnp.abs(dz / sc), axis=0)
         rate = dnorm / jnp.maximum(dnorm_prev, 1e-300)
         z = jnp.where(conv, z, z + dz)
-        if it > 0:
-            ok = ok & (conv | (rate <= 2.0))
-            eta = jnp.minimum(rate, 0.99) / (1 - jnp.minimum(rate, 0.99))
-            conv = conv | (eta * dnorm < integrator.newton_tolerance)
-        conv = conv | (dnorm <= 1e-10)
+        ok = ok & (conv | fresh | (rate <= 2.0))
+        eta = jnp.minimum(rate, 0.99) / (1 - jnp.minimum(rate, 0.99))
+        conv = conv | (~fresh & ~was_cut & (eta * dnorm < integrator.newton_tolerance)) | (dnorm <= 1e-10)
         ok = ok & jnp.isfinite(dnorm)
-        dnorm_prev = dnorm
+        return z, dnorm, conv, ok, was_cut, cut
+
+    shape = hg.shape
+    c = (z, jnp.full(shape, jnp.inf, z.dtype), jnp.zeros(shape, bool), jnp.ones(shape, bool), jnp.ones(shape, bool),
+         jnp.zeros(correction[0].shape, bool) if kinks else None)
+    for _ in range(min(3, integrator.newton_iterations)):
+        c = iterate(c)
+    if integrator.newton_iterations > 3:
+        def more(c):
+            for _ in range(integrator.newton_iterations - 3):
+                c = iterate(c)
+            return c
+
+        c = jax.lax.cond(jnp.all(c[2] | ~c[3] | ~live), lambda c: c, more, c)
+    z, _, conv, ok = c[:4]
     return z, conv & ok
 
 
-def _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts):
+def _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts, slopes=None):
     """The iteration matrix applied to a residual r at the iterate z: M r, or with the valve-aware
     correction (M^-1 - hg dk_k a_k b_k^T)^-1 r = M r + M a_k hg dk_k b_k^T M r / (1 - hg dk_k b_k^T M a_k)
-    for the slopes' change dk = kappa(z) - kappa0 (Sherman-Morrison, term by term)."""
+    for the slopes' change dk = kappa(z) - kappa0 (Sherman-Morrison, term by term); ``slopes``:
+    kappa(z) if already at hand."""
     dz = matvec(m_inv, r)
     if correction is not None:
         kappa0, m_a, lr_bv, b_m_a = correction
-        dk = (kappa(z, args, *k_consts) - kappa0) * hg
+        if slopes is None:
+            slopes = kappa(z, args, *k_consts)[0]
+        dk = (slopes - kappa0) * hg
         dz = dz + jnp.einsum("ikb,kb->ib", m_a, dk * jnp.einsum("jkb,jb->kb", lr_bv, dz) / (1.0 - b_m_a * dk))
     return dz
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2))
-def _staggered_newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts):
+def _staggered_newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live):
     """:func:`_newton`, whose tangent is not that of its iterations but the staggered one (as
     CVODES's staggered corrector): after the stage has converged to z*,
     ``integrator.sensitivity_iterations`` iterations of the linearised stage equation at z*,
     dz - dbase - d(hg) f - hg (J(z*) dz + f_args dargs + ...) = 0, with the same iteration
     matrix, from the predictor's tangent. The primal solve carries no tangents."""
-    return _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts)
+    return _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live)
 
 
 def _is_zero(t):
@@ -417,9 +477,9 @@ def _staggered_newton_jvp(f, kappa, integrator, primals, tangents):
     # Symbolic zeros: most of the arguments (the excitation table, often the time) have no
     # tangent, and instantiating zeros the size of the table at every stage would cost more
     # than the tangent itself.
-    z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts = primals
-    dz0, dbase, dt_i, dhg, _, _, _, dargs, df_consts, _ = tangents
-    z, good = _newton(f, kappa, integrator, z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts)
+    z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live = primals
+    dz0, dbase, dt_i, dhg, _, _, _, dargs, df_consts, _, _ = tangents
+    z, good = _newton(f, kappa, integrator, z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live)
     fz, f_others = _jvp_nonzero(lambda tt, aa, cc: f(tt, z, aa, *cc), (t_i, args, f_consts), (dt_i, dargs, df_consts))
     forcing = jnp.zeros_like(z) if _is_zero(dbase) else dbase
     if not _is_zero(dhg):
@@ -527,7 +587,7 @@ class _Lanes(eqx.Module):
 def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integrator: FusedSolver,
                     *, rtol: float, atol: float, pcoeff: float = 0.2, icoeff: float = 0.4,
                     h0=None, event=None, max_steps: int | None = None, low_rank_jacobian=None,
-                    low_rank_slopes=None, linear_block=None, trace_steps: int = 0) -> BatchedSolution:
+                    low_rank_switches=None, linear_block=None, trace_steps: int = 0) -> BatchedSolution:
     """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
 
     Arguments:
@@ -551,8 +611,13 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             solution is the same (the iteration converges to the same stage values under the
             same test); only the iteration matrix changes, and it is held fixed under
             differentiation. Kvaerno methods only.
-        low_rank_slopes: optional ``low_rank_slopes(u, args) -> kappa`` alone, evaluated at every
-            iteration (default: ``low_rank_jacobian``'s first output).
+        low_rank_switches: optional ``low_rank_switches(u, args) -> (kappa, s)``, evaluated at
+            every iteration: kappa alone, and the switching functions s (m,) of the laws (kappa_k's
+            law changes where s_k crosses zero, s_k > 0 on the side where kappa_k is nonzero, and
+            b_k = d s_k / du: for a check valve, its pressure drop). A Newton step that takes an
+            s_k across zero is then cut short at the kink (:func:`_newton`), which keeps the
+            iteration from cycling between the two sides. Default: ``(low_rank_jacobian(u,
+            args)[0], None)``, no cuts.
         linear_block: optional :class:`wecjax.model.LinearBlock` of the (scaled) states (e.g.
             the radiation states of the compressible model): the Jacobian is then formed with
             tangents along the other states only, and the Newton (or Rosenbrock) matrix is
@@ -584,10 +649,10 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     fj_b = jax.vmap(value_and_frozen_jacobians, in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
     lr_b = None if low_rank_jacobian is None else jax.vmap(
         lambda u, a: jax.lax.stop_gradient(low_rank_jacobian(u, a)), in_axes=(1, 0), out_axes=(1, 2, 2))
-    if low_rank_slopes is None and low_rank_jacobian is not None:
-        low_rank_slopes = lambda u, a: low_rank_jacobian(u, a)[0]  # noqa: E731
-    kappa_b = None if low_rank_slopes is None else jax.vmap(
-        lambda u, a: jax.lax.stop_gradient(low_rank_slopes(u, a)), in_axes=(1, 0), out_axes=1)
+    if low_rank_switches is None and low_rank_jacobian is not None:
+        low_rank_switches = lambda u, a: (low_rank_jacobian(u, a)[0], None)  # noqa: E731
+    kappa_b = None if low_rank_switches is None else jax.vmap(
+        lambda u, a: jax.lax.stop_gradient(low_rank_switches(u, a)), in_axes=(1, 0), out_axes=1)
     event_b = None if event is None else jax.vmap(event, in_axes=(1, 0))
 
     t_init = jnp.full((batch,), t0, dtype)
@@ -605,7 +670,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     buf = jnp.full((batch, n_samples + 1, n), jnp.nan, dtype).at[:, 0].set(u0)
     lane_index = jnp.arange(batch)[:, None]
 
-    def rosenbrock_stages(s: _Lanes, h):
+    def rosenbrock_stages(s: _Lanes, h, running):
         tab = integrator.tableau
         w_inv = invert(eye / (h * tab.gamma) - s.jac)
         us = []
@@ -625,7 +690,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         e = sum(tab.e[i] * us[i] for i in range(tab.stages) if tab.e[i] != 0)
         return u1, e, jnp.ones(h.shape, bool)
 
-    def esdirk_stages(s: _Lanes, h):
+    def esdirk_stages(s: _Lanes, h, running):
         # Kvaerno ESDIRK: z_i = y0 + h sum_j a_ij k_j + h gamma k_i, k_i = f(t0 + c_i h, z_i), by
         # simplified Newton with M = (I - h gamma J)^-1 from the step's start.
         tab = _ESDIRK[integrator.method][0]
@@ -655,7 +720,8 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             t_i = s.t + float(tab.c[i - 1]) * h
             sc = atol + rtol * jnp.abs(s.u)
 
-            z, good = _staggered_newton(f_c, k_c, integrator, z, base, t_i, h * g, sc, m_inv, correction, args, f_consts, k_consts)
+            z, good = _staggered_newton(f_c, k_c, integrator, z, base, t_i, h * g, sc, m_inv, correction, args, f_consts, k_consts,
+                                        running)
             # k_i from the stage equation itself (no extra evaluation): k = (z - base) / (h gamma).
             # (Its tangent so too: from the linearisation, dk = J dz + ..., the stiff J multiplies
             # what is left of the tangent's iteration, and the tangents blew up to NaN.)
@@ -673,7 +739,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         last = s.h >= remaining * (1 - 1e-12)
         h = jnp.where(last, remaining, s.h)
         h = jnp.where(running, h, 1.0)  # finished lanes compute on a harmless step
-        u1, e, solved = stages(s, h)
+        u1, e, solved = stages(s, h, running)
         scale = atol + rtol * jnp.maximum(jnp.abs(s.u), jnp.abs(u1))
         err = jnp.sqrt(jnp.mean((e / scale) ** 2, axis=0))
         finite = jnp.isfinite(err) & jnp.all(jnp.isfinite(u1), axis=0) & solved

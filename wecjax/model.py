@@ -115,8 +115,11 @@ class AbstractModel(eqx.Module):
         (switching laws); see :meth:`Compressible.low_rank_jacobian`."""
         return None
 
-    def low_rank_slopes(self, y, params: WEC):
-        """``low_rank_jacobian(y, params)[0]`` alone (cheaper: evaluated every Newton iteration)."""
+    def low_rank_switches(self, y, params: WEC):
+        """None, or (kappa, s): ``low_rank_jacobian(y, params)[0]`` alone (cheaper: evaluated every
+        Newton iteration) and the switching functions s (m,) of the laws, each kappa_k's law
+        changing where s_k crosses zero (s_k > 0 on the side where kappa_k is nonzero), with
+        b_k = d s_k / dy; see :meth:`Compressible.low_rank_switches`."""
         return None
 
     def linear_block(self, params: WEC) -> LinearBlock | None:
@@ -173,9 +176,11 @@ class Compressible(AbstractModel):
         p_lp = pto.accumulator_pressure(q_lp, params.lp)
         return assemble(*self._valve_drops(p_a, p_b, p_hp, p_lp))
 
-    def low_rank_slopes(self, y, params):
-        """The valves' slopes dq/d(dp) [m^3/s/Pa] (0 while shut), as in :meth:`low_rank_jacobian`."""
-        return jax.vmap(jax.grad(lambda dp: pto.valve_flow(dp, params.valve, params.oil)))(self._drops(y, params))
+    def low_rank_switches(self, y, params):
+        """The valves' slopes dq/d(dp) [m^3/s/Pa] (0 while shut), as in :meth:`low_rank_jacobian`,
+        and their pressure drops dp [Pa] in the flow direction (a valve is open where dp > 0)."""
+        drops = self._drops(y, params)
+        return jax.vmap(jax.grad(lambda dp: pto.valve_flow(dp, params.valve, params.oil)))(drops), drops
 
     def low_rank_jacobian(self, y, params):
         """The check valves' part of the Jacobian of ``rhs``: (kappa, a, b) with
@@ -194,7 +199,7 @@ class Compressible(AbstractModel):
         a = a.at[i_pa, 1].set(ka).at[i_lp, 1].set(-1.0)  # A2: out of LP into A
         a = a.at[i_pb, 2].set(-kb).at[i_hp, 2].set(1.0)  # B1
         a = a.at[i_pb, 3].set(kb).at[i_lp, 3].set(-1.0)  # B2
-        return self.low_rank_slopes(y, params), a, jax.jacfwd(self._drops)(y, params).T
+        return self.low_rank_switches(y, params)[0], a, jax.jacfwd(self._drops)(y, params).T
 
     def linear_block(self, params):
         """The radiation states z: dz/dt = A z + B V, and they enter the rest only through the
