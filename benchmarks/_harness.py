@@ -211,8 +211,9 @@ def make_solver(solver: str):
     from wecjax import solvers as rosenbrock
 
     if solver == "fused":  # as wecjax run's study builds it (with loop kernels)
-        return batched.FusedSolver(method="kvaerno4", newton_iterations=5, steps_per_write=32,
-                                   max_lanes=8 if batched.loop_kernels_active() else None)
+        kernels = batched.loop_kernels_active()
+        return batched.FusedSolver(method="kvaerno4", newton_iterations=5 if kernels else 3, steps_per_write=32,
+                                   max_lanes=8 if kernels else None)
     if solver == "fused-newton3":  # "fused" with at most 3 Newton iterations per stage (before 2026-12-18, 3 always)
         return batched.FusedSolver(method="kvaerno4", steps_per_write=32, max_lanes=8 if batched.loop_kernels_active() else None)
     if solver == "fused-plain":  # without the valve-aware Newton iteration

@@ -14,7 +14,8 @@ call, for each solver of ``--solvers``:
   ``fused-kvaerno4-plain``: the same with Kvaerno4 (which ``wecjax run`` uses);
   ``fused-plain-kernel``: ``fused-plain`` with the inner loops and lane groups that loop
   kernels compile whole (``steps_per_write=32, max_lanes=8``; run it with ``--loop-kernels``):
-  the fastest forward solve of the optimiser's objective.
+  the fastest forward solve of the optimiser's objective; ``fused-kernel``: the same with the
+  valve-aware iteration, its step cuts at the valves' kinks and up to 5 Newton iterations.
 
 Reported per configuration and solver: the wall time of each, gradient / forward (same
 solver), gradient / the fastest forward solve in the run, central finite differences over the
@@ -50,7 +51,8 @@ from wecjax.batched import FusedSolver
 n, duration, mode, solver_name = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3], sys.argv[4]
 solver = {"fused": FusedSolver(), "fused-plain": FusedSolver(low_rank_newton=False),
           "fused-kvaerno4-plain": FusedSolver(method="kvaerno4", low_rank_newton=False),
-          "fused-plain-kernel": FusedSolver(low_rank_newton=False, steps_per_write=32, max_lanes=8)}.get(solver_name)
+          "fused-plain-kernel": FusedSolver(low_rank_newton=False, steps_per_write=32, max_lanes=8),
+          "fused-kernel": FusedSolver(newton_iterations=5, steps_per_write=32, max_lanes=8)}.get(solver_name)
 from _harness import design_objective
 base = wecjax.reference_config()
 obj = design_objective(base, duration)
@@ -76,7 +78,7 @@ def main():
     p.add_argument("--json", action="store_true")
     p.add_argument("--realizations", type=int, default=4)
     p.add_argument("--durations", type=float, nargs="+", default=[300.0, 1500.0])
-    p.add_argument("--solvers", nargs="+", choices=("diffrax", "fused", "fused-plain", "fused-kvaerno4-plain", "fused-plain-kernel"), default=["diffrax", "fused"])
+    p.add_argument("--solvers", nargs="+", choices=("diffrax", "fused", "fused-plain", "fused-kvaerno4-plain", "fused-plain-kernel", "fused-kernel"), default=["diffrax", "fused"])
     p.add_argument("--loop-kernels", action="store_true",
                    help="each child calls wecjax.batched.request_loop_kernels() first, as wecjax run does")
     args = p.parse_args()

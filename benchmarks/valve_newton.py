@@ -9,7 +9,9 @@ Hs = 4.25 m, ``--method``), at each tolerance, with the Newton matrix
 (c) corrected, and each Newton step that would take a valve across its kink cut short there
     (``batched._newton``), as ``wecjax.batched.FusedSolver`` does by default;
 (d) as (c) with up to ``--more-iterations`` Newton iterations per stage (the first 3 always), as
-    ``wecjax run`` does.
+    ``wecjax run`` does;
+(e) as (d), and a step across a valve switch accepted only if its samples' interpolant matches
+    its interior stage (``FusedSolver.check_samples_at_switches``).
 Reported for each: the wall time, the mean and largest step attempts per lane (the largest sets
 a lockstep batch's iterations), rejections, and the largest sample difference from a solve at
 1e-9 with the fixed matrix (scaled states: MPa for pressures). The wall is the fastest of
@@ -49,10 +51,12 @@ def main():
     log = sys.stderr if args.json else sys.stdout
 
     variants = {"fixed": (False, True, 3), "valve-aware, no cut": (True, False, 3), "valve-aware + cut": (True, True, 3),
-                f"valve-aware + cut, up to {args.more_iterations} iterations": (True, True, args.more_iterations)}
+                f"valve-aware + cut, up to {args.more_iterations} iterations": (True, True, args.more_iterations),
+                "the same, samples checked at switches": (True, True, -args.more_iterations)}
 
     def run(tol, corrected, cut, iterations):
-        solver = batched.FusedSolver(method=args.method, low_rank_newton=corrected, newton_iterations=iterations)
+        solver = batched.FusedSolver(method=args.method, low_rank_newton=corrected, newton_iterations=abs(iterations),
+                                     check_samples_at_switches=iterations < 0)
         case = fused_case(args.batch, args.duration, tol, solver, cut=cut, max_steps=2_000_000)
         return timed_solve(case, args.repeats)
 
@@ -64,14 +68,15 @@ def main():
             sol, wall = run(tol, corrected, cut, iterations)
             steps = np.asarray(sol.num_steps)
             row = {
-                "tol": tol, "variant": name, "low_rank_newton": corrected, "cut": cut, "newton_iterations": iterations,
+                "tol": tol, "variant": name, "low_rank_newton": corrected, "cut": cut, "newton_iterations": abs(iterations),
+                "check_samples_at_switches": iterations < 0,
                 "wall_s": wall, "mean_steps": float(steps.mean()),
                 "max_steps": int(steps.max()), "mean_rejected": float(np.asarray(sol.num_rejected).mean()),
                 "all_done": bool(np.all(np.asarray(sol.status) == batched.DONE)),
                 "max_sample_error": float(np.nanmax(np.abs(np.asarray(sol.ys - ref.ys))))}
             rows.append(row)
             walls[name] = wall
-            print(f"tol {tol:g}, {name:>36}: {wall:.2f} s (x{walls['fixed'] / wall:.2f}), steps per lane mean "
+            print(f"tol {tol:g}, {name:>38}: {wall:.2f} s (x{walls['fixed'] / wall:.2f}), steps per lane mean "
                   f"{row['mean_steps']:.0f} max {row['max_steps']}, rejected {row['mean_rejected']:.0f}, "
                   f"max sample error {row['max_sample_error']:.1e}, all done {row['all_done']}", file=log, flush=True)
     if args.json:

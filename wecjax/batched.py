@@ -247,6 +247,22 @@ class FusedSolver(eqx.Module):
             L1 cache, and fewer lanes wait for the slowest one at the end of each solve):
             ``wecjax run`` and ``wecjax optimise`` use 8 (``benchmarks/lanes.py``). Without them, the thread pool's
             hand-offs cost per kernel, so bigger batches are cheaper per lane.
+        check_samples_at_switches: with ``low_rank_switches``, a step in which a switch changes
+            sign between the step's ends (a valve opens or shuts) is accepted only if its cubic
+            Hermite interpolant also matches its interior stage (Kvaerno3's at 0.87 h,
+            Kvaerno4's at 0.60 h) to the tolerance, in the same RMS norm as the error estimate.
+            The error estimate controls the step's end, not its samples, and a valve opening
+            bends dP/dt at once: with the Newton steps cut at the kinks, a step can cross an
+            opening in one go, and the samples inside it are then interpolated across the bend.
+            Off by default, because the statistics do not need it: the wear-profile error is
+            the same with or without it (7.2e-3 at 1e-4, 4.1e-7 at 1e-6, 4.3e-8 at 1e-7 on the
+            throughput case without it; ``benchmarks/work_precision.py``), and on 64 x 1500 s
+            at 1e-4 it costs 1.25x (10572 realization-s per wall-s against 13245, 55.6k step
+            attempts per realization against 43.6k). What it buys: the largest sample error of
+            32 lanes x 100 s at 1e-6 against a 1e-9 solve, in the scaled states (MPa for the
+            pressures), at a valve opening: 1.7e-2 with the cuts (2.1e-2 with up to 5
+            iterations), 1.1e-3 with this check, 8.4e-4 before the cuts
+            (``benchmarks/valve_newton.py``).
     """
 
     method: str = eqx.field(static=True, default="kvaerno3")
@@ -265,6 +281,7 @@ class FusedSolver(eqx.Module):
     solve_length: float = eqx.field(static=True, default=300.0)
     steps_per_write: int = eqx.field(static=True, default=0)
     max_lanes: int | None = eqx.field(static=True, default=None)
+    check_samples_at_switches: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
         if self.steps_per_write < 0:
@@ -364,11 +381,12 @@ def _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args,
     (I - hg J)^-1, at most ``integrator.newton_iterations`` iterations and the convergence test
     ``.newton_tolerance``; a lane whose iteration has not converged rejects its step.
     Straight-line code that XLA fuses, lanes iterating in lockstep. The first three iterations
-    always run; the rest run, all lanes together, only if a lane in ``live`` has neither
-    converged nor failed by then (a converged lane's iterate stops moving, so skipping them
-    changes no lane's result). One conditional for all of them: on 8 lanes x 300 s at 1e-4 with
-    5 iterations, the rest under one conditional took 0.345 s, each iteration after the second
-    under its own 0.36 s, and all 5 unconditionally 0.376 s (3 iterations: 0.38 s).
+    always run; the rest run, all lanes together, in a loop that stops once every lane in
+    ``live`` has converged or failed (a converged lane's iterate stops moving, so stopping
+    changes no lane's result). On 8 lanes x 300 s at 1e-4 with at most 5 iterations: 0.35-0.37 s
+    with that loop, the same with the two extra iterations under one conditional (which compiled
+    in 33 s against 29-30 s), 0.36 s with each iteration after the second under its own
+    conditional, and 0.376 s with all 5 unconditional (with at most 3: 0.38-0.40 s).
 
     ``correction``: None, or (kappa0, M a, b, b^T M a) of the valve-aware iteration, with
     ``kappa(z, args, *k_consts)`` -> (slopes, switches) at an iterate. Each iteration then uses
@@ -416,12 +434,11 @@ def _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args,
     for _ in range(min(3, integrator.newton_iterations)):
         c = iterate(c)
     if integrator.newton_iterations > 3:
-        def more(c):
-            for _ in range(integrator.newton_iterations - 3):
-                c = iterate(c)
-            return c
+        def unfinished(wc):
+            i, c = wc
+            return (i < integrator.newton_iterations - 3) & ~jnp.all(c[2] | ~c[3] | ~live)
 
-        c = jax.lax.cond(jnp.all(c[2] | ~c[3] | ~live), lambda c: c, more, c)
+        _, c = jax.lax.while_loop(unfinished, lambda wc: (wc[0] + 1, iterate(wc[1])), (jnp.zeros((), jnp.int32), c))
     z, _, conv, ok = c[:4]
     return z, conv & ok
 
@@ -688,7 +705,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             us.append(matvec(w_inv, r))
         u1 = s.u + sum(tab.m[i] * us[i] for i in range(tab.stages) if tab.m[i] != 0)
         e = sum(tab.e[i] * us[i] for i in range(tab.stages) if tab.e[i] != 0)
-        return u1, e, jnp.ones(h.shape, bool)
+        return u1, e, jnp.ones(h.shape, bool), None
 
     def esdirk_stages(s: _Lanes, h, running):
         # Kvaerno ESDIRK: z_i = y0 + h sum_j a_ij k_j + h gamma k_i, k_i = f(t0 + c_i h, z_i), by
@@ -711,6 +728,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         k_c, k_consts = (None, ()) if kappa_b is None else jax.closure_convert(kappa_b, s.u, args)
         ks = [s.f]
         conv_all = jnp.ones(h.shape, bool)
+        interior = None  # (c, z) of the first stage strictly inside the step
         for i in range(1, len(tab.b_sol)):
             base = s.u + h * sum(float(tab.a_lower[i - 1][j]) * ks[j] for j in range(i))
             # Predictor z = y0 + h sum_j a_pred_ij k_j. (diffrax's own use of a_pred, extrapolating
@@ -727,9 +745,11 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             # what is left of the tangent's iteration, and the tangents blew up to NaN.)
             ks.append((z - base) / (h * g))
             conv_all = conv_all & good
+            if interior is None and 0.0 < float(tab.c[i - 1]) < 1.0:
+                interior = (float(tab.c[i - 1]), z)
         u1 = z
         e = h * sum(float(tab.b_error[j]) * ks[j] for j in range(len(ks)))
-        return u1, e, conv_all
+        return u1, e, conv_all, interior
 
     stages = rosenbrock_stages if integrator.method in _TABLEAUS else esdirk_stages
 
@@ -739,7 +759,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         last = s.h >= remaining * (1 - 1e-12)
         h = jnp.where(last, remaining, s.h)
         h = jnp.where(running, h, 1.0)  # finished lanes compute on a harmless step
-        u1, e, solved = stages(s, h, running)
+        u1, e, solved, interior = stages(s, h, running)
         scale = atol + rtol * jnp.maximum(jnp.abs(s.u), jnp.abs(u1))
         err = jnp.sqrt(jnp.mean((e / scale) ** 2, axis=0))
         finite = jnp.isfinite(err) & jnp.all(jnp.isfinite(u1), axis=0) & solved
@@ -748,6 +768,15 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         # The next step's start values, which are also this step's end values for the dense output.
         f1, (dfdt1, jac1) = fj_b(t1, u1, args)
         good_end = jnp.all(jnp.isfinite(f1), axis=0) & jnp.all(jnp.isfinite(jac1), axis=(0, 1))
+        if integrator.check_samples_at_switches and interior is not None and kappa_b is not None:
+            # A step across a switch: its interpolant must also match its interior stage.
+            sw0, sw1 = kappa_b(s.u, args)[1], kappa_b(u1, args)[1]
+            if sw0 is not None:
+                switched = jnp.any((sw0 > 0) != (sw1 > 0), axis=0)
+                c_mid, z_mid = interior
+                mid = hermite(jnp.full((1, 1, batch), c_mid, dtype), jnp.stack([s.u, h * s.f, u1, h * f1]))[0]
+                err_mid = jnp.sqrt(jnp.mean(((mid - z_mid) / scale) ** 2, axis=0))
+                err = jnp.where(switched & finite, jnp.maximum(err, err_mid), err)
         accept = running & finite & (err <= 1.0) & good_end
 
         # Samples inside (t, t1]: cubic Hermite on (u0, f0, u1, f1); (K, B) then (K, n, B).

@@ -153,11 +153,12 @@ def _solver(settings: StudySettings, model_name: str):
     # steps_per_write: the inner loops that the command's loop-kernel request compiles whole
     # (wecjax.batched.request_loop_kernels; the same speed without it). With those kernels,
     # groups of 8 lanes are cheaper per lane than bigger batches (benchmarks/lanes.py); without
-    # them, bigger batches are. Up to 5 Newton iterations for the compressible model, whose
-    # valves make a few stages need them (FusedSolver.newton_iterations).
+    # them, bigger batches are. With them, up to 5 Newton iterations for the compressible model,
+    # whose valves make a few stages need them (FusedSolver.newton_iterations).
+    kernels = loop_kernels_active()
     if model_name == "compressible":
-        return FusedSolver(method="kvaerno4", newton_iterations=5, steps_per_write=32, max_lanes=8 if loop_kernels_active() else None)
-    return FusedSolver(method="kvaerno3", steps_per_write=32, max_lanes=8 if loop_kernels_active() else None)
+        return FusedSolver(method="kvaerno4", newton_iterations=5 if kernels else 3, steps_per_write=32, max_lanes=8 if kernels else None)
+    return FusedSolver(method="kvaerno3", steps_per_write=32, max_lanes=8 if kernels else None)
 
 
 def _stream(settings: StudySettings) -> mc.StreamSettings:
