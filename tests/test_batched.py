@@ -212,21 +212,26 @@ def test_step_cut_at_a_kink_takes_fewer_steps_for_the_same_solution():
     equilibrium within microseconds) integrated with the valve-aware iteration, with and without
     the switch: both match the closed form at every sample but the one at the switching instant,
     which is interpolated across the kink (there the step with the cut, longer, is off by
-    2.4e-5 at this tolerance), and the cut takes fewer steps and rejects fewer."""
+    2.4e-5 at this tolerance), and the cut takes fewer steps and rejects fewer. With
+    check_samples_at_switches the sample at the switch is closer (6.6e-6 when written: the check
+    is at the interior stage's time, not at the kink's)."""
     k = 1e4
     t = np.arange(41) * 0.05
     exact = _turbulent_exact(t, k)
     away = t != 1.0
     sols = {}
-    for switched in (False, True):
+    for switched, checked in ((False, False), (True, False), (True, True)):
         switches = (lambda y, kk: (_turbulent_slope(y[:1], kk), y[:1])) if switched else None
-        sol = batched.integrate_batch(_turbulent, jnp.array([k]), jnp.array([[-1.0]]), 0.0, 0.05, 40, batched.FusedSolver(),
-                                      rtol=1e-6, atol=1e-6, low_rank_jacobian=_turbulent_low_rank, low_rank_switches=switches)
+        sol = batched.integrate_batch(_turbulent, jnp.array([k]), jnp.array([[-1.0]]), 0.0, 0.05, 40,
+                                      batched.FusedSolver(check_samples_at_switches=checked), rtol=1e-6, atol=1e-6,
+                                      low_rank_jacobian=_turbulent_low_rank, low_rank_switches=switches)
         assert int(sol.status[0]) == batched.DONE
         np.testing.assert_allclose(np.asarray(sol.ys[0, away, 0]), exact[away], rtol=1e-6, atol=1e-12)
-        sols[switched] = sol
-    assert int(sols[True].num_steps[0]) < int(sols[False].num_steps[0])
-    assert int(sols[True].num_rejected[0]) < int(sols[False].num_rejected[0])
+        sols[switched, checked] = sol
+    assert int(sols[True, False].num_steps[0]) < int(sols[False, False].num_steps[0])
+    assert int(sols[True, False].num_rejected[0]) < int(sols[False, False].num_rejected[0])
+    at_kink = {key: abs(float(sol.ys[0, 20, 0]) - exact[20]) for key, sol in sols.items()}
+    assert at_kink[True, True] < 0.5 * at_kink[True, False]
 
 
 def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
