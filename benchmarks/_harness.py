@@ -198,11 +198,11 @@ def foreign_inputs(params, exc_list, T, t_start, levels, sample_dt=0.01):
 
 # --- wecjax -----------------------------------------------------------------------------------
 
-def make_solver(solver: str):
+def make_solver(solver: str, rtol: float | None = None):
     """A wecjax solver by name: a diffrax solver ("Kvaerno3", ...), one of ``wecjax.solvers``
     ("Rodas3", "Ros3p"), or the fused ensemble integrator: "fused" (Kvaerno4, as ``wecjax run`` uses it for the
     compressible model), "fused-plain" (Kvaerno3 without the valve-aware Newton iteration, as ``wecjax optimise``
-    uses it), "fused-newton3" ("fused" with at most 3 Newton iterations instead of 5), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
+    uses it), "fused-newton3" ("fused" at a loose tolerance, with the cuts at the valves' kinks but at most 3 Newton iterations instead of 5), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
     the radiation states: every state's Jacobian tangent and one 13 x 13 inverse), "fused-rodas3", "fused-kvaerno4-newton2" (Kvaerno4
     with 2 Newton iterations per stage instead of 3)."""
     import diffrax
@@ -210,12 +210,13 @@ def make_solver(solver: str):
     from wecjax import batched
     from wecjax import solvers as rosenbrock
 
-    if solver == "fused":  # as wecjax run's study builds it (with loop kernels)
-        kernels = batched.loop_kernels_active()
-        return batched.FusedSolver(method="kvaerno4", newton_iterations=5 if kernels else 3, steps_per_write=32,
-                                   max_lanes=8 if kernels else None)
-    if solver == "fused-newton3":  # "fused" with at most 3 Newton iterations per stage (before 2026-12-18, 3 always)
-        return batched.FusedSolver(method="kvaerno4", steps_per_write=32, max_lanes=8 if batched.loop_kernels_active() else None)
+    if solver == "fused":  # as wecjax run's study builds it for the compressible model at this tolerance
+        from wecjax.study import fused_solver
+
+        return fused_solver("compressible", 1e-6 if rtol is None else rtol)
+    if solver == "fused-newton3":  # "fused" at 1e-4 with at most 3 Newton iterations per stage
+        return batched.FusedSolver(method="kvaerno4", cut_at_switches=True, steps_per_write=32,
+                                   max_lanes=8 if batched.loop_kernels_active() else None)
     if solver == "fused-plain":  # without the valve-aware Newton iteration
         return batched.FusedSolver(low_rank_newton=False)
     if solver == "fused-full-jacobian":  # "fused" without the radiation states' linear block
@@ -238,7 +239,7 @@ def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kv
 
     settings = mc.StreamSettings(duration=T, t_start=t_start, chunk=50.0, soft_width=None, rtol=rtol, atol=atol,
                                  pcoeff=pcoeff, icoeff=icoeff, max_steps_per_chunk=400_000)
-    made = make_solver(solver) if isinstance(solver, str) else solver
+    made = make_solver(solver, rtol) if isinstance(solver, str) else solver
 
     def fn(p, k):
         return mc.ensemble_statistics(p, sea, k, levels, settings=settings, solver=made)

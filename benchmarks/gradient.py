@@ -52,7 +52,7 @@ n, duration, mode, solver_name = int(sys.argv[1]), float(sys.argv[2]), sys.argv[
 solver = {"fused": FusedSolver(), "fused-plain": FusedSolver(low_rank_newton=False),
           "fused-kvaerno4-plain": FusedSolver(method="kvaerno4", low_rank_newton=False),
           "fused-plain-kernel": FusedSolver(low_rank_newton=False, steps_per_write=32, max_lanes=8),
-          "fused-kernel": FusedSolver(newton_iterations=5, steps_per_write=32, max_lanes=8)}.get(solver_name)
+          "fused-kernel": FusedSolver(newton_iterations=5, cut_at_switches=True, steps_per_write=32, max_lanes=8)}.get(solver_name)
 from _harness import design_objective
 base = wecjax.reference_config()
 obj = design_objective(base, duration)

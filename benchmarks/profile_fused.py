@@ -55,12 +55,10 @@ def loop_time(step, x0, reps):
     return (time.perf_counter() - t0) / reps
 
 
-def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSolver, dt: float = 0.01, cut: bool = True,
-               **options):
+def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSolver, dt: float = 0.01, **options):
     """One fused solve of ``batch`` reference-machine lanes (Hs = 4.25 m, from rest, ``duration`` s)
     as the study runs it: scaled states, the cylinder-end event and, when the solver asks for it,
-    the valve-aware iteration's low-rank hooks (``cut=False``: without the valves' pressure drops,
-    so no Newton step is cut at a valve's kink); ``options`` go to ``integrate_batch`` (pcoeff,
+    the valve-aware iteration's low-rank hooks; ``options`` go to ``integrate_batch`` (pcoeff,
     icoeff, max_steps). Returns the pieces and the jitted ``solve(u0, exc)``."""
     params, model = wecjax.reference_config(), Compressible()
     sea = wecjax.SeaState(4.25, 9.5)
@@ -76,8 +74,6 @@ def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSol
 
     u0 = jnp.broadcast_to(model.initial_state(params) / scale, (batch, scale.shape[0]))
     low_rank, switches = mc._scaled_low_rank(model, params, scale) if solver.low_rank_newton else (None, None)
-    if switches is not None and not cut:
-        switches = (lambda f: lambda u, a: (f(u, a)[0], None))(switches)
     options.setdefault("linear_block", mc._scaled_linear_block(model, params, scale) if solver.linear_block else None)
     solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, dt, int(round(duration / dt)), solver, rtol=tol,
                                                          atol=tol, event=event, low_rank_jacobian=low_rank,

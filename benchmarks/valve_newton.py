@@ -4,10 +4,9 @@ One fused solve of ``--batch`` lanes x ``--duration`` s from rest (reference mac
 Hs = 4.25 m, ``--method``), at each tolerance, with the Newton matrix
 (a) fixed at the step's start;
 (b) corrected at every iteration for the check valves' slopes at the iterate
-    (``Compressible.low_rank_jacobian``, Sherman-Morrison), with no step cut at the valves' kinks
-    (the model's pressure drops withheld from ``integrate_batch``'s ``low_rank_switches``);
+    (``Compressible.low_rank_jacobian``, Sherman-Morrison), with no step cut at the valves' kinks;
 (c) corrected, and each Newton step that would take a valve across its kink cut short there
-    (``batched._newton``), as ``wecjax.batched.FusedSolver`` does by default;
+    (``FusedSolver(cut_at_switches=True)``, ``batched._newton``);
 (d) as (c) with up to ``--more-iterations`` Newton iterations per stage (the first 3 always), as
     ``wecjax run`` does;
 (e) as (d), and a step across a valve switch accepted only if its samples' interpolant matches
@@ -56,8 +55,8 @@ def main():
 
     def run(tol, corrected, cut, iterations):
         solver = batched.FusedSolver(method=args.method, low_rank_newton=corrected, newton_iterations=abs(iterations),
-                                     check_samples_at_switches=iterations < 0)
-        case = fused_case(args.batch, args.duration, tol, solver, cut=cut, max_steps=2_000_000)
+                                     cut_at_switches=cut, check_samples_at_switches=iterations < 0)
+        case = fused_case(args.batch, args.duration, tol, solver, max_steps=2_000_000)
         return timed_solve(case, args.repeats)
 
     ref, _ = run(1e-9, False, True, 3)

@@ -195,7 +195,8 @@ def test_newton_step_cut_at_a_kink_stops_the_iteration_cycling():
         slopes = (lambda z, _: (_turbulent_slope(z, k), z)) if switched else (lambda z, _: (_turbulent_slope(z, k), None))
         # Shut at the step's start: M = 1, and the law's part a diag(kappa) b^T has a = -1, b = 1.
         correction = (jnp.zeros((1, 1)), -jnp.ones((1, 1, 1)), jnp.ones((1, 1, 1)), -jnp.ones((1, 1)))
-        return batched._newton(lambda t, z, _: _turbulent(t, z, k), slopes, batched.FusedSolver(newton_iterations=iterations),
+        return batched._newton(lambda t, z, _: _turbulent(t, z, k), slopes,
+                               batched.FusedSolver(newton_iterations=iterations, cut_at_switches=True),
                                jnp.full((1, 1), -0.1), jnp.full((1, 1), base), 0.0, jnp.full((1,), hg), jnp.full((1, 1), 1e-6),
                                jnp.ones((1, 1, 1)), correction, None, (), (), jnp.ones((1,), bool))
 
@@ -223,7 +224,8 @@ def test_step_cut_at_a_kink_takes_fewer_steps_for_the_same_solution():
     for switched, checked in ((False, False), (True, False), (True, True)):
         switches = (lambda y, kk: (_turbulent_slope(y[:1], kk), y[:1])) if switched else None
         sol = batched.integrate_batch(_turbulent, jnp.array([k]), jnp.array([[-1.0]]), 0.0, 0.05, 40,
-                                      batched.FusedSolver(check_samples_at_switches=checked), rtol=1e-6, atol=1e-6,
+                                      batched.FusedSolver(cut_at_switches=True, check_samples_at_switches=checked),
+                                      rtol=1e-6, atol=1e-6,
                                       low_rank_jacobian=_turbulent_low_rank, low_rank_switches=switches)
         assert int(sol.status[0]) == batched.DONE
         np.testing.assert_allclose(np.asarray(sol.ys[0, away, 0]), exact[away], rtol=1e-6, atol=1e-12)

@@ -179,11 +179,15 @@ class FusedSolver(eqx.Module):
             wall-s, 4 gave 1374; on the throughput case (2 x 1500 s against the 1e-9 reference),
             2 iterations lost accuracy at 1e-3 (wear-profile error 1.6e-2 against 6.9e-3 with
             3) and kept it at 1e-5 (2.8e-4 either way, 1.3x faster there): 3 is the default.
-            With the valve-aware iteration and its cut at the valves' kinks (``integrate_batch``'s
-            ``low_rank_switches``) a few stages need more: ``wecjax run`` uses up to 5 for the
-            compressible model (64 x 1500 s at 1e-4 on 2 processes: 13245 realization-s per
-            wall-s and 43.6k steps per realization, against 11817 and more steps with at most 3,
-            and 11020 and 73.9k steps before the cut, 2026-12-18; ``benchmarks/throughput.py``).
+            With the valve-aware iteration and its cut at the valves' kinks (``cut_at_switches``)
+            a few stages need more: the throughput benchmark and
+            ``wecjax run`` (:func:`wecjax.study.fused_solver`) use up to 5 for the compressible
+            model at tolerances looser than 1e-5 with loop kernels (64 x 1500 s at 1e-4 on 2
+            processes: 13245 realization-s per wall-s and 43.6k steps per realization, against
+            11817 and 60.3k with at most 3, and 11020 and 73.9k before the cut, 2026-12-18;
+            ``benchmarks/throughput.py``). At 1e-6, and without loop kernels (whose absence
+            makes the extra iterations' loop cost more than it saves: 32 lanes x 100 s at 1e-6 in
+            one batch, 3.42 s against 2.16 s with 3, ``benchmarks/valve_newton.py``), 3.
         sensitivity_iterations: under forward mode, iterations of the linearised stage equation
             at each converged implicit stage that give the stage's tangent, with the Newton
             matrix, from the predictor's tangent (CVODES's staggered corrector); at least 2.
@@ -213,10 +217,9 @@ class FusedSolver(eqx.Module):
             On 64 lanes x 50 s: 14-30 % fewer steps for the slowest lane, 1.2-1.6x faster
             (``benchmarks/valve_newton.py``); on 2 lanes 14-19 % fewer steps but no faster,
             and forward-mode gradients of small batches are 1.3-1.5x slower with it (each
-            iteration costs more), so ``wecjax optimise`` turns it off. With the model's
-            ``low_rank_switches`` (the valves' pressure drops), a Newton step that would take a
-            valve across its kink is also cut short at the kink (:func:`_newton`): without
-            the cut, on 8 lanes x 100 s at 1e-4, 19 % of step attempts were rejected, 95 % of
+            iteration costs more), so ``wecjax optimise`` turns it off. With ``cut_at_switches``
+            a Newton step that would take a valve across its kink is also cut short at the kink
+            (:func:`_newton`): without the cut, on 8 lanes x 100 s at 1e-4, 19 % of step attempts were rejected, 95 % of
             them because the iteration cycled between a valve's two sides; with it and up to 5
             iterations, 42 % fewer step attempts (2918 against 5000 per lane).
         linear_block: for a model with a ``linear_block`` (the compressible model's radiation
@@ -247,6 +250,15 @@ class FusedSolver(eqx.Module):
             L1 cache, and fewer lanes wait for the slowest one at the end of each solve):
             ``wecjax run`` and ``wecjax optimise`` use 8 (``benchmarks/lanes.py``). Without them, the thread pool's
             hand-offs cost per kernel, so bigger batches are cheaper per lane.
+        cut_at_switches: with ``low_rank_switches`` (the compressible model's valve pressure
+            drops), cut a Newton step that would take a switch across zero short at the kink
+            (:func:`_newton`), which stops the iteration cycling across a valve's kink. Off by
+            default: it pays at loose tolerances, where steps are long enough to cross valve
+            openings (1.2x on the throughput ensemble at 1e-4 with up to 5 iterations), not at
+            1e-6 (8 lanes x 300 s: 0.657 s against 0.655 s without), and the samples inside a
+            step that crosses an opening are interpolated across the bend in dP/dt
+            (``check_samples_at_switches``). :func:`wecjax.study.fused_solver` turns it on with
+            up to 5 iterations at tolerances looser than 1e-5.
         check_samples_at_switches: with ``low_rank_switches``, a step in which a switch changes
             sign between the step's ends (a valve opens or shuts) is accepted only if its cubic
             Hermite interpolant also matches its interior stage (Kvaerno3's at 0.87 h,
@@ -281,6 +293,7 @@ class FusedSolver(eqx.Module):
     solve_length: float = eqx.field(static=True, default=300.0)
     steps_per_write: int = eqx.field(static=True, default=0)
     max_lanes: int | None = eqx.field(static=True, default=None)
+    cut_at_switches: bool = eqx.field(static=True, default=False)
     check_samples_at_switches: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
@@ -411,7 +424,7 @@ def _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args,
         dz = -_newton_update(f, kappa, z, z - base - hg * f(t_i, z, args, *f_consts), hg, m_inv, correction, args, k_consts,
                              slopes)
         was_cut = jnp.zeros(hg.shape, bool)
-        if switch is not None:
+        if switch is not None and integrator.cut_at_switches:
             switch_new = switch + jnp.einsum("jkb,jb->kb", correction[2], dz)
             cross = ((switch > 0) != (switch_new > 0)) & ~cut
             frac = switch / jnp.where(cross, switch - switch_new, 1.0) * (1.0 - _KINK_MARGIN * jnp.sign(switch))
@@ -631,10 +644,11 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         low_rank_switches: optional ``low_rank_switches(u, args) -> (kappa, s)``, evaluated at
             every iteration: kappa alone, and the switching functions s (m,) of the laws (kappa_k's
             law changes where s_k crosses zero, s_k > 0 on the side where kappa_k is nonzero, and
-            b_k = d s_k / du: for a check valve, its pressure drop). A Newton step that takes an
-            s_k across zero is then cut short at the kink (:func:`_newton`), which keeps the
-            iteration from cycling between the two sides. Default: ``(low_rank_jacobian(u,
-            args)[0], None)``, no cuts.
+            b_k = d s_k / du: for a check valve, its pressure drop). With
+            ``integrator.cut_at_switches``, a Newton step that takes an s_k across zero is then
+            cut short at the kink (:func:`_newton`), which keeps the iteration from cycling
+            between the two sides; ``integrator.check_samples_at_switches`` uses them too.
+            Default: ``(low_rank_jacobian(u, args)[0], None)``, no switches.
         linear_block: optional :class:`wecjax.model.LinearBlock` of the (scaled) states (e.g.
             the radiation states of the compressible model): the Jacobian is then formed with
             tangents along the other states only, and the Newton (or Rosenbrock) matrix is

@@ -150,15 +150,28 @@ def _solver(settings: StudySettings, model_name: str):
     band; see ``FusedSolver.method``); None for the diffrax path."""
     if settings.solver != "fused":
         return None
-    # steps_per_write: the inner loops that the command's loop-kernel request compiles whole
-    # (wecjax.batched.request_loop_kernels; the same speed without it). With those kernels,
-    # groups of 8 lanes are cheaper per lane than bigger batches (benchmarks/lanes.py); without
-    # them, bigger batches are. With them, up to 5 Newton iterations for the compressible model,
-    # whose valves make a few stages need them (FusedSolver.newton_iterations).
+    return fused_solver(model_name, _stream(settings).rtol)
+
+
+def fused_solver(model_name: str, rtol: float) -> FusedSolver:
+    """The fused solver ``wecjax run`` uses for ``model_name`` ("compressible" or
+    "incompressible") at tolerance ``rtol``. ``steps_per_write``: the inner loops that the
+    command's loop-kernel request compiles whole (:func:`wecjax.batched.request_loop_kernels`;
+    the same speed without it). With those kernels, groups of 8 lanes are cheaper per lane than
+    bigger batches (``benchmarks/lanes.py``); without them, bigger batches are. With them and a
+    tolerance looser than 1e-5, the compressible model's Newton steps are cut at the valves'
+    kinks and take up to 5 iterations (``FusedSolver.cut_at_switches``, ``.newton_iterations``;
+    8 lanes x 300 s, one process, with the cuts: 0.35-0.37 s with up to 5 against 0.38-0.40 s
+    with 3 at 1e-4, 0.48 against 0.50 s at 1e-5, 0.72 against 0.66 s at 1e-6, where the cuts
+    alone gain nothing either, 0.657 s against 0.655 s without; 8-11 s more compile). So at
+    ``wecjax run``'s 1e-6 the solver is as it was before the cuts."""
     kernels = loop_kernels_active()
+    lanes = 8 if kernels else None
     if model_name == "compressible":
-        return FusedSolver(method="kvaerno4", newton_iterations=5 if kernels else 3, steps_per_write=32, max_lanes=8 if kernels else None)
-    return FusedSolver(method="kvaerno3", steps_per_write=32, max_lanes=8 if kernels else None)
+        loose = kernels and rtol > 1e-5
+        return FusedSolver(method="kvaerno4", newton_iterations=5 if loose else 3, cut_at_switches=loose, steps_per_write=32,
+                           max_lanes=lanes)
+    return FusedSolver(method="kvaerno3", steps_per_write=32, max_lanes=lanes)
 
 
 def _stream(settings: StudySettings) -> mc.StreamSettings:
