@@ -344,6 +344,8 @@ def test_bad_settings_are_refused():
     for iterations in (1, None, 2.0):
         with pytest.raises(ValueError, match="sensitivity_iterations"):
             batched.FusedSolver(sensitivity_iterations=iterations)
+        with pytest.raises(ValueError, match="newton_iterations"):
+            batched.FusedSolver(newton_iterations=iterations)
     with pytest.raises(ValueError, match="threshold"):
         batched.request_loop_kernels(0, environ={})
     for lanes in (0, 2.5):

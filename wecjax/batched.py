@@ -303,6 +303,9 @@ class FusedSolver(eqx.Module):
             raise ValueError(f"max_lanes must be None or a positive int, got {self.max_lanes!r}")
         if self.method not in (*_TABLEAUS, *_ESDIRK):
             raise ValueError(f"method must be one of {sorted(_ESDIRK)} or {sorted(_TABLEAUS)}, got {self.method!r}")
+        if not (isinstance(self.newton_iterations, int) and self.newton_iterations >= 2):
+            # The convergence test needs a contraction rate, so the second iteration is the first that can pass it.
+            raise ValueError(f"newton_iterations must be an int >= 2, got {self.newton_iterations!r}")
         if not (isinstance(self.sensitivity_iterations, int) and self.sensitivity_iterations >= 2):
             raise ValueError(f"sensitivity_iterations must be an int >= 2, got {self.sensitivity_iterations!r}")
         if self.max_samples_per_step < 2:
@@ -437,7 +440,9 @@ def _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args,
         z = jnp.where(conv, z, z + dz)
         ok = ok & (conv | fresh | (rate <= 2.0))
         eta = jnp.minimum(rate, 0.99) / (1 - jnp.minimum(rate, 0.99))
-        conv = conv | (~fresh & ~was_cut & (eta * dnorm < integrator.newton_tolerance)) | (dnorm <= 1e-10)
+        # A cut step says nothing about convergence, not even a zero one (a drop exactly at zero, as
+        # at rest in the initial state, gives a cut to the kink itself).
+        conv = conv | (~was_cut & ((~fresh & (eta * dnorm < integrator.newton_tolerance)) | (dnorm <= 1e-10)))
         ok = ok & jnp.isfinite(dnorm)
         return z, dnorm, conv, ok, was_cut, cut
 
