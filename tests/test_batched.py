@@ -523,3 +523,19 @@ def test_forward_mode_wear_sensitivities_match_central_differences(params):
     np.testing.assert_allclose(fd[0], fd[1], rtol=2e-2)
     np.testing.assert_allclose(tangent[:, :3], fd[1][:, :3], rtol=1e-2)
     np.testing.assert_allclose(tangent[:, 3], fd[1][:, 3], rtol=2e-2)
+
+
+def test_study_fused_solver_rule():
+    """wecjax.study.fused_solver: Kvaerno4 for the compressible model, Kvaerno3 for the
+    incompressible one; at 1e-6 (wecjax run's tolerance) no cuts and 3 Newton iterations, as
+    before the cuts; an unknown model is refused."""
+    from wecjax.study import fused_solver
+
+    assert fused_solver("incompressible", 1e-4).method == "kvaerno3"
+    tight = fused_solver("compressible", 1e-6)
+    assert tight.method == "kvaerno4" and not tight.cut_at_switches and tight.newton_iterations == 3
+    loose = fused_solver("compressible", 1e-4)
+    kernels = batched.loop_kernels_active()
+    assert loose.cut_at_switches == kernels and loose.newton_iterations == (5 if kernels else 3)
+    with pytest.raises(ValueError, match="model_name"):
+        fused_solver("rigid", 1e-6)

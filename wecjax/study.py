@@ -165,6 +165,8 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     with 3 at 1e-4, 0.48 against 0.50 s at 1e-5, 0.72 against 0.66 s at 1e-6, where the cuts
     alone gain nothing either, 0.657 s against 0.655 s without; 8-11 s more compile). So at
     ``wecjax run``'s 1e-6 the solver is as it was before the cuts."""
+    if model_name not in ("compressible", "incompressible"):
+        raise ValueError(f"model_name must be 'compressible' or 'incompressible', got {model_name!r}")
     kernels = loop_kernels_active()
     lanes = 8 if kernels else None
     if model_name == "compressible":
