@@ -214,9 +214,12 @@ def make_solver(solver: str, rtol: float | None = None):
         from wecjax.study import fused_solver
 
         return fused_solver("compressible", 1e-6 if rtol is None else rtol)
-    if solver == "fused-newton3":  # "fused" at 1e-4 with at most 3 Newton iterations per stage
-        return batched.FusedSolver(method="kvaerno4", cut_at_switches=True, steps_per_write=32,
-                                   max_lanes=8 if batched.loop_kernels_active() else None)
+    if solver == "fused-newton3":  # "fused" at a loose tolerance, with the cuts, at most 3 Newton iterations per stage
+        import dataclasses
+
+        from wecjax.study import fused_solver
+
+        return dataclasses.replace(fused_solver("compressible", 1e-4), newton_iterations=3, cut_at_switches=True)
     if solver == "fused-plain":  # without the valve-aware Newton iteration
         return batched.FusedSolver(low_rank_newton=False)
     if solver == "fused-full-jacobian":  # "fused" without the radiation states' linear block

@@ -157,7 +157,11 @@ def main():
         def correction(dz):
             return dz + 1e-12 * jnp.einsum("ikb,kb->ib", m_a, dk * jnp.einsum("jkb,jb->kb", lr_bv, dz) / (1.0 - b_m_a * dk))
 
-        parts["valve slopes"] = loop_time(lambda u: u + 1e-12 * jnp.sum(kappa_b(u)[0] + kappa_b(u)[1]), ut, args.reps)
+        def slopes_and_drops(u):
+            kappa, drops = kappa_b(u)
+            return u + 1e-12 * (jnp.sum(kappa) + jnp.sum(drops))
+
+        parts["valve slopes"] = loop_time(slopes_and_drops, ut, args.reps)
         parts["low-rank factors and M a"] = loop_time(factors, ut, args.reps)
         parts["Sherman-Morrison correction"] = loop_time(correction, ut, args.reps)
         per_step_counts.update({"valve slopes": iterations, "low-rank factors and M a": 1, "Sherman-Morrison correction": iterations})

@@ -219,9 +219,10 @@ class FusedSolver(eqx.Module):
             and forward-mode gradients of small batches are 1.3-1.5x slower with it (each
             iteration costs more), so ``wecjax optimise`` turns it off. With ``cut_at_switches``
             a Newton step that would take a valve across its kink is also cut short at the kink
-            (:func:`_newton`): without the cut, on 8 lanes x 100 s at 1e-4, 19 % of step attempts were rejected, 95 % of
-            them because the iteration cycled between a valve's two sides; with it and up to 5
-            iterations, 42 % fewer step attempts (2918 against 5000 per lane).
+            (:func:`_newton`): without the cut, on 8 lanes x 100 s at 1e-4, 19 % of step
+            attempts were rejected, 95 % of them because the iteration cycled between a valve's
+            two sides; with it and up to 5 iterations, 42 % fewer step attempts (2918 against
+            5000 per lane).
         linear_block: for a model with a ``linear_block`` (the compressible model's radiation
             states), form the Jacobian without their tangents and invert the Newton matrix by
             blocks (``integrate_batch``'s ``linear_block``); the same matrices up to rounding.
@@ -787,13 +788,15 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         # The next step's start values, which are also this step's end values for the dense output.
         f1, (dfdt1, jac1) = fj_b(t1, u1, args)
         good_end = jnp.all(jnp.isfinite(f1), axis=0) & jnp.all(jnp.isfinite(jac1), axis=(0, 1))
+        # The step's ends (4, n, B), from which `hermite` forms its samples.
+        ends = jnp.stack([s.u, h * s.f, u1, h * f1])
         if integrator.check_samples_at_switches and interior is not None and kappa_b is not None:
             # A step across a switch: its interpolant must also match its interior stage.
             sw0, sw1 = kappa_b(s.u, args)[1], kappa_b(u1, args)[1]
             if sw0 is not None:
                 switched = jnp.any((sw0 > 0) != (sw1 > 0), axis=0)
                 c_mid, z_mid = interior
-                mid = hermite(jnp.full((1, 1, batch), c_mid, dtype), jnp.stack([s.u, h * s.f, u1, h * f1]))[0]
+                mid = hermite(jnp.full((1, 1, batch), c_mid, dtype), ends)[0]
                 err_mid = jnp.sqrt(jnp.mean(((mid - z_mid) / scale) ** 2, axis=0))
                 err = jnp.where(switched & finite, jnp.maximum(err, err_mid), err)
         accept = running & finite & (err <= 1.0) & good_end
@@ -803,8 +806,6 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         ts = t0 + idx * sample_dt
         inside = accept[None] & (idx <= n_samples) & (ts <= t1[None] + 1e-9 * sample_dt)
         theta = jnp.clip((ts - s.t[None]) / h[None], 0.0, 1.0)[:, None]
-        # The samples themselves are formed by `hermite`, from the step's ends (4, n, B).
-        ends = jnp.stack([s.u, h * s.f, u1, h * f1])
         # Slots with nothing to write go to distinct out-of-range rows (dropped), so the indices
         # are unique, and the scatter's jvp is a plain scatter of the tangents (with repeated
         # indices JAX's jvp of a scatter costs several passes over the whole buffer per step).
