@@ -620,63 +620,15 @@ class _Lanes(eqx.Module):
     num_rejected: jax.Array
 
 
-def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integrator: FusedSolver,
-                    *, rtol: float, atol: float, pcoeff: float = 0.2, icoeff: float = 0.4,
-                    h0=None, event=None, max_steps: int | None = None, low_rank_jacobian=None,
-                    low_rank_switches=None, linear_block=None, trace_steps: int = 0) -> BatchedSolution:
-    """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
-
-    Arguments:
-        rhs: per-lane right-hand side ``rhs(t, u, args) -> du/dt`` on flat (scaled) states.
-        args: per-lane arguments, every leaf with the batch as its leading axis.
-        u0: initial states, shape (B, n); t0: start time [s] (scalar, may be traced).
-        sample_dt, n_samples: the samples are at t0 + i sample_dt, i = 0..n_samples; the
-            solve ends at t0 + n_samples sample_dt.
-        rtol, atol, pcoeff, icoeff: tolerances (RMS norm) and controller coefficients, with
-            the meaning they have in diffrax's ``PIDController``.
-        h0: per-lane initial step sizes (B,), e.g. the ``h`` of a previous call.
-        event: optional ``event(u, args) -> bool``; a lane stops with status 3 at the first
-            accepted step where it is true.
-        max_steps: loop iterations (step attempts of the slowest lane) before giving up;
-            default ``integrator.max_steps``.
-        low_rank_jacobian: optional ``low_rank_jacobian(u, args) -> (kappa, a, b)``, shapes
-            (m,), (n, m), (n, m), such that d rhs/du = (a part that varies slowly) +
-            a diag(kappa) b^T, where kappa may jump (slopes of switching laws, e.g. check
-            valves). Each Newton iteration then uses M corrected, term by term by
-            Sherman-Morrison, for kappa at the iterate against kappa at the step's start. The
-            solution is the same (the iteration converges to the same stage values under the
-            same test); only the iteration matrix changes, and it is held fixed under
-            differentiation. Kvaerno methods only.
-        low_rank_switches: optional ``low_rank_switches(u, args) -> (kappa, s)``, evaluated at
-            every iteration: kappa alone, and the switching functions s (m,) of the laws (kappa_k's
-            law changes where s_k crosses zero, s_k > 0 on the side where kappa_k is nonzero, and
-            b_k = d s_k / du: for a check valve, its pressure drop). With
-            ``integrator.cut_at_switches``, a Newton step that takes an s_k across zero is then
-            cut short at the kink (:func:`_newton`), which keeps the iteration from cycling
-            between the two sides; ``integrator.check_samples_at_switches`` uses them too.
-            Default: ``(low_rank_jacobian(u, args)[0], None)``, no switches.
-        linear_block: optional :class:`wecjax.model.LinearBlock` of the (scaled) states (e.g.
-            the radiation states of the compressible model): the Jacobian is then formed with
-            tangents along the other states only, and the Newton (or Rosenbrock) matrix is
-            inverted by blocks (:func:`block_inverse`). The same matrices up to rounding.
-        trace_steps: keep the end time and state of each lane's first ``trace_steps`` accepted
-            steps (``BatchedSolution.step_t``, ``step_u``); 0, the default, keeps none.
-    """
-    if jnp.ndim(u0) != 2:
-        raise ValueError(f"u0 must have shape (batch, n_states), got {jnp.shape(u0)}")
-    if not (n_samples >= 1 and sample_dt > 0 and rtol > 0 and atol > 0):
-        raise ValueError("need n_samples >= 1 and positive sample_dt, rtol and atol")
-    batch, n = u0.shape
-    if low_rank_jacobian is not None and not integrator.uses_newton:
-        raise ValueError(f"low_rank_jacobian needs a Kvaerno method (it corrects Newton iterations), got {integrator.method!r}")
-    k_max = integrator.max_samples_per_step
-    t_end = t0 + n_samples * sample_dt
-    h_max = (k_max - 1) * sample_dt * (1 - 1e-9)
-    h_min = 1e-12 * n_samples * sample_dt
-    order = float(integrator.order)
-    dtype = u0.dtype
+def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_rank_jacobian, low_rank_switches,
+                    linear_block, dtype):
+    """The per-lane functions of a step, vmapped so that vectors come out batch-last ((n, B),
+    (n, n, B)): (f_b, fj_b, kappa_b, stages) with f_b(t, u, args) the rhs, fj_b(t, u, args) ->
+    (f, (df/dt, df/du)) the step's start pass, kappa_b(u, args) -> (slopes, switches) or None,
+    and stages(lanes, h, running) -> (u1, error estimate, solved, interior stage or None) one
+    step's stages on ``args``. :func:`integrate_batch` steps with them, and the reverse pass
+    (:func:`_reverse_bwd`) replays accepted steps with them."""
     eye = jnp.eye(n, dtype=dtype)[:, :, None]
-    sample_offsets = jnp.arange(k_max)[:, None]
 
     # Per-lane functions, vmapped so that vectors come out batch-last: (n, B), (n, n, B).
     f_b = jax.vmap(rhs, in_axes=(0, 1, 0), out_axes=1)
@@ -690,22 +642,6 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         low_rank_switches = lambda u, a: (low_rank_jacobian(u, a)[0], None)  # noqa: E731
     kappa_b = None if low_rank_switches is None else jax.vmap(
         lambda u, a: jax.lax.stop_gradient(low_rank_switches(u, a)), in_axes=(1, 0), out_axes=1)
-    event_b = None if event is None else jax.vmap(event, in_axes=(1, 0))
-
-    t_init = jnp.full((batch,), t0, dtype)
-    u_init = u0.T
-    f0, (dfdt0, jac0) = fj_b(t_init, u_init, args)
-    h_init = jnp.full((batch,), integrator.first_step, dtype) if h0 is None else jnp.minimum(jnp.asarray(h0, dtype), h_max)
-    h_init = jax.lax.stop_gradient(h_init)
-    lanes = _Lanes(
-        t=t_init, u=u_init, f=f0, dfdt=dfdt0, jac=jac0, h=h_init,
-        inv_err_prev=jnp.ones((batch,), dtype), rejected_last=jnp.zeros((batch,), bool), next_sample=jnp.ones((batch,), jnp.int32),
-        status=jnp.zeros((batch,), jnp.int32), num_steps=jnp.zeros((batch,), jnp.int32),
-        num_rejected=jnp.zeros((batch,), jnp.int32),
-    )
-    # Samples never reached (after a failure or an event) stay NaN, so they cannot pass for data.
-    buf = jnp.full((batch, n_samples + 1, n), jnp.nan, dtype).at[:, 0].set(u0)
-    lane_index = jnp.arange(batch)[:, None]
 
     def rosenbrock_stages(s: _Lanes, h, running):
         tab = integrator.tableau
@@ -772,6 +708,84 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         return u1, e, conv_all, interior
 
     stages = rosenbrock_stages if integrator.method in _TABLEAUS else esdirk_stages
+    return f_b, fj_b, kappa_b, stages
+
+
+def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integrator: FusedSolver,
+                    *, rtol: float, atol: float, pcoeff: float = 0.2, icoeff: float = 0.4,
+                    h0=None, event=None, max_steps: int | None = None, low_rank_jacobian=None,
+                    low_rank_switches=None, linear_block=None, trace_steps: int = 0) -> BatchedSolution:
+    """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
+
+    Arguments:
+        rhs: per-lane right-hand side ``rhs(t, u, args) -> du/dt`` on flat (scaled) states.
+        args: per-lane arguments, every leaf with the batch as its leading axis.
+        u0: initial states, shape (B, n); t0: start time [s] (scalar, may be traced).
+        sample_dt, n_samples: the samples are at t0 + i sample_dt, i = 0..n_samples; the
+            solve ends at t0 + n_samples sample_dt.
+        rtol, atol, pcoeff, icoeff: tolerances (RMS norm) and controller coefficients, with
+            the meaning they have in diffrax's ``PIDController``.
+        h0: per-lane initial step sizes (B,), e.g. the ``h`` of a previous call.
+        event: optional ``event(u, args) -> bool``; a lane stops with status 3 at the first
+            accepted step where it is true.
+        max_steps: loop iterations (step attempts of the slowest lane) before giving up;
+            default ``integrator.max_steps``.
+        low_rank_jacobian: optional ``low_rank_jacobian(u, args) -> (kappa, a, b)``, shapes
+            (m,), (n, m), (n, m), such that d rhs/du = (a part that varies slowly) +
+            a diag(kappa) b^T, where kappa may jump (slopes of switching laws, e.g. check
+            valves). Each Newton iteration then uses M corrected, term by term by
+            Sherman-Morrison, for kappa at the iterate against kappa at the step's start. The
+            solution is the same (the iteration converges to the same stage values under the
+            same test); only the iteration matrix changes, and it is held fixed under
+            differentiation. Kvaerno methods only.
+        low_rank_switches: optional ``low_rank_switches(u, args) -> (kappa, s)``, evaluated at
+            every iteration: kappa alone, and the switching functions s (m,) of the laws (kappa_k's
+            law changes where s_k crosses zero, s_k > 0 on the side where kappa_k is nonzero, and
+            b_k = d s_k / du: for a check valve, its pressure drop). With
+            ``integrator.cut_at_switches``, a Newton step that takes an s_k across zero is then
+            cut short at the kink (:func:`_newton`), which keeps the iteration from cycling
+            between the two sides; ``integrator.check_samples_at_switches`` uses them too.
+            Default: ``(low_rank_jacobian(u, args)[0], None)``, no switches.
+        linear_block: optional :class:`wecjax.model.LinearBlock` of the (scaled) states (e.g.
+            the radiation states of the compressible model): the Jacobian is then formed with
+            tangents along the other states only, and the Newton (or Rosenbrock) matrix is
+            inverted by blocks (:func:`block_inverse`). The same matrices up to rounding.
+        trace_steps: keep the end time and state of each lane's first ``trace_steps`` accepted
+            steps (``BatchedSolution.step_t``, ``step_u``); 0, the default, keeps none.
+    """
+    if jnp.ndim(u0) != 2:
+        raise ValueError(f"u0 must have shape (batch, n_states), got {jnp.shape(u0)}")
+    if not (n_samples >= 1 and sample_dt > 0 and rtol > 0 and atol > 0):
+        raise ValueError("need n_samples >= 1 and positive sample_dt, rtol and atol")
+    batch, n = u0.shape
+    if low_rank_jacobian is not None and not integrator.uses_newton:
+        raise ValueError(f"low_rank_jacobian needs a Kvaerno method (it corrects Newton iterations), got {integrator.method!r}")
+    k_max = integrator.max_samples_per_step
+    t_end = t0 + n_samples * sample_dt
+    h_max = (k_max - 1) * sample_dt * (1 - 1e-9)
+    h_min = 1e-12 * n_samples * sample_dt
+    order = float(integrator.order)
+    dtype = u0.dtype
+    sample_offsets = jnp.arange(k_max)[:, None]
+
+    f_b, fj_b, kappa_b, stages = _step_functions(rhs, args, n, integrator, rtol, atol, low_rank_jacobian,
+                                                 low_rank_switches, linear_block, dtype)
+    event_b = None if event is None else jax.vmap(event, in_axes=(1, 0))
+
+    t_init = jnp.full((batch,), t0, dtype)
+    u_init = u0.T
+    f0, (dfdt0, jac0) = fj_b(t_init, u_init, args)
+    h_init = jnp.full((batch,), integrator.first_step, dtype) if h0 is None else jnp.minimum(jnp.asarray(h0, dtype), h_max)
+    h_init = jax.lax.stop_gradient(h_init)
+    lanes = _Lanes(
+        t=t_init, u=u_init, f=f0, dfdt=dfdt0, jac=jac0, h=h_init,
+        inv_err_prev=jnp.ones((batch,), dtype), rejected_last=jnp.zeros((batch,), bool), next_sample=jnp.ones((batch,), jnp.int32),
+        status=jnp.zeros((batch,), jnp.int32), num_steps=jnp.zeros((batch,), jnp.int32),
+        num_rejected=jnp.zeros((batch,), jnp.int32),
+    )
+    # Samples never reached (after a failure or an event) stay NaN, so they cannot pass for data.
+    buf = jnp.full((batch, n_samples + 1, n), jnp.nan, dtype).at[:, 0].set(u0)
+    lane_index = jnp.arange(batch)[:, None]
 
     def step(s: _Lanes):
         running = s.status == _RUNNING
