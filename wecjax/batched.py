@@ -53,8 +53,10 @@ derivatives are formed, nothing is stored per step, and a tangent costs a fracti
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
+from typing import NamedTuple
 
 import diffrax
 import equinox as eqx
@@ -296,8 +298,14 @@ class FusedSolver(eqx.Module):
     max_lanes: int | None = eqx.field(static=True, default=None)
     cut_at_switches: bool = eqx.field(static=True, default=False)
     check_samples_at_switches: bool = eqx.field(static=True, default=False)
+    differentiation: str = eqx.field(static=True, default="forward")
+    reverse_record_per_sample: float = eqx.field(static=True, default=2.0)
 
     def __check_init__(self):
+        if self.differentiation not in ("forward", "reverse"):
+            raise ValueError(f"differentiation must be 'forward' or 'reverse', got {self.differentiation!r}")
+        if not self.reverse_record_per_sample > 0:
+            raise ValueError(f"reverse_record_per_sample must be positive, got {self.reverse_record_per_sample}")
         if self.steps_per_write < 0:
             raise ValueError(f"steps_per_write must be >= 0, got {self.steps_per_write}")
         if self.max_lanes is not None and not (isinstance(self.max_lanes, int) and self.max_lanes >= 1):
@@ -357,6 +365,7 @@ class BatchedSolution(eqx.Module):
     h: jax.Array
     step_t: jax.Array | None = None
     step_u: jax.Array | None = None
+    record: tuple | None = None
 
 
 def inverse(w):
@@ -620,6 +629,14 @@ class _Lanes(eqx.Module):
     num_rejected: jax.Array
 
 
+def _hermite(theta, ends):
+    """Cubic Hermite samples (..., K, n, B) at theta (..., K, 1, B) on the ends (..., 4, n, B)
+    (u0, h f0, u1, h f1) of steps."""
+    th2, th3 = theta * theta, theta * theta * theta
+    e = lambda i: ends[..., i, None, :, :]  # noqa: E731
+    return (2 * th3 - 3 * th2 + 1) * e(0) + (th3 - 2 * th2 + theta) * e(1) + (-2 * th3 + 3 * th2) * e(2) + (th3 - th2) * e(3)
+
+
 def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_rank_jacobian, low_rank_switches,
                     linear_block, dtype):
     """The per-lane functions of a step, vmapped so that vectors come out batch-last ((n, B),
@@ -714,7 +731,7 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
 def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integrator: FusedSolver,
                     *, rtol: float, atol: float, pcoeff: float = 0.2, icoeff: float = 0.4,
                     h0=None, event=None, max_steps: int | None = None, low_rank_jacobian=None,
-                    low_rank_switches=None, linear_block=None, trace_steps: int = 0) -> BatchedSolution:
+                    low_rank_switches=None, linear_block=None, trace_steps: int = 0, record_steps: int = 0) -> BatchedSolution:
     """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
 
     Arguments:
@@ -752,12 +769,22 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             inverted by blocks (:func:`block_inverse`). The same matrices up to rounding.
         trace_steps: keep the end time and state of each lane's first ``trace_steps`` accepted
             steps (``BatchedSolution.step_t``, ``step_u``); 0, the default, keeps none.
+        record_steps: keep the start of each lane's first ``record_steps`` accepted steps, what
+            a replay of them needs (``BatchedSolution.record``: (t, h, next sample index) of
+            shape (record_steps, B) and the state (record_steps, B, n)); the reverse pass
+            (``FusedSolver.differentiation="reverse"``) uses it. 0, the default, keeps none.
     """
     if jnp.ndim(u0) != 2:
         raise ValueError(f"u0 must have shape (batch, n_states), got {jnp.shape(u0)}")
     if not (n_samples >= 1 and sample_dt > 0 and rtol > 0 and atol > 0):
         raise ValueError("need n_samples >= 1 and positive sample_dt, rtol and atol")
     batch, n = u0.shape
+    if integrator.differentiation == "reverse":
+        if trace_steps or record_steps:
+            raise ValueError("trace_steps and record_steps need FusedSolver(differentiation='forward')")
+        return _reverse_integrate(rhs, args, u0, t0, sample_dt, n_samples, integrator, rtol=rtol, atol=atol, pcoeff=pcoeff,
+                                  icoeff=icoeff, h0=h0, event=event, max_steps=max_steps, low_rank_jacobian=low_rank_jacobian,
+                                  low_rank_switches=low_rank_switches, linear_block=linear_block)
     if low_rank_jacobian is not None and not integrator.uses_newton:
         raise ValueError(f"low_rank_jacobian needs a Kvaerno method (it corrects Newton iterations), got {integrator.method!r}")
     k_max = integrator.max_samples_per_step
@@ -810,7 +837,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             if sw0 is not None:
                 switched = jnp.any((sw0 > 0) != (sw1 > 0), axis=0)
                 c_mid, z_mid = interior
-                mid = hermite(jnp.full((1, 1, batch), c_mid, dtype), ends)[0]
+                mid = _hermite(jnp.full((1, 1, batch), c_mid, dtype), ends)[0]
                 err_mid = jnp.sqrt(jnp.mean(((mid - z_mid) / scale) ** 2, axis=0))
                 err = jnp.where(switched & finite, jnp.maximum(err, err_mid), err)
         accept = running & finite & (err <= 1.0) & good_end
@@ -851,31 +878,34 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             num_steps=s.num_steps + running.astype(jnp.int32),
             num_rejected=s.num_rejected + (running & ~accept).astype(jnp.int32),
         )
-        return new, (theta, ends), write
+        return new, (theta, ends), write, (accept, s.t, h, s.next_sample)
 
     budget = integrator.max_steps if max_steps is None else max_steps
 
     def cond(carry):
-        lanes, _, it, _ = carry
+        lanes, _, it = carry[:3]
         return jnp.any(lanes.status == _RUNNING) & (it < budget)
-
-    def hermite(theta, ends):
-        """Cubic Hermite samples (..., K, n, B) at theta (..., K, 1, B) on the ends (..., 4, n, B)
-        (u0, h f0, u1, h f1) of steps."""
-        th2, th3 = theta * theta, theta * theta * theta
-        e = lambda i: ends[..., i, None, :, :]  # noqa: E731
-        return (2 * th3 - 3 * th2 + 1) * e(0) + (th3 - 2 * th2 + theta) * e(1) + (-2 * th3 + 3 * th2) * e(2) + (th3 - th2) * e(3)
 
     def write_samples(buf, vals, write):
         return buf.at[lane_index, write.T].set(jnp.transpose(vals, (2, 0, 1)), mode="drop", unique_indices=True)
 
     group = 0 if trace_steps else integrator.steps_per_write  # a trace records step by step
 
+    def put_record(rec, lanes, accepted, t, h, nxt, u):
+        """The accepted attempts among (G, B) ones (with u (G, n, B) their start states) into the
+        record, each lane at its count of accepted steps."""
+        count = (lanes.num_steps - lanes.num_rejected)[None] + jnp.cumsum(accepted, axis=0) - 1
+        slot = jnp.where(accepted, count, record_steps)
+        at = lambda a, x: a.at[slot, lane_index[:, 0][None]].set(x, mode="drop")  # noqa: E731
+        return at(rec[0], t), at(rec[1], h), at(rec[2], nxt), at(rec[3], jnp.swapaxes(u, 1, 2))
+
     def body(carry):
-        lanes, buf, it, trace = carry
+        lanes, buf, it, trace, rec = carry
         if not group:
-            new, (theta, ends), write = step(lanes)
-            buf = write_samples(buf, hermite(theta, ends), write)
+            new, (theta, ends), write, (acc, t_a, h_a, nxt_a) = step(lanes)
+            if record_steps:
+                rec = put_record(rec, lanes, acc[None], t_a[None], h_a[None], nxt_a[None], ends[0][None])
+            buf = write_samples(buf, _hermite(theta, ends), write)
             it = it + 1
         else:
             # `group` step attempts in an inner loop without a scatter (the ends of their steps and
@@ -887,21 +917,29 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             # than a quarter of a design gradient).
             drop = n_samples + 1 + jnp.arange(group * k_max).reshape(group, k_max, 1)
             init = (lanes, jnp.zeros((), jnp.int32), it, jnp.zeros((group, k_max, 1, batch), dtype),
-                    jnp.zeros((group, 4, n, batch), dtype), jnp.broadcast_to(drop, (group, k_max, batch)).astype(jnp.int32))
+                    jnp.zeros((group, 4, n, batch), dtype), jnp.broadcast_to(drop, (group, k_max, batch)).astype(jnp.int32),
+                    # the attempts' (accepted, t, h, next sample) for the record
+                    (jnp.zeros((group, batch), bool), jnp.zeros((group, batch), dtype), jnp.ones((group, batch), dtype),
+                     jnp.zeros((group, batch), jnp.int32)) if record_steps else None)
 
             def inner_cond(c):
                 s, j, i = c[:3]
                 return (j < group) & jnp.any(s.status == _RUNNING) & (i < budget)
 
             def inner_body(c):
-                s, j, i, thetas, ends, ws = c
-                s_new, (theta, e), w = step(s)
+                s, j, i, thetas, ends, ws, attempts = c
+                s_new, (theta, e), w, attempt = step(s)
                 w = jnp.where(w <= n_samples, w, drop[j])
                 put = lambda buf, x: jax.lax.dynamic_update_index_in_dim(buf, x, j, 0)  # noqa: E731
-                return s_new, j + 1, i + 1, put(thetas, theta), put(ends, e), put(ws, w.astype(jnp.int32))
+                if attempts is not None:
+                    attempts = tuple(put(a, x) for a, x in zip(attempts, attempt))
+                return s_new, j + 1, i + 1, put(thetas, theta), put(ends, e), put(ws, w.astype(jnp.int32)), attempts
 
-            new, _, it, thetas, ends, ws = jax.lax.while_loop(inner_cond, inner_body, init)
-            vals = hermite(thetas, ends)
+            new, _, it, thetas, ends, ws, attempts = jax.lax.while_loop(inner_cond, inner_body, init)
+            if record_steps:
+                # attempts past the loop's exit keep accepted = False (the buffers start so)
+                rec = put_record(rec, lanes, *attempts, ends[:, 0])
+            vals = _hermite(thetas, ends)
             buf = write_samples(buf, vals.reshape(group * k_max, n, batch), ws.reshape(group * k_max, batch))
         if trace_steps:
             # Accepted steps are those whose time moved; each lane writes at its count of them.
@@ -909,11 +947,206 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             slot = jnp.where(moved, lanes.num_steps - lanes.num_rejected, trace_steps)
             trace = (trace[0].at[lane_index[:, 0], slot].set(new.t, mode="drop"),
                      trace[1].at[lane_index[:, 0], slot].set(new.u.T, mode="drop"))
-        return new, buf, it, trace
+        return new, buf, it, trace, rec
 
     trace = (jnp.full((batch, trace_steps), jnp.nan, dtype), jnp.full((batch, trace_steps, n), jnp.nan, dtype)) if trace_steps else None
-    lanes, buf, _, trace = jax.lax.while_loop(cond, body, (lanes, buf, jnp.zeros((), jnp.int32), trace))
+    rec = (jnp.zeros((record_steps, batch), dtype), jnp.ones((record_steps, batch), dtype),
+           jnp.zeros((record_steps, batch), jnp.int32), jnp.zeros((record_steps, batch, n), dtype)) if record_steps else None
+    lanes, buf, _, trace, rec = jax.lax.while_loop(cond, body, (lanes, buf, jnp.zeros((), jnp.int32), trace, rec))
     status = jnp.where(lanes.status == _RUNNING, FAILED, lanes.status)
     step_t, step_u = trace if trace_steps else (None, None)
     return BatchedSolution(ys=buf, status=status, num_steps=lanes.num_steps, num_rejected=lanes.num_rejected, h=lanes.h,
-                           step_t=step_t, step_u=step_u)
+                           step_t=step_t, step_u=step_u, record=rec)
+
+
+# ---------------------------------------------------------------------------------------------
+# Reverse mode: a discrete adjoint over the recorded accepted steps.
+
+
+# Accepted steps recorded per lane beyond reverse_record_per_sample x samples (the start-up from
+# first_step, short solves).
+_RECORD_EXTRA = 1024
+
+
+class _ReverseStatic(NamedTuple):
+    """What the reverse-mode solve holds fixed: the closure-converted functions (their hoisted
+    arrays are explicit arguments of :func:`_reverse_solve`) and the settings."""
+
+    rhs: object
+    event: object
+    low_rank_jacobian: object
+    low_rank_switches: object
+    linear_block: object  # a LinearBlock with columns=None, or None
+    sample_dt: float
+    n_samples: int
+    integrator: FusedSolver
+    rtol: float
+    atol: float
+    pcoeff: float
+    icoeff: float
+    max_steps: int | None
+    record_steps: int
+
+
+def _bind(static: _ReverseStatic, rhs_k, ev_k, lr_k, sw_k, cols):
+    """The functions of ``static`` with their hoisted arrays put back."""
+    def with_consts(fn, consts):
+        return None if fn is None else (lambda *xs: fn(*xs, *consts))
+
+    block = None if static.linear_block is None else static.linear_block._replace(columns=cols)
+    return (with_consts(static.rhs, rhs_k), with_consts(static.event, ev_k), with_consts(static.low_rank_jacobian, lr_k),
+            with_consts(static.low_rank_switches, sw_k), block)
+
+
+def _forward_solve(static: _ReverseStatic, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, record_steps: int):
+    rhs, event, lr, sw, block = _bind(static, rhs_k, ev_k, lr_k, sw_k, cols)
+    forward = dataclasses.replace(static.integrator, differentiation="forward")
+    return integrate_batch(rhs, args, u0, t0, static.sample_dt, static.n_samples, forward, rtol=static.rtol,
+                      atol=static.atol, pcoeff=static.pcoeff, icoeff=static.icoeff, h0=h0, event=event,
+                      max_steps=static.max_steps, low_rank_jacobian=lr, low_rank_switches=sw, linear_block=block,
+                      record_steps=record_steps)
+
+
+def _outputs(sol: BatchedSolution):
+    return sol.ys, sol.status, sol.num_steps, sol.num_rejected, sol.h
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _reverse_solve(static, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols):
+    """:func:`integrate_batch` as a function of arrays only, with a custom VJP: the forward pass
+    records every accepted step's start, and the backward pass replays the steps in reverse,
+    differentiating each (:func:`_reverse_bwd`)."""
+    return _outputs(_forward_solve(static, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, 0))
+
+
+def _reverse_fwd(static, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols):
+    value = lambda tree: jax.tree_util.tree_map(lambda p: p.value, tree)  # noqa: E731
+    perturbed = lambda tree: any(p.perturbed for p in jax.tree_util.tree_leaves(tree))  # noqa: E731
+    vals = [value(x) for x in (u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols)]
+    sol = _forward_solve(static, *vals, static.record_steps)
+    # which of (u0, rhs_k, args) need cotangents, as pytree structure (residuals are arrays only)
+    need = tuple(() if perturbed(x) else None for x in (u0, rhs_k, args))
+    return _outputs(sol), (vals, sol.record, sol.num_steps - sol.num_rejected, need)
+
+
+def _zero_cotangent(x):
+    x = jnp.asarray(x)
+    return jnp.zeros_like(x) if jnp.issubdtype(x.dtype, jnp.inexact) else np.zeros(x.shape, jax.dtypes.float0)
+
+
+def _reverse_bwd(static: _ReverseStatic, res, cts):
+    """The discrete adjoint. With lam the cotangent of a lane's state at the end of its current
+    step, for its accepted steps from the last to the first: replay the step from its recorded
+    start (same h, same stages: the Newton matrix from the start's Jacobian, the same iterations),
+    take the VJP of (step end, the samples it wrote) on (lam, the samples' cotangents), and carry
+    lam to the step's start and the rest to the arrays the rhs closes over. The step sizes and
+    iteration matrices are held fixed, as under forward mode, so this is the transpose of the
+    forward-mode tangent map (an implicit stage's cotangent by the transpose of its staggered
+    iterations, :func:`_staggered_newton`)."""
+    (u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols), (rec_t, rec_h, rec_next, rec_u), count, need = res
+    ys_bar = cts[0]
+    batch, n = u0.shape
+    dtype = u0.dtype
+    integ = static.integrator
+    if isinstance(ys_bar, jax.custom_derivatives.SymbolicZero):
+        ys_bar = jnp.zeros((batch, static.n_samples + 1, n), dtype)
+    _, _, lr, sw, block = _bind(static, rhs_k, ev_k, lr_k, sw_k, cols)
+    k_max = integ.max_samples_per_step
+    offsets = jnp.arange(k_max)[:, None]
+    lanes_idx = jnp.arange(batch)
+    t_end = t0 + static.n_samples * static.sample_dt
+    want_u0, want_k, want_args = (x is not None for x in need)
+    cap = static.record_steps
+
+    def replay(u, rk, a, t, h, nxt, active):
+        rhs = lambda tt, uu, aa: static.rhs(tt, uu, aa, *rk)  # noqa: E731
+        f_b, fj_b, _, stages = _step_functions(rhs, a, n, integ, static.rtol, static.atol, lr, sw, block, dtype)
+        f0 = f_b(t, u, a)
+        _, (dfdt0, jac0) = fj_b(t, jax.lax.stop_gradient(u), a)
+        zeros = jnp.zeros((batch,), dtype)
+        s = _Lanes(t=t, u=u, f=f0, dfdt=dfdt0, jac=jac0, h=h, inv_err_prev=zeros, rejected_last=zeros, next_sample=nxt,
+                   status=nxt, num_steps=nxt, num_rejected=nxt)
+        u1 = stages(s, h, active)[0]
+        last = h >= (t_end - t) * (1 - 1e-12)
+        t1 = jnp.where(last, t_end, t + h)
+        f1 = f_b(t1, u1, a)
+        ends = jnp.stack([u, h * f0, u1, h * f1])
+        idx = nxt[None] + offsets
+        ts = t0 + idx * static.sample_dt
+        theta = jnp.clip((ts - t[None]) / h[None], 0.0, 1.0)[:, None]
+        inside = active[None] & (idx <= static.n_samples) & (ts <= t1[None] + 1e-9 * static.sample_dt)
+        return (u1, _hermite(theta, ends)), (idx, inside)
+
+    # A lane past its first step (in reverse) or without steps replays a harmless step from the
+    # solve's start, with zero cotangents.
+    u_safe = u0.T
+    h_safe = jnp.full((batch,), integ.first_step, dtype)
+
+    def body(c):
+        k, lam, rk_bar, a_bar = c
+        active = k < count
+        t = jnp.where(active, rec_t[k], t0)
+        h = jnp.where(active, rec_h[k], h_safe)
+        nxt = jnp.where(active, rec_next[k], 1)
+        u = jnp.where(active[None], rec_u[k].T, u_safe)
+        primals = [u] + ([rhs_k] if want_k else []) + ([args] if want_args else [])
+
+        def fn(*xs):
+            xs = list(xs)
+            uu = xs.pop(0)
+            rk = xs.pop(0) if want_k else rhs_k
+            a = xs.pop(0) if want_args else args
+            return replay(uu, rk, a, t, h, nxt, active)
+
+        (u1, smp), vjp_fn, (idx, inside) = jax.vjp(fn, *primals, has_aux=True)
+        got = ys_bar[lanes_idx[None], jnp.minimum(idx, static.n_samples)]  # (K, B, n)
+        smp_bar = jnp.where(inside[:, None], jnp.swapaxes(got, 1, 2), 0.0)
+        bars = list(vjp_fn((jnp.where(active[None], lam, 0.0), smp_bar)))
+        u_bar = bars.pop(0)
+        lam = jnp.where(active[None], u_bar, lam)
+        if want_k:
+            rk_bar = jax.tree_util.tree_map(jnp.add, rk_bar, bars.pop(0))
+        if want_args:
+            a_bar = jax.tree_util.tree_map(jnp.add, a_bar, bars.pop(0))
+        return k - 1, lam, rk_bar, a_bar
+
+    zeros_like = lambda tree: jax.tree_util.tree_map(jnp.zeros_like, tree)  # noqa: E731
+    init = (jnp.minimum(jnp.max(count), cap) - 1, jnp.zeros((n, batch), dtype), zeros_like(rhs_k) if want_k else None,
+            zeros_like(args) if want_args else None)
+    _, lam, rk_bar, a_bar = jax.lax.while_loop(lambda c: c[0] >= 0, body, init)
+    # More accepted steps than the record holds: the gradient is unknown, and says so.
+    poison = jnp.where(jnp.any(count > cap), jnp.nan, 0.0)
+    u0_bar = (lam.T + ys_bar[:, 0] + poison) if want_u0 else _zero_cotangent(u0)
+    rk_bar = jax.tree_util.tree_map(lambda x: x + poison, rk_bar) if want_k else jax.tree_util.tree_map(_zero_cotangent, rhs_k)
+    a_bar = jax.tree_util.tree_map(lambda x: x + poison, a_bar) if want_args else jax.tree_util.tree_map(_zero_cotangent, args)
+    zero = lambda tree: jax.tree_util.tree_map(_zero_cotangent, tree)  # noqa: E731
+    return u0_bar, zero(t0), zero(h0), rk_bar, a_bar, zero(ev_k), zero(lr_k), zero(sw_k), zero(cols)
+
+
+_reverse_solve.defvjp(_reverse_fwd, _reverse_bwd, symbolic_zeros=True)
+
+
+def _reverse_integrate(rhs, args, u0, t0, sample_dt, n_samples, integrator, *, rtol, atol, pcoeff, icoeff, h0, event,
+                       max_steps, low_rank_jacobian, low_rank_switches, linear_block) -> BatchedSolution:
+    """:func:`integrate_batch` differentiable in reverse mode (``FusedSolver.differentiation="reverse"``)."""
+    batch, n = u0.shape
+    dtype = u0.dtype
+    lane = jax.tree_util.tree_map(lambda a: a[0], args)
+    t_ex, u_ex = jnp.zeros((), dtype), u0[0]
+    rhs_c, rhs_k = jax.closure_convert(rhs, t_ex, u_ex, lane)
+
+    def convert(fn):
+        return (None, []) if fn is None else jax.closure_convert(fn, u_ex, lane)
+
+    ev_c, ev_k = convert(event)
+    lr_c, lr_k = convert(low_rank_jacobian)
+    sw_c, sw_k = convert(low_rank_switches)
+    cols = None if linear_block is None else jnp.asarray(linear_block.columns, dtype)
+    cap = int(np.ceil(integrator.reverse_record_per_sample * n_samples)) + _RECORD_EXTRA
+    static = _ReverseStatic(rhs_c, ev_c, lr_c, sw_c, None if linear_block is None else linear_block._replace(columns=None),
+                            float(sample_dt), int(n_samples), integrator, float(rtol), float(atol), float(pcoeff), float(icoeff),
+                            max_steps, cap)
+    h0 = jnp.full((batch,), integrator.first_step, dtype) if h0 is None else jnp.asarray(h0, dtype)
+    ys, status, num_steps, num_rejected, h = _reverse_solve(static, u0, jnp.asarray(t0, dtype), h0, rhs_k, args, ev_k, lr_k,
+                                                            sw_k, cols)
+    return BatchedSolution(ys=ys, status=status, num_steps=num_steps, num_rejected=num_rejected, h=h)
