@@ -52,7 +52,9 @@ n, duration, mode, solver_name = int(sys.argv[1]), float(sys.argv[2]), sys.argv[
 solver = {"fused": FusedSolver(), "fused-plain": FusedSolver(low_rank_newton=False),
           "fused-kvaerno4-plain": FusedSolver(method="kvaerno4", low_rank_newton=False),
           "fused-plain-kernel": FusedSolver(low_rank_newton=False, steps_per_write=32, max_lanes=8),
-          "fused-kernel": FusedSolver(newton_iterations=5, cut_at_switches=True, steps_per_write=32, max_lanes=8)}.get(solver_name)
+          "fused-kernel": FusedSolver(newton_iterations=5, cut_at_switches=True, steps_per_write=32, max_lanes=8),
+          "fused-plain-reverse": FusedSolver(low_rank_newton=False, steps_per_write=32, max_lanes=8,
+                                             differentiation="reverse")}.get(solver_name)
 from _harness import design_objective
 base = wecjax.reference_config()
 obj = design_objective(base, duration)
@@ -78,7 +80,8 @@ def main():
     p.add_argument("--json", action="store_true")
     p.add_argument("--realizations", type=int, default=4)
     p.add_argument("--durations", type=float, nargs="+", default=[300.0, 1500.0])
-    p.add_argument("--solvers", nargs="+", choices=("diffrax", "fused", "fused-plain", "fused-kvaerno4-plain", "fused-plain-kernel", "fused-kernel"), default=["diffrax", "fused"])
+    p.add_argument("--solvers", nargs="+", choices=("diffrax", "fused", "fused-plain", "fused-kvaerno4-plain", "fused-plain-kernel", "fused-kernel",
+                                                      "fused-plain-reverse"), default=["diffrax", "fused"])
     p.add_argument("--loop-kernels", action="store_true",
                    help="each child calls wecjax.batched.request_loop_kernels() first, as wecjax run does")
     args = p.parse_args()

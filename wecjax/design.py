@@ -245,10 +245,12 @@ def value_and_grad(design: Design, keys, obj: WearObjective, base: WEC, solver: 
 
     With ``solver=None`` by reverse mode through the diffrax solves; with a
     :class:`wecjax.batched.FusedSolver` by forward mode (``jax.jacfwd``, one tangent per design
-    coordinate) through the fused solver, which has no reverse mode. Jit it (``eqx.filter_jit``).
+    coordinate) through the fused solver, or, with ``FusedSolver(differentiation="reverse")``, by
+    its discrete adjoint (reverse mode over the recorded accepted steps; one backward pass
+    whatever the number of coordinates). Jit it (``eqx.filter_jit``).
     """
     f = lambda d: evaluate(d, keys, obj, base, solver=solver)  # noqa: E731
-    if isinstance(solver, FusedSolver):
+    if isinstance(solver, FusedSolver) and solver.differentiation == "forward":
         def j_and_all(d):  # jacfwd differentiates J and passes (J, aux) through untouched
             out = f(d)
             return out[0], out
