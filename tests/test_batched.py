@@ -539,3 +539,59 @@ def test_study_fused_solver_rule():
     assert loose.cut_at_switches == kernels and loose.newton_iterations == (5 if kernels else 3)
     with pytest.raises(ValueError, match="model_name"):
         fused_solver("rigid", 1e-6)
+
+
+@pytest.mark.parametrize("steps_per_write", [0, 4])
+def test_reverse_mode_gradient_matches_closed_form_and_forward_mode(steps_per_write):
+    # J = sum over the samples of weights times the states, for lanes with their own lam (an
+    # argument) and a rate scale s (closed over by the rhs, at s = 1). Closed forms, as above:
+    # dJ/dlam = sum_t w1 y1(0) t e^(lam t), dJ/dy0(0) = sum_t w0 / (1 + y0(0) t)^2,
+    # dJ/ds = sum_lanes lam dJ/dlam. The lanes take different numbers of steps, so the reverse
+    # pass also runs lanes that have no step left.
+    y0 = np.array([[1.0, 0.5], [2.0, -0.3], [0.5, 0.8]])
+    lam = np.array([LAM, -5.0, -0.5])
+    ts = 0.05 * np.arange(41)
+    w = np.stack([np.cos(3 * ts), 1.0 + ts], axis=-1)  # (41, 2)
+
+    def objective(solver, lm, u, s):
+        rhs = lambda t, y, a: _f(t, y, s * a)  # noqa: E731
+        ys = batched.integrate_batch(rhs, lm, u, 0.0, 0.05, 40, solver, rtol=1e-8, atol=1e-8).ys
+        return jnp.sum(ys * w[None])
+
+    reverse = batched.FusedSolver(steps_per_write=steps_per_write, differentiation="reverse")
+    forward = batched.FusedSolver(steps_per_write=steps_per_write)
+    inputs = (jnp.asarray(lam), jnp.asarray(y0), jnp.asarray(1.0))
+    value, (g_lam, g_u, g_s) = jax.jit(jax.value_and_grad(lambda *x: objective(reverse, *x), argnums=(0, 1, 2)))(*inputs)
+    f_lam, f_u, f_s = jax.jit(jax.jacfwd(lambda *x: objective(forward, *x), argnums=(0, 1, 2)))(*inputs)
+    assert float(value) == float(objective(forward, *inputs))
+    want_lam = np.sum(w[None, :, 1] * y0[:, 1:2] * ts * np.exp(lam[:, None] * ts), axis=1)
+    want_u0 = np.sum(w[None, :, 0] / (1.0 + y0[:, :1] * ts) ** 2, axis=1)
+    np.testing.assert_allclose(np.asarray(g_lam), want_lam, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(g_u)[:, 0], want_u0, rtol=1e-6)
+    assert float(g_s) == pytest.approx(float(np.sum(lam * want_lam)), rel=1e-5)
+    # The transpose of forward mode's tangent map along the same steps: equal to rounding.
+    for g, f in ((g_lam, f_lam), (g_u, f_u), (g_s, f_s)):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(f), rtol=1e-11, atol=1e-11)
+
+
+def test_reverse_mode_record_overflow_gives_a_nan_gradient(monkeypatch):
+    # Fewer recorded steps than accepted ones: the value stands, the gradient says it is unknown.
+    monkeypatch.setattr(batched, "_RECORD_EXTRA", 0)
+    solver = batched.FusedSolver(differentiation="reverse", reverse_record_per_sample=0.5)
+    y0 = jnp.array([[1.0, 0.5]])
+
+    def objective(lm):
+        return jnp.sum(batched.integrate_batch(_f, lm, y0, 0.0, 0.05, 40, solver, rtol=1e-8, atol=1e-8).ys)
+
+    value, grad = jax.value_and_grad(objective)(jnp.array([LAM]))
+    assert np.isfinite(float(value)) and np.isnan(float(grad[0]))
+
+
+def test_reverse_mode_settings_are_checked():
+    with pytest.raises(ValueError, match="differentiation"):
+        batched.FusedSolver(differentiation="adjoint")
+    with pytest.raises(ValueError, match="reverse_record_per_sample"):
+        batched.FusedSolver(differentiation="reverse", reverse_record_per_sample=0.0)
+    with pytest.raises(ValueError, match="trace_steps"):
+        batched.integrate_batch(_f, jnp.array([LAM]), jnp.array([[1.0, 0.5]]), 0.0, 0.05, 4,
+                                batched.FusedSolver(differentiation="reverse"), rtol=1e-6, atol=1e-6, trace_steps=10)

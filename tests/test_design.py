@@ -56,17 +56,43 @@ def test_objective_gradient_matches_finite_differences_for_every_parameter(setup
         assert float(g.u[name]) == pytest.approx(fd, rel=0.03, abs=1e-4), name
 
 
-def test_forward_mode_gradient_through_the_fused_solver_matches_reverse_mode(setup, reverse_gradient):
+@pytest.fixture(scope="module")
+def fused_forward_gradient(setup):
+    params, obj, keys = setup
+    return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=FusedSolver()))(dz.Design.of(params))
+
+
+def test_forward_mode_gradient_through_the_fused_solver_matches_reverse_mode(setup, reverse_gradient, fused_forward_gradient):
     # Two independent routes to dJ/du: forward mode through the fused ensemble solver against
     # reverse mode through the diffrax solves (itself checked against finite differences above).
     params, obj, keys = setup
     (j_ref, _), g_ref = reverse_gradient
-    (j, aux), g = eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=FusedSolver()))(dz.Design.of(params))
+    (j, aux), g = fused_forward_gradient
     assert int(aux["failed"]) == 0
     assert float(j) == pytest.approx(float(j_ref), rel=1e-5)
     assert set(g.u) == set(dz.DESIGN_BOUNDS)
     for name in dz.DESIGN_BOUNDS:
         assert float(g.u[name]) == pytest.approx(float(g_ref.u[name]), rel=0.01, abs=1e-4), name
+
+
+def test_reverse_mode_through_the_fused_solver_matches_both_other_routes(setup, reverse_gradient, fused_forward_gradient):
+    # The fused solver's discrete adjoint against reverse mode through the diffrax solves (as
+    # forward mode is checked above), and against forward mode through the fused solver. The
+    # two fused routes differentiate the same discrete map (tests/test_batched.py checks them
+    # equal to rounding on one step sequence), but each is compiled into its own program, whose
+    # rounding sends the adaptive steps along another sequence (J differs by ~1e-9 here); on
+    # this case that moves the gradient by ~1e-3 of its largest component.
+    params, obj, keys = setup
+    solver = FusedSolver(differentiation="reverse")
+    (j, aux), g = eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=solver))(dz.Design.of(params))
+    (j_ref, _), g_ref = reverse_gradient
+    (j_fwd, _), g_fwd = fused_forward_gradient
+    assert int(aux["failed"]) == 0
+    assert float(j) == pytest.approx(float(j_fwd), rel=1e-7)
+    largest = max(abs(float(v)) for v in g_fwd.u.values())
+    for name in dz.DESIGN_BOUNDS:
+        assert float(g.u[name]) == pytest.approx(float(g_ref.u[name]), rel=0.01, abs=1e-4), name
+        assert abs(float(g.u[name]) - float(g_fwd.u[name])) < 5e-3 * largest, name
 
 
 def test_vmap_of_grad_over_realizations(setup):

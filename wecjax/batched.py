@@ -299,7 +299,7 @@ class FusedSolver(eqx.Module):
     cut_at_switches: bool = eqx.field(static=True, default=False)
     check_samples_at_switches: bool = eqx.field(static=True, default=False)
     differentiation: str = eqx.field(static=True, default="forward")
-    reverse_record_per_sample: float = eqx.field(static=True, default=2.0)
+    reverse_record_per_sample: float = eqx.field(static=True, default=4.0)
 
     def __check_init__(self):
         if self.differentiation not in ("forward", "reverse"):
@@ -965,7 +965,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
 
 # Accepted steps recorded per lane beyond reverse_record_per_sample x samples (the start-up from
 # first_step, short solves).
-_RECORD_EXTRA = 1024
+_RECORD_EXTRA = 4096
 
 
 class _ReverseStatic(NamedTuple):

@@ -378,8 +378,8 @@ def _optimise_solver():
     from .batched import FusedSolver, loop_kernels_active
 
     if loop_kernels_active():
-        return FusedSolver(method="kvaerno3", low_rank_newton=False, steps_per_write=32, max_lanes=8)
-    return FusedSolver(method="kvaerno3", low_rank_newton=False)
+        return FusedSolver(method="kvaerno3", low_rank_newton=False, steps_per_write=32, max_lanes=8, differentiation="reverse")
+    return FusedSolver(method="kvaerno3", low_rank_newton=False, differentiation="reverse")
 
 
 def cmd_optimise(args) -> int:

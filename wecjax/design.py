@@ -292,6 +292,10 @@ def optimise(
     history, best, best_key = [], design, (False, -math.inf)
     for it in range(iterations + 1):
         (j, aux), grads = step(design)
+        if np.isfinite(float(j)) and not all(np.isfinite(float(g)) for g in jax.tree_util.tree_leaves(grads)):
+            hint = (" (the record of accepted steps overflowed: raise FusedSolver.reverse_record_per_sample)"
+                    if isinstance(solver, FusedSolver) and solver.differentiation == "reverse" else "")
+            raise ValueError(f"the objective's gradient is not finite at iteration {it} although the objective is{hint}")
         record = {
             "iteration": it,
             "objective": float(j),

@@ -350,7 +350,12 @@ def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model
     u0 = jnp.broadcast_to(model.initial_state(params) / scale, (batch, scale.shape[0]))
     zeros = jax.vmap(lambda _: _zeros(levels.shape[0], n_freq))(jnp.arange(batch))
     init = (u0, jnp.full((batch,), solver.first_step), zeros, jnp.zeros((batch,)), jnp.ones((batch,), bool))
-    (_, _, sums, _, _), _ = jax.lax.scan(body, init, jnp.arange(s.n_chunks // per_solve))
+    n_solves = s.n_chunks // per_solve
+    if solver.differentiation == "reverse" and n_solves > 1:
+        # Reverse mode: rematerialise each solve, so the backward pass holds one solve's record of
+        # accepted steps at a time (memory independent of the duration) for one more forward solve.
+        body = jax.checkpoint(body, prevent_cse=False)
+    (_, _, sums, _, _), _ = jax.lax.scan(body, init, jnp.arange(n_solves))
     return sums
 
 
