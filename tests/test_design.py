@@ -75,16 +75,22 @@ def test_forward_mode_gradient_through_the_fused_solver_matches_reverse_mode(set
         assert float(g.u[name]) == pytest.approx(float(g_ref.u[name]), rel=0.01, abs=1e-4), name
 
 
-def test_reverse_mode_through_the_fused_solver_matches_both_other_routes(setup, reverse_gradient, fused_forward_gradient):
+@pytest.fixture(scope="module")
+def fused_reverse_gradient(setup):
+    params, obj, keys = setup
+    solver = FusedSolver(differentiation="reverse")
+    return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=solver))(dz.Design.of(params))
+
+
+def test_reverse_mode_through_the_fused_solver_matches_both_other_routes(reverse_gradient, fused_forward_gradient,
+                                                                         fused_reverse_gradient):
     # The fused solver's discrete adjoint against reverse mode through the diffrax solves (as
     # forward mode is checked above), and against forward mode through the fused solver. The
     # two fused routes differentiate the same discrete map (tests/test_batched.py checks them
     # equal to rounding on one step sequence), but each is compiled into its own program, whose
     # rounding sends the adaptive steps along another sequence (J differs by ~1e-9 here); on
     # this case that moves the gradient by ~1e-3 of its largest component.
-    params, obj, keys = setup
-    solver = FusedSolver(differentiation="reverse")
-    (j, aux), g = eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=solver))(dz.Design.of(params))
+    (j, aux), g = fused_reverse_gradient
     (j_ref, _), g_ref = reverse_gradient
     (j_fwd, _), g_fwd = fused_forward_gradient
     assert int(aux["failed"]) == 0
@@ -172,16 +178,17 @@ def test_several_sea_states_weight_linearly(params):
         dz.WearObjective(sea_states=seas, weights=(1.0,), **common)
 
 
-def test_fused_gradient_on_two_devices_matches_one_device(setup):
-    # In a fresh process with 2 JAX CPU devices, value_and_grad with the fused solver splits the
-    # realizations over the devices (jacfwd through a shard_map); J and dJ/du must match the
-    # one-device values of this process to the solver's rounding noise.
+def test_fused_gradient_on_two_devices_matches_one_device(setup, fused_reverse_gradient):
+    # In a fresh process with 2 JAX CPU devices, value_and_grad with the fused solver in reverse
+    # mode (wecjax optimise's route) splits the realizations over the devices (the discrete
+    # adjoint through a shard_map); J and dJ/du must match the one-device values of this
+    # process to the solver's rounding noise.
     import json
     import subprocess
     import sys
 
     params, obj, keys = setup
-    (j, _), g = eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=FusedSolver()))(dz.Design.of(params))
+    (j, _), g = fused_reverse_gradient
     assert obj.settings.duration == 20.0 and keys.shape == (2, 2)  # as rebuilt in the child
     child = """
 import jax
@@ -198,7 +205,7 @@ obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,),
                        settings=st, power_target=1e5)
 keys = jax.random.split(jax.random.PRNGKey(0), 2)
 params = wecjax.reference_config()
-(j, aux), g = dz.value_and_grad(dz.Design.of(params), keys, obj, params, solver=FusedSolver())
+(j, aux), g = dz.value_and_grad(dz.Design.of(params), keys, obj, params, solver=FusedSolver(differentiation="reverse"))
 print(json.dumps({"devices": jax.local_device_count(), "j": float(j), "g": {k: float(v) for k, v in g.u.items()}}))
 """
     out = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True)
