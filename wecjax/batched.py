@@ -47,8 +47,23 @@ implicit stage's tangent is not that of its Newton iterations: once the stage ha
 ``FusedSolver.sensitivity_iterations`` iterations of the stage equation linearised at the
 converged stage give it (:func:`_staggered_newton`, CVODES's staggered corrector). No second
 derivatives are formed, nothing is stored per step, and a tangent costs a fraction of the solve
-(benchmarks/README.md). Reverse mode does not work
-(``lax.while_loop`` has no transpose); :mod:`wecjax.design` uses forward mode here.
+(benchmarks/README.md).
+
+Reverse mode (``jax.grad``, ``jax.vjp``) works with ``FusedSolver(differentiation="reverse")``,
+by a discrete adjoint (``lax.while_loop`` itself has no transpose): the forward pass records the
+start (t, h, state, next sample) of every accepted step of every lane; the backward pass replays
+the accepted steps from the last to the first, each from its recorded start with the same h
+(the same Newton matrix and iterations), and takes the VJP of (its end state, the samples it
+wrote), carrying the state's cotangent back step by step and summing the cotangents of
+whatever the rhs closes over. An implicit stage's cotangent is then the transpose of its
+staggered iterations, which JAX derives from :func:`_staggered_newton`'s tangent rule, so the
+gradient is the transpose of forward mode's tangent map along the same steps (tested equal to
+rounding). It costs one backward pass whatever the number of parameters, and memory for the
+record: per lane ``reverse_record_per_sample`` steps per sample plus 4096, 124 bytes each for the
+13-state model (15 MB per lane for a 300 s solve at the default; more accepted steps than that
+make the gradient NaN, which
+:func:`wecjax.design.optimise` refuses with a hint). Such a solver has no forward mode (a
+``custom_vjp``); :mod:`wecjax.design` uses forward mode for the default ``"forward"``.
 """
 
 from __future__ import annotations
@@ -278,6 +293,17 @@ class FusedSolver(eqx.Module):
             pressures), at a valve opening: 1.7e-2 with the cuts (2.1e-2 with up to 5
             iterations), 1.1e-3 with this check, 8.4e-4 before the cuts
             (``benchmarks/valve_newton.py``).
+        differentiation: "forward" (default: ``jax.jvp``/``jax.jacfwd`` through the loop, no
+            reverse mode) or "reverse" (``jax.grad``/``jax.vjp`` by the discrete adjoint over the
+            recorded accepted steps described in the module docstring; no forward mode). The
+            primal solution is the same either way. On the optimiser's design gradient (7
+            parameters, 4 x 300 s) reverse mode took 1.3-1.5 s against 2.2 s for forward mode,
+            3.1-3.7x its forward solve (``benchmarks/gradient.py``), and its cost does not grow
+            with the number of parameters, so ``wecjax optimise`` uses it.
+        reverse_record_per_sample: with ``differentiation="reverse"``, the accepted steps each
+            lane's record holds per sample interval of a solve (plus 4096 for the start-up and
+            short solves). The reference machine takes ~1.2 per 0.01 s at 1e-6 and ~2.7 at 1e-7
+            over 50 s from rest; if a lane takes more, the gradient is NaN.
     """
 
     method: str = eqx.field(static=True, default="kvaerno3")

@@ -404,8 +404,10 @@ def cmd_optimise(args) -> int:
                           # Kvaerno3 without the valve-aware Newton iteration: for the forward-mode gradient
                           # of a small ensemble the extra tangent work of either costs more than the steps
                           # it saves (4 x 300 s: the valve-aware iteration 1.3-1.5x the gradient's wall,
-                          # Kvaerno4 1.15x; benchmarks/README). The inner loops that loop kernels compile
-                          # whole: the 4 x 300 s gradient 2.9 s against 7.8 s (benchmarks/gradient.py).
+                          # Kvaerno4 1.15x; benchmarks/README; the reverse mode used since 2026-12-18 kept
+                          # this solver). The inner loops that loop kernels compile whole: the 4 x 300 s
+                          # gradient 2.9 s against 7.8 s (benchmarks/gradient.py). The gradient by the
+                          # discrete adjoint: 1.3-1.5 s against forward mode's 2.2 s there.
                           solver=_optimise_solver() if args.solver == "fused" else None)
     if args.out:
         out = Path(args.out)
@@ -503,8 +505,9 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--keep", choices=("force", "pressure"), help="how the machine follows a new cylinder (see wecjax.config.resize_cylinder); default: nothing follows")
     o.add_argument("--ring-weight", dest="ring_weight", type=_finite("--ring-weight"), default=0.5, help="weight of the normalised ring wear in the objective (default 0.5)")
     o.add_argument("--solver", choices=("fused", "diffrax"), default="fused",
-                   help="fused (default): the fused ensemble solver, gradient by forward mode; diffrax: vmapped diffrax "
-                        "Kvaerno3 solves, gradient by reverse mode (several times slower, see benchmarks/README.md)")
+                   help="fused (default): the fused ensemble solver, gradient by its discrete adjoint (reverse mode); "
+                        "diffrax: vmapped diffrax Kvaerno3 solves, gradient by reverse mode (several times slower, see "
+                        "benchmarks/README.md)")
     o.add_argument("--devices", type=int, default=0,
                    help="JAX CPU devices, each taking an equal share of the realizations with the fused solver "
                         "(default 0: one per core, when they divide --realizations)")

@@ -20,7 +20,7 @@ alone, and continuously differentiable. (A squared softplus, used first, charged
 reference design 4.8 at P = P_target; Adam's momentum from that gradient then carried the
 iterates far past the target for ~10 iterations, raising power and wear together.)
 
-Gradients (:func:`value_and_grad`) come one of two ways, chosen by the solver:
+Gradients (:func:`value_and_grad`) come one of three ways, chosen by the solver:
 
 * ``solver=None`` (or a diffrax solver): reverse mode through the chunked diffrax solves
   (``wecjax.adjoint.ReplayAdjoint`` inside each chunk; the chunk scan's body is rematerialised, so
@@ -33,7 +33,13 @@ Gradients (:func:`value_and_grad`) come one of two ways, chosen by the solver:
   The step sizes and the Newton matrices are held fixed under differentiation, so this is the
   exact derivative of the discrete solution along its step sequence, as with diffrax. It
   stores nothing per step, so memory does not grow with the duration at all, and its cost
-  grows with the number of design coordinates (see benchmarks/README.md for what it costs).
+  grows with the number of design coordinates (see benchmarks/README.md for what it costs);
+* ``solver=wecjax.batched.FusedSolver(differentiation="reverse")`` (``wecjax optimise``): reverse
+  mode through the fused solver, by its discrete adjoint over the recorded accepted steps (one
+  backward pass whatever the number of coordinates; the same devices split as above). It
+  differentiates the same discrete map as forward mode: on 4 x 300 s with 7 coordinates,
+  1.3-1.5 s against 2.2 s, and the two agree to the solver's step-sequence noise (7.8e-4 of the
+  largest component at 1e-6).
 """
 
 from __future__ import annotations
@@ -379,5 +385,6 @@ def design_study(
                      "free_parameters": list(start.u), "keep": keep, "ring_weight": ring_weight,
                      "solver": "fused" if isinstance(solver, FusedSolver) else "diffrax",
                      "low_rank_newton": solver.low_rank_newton if isinstance(solver, FusedSolver) else None,
+                     "differentiation": solver.differentiation if isinstance(solver, FusedSolver) else "reverse",
                      "method": solver.method if isinstance(solver, FusedSolver) else "Kvaerno3 (diffrax)"},
     }

@@ -11,8 +11,9 @@ With ``solver=wecjax.batched.FusedSolver()`` (:func:`ensemble_statistics`), the 
 is instead integrated by fused batched solves (:mod:`wecjax.batched`), each spanning several
 chunks (``FusedSolver.solve_length``, default 300 s, so the lanes wait for the slowest one only
 at the end of a solve), and the same fold (:func:`_fold_chunk`) runs lane by lane on each
-chunk's samples: about 3x faster, and differentiable in forward mode only
-(``jax.jvp``/``jax.jacfwd``; :func:`wecjax.design.value_and_grad` does that).
+chunk's samples: about 3x faster, and differentiable in forward mode (``jax.jvp``/``jax.jacfwd``)
+or, with ``FusedSolver(differentiation="reverse")``, in reverse mode (:mod:`wecjax.batched`'s
+discrete adjoint); :func:`wecjax.design.value_and_grad` picks the one the solver asks for.
 
 :func:`monte_carlo` turns per-realization sums into rates (crossing rate kappa(X), mean sealed
 pressure at crossings P_bar(X), bore wear rate, ring wear rate, velocity reversal rate,
@@ -200,8 +201,8 @@ def wear_statistics(
     growing at the failing chunk); :func:`monte_carlo` leaves them out and says so.
 
     ``solver`` is a diffrax solver (default Kvaerno3) or a :class:`wecjax.batched.FusedSolver`
-    (forward mode only under differentiation; for ensembles :func:`ensemble_statistics` batches
-    it, which is where it pays).
+    (forward or reverse mode under differentiation, as its ``differentiation`` says; for
+    ensembles :func:`ensemble_statistics` batches it, which is where it pays).
 
     Reverse mode through the diffrax solves replays each chunk's accepted steps
     (:class:`wecjax.ReplayAdjoint`): while the backward pass is in a chunk it holds that chunk's
@@ -275,7 +276,9 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
     group, as equal as they can be, and the groups run one after another (``lax.map``; the last
     realization repeated to fill the last group, its copies dropped). Each lane's solution does
     not depend on the others, so the grouping changes the results only by rounding.
-    Forward-mode differentiable only."""
+    Differentiable in the mode of ``solver.differentiation``: in reverse mode the backward pass
+    holds the record of one solve per group (each solve is rematerialised when there are
+    several), so its memory grows with the number of groups, not with the duration."""
     batch = waves.omega.shape[0]
     lanes = solver.max_lanes
     if lanes is None or batch <= lanes:
@@ -370,7 +373,8 @@ def ensemble_statistics(params: WEC, sea, keys, levels, *, model: AbstractModel 
     of per-realization solves, and reverse-mode gradients work), or a
     :class:`wecjax.batched.FusedSolver` (fused solves of the whole ensemble, each over
     ``solve_length`` seconds of chunks, several times faster, see benchmarks/README.md;
-    forward-mode derivatives (``jax.jacfwd``) but no reverse mode).
+    forward-mode derivatives (``jax.jacfwd``), or reverse mode with
+    ``FusedSolver(differentiation="reverse")``).
     """
     return _ensemble_statistics(traced_floats(params), traced_floats(sea), keys, levels, model=model, settings=settings,
                                 scheme=scheme, solver=solver)
