@@ -595,3 +595,25 @@ def test_reverse_mode_settings_are_checked():
     with pytest.raises(ValueError, match="trace_steps"):
         batched.integrate_batch(_f, jnp.array([LAM]), jnp.array([[1.0, 0.5]]), 0.0, 0.05, 4,
                                 batched.FusedSolver(differentiation="reverse"), rtol=1e-6, atol=1e-6, trace_steps=10)
+
+
+def test_reverse_mode_gradient_of_a_lane_stopped_by_an_event_matches_forward_mode():
+    # A lane that stops at an event (y0 = 1/(1 + t) < 0.6 at t = 2/3) keeps its samples up to
+    # the event, NaN after; the gradient of what it wrote, and of a lane that runs to the end,
+    # is forward mode's, transposed.
+    y0 = jnp.array([[1.0, 0.5], [2.0, 0.8]])
+
+    def below(y, lam):  # for the first lane only
+        return (y[0] < 0.6) & (lam > -2.0)
+
+    def objective(solver, lm):
+        ys = batched.integrate_batch(_f, lm, y0, 0.0, 0.1, 20, solver, rtol=1e-8, atol=1e-8, event=below).ys
+        return jnp.sum(jnp.where(jnp.isfinite(ys), jnp.cos(ys), 0.0))
+
+    lam = jnp.array([-1.0, -3.0])
+    grad = jax.grad(lambda lm: objective(batched.FusedSolver(differentiation="reverse"), lm))(lam)
+    fwd = jax.jacfwd(lambda lm: objective(batched.FusedSolver(), lm))(lam)
+    sol = batched.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, batched.FusedSolver(), rtol=1e-8, atol=1e-8, event=below)
+    assert np.asarray(sol.status).tolist() == [batched.EVENT, batched.DONE]
+    assert np.all(np.asarray(grad) != 0)
+    np.testing.assert_allclose(np.asarray(grad), np.asarray(fwd), rtol=1e-11)
