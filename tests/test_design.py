@@ -205,7 +205,11 @@ obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,),
                        settings=st, power_target=1e5)
 keys = jax.random.split(jax.random.PRNGKey(0), 2)
 params = wecjax.reference_config()
-(j, aux), g = dz.value_and_grad(dz.Design.of(params), keys, obj, params, solver=FusedSolver(differentiation="reverse"))
+# The design as an optimiser's step leaves it: replicated over the devices, the mesh in its
+# arrays' types (reverse mode through the shard_map once failed on such inputs).
+mesh = jax.make_mesh((2,), ("realization",), axis_types=(jax.sharding.AxisType.Auto,))
+d = jax.device_put(dz.Design.of(params), jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
+(j, aux), g = dz.value_and_grad(d, keys, obj, params, solver=FusedSolver(differentiation="reverse"))
 print(json.dumps({"devices": jax.local_device_count(), "j": float(j), "g": {k: float(v) for k, v in g.u.items()}}))
 """
     out = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True)

@@ -396,11 +396,15 @@ def _sharded_statistics(params, keys, levels, sea, mesh, model, settings, scheme
 
     axis = mesh.axis_names[0]
 
-    def local(k):  # one device's share, as ensemble_statistics of that share alone
+    def local(k, params, sea, levels):  # one device's share, as ensemble_statistics of that share alone
         return ensemble_statistics(params, sea, k, levels, model=model, settings=settings, scheme=scheme, solver=solver)
 
     # check_vma=False: the solver's loop carries start replicated (constants) and become per-device.
-    return jax.shard_map(local, mesh=mesh, in_specs=PartitionSpec(axis), out_specs=PartitionSpec(axis), check_vma=False)(keys)
+    # The parameters go in as replicated inputs, not closed over: arrays that come out of a sharded
+    # computation (an optimiser's step on a gradient from here) carry the mesh in their types, and
+    # reverse mode's zeros for them inside the shard_map would then name the wrong mesh.
+    return jax.shard_map(local, mesh=mesh, in_specs=(PartitionSpec(axis), PartitionSpec(), PartitionSpec(), PartitionSpec()),
+                         out_specs=PartitionSpec(axis), check_vma=False)(keys, params, sea, jnp.asarray(levels))
 
 
 def sharded_ensemble_statistics(params: WEC, sea, keys, levels, *, devices=None, model: AbstractModel = Compressible(),
