@@ -180,7 +180,7 @@ def test_several_sea_states_weight_linearly(params):
 
 def test_fused_gradient_on_two_devices_matches_one_device(setup, fused_reverse_gradient):
     # In a fresh process with 2 JAX CPU devices, value_and_grad with the fused solver in reverse
-    # mode (wecjax optimise's route) splits the realizations over the devices (the discrete
+    # mode (wecjax optimise --gradient reverse) splits the realizations over the devices (the discrete
     # adjoint through a shard_map); J and dJ/du must match the one-device values of this
     # process to the solver's rounding noise.
     import json

@@ -297,9 +297,10 @@ class FusedSolver(eqx.Module):
             reverse mode) or "reverse" (``jax.grad``/``jax.vjp`` by the discrete adjoint over the
             recorded accepted steps described in the module docstring; no forward mode). The
             primal solution is the same either way. On the optimiser's design gradient (7
-            parameters, 4 x 300 s) reverse mode took 1.3-1.5 s against 2.2 s for forward mode,
-            3.1-3.7x its forward solve (``benchmarks/gradient.py``), and its cost does not grow
-            with the number of parameters, so ``wecjax optimise`` uses it.
+            parameters, 4 x 300 s, one device) reverse mode took 1.3 s against 1.9-2.2 s for
+            forward mode, 3.3x its forward solve (``benchmarks/gradient.py``), and its cost does
+            not grow with the number of parameters; but it compiles in ~12 s more, so
+            ``wecjax optimise`` uses it only when asked (``--gradient reverse``).
         reverse_record_per_sample: with ``differentiation="reverse"``, the accepted steps each
             lane's record holds per sample interval of a solve (plus 4096 for the start-up and
             short solves). The reference machine takes ~1.2 per 0.01 s at 1e-6 and ~2.7 at 1e-7

@@ -374,12 +374,13 @@ def cmd_run(args) -> int:
     return 0
 
 
-def _optimise_solver():
+def _optimise_solver(differentiation: str = "forward"):
     from .batched import FusedSolver, loop_kernels_active
 
     if loop_kernels_active():
-        return FusedSolver(method="kvaerno3", low_rank_newton=False, steps_per_write=32, max_lanes=8, differentiation="reverse")
-    return FusedSolver(method="kvaerno3", low_rank_newton=False, differentiation="reverse")
+        return FusedSolver(method="kvaerno3", low_rank_newton=False, steps_per_write=32, max_lanes=8,
+                           differentiation=differentiation)
+    return FusedSolver(method="kvaerno3", low_rank_newton=False, differentiation=differentiation)
 
 
 def cmd_optimise(args) -> int:
@@ -404,11 +405,10 @@ def cmd_optimise(args) -> int:
                           # Kvaerno3 without the valve-aware Newton iteration: for the forward-mode gradient
                           # of a small ensemble the extra tangent work of either costs more than the steps
                           # it saves (4 x 300 s: the valve-aware iteration 1.3-1.5x the gradient's wall,
-                          # Kvaerno4 1.15x; benchmarks/README; the reverse mode used since 2026-12-18 kept
-                          # this solver). The inner loops that loop kernels compile whole: the 4 x 300 s
-                          # gradient 2.9 s against 7.8 s (benchmarks/gradient.py). The gradient by the
-                          # discrete adjoint: 1.3-1.5 s against forward mode's 2.2 s there.
-                          solver=_optimise_solver() if args.solver == "fused" else None)
+                          # Kvaerno4 1.15x; benchmarks/README; --gradient reverse keeps this solver). The
+                          # inner loops that loop kernels compile whole: the 4 x 300 s gradient 2.9 s
+                          # against 7.8 s (benchmarks/gradient.py).
+                          solver=_optimise_solver(args.gradient) if args.solver == "fused" else None)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -505,9 +505,13 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--keep", choices=("force", "pressure"), help="how the machine follows a new cylinder (see wecjax.config.resize_cylinder); default: nothing follows")
     o.add_argument("--ring-weight", dest="ring_weight", type=_finite("--ring-weight"), default=0.5, help="weight of the normalised ring wear in the objective (default 0.5)")
     o.add_argument("--solver", choices=("fused", "diffrax"), default="fused",
-                   help="fused (default): the fused ensemble solver, gradient by its discrete adjoint (reverse mode); "
-                        "diffrax: vmapped diffrax Kvaerno3 solves, gradient by reverse mode (several times slower, see "
-                        "benchmarks/README.md)")
+                   help="fused (default): the fused ensemble solver, gradient as --gradient says; diffrax: vmapped "
+                        "diffrax Kvaerno3 solves, gradient by reverse mode (several times slower, see benchmarks/README.md)")
+    o.add_argument("--gradient", choices=("forward", "reverse"), default="forward",
+                   help="with the fused solver: forward mode (default; one tangent per design parameter) or reverse mode "
+                        "(its discrete adjoint: one backward pass whatever the number of parameters, 0.78 against 1.05 s "
+                        "per gradient of the default run, but 12 s more to compile, so it pays only over many iterations "
+                        "or parameters; benchmarks/README.md)")
     o.add_argument("--devices", type=int, default=0,
                    help="JAX CPU devices, each taking an equal share of the realizations with the fused solver "
                         "(default 0: one per core, when they divide --realizations)")

@@ -34,11 +34,12 @@ Gradients (:func:`value_and_grad`) come one of three ways, chosen by the solver:
   exact derivative of the discrete solution along its step sequence, as with diffrax. It
   stores nothing per step, so memory does not grow with the duration at all, and its cost
   grows with the number of design coordinates (see benchmarks/README.md for what it costs);
-* ``solver=wecjax.batched.FusedSolver(differentiation="reverse")`` (``wecjax optimise``): reverse
+* ``solver=wecjax.batched.FusedSolver(differentiation="reverse")`` (``wecjax optimise --gradient
+  reverse``): reverse
   mode through the fused solver, by its discrete adjoint over the recorded accepted steps (one
   backward pass whatever the number of coordinates; the same devices split as above). It
   differentiates the same discrete map as forward mode: on 4 x 300 s with 7 coordinates,
-  1.3-1.5 s against 2.2 s, and the two agree to the solver's step-sequence noise (7.8e-4 of the
+  1.3 s against 1.9-2.2 s, and the two agree to the solver's step-sequence noise (7.8e-4 of the
   largest component at 1e-6).
 """
 
@@ -290,7 +291,12 @@ def optimise(
     Start from a feasible design: at an infeasible start the penalty's gradient dwarfs the
     wear terms, and Adam's moment estimates carry that for many iterations.
     """
-    design = Design.of(base) if start is None else start
+    # Every iterate as plain float64 arrays on the default device: the start's coordinates are
+    # weakly typed and Adam's updates are not, and the updates come out of the sharded solves
+    # with the devices' mesh in their types, so each change of either compiled the step again
+    # (measured: a second compile at the first update, 14-20 s on 2 x 10 s).
+    plain = lambda d: jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a, np.float64)), d)  # noqa: E731
+    design = plain(Design.of(base) if start is None else start)
     schedule = optax.cosine_decay_schedule(learning_rate, max(iterations, 1), alpha=0.1)
     opt = optax.adam(schedule)
     state = opt.init(design)
@@ -321,7 +327,7 @@ def optimise(
         if it == iterations:
             break
         updates, state = opt.update(grads, state, design)
-        design = eqx.apply_updates(design, updates)
+        design = plain(eqx.apply_updates(design, updates))
     return best, history
 
 
