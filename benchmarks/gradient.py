@@ -15,7 +15,9 @@ call, for each solver of ``--solvers``:
   ``fused-plain-kernel``: ``fused-plain`` with the inner loops and lane groups that loop
   kernels compile whole (``steps_per_write=32, max_lanes=8``; run it with ``--loop-kernels``):
   the fastest forward solve of the optimiser's objective; ``fused-kernel``: the same with the
-  valve-aware iteration, its step cuts at the valves' kinks and up to 5 Newton iterations.
+  valve-aware iteration, its step cuts at the valves' kinks and up to 5 Newton iterations;
+  ``fused-plain-reverse``: ``fused-plain-kernel`` in reverse mode (``differentiation="reverse"``,
+  the fused solver's discrete adjoint; ``wecjax optimise --gradient reverse``).
 
 Reported per configuration and solver: the wall time of each, gradient / forward (same
 solver), gradient / the fastest forward solve in the run, central finite differences over the
