@@ -617,3 +617,18 @@ def test_reverse_mode_gradient_of_a_lane_stopped_by_an_event_matches_forward_mod
     assert np.asarray(sol.status).tolist() == [batched.EVENT, batched.DONE]
     assert np.all(np.asarray(grad) != 0)
     np.testing.assert_allclose(np.asarray(grad), np.asarray(fwd), rtol=1e-11)
+
+
+@pytest.mark.parametrize("method", ["kvaerno4", "rodas3"])
+def test_reverse_mode_equals_forward_mode_for_the_other_methods(method):
+    # The Kvaerno3 test above covers the closed forms; here the other tableaus' adjoints against
+    # their forward modes (Rosenbrock stages have no Newton iteration: plain JAX transposes them).
+    y0 = jnp.array([[1.0, 0.5], [2.0, -0.3]])
+
+    def objective(solver, lm):
+        return jnp.sum(jnp.sin(batched.integrate_batch(_f, lm, y0, 0.0, 0.05, 40, solver, rtol=1e-8, atol=1e-8).ys))
+
+    lam = jnp.array([LAM, -5.0])
+    grad = jax.grad(lambda lm: objective(batched.FusedSolver(method=method, differentiation="reverse"), lm))(lam)
+    fwd = jax.jacfwd(lambda lm: objective(batched.FusedSolver(method=method), lm))(lam)
+    np.testing.assert_allclose(np.asarray(grad), np.asarray(fwd), rtol=1e-11)
