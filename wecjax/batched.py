@@ -761,6 +761,9 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
                     low_rank_switches=None, linear_block=None, trace_steps: int = 0, record_steps: int = 0) -> BatchedSolution:
     """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
 
+    Differentiable in forward mode, or with ``integrator.differentiation == "reverse"`` in reverse
+    mode (in ``u0``, ``args`` and whatever ``rhs`` closes over), as the module docstring says.
+
     Arguments:
         rhs: per-lane right-hand side ``rhs(t, u, args) -> du/dt`` on flat (scaled) states.
         args: per-lane arguments, every leaf with the batch as its leading axis.
