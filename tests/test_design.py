@@ -131,6 +131,21 @@ def test_optimise_runs_and_records_history(setup):
         assert float(value) == pytest.approx(chosen["design"][name], rel=1e-12)
 
 
+def test_optimise_refuses_the_nan_gradient_of_an_overflowing_record(params, monkeypatch):
+    # A record too small for the accepted steps gives a NaN gradient of a finite objective;
+    # optimise must stop and name the setting rather than let Adam walk into NaN designs.
+    from wecjax import batched
+
+    monkeypatch.setattr(batched, "_RECORD_EXTRA", 0)
+    st = montecarlo.StreamSettings(duration=4.0, t_start=1.0, chunk=2.0, soft_width=0.05)
+    obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.0, 1.0, 5),
+                           settings=st, power_target=1e5)
+    solver = FusedSolver(low_rank_newton=False, differentiation="reverse", reverse_record_per_sample=0.01)
+    with pytest.raises(ValueError, match="reverse_record_per_sample"):
+        dz.optimise(params, obj, jax.random.split(jax.random.PRNGKey(0), 1), iterations=1,
+                    start=dz.Design.of(params, ["volume"]), solver=solver)
+
+
 def test_subset_design_with_constant_force_matches_cylinder_variant(params):
     from wecjax.config import cylinder_variant
 
