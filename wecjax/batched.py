@@ -664,6 +664,18 @@ def _hermite(theta, ends):
     return (2 * th3 - 3 * th2 + 1) * e(0) + (th3 - 2 * th2 + theta) * e(1) + (-2 * th3 + 3 * th2) * e(2) + (th3 - th2) * e(3)
 
 
+def _sample_slots(t0, sample_dt: float, n_samples: int, k_max: int, next_sample, t, h, t1, accept):
+    """The sample slots of steps (t, t + h] ending at t1, lanes (B,): the indices (K, B) of the
+    ``k_max`` samples from ``next_sample`` on (samples at t0 + i sample_dt), their positions
+    theta (K, 1, B) in the steps, and whether each is inside an ``accept``-ed step (and the
+    grid). One place for the solve's writes and the reverse pass's replays, which must agree."""
+    idx = next_sample[None] + jnp.arange(k_max)[:, None]
+    ts = t0 + idx * sample_dt
+    inside = accept[None] & (idx <= n_samples) & (ts <= t1[None] + 1e-9 * sample_dt)
+    theta = jnp.clip((ts - t[None]) / h[None], 0.0, 1.0)[:, None]
+    return idx, theta, inside
+
+
 def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_rank_jacobian, low_rank_switches,
                     linear_block, dtype):
     """The per-lane functions of a step, vmapped so that vectors come out batch-last ((n, B),
@@ -873,10 +885,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         accept = running & finite & (err <= 1.0) & good_end
 
         # Samples inside (t, t1]: cubic Hermite on (u0, f0, u1, f1); (K, B) then (K, n, B).
-        idx = s.next_sample[None] + sample_offsets
-        ts = t0 + idx * sample_dt
-        inside = accept[None] & (idx <= n_samples) & (ts <= t1[None] + 1e-9 * sample_dt)
-        theta = jnp.clip((ts - s.t[None]) / h[None], 0.0, 1.0)[:, None]
+        idx, theta, inside = _sample_slots(t0, sample_dt, n_samples, k_max, s.next_sample, s.t, h, t1, accept)
         # Slots with nothing to write go to distinct out-of-range rows (dropped), so the indices
         # are unique, and the scatter's jvp is a plain scatter of the tangents (with repeated
         # indices JAX's jvp of a scatter costs several passes over the whole buffer per step).
@@ -1082,7 +1091,6 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
         ys_bar = jnp.zeros((batch, static.n_samples + 1, n), dtype)
     _, _, lr, sw, block = _bind(static, rhs_k, ev_k, lr_k, sw_k, cols)
     k_max = integ.max_samples_per_step
-    offsets = jnp.arange(k_max)[:, None]
     lanes_idx = jnp.arange(batch)
     t_end = t0 + static.n_samples * static.sample_dt
     want_u0, want_k, want_args = (x is not None for x in need)
@@ -1101,10 +1109,7 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
         t1 = jnp.where(last, t_end, t + h)
         f1 = f_b(t1, u1, a)
         ends = jnp.stack([u, h * f0, u1, h * f1])
-        idx = nxt[None] + offsets
-        ts = t0 + idx * static.sample_dt
-        theta = jnp.clip((ts - t[None]) / h[None], 0.0, 1.0)[:, None]
-        inside = active[None] & (idx <= static.n_samples) & (ts <= t1[None] + 1e-9 * static.sample_dt)
+        idx, theta, inside = _sample_slots(t0, static.sample_dt, static.n_samples, k_max, nxt, t, h, t1, active)
         return (u1, _hermite(theta, ends)), (idx, inside)
 
     # A lane past its first step (in reverse) or without steps replays a harmless step from the
