@@ -34,10 +34,10 @@ Gradients (:func:`value_and_grad`) come one of three ways, chosen by the solver:
   exact derivative of the discrete solution along its step sequence, as with diffrax. It
   stores nothing per step, so memory does not grow with the duration at all, and its cost
   grows with the number of design coordinates (see benchmarks/README.md for what it costs);
-* ``solver=wecjax.batched.FusedSolver(differentiation="reverse")`` (``wecjax optimise --gradient
-  reverse``): reverse
-  mode through the fused solver, by its discrete adjoint over the recorded accepted steps (one
-  backward pass whatever the number of coordinates; the same devices split as above). It
+* ``solver=wecjax.batched.FusedSolver(differentiation="reverse")`` (``wecjax optimise
+  --gradient reverse``): reverse mode through the fused solver, by its discrete adjoint over the
+  recorded accepted steps (one backward pass whatever the number of coordinates; the same
+  devices split as above). It
   differentiates the same discrete map as forward mode: on 4 x 300 s with 7 coordinates,
   1.3 s against 1.9-2.2 s, and the two agree to the solver's step-sequence noise (7.8e-4 of the
   largest component at 1e-6).
