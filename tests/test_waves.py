@@ -66,13 +66,13 @@ def test_excitation_interpolant_matches_direct_sum(hydro):
     assert 5e5 < np.max(np.abs(direct)) < 2.5e6
 
 
-@pytest.mark.parametrize("t0, n, block", [(0.0, 1001, 512), (1450.0, 501, 512), (37.3, 230, 50), (0.0, 7, 1)])
-def test_excitation_table_matches_direct_sum_at_grid_points(hydro, t0, n, block):
-    # The table (angle-addition form, blocks of `block` points) against the direct sum of the
+@pytest.mark.parametrize("t0, n, row", [(0.0, 1001, None), (1450.0, 501, None), (1450.0, 501, 22), (37.3, 230, 7), (0.0, 7, 1)])
+def test_excitation_table_matches_direct_sum_at_grid_points(hydro, t0, n, row):
+    # The table (angle-addition form, rows of `row` points) against the direct sum of the
     # harmonics in numpy, F and dF/dt, at every grid point; late starts have large phases.
     w = wecjax.realize(jax.random.PRNGKey(3), wecjax.SeaState(hs=4.25, tp=9.5), scheme="stratified")
     dt = 0.1
-    exc = jax.jit(lambda t_start: excitation_history(w, hydro.omega, hydro.excitation, None, t0=t_start, dt=dt, n=n, block=block))(t0)
+    exc = jax.jit(lambda t_start: excitation_history(w, hydro.omega, hydro.excitation, None, t0=t_start, dt=dt, n=n, row=row))(t0)
     t = t0 + dt * np.arange(n)
     fa = np.asarray(w.amplitude) * np.interp(np.asarray(w.omega), hydro.omega, hydro.excitation)
     arg = np.outer(t, np.asarray(w.omega)) + np.asarray(w.phase)
@@ -83,10 +83,11 @@ def test_excitation_table_matches_direct_sum_at_grid_points(hydro, t0, n, block)
     assert np.max(np.abs(np.asarray(exc.rate) - rate)) < 1e-12 * np.sum(fa * np.asarray(w.omega))
 
 
-def test_excitation_block_must_be_positive(hydro):
+def test_excitation_row_must_be_positive(hydro):
     w = wecjax.realize(jax.random.PRNGKey(0), wecjax.SeaState(hs=4.25, tp=9.5))
-    with pytest.raises(ValueError, match="block"):
-        excitation_history(w, hydro.omega, hydro.excitation, 10.0, block=0)
+    for row in (0, 2.5):
+        with pytest.raises(ValueError, match="row"):
+            excitation_history(w, hydro.omega, hydro.excitation, 10.0, row=row)
 
 
 def test_excitation_is_differentiable_in_hs(hydro):

@@ -329,7 +329,6 @@ def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model
                                       pcoeff=s.pcoeff, icoeff=s.icoeff, h0=h, event=event,
                                       max_steps=per_solve * s.max_steps_per_chunk, low_rank_jacobian=low_rank,
                                       low_rank_switches=switches, linear_block=linear_block)
-        ys = sol.ys * scale
         # A chunk whose samples are all finite was integrated before any failure (samples after
         # a lane stops stay NaN); the first one that is not gets the lane's outcome.
         failure = jnp.select(
@@ -340,7 +339,10 @@ def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model
 
         def fold_one(c, i):
             sums, sign, alive = c
-            part = jax.lax.dynamic_slice_in_dim(ys, i * n, n + 1, axis=1)
+            # Scaled back to SI chunk by chunk, where the fold reads them: XLA then fuses the
+            # product into the fold, which reads 5 of the 13 states, instead of writing a whole
+            # copy of the solve's samples (2.7 % of a fused ensemble's time, 8 lanes x 300 s).
+            part = jax.lax.dynamic_slice_in_dim(sol.ys, i * n, n + 1, axis=1) * scale
             finite = jnp.all(jnp.isfinite(part), axis=(1, 2))
             result = jnp.where(finite, SimulationResult.SUCCESSFUL, failure).astype(jnp.int32)
             steps = jnp.where(i == 0, sol.num_steps, 0)  # the solve's steps, counted once

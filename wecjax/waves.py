@@ -185,50 +185,46 @@ def excitation_history(
     *,
     t0: float = 0.0,
     dt: float = 0.1,
-    block: int = 512,
+    row: int | None = None,
     n: int | None = None,
 ) -> ExcitationHistory:
     """Tabulate F_exc(t) on [t0, t1] every ``dt`` [s].
 
     ``omega_table``/``excitation_table`` give |F_exc|/zeta [N/m] of the body (e.g.
     :class:`~wecjax.hydro.HydroCoefficients` ``omega``/``excitation``), linearly interpolated
-    at the wave frequencies (differentiably in the table values). The sum over harmonics runs
-    in time blocks of ``block`` points (see the comment below for how), so memory stays at
-    n_harmonics x sqrt(``block``) per realization besides the table itself. Passing the
-    number of grid points ``n`` instead (``t1`` is then ignored) lets ``t0`` be traced, as when
-    a long record is tabulated chunk by chunk inside a scan.
+    at the wave frequencies (differentiably in the table values). The grid is summed over the
+    harmonics in rows of ``row`` points (default: about the square root of the number of
+    points; see the comment below for how), so memory and trigonometric evaluations are
+    n_harmonics x (n / ``row`` + ``row``) per realization instead of n_harmonics x n. Passing
+    the number of grid points ``n`` instead (``t1`` is then ignored) lets ``t0`` be traced, as
+    when a long record is tabulated chunk by chunk inside a scan.
     """
     if n is None:
         n = int(round((t1 - t0) / dt)) + 1
-    if block < 1:
-        raise ValueError(f"block must be a positive number of grid points, got {block}")
-    # Each block of grid points t0 + dt (b L + s j1 + j0), j0 < s, j1 < L / s, is tabulated by the
-    # angle-addition formula, cos(A + B) = cos A cos B - sin A sin B with A = omega (t0 + dt (b L
-    # + s j1)) + phi and B = omega dt j0: cosines and sines of A (per block) and of B (once)
-    # instead of one per grid point and harmonic, and the sums over harmonics as two matrix
-    # products. With L = 512 (s = 32) that is 16 + 32 trigonometric pairs per harmonic where
-    # there were 512, for a rounding error of a few ulp of the amplitude (measured against the
-    # direct sum in tests/test_waves.py).
-    sub = max(1, math.isqrt(block))
-    per_block = -(-block // sub)
-    length = sub * per_block
-    n_blocks = -(-n // length)
+    if row is None:
+        row = max(1, math.isqrt(n - 1) + 1)
+    if not (isinstance(row, int) and row >= 1):
+        raise ValueError(f"row must be a positive number of grid points, got {row!r}")
+    # Grid point row * r + j, j < row, is tabulated by the angle-addition formula,
+    # cos(A + B) = cos A cos B - sin A sin B with A = omega (t0 + dt row r) + phi and
+    # B = omega dt j: cosines and sines of A (per row) and of B (once) instead of one per grid
+    # point and harmonic, and the sums over harmonics as matrix products, for a rounding error of
+    # a few ulp of the amplitude (measured against the direct sum in tests/test_waves.py).
+    # No loop over the rows: inside a loop compiled as one kernel (batched.request_loop_kernels)
+    # the products ran through XLA's own loop emitter instead of Eigen, and the table took 10 % of
+    # a fused ensemble's time (8 lanes x 300 s, tol 1e-4; see benchmarks/README.md).
+    n_rows = -(-n // row)
     gain = jnp.interp(waves.omega, jnp.asarray(omega_table), jnp.asarray(excitation_table))
     fa = waves.amplitude * gain
-    b_arg = (dt * jnp.arange(sub))[:, None] * waves.omega[None, :]
-    cos_b, sin_b = jnp.cos(b_arg).T, jnp.sin(b_arg).T  # (harmonics, sub)
-
-    def one_block(b):
-        a_arg = (t0 + dt * (b * length + sub * jnp.arange(per_block)))[:, None] * waves.omega[None, :] + waves.phase[None, :]
-        cos_a, sin_a = jnp.cos(a_arg), jnp.sin(a_arg)  # (per_block, harmonics)
-        force = (cos_a * fa) @ cos_b - (sin_a * fa) @ sin_b
-        rate = -((sin_a * (fa * waves.omega)) @ cos_b + (cos_a * (fa * waves.omega)) @ sin_b)
-        return force.reshape(-1), rate.reshape(-1)
-
-    force, rate = jax.lax.map(one_block, jnp.arange(n_blocks))
+    b_arg = (dt * jnp.arange(row))[:, None] * waves.omega[None, :]
+    cos_b, sin_b = jnp.cos(b_arg).T, jnp.sin(b_arg).T  # (harmonics, row)
+    a_arg = (t0 + (dt * row) * jnp.arange(n_rows))[:, None] * waves.omega[None, :] + waves.phase[None, :]
+    cos_a, sin_a = jnp.cos(a_arg), jnp.sin(a_arg)  # (rows, harmonics)
+    force = ((cos_a * fa) @ cos_b - (sin_a * fa) @ sin_b).reshape(-1)
+    rate = (-((sin_a * (fa * waves.omega)) @ cos_b + (cos_a * (fa * waves.omega)) @ sin_b)).reshape(-1)
     return ExcitationHistory(
         t0=jnp.asarray(t0, dtype=jnp.float64),
         dt=jnp.asarray(dt, dtype=jnp.float64),
-        force=force.reshape(-1)[:n],
-        rate=rate.reshape(-1)[:n],
+        force=force[:n],
+        rate=rate[:n],
     )
