@@ -208,6 +208,33 @@ def test_newton_step_cut_at_a_kink_stops_the_iteration_cycling():
     np.testing.assert_allclose(float(z[0, 0]), root, rtol=1e-6)
 
 
+@pytest.mark.parametrize("method, delta", [("kvaerno4", 1e-5), ("kvaerno3", 1e-5), ("rodas3", 1e-3)])
+def test_filtered_error_estimate_steps_over_a_stiff_transient(method, delta):
+    """Prothero-Robinson, y1' = lam (y1 - sin t) + cos t with lam = -1e6 from y1(0) = delta:
+    the exact y1 = sin t + delta e^(lam t) has a transient of 1 us, a few times the tolerance
+    (1e-6) in size. An L-stable step much longer than it lands on sin t, but the embedded
+    estimate of Kvaerno's pairs is not L-stable (its stability function tends to -0.96 / -0.55
+    for Kvaerno3 / 4), so it reports about delta as the error until h resolves the transient.
+    Filtered by (I - h gamma J)^-1 (FusedSolver.filter_error) the stiff part vanishes: fewer
+    steps, no rejections, and every sample still on the closed form. (Rodas3's estimate
+    passes a transient of 1e-5 unfiltered; at 1e-3 it too rejects steps without the filter.)"""
+    y0 = np.array([[1.0, delta]])
+    lam = jnp.array([-1e6])
+    ts = 0.05 * np.arange(41)
+    sols = {}
+    for filtered in (False, True):
+        sol = batched.integrate_batch(_f, lam, jnp.asarray(y0), 0.0, 0.05, 40,
+                                      batched.FusedSolver(method=method, filter_error=filtered), rtol=1e-6, atol=1e-6)
+        assert int(sol.status[0]) == batched.DONE
+        # Rodas3 is off by 4e-3 on this problem with or without the filter (order reduction on a
+        # very stiff non-autonomous problem); the Kvaerno methods are within a few tolerances.
+        tol = 1e-2 if method == "rodas3" else 1e-5
+        np.testing.assert_allclose(np.asarray(sol.ys[0, 1:]), _exact(ts[1:], y0[0], -1e6), atol=tol)
+        sols[filtered] = sol
+    assert int(sols[True].num_rejected[0]) == 0 < int(sols[False].num_rejected[0])
+    assert int(sols[True].num_steps[0]) < 0.9 * int(sols[False].num_steps[0])
+
+
 def test_step_cut_at_a_kink_takes_fewer_steps_for_the_same_solution():
     """y' = 1 - K q(y) from y = -1 (the law switches on at t = 1, then y relaxes to its
     equilibrium within microseconds) integrated with the valve-aware iteration, with and without

@@ -293,6 +293,21 @@ class FusedSolver(eqx.Module):
             pressures), at a valve opening: 1.7e-2 with the cuts (2.1e-2 with up to 5
             iterations), 1.1e-3 with this check, 8.4e-4 before the cuts
             (``benchmarks/valve_newton.py``).
+        filter_error: control the step size with the error estimate filtered by the step's
+            iteration matrix, (I - h gamma J)^-1 e (one more mat-vec a step), as Hairer and Wanner
+            do in RADAU5 (Solving ODEs II, Section IV.8). The embedded methods of Kvaerno's pairs
+            are not L-stable: their stability functions tend to -0.96 (Kvaerno3) and -0.55
+            (Kvaerno4) as h lambda -> -inf, where the advancing methods' tend to 0. So a stiff
+            component that the step damps correctly (the chamber pressure's 1.3 us relaxation
+            after a valve opens) still counts in the estimate at about its size at the step's
+            start, and holds h down until it is resolved. The filter divides such a component
+            by 1 - h gamma lambda and leaves the slow ones (|h lambda| << 1) as they are. On the
+            throughput case's 4 check realizations x 1500 s (fused Kvaerno4, one process): at
+            1e-4, 10 % fewer steps (39.0k against 43.4k a realization) and 1.12x the speed, for the
+            same wear-profile error (8.6e-3 both, a single crossing; the other realizations
+            4.9e-4-7.1e-3 against 6.5e-4-7.7e-3); at 1e-5 and 1e-6, 2 % fewer steps and errors
+            within 1e-7 of each other. ``tests/test_batched.py`` checks it on a stiff transient
+            with a closed form.
         differentiation: "forward" (default: ``jax.jvp``/``jax.jacfwd`` through the loop, no
             reverse mode) or "reverse" (``jax.grad``/``jax.vjp`` by the discrete adjoint over the
             recorded accepted steps described in the module docstring; no forward mode). The
@@ -325,6 +340,7 @@ class FusedSolver(eqx.Module):
     max_lanes: int | None = eqx.field(static=True, default=None)
     cut_at_switches: bool = eqx.field(static=True, default=False)
     check_samples_at_switches: bool = eqx.field(static=True, default=False)
+    filter_error: bool = eqx.field(static=True, default=True)
     differentiation: str = eqx.field(static=True, default="forward")
     reverse_record_per_sample: float = eqx.field(static=True, default=4.0)
 
@@ -717,6 +733,8 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
             us.append(matvec(w_inv, r))
         u1 = s.u + sum(tab.m[i] * us[i] for i in range(tab.stages) if tab.m[i] != 0)
         e = sum(tab.e[i] * us[i] for i in range(tab.stages) if tab.e[i] != 0)
+        if integrator.filter_error:  # (I - h gamma J)^-1 e, with w_inv = h gamma (I - h gamma J)^-1
+            e = matvec(w_inv, e) / (h * tab.gamma)
         return u1, e, jnp.ones(h.shape, bool), None
 
     def esdirk_stages(s: _Lanes, h, running):
@@ -761,6 +779,8 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
                 interior = (float(tab.c[i - 1]), z)
         u1 = z
         e = h * sum(float(tab.b_error[j]) * ks[j] for j in range(len(ks)))
+        if integrator.filter_error:  # (I - h gamma J)^-1 e, with the step's iteration matrix
+            e = matvec(m_inv, e)
         return u1, e, conv_all, interior
 
     stages = rosenbrock_stages if integrator.method in _TABLEAUS else esdirk_stages
