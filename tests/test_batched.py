@@ -226,8 +226,9 @@ def test_filtered_error_estimate_steps_over_a_stiff_transient(method, delta):
         sol = batched.integrate_batch(_f, lam, jnp.asarray(y0), 0.0, 0.05, 40,
                                       batched.FusedSolver(method=method, filter_error=filtered), rtol=1e-6, atol=1e-6)
         assert int(sol.status[0]) == batched.DONE
-        # Rodas3 is off by 4e-3 on this problem with or without the filter (order reduction on a
-        # very stiff non-autonomous problem); the Kvaerno methods are within a few tolerances.
+        # Rodas3's samples are off by up to 4e-3 on this problem, with or without the filter: it
+        # takes steps of up to 0.34 s, and its step ends are within 2.5e-5 (measured with
+        # trace_steps); the Kvaerno methods' samples are within a few tolerances.
         tol = 1e-2 if method == "rodas3" else 1e-5
         np.testing.assert_allclose(np.asarray(sol.ys[0, 1:]), _exact(ts[1:], y0[0], -1e6), atol=tol)
         sols[filtered] = sol
@@ -554,16 +555,18 @@ def test_forward_mode_wear_sensitivities_match_central_differences(params):
 
 def test_study_fused_solver_rule():
     """wecjax.study.fused_solver: Kvaerno4 for the compressible model, Kvaerno3 for the
-    incompressible one; at 1e-6 (wecjax run's tolerance) no cuts and 3 Newton iterations, as
-    before the cuts; an unknown model is refused."""
+    incompressible one; at 1e-6 (wecjax run's tolerance) no cuts, 3 Newton iterations and the
+    plain error estimate, as before the cuts; an unknown model is refused."""
     from wecjax.study import fused_solver
 
     assert fused_solver("incompressible", 1e-4).method == "kvaerno3"
     tight = fused_solver("compressible", 1e-6)
     assert tight.method == "kvaerno4" and not tight.cut_at_switches and tight.newton_iterations == 3
+    assert not tight.filter_error
     loose = fused_solver("compressible", 1e-4)
     kernels = batched.loop_kernels_active()
     assert loose.cut_at_switches == kernels and loose.newton_iterations == (5 if kernels else 3)
+    assert loose.filter_error == kernels
     with pytest.raises(ValueError, match="model_name"):
         fused_solver("rigid", 1e-6)
 

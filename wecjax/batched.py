@@ -306,8 +306,13 @@ class FusedSolver(eqx.Module):
             1e-4, 10 % fewer steps (39.0k against 43.4k a realization) and 1.12x the speed, for the
             same wear-profile error (8.6e-3 both, a single crossing; the other realizations
             4.9e-4-7.1e-3 against 6.5e-4-7.7e-3); at 1e-5 and 1e-6, 2 % fewer steps and errors
-            within 1e-7 of each other. ``tests/test_batched.py`` checks it on a stiff transient
-            with a closed form.
+            within 1e-7 of each other, and no faster. Off by default: with the longer steps the
+            solution depends less smoothly on the parameters (4 lanes x 50 s at 1e-6, the wear
+            sums' forward-mode tangents in the half-length against central differences: within
+            1.4 % with it, 0.7 % without; the differences at h = 3e-3 and 3e-4 within 1.3 % against
+            0.5 %). :func:`wecjax.study.fused_solver` turns it on where it pays, with the cuts at
+            tolerances looser than 1e-5. ``tests/test_batched.py`` checks it on a stiff
+            transient with a closed form.
         differentiation: "forward" (default: ``jax.jvp``/``jax.jacfwd`` through the loop, no
             reverse mode) or "reverse" (``jax.grad``/``jax.vjp`` by the discrete adjoint over the
             recorded accepted steps described in the module docstring; no forward mode). The
@@ -340,7 +345,7 @@ class FusedSolver(eqx.Module):
     max_lanes: int | None = eqx.field(static=True, default=None)
     cut_at_switches: bool = eqx.field(static=True, default=False)
     check_samples_at_switches: bool = eqx.field(static=True, default=False)
-    filter_error: bool = eqx.field(static=True, default=True)
+    filter_error: bool = eqx.field(static=True, default=False)
     differentiation: str = eqx.field(static=True, default="forward")
     reverse_record_per_sample: float = eqx.field(static=True, default=4.0)
 

@@ -163,16 +163,18 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     kinks and take up to 5 iterations (``FusedSolver.cut_at_switches``, ``.newton_iterations``;
     8 lanes x 300 s, one process, with the cuts: 0.35-0.37 s with up to 5 against 0.38-0.40 s
     with 3 at 1e-4, 0.48 against 0.50 s at 1e-5, 0.72 against 0.66 s at 1e-6, where the cuts
-    alone gain nothing either, 0.657 s against 0.655 s without; 8-11 s more compile). So at
-    ``wecjax run``'s 1e-6 the solver is as it was before the cuts."""
+    alone gain nothing either, 0.657 s against 0.655 s without; 8-11 s more compile), and the
+    step sizes are controlled by the filtered error estimate (``FusedSolver.filter_error``: 10 %
+    fewer steps at 1e-4 for the same wear error). So at ``wecjax run``'s 1e-6 the solver is as
+    it was before the cuts."""
     if model_name not in ("compressible", "incompressible"):
         raise ValueError(f"model_name must be 'compressible' or 'incompressible', got {model_name!r}")
     kernels = loop_kernels_active()
     lanes = 8 if kernels else None
     if model_name == "compressible":
         loose = kernels and rtol > 1e-5
-        return FusedSolver(method="kvaerno4", newton_iterations=5 if loose else 3, cut_at_switches=loose, steps_per_write=32,
-                           max_lanes=lanes)
+        return FusedSolver(method="kvaerno4", newton_iterations=5 if loose else 3, cut_at_switches=loose, filter_error=loose,
+                           steps_per_write=32, max_lanes=lanes)
     return FusedSolver(method="kvaerno3", steps_per_write=32, max_lanes=lanes)
 
 
