@@ -1,0 +1,92 @@
+"""Where a fused ensemble's time goes, kernel by kernel, from a ``jax.profiler`` trace.
+
+``profile_fused.py`` times the pieces of one step in isolation; this traces the whole streaming
+statistics of the throughput case as ``wecjax run`` and ``throughput.py`` run it (Hs = 4.25 m,
+Tp = 9.5 s, ``--realizations`` x ``--duration`` s, statistics from ``--t-start``, the fused
+Kvaerno4 of ``wecjax.study.fused_solver`` at ``--tol``, loop kernels, one process). Run it
+pinned to one CPU (``taskset -c 1``) for the one-thread picture of a pool worker. After a
+compile and one untimed call, ``--calls`` calls are traced; the script prints the wall per
+call and the XLA kernels (thunks) that took the most time per call, with how often each ran.
+A loop compiled as one kernel (``batched.request_loop_kernels``) shows as one entry: the fused
+solver's inner loop of ``steps_per_write`` step attempts is the ``call.*`` run once per group
+of steps; the outer ``while.*`` entry contains it.
+
+    taskset -c 1 python benchmarks/profile_ensemble.py [--realizations 8] [--duration 300] [--tol 1e-4] [--top 25] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import glob
+import gzip
+import json
+import sys
+import tempfile
+import time
+
+from wecjax import batched
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--realizations", type=int, default=8)
+    p.add_argument("--duration", type=float, default=300.0)
+    p.add_argument("--t-start", type=float, default=100.0)
+    p.add_argument("--tol", type=float, default=1e-4)
+    p.add_argument("--calls", type=int, default=2)
+    p.add_argument("--top", type=int, default=25)
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args()
+    if not batched.request_loop_kernels():
+        sys.exit("request_loop_kernels needs a process whose JAX backend has not started")
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    import wecjax
+    from wecjax import montecarlo as mc
+    from wecjax.study import fused_solver
+
+    params = wecjax.reference_config()
+    sea = wecjax.SeaState(4.25, 9.5)
+    levels = mc.default_levels(params, 0.05)
+    keys = jax.random.split(jax.random.PRNGKey(0), args.realizations)
+    solver = fused_solver("compressible", args.tol)
+    settings = mc.StreamSettings(duration=args.duration, t_start=args.t_start, chunk=50.0, soft_width=None, rtol=args.tol,
+                                 atol=args.tol, pcoeff=0.2, icoeff=0.4, max_steps_per_chunk=400_000)
+    fn = jax.jit(lambda prm, k: mc.ensemble_statistics(prm, sea, k, levels, settings=settings, solver=solver))
+    t = time.perf_counter()
+    sums = jax.block_until_ready(fn(params, keys))
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    sums = jax.block_until_ready(fn(params, keys))
+    wall = time.perf_counter() - t
+    with tempfile.TemporaryDirectory() as tmp:
+        jax.profiler.start_trace(tmp, create_perfetto_trace=True)
+        for _ in range(args.calls):
+            jax.block_until_ready(fn(params, keys))
+        jax.profiler.stop_trace()
+        path = glob.glob(f"{tmp}/**/*perfetto_trace.json.gz", recursive=True)[-1]
+        events = json.load(gzip.open(path))
+    events = events["traceEvents"] if isinstance(events, dict) else events
+    total, count = collections.Counter(), collections.Counter()
+    for e in events:
+        if e.get("ph") == "X" and not e["name"].startswith(("ThunkExecutor", "$", "end:")):
+            total[e["name"]] += e["dur"]
+            count[e["name"]] += 1
+    out = sys.stderr if args.json else sys.stdout
+    print(f"{args.realizations} x {args.duration:g} s at {args.tol:g}: compile + first call {first:.1f} s, "
+          f"a call {wall * 1e3:.1f} ms untraced, {float(np.mean(sums.num_steps)):.0f} step attempts per lane", file=out)
+    rows = [{"kernel": k, "ms_per_call": v / 1e3 / args.calls, "runs_per_call": count[k] / args.calls}
+            for k, v in total.most_common(args.top)]
+    for r in rows:
+        print(f"{r['ms_per_call']:9.2f} ms {r['runs_per_call']:7.0f} x  {r['kernel'][:100]}", file=out)
+    if args.json:
+        print(json.dumps({"settings": vars(args), "first_call_s": first, "wall_s": wall,
+                          "mean_steps": float(np.mean(sums.num_steps)), "kernels": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
