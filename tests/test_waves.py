@@ -85,9 +85,12 @@ def test_excitation_table_matches_direct_sum_at_grid_points(hydro, t0, n, row):
 
 def test_excitation_row_must_be_positive(hydro):
     w = wecjax.realize(jax.random.PRNGKey(0), wecjax.SeaState(hs=4.25, tp=9.5))
-    for row in (0, 2.5):
+    for row in (0, 2.5, True):
         with pytest.raises(ValueError, match="row"):
             excitation_history(w, hydro.omega, hydro.excitation, 10.0, row=row)
+    # any integral type will do
+    same = excitation_history(w, hydro.omega, hydro.excitation, 10.0, row=np.int64(7))
+    np.testing.assert_array_equal(same.force, excitation_history(w, hydro.omega, hydro.excitation, 10.0, row=7).force)
 
 
 def test_excitation_is_differentiable_in_hs(hydro):

@@ -26,6 +26,7 @@ Everything is jnp, so F is differentiable with respect to Hs, Tp and the body's 
 from __future__ import annotations
 
 import math
+import numbers
 
 import equinox as eqx
 import jax
@@ -203,7 +204,7 @@ def excitation_history(
         n = int(round((t1 - t0) / dt)) + 1
     if row is None:
         row = max(1, math.isqrt(n - 1) + 1)
-    if not (isinstance(row, int) and row >= 1):
+    if not (isinstance(row, numbers.Integral) and not isinstance(row, bool) and row >= 1):
         raise ValueError(f"row must be a positive number of grid points, got {row!r}")
     # Grid point row * r + j, j < row, is tabulated by the angle-addition formula,
     # cos(A + B) = cos A cos B - sin A sin B with A = omega (t0 + dt row r) + phi and
