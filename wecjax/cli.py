@@ -377,10 +377,8 @@ def cmd_run(args) -> int:
 def _optimise_solver(differentiation: str = "forward"):
     from .batched import FusedSolver, loop_kernels_active
 
-    if loop_kernels_active():
-        return FusedSolver(method="kvaerno3", low_rank_newton=False, steps_per_write=32, max_lanes=8,
-                           differentiation=differentiation)
-    return FusedSolver(method="kvaerno3", low_rank_newton=False, differentiation=differentiation)
+    kernels = dict(steps_per_write=32, max_lanes=8) if loop_kernels_active() else {}
+    return FusedSolver(method="kvaerno3", low_rank_newton=False, differentiation=differentiation, **kernels)
 
 
 def cmd_optimise(args) -> int:

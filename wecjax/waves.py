@@ -203,7 +203,7 @@ def excitation_history(
     if n is None:
         n = int(round((t1 - t0) / dt)) + 1
     if row is None:
-        row = max(1, math.isqrt(n - 1) + 1)
+        row = math.isqrt(n - 1) + 1
     if not (isinstance(row, numbers.Integral) and not isinstance(row, bool) and row >= 1):
         raise ValueError(f"row must be a positive number of grid points, got {row!r}")
     # Grid point row * r + j, j < row, is tabulated by the angle-addition formula,
