@@ -232,6 +232,15 @@ def make_solver(solver: str, rtol: float | None = None):
     return (getattr(diffrax, solver, None) or getattr(rosenbrock, solver))()
 
 
+def stream_settings(T, t_start, *, rtol, atol, pcoeff=0.2, icoeff=0.4):
+    """The streaming statistics' settings of the throughput case (50 s chunks, hard level
+    crossings), for every script that runs its fused ensemble."""
+    from wecjax import montecarlo as mc
+
+    return mc.StreamSettings(duration=T, t_start=t_start, chunk=50.0, soft_width=None, rtol=rtol, atol=atol,
+                             pcoeff=pcoeff, icoeff=icoeff, max_steps_per_chunk=400_000)
+
+
 def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kvaerno3", pcoeff=0.2, icoeff=0.4, repeats=1):
     """wecjax's streaming statistics (jit + vmap over ``keys``): per-realization bore profiles and
     ring wear, the best wall time of ``repeats`` calls after the first, and compile time."""
@@ -240,8 +249,7 @@ def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kv
     from wecjax import montecarlo as mc
     from wecjax.wear import bore_wear_rate, ring_wear_rate
 
-    settings = mc.StreamSettings(duration=T, t_start=t_start, chunk=50.0, soft_width=None, rtol=rtol, atol=atol,
-                                 pcoeff=pcoeff, icoeff=icoeff, max_steps_per_chunk=400_000)
+    settings = stream_settings(T, t_start, rtol=rtol, atol=atol, pcoeff=pcoeff, icoeff=icoeff)
     made = make_solver(solver, rtol) if isinstance(solver, str) else solver
 
     def fn(p, k):

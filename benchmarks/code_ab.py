@@ -40,8 +40,8 @@ params = wecjax.reference_config()
 sea = wecjax.SeaState(4.25, 9.5)
 levels = mc.default_levels(params, 0.05)
 keys = jax.random.split(jax.random.PRNGKey(0), nr)
-settings = mc.StreamSettings(duration=T, t_start=500.0, chunk=50.0, soft_width=None, rtol=tol, atol=tol,
-                             pcoeff=0.2, icoeff=0.4, max_steps_per_chunk=400_000)
+import _harness as hz  # this checkout's harness, the same for both trees
+settings = hz.stream_settings(T, 500.0, rtol=tol, atol=tol)
 solver = fused_solver("compressible", tol)
 fn = jax.jit(lambda p, k: mc.ensemble_statistics(p, sea, k, levels, settings=settings, solver=solver))
 t = time.perf_counter(); s = jax.block_until_ready(fn(params, keys)); first = time.perf_counter() - t
@@ -55,7 +55,7 @@ print(json.dumps({"wecjax": wecjax.__file__, "first_call_s": first, "walls_s": w
 
 
 def run(tree: Path, args) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(tree))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tree), str(HERE / "benchmarks")]))
     cmd = ["taskset", "-c", str(args.cpu), sys.executable, "-c", CHILD, str(args.realizations), str(args.duration),
            str(args.tol), str(args.repeats)]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True, cwd="/")

@@ -24,8 +24,12 @@ import json
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 from wecjax import batched
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _harness as hz  # noqa: E402
 
 
 def main():
@@ -54,8 +58,7 @@ def main():
     levels = mc.default_levels(params, 0.05)
     keys = jax.random.split(jax.random.PRNGKey(0), args.realizations)
     solver = fused_solver("compressible", args.tol)
-    settings = mc.StreamSettings(duration=args.duration, t_start=args.t_start, chunk=50.0, soft_width=None, rtol=args.tol,
-                                 atol=args.tol, pcoeff=0.2, icoeff=0.4, max_steps_per_chunk=400_000)
+    settings = hz.stream_settings(args.duration, args.t_start, rtol=args.tol, atol=args.tol)
     fn = jax.jit(lambda prm, k: mc.ensemble_statistics(prm, sea, k, levels, settings=settings, solver=solver))
     t = time.perf_counter()
     sums = jax.block_until_ready(fn(params, keys))
