@@ -31,6 +31,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import wecjax  # noqa: E402
+from wecjax import batched  # noqa: E402
 from wecjax import montecarlo as mc  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -47,8 +48,12 @@ def main():
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--processes", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-loop-kernels", action="store_true",
+                   help="leave XLA's small-while-loop threshold at its default (throughput.py requests the loop kernels)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
+    if not args.no_loop_kernels and not batched.request_loop_kernels():  # as throughput.py does; the pools inherit it
+        sys.exit("request_loop_kernels needs a process whose JAX backend has not started")
     log = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     load = os.getloadavg()[0]
     params = wecjax.reference_config()
@@ -77,7 +82,8 @@ def main():
         log(f"{s:24s} median {med[s]:8.1f}, {ratios[s]:.3f}x {base}; wear error against {base}: {diffs[s]:.2e}")
     if args.json:
         print(json.dumps({"realizations": args.realizations, "duration_s": T, "tol": args.tol, "processes": args.processes,
-                          "runs": runs, "median_throughput": med, "ratio_to_first": ratios, "wear_error_to_first": diffs,
+                          "loop_kernels": batched.loop_kernels_active(), "runs": runs, "median_throughput": med,
+                          "ratio_to_first": ratios, "wear_error_to_first": diffs,
                           "machine": {"cpu_model": hz.cpu_model(), "nproc": os.cpu_count(), "load_average_at_start": load}}, indent=1))
 
 

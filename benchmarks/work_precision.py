@@ -9,6 +9,8 @@ run made with the same case. Writes work_precision.png and, with ``--json``, the
 
     python benchmarks/work_precision.py --json > wp.json       # ~25 min here
     python benchmarks/work_precision.py --duration 300 --t-start 100 --tolerances 1e-4 1e-6
+    python benchmarks/work_precision.py --json --loop-kernels --realizations 4 --tolerances 1e-3 5e-4 2e-4 1e-4 \
+        --variants "fused Kvaerno4 (wecjax.batched), PID (0.2, 0.4) [fast path]"   # throughput.py's solver
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _harness as hz  # noqa: E402
 
 import wecjax  # noqa: E402
+from wecjax import batched  # noqa: E402
 from wecjax import montecarlo as mc  # noqa: E402
 
 VARIANTS = {
@@ -41,6 +44,7 @@ VARIANTS = {
     "fused Kvaerno4 (wecjax.batched), PID (0.2, 0.4) [fast path]": dict(solver="fused", pcoeff=0.2, icoeff=0.4),
     "fused Kvaerno4, 2 Newton iterations": dict(solver="fused-kvaerno4-newton2", pcoeff=0.2, icoeff=0.4),
     "fused Kvaerno4, at most 3 Newton iterations": dict(solver="fused-newton3", pcoeff=0.2, icoeff=0.4),
+    "fused Kvaerno3 with the loose-tolerance settings (cuts, filter, 5 iterations)": dict(solver="fused-kvaerno3-loose", pcoeff=0.2, icoeff=0.4),
     "Kvaerno3, PID (0.2, 0.4) [default]": dict(solver="Kvaerno3", pcoeff=0.2, icoeff=0.4),
     "Kvaerno3, I controller": dict(solver="Kvaerno3", pcoeff=0.0, icoeff=1.0),
     "Kvaerno4, PID (0.2, 0.4)": dict(solver="Kvaerno4", pcoeff=0.2, icoeff=0.4),
@@ -60,8 +64,13 @@ def main():
     p.add_argument("--foreign", help="a throughput.py --json record to overlay")
     p.add_argument("--reference-cache", default="results/benchmarks/reference.npz", help="shared with throughput.py")
     p.add_argument("--out", default="results")
+    p.add_argument("--loop-kernels", action="store_true",
+                   help="request XLA's whole-loop kernels first, as wecjax run and throughput.py do "
+                        "(wecjax.batched.request_loop_kernels); the 'fused' variant then has throughput.py's settings")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
+    if args.loop_kernels and not batched.request_loop_kernels():
+        sys.exit("request_loop_kernels needs a process whose JAX backend has not started")
     log = sys.stderr if args.json else sys.stdout
     params = wecjax.reference_config()
     sea = wecjax.SeaState(4.25, 9.5)
@@ -75,7 +84,8 @@ def main():
         for tol in args.tolerances:
             r = hz.wecjax_wear(params, sea, keys, levels, T, t0, rtol=tol, atol=tol, repeats=1, **VARIANTS[name])
             err = hz.errors(r["bore"], r["ring"], ref) if r["ok"] else float("inf")
-            row = {"method": f"wecjax {name}", "tol": tol, "error": err, "wall_s": r["wall_s"],
+            per = [hz.wear_error(b, g, rb, rg) for b, g, rb, rg in zip(r["bore"], r["ring"], ref["bore"], ref["ring"])]
+            row = {"method": f"wecjax {name}", "tol": tol, "error": err, "per_realization_error": per, "wall_s": r["wall_s"],
                    "throughput": args.realizations * T / r["wall_s"], "steps": r["steps"], "failed": r["failed"]}
             points.append(row)
             print(f"{row['method']:45s} tol {tol:6.0e}: error {err:.2e}, {row['throughput']:7.1f} realization-s per wall-s, "
@@ -102,7 +112,8 @@ def main():
     fig.savefig(out / "work_precision.png", dpi=120)
     print(f"wrote {out / 'work_precision.png'}", file=log)
     if args.json:
-        print(json.dumps({"points": points, "realizations": args.realizations, "duration_s": T, "t_start_s": t0}, indent=1, default=float))
+        print(json.dumps({"points": points, "realizations": args.realizations, "duration_s": T, "t_start_s": t0,
+                          "loop_kernels": batched.loop_kernels_active(), "cpu_model": hz.cpu_model()}, indent=1, default=float))
 
 
 if __name__ == "__main__":
