@@ -201,8 +201,8 @@ def foreign_inputs(params, exc_list, T, t_start, levels, sample_dt=0.01):
 def make_solver(solver: str, rtol: float | None = None):
     """A wecjax solver by name: a diffrax solver ("Kvaerno3", ...), one of ``wecjax.solvers``
     ("Rodas3", "Ros3p"), or the fused ensemble integrator: "fused" (Kvaerno4, as ``wecjax run`` uses it for the
-    compressible model), "fused-plain" (Kvaerno3 without the valve-aware Newton iteration, as ``wecjax optimise``
-    uses it), "fused-newton3" ("fused" at a loose tolerance, with the cuts at the valves' kinks but at most 3 Newton iterations instead of 5), "fused-kvaerno3-loose" ("fused" at a loose tolerance, cuts, filter and up to 5 iterations, with Kvaerno3 instead of Kvaerno4), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
+    compressible model; at tolerances looser than 1e-5 Kvaerno3 with its loose-tolerance settings), "fused-plain" (Kvaerno3 without the valve-aware Newton iteration, as ``wecjax optimise``
+    uses it), "fused-newton3" ("fused" at a loose tolerance, with the cuts at the valves' kinks but at most 3 Newton iterations instead of 5), "fused-kvaerno4-loose" ("fused" at a loose tolerance, cuts, filter and up to 5 iterations, with Kvaerno4, as before 2026-12-21, instead of Kvaerno3), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
     the radiation states: every state's Jacobian tangent and one 13 x 13 inverse), "fused-rodas3", "fused-kvaerno4-newton2" (Kvaerno4
     with 2 Newton iterations per stage instead of 3)."""
     import diffrax
@@ -220,12 +220,12 @@ def make_solver(solver: str, rtol: float | None = None):
         from wecjax.study import fused_solver
 
         return dataclasses.replace(fused_solver("compressible", 1e-4), newton_iterations=3, cut_at_switches=True)
-    if solver == "fused-kvaerno3-loose":  # "fused" at a loose tolerance with Kvaerno3's tableau instead of Kvaerno4's
+    if solver == "fused-kvaerno4-loose":  # "fused" at a loose tolerance with Kvaerno4's tableau (before 2026-12-21)
         import dataclasses
 
         from wecjax.study import fused_solver
 
-        return dataclasses.replace(fused_solver("compressible", 1e-4), method="kvaerno3")
+        return dataclasses.replace(fused_solver("compressible", 1e-4), method="kvaerno4")
     if solver == "fused-plain":  # without the valve-aware Newton iteration
         return batched.FusedSolver(low_rank_newton=False)
     if solver == "fused-full-jacobian":  # "fused" without the radiation states' linear block

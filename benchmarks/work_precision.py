@@ -10,7 +10,7 @@ run made with the same case. Writes work_precision.png and, with ``--json``, the
     python benchmarks/work_precision.py --json > wp.json       # ~25 min here
     python benchmarks/work_precision.py --duration 300 --t-start 100 --tolerances 1e-4 1e-6
     python benchmarks/work_precision.py --json --loop-kernels --realizations 4 --tolerances 1e-3 5e-4 2e-4 1e-4 \
-        --variants "fused Kvaerno4 (wecjax.batched), PID (0.2, 0.4) [fast path]"   # throughput.py's solver
+        --variants "fused Kvaerno4 (wecjax.batched), PID (0.2, 0.4) [fast path]"   # throughput.py's solver ("fused")
 """
 
 from __future__ import annotations
@@ -41,10 +41,12 @@ VARIANTS = {
     "fused Kvaerno3 (wecjax.batched), PID (0.2, 0.4)": dict(solver="fused-kvaerno3", pcoeff=0.2, icoeff=0.4),
     "fused Kvaerno3 without the valve-aware Newton iteration": dict(solver="fused-plain", pcoeff=0.2, icoeff=0.4),
     "fused Rodas3 (wecjax.batched), PID (0.2, 0.4)": dict(solver="fused-rodas3", pcoeff=0.2, icoeff=0.4),
+    # wecjax run's fused solver (wecjax.study.fused_solver): Kvaerno4, but since 2026-12-21 Kvaerno3 at tolerances
+    # looser than 1e-5 with --loop-kernels (the name is kept for the older records and commands)
     "fused Kvaerno4 (wecjax.batched), PID (0.2, 0.4) [fast path]": dict(solver="fused", pcoeff=0.2, icoeff=0.4),
     "fused Kvaerno4, 2 Newton iterations": dict(solver="fused-kvaerno4-newton2", pcoeff=0.2, icoeff=0.4),
     "fused Kvaerno4, at most 3 Newton iterations": dict(solver="fused-newton3", pcoeff=0.2, icoeff=0.4),
-    "fused Kvaerno3 with the loose-tolerance settings (cuts, filter, 5 iterations)": dict(solver="fused-kvaerno3-loose", pcoeff=0.2, icoeff=0.4),
+    "fused Kvaerno4 with the loose-tolerance settings (cuts, filter, 5 iterations; 'fused' before 2026-12-21)": dict(solver="fused-kvaerno4-loose", pcoeff=0.2, icoeff=0.4),
     "Kvaerno3, PID (0.2, 0.4) [default]": dict(solver="Kvaerno3", pcoeff=0.2, icoeff=0.4),
     "Kvaerno3, I controller": dict(solver="Kvaerno3", pcoeff=0.0, icoeff=1.0),
     "Kvaerno4, PID (0.2, 0.4)": dict(solver="Kvaerno4", pcoeff=0.2, icoeff=0.4),

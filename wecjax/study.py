@@ -146,7 +146,7 @@ def _rounds(todo, n_devices: int):
 
 def _solver(settings: StudySettings, model_name: str):
     """The fused solver for ``model_name``: Kvaerno4 for the compressible model (faster and more
-    accurate there), Kvaerno3 for the incompressible one (Kvaerno4's step collapses on its stick
+    accurate there, at the default tolerance; see :func:`fused_solver`), Kvaerno3 for the incompressible one (Kvaerno4's step collapses on its stick
     band; see ``FusedSolver.method``); None for the diffrax path."""
     if settings.solver != "fused":
         return None
@@ -165,16 +165,20 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     with 3 at 1e-4, 0.48 against 0.50 s at 1e-5, 0.72 against 0.66 s at 1e-6, where the cuts
     alone gain nothing either, 0.657 s against 0.655 s without; 8-11 s more compile), and the
     step sizes are controlled by the filtered error estimate (``FusedSolver.filter_error``: 10 %
-    fewer steps at 1e-4 for the same wear error). So at ``wecjax run``'s 1e-6 the solver is as
-    it was before the cuts."""
+    fewer steps at 1e-4 for the same wear error). With those settings Kvaerno3 is the faster
+    tableau (since 2026-12-21: 32 x 1500 s at 1e-4, two pinned processes, 1.061x and 1.073x
+    Kvaerno4's realization-s per wall-s in two rounds with 13 % more steps; the wear-profile
+    error of the 4 check realizations 7.0e-3 against 7.1e-3; 13 s less compile;
+    ``benchmarks/ensemble_ab.py``, ``benchmarks/work_precision.py``). So at ``wecjax run``'s
+    1e-6 the solver is as it was before the cuts: Kvaerno4, 3 iterations, the plain estimate."""
     if model_name not in ("compressible", "incompressible"):
         raise ValueError(f"model_name must be 'compressible' or 'incompressible', got {model_name!r}")
     kernels = loop_kernels_active()
     lanes = 8 if kernels else None
     if model_name == "compressible":
         loose = kernels and rtol > 1e-5
-        return FusedSolver(method="kvaerno4", newton_iterations=5 if loose else 3, cut_at_switches=loose, filter_error=loose,
-                           steps_per_write=32, max_lanes=lanes)
+        return FusedSolver(method="kvaerno3" if loose else "kvaerno4", newton_iterations=5 if loose else 3,
+                           cut_at_switches=loose, filter_error=loose, steps_per_write=32, max_lanes=lanes)
     return FusedSolver(method="kvaerno3", steps_per_write=32, max_lanes=lanes)
 
 
