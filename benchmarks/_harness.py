@@ -201,7 +201,7 @@ def foreign_inputs(params, exc_list, T, t_start, levels, sample_dt=0.01):
 def make_solver(solver: str, rtol: float | None = None):
     """A wecjax solver by name: a diffrax solver ("Kvaerno3", ...), one of ``wecjax.solvers``
     ("Rodas3", "Ros3p"), or the fused ensemble integrator: "fused" (Kvaerno4, as ``wecjax run`` uses it for the
-    compressible model; at tolerances looser than 1e-5 Kvaerno3 with its loose-tolerance settings), "fused-plain" (Kvaerno3 without the valve-aware Newton iteration, as ``wecjax optimise``
+    compressible model; with loop kernels and a tolerance looser than 1e-5, Kvaerno3 with its loose-tolerance settings), "fused-plain" (Kvaerno3 without the valve-aware Newton iteration, as ``wecjax optimise``
     uses it), "fused-newton3" ("fused" at a loose tolerance, with the cuts at the valves' kinks but at most 3 Newton iterations instead of 5), "fused-kvaerno4-loose" ("fused" at a loose tolerance, cuts, filter and up to 5 iterations, with Kvaerno4, as before 2026-12-21, instead of Kvaerno3), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
     the radiation states: every state's Jacobian tangent and one 13 x 13 inverse), "fused-rodas3", "fused-kvaerno4-newton2" (Kvaerno4
     with 2 Newton iterations per stage instead of 3)."""
