@@ -173,7 +173,8 @@ class FusedSolver(eqx.Module):
             fewer steps: on the throughput case (4 x 1500 s against the 1e-9 reference) it is
             more accurate at every tolerance from 1e-5 down (4.6e-7 against 3.6e-6 at 1e-6) and
             1.1x, 1.4x, 1.8x as fast at 1e-5, 1e-6, 1e-7 (``benchmarks/work_precision.py``), so
-            ``wecjax run`` uses it there. It is not the default because at the incompressible
+            ``wecjax run`` uses it there (at looser tolerances, with ``cut_at_switches`` and
+            ``filter_error``, Kvaerno3 is the faster: :func:`wecjax.study.fused_solver`). It is not the default because at the incompressible
             model's stick-band edge (|V| = 1e-3 m/s) dV/dt drops across the edge in the
             direction of motion (measured: 1.79 outside, 0.08 m/s^2 inside), so for steps that
             would cross it the implicit stage equations have no solution; Kvaerno4's steps then
