@@ -214,18 +214,14 @@ def make_solver(solver: str, rtol: float | None = None):
         from wecjax.study import fused_solver
 
         return fused_solver("compressible", 1e-6 if rtol is None else rtol)
-    if solver == "fused-newton3":  # "fused" at a loose tolerance, with the cuts, at most 3 Newton iterations per stage
+    if solver in ("fused-newton3", "fused-kvaerno4-loose"):  # "fused" at a loose tolerance, with one setting changed
         import dataclasses
 
         from wecjax.study import fused_solver
 
-        return dataclasses.replace(fused_solver("compressible", 1e-4), newton_iterations=3, cut_at_switches=True)
-    if solver == "fused-kvaerno4-loose":  # "fused" at a loose tolerance with Kvaerno4's tableau (before 2026-12-21)
-        import dataclasses
-
-        from wecjax.study import fused_solver
-
-        return dataclasses.replace(fused_solver("compressible", 1e-4), method="kvaerno4")
+        change = {"fused-newton3": dict(newton_iterations=3, cut_at_switches=True),  # at most 3 Newton iterations
+                  "fused-kvaerno4-loose": dict(method="kvaerno4")}[solver]  # Kvaerno4's tableau (before 2026-12-21)
+        return dataclasses.replace(fused_solver("compressible", 1e-4), **change)
     if solver == "fused-plain":  # without the valve-aware Newton iteration
         return batched.FusedSolver(low_rank_newton=False)
     if solver == "fused-full-jacobian":  # "fused" without the radiation states' linear block
