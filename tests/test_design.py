@@ -37,12 +37,19 @@ def test_design_round_trip_and_bounds(params):
         dz.Design.from_physical({**{k: float(v) for k, v in values.items()}, "volume": 1.0})
 
 
+# The tests that share the module's gradient fixtures run on one pytest-xdist worker
+# (pyproject.toml's --dist loadgroup): spread over both, each worker computed the 64-90 s
+# reverse-mode fixture again.
+_SHARED_GRADIENTS = pytest.mark.xdist_group("design_gradients")
+
+
 @pytest.fixture(scope="module")
 def reverse_gradient(setup):
     params, obj, keys = setup
     return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params))(dz.Design.of(params))
 
 
+@_SHARED_GRADIENTS
 def test_objective_gradient_matches_finite_differences_for_every_parameter(setup, reverse_gradient):
     params, obj, keys = setup
     d = dz.Design.of(params)
@@ -62,6 +69,7 @@ def fused_forward_gradient(setup):
     return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=FusedSolver()))(dz.Design.of(params))
 
 
+@_SHARED_GRADIENTS
 def test_forward_mode_gradient_through_the_fused_solver_matches_reverse_mode(setup, reverse_gradient, fused_forward_gradient):
     # Two independent routes to dJ/du: forward mode through the fused ensemble solver against
     # reverse mode through the diffrax solves (itself checked against finite differences above).
@@ -82,6 +90,7 @@ def fused_reverse_gradient(setup):
     return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=solver))(dz.Design.of(params))
 
 
+@_SHARED_GRADIENTS
 def test_reverse_mode_through_the_fused_solver_matches_both_other_routes(reverse_gradient, fused_forward_gradient,
                                                                          fused_reverse_gradient):
     # The fused solver's discrete adjoint against reverse mode through the diffrax solves (as
