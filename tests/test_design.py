@@ -39,14 +39,22 @@ def test_design_round_trip_and_bounds(params):
 
 # The tests that share the module's gradient fixtures run on one pytest-xdist worker
 # (pyproject.toml's --dist loadgroup): spread over both, each worker computed the 64-90 s
-# reverse-mode fixture again.
+# reverse-mode fixture again (and the fused reverse-mode one).
 _SHARED_GRADIENTS = pytest.mark.xdist_group("design_gradients")
 
 
 @pytest.fixture(scope="module")
-def reverse_gradient(setup):
-    params, obj, keys = setup
-    return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params))(dz.Design.of(params))
+def reverse_value_and_grad(setup):
+    """Reverse mode through the diffrax solves, jitted with the keys as an argument (so a test
+    can call it on other keys of the same shape without tracing it again: ~50 s here)."""
+    params, obj, _ = setup
+    return eqx.filter_jit(lambda d, k: dz.value_and_grad(d, k, obj, params))
+
+
+@pytest.fixture(scope="module")
+def reverse_gradient(setup, reverse_value_and_grad):
+    params, _, keys = setup
+    return reverse_value_and_grad(dz.Design.of(params), keys)
 
 
 @_SHARED_GRADIENTS
@@ -110,13 +118,17 @@ def test_reverse_mode_through_the_fused_solver_matches_both_other_routes(reverse
         assert abs(float(g.u[name]) - float(g_fwd.u[name])) < 5e-3 * largest, name
 
 
-def test_vmap_of_grad_over_realizations(setup):
+@_SHARED_GRADIENTS
+def test_vmap_of_grad_over_realizations(setup, reverse_value_and_grad):
     params, obj, keys = setup
     d = dz.Design.of(params)
-    # Each under one jit, as a user would call them (97 s unjitted against 77 s, one run).
+    # Under one jit, as a user would call it (97 s unjitted against 77 s, one run).
     per = eqx.filter_jit(jax.vmap(lambda k: eqx.filter_grad(lambda d: dz.evaluate(d, k[None], obj, params)[0])(d)))(keys)
     assert per.u["half_length"].shape == (2,)
-    one = eqx.filter_jit(eqx.filter_grad(lambda d: dz.evaluate(d, keys[1:], obj, params)[0]))(d)
+    # Realization 1's gradient without vmap: the ensemble of two copies of its key has the
+    # statistics, and so the J, of that one realization (a mean of equal terms), and reuses the
+    # compiled ensemble gradient instead of tracing a one-realization program.
+    _, one = reverse_value_and_grad(d, jnp.stack([keys[1], keys[1]]))
     # Agreement to the gradient's own accuracy (~1-3 % against finite differences): batched
     # linear algebra rounds differently and moves adaptive steps relative to the valve kinks.
     assert float(per.u["volume"][1]) == pytest.approx(float(one.u["volume"]), rel=0.05)
@@ -202,6 +214,7 @@ def test_several_sea_states_weight_linearly(params):
         dz.WearObjective(sea_states=seas, weights=(1.0,), **common)
 
 
+@_SHARED_GRADIENTS
 def test_fused_gradient_on_two_devices_matches_one_device(setup, fused_reverse_gradient):
     # In a fresh process with 2 JAX CPU devices, value_and_grad with the fused solver in reverse
     # mode (wecjax optimise --gradient reverse) splits the realizations over the devices (the discrete

@@ -444,6 +444,22 @@ def matvec(m, x):
     return jnp.einsum("ijb,jb->ib", m, x)
 
 
+def _lanes_first(m):
+    """A matrix (n, n, B) that several mat-vecs use, laid out lanes first: (B, n, n).
+
+    XLA's CPU dot wants its batch dimension major, so for a lanes-last matrix (the layout in
+    which :func:`inverse`'s element-wise updates vectorise over lanes) it re-lays the matrix
+    out at each mat-vec that uses it. Moved once, the matrix is copied once per step. On the
+    throughput case (8 lanes x 600 s at 1e-4, ``benchmarks/code_ab.py``, 6 rounds): 1.045x the
+    realization-s per wall-s (1.015-1.088x; ``code_ab_lanes_first_2026-12-22.json``)."""
+    return jnp.moveaxis(m, -1, 0)
+
+
+def _matvec_lanes_first(m, x):
+    """``m @ x`` lane by lane for m (B, n, n) (:func:`_lanes_first`) and x (n, B)."""
+    return jnp.einsum("bij,jb->ib", m, x)
+
+
 # A Newton step that would take a check valve across its kink (its pressure drop through zero) is
 # cut short, once per valve and stage, to land this fraction of the drop short of the kink, on the
 # open side (see _newton).
@@ -453,7 +469,7 @@ _KINK_MARGIN = 1e-3
 def _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live):
     """Simplified Newton on the stage equation z - base - hg f(t_i, z, args, *f_consts) = 0 from
     the predictor z, lane by lane (arrays batch-last), with the iteration matrix ``m_inv`` =
-    (I - hg J)^-1, at most ``integrator.newton_iterations`` iterations and the convergence test
+    (I - hg J)^-1 (lanes first, (B, n, n): :func:`_lanes_first`), at most ``integrator.newton_iterations`` iterations and the convergence test
     ``.newton_tolerance``; a lane whose iteration has not converged rejects its step.
     Straight-line code that XLA fuses, lanes iterating in lockstep. The first three iterations
     always run; the rest run, all lanes together, in a loop that stops once every lane in
@@ -525,7 +541,7 @@ def _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts, slopes
     correction (M^-1 - hg dk_k a_k b_k^T)^-1 r = M r + M a_k hg dk_k b_k^T M r / (1 - hg dk_k b_k^T M a_k)
     for the slopes' change dk = kappa(z) - kappa0 (Sherman-Morrison, term by term); ``slopes``:
     kappa(z) if already at hand."""
-    dz = matvec(m_inv, r)
+    dz = _matvec_lanes_first(m_inv, r)
     if correction is not None:
         kappa0, m_a, lr_bv, b_m_a = correction
         if slopes is None:
@@ -748,14 +764,14 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
         # simplified Newton with M = (I - h gamma J)^-1 from the step's start.
         tab = _ESDIRK[integrator.method][0]
         g = float(tab.a_diagonal[1])
-        m_inv = invert(eye - (h * g) * s.jac)
+        m_inv = _lanes_first(invert(eye - (h * g) * s.jac))
         correction = None
         if lr_b is not None:
             # J = (rest) + a diag(kappa) b^T, with kappa jumping as valves open and shut: each
             # iteration corrects M for kappa at its iterate, term by term (Sherman-Morrison; exact
             # when one kappa has changed since the step's start, an approximation when several have).
             kappa0, lr_a, lr_bv = lr_b(s.u, args)
-            m_a = jnp.einsum("ijb,jkb->ikb", m_inv, lr_a)  # M a_k
+            m_a = jnp.einsum("bij,jkb->ikb", m_inv, lr_a)  # M a_k
             correction = (kappa0, m_a, lr_bv, jnp.einsum("jkb,jkb->kb", lr_bv, m_a))  # ..., b_k^T M a_k
         # Under jax.jvp a stage's tangent comes from the linearised stage equation at the converged
         # stage (a custom_jvp, to which the functions' closed-over values, the parameters among
@@ -786,7 +802,7 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
         u1 = z
         e = h * sum(float(tab.b_error[j]) * ks[j] for j in range(len(ks)))
         if integrator.filter_error:  # (I - h gamma J)^-1 e, with the step's iteration matrix
-            e = matvec(m_inv, e)
+            e = _matvec_lanes_first(m_inv, e)
         return u1, e, conv_all, interior
 
     stages = rosenbrock_stages if integrator.method in _TABLEAUS else esdirk_stages
