@@ -448,8 +448,9 @@ def _lanes_first(m):
     """A matrix (n, n, B) that several mat-vecs use, laid out lanes first: (B, n, n).
 
     XLA's CPU dot wants its batch dimension major, so for a lanes-last matrix (the layout in
-    which :func:`inverse`'s element-wise updates vectorise over lanes) it re-lays the matrix
-    out at each mat-vec that uses it. Moved once, the matrix is copied once per step. On the
+    which :func:`inverse`'s element-wise updates vectorise over lanes) it inserts copies into a
+    lanes-first layout for the mat-vecs. Moved here once per step, the matrix is in the layout
+    every mat-vec of the step takes. On the
     throughput case (8 lanes x 600 s at 1e-4, ``benchmarks/code_ab.py``, 6 rounds): 1.045x the
     realization-s per wall-s (1.015-1.088x; ``code_ab_lanes_first_2026-12-22.json``)."""
     return jnp.moveaxis(m, -1, 0)
@@ -469,8 +470,8 @@ _KINK_MARGIN = 1e-3
 def _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live):
     """Simplified Newton on the stage equation z - base - hg f(t_i, z, args, *f_consts) = 0 from
     the predictor z, lane by lane (arrays batch-last), with the iteration matrix ``m_inv`` =
-    (I - hg J)^-1 (lanes first, (B, n, n): :func:`_lanes_first`), at most ``integrator.newton_iterations`` iterations and the convergence test
-    ``.newton_tolerance``; a lane whose iteration has not converged rejects its step.
+    (I - hg J)^-1 (lanes first, (B, n, n): :func:`_lanes_first`), at most
+    ``integrator.newton_iterations`` iterations and the convergence test ``.newton_tolerance``; a lane whose iteration has not converged rejects its step.
     Straight-line code that XLA fuses, lanes iterating in lockstep. The first three iterations
     always run; the rest run, all lanes together, in a loop that stops once every lane in
     ``live`` has converged or failed (a converged lane's iterate stops moving, so stopping
