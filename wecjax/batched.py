@@ -471,7 +471,8 @@ def _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args,
     """Simplified Newton on the stage equation z - base - hg f(t_i, z, args, *f_consts) = 0 from
     the predictor z, lane by lane (arrays batch-last), with the iteration matrix ``m_inv`` =
     (I - hg J)^-1 (lanes first, (B, n, n): :func:`_lanes_first`), at most
-    ``integrator.newton_iterations`` iterations and the convergence test ``.newton_tolerance``; a lane whose iteration has not converged rejects its step.
+    ``integrator.newton_iterations`` iterations and the convergence test ``.newton_tolerance``;
+    a lane whose iteration has not converged rejects its step.
     Straight-line code that XLA fuses, lanes iterating in lockstep. The first three iterations
     always run; the rest run, all lanes together, in a loop that stops once every lane in
     ``live`` has converged or failed (a converged lane's iterate stops moving, so stopping
