@@ -450,9 +450,10 @@ def _lanes_first(m):
     XLA's CPU dot wants its batch dimension major, so for a lanes-last matrix (the layout in
     which :func:`inverse`'s element-wise updates vectorise over lanes) it inserts copies into a
     lanes-first layout for the mat-vecs. Moved here once per step, the matrix is in the layout
-    every mat-vec of the step takes. On the
-    throughput case (8 lanes x 600 s at 1e-4, ``benchmarks/code_ab.py``, 6 rounds): 1.045x the
-    realization-s per wall-s (1.015-1.088x; ``code_ab_lanes_first_2026-12-22.json``)."""
+    every mat-vec of the step takes. On the throughput case (8 lanes x 600 s at 1e-4,
+    ``benchmarks/code_ab.py``, 6 rounds): 1.045x the realization-s per wall-s (1.015-1.088x;
+    ``code_ab_lanes_first_2026-12-22.json``). Only the ESDIRK path uses it; the Rosenbrock
+    stages (not a default) keep their lanes-last matrix, unmeasured."""
     return jnp.moveaxis(m, -1, 0)
 
 
