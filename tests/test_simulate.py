@@ -101,40 +101,32 @@ def test_a_failed_member_leaves_the_ensemble_gradient_finite(params):
     assert float(g) == pytest.approx(fd, rel=0.03)
 
 
-# Steps chosen where the central difference is stable to ~1e-3 against h/10 and 10 h (adaptive
-# steps make the discrete solution only piecewise smooth in the parameters at tolerance 1e-7).
-@pytest.mark.parametrize(
-    "where, rel_step",
-    [
-        (lambda p: p.motor.generator_damping, 1e-2),
-        (lambda p: p.cylinder.half_length, 1e-3),
-    ],
-    ids=["generator_damping", "half_length"],
-)
-def test_gradient_matches_finite_differences(params, where, rel_step):
-    t1 = 4.0
-    exc = sea(params, t1=t1)
-    grads = jax.grad(_objective)(params, exc, t1)
-    g = float(where(grads))
-    v = float(where(params))
-    h = rel_step * v
-    up = _objective(eqx.tree_at(where, params, v + h), exc, t1)
-    down = _objective(eqx.tree_at(where, params, v - h), exc, t1)
-    fd = float(up - down) / (2 * h)
-    assert g == pytest.approx(fd, rel=5e-3, abs=0)
-    assert abs(g) > 0
-
-
-def test_gradient_with_respect_to_sea_state(params):
+def test_gradient_matches_finite_differences(params):
+    """jax.grad of a sea state's objective in the machine's parameters and in Hs, each against a
+    central difference. One compiled gradient (and one compiled objective) serves every check:
+    the sea is realized inside the objective, so Hs is an argument like the parameters. (As three
+    tests, each tracing its own gradient, they took 57, 45 and 42 s of a suite run here; as one,
+    43 s alone on one CPU.)"""
     t1 = 4.0
 
-    def objective(hs):
-        exc = wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(hs, 9.5), params.body, t1)
-        return _objective(params, exc, t1)
+    def objective(p, hs):
+        return _objective(p, wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(hs, 9.5), p.body, t1), t1)
 
-    g = float(jax.grad(objective)(2.0))
-    fd = float(objective(2.0 + 2e-2) - objective(2.0 - 2e-2)) / 4e-2
-    assert g == pytest.approx(fd, rel=5e-3)
+    grad = jax.jit(jax.grad(objective, argnums=(0, 1)))
+    value = jax.jit(objective)
+    grads, _ = grad(params, 4.25)
+    # Steps chosen where the central difference is stable to ~1e-3 against h/10 and 10 h (adaptive
+    # steps make the discrete solution only piecewise smooth in the parameters at tolerance 1e-7).
+    for where, rel_step in ((lambda p: p.motor.generator_damping, 1e-2), (lambda p: p.cylinder.half_length, 1e-3)):
+        g = float(where(grads))
+        v = float(where(params))
+        h = rel_step * v
+        fd = float(value(eqx.tree_at(where, params, v + h), 4.25) - value(eqx.tree_at(where, params, v - h), 4.25)) / (2 * h)
+        assert g == pytest.approx(fd, rel=5e-3, abs=0)
+        assert abs(g) > 0
+    _, g_hs = grad(params, 2.0)
+    fd = float(value(params, 2.0 + 2e-2) - value(params, 2.0 - 2e-2)) / 4e-2
+    assert float(g_hs) == pytest.approx(fd, rel=5e-3)
 
 
 def test_failure_is_reported_not_hidden(params):
