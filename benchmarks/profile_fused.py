@@ -74,11 +74,13 @@ def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSol
 
     u0 = jnp.broadcast_to(model.initial_state(params) / scale, (batch, scale.shape[0]))
     low_rank, switches = mc._scaled_low_rank(model, params, scale) if solver.low_rank_newton else (None, None)
+    support = model.low_rank_support(params) if low_rank else None
     options.setdefault("linear_block", mc._scaled_linear_block(model, params, scale) if solver.linear_block else None)
     solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, dt, int(round(duration / dt)), solver, rtol=tol,
                                                          atol=tol, event=event, low_rank_jacobian=low_rank,
-                                                         low_rank_switches=switches, **options))
-    return SimpleNamespace(exc=exc, rhs=rhs, u0=u0, low_rank=low_rank, switches=switches, solve=solve,
+                                                         low_rank_switches=switches,
+                                                         low_rank_support=support, **options))
+    return SimpleNamespace(exc=exc, rhs=rhs, u0=u0, low_rank=low_rank, switches=switches, support=support, solve=solve,
                            linear_block=options["linear_block"])
 
 
@@ -142,20 +144,23 @@ def main():
     per_step_counts = {"rhs": iterations, "value + Jacobian": 1, "inverse": 1,
                        "mat-vec (a solve)": iterations, "sample scatter": 1}
     if low_rank is not None:
-        # As in batched.esdirk_stages: the factors and M a once per step; slopes and the correction per iteration.
+        # As in batched.esdirk_stages: the factors and M a once per step (over the valves' support,
+        # with the matrix lanes first); slopes and the correction per iteration.
         lr_b = jax.vmap(lambda u: low_rank(u, None), in_axes=1, out_axes=(1, 2, 2))
         kappa_b = jax.vmap(lambda u: switches(u, None), in_axes=1, out_axes=1)
         kappa0, lr_a, lr_bv = lr_b(ut)
-        m_a = jnp.einsum("ijb,jkb->ikb", inv, lr_a)
-        b_m_a = jnp.einsum("jkb,jkb->kb", lr_bv, m_a)
+        inv_lanes = batched._lanes_first(inv)
+        m_a = batched._inverse_times_low_rank(inv_lanes, lr_a, case.support)
+        b_m_a = batched._low_rank_dot(lr_bv, m_a, case.support)
         dk = kappa0 * 1e-3
 
         def factors(u):
             _, a, b = lr_b(u)
-            return u + 1e-12 * jnp.sum(jnp.einsum("ijb,jkb->ikb", inv, a) + b, axis=1)
+            return u + 1e-12 * jnp.sum(batched._inverse_times_low_rank(inv_lanes, a, case.support) + b, axis=1)
 
         def correction(dz):
-            return dz + 1e-12 * jnp.einsum("ikb,kb->ib", m_a, dk * jnp.einsum("jkb,jb->kb", lr_bv, dz) / (1.0 - b_m_a * dk))
+            bt = batched._low_rank_dot(lr_bv, dz, case.support)
+            return dz + 1e-12 * jnp.einsum("ikb,kb->ib", m_a, dk * bt / (1.0 - b_m_a * dk))
 
         def slopes_and_drops(u):
             kappa, drops = kappa_b(u)

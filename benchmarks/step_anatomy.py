@@ -69,7 +69,8 @@ def main():
         sol = batched.integrate_batch(
             rhs, jnp.zeros((1,)), u0[None], 0.0, 0.01, n_samples, batched.FusedSolver(), rtol=args.tol, atol=args.tol,
             event=lambda u, _: _cylinder_end_reached(None, u * scale, (params, exc)), max_steps=2_000_000,
-            low_rank_jacobian=low_rank, low_rank_switches=switches, trace_steps=200_000)
+            low_rank_jacobian=low_rank, low_rank_switches=switches, low_rank_support=model.low_rank_support(params),
+            trace_steps=200_000)
         if int(sol.status[0]) != batched.DONE:
             sys.exit(f"the fused solve did not finish (status {int(sol.status[0])})")
         n, rejected = int(sol.num_steps[0] - sol.num_rejected[0]), int(sol.num_rejected[0])

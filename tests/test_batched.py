@@ -36,6 +36,27 @@ def test_inverse_matches_numpy():
                                np.einsum("bij,jb->ib", np.linalg.inv(w), x), rtol=1e-12)
 
 
+def test_low_rank_products_over_the_support_equal_the_dense_ones():
+    # The valve correction's products with a and b (n, m, B), summed over each column's support
+    # only, against the dense contractions, on factors that are zero outside the support.
+    rng = np.random.default_rng(1)
+    n, m, b = 13, 4, 5
+    support = ((8, 11), (8, 12), (9, 11), (9, 12))
+    mask = np.zeros((n, m, 1))
+    for k, rows in enumerate(support):
+        mask[list(rows), k] = 1.0
+    fa, fb = (jnp.asarray(rng.normal(size=(n, m, b)) * mask) for _ in range(2))
+    m_inv = jnp.asarray(rng.normal(size=(b, n, n)))
+    x, v = jnp.asarray(rng.normal(size=(n, b))), jnp.asarray(rng.normal(size=(n, m, b)))
+    np.testing.assert_allclose(np.asarray(batched._inverse_times_low_rank(m_inv, fa, support)),
+                               np.einsum("bij,jkb->ikb", m_inv, fa), rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(batched._low_rank_dot(fb, x, support)), np.einsum("jkb,jb->kb", fb, x), rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(batched._low_rank_dot(fb, v, support)), np.einsum("jkb,jkb->kb", fb, v), rtol=1e-13, atol=1e-14)
+    for bad in (((8, 11),), ((8, 13), (8, 12), (9, 11), (9, 12)), ((8, 8), (8, 12), (9, 11), (9, 12))):
+        with pytest.raises(ValueError, match="low_rank_support"):
+            batched._inverse_times_low_rank(m_inv, fa, batched._check_support(bad, n))
+
+
 @pytest.mark.parametrize("method", ["kvaerno3", "kvaerno4", "rodas3"])
 def test_samples_match_closed_form_and_tolerance_orders_error(method):
     y0 = np.array([[1.0, 0.5], [2.0, -0.3], [0.5, 0.0]])
@@ -196,7 +217,7 @@ def test_newton_step_cut_at_a_kink_stops_the_iteration_cycling():
         # Shut at the step's start: M = 1, and the law's part a diag(kappa) b^T has a = -1, b = 1.
         correction = (jnp.zeros((1, 1)), -jnp.ones((1, 1, 1)), jnp.ones((1, 1, 1)), -jnp.ones((1, 1)))
         return batched._newton(lambda t, z, _: _turbulent(t, z, k), slopes,
-                               batched.FusedSolver(newton_iterations=iterations, cut_at_switches=True),
+                               batched.FusedSolver(newton_iterations=iterations, cut_at_switches=True), None,
                                jnp.full((1, 1), -0.1), jnp.full((1, 1), base), 0.0, jnp.full((1,), hg), jnp.full((1, 1), 1e-6),
                                jnp.ones((1, 1, 1)), correction, None, (), (), jnp.ones((1,), bool))
 

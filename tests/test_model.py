@@ -206,6 +206,11 @@ def test_low_rank_jacobian_is_the_valve_part_of_the_jacobian():
             shut = jax.jacfwd(lambda yy: model.rhs(1.0, yy, (params, exc)))(y)
         kappa, a, b = model.low_rank_jacobian(y, params)
         assert int(jnp.sum(kappa > 0)) == (0 if label == "shut" else 2), label
+        # low_rank_support names every row in which a column of a or b is nonzero.
+        for k, rows in enumerate(model.low_rank_support(params)):
+            outside = np.setdiff1d(np.arange(y.shape[0]), rows)
+            assert not np.any(np.asarray(a)[outside, k]) and not np.any(np.asarray(b)[outside, k]), (label, k)
+            assert np.all(np.asarray(a)[list(rows), k] != 0) and np.all(np.asarray(b)[list(rows), k] != 0), (label, k)
         slopes, drops = model.low_rank_switches(y, params)
         np.testing.assert_array_equal(np.asarray(slopes), np.asarray(kappa))
         # The switches are the valves' pressure drops in their flow directions, open where positive.

@@ -462,13 +462,47 @@ def _matvec_lanes_first(m, x):
     return jnp.einsum("bij,jb->ib", m, x)
 
 
+def _check_support(support, n: int):
+    """A low-rank term's support, checked: for each column k, the states (rows) in which a_k and
+    b_k may be nonzero, as a tuple of tuples of ints (static), or None (dense)."""
+    if support is None:
+        return None
+    out = tuple(tuple(int(j) for j in rows) for rows in support)
+    if not out or any(not rows or min(rows) < 0 or max(rows) >= n or len(set(rows)) != len(rows) for rows in out):
+        raise ValueError(f"low_rank_support must give each column distinct rows in [0, {n}), got {support!r}")
+    return out
+
+
+def _low_rank_dot(b, v, support):
+    """b_k^T v_k for each column k of the low-rank factor b (n, m, B), with v (n, B) the same
+    vector for every column or (n, m, B) one per column: (m, B). With ``support``
+    (:func:`_check_support`) only the rows each column can be nonzero in are summed: for the
+    compressible model's valves two of 13, as a few products instead of a contraction."""
+    if support is None:
+        return jnp.einsum("jkb,jb->kb", b, v) if v.ndim == 2 else jnp.einsum("jkb,jkb->kb", b, v)
+    if len(support) != b.shape[1]:
+        raise ValueError(f"low_rank_support has {len(support)} columns, the low-rank factors {b.shape[1]}")
+    at = (lambda j, k: v[j]) if v.ndim == 2 else (lambda j, k: v[j, k])  # noqa: E731
+    return jnp.stack([sum(b[j, k] * at(j, k) for j in rows) for k, rows in enumerate(support)])
+
+
+def _inverse_times_low_rank(m_inv, a, support):
+    """M a_k for M (B, n, n) (:func:`_lanes_first`) and the columns a_k of a (n, m, B): (n, m, B);
+    with ``support``, as a sum of M's columns at each a_k's nonzero rows."""
+    if support is None:
+        return jnp.einsum("bij,jkb->ikb", m_inv, a)
+    if len(support) != a.shape[1]:
+        raise ValueError(f"low_rank_support has {len(support)} columns, the low-rank factors {a.shape[1]}")
+    return jnp.stack([sum(m_inv[:, :, j].T * a[j, k][None] for j in rows) for k, rows in enumerate(support)], axis=1)
+
+
 # A Newton step that would take a check valve across its kink (its pressure drop through zero) is
 # cut short, once per valve and stage, to land this fraction of the drop short of the kink, on the
 # open side (see _newton).
 _KINK_MARGIN = 1e-3
 
 
-def _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live):
+def _newton(f, kappa, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live):
     """Simplified Newton on the stage equation z - base - hg f(t_i, z, args, *f_consts) = 0 from
     the predictor z, lane by lane (arrays batch-last), with the iteration matrix ``m_inv`` =
     (I - hg J)^-1 (lanes first, (B, n, n): :func:`_lanes_first`), at most
@@ -483,7 +517,8 @@ def _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args,
     conditional, and 0.376 s with all 5 unconditional (with at most 3: 0.38-0.40 s).
 
     ``correction``: None, or (kappa0, M a, b, b^T M a) of the valve-aware iteration, with
-    ``kappa(z, args, *k_consts)`` -> (slopes, switches) at an iterate. Each iteration then uses
+    ``kappa(z, args, *k_consts)`` -> (slopes, switches) at an iterate, and ``support`` the rows
+    of a and b that can be nonzero (or None: :func:`_low_rank_dot`). Each iteration then uses
     the iteration matrix corrected for the slopes at its iterate (:func:`_newton_update`), and a
     step that takes a switch s_k (a valve's pressure drop, b_k^T z to first order) across zero
     is cut to land a fraction ``_KINK_MARGIN`` of s_k short of zero on the open side (s > 0),
@@ -503,10 +538,10 @@ def _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args,
         if kinks:
             slopes, switch = kappa(z, args, *k_consts)
         dz = -_newton_update(f, kappa, z, z - base - hg * f(t_i, z, args, *f_consts), hg, m_inv, correction, args, k_consts,
-                             slopes)
+                             slopes, support)
         was_cut = jnp.zeros(hg.shape, bool)
         if switch is not None and integrator.cut_at_switches:
-            switch_new = switch + jnp.einsum("jkb,jb->kb", correction[2], dz)
+            switch_new = switch + _low_rank_dot(correction[2], dz, support)
             cross = ((switch > 0) != (switch_new > 0)) & ~cut
             frac = switch / jnp.where(cross, switch - switch_new, 1.0) * (1.0 - _KINK_MARGIN * jnp.sign(switch))
             a = jnp.min(jnp.where(cross, frac, 1.0), axis=0)
@@ -539,29 +574,29 @@ def _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args,
     return z, conv & ok
 
 
-def _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts, slopes=None):
+def _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts, slopes=None, support=None):
     """The iteration matrix applied to a residual r at the iterate z: M r, or with the valve-aware
     correction (M^-1 - hg dk_k a_k b_k^T)^-1 r = M r + M a_k hg dk_k b_k^T M r / (1 - hg dk_k b_k^T M a_k)
     for the slopes' change dk = kappa(z) - kappa0 (Sherman-Morrison, term by term); ``slopes``:
-    kappa(z) if already at hand."""
+    kappa(z) if already at hand; ``support``: as in :func:`_newton`."""
     dz = _matvec_lanes_first(m_inv, r)
     if correction is not None:
         kappa0, m_a, lr_bv, b_m_a = correction
         if slopes is None:
             slopes = kappa(z, args, *k_consts)[0]
         dk = (slopes - kappa0) * hg
-        dz = dz + jnp.einsum("ikb,kb->ib", m_a, dk * jnp.einsum("jkb,jb->kb", lr_bv, dz) / (1.0 - b_m_a * dk))
+        dz = dz + jnp.einsum("ikb,kb->ib", m_a, dk * _low_rank_dot(lr_bv, dz, support) / (1.0 - b_m_a * dk))
     return dz
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2))
-def _staggered_newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live):
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3))
+def _staggered_newton(f, kappa, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live):
     """:func:`_newton`, whose tangent is not that of its iterations but the staggered one (as
     CVODES's staggered corrector): after the stage has converged to z*,
     ``integrator.sensitivity_iterations`` iterations of the linearised stage equation at z*,
     dz - dbase - d(hg) f - hg (J(z*) dz + f_args dargs + ...) = 0, with the same iteration
     matrix, from the predictor's tangent. The primal solve carries no tangents."""
-    return _newton(f, kappa, integrator, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live)
+    return _newton(f, kappa, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live)
 
 
 def _is_zero(t):
@@ -586,13 +621,13 @@ def _jvp_nonzero(fun, primals, tangents):
     return jax.jvp(along, [leaves[i] for i in live], [dleaves[i] for i in live])
 
 
-def _staggered_newton_jvp(f, kappa, integrator, primals, tangents):
+def _staggered_newton_jvp(f, kappa, integrator, support, primals, tangents):
     # Symbolic zeros: most of the arguments (the excitation table, often the time) have no
     # tangent, and instantiating zeros the size of the table at every stage would cost more
     # than the tangent itself.
     z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live = primals
     dz0, dbase, dt_i, dhg, _, _, _, dargs, df_consts, _, _ = tangents
-    z, good = _newton(f, kappa, integrator, z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live)
+    z, good = _newton(f, kappa, integrator, support, z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live)
     fz, f_others = _jvp_nonzero(lambda tt, aa, cc: f(tt, z, aa, *cc), (t_i, args, f_consts), (dt_i, dargs, df_consts))
     forcing = jnp.zeros_like(z) if _is_zero(dbase) else dbase
     if not _is_zero(dhg):
@@ -603,7 +638,7 @@ def _staggered_newton_jvp(f, kappa, integrator, primals, tangents):
     w = jnp.zeros_like(z) if _is_zero(dz0) else dz0
     for _ in range(integrator.sensitivity_iterations):
         r = w - forcing - hg * jac_z(w)
-        w = w - _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts)
+        w = w - _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts, support=support)
     return (z, good), (w, np.zeros(good.shape, jax.dtypes.float0))
 
 
@@ -718,7 +753,7 @@ def _sample_slots(t0, sample_dt: float, n_samples: int, k_max: int, next_sample,
 
 
 def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_rank_jacobian, low_rank_switches,
-                    linear_block, dtype):
+                    linear_block, dtype, low_rank_support=None):
     """The per-lane functions of a step, vmapped so that vectors come out batch-last ((n, B),
     (n, n, B)): (f_b, fj_b, kappa_b, stages) with f_b(t, u, args) the rhs, fj_b(t, u, args) ->
     (f, (df/dt, df/du)) the step's start pass, kappa_b(u, args) -> (slopes, switches) or None,
@@ -774,8 +809,8 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
             # iteration corrects M for kappa at its iterate, term by term (Sherman-Morrison; exact
             # when one kappa has changed since the step's start, an approximation when several have).
             kappa0, lr_a, lr_bv = lr_b(s.u, args)
-            m_a = jnp.einsum("bij,jkb->ikb", m_inv, lr_a)  # M a_k
-            correction = (kappa0, m_a, lr_bv, jnp.einsum("jkb,jkb->kb", lr_bv, m_a))  # ..., b_k^T M a_k
+            m_a = _inverse_times_low_rank(m_inv, lr_a, low_rank_support)  # M a_k
+            correction = (kappa0, m_a, lr_bv, _low_rank_dot(lr_bv, m_a, low_rank_support))  # ..., b_k^T M a_k
         # Under jax.jvp a stage's tangent comes from the linearised stage equation at the converged
         # stage (a custom_jvp, to which the functions' closed-over values, the parameters among
         # them, are passed as explicit arguments).
@@ -793,8 +828,8 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
             t_i = s.t + float(tab.c[i - 1]) * h
             sc = atol + rtol * jnp.abs(s.u)
 
-            z, good = _staggered_newton(f_c, k_c, integrator, z, base, t_i, h * g, sc, m_inv, correction, args, f_consts, k_consts,
-                                        running)
+            z, good = _staggered_newton(f_c, k_c, integrator, low_rank_support, z, base, t_i, h * g, sc, m_inv, correction, args,
+                                        f_consts, k_consts, running)
             # k_i from the stage equation itself (no extra evaluation): k = (z - base) / (h gamma).
             # (Its tangent so too: from the linearisation, dk = J dz + ..., the stiff J multiplies
             # what is left of the tangent's iteration, and the tangents blew up to NaN.)
@@ -815,7 +850,8 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
 def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integrator: FusedSolver,
                     *, rtol: float, atol: float, pcoeff: float = 0.2, icoeff: float = 0.4,
                     h0=None, event=None, max_steps: int | None = None, low_rank_jacobian=None,
-                    low_rank_switches=None, linear_block=None, trace_steps: int = 0, record_steps: int = 0) -> BatchedSolution:
+                    low_rank_switches=None, linear_block=None, trace_steps: int = 0, record_steps: int = 0,
+                    low_rank_support=None) -> BatchedSolution:
     """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
 
     Differentiable in forward mode, or with ``integrator.differentiation == "reverse"`` in reverse
@@ -850,6 +886,13 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             cut short at the kink (:func:`_newton`), which keeps the iteration from cycling
             between the two sides; ``integrator.check_samples_at_switches`` uses them too.
             Default: ``(low_rank_jacobian(u, args)[0], None)``, no switches.
+        low_rank_support: optional, static: for each column k of the low-rank term, the states
+            (indices into u) in which a_k and b_k can be nonzero, e.g. ``((8, 11), (8, 12), (9, 11),
+            (9, 12))`` for the compressible model's valves (``Compressible.low_rank_support``: each
+            valve's flow enters two states, and its pressure drop depends on two). The
+            correction's products with a and b then sum over those rows only (:func:`_low_rank_dot`),
+            the same arithmetic without the zeros. Entries outside the support are ignored, so it
+            must cover every nonzero. Default: dense.
         linear_block: optional :class:`wecjax.model.LinearBlock` of the (scaled) states (e.g.
             the radiation states of the compressible model): the Jacobian is then formed with
             tangents along the other states only, and the Newton (or Rosenbrock) matrix is
@@ -871,7 +914,8 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             raise ValueError("trace_steps and record_steps need FusedSolver(differentiation='forward')")
         return _reverse_integrate(rhs, args, u0, t0, sample_dt, n_samples, integrator, rtol=rtol, atol=atol, pcoeff=pcoeff,
                                   icoeff=icoeff, h0=h0, event=event, max_steps=max_steps, low_rank_jacobian=low_rank_jacobian,
-                                  low_rank_switches=low_rank_switches, linear_block=linear_block)
+                                  low_rank_switches=low_rank_switches, linear_block=linear_block,
+                                  low_rank_support=low_rank_support)
     if low_rank_jacobian is not None and not integrator.uses_newton:
         raise ValueError(f"low_rank_jacobian needs a Kvaerno method (it corrects Newton iterations), got {integrator.method!r}")
     k_max = integrator.max_samples_per_step
@@ -883,7 +927,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     sample_offsets = jnp.arange(k_max)[:, None]
 
     f_b, fj_b, kappa_b, stages = _step_functions(rhs, args, n, integrator, rtol, atol, low_rank_jacobian,
-                                                 low_rank_switches, linear_block, dtype)
+                                                 low_rank_switches, linear_block, dtype, _check_support(low_rank_support, n))
     event_b = None if event is None else jax.vmap(event, in_axes=(1, 0))
 
     t_init = jnp.full((batch,), t0, dtype)
@@ -1070,6 +1114,7 @@ class _ReverseStatic(NamedTuple):
     icoeff: float
     max_steps: int | None
     record_steps: int
+    low_rank_support: tuple | None
 
 
 def _bind(static: _ReverseStatic, rhs_k, ev_k, lr_k, sw_k, cols):
@@ -1088,7 +1133,7 @@ def _forward_solve(static: _ReverseStatic, u0, t0, h0, rhs_k, args, ev_k, lr_k, 
     return integrate_batch(rhs, args, u0, t0, static.sample_dt, static.n_samples, forward, rtol=static.rtol,
                       atol=static.atol, pcoeff=static.pcoeff, icoeff=static.icoeff, h0=h0, event=event,
                       max_steps=static.max_steps, low_rank_jacobian=lr, low_rank_switches=sw, linear_block=block,
-                      record_steps=record_steps)
+                      record_steps=record_steps, low_rank_support=static.low_rank_support)
 
 
 def _outputs(sol: BatchedSolution):
@@ -1143,7 +1188,8 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
 
     def replay(u, rk, a, t, h, nxt, active):
         rhs = lambda tt, uu, aa: static.rhs(tt, uu, aa, *rk)  # noqa: E731
-        f_b, fj_b, _, stages = _step_functions(rhs, a, n, integ, static.rtol, static.atol, lr, sw, block, dtype)
+        f_b, fj_b, _, stages = _step_functions(rhs, a, n, integ, static.rtol, static.atol, lr, sw, block, dtype,
+                                               static.low_rank_support)
         f0 = f_b(t, u, a)
         _, (dfdt0, jac0) = fj_b(t, jax.lax.stop_gradient(u), a)
         zeros = jnp.zeros((batch,), dtype)
@@ -1207,7 +1253,7 @@ _reverse_solve.defvjp(_reverse_fwd, _reverse_bwd, symbolic_zeros=True)
 
 
 def _reverse_integrate(rhs, args, u0, t0, sample_dt, n_samples, integrator, *, rtol, atol, pcoeff, icoeff, h0, event,
-                       max_steps, low_rank_jacobian, low_rank_switches, linear_block) -> BatchedSolution:
+                       max_steps, low_rank_jacobian, low_rank_switches, linear_block, low_rank_support) -> BatchedSolution:
     """:func:`integrate_batch` differentiable in reverse mode (``FusedSolver.differentiation="reverse"``)."""
     batch, n = u0.shape
     dtype = u0.dtype
@@ -1225,7 +1271,7 @@ def _reverse_integrate(rhs, args, u0, t0, sample_dt, n_samples, integrator, *, r
     cap = int(np.ceil(integrator.reverse_record_per_sample * n_samples)) + _RECORD_EXTRA
     static = _ReverseStatic(rhs_c, ev_c, lr_c, sw_c, None if linear_block is None else linear_block._replace(columns=None),
                             float(sample_dt), int(n_samples), integrator, float(rtol), float(atol), float(pcoeff), float(icoeff),
-                            max_steps, cap)
+                            max_steps, cap, _check_support(low_rank_support, n))
     h0 = jnp.full((batch,), integrator.first_step, dtype) if h0 is None else jnp.asarray(h0, dtype)
     ys, status, num_steps, num_rejected, h = _reverse_solve(static, u0, jnp.asarray(t0, dtype), h0, rhs_k, args, ev_k, lr_k,
                                                             sw_k, cols)

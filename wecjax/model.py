@@ -122,6 +122,11 @@ class AbstractModel(eqx.Module):
         b_k = d s_k / dy; see :meth:`Compressible.low_rank_switches`."""
         return None
 
+    def low_rank_support(self, params: WEC) -> tuple | None:
+        """None, or for each column k of :meth:`low_rank_jacobian`'s a and b the states in which
+        a_k and b_k can be nonzero (static; the fused integrator's ``low_rank_support``)."""
+        return None
+
     def linear_block(self, params: WEC) -> LinearBlock | None:
         """None, or the :class:`LinearBlock` of states that form a linear subsystem with constant
         coefficients (the fused integrator then forms the Jacobian with fewer tangents and
@@ -200,6 +205,17 @@ class Compressible(AbstractModel):
         a = a.at[i_pb, 2].set(-kb).at[i_hp, 2].set(1.0)  # B1
         a = a.at[i_pb, 3].set(kb).at[i_lp, 3].set(-1.0)  # B2
         return self.low_rank_switches(y, params)[0], a, jax.jacfwd(self._drops)(y, params).T
+
+    def low_rank_support(self, params):
+        """The states each valve's a_k and b_k can be nonzero in (:meth:`low_rank_jacobian`): its
+        chamber's pressure and its accumulator's volume. A1 (P_A, Q_HP), A2 (P_A, Q_LP), B1 (P_B,
+        Q_HP), B2 (P_B, Q_LP): a valve's flow leaves or enters only those two, and its pressure
+        drop depends only on them (the accumulator's pressure on its volume). Two rows of 13, so
+        the fused integrator's Newton correction sums over them instead of contracting the
+        zeros (:func:`wecjax.batched.integrate_batch`)."""
+        n = _radiation_states(params)
+        i_pa, i_pb, i_hp, i_lp = 2 + n, 3 + n, 5 + n, 6 + n
+        return ((i_pa, i_hp), (i_pa, i_lp), (i_pb, i_hp), (i_pb, i_lp))
 
     def linear_block(self, params):
         """The radiation states z: dz/dt = A z + B V, and they enter the rest only through the

@@ -328,7 +328,8 @@ def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model
         sol = batched.integrate_batch(rhs, exc, u, t_a, s.sample_dt, per_solve * n, solver, rtol=s.rtol, atol=s.atol,
                                       pcoeff=s.pcoeff, icoeff=s.icoeff, h0=h, event=event,
                                       max_steps=per_solve * s.max_steps_per_chunk, low_rank_jacobian=low_rank,
-                                      low_rank_switches=switches, linear_block=linear_block)
+                                      low_rank_switches=switches, linear_block=linear_block,
+                                      low_rank_support=None if low_rank is None else model.low_rank_support(params))
         # A chunk whose samples are all finite was integrated before any failure (samples after
         # a lane stops stay NaN); the first one that is not gets the lane's outcome.
         failure = jnp.select(
