@@ -658,15 +658,25 @@ def _check_block(block, n: int):
     return idx, rest
 
 
-def jacobian_pass(rhs, n: int, linear_block=None):
+def _value_and_state_jacobian(f, t, y):
+    """f(t, y), zeros for df/dt, and df/dy by one vmapped jvp over the n state tangents alone."""
+    f0, cols = jax.vmap(lambda dy: jax.jvp(lambda yy: f(t, yy), (y,), (dy,)), out_axes=(None, 0))(jnp.eye(y.shape[0], dtype=y.dtype))
+    return f0, (jnp.zeros_like(f0), cols.T)
+
+
+def jacobian_pass(rhs, n: int, linear_block=None, time_derivative: bool = True):
     """The per-lane ``(t, u, args) -> (f, (df/dt, df/du))`` of a step's start: one forward-mode
     pass, with tangents along t and every state, or with a ``linear_block``
     (:class:`wecjax.model.LinearBlock`) along t and the states outside it only (the block's
     columns are given). Under ``jax.jvp`` the value carries tangents; df/dt and the Jacobian
-    only build the iteration matrices and are held fixed (no second derivatives are formed)."""
+    only build the iteration matrices and are held fixed (no second derivatives are formed).
+    ``time_derivative=False``: no tangent along t, and zeros for df/dt (only the Rosenbrock
+    stages use it; for the ESDIRKs it would be one tangent in 8 of the compressible model's
+    pass, and the only one through the excitation table)."""
+    value_and_jacobians = _value_and_jacobians if time_derivative else _value_and_state_jacobian
     if linear_block is None:
         def full(t, u, a):
-            f, derivs = _value_and_jacobians(lambda tt, y: rhs(tt, y, a), t, u)
+            f, derivs = value_and_jacobians(lambda tt, y: rhs(tt, y, a), t, u)
             return f, jax.lax.stop_gradient(derivs)
         return full
     idx, rest = _check_block(linear_block, n)
@@ -679,7 +689,7 @@ def jacobian_pass(rhs, n: int, linear_block=None):
             # scatter: a loop body free of scatters can be compiled as one kernel on CPU).
             return jnp.concatenate([uv[rest.index(j), None] if j in rest else u[j, None] for j in range(n)])
 
-        f, (dfdt, jac_rest) = _value_and_jacobians(lambda tt, uv: rhs(tt, with_rest(uv), a), t, u[sel])
+        f, (dfdt, jac_rest) = value_and_jacobians(lambda tt, uv: rhs(tt, with_rest(uv), a), t, u[sel])
         cols = {j: jac_rest[:, i] for i, j in enumerate(rest)} | {j: block_cols[:, i] for i, j in enumerate(idx)}
         return f, jax.lax.stop_gradient((dfdt, jnp.stack([cols[j] for j in range(n)], axis=1)))
 
@@ -764,7 +774,7 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
 
     # Per-lane functions, vmapped so that vectors come out batch-last: (n, B), (n, n, B).
     f_b = jax.vmap(rhs, in_axes=(0, 1, 0), out_axes=1)
-    value_and_frozen_jacobians = jacobian_pass(rhs, n, linear_block)
+    value_and_frozen_jacobians = jacobian_pass(rhs, n, linear_block, time_derivative=integrator.method in _TABLEAUS)
     invert = inverse if linear_block is None else (lambda w: block_inverse(w, linear_block))
 
     fj_b = jax.vmap(value_and_frozen_jacobians, in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
