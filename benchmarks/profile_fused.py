@@ -73,8 +73,7 @@ def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSol
         return _cylinder_end_reached(None, u * scale, (params, e))
 
     u0 = jnp.broadcast_to(model.initial_state(params) / scale, (batch, scale.shape[0]))
-    low_rank, switches = mc._scaled_low_rank(model, params, scale) if solver.low_rank_newton else (None, None)
-    support = model.low_rank_support(params) if low_rank else None
+    low_rank, switches, support = mc._scaled_low_rank(model, params, scale) if solver.low_rank_newton else (None, None, None)
     options.setdefault("linear_block", mc._scaled_linear_block(model, params, scale) if solver.linear_block else None)
     solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, dt, int(round(duration / dt)), solver, rtol=tol,
                                                          atol=tol, event=event, low_rank_jacobian=low_rank,

@@ -64,12 +64,12 @@ def main():
         from wecjax import montecarlo as mc
         from wecjax.simulate import _cylinder_end_reached
 
-        low_rank, switches = mc._scaled_low_rank(model, params, scale)
+        low_rank, switches, support = mc._scaled_low_rank(model, params, scale)
         n_samples = int(round(args.duration / 0.01))
         sol = batched.integrate_batch(
             rhs, jnp.zeros((1,)), u0[None], 0.0, 0.01, n_samples, batched.FusedSolver(), rtol=args.tol, atol=args.tol,
             event=lambda u, _: _cylinder_end_reached(None, u * scale, (params, exc)), max_steps=2_000_000,
-            low_rank_jacobian=low_rank, low_rank_switches=switches, low_rank_support=model.low_rank_support(params),
+            low_rank_jacobian=low_rank, low_rank_switches=switches, low_rank_support=support,
             trace_steps=200_000)
         if int(sol.status[0]) != batched.DONE:
             sys.exit(f"the fused solve did not finish (status {int(sol.status[0])})")

@@ -301,7 +301,7 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     def rhs(t, u, e):
         return model.rhs(t, u * scale, (params, e)) / scale
 
-    low_rank, slopes = mc._scaled_low_rank(model, params, scale)
+    low_rank, slopes, _ = mc._scaled_low_rank(model, params, scale)
 
     def solve(tol, lr, sl):
         return batched.integrate_batch(rhs, exc, u0, 0.0, 0.01, int(T / 0.01), batched.FusedSolver(), rtol=tol, atol=tol,

@@ -181,6 +181,12 @@ class Compressible(AbstractModel):
         p_lp = pto.accumulator_pressure(q_lp, params.lp)
         return assemble(*self._valve_drops(p_a, p_b, p_hp, p_lp))
 
+    def _valve_states(self, params):
+        """The indices of P_A, P_B, Q_HP and Q_LP in the state: the only states the valves' flows
+        enter and their pressure drops depend on."""
+        n = _radiation_states(params)
+        return 2 + n, 3 + n, 5 + n, 6 + n
+
     def low_rank_switches(self, y, params):
         """The valves' slopes dq/d(dp) [m^3/s/Pa] (0 while shut), as in :meth:`low_rank_jacobian`,
         and their pressure drops dp [Pa] in the flow direction (a valve is open where dp > 0)."""
@@ -195,8 +201,7 @@ class Compressible(AbstractModel):
         rhs's derivatives in each valve's flow and b (n, 4) the gradients of each valve's
         pressure drop. Valve order A1 (A to HP), A2 (LP to A), B1 (B to HP), B2 (LP to B).
         Used by the fused integrator to correct its Newton matrix when valves switch."""
-        n = _radiation_states(params)
-        i_pa, i_pb, i_hp, i_lp = 2 + n, 3 + n, 5 + n, 6 + n
+        i_pa, i_pb, i_hp, i_lp = self._valve_states(params)
         va, vb = pto.chamber_volumes(y[0], params.cylinder)
         ka, kb = params.oil.bulk_modulus / va, params.oil.bulk_modulus / vb
         a = jnp.zeros((y.shape[0], 4), y.dtype)
@@ -213,8 +218,7 @@ class Compressible(AbstractModel):
         drop depends only on them (the accumulator's pressure on its volume). Two rows of 13, so
         the fused integrator's Newton correction sums over them instead of contracting the
         zeros (:func:`wecjax.batched.integrate_batch`)."""
-        n = _radiation_states(params)
-        i_pa, i_pb, i_hp, i_lp = 2 + n, 3 + n, 5 + n, 6 + n
+        i_pa, i_pb, i_hp, i_lp = self._valve_states(params)
         return ((i_pa, i_hp), (i_pa, i_lp), (i_pb, i_hp), (i_pb, i_lp))
 
     def linear_block(self, params):

@@ -242,10 +242,11 @@ def wear_statistics(
 
 def _scaled_low_rank(model: AbstractModel, params: WEC, scale):
     """The model's ``low_rank_jacobian`` and ``low_rank_switches`` on the scaled states u = y / scale,
-    as ``integrate_batch`` takes them (``(u, args)``; args unused), or (None, None) for a model
-    without them. With d f_u / du = S^-1 (d f_y / dy) S, a scales as a / scale and b as b * scale."""
+    as ``integrate_batch`` takes them (``(u, args)``; args unused), and its ``low_rank_support``
+    (scaling moves no zero), or (None, None, None) for a model without them. With
+    d f_u / du = S^-1 (d f_y / dy) S, a scales as a / scale and b as b * scale."""
     if type(model).low_rank_jacobian is AbstractModel.low_rank_jacobian:
-        return None, None
+        return None, None, None
 
     def jacobian(u, _):
         kappa, a, b = model.low_rank_jacobian(u * scale, params)
@@ -254,7 +255,7 @@ def _scaled_low_rank(model: AbstractModel, params: WEC, scale):
     def switches(u, _):
         return model.low_rank_switches(u * scale, params)
 
-    return jacobian, switches
+    return jacobian, switches, model.low_rank_support(params)
 
 
 def _scaled_linear_block(model: AbstractModel, params: WEC, scale):
@@ -314,7 +315,8 @@ def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model
     def event(u, exc):
         return _cylinder_end_reached(None, u * scale, (params, exc))
 
-    low_rank, switches = _scaled_low_rank(model, params, scale) if solver.low_rank_newton and solver.uses_newton else (None, None)
+    low_rank, switches, support = (_scaled_low_rank(model, params, scale) if solver.low_rank_newton and solver.uses_newton
+                                   else (None, None, None))
     linear_block = _scaled_linear_block(model, params, scale) if solver.linear_block else None
 
     fold = jax.vmap(lambda sums, sign, alive, t_a, ys, result, steps, exc: _fold_chunk(
@@ -329,7 +331,7 @@ def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model
                                       pcoeff=s.pcoeff, icoeff=s.icoeff, h0=h, event=event,
                                       max_steps=per_solve * s.max_steps_per_chunk, low_rank_jacobian=low_rank,
                                       low_rank_switches=switches, linear_block=linear_block,
-                                      low_rank_support=None if low_rank is None else model.low_rank_support(params))
+                                      low_rank_support=support)
         # A chunk whose samples are all finite was integrated before any failure (samples after
         # a lane stops stay NaN); the first one that is not gets the lane's outcome.
         failure = jnp.select(
