@@ -658,12 +658,6 @@ def _check_block(block, n: int):
     return idx, rest
 
 
-def _value_and_state_jacobian(f, t, y):
-    """f(t, y), zeros for df/dt, and df/dy by one vmapped jvp over the n state tangents alone."""
-    f0, cols = jax.vmap(lambda dy: jax.jvp(lambda yy: f(t, yy), (y,), (dy,)), out_axes=(None, 0))(jnp.eye(y.shape[0], dtype=y.dtype))
-    return f0, (jnp.zeros_like(f0), cols.T)
-
-
 def jacobian_pass(rhs, n: int, linear_block=None, time_derivative: bool = True):
     """The per-lane ``(t, u, args) -> (f, (df/dt, df/du))`` of a step's start: one forward-mode
     pass, with tangents along t and every state, or with a ``linear_block``
@@ -673,7 +667,7 @@ def jacobian_pass(rhs, n: int, linear_block=None, time_derivative: bool = True):
     ``time_derivative=False``: no tangent along t, and zeros for df/dt (only the Rosenbrock
     stages use it; for the ESDIRKs it would be one tangent in 8 of the compressible model's
     pass, and the only one through the excitation table)."""
-    value_and_jacobians = _value_and_jacobians if time_derivative else _value_and_state_jacobian
+    value_and_jacobians = functools.partial(_value_and_jacobians, time_derivative=time_derivative)
     if linear_block is None:
         def full(t, u, a):
             f, derivs = value_and_jacobians(lambda tt, y: rhs(tt, y, a), t, u)

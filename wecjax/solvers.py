@@ -148,9 +148,13 @@ class _AbstractRosenbrock(diffrax.AbstractAdaptiveSolver):
         return y1, err, dense, None, diffrax.RESULTS.successful
 
 
-def _value_and_jacobians(f, t, y):
-    """f(t, y), df/dt and df/dy by one vmapped jvp over n + 1 tangents."""
+def _value_and_jacobians(f, t, y, time_derivative: bool = True):
+    """f(t, y), df/dt and df/dy by one vmapped jvp over n + 1 tangents; with
+    ``time_derivative=False`` over the n state tangents alone, and zeros for df/dt."""
     n = y.shape[0]
+    if not time_derivative:
+        f0, cols = jax.vmap(lambda dy: jax.jvp(lambda yy: f(t, yy), (y,), (dy,)), out_axes=(None, 0))(jnp.eye(n, dtype=y.dtype))
+        return f0, (jnp.zeros_like(f0), cols.T)
     tangents_y = jnp.concatenate([jnp.zeros((1, n), y.dtype), jnp.eye(n, dtype=y.dtype)])
     tangents_t = jnp.concatenate([jnp.ones((1,), y.dtype), jnp.zeros((n,), y.dtype)])
     f0, cols = jax.vmap(lambda dt, dy: jax.jvp(f, (t, y), (dt.astype(jnp.result_type(t, y)), dy)), out_axes=(None, 0))(tangents_t, tangents_y)
