@@ -22,7 +22,7 @@ With ``--loop-kernels`` every configuration first asks for loop kernels, as ``we
 (``wecjax.batched.request_loop_kernels``; the study's fused solves use ``steps_per_write=32``
 either way).
 
-    python benchmarks/distributed.py [--realizations 16 --batch 4 --duration 300 --workers 1 2 --devices 2] [--unpinned] [--loop-kernels] [--json]
+    python benchmarks/scaling.py [--realizations 16 --batch 4 --duration 300 --workers 1 2 --devices 2] [--unpinned] [--loop-kernels] [--json]
 """
 
 from __future__ import annotations
