@@ -30,7 +30,9 @@ tight-tolerance reference (wecjax, Kvaerno3, rtol = atol = 1e-9; cross-checked a
 CVODES at 1e-10) on the ``--check-realizations`` realizations; the error is the larger of
 max|dh_b| / max h_b and |d h_ring| / h_ring. For each method the tolerances
 ``--tolerances`` are tried from loose to tight and the first whose error is below
-``--target`` is the matched one. Throughput is realization-seconds simulated per wall-second
+``--target`` is the matched one; each rung also records (and prints) every check realization's
+error, since one flipped level crossing moves one realization by about 1 % (benchmarks/README.md,
+"What the flip is"). Throughput is realization-seconds simulated per wall-second
 (compile and integrator build reported apart); the wecjax figure is re-measured at its
 matched tolerance on the full ``--realizations`` ensemble. (Kvaerno4 and Kvaerno5 exhaust
 their step budget at 1e-9 on this problem, so the reference uses Kvaerno3.)
@@ -139,10 +141,16 @@ def main(argv=None):
         for tol in args.tolerances:
             r = run(tol)
             row = {"method": name, "tol": tol, **{k: v for k, v in r.items() if k not in ("bore", "ring")}}
-            row["error"] = hz.errors(r["bore"], r["ring"], ref) if r.get("ok", True) and "bore" in r else float("inf")
+            checked = r.get("ok", True) and "bore" in r
+            row["error"] = hz.errors(r["bore"], r["ring"], ref) if checked else float("inf")
+            # each check realization's error: one realization's flipped crossing (~1 %) reads apart from a
+            # systematic error of the method
+            row["errors_per_realization"] = [hz.wear_error(b, g, rb, rg) for b, g, rb, rg in
+                                             zip(r["bore"], r["ring"], ref["bore"], ref["ring"])] if checked else None
             row["throughput"] = len(check) * T / r["wall_s"]
             rows.append(row)
-            log(f"  {name:8s} tol {tol:7.0e}: error {row['error']:.2e}, {row['throughput']:8.1f} realization-s per wall-s"
+            per = "" if row["errors_per_realization"] is None else " (" + ", ".join(f"{e:.1e}" for e in row["errors_per_realization"]) + ")"
+            log(f"  {name:8s} tol {tol:7.0e}: error {row['error']:.2e}{per}, {row['throughput']:8.1f} realization-s per wall-s"
                 + ("" if r.get("ok", True) else f" (failed: {r.get('message', '')})"))
             if row["error"] <= args.target:
                 best = row
