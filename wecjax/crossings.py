@@ -46,10 +46,18 @@ def soft_crossings(x, levels, width, weights=None, batch_size: int = 9):
 
     ``batch_size``: levels evaluated at once (``lax.map``'s); only the speed depends on it. The
     default 9: on 4 lanes x 5001 samples and 81 levels, 1.2x taking one level at a time, 1.6x
-    with 7 tangents; 27 at a time was slower (``benchmarks/soft_crossings.py``)."""
+    with 7 tangents; 27 at a time was slower (``benchmarks/soft_crossings.py``).
+
+    Under reverse mode each level's sigmoids are recomputed in the backward pass
+    (``jax.checkpoint``) instead of stored: stored, they are levels x samples values per chunk
+    (78 MB per array for the design objective's 4 lanes x 81 levels x 6 chunks of a 300 s solve),
+    freshly paged in at every call. Recomputed, the fused solver's reverse-mode design gradient
+    took 1.74 s against 1.94 s, at 1048 against 1261 MB peak, the same gradient to every digit
+    (``benchmarks/gradient_soft_checkpoint_2026-12-22.json``). Forward mode is unaffected."""
     x = jnp.asarray(x)
     w = jnp.ones(x.shape[0] - 1) if weights is None else jnp.asarray(weights)
 
+    @jax.checkpoint
     def one(level):
         s = jax.nn.sigmoid((x - level) / width)
         return jnp.sum(jnp.abs(jnp.diff(s)) * w)
