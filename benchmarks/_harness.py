@@ -317,9 +317,14 @@ def wecjax_pool(keys, levels, T, t_start, *, hs, tp, tol, solver, processes, pin
             "steps": float(np.mean([r["steps"] for r in res]))}
 
 
+def realization_errors(bores, rings, ref) -> list:
+    """Each realization's wear error against the reference (see the module docstring)."""
+    return [wear_error(b, r, rb, rr) for b, r, rb, rr in zip(bores, rings, ref["bore"], ref["ring"])]
+
+
 def errors(bores, rings, ref) -> float:
     """The largest wear error over realizations (see the module docstring)."""
-    return max(wear_error(b, r, rb, rr) for b, r, rb, rr in zip(bores, rings, ref["bore"], ref["ring"]))
+    return max(realization_errors(bores, rings, ref))
 
 
 def check_ports(params, excitation, job, n=50, seed=0):

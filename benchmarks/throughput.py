@@ -141,16 +141,15 @@ def main(argv=None):
         for tol in args.tolerances:
             r = run(tol)
             row = {"method": name, "tol": tol, **{k: v for k, v in r.items() if k not in ("bore", "ring")}}
-            checked = r.get("ok", True) and "bore" in r
-            row["error"] = hz.errors(r["bore"], r["ring"], ref) if checked else float("inf")
             # each check realization's error: one realization's flipped crossing (~1 %) reads apart from a
             # systematic error of the method
-            row["errors_per_realization"] = [hz.wear_error(b, g, rb, rg) for b, g, rb, rg in
-                                             zip(r["bore"], r["ring"], ref["bore"], ref["ring"])] if checked else None
+            per = hz.realization_errors(r["bore"], r["ring"], ref) if r.get("ok", True) and "bore" in r else None
+            row["errors_per_realization"] = per
+            row["error"] = float("inf") if per is None else max(per)
             row["throughput"] = len(check) * T / r["wall_s"]
             rows.append(row)
-            per = "" if row["errors_per_realization"] is None else " (" + ", ".join(f"{e:.1e}" for e in row["errors_per_realization"]) + ")"
-            log(f"  {name:8s} tol {tol:7.0e}: error {row['error']:.2e}{per}, {row['throughput']:8.1f} realization-s per wall-s"
+            each = "" if per is None else " (" + ", ".join(f"{e:.1e}" for e in per) + ")"
+            log(f"  {name:8s} tol {tol:7.0e}: error {row['error']:.2e}{each}, {row['throughput']:8.1f} realization-s per wall-s"
                 + ("" if r.get("ok", True) else f" (failed: {r.get('message', '')})"))
             if row["error"] <= args.target:
                 best = row

@@ -86,8 +86,8 @@ def main():
     for name in args.variants:
         for tol in args.tolerances:
             r = hz.wecjax_wear(params, sea, keys, levels, T, t0, rtol=tol, atol=tol, repeats=1, **VARIANTS[name])
-            err = hz.errors(r["bore"], r["ring"], ref) if r["ok"] else float("inf")
-            per = [hz.wear_error(b, g, rb, rg) for b, g, rb, rg in zip(r["bore"], r["ring"], ref["bore"], ref["ring"])]
+            per = hz.realization_errors(r["bore"], r["ring"], ref)
+            err = max(per) if r["ok"] else float("inf")
             row = {"method": f"wecjax {name}", "tol": tol, "error": err, "per_realization_error": per, "wall_s": r["wall_s"],
                    "throughput": args.realizations * T / r["wall_s"], "steps": r["steps"], "failed": r["failed"]}
             points.append(row)
