@@ -44,17 +44,10 @@ _SHARED_GRADIENTS = pytest.mark.xdist_group("design_gradients")
 
 
 @pytest.fixture(scope="module")
-def reverse_value_and_grad(setup):
-    """Reverse mode through the diffrax solves, jitted with the keys as an argument (so a test
-    can call it on other keys of the same shape without tracing it again: ~50 s here)."""
-    params, obj, _ = setup
-    return eqx.filter_jit(lambda d, k: dz.value_and_grad(d, k, obj, params))
-
-
-@pytest.fixture(scope="module")
-def reverse_gradient(setup, reverse_value_and_grad):
-    params, _, keys = setup
-    return reverse_value_and_grad(dz.Design.of(params), keys)
+def reverse_gradient(setup):
+    """Reverse mode through the diffrax solves (``value_and_grad``'s default)."""
+    params, obj, keys = setup
+    return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params))(dz.Design.of(params))
 
 
 @_SHARED_GRADIENTS
@@ -118,23 +111,6 @@ def test_reverse_mode_through_the_fused_solver_matches_both_other_routes(reverse
         assert abs(float(g.u[name]) - float(g_fwd.u[name])) < 5e-3 * largest, name
 
 
-@_SHARED_GRADIENTS
-def test_vmap_of_grad_over_realizations(setup, reverse_value_and_grad):
-    params, obj, keys = setup
-    d = dz.Design.of(params)
-    # Under one jit, as a user would call it (97 s unjitted against 77 s, one run).
-    per = eqx.filter_jit(jax.vmap(lambda k: eqx.filter_grad(lambda d: dz.evaluate(d, k[None], obj, params)[0])(d)))(keys)
-    assert per.u["half_length"].shape == (2,)
-    # Realization 1's gradient without vmap: the ensemble of two copies of its key has the
-    # statistics, and so the J, of that one realization (a mean of equal terms), and reuses the
-    # compiled ensemble gradient instead of tracing a one-realization program.
-    _, one = reverse_value_and_grad(d, jnp.stack([keys[1], keys[1]]))
-    # Agreement to the gradient's own accuracy (~1-3 % against finite differences): batched
-    # linear algebra rounds differently and moves adaptive steps relative to the valve kinks.
-    assert float(per.u["volume"][1]) == pytest.approx(float(one.u["volume"]), rel=0.05)
-    assert float(per.u["volume"][0]) != pytest.approx(float(per.u["volume"][1]), rel=0.05)
-
-
 def test_optimise_runs_and_records_history(setup):
     params, obj, keys = setup
     # The fused solver's forward mode, as `wecjax optimise` uses it (the diffrax reverse-mode
@@ -191,15 +167,17 @@ def test_several_sea_states_weight_linearly(params):
     # J over sea states is the weighted sum of the single-sea-state objectives, and so is its
     # gradient (linearity of the expectation; each sea state has its own smooth maximum).
     st = montecarlo.StreamSettings(duration=12.0, t_start=4.0, chunk=6.0, soft_width=0.05)
-    seas = (wecjax.SeaState(4.25, 9.5), wecjax.SeaState(2.0, 7.0))
+    # Hs and Tp as arrays, traced: the two one-sea-state objectives then share one compiled program.
+    seas = tuple(wecjax.SeaState(jnp.asarray(hs), jnp.asarray(tp)) for hs, tp in ((4.25, 9.5), (2.0, 7.0)))
     common = dict(levels=np.linspace(-1.0, 1.0, 11), settings=st, power_target=1e5)
     keys = jax.random.split(jax.random.PRNGKey(3), 1)
     d = dz.Design.of(params, ["generator_damping", "volume"])
     # Forward mode through the fused solver (the CLI's route), the cheapest to compile here.
     solver = FusedSolver(low_rank_newton=False)
+    value_and_grad = eqx.filter_jit(lambda d, obj: dz.value_and_grad(d, keys, obj, params, solver=solver))
 
     def vg(d, obj):
-        (j, _), g = eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=solver))(d)
+        (j, _), g = value_and_grad(d, obj)
         return j, g
 
     both = dz.WearObjective(sea_states=seas, weights=(0.3, 0.7), **common)

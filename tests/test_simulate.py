@@ -72,18 +72,19 @@ def test_a_failed_member_leaves_the_ensemble_gradient_finite(params):
     """A member whose solve fails (here its step budget: 1382 steps needed, 1100 allowed) is left
     out of an ensemble objective with a zero cotangent. Its replay stops where its forward pass
     stopped, so the ensemble's reverse-mode gradient stays finite and is that of the member
-    that finished (against a central difference)."""
+    that finished (against a central difference). The same members through ``vmap`` of
+    ``grad`` (the other order of the two transformations, through the public API) give each
+    member's own gradient: the finished one's equals the ensemble's, the failed one's is zero."""
     t1 = 4.0
     excs = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), sea(params, hs=1.0, t1=t1), sea(params, hs=4.25, t1=t1))
 
-    def total(rg):
+    def member(rg, e):
         p = eqx.tree_at(lambda q: q.motor.generator_damping, params, rg)
+        sol = wecjax.simulate(p, e, t1=t1, save_dt=0.25, max_steps=1100)
+        return jnp.where(sol.ok, jnp.mean(sol.state("X") ** 2), 0.0), sol.ok
 
-        def member(e):
-            sol = wecjax.simulate(p, e, t1=t1, save_dt=0.25, max_steps=1100)
-            return jnp.where(sol.ok, jnp.mean(sol.state("X") ** 2), 0.0), sol.ok
-
-        values, ok = jax.vmap(member)(excs)
+    def total(rg):
+        values, ok = jax.vmap(lambda e: member(rg, e))(excs)
         return jnp.sum(values), ok
 
     rg = float(params.motor.generator_damping)
@@ -99,6 +100,11 @@ def test_a_failed_member_leaves_the_ensemble_gradient_finite(params):
     fd = np.polyfit(steps, [float(f(rg + s)) for s in steps], 2)[1]
     assert np.isfinite(float(g)) and abs(float(g)) > 0
     assert float(g) == pytest.approx(fd, rel=0.03)
+    per, per_ok = jax.jit(jax.vmap(jax.grad(member, has_aux=True), in_axes=(None, 0)))(rg, excs)
+    assert np.asarray(per_ok).tolist() == [True, False]
+    # Another compiled program (batched differently), so equal to the gradient's own accuracy.
+    assert float(per[0]) == pytest.approx(float(g), rel=0.03)
+    assert float(per[1]) == 0.0
 
 
 def test_gradient_matches_finite_differences(params):

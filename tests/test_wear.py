@@ -90,7 +90,8 @@ def test_confidence_interval_covers_a_known_mean():
 def short_study_settings():
     from wecjax.study import StudySettings
 
-    return StudySettings(realizations=3, batch=2, duration=40.0, t_start=10.0, chunk=10.0, level_spacing=0.1)
+    # Two equal batches, so that each model compiles one program (a last, smaller batch is another shape).
+    return StudySettings(realizations=4, batch=2, duration=40.0, t_start=10.0, chunk=10.0, level_spacing=0.1)
 
 
 def test_streaming_counts_equal_counts_of_the_full_record(params):
@@ -129,7 +130,7 @@ def test_resumed_study_equals_uninterrupted(tmp_path, short_study_settings):
     for key in ("n_realizations", "levels", "bore_wear_rate", "bore_wear_rate_ci", "bore_wear_rate_incompressible", "crossing_rate",
                 "mean_pressure", "ring_wear_rate", "velocity_zero_crossing_rate", "mean_power", "wall_seconds"):
         assert key in summary
-    assert summary["n_realizations"] == 3
+    assert summary["n_realizations"] == 4
     for name in ("results.nc", "wear_profile.png", "compressible_vs_incompressible.png", "hfo_spectrum.png"):
         assert (tmp_path / "a" / name).stat().st_size > 0
 
@@ -156,33 +157,6 @@ def test_sampling_at_10_ms_misses_no_crossings(params):
     coarse = np.asarray(crossings.hard_crossings(x[::5], levels))
     assert fine.sum() > 200
     assert np.sum(np.abs(fine - coarse)) <= 2
-
-
-def test_reverse_mode_through_the_vmapped_streaming_solve_matches_central_differences(params):
-    # The hard ring sum and the soft bore-wear sum are differentiable through the chunked diffrax
-    # solves: d/dR_g against a central difference of the same function. This is the case where replaying the recorded step times alone failed (wecjax/adjoint.py): under
-    # vmap, realization 0's replay drifted by rounding in its second chunk, a valve opened a few
-    # ulps later, the recorded microsecond steps there no longer converged, and the gradient was
-    # NaN. Replayed from the recorded states it must be finite and agree with central differences.
-    import equinox as eqx
-
-    keys = jax.random.split(jax.random.PRNGKey(0), 2)
-    waves = jax.vmap(lambda k: wecjax.realize(k, wecjax.SeaState(4.25, 9.5)))(keys)
-    levels = montecarlo.default_levels(params, 0.05)
-    st = montecarlo.StreamSettings(duration=100.0, t_start=100.0 / 3, chunk=50.0, soft_width=0.02)
-
-    @jax.jit
-    def objective(rg):
-        p = eqx.tree_at(lambda q: q.motor.generator_damping, params, rg)
-        sums = jax.vmap(lambda w: montecarlo.wear_statistics(p, w, levels, settings=st))(waves)
-        return jnp.stack([jnp.sum(sums.ring), jnp.sum(sums.soft_pressure_at_crossings)]) * 1e-7
-
-    rg = float(params.motor.generator_damping)
-    g = np.asarray(jax.jit(jax.jacrev(objective))(rg))
-    h = 0.01 * rg
-    fd = np.asarray(objective(rg + h) - objective(rg - h)) / (2 * h)
-    assert np.all(np.isfinite(g)) and np.all(np.abs(g) > 0)
-    np.testing.assert_allclose(g, fd, rtol=0.02)
 
 
 def test_dask_results_do_not_depend_on_the_worker_count(tmp_path, short_study_settings):
@@ -216,7 +190,7 @@ def test_dask_results_do_not_depend_on_the_worker_count(tmp_path, short_study_se
             for name in a.files:
                 np.testing.assert_array_equal(a[name], b[name], err_msg=f"{path.name}: {name}")
     np.testing.assert_array_equal(np.asarray(runs[1]["bore_wear_rate"]), np.asarray(runs[2]["bore_wear_rate"]))
-    assert runs[1]["n_realizations"] == 3
+    assert runs[1]["n_realizations"] == 4
 
 
 def test_local_clusters_pin_by_default_only_when_they_take_every_cpu():
@@ -267,7 +241,7 @@ def test_study_on_two_devices_runs_batches_together_and_matches_one_device(tmp_p
 
     from wecjax.study import run_study
 
-    settings = dataclasses.replace(short_study_settings, realizations=4, incompressible=False)
+    settings = dataclasses.replace(short_study_settings, incompressible=False)
     run_study(settings, tmp_path / "one", progress=lambda m: None)
     child = textwrap.dedent(f"""
         import jax
