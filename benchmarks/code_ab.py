@@ -10,7 +10,12 @@ with that checkout first on ``PYTHONPATH``: the fused ensemble of ``throughput.p
 the median ratio of this checkout to the baseline, the mean step attempts per lane and the
 mean ring wear (so that a change of the numbers shows too).
 
-    python benchmarks/code_ab.py --baseline /tmp/old [--realizations 8] [--duration 1500] [--rounds 2] [--json]
+With ``--gradient`` each child instead times the reverse-mode design gradient of
+``gradient.py`` (its ``fused-plain-reverse`` solver: ``wecjax.design.value_and_grad`` of the
+soft-count wear objective, all 7 design parameters, ``--realizations`` x ``--duration`` s at
+rtol = atol = 1e-6), and prints the objective and the gradient's largest component instead.
+
+    python benchmarks/code_ab.py --baseline /tmp/old [--realizations 8] [--duration 1500] [--rounds 2] [--gradient] [--json]
 """
 
 from __future__ import annotations
@@ -53,10 +58,40 @@ print(json.dumps({"wecjax": wecjax.__file__, "first_call_s": first, "walls_s": w
                   "failed": int(np.sum(s.result != 0))}))
 """
 
+GRADIENT_CHILD = r"""
+import json, sys, time
+from wecjax import batched
+batched.request_loop_kernels()
+import jax
+jax.config.update("jax_enable_x64", True)
+import equinox as eqx
+import numpy as np
+import wecjax
+from wecjax import design as dz
+from wecjax.batched import FusedSolver
+nr, T, repeats = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[4])
+import _harness as hz  # this checkout's harness, the same for both trees
+base = wecjax.reference_config()
+obj = hz.design_objective(base, T)
+keys = jax.random.split(jax.random.PRNGKey(0), nr)
+solver = FusedSolver(low_rank_newton=False, steps_per_write=32, max_lanes=8, differentiation="reverse")
+fn = eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, base, solver=solver))
+d = dz.Design.of(base)
+t = time.perf_counter(); out = jax.block_until_ready(fn(d)); first = time.perf_counter() - t
+walls = []
+for _ in range(repeats):
+    t = time.perf_counter(); out = jax.block_until_ready(fn(d)); walls.append(time.perf_counter() - t)
+(j, aux), g = out
+grad = {k: float(v) for k, v in g.u.items()}
+print(json.dumps({"wecjax": wecjax.__file__, "first_call_s": first, "walls_s": walls, "rs_per_s": nr * T / min(walls),
+                  "objective": float(j), "gradient": grad, "failed": int(aux["failed"])}))
+"""
+
 
 def run(tree: Path, args) -> dict:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tree), str(HERE / "benchmarks")]))
-    cmd = ["taskset", "-c", str(args.cpu), sys.executable, "-c", CHILD, str(args.realizations), str(args.duration),
+    cmd = ["taskset", "-c", str(args.cpu), sys.executable, "-c", GRADIENT_CHILD if args.gradient else CHILD,
+           str(args.realizations), str(args.duration),
            str(args.tol), str(args.repeats)]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True, cwd="/")
     row = json.loads(out.stdout.strip().splitlines()[-1])
@@ -74,6 +109,8 @@ def main():
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--cpu", type=int, default=1, help="the CPU each child is pinned to")
+    p.add_argument("--gradient", action="store_true",
+                   help="time the reverse-mode design gradient (gradient.py's fused-plain-reverse) instead")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     trees = {"baseline": args.baseline.resolve(), "this": HERE}
@@ -86,8 +123,13 @@ def main():
         for name, tree in trees.items():
             row = run(tree, args) | {"round": r, "code": name}
             rows.append(row)
-            print(f"round {r} {name:8s} {row['rs_per_s']:8.0f} realization-s per wall-s, steps {row['mean_steps']:.0f}, "
-                  f"ring {row['mean_ring']:.6e}, compile+first {row['first_call_s']:.1f} s", file=out, flush=True)
+            if args.gradient:
+                what = (f"objective {row['objective']:.9e}, largest gradient component "
+                        f"{max(row['gradient'].values(), key=abs):.9e}")
+            else:
+                what = f"steps {row['mean_steps']:.0f}, ring {row['mean_ring']:.6e}"
+            print(f"round {r} {name:8s} {row['rs_per_s']:8.0f} realization-s per wall-s, {what}, "
+                  f"compile+first {row['first_call_s']:.1f} s", file=out, flush=True)
     ratios = [t["rs_per_s"] / b["rs_per_s"] for b, t in zip(rows[0::2], rows[1::2])]
     summary = {"ratio_per_round": ratios, "median_ratio": statistics.median(ratios)}
     print(f"this / baseline: {' '.join(f'{x:.3f}' for x in ratios)} (median {summary['median_ratio']:.3f})", file=out)

@@ -21,7 +21,8 @@ call, for each solver of ``--solvers``:
 
 Reported per configuration and solver: the wall time of each, gradient / forward (same
 solver), gradient / the fastest forward solve in the run, central finite differences over the
-7 parameters (2 x 7 of the fastest forward solves) / gradient, the gradient's agreement with
+7 parameters (2 x 7 of the fastest forward solves) / gradient and over 8 (2 x 8, the count issue
+5's target names), the gradient's agreement with
 the other solver's, and the peak resident set size of each process (memory must not grow with
 D).
 
@@ -102,7 +103,9 @@ def main():
             row = {"realizations": args.realizations, "duration_s": duration, "solver": solver, "forward": fwd, "gradient": grad,
                    "gradient_over_forward": grad["wall_s"] / fwd["wall_s"],
                    "gradient_over_fastest_forward": grad["wall_s"] / fastest,
-                   "central_fd_over_gradient": 14 * fastest / grad["wall_s"]}
+                   "central_fd_over_gradient": 14 * fastest / grad["wall_s"],
+                   # issue 5's target is stated for 8 parameters (16 solves); the design has 7
+                   "central_fd_8_over_gradient": 16 * fastest / grad["wall_s"]}
             others = [s for s in args.solvers if s != solver]
             if others:
                 g, h = grad["gradient"], runs[others[0], "gradient"]["gradient"]
@@ -111,8 +114,9 @@ def main():
             print(f"{args.realizations} x {duration:.0f} s, {solver}: forward {fwd['wall_s']:.1f} s ({fwd['peak_rss_mb']:.0f} MB), "
                   f"value+gradient {grad['wall_s']:.1f} s ({grad['peak_rss_mb']:.0f} MB); gradient / forward "
                   f"{row['gradient_over_forward']:.2f}x, / fastest forward {row['gradient_over_fastest_forward']:.2f}x; "
-                  f"central differences over 7 parameters (fastest forward) would cost "
-                  f"{row['central_fd_over_gradient']:.1f}x the gradient; compile+first call {fwd['first_call_s']:.0f} s / "
+                  f"central differences over the 7 parameters (fastest forward) would cost "
+                  f"{row['central_fd_over_gradient']:.1f}x the gradient, over 8 (the issue's) "
+                  f"{row['central_fd_8_over_gradient']:.1f}x; compile+first call {fwd['first_call_s']:.0f} s / "
                   f"{grad['first_call_s']:.0f} s; failed {fwd['failed']}/{grad['failed']}"
                   + (f"; gradient differs from {others[0]}'s by {row['difference_to_' + others[0]]:.1e} of its largest component"
                      if others else ""),
