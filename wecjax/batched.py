@@ -51,9 +51,10 @@ derivatives are formed, nothing is stored per step, and a tangent costs a fracti
 
 Reverse mode (``jax.grad``, ``jax.vjp``) works with ``FusedSolver(differentiation="reverse")``,
 by a discrete adjoint (``lax.while_loop`` itself has no transpose): the forward pass records the
-start (t, h, state, next sample) of every accepted step of every lane; the backward pass replays
-the accepted steps from the last to the first, each from its recorded start with the same h
-(the same Newton matrix and iterations), and takes the VJP of (its end state, the samples it
+start (t, h, next sample) and end state of every accepted step of every lane; the backward pass
+replays the accepted steps from the last to the first, each from its start (the end of the step
+before) with the same h (the same Newton matrix and iterations; the last stage of these stiffly
+accurate methods is the recorded end, so it needs none), and takes the VJP of (its end state, the samples it
 wrote), carrying the state's cotangent back step by step and summing the cotangents of
 whatever the rhs closes over. An implicit stage's cotangent is then the transpose of its
 staggered iterations, which JAX derives from :func:`_staggered_newton`'s tangent rule, so the
@@ -590,12 +591,18 @@ def _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts, slopes
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3))
-def _staggered_newton(f, kappa, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live):
+def _staggered_newton(f, kappa, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live,
+                      known=None):
     """:func:`_newton`, whose tangent is not that of its iterations but the staggered one (as
     CVODES's staggered corrector): after the stage has converged to z*,
     ``integrator.sensitivity_iterations`` iterations of the linearised stage equation at z*,
     dz - dbase - d(hg) f - hg (J(z*) dz + f_args dargs + ...) = 0, with the same iteration
-    matrix, from the predictor's tangent. The primal solve carries no tangents."""
+    matrix, from the predictor's tangent. The primal solve carries no tangents.
+    ``known``: the converged stage z* itself, if already known (the reverse pass's replay of a
+    stiffly accurate method's last stage, which is the step's recorded end): no Newton
+    iterations then, only the tangent (its own tangent is not used)."""
+    if known is not None:
+        return known, jnp.ones(hg.shape, bool)
     return _newton(f, kappa, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live)
 
 
@@ -625,9 +632,10 @@ def _staggered_newton_jvp(f, kappa, integrator, support, primals, tangents):
     # Symbolic zeros: most of the arguments (the excitation table, often the time) have no
     # tangent, and instantiating zeros the size of the table at every stage would cost more
     # than the tangent itself.
-    z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live = primals
-    dz0, dbase, dt_i, dhg, _, _, _, dargs, df_consts, _, _ = tangents
-    z, good = _newton(f, kappa, integrator, support, z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live)
+    z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live, known = primals
+    dz0, dbase, dt_i, dhg, _, _, _, dargs, df_consts, _, _, _ = tangents
+    z, good = _staggered_newton.fun(f, kappa, integrator, support, z0, base, t_i, hg, sc, m_inv, correction, args, f_consts,
+                                    k_consts, live, known)
     fz, f_others = _jvp_nonzero(lambda tt, aa, cc: f(tt, z, aa, *cc), (t_i, args, f_consts), (dt_i, dargs, df_consts))
     forcing = jnp.zeros_like(z) if _is_zero(dbase) else dbase
     if not _is_zero(dhg):
@@ -761,8 +769,9 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
     """The per-lane functions of a step, vmapped so that vectors come out batch-last ((n, B),
     (n, n, B)): (f_b, fj_b, kappa_b, stages) with f_b(t, u, args) the rhs, fj_b(t, u, args) ->
     (f, (df/dt, df/du)) the step's start pass, kappa_b(u, args) -> (slopes, switches) or None,
-    and stages(lanes, h, running) -> (u1, error estimate, solved, interior stage or None) one
-    step's stages on ``args``. :func:`integrate_batch` steps with them, and the reverse pass
+    and stages(lanes, h, running, end=None) -> (u1, error estimate, solved, interior stage or None)
+    one step's stages on ``args`` (``end``: the step's end, if known: the last stage then needs
+    no Newton iterations). :func:`integrate_batch` steps with them, and the reverse pass
     (:func:`_reverse_bwd`) replays accepted steps with them."""
     eye = jnp.eye(n, dtype=dtype)[:, :, None]
 
@@ -779,7 +788,7 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
     kappa_b = None if low_rank_switches is None else jax.vmap(
         lambda u, a: jax.lax.stop_gradient(low_rank_switches(u, a)), in_axes=(1, 0), out_axes=1)
 
-    def rosenbrock_stages(s: _Lanes, h, running):
+    def rosenbrock_stages(s: _Lanes, h, running, end=None):
         tab = integrator.tableau
         w_inv = invert(eye / (h * tab.gamma) - s.jac)
         us = []
@@ -801,9 +810,10 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
             e = matvec(w_inv, e) / (h * tab.gamma)
         return u1, e, jnp.ones(h.shape, bool), None
 
-    def esdirk_stages(s: _Lanes, h, running):
+    def esdirk_stages(s: _Lanes, h, running, end=None):
         # Kvaerno ESDIRK: z_i = y0 + h sum_j a_ij k_j + h gamma k_i, k_i = f(t0 + c_i h, z_i), by
-        # simplified Newton with M = (I - h gamma J)^-1 from the step's start.
+        # simplified Newton with M = (I - h gamma J)^-1 from the step's start. ``end``: the step's
+        # end if known (a replay of an accepted step), which is the last stage (stiffly accurate).
         tab = _ESDIRK[integrator.method][0]
         g = float(tab.a_diagonal[1])
         m_inv = _lanes_first(invert(eye - (h * g) * s.jac))
@@ -832,8 +842,9 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
             t_i = s.t + float(tab.c[i - 1]) * h
             sc = atol + rtol * jnp.abs(s.u)
 
+            known = end if i == len(tab.b_sol) - 1 else None
             z, good = _staggered_newton(f_c, k_c, integrator, low_rank_support, z, base, t_i, h * g, sc, m_inv, correction, args,
-                                        f_consts, k_consts, running)
+                                        f_consts, k_consts, running, known)
             # k_i from the stage equation itself (no extra evaluation): k = (z - base) / (h gamma).
             # (Its tangent so too: from the linearisation, dk = J dz + ..., the stiff J multiplies
             # what is left of the tangent's iteration, and the tangents blew up to NaN.)
@@ -903,9 +914,10 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             inverted by blocks (:func:`block_inverse`). The same matrices up to rounding.
         trace_steps: keep the end time and state of each lane's first ``trace_steps`` accepted
             steps (``BatchedSolution.step_t``, ``step_u``); 0, the default, keeps none.
-        record_steps: keep the start of each lane's first ``record_steps`` accepted steps, what
-            a replay of them needs (``BatchedSolution.record``: (t, h, next sample index) of
-            shape (record_steps, B) and the state (record_steps, B, n)); the reverse pass
+        record_steps: keep each lane's first ``record_steps`` accepted steps, what a replay of
+            them needs (``BatchedSolution.record``: the start time, h and next sample index of
+            each, shape (record_steps, B), and its end state, (record_steps, B, n), which is the
+            next step's start; the first step starts at u0); the reverse pass
             (``FusedSolver.differentiation="reverse"``) uses it. 0, the default, keeps none.
     """
     if jnp.ndim(u0) != 2:
@@ -1024,7 +1036,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     group = 0 if trace_steps else integrator.steps_per_write  # a trace records step by step
 
     def put_record(rec, lanes, accepted, t, h, nxt, u):
-        """The accepted attempts among (G, B) ones (with u (G, n, B) their start states) into the
+        """The accepted attempts among (G, B) ones (with u (G, n, B) their end states) into the
         record, each lane at its count of accepted steps."""
         count = (lanes.num_steps - lanes.num_rejected)[None] + jnp.cumsum(accepted, axis=0) - 1
         slot = jnp.where(accepted, count, record_steps)
@@ -1036,7 +1048,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         if not group:
             new, (theta, ends), write, (acc, t_a, h_a, nxt_a) = step(lanes)
             if record_steps:
-                rec = put_record(rec, lanes, acc[None], t_a[None], h_a[None], nxt_a[None], ends[0][None])
+                rec = put_record(rec, lanes, acc[None], t_a[None], h_a[None], nxt_a[None], ends[2][None])
             buf = write_samples(buf, _hermite(theta, ends), write)
             it = it + 1
         else:
@@ -1070,7 +1082,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             new, _, it, thetas, ends, ws, attempts = jax.lax.while_loop(inner_cond, inner_body, init)
             if record_steps:
                 # attempts past the loop's exit keep accepted = False (the buffers start so)
-                rec = put_record(rec, lanes, *attempts, ends[:, 0])
+                rec = put_record(rec, lanes, *attempts, ends[:, 2])
             vals = _hermite(thetas, ends)
             buf = write_samples(buf, vals.reshape(group * k_max, n, batch), ws.reshape(group * k_max, batch))
         if trace_steps:
@@ -1147,7 +1159,7 @@ def _outputs(sol: BatchedSolution):
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
 def _reverse_solve(static, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols):
     """:func:`integrate_batch` as a function of arrays only, with a custom VJP: the forward pass
-    records every accepted step's start, and the backward pass replays the steps in reverse,
+    records every accepted step (its start and end), and the backward pass replays the steps in reverse,
     differentiating each (:func:`_reverse_bwd`)."""
     return _outputs(_forward_solve(static, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, 0))
 
@@ -1172,7 +1184,10 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
     step, for its accepted steps from the last to the first: replay the step from its recorded
     start (same h, same stages: the Newton matrix from the start's Jacobian, the same iterations),
     take the VJP of (step end, the samples it wrote) on (lam, the samples' cotangents), and carry
-    lam to the step's start and the rest to the arrays the rhs closes over. The step sizes and
+    lam to the step's start and the rest to the arrays the rhs closes over. The step's last
+    stage is its recorded end (Kvaerno's methods are stiffly accurate), so the replay iterates
+    only the stages before it; the last one's cotangent still goes through its staggered
+    iterations, linearised at that recorded end, as forward mode's tangent is. The step sizes and
     iteration matrices are held fixed, as under forward mode, so this is the transpose of the
     forward-mode tangent map (an implicit stage's cotangent by the transpose of its staggered
     iterations, :func:`_staggered_newton`)."""
@@ -1190,7 +1205,7 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
     want_u0, want_k, want_args = (x is not None for x in need)
     cap = static.record_steps
 
-    def replay(u, rk, a, t, h, nxt, active):
+    def replay(u, rk, a, t, h, nxt, active, end):
         rhs = lambda tt, uu, aa: static.rhs(tt, uu, aa, *rk)  # noqa: E731
         f_b, fj_b, _, stages = _step_functions(rhs, a, n, integ, static.rtol, static.atol, lr, sw, block, dtype,
                                                static.low_rank_support)
@@ -1199,7 +1214,7 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
         zeros = jnp.zeros((batch,), dtype)
         s = _Lanes(t=t, u=u, f=f0, dfdt=dfdt0, jac=jac0, h=h, inv_err_prev=zeros, rejected_last=zeros, next_sample=nxt,
                    status=nxt, num_steps=nxt, num_rejected=nxt)
-        u1 = stages(s, h, active)[0]
+        u1 = stages(s, h, active, end)[0]
         last = h >= (t_end - t) * (1 - 1e-12)
         t1 = jnp.where(last, t_end, t + h)
         f1 = f_b(t1, u1, a)
@@ -1218,7 +1233,10 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
         t = jnp.where(active, rec_t[k], t0)
         h = jnp.where(active, rec_h[k], h_safe)
         nxt = jnp.where(active, rec_next[k], 1)
-        u = jnp.where(active[None], rec_u[k].T, u_safe)
+        # The record holds each step's end; its start is the end of the step before (or u0).
+        start = jnp.where(k > 0, rec_u[jnp.maximum(k - 1, 0)].T, u_safe)
+        u = jnp.where(active[None], start, u_safe)
+        end = jnp.where(active[None], rec_u[k].T, u_safe)
         primals = [u] + ([rhs_k] if want_k else []) + ([args] if want_args else [])
 
         def fn(*xs):
@@ -1226,7 +1244,7 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
             uu = xs.pop(0)
             rk = xs.pop(0) if want_k else rhs_k
             a = xs.pop(0) if want_args else args
-            return replay(uu, rk, a, t, h, nxt, active)
+            return replay(uu, rk, a, t, h, nxt, active, end)
 
         (u1, smp), vjp_fn, (idx, inside) = jax.vjp(fn, *primals, has_aux=True)
         got = ys_bar[lanes_idx[None], jnp.minimum(idx, static.n_samples)]  # (K, B, n)
