@@ -3,8 +3,9 @@
 Each configuration runs in a fresh subprocess: the objective J of wecjax.design.WearObjective
 (soft counts, Hs = 4.25 m, 50 s chunks, rtol = atol = 1e-6, all 7 design parameters) for n
 realizations x D s, evaluated (a) forward only and (b) with its gradient
-(wecjax.design.value_and_grad), each jitted, called once to compile and then timed on a second
-call, for each solver of ``--solvers``:
+(wecjax.design.value_and_grad), each jitted, called once to compile and then timed on
+``--repeats`` more calls (the fastest is reported; until 2026-12-22 one call), for each solver
+of ``--solvers``:
 
 * ``diffrax``: vmapped diffrax Kvaerno3 solves, gradient by reverse mode;
 * ``fused``: the fused ensemble solver (wecjax.batched), gradient by forward mode (jacfwd, 7
@@ -29,7 +30,7 @@ D).
 With ``--loop-kernels`` every child first calls ``wecjax.batched.request_loop_kernels()``, as
 ``wecjax run`` does (``loop_kernels.py``; ``wecjax optimise`` does not, see there).
 
-    python benchmarks/gradient.py [--json] [--realizations 4] [--durations 300 1500] [--solvers diffrax fused] [--loop-kernels]
+    python benchmarks/gradient.py [--json] [--realizations 4] [--durations 300 1500] [--solvers diffrax fused] [--repeats 3] [--loop-kernels]
 """
 
 import argparse
@@ -68,12 +69,15 @@ if mode == "forward":
 else:
     fn = eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, base, solver=solver))
 t = time.perf_counter(); out = jax.block_until_ready(fn(d)); first = time.perf_counter() - t
-t = time.perf_counter(); out = jax.block_until_ready(fn(d)); second = time.perf_counter() - t
+walls = []
+for _ in range(int(sys.argv[6])):
+    t = time.perf_counter(); out = jax.block_until_ready(fn(d)); walls.append(time.perf_counter() - t)
+second = min(walls)
 j, aux = out if mode == "forward" else out[0]
 grad = {} if mode == "forward" else {k: float(v) for k, v in out[1].u.items()}
 print(json.dumps({"realizations": n, "duration_s": duration, "mode": mode, "solver": solver_name, "first_call_s": first,
                   "loop_kernels": batched.loop_kernels_active(),
-                  "wall_s": second, "objective": float(j), "failed": int(aux["failed"]), "gradient": grad,
+                  "wall_s": second, "walls_s": walls, "objective": float(j), "failed": int(aux["failed"]), "gradient": grad,
                   "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 
@@ -85,6 +89,8 @@ def main():
     p.add_argument("--durations", type=float, nargs="+", default=[300.0, 1500.0])
     p.add_argument("--solvers", nargs="+", choices=("diffrax", "fused", "fused-plain", "fused-kvaerno4-plain", "fused-plain-kernel", "fused-kernel",
                                                       "fused-plain-reverse"), default=["diffrax", "fused"])
+    p.add_argument("--repeats", type=int, default=3,
+                   help="timed calls after the compiling one; the fastest is reported (the machines are noisy)")
     p.add_argument("--loop-kernels", action="store_true",
                    help="each child calls wecjax.batched.request_loop_kernels() first, as wecjax run does")
     args = p.parse_args()
@@ -95,7 +101,7 @@ def main():
         for solver in args.solvers:
             for mode in ("forward", "gradient"):
                 runs[solver, mode] = run_child(CHILD, [args.realizations, duration, mode, solver,
-                                                       "loop-kernels" if args.loop_kernels else "default"],
+                                                       "loop-kernels" if args.loop_kernels else "default", args.repeats],
                                                what=f"{solver} {mode}, {duration} s")
         fastest = min(runs[s, "forward"]["wall_s"] for s in args.solvers)
         for solver in args.solvers:
