@@ -66,6 +66,10 @@ def _capytaine_like(hydro, split_complex):
     return ds
 
 
+# split_complex=False writes capytaine's dataset as it is returned, complex variables and all
+# (h5netcdf's invalid_netcdf=True); h5netcdf warns that such a file is not NetCDF-4, which is
+# the case being tested.
+@pytest.mark.filterwarnings("ignore:You are writing invalid netcdf features:UserWarning")
 @pytest.mark.parametrize("split_complex", [True, False])
 def test_capytaine_round_trip(hydro, tmp_path, split_complex):
     ds = _capytaine_like(hydro, split_complex)
