@@ -202,7 +202,7 @@ def make_solver(solver: str, rtol: float | None = None):
     """A wecjax solver by name: a diffrax solver ("Kvaerno3", ...), one of ``wecjax.solvers``
     ("Rodas3", "Ros3p"), or the fused ensemble integrator: "fused" (Kvaerno4, as ``wecjax run`` uses it for the
     compressible model; with loop kernels and a tolerance looser than 1e-5, Kvaerno3 with its loose-tolerance settings), "fused-plain" (Kvaerno3 without the valve-aware Newton iteration, as ``wecjax optimise``
-    uses it), "fused-newton3" ("fused" at a loose tolerance, with the cuts at the valves' kinks but at most 3 Newton iterations instead of 5), "fused-kvaerno4-loose" ("fused" at a loose tolerance, cuts, filter and up to 5 iterations, with Kvaerno4, as before 2026-12-21, instead of Kvaerno3), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
+    uses it), "fused-newton3" ("fused" at a loose tolerance, with the cuts at the valves' kinks but at most 3 Newton iterations instead of 5), "fused-kvaerno4-loose" ("fused" at a loose tolerance, cuts, filter and up to 5 iterations, with Kvaerno4, as before 2026-12-21, instead of Kvaerno3), "fused-loose" and "fused-tight" ("fused" with the settings it has above and at or below 1e-5, at any tolerance), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
     the radiation states: every state's Jacobian tangent and one 13 x 13 inverse), "fused-rodas3", "fused-kvaerno4-newton2" (Kvaerno4
     with 2 Newton iterations per stage instead of 3)."""
     import diffrax
@@ -214,6 +214,10 @@ def make_solver(solver: str, rtol: float | None = None):
         from wecjax.study import fused_solver
 
         return fused_solver("compressible", 1e-6 if rtol is None else rtol)
+    if solver in ("fused-loose", "fused-tight"):  # one side of fused_solver's switch at 1e-5, whatever the tolerance
+        from wecjax.study import fused_solver
+
+        return fused_solver("compressible", 1e-4 if solver == "fused-loose" else 1e-6)
     if solver in ("fused-newton3", "fused-kvaerno4-loose"):  # "fused" at a loose tolerance, with one setting changed
         import dataclasses
 

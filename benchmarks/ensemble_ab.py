@@ -11,7 +11,9 @@ whether the wear profiles agree (the largest wear error between the two, as in t
     python benchmarks/ensemble_ab.py [--solvers fused-full-jacobian fused] [--tol 1e-4] [--rounds 3] [--json]
 
 Solver names are those of ``_harness.make_solver``; "+pin" after one pins each worker process to its own
-CPU (``_harness.wecjax_pool(pin=True)``), e.g. ``--solvers fused fused+pin``.
+CPU (``_harness.wecjax_pool(pin=True)``), e.g. ``--solvers fused fused+pin``; "@TOL" after the name runs that
+solver at its own tolerance instead of ``--tol`` (to compare solvers at their matched tolerances), e.g.
+``--solvers fused@2e-5+pin fused-tight@1e-4+pin``.
 """
 
 from __future__ import annotations
@@ -65,7 +67,9 @@ def main():
     for r in range(args.rounds):
         for s in args.solvers:
             name, _, flag = s.partition("+")
-            f = hz.wecjax_pool(keys, levels, T, args.t_start, hs=4.25, tp=9.5, tol=args.tol, solver=name, processes=args.processes,
+            name, _, tol = name.partition("@")
+            f = hz.wecjax_pool(keys, levels, T, args.t_start, hs=4.25, tp=9.5, tol=float(tol) if tol else args.tol, solver=name,
+                               processes=args.processes,
                                pin=flag == "pin")
             thr = args.realizations * T / f["wall_s"]
             runs[s].append({"throughput": thr, "wall_s": f["wall_s"], "compile_s": f["compile_s"], "steps": f["steps"],

@@ -11,8 +11,14 @@ it then times (the same keys: ``--realizations`` x 1500 s, Hs = 4.25 m, statisti
   of ``throughput.py`` (the larger of max|dh_b| / max h_b and |dh_ring| / h_ring), and on the
   ensemble mean of the bore profile and ring wear, which is what a wear estimate uses.
 
+With ``--loop-kernels`` the loop-kernel request is made first, as ``throughput.py`` and ``wecjax
+run`` do; the "fused" solver then has the loose-tolerance settings above 1e-5 (``wecjax.study.fused_solver``).
+``--wecjax-solvers`` names the wecjax solvers to compare (``_harness.make_solver``; the reference is
+always "fused").
+
     python benchmarks/ensemble_accuracy.py [--realizations 64] [--wecjax-tols 1e-4 1e-5]
-        [--lsoda-tols 1e-7] [--cvodes-tols 1e-6] [--json]
+        [--lsoda-tols 1e-7] [--cvodes-tols 1e-6] [--wecjax-solvers fused fused-kvaerno4-loose]
+        [--loop-kernels] [--pin] [--json]
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import wecjax  # noqa: E402
+from wecjax import batched  # noqa: E402
 from wecjax import montecarlo as mc  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -58,8 +65,13 @@ def main():
     p.add_argument("--cvodes-tols", type=float, nargs="*", default=[1e-6])
     p.add_argument("--processes", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--wecjax-solvers", nargs="+", default=["fused"], help="names for _harness.make_solver")
+    p.add_argument("--loop-kernels", action="store_true", help="request XLA's whole-loop kernels first, as throughput.py does")
+    p.add_argument("--pin", action="store_true", help="pin each pool worker to its own CPU, as throughput.py does")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
+    if args.loop_kernels and not batched.request_loop_kernels():  # the pools inherit it
+        sys.exit("request_loop_kernels needs a process whose JAX backend has not started")
     log = (lambda *a: print(*a, file=sys.stderr, flush=True)) if args.json else print
     params = wecjax.reference_config()
     sea = wecjax.SeaState(4.25, 9.5)
@@ -67,25 +79,28 @@ def main():
     levels = mc.default_levels(params, 0.05)
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.realizations)  # throughput.py's ensemble
     record = {"realizations": args.realizations, "duration_s": T, "t_start_s": t0s, "ref_tol": args.ref_tol,
+              "loop_kernels": args.loop_kernels, "pinned": args.pin,
               "machine": {"cpu_model": hz.cpu_model(), "nproc": os.cpu_count(), "load_average_at_start": os.getloadavg()[0]},
               "date": time.strftime("%Y-%m-%d %H:%M"), "results": []}
 
-    def wecjax_run(tol):
-        return hz.wecjax_pool(np.asarray(keys), levels, T, t0s, hs=4.25, tp=9.5, tol=tol, solver="fused", processes=args.processes)
+    def wecjax_run(tol, solver="fused"):
+        return hz.wecjax_pool(np.asarray(keys), levels, T, t0s, hs=4.25, tp=9.5, tol=tol, solver=solver, processes=args.processes,
+                              pin=args.pin)
 
     ref = wecjax_run(args.ref_tol)
     log(f"reference: wecjax fused Kvaerno4 at {args.ref_tol:g}, {args.realizations} x {T:g} s, {ref['wall_s']:.1f} s, failed {ref['failed']}")
     rb, rr = ref["bore"], ref["ring"]
 
-    def report(name, tol, bores, rings, wall):
+    def report(name, tol, bores, rings, wall, steps=None):
         s = summary(bores, rings, rb, rr)
-        record["results"].append({"solver": name, "tol": tol, "wall_s": wall, **s})
-        log(f"  {name:8s} {tol:7.0e}: per realization median {s['median']:.1e}, 90 % {s['p90']:.1e}, max {s['max']:.2e} "
+        record["results"].append({"solver": name, "tol": tol, "wall_s": wall, "steps": steps, **s})
+        log(f"  {name:8s} {tol:7.0e}: {args.realizations * T / wall:7.1f} realization-s per wall-s, per realization median {s['median']:.1e}, 90 % {s['p90']:.1e}, max {s['max']:.2e} "
             f"(#{s['argmax']}), {s['above_1e-3']} above 1e-3, {s['above_1e-2']} above 1e-2; ensemble mean {s['ensemble_mean_error']:.1e}")
 
-    for tol in args.wecjax_tols:
-        f = wecjax_run(tol)
-        report("wecjax", tol, f["bore"], f["ring"], f["wall_s"])
+    for solver in args.wecjax_solvers:
+        for tol in args.wecjax_tols:
+            f = wecjax_run(tol, solver)
+            report("wecjax" if solver == "fused" else f"wecjax {solver}", tol, f["bore"], f["ring"], f["wall_s"], f.get("steps"))
     if args.lsoda_tols or args.cvodes_tols:
         excs = [wecjax.sea_excitation(k, sea, params.body, T) for k in keys]
         jobs = hz.foreign_inputs(params, excs, T, t0s, levels)

@@ -3,7 +3,8 @@
 The case and the error are those of ``throughput.py`` (``_harness.py``): reference machine,
 Hs = 4.25 m, ``--realizations`` x ``--duration`` s, the wear-profile error against a
 Kvaerno3 rtol = atol = 1e-9 reference. Each wecjax variant (solver, controller) runs at each
-of ``--tolerances``: its wall time (best of 1 after compiling) and error are one point.
+of ``--tolerances``: its wall time (the fastest of ``--repeats`` calls after compiling, default 1) and error are
+one point.
 ``--foreign throughput.json`` adds the scipy and CVODES points of a ``throughput.py --json``
 run made with the same case. Writes work_precision.png and, with ``--json``, the points.
 
@@ -48,6 +49,9 @@ VARIANTS = {
     # "fused" at a loose tolerance with at most 3 iterations: Kvaerno3 since 2026-12-21 with --loop-kernels (name kept)
     "fused Kvaerno4, at most 3 Newton iterations": dict(solver="fused-newton3", pcoeff=0.2, icoeff=0.4),
     "fused Kvaerno4 with the loose-tolerance settings (cuts, filter, 5 iterations; 'fused' before 2026-12-21)": dict(solver="fused-kvaerno4-loose", pcoeff=0.2, icoeff=0.4),
+    # the two sides of wecjax run's switch at 1e-5, each at every tolerance (with --loop-kernels)
+    "fused Kvaerno3 with the loose-tolerance settings at every tolerance": dict(solver="fused-loose", pcoeff=0.2, icoeff=0.4),
+    "fused Kvaerno4 with the tight-tolerance settings at every tolerance": dict(solver="fused-tight", pcoeff=0.2, icoeff=0.4),
     "Kvaerno3, PID (0.2, 0.4) [default]": dict(solver="Kvaerno3", pcoeff=0.2, icoeff=0.4),
     "Kvaerno3, I controller": dict(solver="Kvaerno3", pcoeff=0.0, icoeff=1.0),
     "Kvaerno4, PID (0.2, 0.4)": dict(solver="Kvaerno4", pcoeff=0.2, icoeff=0.4),
@@ -70,6 +74,7 @@ def main():
     p.add_argument("--loop-kernels", action="store_true",
                    help="request XLA's whole-loop kernels first, as wecjax run and throughput.py do "
                         "(wecjax.batched.request_loop_kernels); the 'fused' variant then has throughput.py's settings")
+    p.add_argument("--repeats", type=int, default=1, help="timed calls per point after the first; the fastest is kept")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     if args.loop_kernels and not batched.request_loop_kernels():
@@ -85,7 +90,7 @@ def main():
     points = []
     for name in args.variants:
         for tol in args.tolerances:
-            r = hz.wecjax_wear(params, sea, keys, levels, T, t0, rtol=tol, atol=tol, repeats=1, **VARIANTS[name])
+            r = hz.wecjax_wear(params, sea, keys, levels, T, t0, rtol=tol, atol=tol, repeats=args.repeats, **VARIANTS[name])
             per = hz.realization_errors(r["bore"], r["ring"], ref)
             err = max(per) if r["ok"] else float("inf")
             row = {"method": f"wecjax {name}", "tol": tol, "error": err, "per_realization_error": per, "wall_s": r["wall_s"],
@@ -116,7 +121,7 @@ def main():
     print(f"wrote {out / 'work_precision.png'}", file=log)
     if args.json:
         print(json.dumps({"points": points, "realizations": args.realizations, "duration_s": T, "t_start_s": t0,
-                          "loop_kernels": batched.loop_kernels_active(), "cpu_model": hz.cpu_model()}, indent=1, default=float))
+                          "loop_kernels": batched.loop_kernels_active(), "repeats": args.repeats, "cpu_model": hz.cpu_model()}, indent=1, default=float))
 
 
 if __name__ == "__main__":
