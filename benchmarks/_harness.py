@@ -217,6 +217,8 @@ def make_solver(solver: str, rtol: float | None = None):
     if solver in ("fused-loose", "fused-tight"):  # one side of fused_solver's switch at 1e-5, whatever the tolerance
         from wecjax.study import fused_solver
 
+        if solver == "fused-loose" and not batched.loop_kernels_active():  # fused_solver has them only with the kernels
+            raise ValueError("'fused-loose' needs the loop-kernel request (the scripts' --loop-kernels)")
         return fused_solver("compressible", 1e-4 if solver == "fused-loose" else 1e-6)
     if solver in ("fused-newton3", "fused-kvaerno4-loose"):  # "fused" at a loose tolerance, with one setting changed
         import dataclasses
