@@ -54,6 +54,22 @@ def design_objective(base, duration: float, tol: float = 1e-6):
                             settings=settings, power_target=1.4e5, power_scale=3e3, bore_ref=1.2e-14, ring_ref=9e-12)
 
 
+def gradient_solver(name: str):
+    """The solvers of the gradient benchmarks (``gradient.py --solvers``, ``code_ab.py --gradient``)
+    by name; None for "diffrax" (``wecjax.design``'s vmapped diffrax solves)."""
+    from wecjax.batched import FusedSolver
+
+    kernel = dict(steps_per_write=32, max_lanes=8)  # the loop-kernel settings of wecjax run's study
+    solvers = {"diffrax": None, "fused": FusedSolver(), "fused-plain": FusedSolver(low_rank_newton=False),
+               "fused-kvaerno4-plain": FusedSolver(method="kvaerno4", low_rank_newton=False),
+               "fused-plain-kernel": FusedSolver(low_rank_newton=False, **kernel),
+               "fused-kernel": FusedSolver(newton_iterations=5, cut_at_switches=True, **kernel),
+               "fused-plain-reverse": FusedSolver(low_rank_newton=False, differentiation="reverse", **kernel)}
+    if name not in solvers:
+        raise ValueError(f"unknown gradient solver {name!r}; known: {', '.join(solvers)}")
+    return solvers[name]
+
+
 def gradient_difference(g: dict, ref: dict) -> float:
     """max_k |g_k - ref_k| / max_k |ref_k| of two gradients keyed by parameter: componentwise
     relative differences would blow up on the components that are nearly zero (d J / d

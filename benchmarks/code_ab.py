@@ -65,16 +65,14 @@ batched.request_loop_kernels()
 import jax
 jax.config.update("jax_enable_x64", True)
 import equinox as eqx
-import numpy as np
 import wecjax
 from wecjax import design as dz
-from wecjax.batched import FusedSolver
 nr, T, repeats = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[4])
 import _harness as hz  # this checkout's harness, the same for both trees
 base = wecjax.reference_config()
 obj = hz.design_objective(base, T)
 keys = jax.random.split(jax.random.PRNGKey(0), nr)
-solver = FusedSolver(low_rank_newton=False, steps_per_write=32, max_lanes=8, differentiation="reverse")
+solver = hz.gradient_solver("fused-plain-reverse")
 fn = eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, base, solver=solver))
 d = dz.Design.of(base)
 t = time.perf_counter(); out = jax.block_until_ready(fn(d)); first = time.perf_counter() - t

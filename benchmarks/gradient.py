@@ -51,15 +51,9 @@ jax.config.update("jax_enable_x64", True)
 import equinox as eqx
 import wecjax
 from wecjax import design as dz
-from wecjax.batched import FusedSolver
 n, duration, mode, solver_name = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3], sys.argv[4]
-solver = {"fused": FusedSolver(), "fused-plain": FusedSolver(low_rank_newton=False),
-          "fused-kvaerno4-plain": FusedSolver(method="kvaerno4", low_rank_newton=False),
-          "fused-plain-kernel": FusedSolver(low_rank_newton=False, steps_per_write=32, max_lanes=8),
-          "fused-kernel": FusedSolver(newton_iterations=5, cut_at_switches=True, steps_per_write=32, max_lanes=8),
-          "fused-plain-reverse": FusedSolver(low_rank_newton=False, steps_per_write=32, max_lanes=8,
-                                             differentiation="reverse")}.get(solver_name)
-from _harness import design_objective
+from _harness import design_objective, gradient_solver
+solver = gradient_solver(solver_name)
 base = wecjax.reference_config()
 obj = design_objective(base, duration)
 keys = jax.random.split(jax.random.PRNGKey(0), n)
