@@ -1233,9 +1233,8 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
         t = jnp.where(active, rec_t[k], t0)
         h = jnp.where(active, rec_h[k], h_safe)
         nxt = jnp.where(active, rec_next[k], 1)
-        # The record holds each step's end; its start is the end of the step before (or u0).
-        start = jnp.where(k > 0, rec_u[jnp.maximum(k - 1, 0)].T, u_safe)
-        u = jnp.where(active[None], start, u_safe)
+        # The record holds each step's end; its start is the end of the step before (u0 for the first).
+        u = jnp.where((active & (k > 0))[None], rec_u[jnp.maximum(k - 1, 0)].T, u_safe)
         end = jnp.where(active[None], rec_u[k].T, u_safe)
         primals = [u] + ([rhs_k] if want_k else []) + ([args] if want_args else [])
 
