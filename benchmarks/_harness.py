@@ -220,12 +220,30 @@ def make_solver(solver: str, rtol: float | None = None):
     compressible model; with loop kernels and a tolerance looser than 1e-5, Kvaerno3 with its loose-tolerance settings), "fused-plain" (Kvaerno3 without the valve-aware Newton iteration, as ``wecjax optimise``
     uses it), "fused-newton3" ("fused" at a loose tolerance, with the cuts at the valves' kinks but at most 3 Newton iterations instead of 5), "fused-kvaerno4-loose" ("fused" at a loose tolerance, cuts, filter and up to 5 iterations, with Kvaerno4, as before 2026-12-21, instead of Kvaerno3), "fused-loose" and "fused-tight" ("fused" with the settings it has above and at or below 1e-5, at any tolerance), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
     the radiation states: every state's Jacobian tangent and one 13 x 13 inverse), "fused-rodas3", "fused-kvaerno4-newton2" (Kvaerno4
-    with 2 Newton iterations per stage instead of 3)."""
+    with 2 Newton iterations per stage instead of 3). Any fused name followed by
+    ":field=value,..." has those ``FusedSolver`` fields replaced (values as Python literals), e.g.
+    "fused-tight:filter_error=True,newton_iterations=5"."""
     import diffrax
 
     from wecjax import batched
     from wecjax import solvers as rosenbrock
 
+    if ":" in solver:  # "name:field=value,...": a fused solver by name with some of its fields replaced
+        import ast
+        import dataclasses
+
+        name, _, changes = solver.partition(":")
+        made = make_solver(name, rtol)
+        if not isinstance(made, batched.FusedSolver):
+            raise ValueError(f"field overrides need a fused solver, not {name!r}")
+        fields = {f.name for f in dataclasses.fields(made)}
+        change = {}
+        for item in changes.split(","):
+            key, eq, value = item.partition("=")
+            if not eq or key not in fields:
+                raise ValueError(f"{item!r} in {solver!r}: expected field=value with a FusedSolver field")
+            change[key] = ast.literal_eval(value)
+        return dataclasses.replace(made, **change)
     if solver == "fused":  # as wecjax run's study builds it for the compressible model at this tolerance
         from wecjax.study import fused_solver
 

@@ -48,9 +48,13 @@ def summary(bores, rings, ref_bores, ref_rings):
     """Per-realization errors (median, 90th percentile, max, how many above 1e-3 and 1e-2) and
     the error of the ensemble means."""
     e = np.array([hz.wear_error(b, r, rb, rr) for b, r, rb, rr in zip(bores, rings, ref_bores, ref_rings)])
+    # the two parts of the error apart: the bore profile's (max over levels, relative to the profile's max) and the ring's
+    e_bore = np.array([np.max(np.abs(b - rb)) / np.max(rb) for b, rb in zip(bores, ref_bores)])
+    e_ring = np.array([abs(r - rr) / rr for r, rr in zip(rings, ref_rings)])
     mean = hz.wear_error(np.mean(bores, axis=0), np.mean(rings), np.mean(ref_bores, axis=0), np.mean(ref_rings))
     return {"median": float(np.median(e)), "p90": float(np.quantile(e, 0.9)), "max": float(e.max()), "argmax": int(e.argmax()),
             "above_1e-3": int(np.sum(e > 1e-3)), "above_1e-2": int(np.sum(e > 1e-2)), "ensemble_mean_error": float(mean),
+            "median_bore": float(np.median(e_bore)), "median_ring": float(np.median(e_ring)),
             "per_realization": e.tolist()}
 
 
@@ -95,7 +99,8 @@ def main():
         s = summary(bores, rings, rb, rr)
         record["results"].append({"solver": name, "tol": tol, "wall_s": wall, "steps": steps, **s})
         log(f"  {name:8s} {tol:7.0e}: {args.realizations * T / wall:7.1f} realization-s per wall-s, per realization median {s['median']:.1e}, 90 % {s['p90']:.1e}, max {s['max']:.2e} "
-            f"(#{s['argmax']}), {s['above_1e-3']} above 1e-3, {s['above_1e-2']} above 1e-2; ensemble mean {s['ensemble_mean_error']:.1e}")
+            f"(#{s['argmax']}), {s['above_1e-3']} above 1e-3, {s['above_1e-2']} above 1e-2; ensemble mean {s['ensemble_mean_error']:.1e}; "
+            f"medians bore {s['median_bore']:.1e}, ring {s['median_ring']:.1e}")
 
     for solver in args.wecjax_solvers:
         for tol in args.wecjax_tols:
