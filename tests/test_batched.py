@@ -577,18 +577,19 @@ def test_forward_mode_wear_sensitivities_match_central_differences(params):
 def test_study_fused_solver_rule():
     """wecjax.study.fused_solver: Kvaerno4 for the compressible model, Kvaerno3 for the
     incompressible one; at 1e-6 (wecjax run's tolerance) no cuts, 3 Newton iterations and the
-    plain error estimate, as before the cuts; at 1e-4 with loop kernels the cuts, 5 iterations,
-    the filtered estimate and Kvaerno3; an unknown model is refused."""
+    plain error estimate, as before the cuts; at 1e-4 with loop kernels the cuts, the check of
+    the samples of steps across a switch, 5 iterations, the filtered estimate and Kvaerno3; an
+    unknown model is refused."""
     from wecjax.study import fused_solver
 
     assert fused_solver("incompressible", 1e-4).method == "kvaerno3"
     tight = fused_solver("compressible", 1e-6)
     assert tight.method == "kvaerno4" and not tight.cut_at_switches and tight.newton_iterations == 3
-    assert not tight.filter_error
+    assert not tight.filter_error and not tight.check_samples_at_switches
     loose = fused_solver("compressible", 1e-4)
     kernels = batched.loop_kernels_active()
     assert loose.cut_at_switches == kernels and loose.newton_iterations == (5 if kernels else 3)
-    assert loose.filter_error == kernels
+    assert loose.filter_error == kernels and loose.check_samples_at_switches == kernels
     assert loose.method == ("kvaerno3" if kernels else "kvaerno4")
     with pytest.raises(ValueError, match="model_name"):
         fused_solver("rigid", 1e-6)

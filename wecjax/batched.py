@@ -277,8 +277,8 @@ class FusedSolver(eqx.Module):
             openings (1.2x on the throughput ensemble at 1e-4 with up to 5 iterations), not at
             1e-6 (8 lanes x 300 s: 0.657 s against 0.655 s without), and the samples inside a
             step that crosses an opening are interpolated across the bend in dP/dt
-            (``check_samples_at_switches``). :func:`wecjax.study.fused_solver` turns it on with
-            up to 5 iterations at tolerances looser than 1e-5.
+            (``check_samples_at_switches``, which should go with it). :func:`wecjax.study.fused_solver`
+            turns both on, with up to 5 iterations, at tolerances looser than 1e-5.
         check_samples_at_switches: with ``low_rank_switches``, a step in which a switch changes
             sign between the step's ends (a valve opens or shuts) is accepted only if its cubic
             Hermite interpolant also matches its interior stage (Kvaerno3's at 0.87 h,
@@ -286,15 +286,18 @@ class FusedSolver(eqx.Module):
             The error estimate controls the step's end, not its samples, and a valve opening
             bends dP/dt at once: with the Newton steps cut at the kinks, a step can cross an
             opening in one go, and the samples inside it are then interpolated across the bend.
-            Off by default, because the statistics do not need it: the wear-profile error is
-            the same with or without it (7.2e-3 at 1e-4, 4.1e-7 at 1e-6, 4.3e-8 at 1e-7 on the
-            throughput case without it; ``benchmarks/work_precision.py``), and on 64 x 1500 s
-            at 1e-4 it costs 1.25x (10572 realization-s per wall-s against 13245, 55.6k step
-            attempts per realization against 43.6k). What it buys: the largest sample error of
-            32 lanes x 100 s at 1e-6 against a 1e-9 solve, in the scaled states (MPa for the
-            pressures), at a valve opening: 1.7e-2 with the cuts (2.1e-2 with up to 5
-            iterations), 1.1e-3 with this check, 8.4e-4 before the cuts
-            (``benchmarks/valve_newton.py``).
+            What it buys: the largest sample error of 32 lanes x 100 s at 1e-6 against a 1e-9
+            solve, in the scaled states (MPa for the pressures), at a valve opening: 1.7e-2 with
+            the cuts (2.1e-2 with up to 5 iterations), 1.1e-3 with this check, 8.4e-4 before
+            the cuts (``benchmarks/valve_newton.py``). The wear statistics need it at loose
+            tolerances: the bore profile sums the pressure at the level crossings, and the
+            reversals that make them come with valve switches. On the throughput ensemble's 64
+            realizations x 1500 s at 1e-4 against a 1e-8 solve, with the cuts, 5 iterations,
+            the filter and Kvaerno3, the median wear-profile error was 6.0e-3 without it and
+            4.1e-4 with it, 15 and 5 realizations more than 1 % off, for 14 % more steps
+            (``benchmarks/ensemble_accuracy_samples_check_2026-12-22.json``; the 4 check
+            realizations of ``benchmarks/work_precision.py`` had not shown it). Off by default,
+            where the cuts are: :func:`wecjax.study.fused_solver` turns both on together.
         filter_error: control the step size with the error estimate filtered by the step's
             iteration matrix, (I - h gamma J)^-1 e (one more mat-vec a step), as Hairer and Wanner
             do in RADAU5 (Solving ODEs II, Section IV.8). The embedded methods of Kvaerno's pairs

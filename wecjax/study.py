@@ -169,7 +169,14 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     tableau (since 2026-12-21: 32 x 1500 s at 1e-4, two pinned processes, 1.061x and 1.073x
     Kvaerno4's realization-s per wall-s in two rounds with 13 % more steps; the wear-profile
     error of the 4 check realizations 7.0e-3 against 7.1e-3; 13 s less compile;
-    ``benchmarks/ensemble_ab.py``, ``benchmarks/work_precision.py``). So at ``wecjax run``'s
+    ``benchmarks/ensemble_ab.py``, ``benchmarks/work_precision.py``). With the cuts, a step can
+    cross a valve opening in one go, so the loose settings also check such a step's samples
+    against its interior stage (``FusedSolver.check_samples_at_switches``, since 2026-12-22):
+    without the check, on the throughput ensemble's 64 realizations x 1500 s at 1e-4 against a
+    1e-8 solve, the median wear-profile error was 6.0e-3 and 15 realizations were more than 1 %
+    off; with it, 4.1e-4 and 5, for 14 % more steps, and it ran 1.28x as fast as the unchecked
+    settings at 2e-5, where their accuracy is the same (4.0e-4 and 3; the median of 4 same-run
+    rounds, ``benchmarks/ensemble_ab_samples_check_2026-12-22.json``). So at ``wecjax run``'s
     1e-6 the solver is as it was before the cuts: Kvaerno4, 3 iterations, the plain estimate."""
     if model_name not in ("compressible", "incompressible"):
         raise ValueError(f"model_name must be 'compressible' or 'incompressible', got {model_name!r}")
@@ -178,7 +185,8 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     if model_name == "compressible":
         loose = kernels and rtol > 1e-5
         return FusedSolver(method="kvaerno3" if loose else "kvaerno4", newton_iterations=5 if loose else 3,
-                           cut_at_switches=loose, filter_error=loose, steps_per_write=32, max_lanes=lanes)
+                           cut_at_switches=loose, check_samples_at_switches=loose, filter_error=loose, steps_per_write=32,
+                           max_lanes=lanes)
     return FusedSolver(method="kvaerno3", steps_per_write=32, max_lanes=lanes)
 
 
