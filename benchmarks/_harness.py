@@ -222,7 +222,10 @@ def make_solver(solver: str, rtol: float | None = None):
     the radiation states: every state's Jacobian tangent and one 13 x 13 inverse), "fused-rodas3", "fused-kvaerno4-newton2" (Kvaerno4
     with 2 Newton iterations per stage instead of 3). Any fused name followed by
     ":field=value,..." has those ``FusedSolver`` fields replaced (values as Python literals), e.g.
-    "fused-tight:filter_error=True,newton_iterations=5"."""
+    "fused-tight:filter_error=True,newton_iterations=5". The loose-tolerance settings check the
+    samples of steps across a valve switch and hold X and V to a tenth of the tolerance since
+    2026-12-22 (night); as they were before, with every name derived from them:
+    "fused-loose:check_samples_at_switches=False,state_tolerance_factors=()"."""
     import diffrax
 
     from wecjax import batched
@@ -238,7 +241,13 @@ def make_solver(solver: str, rtol: float | None = None):
             raise ValueError(f"field overrides need a fused solver, not {name!r}")
         fields = {f.name for f in dataclasses.fields(made)}
         change = {}
-        for item in changes.split(","):
+        items, depth, start = [], 0, 0  # split at the commas outside brackets: a value may be a tuple
+        for i, ch in enumerate(changes + ","):
+            depth += (ch in "([{") - (ch in ")]}")
+            if ch == "," and depth == 0:
+                items.append(changes[start:i])
+                start = i + 1
+        for item in items:
             key, eq, value = item.partition("=")
             if not eq or key not in fields:
                 raise ValueError(f"{item!r} in {solver!r}: expected field=value with a FusedSolver field")

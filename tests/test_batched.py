@@ -75,6 +75,34 @@ def test_samples_match_closed_form_and_tolerance_orders_error(method):
     assert errs[1] < errs[0] / 100, errs
 
 
+def _oscillator(t, u, args):
+    return jnp.stack([u[1], -u[0]])
+
+
+def test_state_tolerance_factors_tighten_that_state_alone():
+    """x' = v, v' = -x from (1, 0): x = cos t. With state_tolerance_factors ((0, 0.01),) the
+    position's tolerance is 100x tighter: its error against the closed form falls by more than
+    10x (Kvaerno4's local error ~ tol, so ~100x expected), for more steps; a factor of 1 is the
+    same solve bit for bit; bad factors and a state past the last are refused."""
+    ts = 0.1 * np.arange(101)
+    sols = {}
+    for factors in ((), ((0, 0.01),), ((1, 1.0),)):
+        sol = batched.integrate_batch(_oscillator, jnp.zeros((1,)), jnp.array([[1.0, 0.0]]), 0.0, 0.1, 100,
+                                      batched.FusedSolver(method="kvaerno4", state_tolerance_factors=factors), rtol=1e-5, atol=1e-5)
+        assert int(sol.status[0]) == batched.DONE
+        sols[factors] = sol
+    err = {k: float(np.max(np.abs(np.asarray(sol.ys[0, :, 0]) - np.cos(ts)))) for k, sol in sols.items()}
+    assert err[(0, 0.01),] < 0.1 * err[()], err
+    assert int(sols[(0, 0.01),].num_steps[0]) > int(sols[()].num_steps[0])
+    np.testing.assert_array_equal(np.asarray(sols[(1, 1.0),].ys), np.asarray(sols[()].ys))
+    for bad in (((0, 0.0),), ((0, 0.1), (0, 0.2)), ((-1, 0.1),), ((0.5, 0.1),), [(0, 0.1)]):
+        with pytest.raises(ValueError, match="state_tolerance_factors"):
+            batched.FusedSolver(state_tolerance_factors=bad)
+    with pytest.raises(ValueError, match="state_tolerance_factors names state 2"):
+        batched.integrate_batch(_oscillator, jnp.zeros((1,)), jnp.array([[1.0, 0.0]]), 0.0, 0.1, 10,
+                                batched.FusedSolver(state_tolerance_factors=((2, 0.1),)), rtol=1e-5, atol=1e-5)
+
+
 def test_traced_steps_lie_on_the_closed_form():
     # trace_steps keeps each accepted step's end: increasing times ending at t_end, one per
     # accepted step, and states on the exact solution to the tolerance's order.
@@ -578,8 +606,8 @@ def test_study_fused_solver_rule():
     """wecjax.study.fused_solver: Kvaerno4 for the compressible model, Kvaerno3 for the
     incompressible one; at 1e-6 (wecjax run's tolerance) no cuts, 3 Newton iterations and the
     plain error estimate, as before the cuts; at 1e-4 with loop kernels the cuts, the check of
-    the samples of steps across a switch, 5 iterations, the filtered estimate and Kvaerno3; an
-    unknown model is refused."""
+    the samples of steps across a switch, X and V at a tenth of the tolerance, 5 iterations, the
+    filtered estimate and Kvaerno3; an unknown model is refused."""
     from wecjax.study import fused_solver
 
     assert fused_solver("incompressible", 1e-4).method == "kvaerno3"
@@ -590,6 +618,8 @@ def test_study_fused_solver_rule():
     kernels = batched.loop_kernels_active()
     assert loose.cut_at_switches == kernels and loose.newton_iterations == (5 if kernels else 3)
     assert loose.filter_error == kernels and loose.check_samples_at_switches == kernels
+    assert loose.state_tolerance_factors == (((0, 0.1), (1, 0.1)) if kernels else ())
+    assert tight.state_tolerance_factors == ()
     assert loose.method == ("kvaerno3" if kernels else "kvaerno4")
     with pytest.raises(ValueError, match="model_name"):
         fused_solver("rigid", 1e-6)

@@ -318,6 +318,12 @@ class FusedSolver(eqx.Module):
             0.5 %). :func:`wecjax.study.fused_solver` turns it on where it pays, with the cuts at
             tolerances looser than 1e-5. ``tests/test_batched.py`` checks it on a stiff
             transient with a closed form.
+        state_tolerance_factors: pairs (state index, factor): those (scaled) states' rtol and atol
+            are multiplied by the factor, in the error norm, the samples check and the Newton
+            test alike (a per-state tolerance, as CVODES's vector atol). () by default: every
+            state at the tolerance given. The wear statistics read the position and the velocity
+            (level crossings, int P |V| dt): :func:`wecjax.study.fused_solver` tightens those two
+            by 10 at loose tolerances (``benchmarks/README.md``, "2026-12-22, night").
         differentiation: "forward" (default: ``jax.jvp``/``jax.jacfwd`` through the loop, no
             reverse mode) or "reverse" (``jax.grad``/``jax.vjp`` by the discrete adjoint over the
             recorded accepted steps described in the module docstring; no forward mode). The
@@ -351,6 +357,7 @@ class FusedSolver(eqx.Module):
     cut_at_switches: bool = eqx.field(static=True, default=False)
     check_samples_at_switches: bool = eqx.field(static=True, default=False)
     filter_error: bool = eqx.field(static=True, default=False)
+    state_tolerance_factors: tuple = eqx.field(static=True, default=())
     differentiation: str = eqx.field(static=True, default="forward")
     reverse_record_per_sample: float = eqx.field(static=True, default=4.0)
 
@@ -361,6 +368,14 @@ class FusedSolver(eqx.Module):
             raise ValueError(f"reverse_record_per_sample must be positive, got {self.reverse_record_per_sample}")
         if self.steps_per_write < 0:
             raise ValueError(f"steps_per_write must be >= 0, got {self.steps_per_write}")
+        factors = self.state_tolerance_factors
+        if not (isinstance(factors, tuple) and all(
+                isinstance(pair, tuple) and len(pair) == 2 and isinstance(pair[0], int) and not isinstance(pair[0], bool)
+                and pair[0] >= 0 and isinstance(pair[1], (int, float)) and pair[1] > 0 for pair in factors)):
+            raise ValueError("state_tolerance_factors must be a tuple of (state index >= 0, factor > 0) pairs, "
+                             f"got {factors!r}")
+        if len({i for i, _ in factors}) != len(factors):
+            raise ValueError(f"state_tolerance_factors names a state twice: {factors!r}")
         if self.max_lanes is not None and not (isinstance(self.max_lanes, int) and self.max_lanes >= 1):
             raise ValueError(f"max_lanes must be None or a positive int, got {self.max_lanes!r}")
         if self.method not in (*_TABLEAUS, *_ESDIRK):
@@ -767,6 +782,19 @@ def _sample_slots(t0, sample_dt: float, n_samples: int, k_max: int, next_sample,
     return idx, theta, inside
 
 
+def _tolerances(integrator: FusedSolver, rtol, atol, n: int):
+    """(rtol, atol) per state, shape (n, 1) against the lanes-last states, with
+    ``integrator.state_tolerance_factors``; the scalars themselves when there are none."""
+    if not integrator.state_tolerance_factors:
+        return rtol, atol
+    w = np.ones((n, 1))
+    for i, factor in integrator.state_tolerance_factors:
+        if i >= n:
+            raise ValueError(f"state_tolerance_factors names state {i}, but there are {n} states")
+        w[i] = factor
+    return rtol * w, atol * w
+
+
 def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_rank_jacobian, low_rank_switches,
                     linear_block, dtype, low_rank_support=None):
     """The per-lane functions of a step, vmapped so that vectors come out batch-last ((n, B),
@@ -776,6 +804,7 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
     one step's stages on ``args`` (``end``: the step's end, if known: the last stage then needs
     no Newton iterations). :func:`integrate_batch` steps with them, and the reverse pass
     (:func:`_reverse_bwd`) replays accepted steps with them."""
+    rtol, atol = _tolerances(integrator, rtol, atol, n)  # per state, if the integrator asks
     eye = jnp.eye(n, dtype=dtype)[:, :, None]
 
     # Per-lane functions, vmapped so that vectors come out batch-last: (n, B), (n, n, B).
@@ -945,6 +974,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     dtype = u0.dtype
     sample_offsets = jnp.arange(k_max)[:, None]
 
+    rtol_n, atol_n = _tolerances(integrator, rtol, atol, n)  # the error norm's, per state if asked
     f_b, fj_b, kappa_b, stages = _step_functions(rhs, args, n, integrator, rtol, atol, low_rank_jacobian,
                                                  low_rank_switches, linear_block, dtype, _check_support(low_rank_support, n))
     event_b = None if event is None else jax.vmap(event, in_axes=(1, 0))
@@ -971,7 +1001,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         h = jnp.where(last, remaining, s.h)
         h = jnp.where(running, h, 1.0)  # finished lanes compute on a harmless step
         u1, e, solved, interior = stages(s, h, running)
-        scale = atol + rtol * jnp.maximum(jnp.abs(s.u), jnp.abs(u1))
+        scale = atol_n + rtol_n * jnp.maximum(jnp.abs(s.u), jnp.abs(u1))
         err = jnp.sqrt(jnp.mean((e / scale) ** 2, axis=0))
         finite = jnp.isfinite(err) & jnp.all(jnp.isfinite(u1), axis=0) & solved
         t1 = jnp.where(last, t_end, s.t + h)

@@ -176,7 +176,12 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     1e-8 solve, the median wear-profile error was 6.0e-3 and 15 realizations were more than 1 %
     off; with it, 4.1e-4 and 5, for 14 % more steps, and it ran 1.28x as fast as the unchecked
     settings at 2e-5, where their accuracy is the same (4.0e-4 and 3; the median of 4 same-run
-    rounds, ``benchmarks/ensemble_ab_samples_check_2026-12-22.json``). So at ``wecjax run``'s
+    rounds, ``benchmarks/ensemble_ab_samples_check_2026-12-22.json``). And the loose settings
+    hold the buoy's position and velocity, which the statistics read (level crossings,
+    int P |V| dt), to a tenth of the tolerance (``FusedSolver.state_tolerance_factors``): on the
+    same ensemble at 5e-5, 0 realizations over 1 % and a median of 1.7e-4 with 69.3k steps a
+    realization, against 0, 2.0e-4 and 76.6k at 2e-5 without (``benchmarks/README.md``,
+    "2026-12-22, night"). So at ``wecjax run``'s
     1e-6 the solver is as it was before the cuts: Kvaerno4, 3 iterations, the plain estimate."""
     if model_name not in ("compressible", "incompressible"):
         raise ValueError(f"model_name must be 'compressible' or 'incompressible', got {model_name!r}")
@@ -184,8 +189,10 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     lanes = 8 if kernels else None
     if model_name == "compressible":
         loose = kernels and rtol > 1e-5
+        # States 0 and 1 are X and V (Compressible._unpack), which the wear statistics read.
         return FusedSolver(method="kvaerno3" if loose else "kvaerno4", newton_iterations=5 if loose else 3,
-                           cut_at_switches=loose, check_samples_at_switches=loose, filter_error=loose, steps_per_write=32,
+                           cut_at_switches=loose, check_samples_at_switches=loose, filter_error=loose,
+                           state_tolerance_factors=((0, 0.1), (1, 0.1)) if loose else (), steps_per_write=32,
                            max_lanes=lanes)
     return FusedSolver(method="kvaerno3", steps_per_write=32, max_lanes=lanes)
 
