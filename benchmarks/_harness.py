@@ -224,7 +224,7 @@ def make_solver(solver: str, rtol: float | None = None):
     ":field=value,..." has those ``FusedSolver`` fields replaced (values as Python literals), e.g.
     "fused-tight:filter_error=True,newton_iterations=5". The loose-tolerance settings check the
     samples of steps across a valve switch and hold X and V to a tenth of the tolerance since
-    2026-12-22 (night); as they were before, with every name derived from them:
+    2026-12-22 (late night); as they were before, with every name derived from them:
     "fused-loose:check_samples_at_switches=False,state_tolerance_factors=()"."""
     import diffrax
 

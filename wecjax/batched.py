@@ -323,7 +323,7 @@ class FusedSolver(eqx.Module):
             test alike (a per-state tolerance, as CVODES's vector atol). () by default: every
             state at the tolerance given. The wear statistics read the position and the velocity
             (level crossings, int P |V| dt): :func:`wecjax.study.fused_solver` tightens those two
-            by 10 at loose tolerances (``benchmarks/README.md``, "2026-12-22, night").
+            by 10 at loose tolerances (``benchmarks/README.md``, "2026-12-22, late night").
         differentiation: "forward" (default: ``jax.jvp``/``jax.jacfwd`` through the loop, no
             reverse mode) or "reverse" (``jax.grad``/``jax.vjp`` by the discrete adjoint over the
             recorded accepted steps described in the module docstring; no forward mode). The

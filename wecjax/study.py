@@ -181,7 +181,7 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     int P |V| dt), to a tenth of the tolerance (``FusedSolver.state_tolerance_factors``): on the
     same ensemble at 5e-5, 0 realizations over 1 % and a median of 1.7e-4 with 69.3k steps a
     realization, against 0, 2.0e-4 and 76.6k at 2e-5 without (``benchmarks/README.md``,
-    "2026-12-22, night"). So at ``wecjax run``'s
+    "2026-12-22, late night"). So at ``wecjax run``'s
     1e-6 the solver is as it was before the cuts: Kvaerno4, 3 iterations, the plain estimate."""
     if model_name not in ("compressible", "incompressible"):
         raise ValueError(f"model_name must be 'compressible' or 'incompressible', got {model_name!r}")
