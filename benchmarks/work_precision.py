@@ -52,6 +52,9 @@ VARIANTS = {
     # the two sides of wecjax run's switch at 1e-5, each at every tolerance (with --loop-kernels)
     "fused Kvaerno3 with the loose-tolerance settings at every tolerance": dict(solver="fused-loose", pcoeff=0.2, icoeff=0.4),
     "fused Kvaerno4 with the tight-tolerance settings at every tolerance": dict(solver="fused-tight", pcoeff=0.2, icoeff=0.4),
+    # the loose settings as they were until 2026-12-22 (late night): no samples check, X and V at the tolerance
+    "fused Kvaerno3 with the loose-tolerance settings before 2026-12-22 (late night)": dict(
+        solver="fused-loose:check_samples_at_switches=False,state_tolerance_factors=()", pcoeff=0.2, icoeff=0.4),
     "Kvaerno3, PID (0.2, 0.4) [default]": dict(solver="Kvaerno3", pcoeff=0.2, icoeff=0.4),
     "Kvaerno3, I controller": dict(solver="Kvaerno3", pcoeff=0.0, icoeff=1.0),
     "Kvaerno4, PID (0.2, 0.4)": dict(solver="Kvaerno4", pcoeff=0.2, icoeff=0.4),
