@@ -217,8 +217,8 @@ def foreign_inputs(params, exc_list, T, t_start, levels, sample_dt=0.01):
 def make_solver(solver: str, rtol: float | None = None):
     """A wecjax solver by name: a diffrax solver ("Kvaerno3", ...), one of ``wecjax.solvers``
     ("Rodas3", "Ros3p"), or the fused ensemble integrator: "fused" (Kvaerno4, as ``wecjax run`` uses it for the
-    compressible model; with loop kernels and a tolerance looser than 1e-5, Kvaerno3 with its loose-tolerance settings), "fused-plain" (Kvaerno3 without the valve-aware Newton iteration, as ``wecjax optimise``
-    uses it), "fused-newton3" ("fused" at a loose tolerance, with the cuts at the valves' kinks but at most 3 Newton iterations instead of 5), "fused-kvaerno4-loose" ("fused" at a loose tolerance, cuts, filter and up to 5 iterations, with Kvaerno4, as before 2026-12-21, instead of Kvaerno3), "fused-loose" and "fused-tight" ("fused" with the settings it has above and at or below 1e-5, at any tolerance), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
+    compressible model; with loop kernels and a tolerance looser than 2e-5 (1e-5 until 2026-12-22), Kvaerno3 with its loose-tolerance settings), "fused-plain" (Kvaerno3 without the valve-aware Newton iteration, as ``wecjax optimise``
+    uses it), "fused-newton3" ("fused" at a loose tolerance, with the cuts at the valves' kinks but at most 3 Newton iterations instead of 5), "fused-kvaerno4-loose" ("fused" at a loose tolerance, cuts, filter and up to 5 iterations, with Kvaerno4, as before 2026-12-21, instead of Kvaerno3), "fused-loose" and "fused-tight" ("fused" with the settings it has above and at or below its switch, 2e-5, at any tolerance), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
     the radiation states: every state's Jacobian tangent and one 13 x 13 inverse), "fused-rodas3", "fused-kvaerno4-newton2" (Kvaerno4
     with 2 Newton iterations per stage instead of 3). Any fused name followed by
     ":field=value,..." has those ``FusedSolver`` fields replaced (values as Python literals), e.g.
@@ -257,7 +257,7 @@ def make_solver(solver: str, rtol: float | None = None):
         from wecjax.study import fused_solver
 
         return fused_solver("compressible", 1e-6 if rtol is None else rtol)
-    if solver in ("fused-loose", "fused-tight"):  # one side of fused_solver's switch at 1e-5, whatever the tolerance
+    if solver in ("fused-loose", "fused-tight"):  # one side of fused_solver's switch (2e-5 since 2026-12-22; 1e-5 before), whatever the tolerance
         from wecjax.study import fused_solver
 
         if solver == "fused-loose" and not batched.loop_kernels_active():  # fused_solver has them only with the kernels

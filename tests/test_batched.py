@@ -620,6 +620,9 @@ def test_study_fused_solver_rule():
     assert loose.filter_error == kernels and loose.check_samples_at_switches == kernels
     assert loose.state_tolerance_factors == (((0, 0.1), (1, 0.1)) if kernels else ())
     assert tight.state_tolerance_factors == ()
+    # the switch between 2e-5 (tight) and 5e-5 (loose, with the kernels)
+    assert fused_solver("compressible", 2e-5).method == "kvaerno4"
+    assert fused_solver("compressible", 5e-5).cut_at_switches == kernels
     assert loose.method == ("kvaerno3" if kernels else "kvaerno4")
     with pytest.raises(ValueError, match="model_name"):
         fused_solver("rigid", 1e-6)

@@ -159,7 +159,7 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     command's loop-kernel request compiles whole (:func:`wecjax.batched.request_loop_kernels`;
     the same speed without it). With those kernels, groups of 8 lanes are cheaper per lane than
     bigger batches (``benchmarks/lanes.py``); without them, bigger batches are. With them and a
-    tolerance looser than 1e-5, the compressible model's Newton steps are cut at the valves'
+    tolerance looser than 2e-5 (1e-5 until 2026-12-22), the compressible model's Newton steps are cut at the valves'
     kinks and take up to 5 iterations (``FusedSolver.cut_at_switches``, ``.newton_iterations``;
     8 lanes x 300 s, one process, with the cuts: 0.35-0.37 s with up to 5 against 0.38-0.40 s
     with 3 at 1e-4, 0.48 against 0.50 s at 1e-5, 0.72 against 0.66 s at 1e-6, where the cuts
@@ -181,14 +181,18 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     int P |V| dt), to a tenth of the tolerance (``FusedSolver.state_tolerance_factors``): on the
     same ensemble at 5e-5, 0 realizations over 1 % and a median of 1.7e-4 with 69.3k steps a
     realization, against 0, 2.0e-4 and 76.6k at 2e-5 without (``benchmarks/README.md``,
-    "2026-12-22, late night"). So at ``wecjax run``'s
+    "2026-12-22, late night"). With those, at 2e-5 the tight settings are as accurate on the
+    whole ensemble (0 realizations over 1 % either way; medians 8.9e-5 and 7.8e-5) in fewer steps
+    (83.1k against 90.3k) and ran 1.26x as fast in 4 same-run rounds
+    (``benchmarks/ensemble_ab_switch_2e-5_2026-12-22.json``), so the switch sits between 2e-5 and
+    5e-5. So at ``wecjax run``'s
     1e-6 the solver is as it was before the cuts: Kvaerno4, 3 iterations, the plain estimate."""
     if model_name not in ("compressible", "incompressible"):
         raise ValueError(f"model_name must be 'compressible' or 'incompressible', got {model_name!r}")
     kernels = loop_kernels_active()
     lanes = 8 if kernels else None
     if model_name == "compressible":
-        loose = kernels and rtol > 1e-5
+        loose = kernels and rtol > 2e-5  # 2e-5 and tighter: Kvaerno4 tight is 1.26x the loose settings at 2e-5
         # States 0 and 1 are X and V (Compressible._unpack), which the wear statistics read.
         return FusedSolver(method="kvaerno3" if loose else "kvaerno4", newton_iterations=5 if loose else 3,
                            cut_at_switches=loose, check_samples_at_switches=loose, filter_error=loose,
