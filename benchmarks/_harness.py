@@ -108,8 +108,13 @@ def wear_from_samples(ts, x, v, p_a, p_b, levels, t_start, k_wear, t_ring):
     return k_wear * t_ring * psum / T, k_wear * np.sum(p_mid * speed) * dt / T
 
 
+def wear_error_parts(bore, ring, ref_bore, ref_ring) -> tuple[float, float]:
+    """(bore part, ring part) of the wear error: max over levels of |dh_b| / max h_b,ref, and |dh_ring| / h_ring,ref."""
+    return float(np.max(np.abs(bore - ref_bore)) / np.max(ref_bore)), float(abs(ring - ref_ring) / ref_ring)
+
+
 def wear_error(bore, ring, ref_bore, ref_ring) -> float:
-    return max(float(np.max(np.abs(bore - ref_bore)) / np.max(ref_bore)), abs(ring - ref_ring) / ref_ring)
+    return max(wear_error_parts(bore, ring, ref_bore, ref_ring))
 
 
 def _sampled_wear(ts, u, job):

@@ -12,7 +12,7 @@ it then times (the same keys: ``--realizations`` x 1500 s, Hs = 4.25 m, statisti
   ensemble mean of the bore profile and ring wear, which is what a wear estimate uses.
 
 With ``--loop-kernels`` the loop-kernel request is made first, as ``throughput.py`` and ``wecjax
-run`` do; the "fused" solver then has the loose-tolerance settings above 1e-5 (``wecjax.study.fused_solver``).
+run`` do; the "fused" solver then has the loose-tolerance settings above 2e-5 (``wecjax.study.fused_solver``).
 ``--wecjax-solvers`` names the wecjax solvers to compare (``_harness.make_solver``; the reference is
 always "fused").
 
@@ -47,10 +47,9 @@ import _harness as hz  # noqa: E402
 def summary(bores, rings, ref_bores, ref_rings):
     """Per-realization errors (median, 90th percentile, max, how many above 1e-3 and 1e-2) and
     the error of the ensemble means."""
-    e = np.array([hz.wear_error(b, r, rb, rr) for b, r, rb, rr in zip(bores, rings, ref_bores, ref_rings)])
-    # the two parts of the error apart: the bore profile's (max over levels, relative to the profile's max) and the ring's
-    e_bore = np.array([np.max(np.abs(b - rb)) / np.max(rb) for b, rb in zip(bores, ref_bores)])
-    e_ring = np.array([abs(r - rr) / rr for r, rr in zip(rings, ref_rings)])
+    parts = np.array([hz.wear_error_parts(b, r, rb, rr) for b, r, rb, rr in zip(bores, rings, ref_bores, ref_rings)])
+    e_bore, e_ring = parts[:, 0], parts[:, 1]  # the error's two parts apart
+    e = parts.max(axis=1)  # hz.wear_error of each realization
     mean = hz.wear_error(np.mean(bores, axis=0), np.mean(rings), np.mean(ref_bores, axis=0), np.mean(ref_rings))
     return {"median": float(np.median(e)), "p90": float(np.quantile(e, 0.9)), "max": float(e.max()), "argmax": int(e.argmax()),
             "above_1e-3": int(np.sum(e > 1e-3)), "above_1e-2": int(np.sum(e > 1e-2)), "ensemble_mean_error": float(mean),

@@ -43,13 +43,13 @@ VARIANTS = {
     "fused Kvaerno3 without the valve-aware Newton iteration": dict(solver="fused-plain", pcoeff=0.2, icoeff=0.4),
     "fused Rodas3 (wecjax.batched), PID (0.2, 0.4)": dict(solver="fused-rodas3", pcoeff=0.2, icoeff=0.4),
     # wecjax run's fused solver (wecjax.study.fused_solver): Kvaerno4, but since 2026-12-21 Kvaerno3 at tolerances
-    # looser than 1e-5 with --loop-kernels (the name is kept for the older records and commands)
+    # looser than 2e-5 (1e-5 until 2026-12-22) with --loop-kernels (the name is kept for the older records and commands)
     "fused Kvaerno4 (wecjax.batched), PID (0.2, 0.4) [fast path]": dict(solver="fused", pcoeff=0.2, icoeff=0.4),
     "fused Kvaerno4, 2 Newton iterations": dict(solver="fused-kvaerno4-newton2", pcoeff=0.2, icoeff=0.4),
     # "fused" at a loose tolerance with at most 3 iterations: Kvaerno3 since 2026-12-21 with --loop-kernels (name kept)
     "fused Kvaerno4, at most 3 Newton iterations": dict(solver="fused-newton3", pcoeff=0.2, icoeff=0.4),
     "fused Kvaerno4 with the loose-tolerance settings (cuts, filter, 5 iterations; 'fused' before 2026-12-21)": dict(solver="fused-kvaerno4-loose", pcoeff=0.2, icoeff=0.4),
-    # the two sides of wecjax run's switch at 1e-5, each at every tolerance (with --loop-kernels)
+    # the two sides of wecjax run's switch (2e-5; 1e-5 until 2026-12-22), each at every tolerance (with --loop-kernels)
     "fused Kvaerno3 with the loose-tolerance settings at every tolerance": dict(solver="fused-loose", pcoeff=0.2, icoeff=0.4),
     "fused Kvaerno4 with the tight-tolerance settings at every tolerance": dict(solver="fused-tight", pcoeff=0.2, icoeff=0.4),
     # the loose settings as they were until 2026-12-22 (late night): no samples check, X and V at the tolerance

@@ -201,7 +201,7 @@ class FusedSolver(eqx.Module):
             With the valve-aware iteration and its cut at the valves' kinks (``cut_at_switches``)
             a few stages need more: the throughput benchmark and
             ``wecjax run`` (:func:`wecjax.study.fused_solver`) use up to 5 for the compressible
-            model at tolerances looser than 1e-5 with loop kernels (64 x 1500 s at 1e-4 on 2
+            model at tolerances looser than 2e-5 with loop kernels (64 x 1500 s at 1e-4 on 2
             processes: 13245 realization-s per wall-s and 43.6k steps per realization, against
             11817 and 60.3k with at most 3, and 11020 and 73.9k before the cut, 2026-12-18;
             ``benchmarks/throughput.py``). At 1e-6, and without loop kernels (whose absence
@@ -278,7 +278,7 @@ class FusedSolver(eqx.Module):
             1e-6 (8 lanes x 300 s: 0.657 s against 0.655 s without), and the samples inside a
             step that crosses an opening are interpolated across the bend in dP/dt
             (``check_samples_at_switches``, which should go with it). :func:`wecjax.study.fused_solver`
-            turns both on, with up to 5 iterations, at tolerances looser than 1e-5.
+            turns both on, with up to 5 iterations, at tolerances looser than 2e-5.
         check_samples_at_switches: with ``low_rank_switches``, a step in which a switch changes
             sign between the step's ends (a valve opens or shuts) is accepted only if its cubic
             Hermite interpolant also matches its interior stage (Kvaerno3's at 0.87 h,
@@ -316,7 +316,7 @@ class FusedSolver(eqx.Module):
             sums' forward-mode tangents in the half-length against central differences: within
             1.4 % with it, 0.7 % without; the differences at h = 3e-3 and 3e-4 within 1.3 % against
             0.5 %). :func:`wecjax.study.fused_solver` turns it on where it pays, with the cuts at
-            tolerances looser than 1e-5. ``tests/test_batched.py`` checks it on a stiff
+            tolerances looser than 2e-5. ``tests/test_batched.py`` checks it on a stiff
             transient with a closed form.
         state_tolerance_factors: pairs (state index, factor): those (scaled) states' rtol and atol
             are multiplied by the factor, in the error norm, the samples check and the Newton
