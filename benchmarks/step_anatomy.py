@@ -4,16 +4,19 @@ Integrates one reference-case realization (compressible machine, Hs = 4.25 m, Tp
 rest) with diffrax Kvaerno3 and the PID controller of the fused solver (rtol = atol = ``--tol``
 on the scaled states, steps capped at 0.07 s as the fused solver's 8 samples per step cap
 them), saving every accepted step, or (``--solver fused``) with the fused solver itself
-(``FusedSolver()``, its valve-aware Newton iteration included; ``integrate_batch``'s
-``trace_steps``), and classifies the steps after ``--t-start`` by which check
+(``FusedSolver()``, its valve-aware Newton iteration included, or with ``--fused-name`` a fused
+solver of ``_harness.make_solver``, such as "fused" for ``wecjax run``'s at ``--tol``, with the
+loop-kernel request made first; ``integrate_batch``'s ``trace_steps``), and classifies the steps after ``--t-start`` by which check
 valves are open (A1: A to HP, A2: LP to A, B1: B to HP, B2: LP to B; open where the pressure
 drop in the flow direction is positive) and by their distance to the nearest valve switch.
 
-    python benchmarks/step_anatomy.py [--tol 1e-3] [--duration 200] [--t-start 100] [--solver diffrax|fused] [--json]
+    python benchmarks/step_anatomy.py [--tol 1e-3] [--duration 200] [--t-start 100] [--solver diffrax|fused]
+        [--fused-name fused] [--json]
 """
 
 import argparse
 import json
+import pathlib
 import sys
 
 import jax
@@ -39,8 +42,16 @@ def main():
     p.add_argument("--window", type=float, default=0.05, help="a step this close to a switch [s] counts as near it")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--solver", choices=("diffrax", "fused"), default="diffrax")
+    p.add_argument("--fused-name", default=None, help="with --solver fused: a _harness.make_solver name instead of FusedSolver()")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
+    if args.fused_name is not None:
+        from wecjax import batched
+
+        if args.solver != "fused":
+            sys.exit("--fused-name needs --solver fused")
+        if not batched.request_loop_kernels():  # as throughput.py: fused_solver's loose settings need them
+            sys.exit("request_loop_kernels needs a process whose JAX backend has not started")
     if not 0 <= args.t_start < args.duration or args.tol <= 0:
         sys.exit("need 0 <= t-start < duration and tol > 0")
     log = sys.stderr if args.json else sys.stdout
@@ -65,9 +76,16 @@ def main():
         from wecjax.simulate import _cylinder_end_reached
 
         low_rank, switches, support = mc._scaled_low_rank(model, params, scale)
+        if args.fused_name is None:
+            integrator = batched.FusedSolver()
+        else:
+            sys.path.insert(0, str(pathlib.Path(__file__).parent))
+            import _harness
+
+            integrator = _harness.make_solver(args.fused_name, args.tol)
         n_samples = int(round(args.duration / 0.01))
         sol = batched.integrate_batch(
-            rhs, jnp.zeros((1,)), u0[None], 0.0, 0.01, n_samples, batched.FusedSolver(), rtol=args.tol, atol=args.tol,
+            rhs, jnp.zeros((1,)), u0[None], 0.0, 0.01, n_samples, integrator, rtol=args.tol, atol=args.tol,
             event=lambda u, _: _cylinder_end_reached(None, u * scale, (params, exc)), max_steps=2_000_000,
             low_rank_jacobian=low_rank, low_rank_switches=switches, low_rank_support=support,
             trace_steps=200_000)
@@ -94,7 +112,7 @@ def main():
         m = sel & (code == c)
         states.append({"open": [v for i, v in enumerate(VALVES) if c >> i & 1], "steps": int(m.sum()),
                        "time_s": float(h[m].sum()), "mean_h_s": float(h[m].mean()), "median_h_s": float(np.median(h[m]))})
-    out = {"solver": args.solver, "tol": args.tol, "duration_s": args.duration, "t_start_s": args.t_start,
+    out = {"solver": args.solver if args.fused_name is None else args.fused_name, "tol": args.tol, "duration_s": args.duration, "t_start_s": args.t_start,
            "accepted_steps": n, "rejected_steps": rejected,
            "steps_after_t_start": int(sel.sum()), "switches_after_t_start": int((switch & sel).sum()),
            "steps_near_switches": int(near.sum()), "time_near_switches_s": float(h[near].sum()),
