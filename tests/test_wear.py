@@ -48,6 +48,25 @@ def test_soft_counts_converge_to_hard_counts():
     assert np.isfinite(float(g))
 
 
+def test_soft_counts_with_several_weightings_at_once():
+    # Each row of a (k, n - 1) weights array gives what that weighting alone gives, and both equal
+    # the defining sum, evaluated here in numpy: sum_k w_k |sigma((x_{k+1} - c)/s) - sigma((x_k - c)/s)|.
+    t = np.linspace(0.0, 20.0, 2001)
+    x = np.sin(0.9 * t) + 0.05 * np.sin(7.0 * t)
+    levels = np.array([-0.5, 0.013, 0.3, 0.77])
+    width = 2e-2
+    w = np.stack([np.ones(t.size - 1), np.abs(np.cos(t[:-1])) * 1e7])  # counts, and a pressure-like weight
+    sig = 1.0 / (1.0 + np.exp(-(x[None, :] - levels[:, None]) / width))
+    brute = np.einsum("lk,jk->jl", np.abs(np.diff(sig, axis=1)), w)
+    both = np.asarray(crossings.soft_crossings(x, levels, width, weights=w))
+    assert both.shape == (2, levels.size)
+    np.testing.assert_allclose(both, brute, rtol=1e-12)
+    for j in range(2):
+        np.testing.assert_allclose(np.asarray(crossings.soft_crossings(x, levels, width, weights=w[j])), both[j], rtol=1e-14)
+    with pytest.raises(ValueError, match="weights must be"):
+        crossings.soft_crossings(x, levels, width, weights=w[:, 1:])
+
+
 def test_reversals_with_hysteresis():
     v = np.array([0.0, 1e-9, -1e-9, 0.5, 0.2, -0.3, -1e-9, 1e-9, -0.1, 0.4])
     count, sign = crossings.reversals(v, 1e-6)

@@ -44,6 +44,11 @@ def hard_crossings(x, levels, weights=None):
 def soft_crossings(x, levels, width, weights=None, batch_size: int = 9):
     """Smooth crossing counts (see module docstring) of each level; differentiable in ``x``.
 
+    ``weights``: None (counts), one weight per interval (n - 1,), or several weightings at once
+    (k, n - 1), e.g. the counts' ones and the pressure, which then share each level's sigmoids
+    (the dominant cost: one exp and one division per sample and level); the result is then
+    (k, n_levels), row j what ``weights[j]`` alone gives.
+
     ``batch_size``: levels evaluated at once (``lax.map``'s); only the speed depends on it. The
     default 9: on 4 lanes x 5001 samples and 81 levels, 1.2x taking one level at a time, 1.6x
     with 7 tangents; 27 at a time was slower (``benchmarks/soft_crossings.py``).
@@ -56,13 +61,16 @@ def soft_crossings(x, levels, width, weights=None, batch_size: int = 9):
     (``benchmarks/gradient_soft_checkpoint_2026-12-22.json``). Forward mode is unaffected."""
     x = jnp.asarray(x)
     w = jnp.ones(x.shape[0] - 1) if weights is None else jnp.asarray(weights)
+    if w.ndim not in (1, 2) or w.shape[-1] != x.shape[0] - 1:
+        raise ValueError(f"weights must be (n - 1,) or (k, n - 1) for {x.shape[0]} samples, got shape {w.shape}")
 
     @jax.checkpoint
     def one(level):
         s = jax.nn.sigmoid((x - level) / width)
-        return jnp.sum(jnp.abs(jnp.diff(s)) * w)
+        return jnp.sum(jnp.abs(jnp.diff(s)) * w, axis=-1)
 
-    return jax.lax.map(one, jnp.asarray(levels), batch_size=batch_size)
+    out = jax.lax.map(one, jnp.asarray(levels), batch_size=batch_size)  # (n_levels,) or (n_levels, k)
+    return out if w.ndim == 1 else out.T
 
 
 def reversals(v, threshold, last_sign=0.0):

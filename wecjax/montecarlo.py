@@ -151,8 +151,10 @@ def _fold_chunk(sums, last_sign, alive, t_a, ts, ys, result, num_steps, params, 
     count = crossings.hard_crossings(x_safe, levels, weights=in_window.astype(jnp.float64))
     psum = crossings.hard_crossings(x_safe, levels, weights=jnp.where(in_window, p_mid, 0.0))
     if s.soft_width is not None:
-        soft = crossings.soft_crossings(x_safe, levels, s.soft_width, weights=in_window.astype(jnp.float64))
-        soft_p = crossings.soft_crossings(x_safe, levels, s.soft_width, weights=jnp.where(in_window, p_mid, 0.0))
+        # Both soft sums in one pass over each level's sigmoids (two passes took about a third of
+        # the time of 8 lanes x 300 s at 2e-4: benchmarks/README.md, "2026-12-23").
+        soft, soft_p = crossings.soft_crossings(
+            x_safe, levels, s.soft_width, weights=jnp.stack([in_window.astype(jnp.float64), jnp.where(in_window, p_mid, 0.0)]))
         sv = jax.nn.sigmoid(v_safe / s.soft_velocity_width)
         soft_rev = jnp.sum(jnp.abs(jnp.diff(sv)) * in_window)
     else:
