@@ -2,7 +2,7 @@
 
 The design objective (``gradient.py``) folds each 50 s chunk's samples into soft crossing counts
 (``wecjax.crossings.soft_crossings``: a sigmoid of (x - level) / width per sample and level, a
-``lax.map`` over the levels), twice per chunk (counts and pressure-weighted counts). This times
+``lax.map`` over the levels) for the counts and the pressure-weighted counts (two calls per chunk until 2026-12-23, one call with both weightings since). This times
 one call for ``--lanes`` lanes x ``--samples`` samples (vmapped over lanes, as the fold is) with
 the default levels of the reference machine (81), alone and with 7 tangents (``jvp`` vmapped, as
 ``jacfwd`` runs it), for ``batch_size`` 1 (one level at a time, as before 2026-12-18) and each of
