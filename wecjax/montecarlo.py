@@ -148,13 +148,13 @@ def _fold_chunk(sums, last_sign, alive, t_a, ts, ys, result, num_steps, params, 
     speed = 0.5 * (jnp.abs(v[:-1]) + jnp.abs(v[1:]))
     x_safe = jnp.where(jnp.isfinite(x), x, 0.0)
     v_safe = jnp.where(jnp.isfinite(v), v, 0.0)
-    count = crossings.hard_crossings(x_safe, levels, weights=in_window.astype(jnp.float64))
-    psum = crossings.hard_crossings(x_safe, levels, weights=jnp.where(in_window, p_mid, 0.0))
+    count_w, pressure_w = in_window.astype(jnp.float64), jnp.where(in_window, p_mid, 0.0)  # per interval
+    count = crossings.hard_crossings(x_safe, levels, weights=count_w)
+    psum = crossings.hard_crossings(x_safe, levels, weights=pressure_w)
     if s.soft_width is not None:
         # Both soft sums in one pass over each level's sigmoids (two passes took about a third of
         # the time of 8 lanes x 300 s at 2e-4: benchmarks/README.md, "2026-12-23").
-        soft, soft_p = crossings.soft_crossings(
-            x_safe, levels, s.soft_width, weights=jnp.stack([in_window.astype(jnp.float64), jnp.where(in_window, p_mid, 0.0)]))
+        soft, soft_p = crossings.soft_crossings(x_safe, levels, s.soft_width, weights=jnp.stack([count_w, pressure_w]))
         sv = jax.nn.sigmoid(v_safe / s.soft_velocity_width)
         soft_rev = jnp.sum(jnp.abs(jnp.diff(sv)) * in_window)
     else:
