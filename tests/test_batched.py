@@ -661,6 +661,43 @@ def test_reverse_mode_gradient_matches_closed_form_and_forward_mode(steps_per_wr
         np.testing.assert_allclose(np.asarray(g), np.asarray(f), rtol=1e-11, atol=1e-11)
 
 
+def _jacobian_f(t, y, lam):
+    # d _f / dy by hand
+    zero = jnp.zeros_like(y[0])
+    return jnp.stack([jnp.stack([-2.0 * y[0], zero]), jnp.stack([zero, lam + zero])])
+
+
+@pytest.mark.parametrize("method", ["kvaerno3", "rodas3"])
+def test_a_hand_formed_jacobian_gives_the_solution_and_gradients_of_the_tangents(method):
+    # integrate_batch's `jacobian` instead of forward-mode tangents through the rhs: the same
+    # matrices to rounding, so the same steps and samples; forward- and reverse-mode gradients
+    # through it still match the closed form (Rosenbrock: df/dt by one tangent along t).
+    y0 = jnp.asarray([[1.0, 0.5], [2.0, -0.3]])
+    lam = jnp.asarray([LAM, -5.0])
+    ts = 0.05 * np.arange(41)
+    w = np.stack([np.cos(3 * ts), 1.0 + ts], axis=-1)
+
+    def solve(solver, lm, jac):
+        return batched.integrate_batch(_f, lm, y0, 0.0, 0.05, 40, solver, rtol=1e-8, atol=1e-8, jacobian=jac)
+
+    tangents = solve(batched.FusedSolver(method=method), lam, None)
+    by_hand = solve(batched.FusedSolver(method=method), lam, _jacobian_f)
+    np.testing.assert_array_equal(np.asarray(by_hand.num_steps), np.asarray(tangents.num_steps))
+    np.testing.assert_allclose(np.asarray(by_hand.ys), np.asarray(tangents.ys), rtol=1e-12, atol=1e-13)
+    objective = lambda solver, lm, jac: jnp.sum(solve(solver, lm, jac).ys * w[None])  # noqa: E731
+    forward = jax.jacfwd(lambda lm: objective(batched.FusedSolver(method=method), lm, _jacobian_f))(lam)
+    np.testing.assert_allclose(np.asarray(forward),
+                               np.asarray(jax.jacfwd(lambda lm: objective(batched.FusedSolver(method=method), lm, None))(lam)),
+                               rtol=1e-10, atol=1e-12)
+    if method == "kvaerno3":
+        # (A Rosenbrock step's solution depends on J itself, which is held fixed, so its tangent is
+        # not the closed form's; an ESDIRK's J is only its Newton matrix.)
+        want = np.sum(w[None, :, 1] * np.asarray(y0)[:, 1:2] * ts * np.exp(np.asarray(lam)[:, None] * ts), axis=1)
+        np.testing.assert_allclose(np.asarray(forward), want, rtol=1e-5)
+        reverse = jax.grad(lambda lm: objective(batched.FusedSolver(method=method, differentiation="reverse"), lm, _jacobian_f))(lam)
+        np.testing.assert_allclose(np.asarray(reverse), np.asarray(forward), rtol=1e-11, atol=1e-11)
+
+
 def test_reverse_mode_record_overflow_gives_a_nan_gradient(monkeypatch):
     # Fewer recorded steps than accepted ones: the value stands, the gradient says it is unknown.
     monkeypatch.setattr(batched, "_RECORD_EXTRA", 0)

@@ -223,6 +223,37 @@ def test_low_rank_jacobian_is_the_valve_part_of_the_jacobian():
                                    rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(valves)) + 1.0), err_msg=label)
 
 
+def test_hand_formed_jacobian_is_that_of_the_rhs():
+    """Compressible.jacobian against forward-mode AD of the whole rhs: at rest (every valve's
+    pressure drop exactly zero, where jnp.maximum's derivative is one half), with valves A1 + B2
+    open, A2 + B1 open, all shut, the buoy at rest in a stroke (friction's |V| at zero), and near
+    an end stop (its exponential large)."""
+    from wecjax.model import Compressible
+
+    params = wecjax.reference_config()
+    model = Compressible()
+    names = model.state_names(params)
+    exc = wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(4.25, 9.5), params.body, 20.0)
+    rest = model.initial_state(params)
+    p_hp, p_lp = float(params.hp.initial_pressure), float(params.lp.initial_pressure)
+    base = rest.at[0].set(0.3).at[1].set(0.4).at[2:8].set(jnp.linspace(-0.5, 0.5, 6))
+    with_p = lambda y, p_a, p_b: y.at[names.index("P_A")].set(p_a).at[names.index("P_B")].set(p_b)  # noqa: E731
+    x_end = float(params.end_stop.x_end)
+    states = {"rest": rest, "A1+B2": with_p(base, p_hp + 3e4, p_lp - 2e3), "A2+B1": with_p(base, p_lp - 5e3, p_hp + 1e5),
+              "shut": with_p(base, 0.5 * (p_hp + p_lp), 0.5 * (p_hp + p_lp)),
+              "V = 0": with_p(base.at[1].set(0.0), p_hp + 3e4, p_lp - 2e3),
+              "end stop": with_p(base.at[0].set(x_end + 0.02).at[1].set(-0.2), p_lp - 5e3, p_hp + 1e5)}
+    for label, y in states.items():
+        want = np.asarray(jax.jacfwd(lambda yy: model.rhs(1.0, yy, (params, exc)))(y))
+        got = np.asarray(model.jacobian(1.0, y, params))
+        assert got.shape == want.shape, label
+        # the same nonzero pattern, and the same entries to rounding, row by row
+        np.testing.assert_array_equal(got != 0, want != 0, err_msg=label)
+        row_scale = np.max(np.abs(want), axis=1, keepdims=True)
+        np.testing.assert_allclose(got, want, rtol=1e-13, atol=0, err_msg=label)
+        assert np.all(np.abs(got - want) <= 1e-14 * row_scale), label
+
+
 def test_assemble_is_a_concatenation_under_vmap_and_jvp():
     from wecjax.model import assemble
 

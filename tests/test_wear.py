@@ -356,10 +356,14 @@ def _check_compiles_and_values(params, compiles):
     before = len(compiles)
     jax.block_until_ready(wecjax.simulate(other, exc, t1=2.0).ys)
     assert len(compiles) == before
-    # Another program (constants folded) agrees to within the solver tolerance (1e-6), not bit for
-    # bit, and its adaptive steps differ (so num_steps is not compared).
+    # Another program (constants folded) agrees to within what the solver tolerance (1e-6) allows,
+    # not bit for bit: its rounding differs, so do its adaptive steps (num_steps is not compared),
+    # and the statistics move by more than the tolerance itself. Measured (2026-12-23, the same
+    # comparison, keys from PRNGKey 3, 4, 5): up to 1.2e-6, 8.8e-7 and 6.0e-6 of each statistic's
+    # largest value, and 2.9e-7, 8.1e-7 and 1.6e-5 with the Jacobian by forward-mode tangents
+    # (FusedSolver(model_jacobian=False)). A parameter baked in wrongly moves them by order one.
     np.testing.assert_array_equal(got.result, baked.result)
     for name in ("time", "crossings", "pressure_at_crossings", "soft_crossings", "soft_pressure_at_crossings", "reversals",
                  "soft_reversals", "sliding", "ring", "pressure", "energy", "psd", "max_abs_x"):
         a, b = np.asarray(getattr(got, name), float), np.asarray(getattr(baked, name), float)
-        np.testing.assert_allclose(a, b, rtol=0, atol=1e-6 * np.max(np.abs(b)), err_msg=name)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-4 * np.max(np.abs(b)), err_msg=name)

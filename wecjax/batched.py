@@ -324,6 +324,11 @@ class FusedSolver(eqx.Module):
             state at the tolerance given. The wear statistics read the position and the velocity
             (level crossings, int P |V| dt): :func:`wecjax.study.fused_solver` tightens those two
             by 10 at loose tolerances (``benchmarks/README.md``, "2026-12-22, late night").
+        model_jacobian: in the streaming statistics, take the model's hand-formed Jacobian where it
+            has one (:meth:`wecjax.model.Compressible.jacobian`; ``integrate_batch``'s ``jacobian``)
+            instead of forward-mode tangents through its rhs: the same matrix to rounding, for
+            less work per step (``benchmarks/iteration_cost.py``, ``benchmarks/README.md``,
+            "2026-12-23, later"). False: the tangents.
         differentiation: "forward" (default: ``jax.jvp``/``jax.jacfwd`` through the loop, no
             reverse mode) or "reverse" (``jax.grad``/``jax.vjp`` by the discrete adjoint over the
             recorded accepted steps described in the module docstring; no forward mode). The
@@ -358,6 +363,7 @@ class FusedSolver(eqx.Module):
     check_samples_at_switches: bool = eqx.field(static=True, default=False)
     filter_error: bool = eqx.field(static=True, default=False)
     state_tolerance_factors: tuple = eqx.field(static=True, default=())
+    model_jacobian: bool = eqx.field(static=True, default=True)
     differentiation: str = eqx.field(static=True, default="forward")
     reverse_record_per_sample: float = eqx.field(static=True, default=4.0)
 
@@ -684,7 +690,7 @@ def _check_block(block, n: int):
     return idx, rest
 
 
-def jacobian_pass(rhs, n: int, linear_block=None, time_derivative: bool = True):
+def jacobian_pass(rhs, n: int, linear_block=None, time_derivative: bool = True, jacobian=None):
     """The per-lane ``(t, u, args) -> (f, (df/dt, df/du))`` of a step's start: one forward-mode
     pass, with tangents along t and every state, or with a ``linear_block``
     (:class:`wecjax.model.LinearBlock`) along t and the states outside it only (the block's
@@ -692,7 +698,16 @@ def jacobian_pass(rhs, n: int, linear_block=None, time_derivative: bool = True):
     only build the iteration matrices and are held fixed (no second derivatives are formed).
     ``time_derivative=False``: no tangent along t, and zeros for df/dt (only the Rosenbrock
     stages use it; for the ESDIRKs it would be one tangent in 8 of the compressible model's
-    pass, and the only one through the excitation table)."""
+    pass, and the only one through the excitation table).
+    ``jacobian``: a per-lane ``jacobian(t, u, args) -> df/du`` (n, n) formed by hand (e.g.
+    :meth:`wecjax.model.Compressible.jacobian`, which costs less than the tangents through the
+    whole rhs): the pass then evaluates the rhs, that, and df/dt by one tangent along t if asked."""
+    if jacobian is not None:
+        def given(t, u, a):
+            f = rhs(t, u, a)
+            dfdt = jax.jvp(lambda tt: rhs(tt, u, a), (t,), (jnp.ones_like(t),))[1] if time_derivative else jnp.zeros_like(f)
+            return f, jax.lax.stop_gradient((dfdt, jacobian(t, jax.lax.stop_gradient(u), a)))
+        return given
     value_and_jacobians = functools.partial(_value_and_jacobians, time_derivative=time_derivative)
     if linear_block is None:
         def full(t, u, a):
@@ -796,7 +811,7 @@ def _tolerances(integrator: FusedSolver, rtol, atol, n: int):
 
 
 def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_rank_jacobian, low_rank_switches,
-                    linear_block, dtype, low_rank_support=None):
+                    linear_block, dtype, low_rank_support=None, jacobian=None):
     """The per-lane functions of a step, vmapped so that vectors come out batch-last ((n, B),
     (n, n, B)): (f_b, fj_b, kappa_b, stages) with f_b(t, u, args) the rhs, fj_b(t, u, args) ->
     (f, (df/dt, df/du)) the step's start pass, kappa_b(u, args) -> (slopes, switches) or None,
@@ -809,7 +824,8 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
 
     # Per-lane functions, vmapped so that vectors come out batch-last: (n, B), (n, n, B).
     f_b = jax.vmap(rhs, in_axes=(0, 1, 0), out_axes=1)
-    value_and_frozen_jacobians = jacobian_pass(rhs, n, linear_block, time_derivative=integrator.method in _TABLEAUS)
+    value_and_frozen_jacobians = jacobian_pass(rhs, n, linear_block, time_derivative=integrator.method in _TABLEAUS,
+                                               jacobian=jacobian)
     invert = inverse if linear_block is None else (lambda w: block_inverse(w, linear_block))
 
     fj_b = jax.vmap(value_and_frozen_jacobians, in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
@@ -898,7 +914,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
                     *, rtol: float, atol: float, pcoeff: float = 0.2, icoeff: float = 0.4,
                     h0=None, event=None, max_steps: int | None = None, low_rank_jacobian=None,
                     low_rank_switches=None, linear_block=None, trace_steps: int = 0, record_steps: int = 0,
-                    low_rank_support=None) -> BatchedSolution:
+                    low_rank_support=None, jacobian=None) -> BatchedSolution:
     """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
 
     Differentiable in forward mode, or with ``integrator.differentiation == "reverse"`` in reverse
@@ -944,6 +960,11 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             the radiation states of the compressible model): the Jacobian is then formed with
             tangents along the other states only, and the Newton (or Rosenbrock) matrix is
             inverted by blocks (:func:`block_inverse`). The same matrices up to rounding.
+        jacobian: optional per-lane ``jacobian(t, u, args) -> d rhs / du`` (n, n), formed by hand
+            (e.g. :meth:`wecjax.model.Compressible.jacobian` on the scaled states), which a step's
+            start pass then takes instead of forward-mode tangents through the rhs
+            (:func:`jacobian_pass`); it must be the rhs's Jacobian. Held fixed under
+            differentiation, as the tangents' Jacobian is.
         trace_steps: keep the end time and state of each lane's first ``trace_steps`` accepted
             steps (``BatchedSolution.step_t``, ``step_u``); 0, the default, keeps none.
         record_steps: keep each lane's first ``record_steps`` accepted steps, what a replay of
@@ -963,7 +984,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         return _reverse_integrate(rhs, args, u0, t0, sample_dt, n_samples, integrator, rtol=rtol, atol=atol, pcoeff=pcoeff,
                                   icoeff=icoeff, h0=h0, event=event, max_steps=max_steps, low_rank_jacobian=low_rank_jacobian,
                                   low_rank_switches=low_rank_switches, linear_block=linear_block,
-                                  low_rank_support=low_rank_support)
+                                  low_rank_support=low_rank_support, jacobian=jacobian)
     if low_rank_jacobian is not None and not integrator.uses_newton:
         raise ValueError(f"low_rank_jacobian needs a Kvaerno method (it corrects Newton iterations), got {integrator.method!r}")
     k_max = integrator.max_samples_per_step
@@ -976,7 +997,8 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
 
     rtol_n, atol_n = _tolerances(integrator, rtol, atol, n)  # the error norm's, per state if asked
     f_b, fj_b, kappa_b, stages = _step_functions(rhs, args, n, integrator, rtol, atol, low_rank_jacobian,
-                                                 low_rank_switches, linear_block, dtype, _check_support(low_rank_support, n))
+                                                 low_rank_switches, linear_block, dtype, _check_support(low_rank_support, n),
+                                                 jacobian)
     event_b = None if event is None else jax.vmap(event, in_axes=(1, 0))
 
     t_init = jnp.full((batch,), t0, dtype)
@@ -1164,25 +1186,27 @@ class _ReverseStatic(NamedTuple):
     max_steps: int | None
     record_steps: int
     low_rank_support: tuple | None
+    jacobian: object = None
 
 
-def _bind(static: _ReverseStatic, rhs_k, ev_k, lr_k, sw_k, cols):
-    """The functions of ``static`` with their hoisted arrays put back."""
+def _bind(static: _ReverseStatic, rhs_k, ev_k, lr_k, sw_k, cols, jac_k=()):
+    """The functions of ``static`` with their hoisted arrays put back (the hand-formed Jacobian's
+    last)."""
     def with_consts(fn, consts):
         return None if fn is None else (lambda *xs: fn(*xs, *consts))
 
     block = None if static.linear_block is None else static.linear_block._replace(columns=cols)
     return (with_consts(static.rhs, rhs_k), with_consts(static.event, ev_k), with_consts(static.low_rank_jacobian, lr_k),
-            with_consts(static.low_rank_switches, sw_k), block)
+            with_consts(static.low_rank_switches, sw_k), block, with_consts(static.jacobian, jac_k))
 
 
-def _forward_solve(static: _ReverseStatic, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, record_steps: int):
-    rhs, event, lr, sw, block = _bind(static, rhs_k, ev_k, lr_k, sw_k, cols)
+def _forward_solve(static: _ReverseStatic, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, jac_k, record_steps: int):
+    rhs, event, lr, sw, block, jac = _bind(static, rhs_k, ev_k, lr_k, sw_k, cols, jac_k)
     forward = dataclasses.replace(static.integrator, differentiation="forward")
     return integrate_batch(rhs, args, u0, t0, static.sample_dt, static.n_samples, forward, rtol=static.rtol,
                       atol=static.atol, pcoeff=static.pcoeff, icoeff=static.icoeff, h0=h0, event=event,
                       max_steps=static.max_steps, low_rank_jacobian=lr, low_rank_switches=sw, linear_block=block,
-                      record_steps=record_steps, low_rank_support=static.low_rank_support)
+                      record_steps=record_steps, low_rank_support=static.low_rank_support, jacobian=jac)
 
 
 def _outputs(sol: BatchedSolution):
@@ -1190,17 +1214,17 @@ def _outputs(sol: BatchedSolution):
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _reverse_solve(static, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols):
+def _reverse_solve(static, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, jac_k):
     """:func:`integrate_batch` as a function of arrays only, with a custom VJP: the forward pass
     records every accepted step (its start and end), and the backward pass replays the steps in reverse,
     differentiating each (:func:`_reverse_bwd`)."""
-    return _outputs(_forward_solve(static, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, 0))
+    return _outputs(_forward_solve(static, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, jac_k, 0))
 
 
-def _reverse_fwd(static, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols):
+def _reverse_fwd(static, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, jac_k):
     value = lambda tree: jax.tree_util.tree_map(lambda p: p.value, tree)  # noqa: E731
     perturbed = lambda tree: any(p.perturbed for p in jax.tree_util.tree_leaves(tree))  # noqa: E731
-    vals = [value(x) for x in (u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols)]
+    vals = [value(x) for x in (u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, jac_k)]
     sol = _forward_solve(static, *vals, static.record_steps)
     # which of (u0, rhs_k, args) need cotangents, as pytree structure (residuals are arrays only)
     need = tuple(() if perturbed(x) else None for x in (u0, rhs_k, args))
@@ -1224,14 +1248,14 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
     iteration matrices are held fixed, as under forward mode, so this is the transpose of the
     forward-mode tangent map (an implicit stage's cotangent by the transpose of its staggered
     iterations, :func:`_staggered_newton`)."""
-    (u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols), (rec_t, rec_h, rec_next, rec_u), count, need = res
+    (u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, jac_k), (rec_t, rec_h, rec_next, rec_u), count, need = res
     ys_bar = cts[0]
     batch, n = u0.shape
     dtype = u0.dtype
     integ = static.integrator
     if isinstance(ys_bar, jax.custom_derivatives.SymbolicZero):
         ys_bar = jnp.zeros((batch, static.n_samples + 1, n), dtype)
-    _, _, lr, sw, block = _bind(static, rhs_k, ev_k, lr_k, sw_k, cols)
+    _, _, lr, sw, block, jac = _bind(static, rhs_k, ev_k, lr_k, sw_k, cols, jac_k)
     k_max = integ.max_samples_per_step
     lanes_idx = jnp.arange(batch)
     t_end = t0 + static.n_samples * static.sample_dt
@@ -1241,7 +1265,7 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
     def replay(u, rk, a, t, h, nxt, active, end):
         rhs = lambda tt, uu, aa: static.rhs(tt, uu, aa, *rk)  # noqa: E731
         f_b, fj_b, _, stages = _step_functions(rhs, a, n, integ, static.rtol, static.atol, lr, sw, block, dtype,
-                                               static.low_rank_support)
+                                               static.low_rank_support, jac)
         f0 = f_b(t, u, a)
         _, (dfdt0, jac0) = fj_b(t, jax.lax.stop_gradient(u), a)
         zeros = jnp.zeros((batch,), dtype)
@@ -1300,14 +1324,15 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
     rk_bar = jax.tree_util.tree_map(lambda x: x + poison, rk_bar) if want_k else jax.tree_util.tree_map(_zero_cotangent, rhs_k)
     a_bar = jax.tree_util.tree_map(lambda x: x + poison, a_bar) if want_args else jax.tree_util.tree_map(_zero_cotangent, args)
     zero = lambda tree: jax.tree_util.tree_map(_zero_cotangent, tree)  # noqa: E731
-    return u0_bar, zero(t0), zero(h0), rk_bar, a_bar, zero(ev_k), zero(lr_k), zero(sw_k), zero(cols)
+    return u0_bar, zero(t0), zero(h0), rk_bar, a_bar, zero(ev_k), zero(lr_k), zero(sw_k), zero(cols), zero(jac_k)
 
 
 _reverse_solve.defvjp(_reverse_fwd, _reverse_bwd, symbolic_zeros=True)
 
 
 def _reverse_integrate(rhs, args, u0, t0, sample_dt, n_samples, integrator, *, rtol, atol, pcoeff, icoeff, h0, event,
-                       max_steps, low_rank_jacobian, low_rank_switches, linear_block, low_rank_support) -> BatchedSolution:
+                       max_steps, low_rank_jacobian, low_rank_switches, linear_block, low_rank_support,
+                       jacobian=None) -> BatchedSolution:
     """:func:`integrate_batch` differentiable in reverse mode (``FusedSolver.differentiation="reverse"``)."""
     batch, n = u0.shape
     dtype = u0.dtype
@@ -1321,12 +1346,13 @@ def _reverse_integrate(rhs, args, u0, t0, sample_dt, n_samples, integrator, *, r
     ev_c, ev_k = convert(event)
     lr_c, lr_k = convert(low_rank_jacobian)
     sw_c, sw_k = convert(low_rank_switches)
+    jac_c, jac_k = (None, []) if jacobian is None else jax.closure_convert(jacobian, t_ex, u_ex, lane)
     cols = None if linear_block is None else jnp.asarray(linear_block.columns, dtype)
     cap = int(np.ceil(integrator.reverse_record_per_sample * n_samples)) + _RECORD_EXTRA
     static = _ReverseStatic(rhs_c, ev_c, lr_c, sw_c, None if linear_block is None else linear_block._replace(columns=None),
                             float(sample_dt), int(n_samples), integrator, float(rtol), float(atol), float(pcoeff), float(icoeff),
-                            max_steps, cap, _check_support(low_rank_support, n))
+                            max_steps, cap, _check_support(low_rank_support, n), jac_c)
     h0 = jnp.full((batch,), integrator.first_step, dtype) if h0 is None else jnp.asarray(h0, dtype)
     ys, status, num_steps, num_rejected, h = _reverse_solve(static, u0, jnp.asarray(t0, dtype), h0, rhs_k, args, ev_k, lr_k,
-                                                            sw_k, cols)
+                                                            sw_k, cols, jac_k)
     return BatchedSolution(ys=ys, status=status, num_steps=num_steps, num_rejected=num_rejected, h=h)

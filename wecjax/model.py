@@ -122,6 +122,11 @@ class AbstractModel(eqx.Module):
         b_k = d s_k / dy; see :meth:`Compressible.low_rank_switches`."""
         return None
 
+    def jacobian(self, t, y, params: WEC):
+        """d rhs / dy (n, n) at (t, y), formed by hand, or None where the model has none (the
+        fused integrator then forms it by forward-mode autodiff); see :meth:`Compressible.jacobian`."""
+        return None
+
     def low_rank_support(self, params: WEC) -> tuple | None:
         """None, or for each column k of :meth:`low_rank_jacobian`'s a and b the states in which
         a_k and b_k can be nonzero (static; the fused integrator's ``low_rank_support``)."""
@@ -210,6 +215,65 @@ class Compressible(AbstractModel):
         a = a.at[i_pb, 2].set(-kb).at[i_hp, 2].set(1.0)  # B1
         a = a.at[i_pb, 3].set(kb).at[i_lp, 3].set(-1.0)  # B2
         return self.low_rank_switches(y, params)[0], a, jax.jacfwd(self._drops)(y, params).T
+
+    def jacobian(self, t, y, params):
+        """d rhs / dy (n, n) at (t, y) [SI units of each rate per unit of each state], assembled
+        from the derivatives of the model's scalar laws (valve flow, accumulator pressure,
+        chamber pressure rates, friction, end stop, motor), each taken by a one-tangent jvp of
+        the law itself, so that it is the same matrix as ``jax.jacfwd(rhs)`` (including the
+        one-sided conventions of ``jnp.maximum`` at a valve's kink and at the volume floors)
+        at a fraction of its cost: 13 tangents through the whole rhs against a few scalar ones.
+        The excitation depends on t alone, so it does not enter."""
+        x, v, z, p_a, p_b, w_m, q_hp, q_lp = self._unpack(y, params)
+        cyl, body, oil, valve = params.cylinder, params.body, params.oil, params.valve
+        rad = body.radiation
+        nr = z.shape[0]
+        one = jnp.ones_like(x)
+
+        def d(fn, *xs):  # the derivatives of fn in each of its scalar arguments, one jvp each
+            return [jax.jvp(fn, xs, tuple(one if j == i else jnp.zeros_like(a) for j, a in enumerate(xs)))[1]
+                    for i in range(len(xs))]
+
+        p_hp, (dp_hp,) = pto.accumulator_pressure(q_hp, params.hp), d(lambda q: pto.accumulator_pressure(q, params.hp), q_hp)
+        p_lp, (dp_lp,) = pto.accumulator_pressure(q_lp, params.lp), d(lambda q: pto.accumulator_pressure(q, params.lp), q_lp)
+        drops = self._valve_drops(p_a, p_b, p_hp, p_lp)
+        k_a1, k_a2, k_b1, k_b2 = (d(lambda dp: pto.valve_flow(dp, valve, oil), dp)[0] for dp in drops)
+        q_a1, q_a2, q_b1, q_b2 = self._valve_flows(p_a, p_b, p_hp, p_lp, params)
+        rates = lambda xx, vv, qa, qb: jnp.stack(pto.chamber_pressure_rates(xx, vv, qa, qb, cyl, oil))  # noqa: E731
+        ra_x, ra_v, ra_qa, ra_qb = d(rates, x, v, q_a1 + q_a2, q_b1 + q_b2)  # each (dP_A/dt, dP_B/dt)
+        mass = body.mass + body.added_mass_inf
+        fe_x, fe_v = d(lambda xx, vv: pto.end_stop_force(xx, vv, params.end_stop), x, v)
+        (ff_v,) = d(lambda vv: pto.friction_force(vv, params.friction), v)
+        fm_a, fm_b = d(lambda pa, pb: pto.pto_force(pa, pb, cyl), p_a, p_b)
+        mw_w, mw_hp, mw_lp = d(lambda w, ph, pl: pto.motor_acceleration(w, ph, pl, params.motor), w_m, p_hp, p_lp)
+        (qm_w,) = d(lambda w: pto.motor_flow(w, params.motor), w_m)
+        # The shared scalars written once (assemble), so the matrix below only reads them.
+        sh = assemble(k_a1, k_a2, k_b1, k_b2, dp_hp, dp_lp, ra_x, ra_v, ra_qa[0], ra_qb[1], fe_x, fe_v, ff_v, fm_a, fm_b,
+                      mw_w, mw_hp, mw_lp, qm_w)
+        k_a1, k_a2, k_b1, k_b2, dp_hp, dp_lp, ra_xa, ra_xb, ra_va, ra_vb, ga, gb, fe_x, fe_v, ff_v, fm_a, fm_b, mw_w, mw_hp, mw_lp, qm_w = (
+            sh[i] for i in range(21))
+        zero = jnp.zeros_like(x)
+        i_x, i_v, i_pa, i_pb, i_w, i_hp, i_lp = 0, 1, 2 + nr, 3 + nr, 4 + nr, 5 + nr, 6 + nr
+        n = 7 + nr
+
+        def row(entries, z_part=None):
+            out = [zero] * n
+            for j, e in entries.items():
+                out[j] = e
+            if z_part is not None:
+                out[2:2 + nr] = list(z_part)
+            return jnp.stack(out)
+
+        rows = [row({i_v: one}),
+                row({i_x: (-body.hydrostatic_stiffness - fe_x) / mass, i_v: -(ff_v + fe_v) / mass, i_pa: -fm_a / mass,
+                     i_pb: -fm_b / mass}, -rad.C / mass)]
+        rows += [row({i_v: rad.B[r]}, rad.A[r]) for r in range(nr)]
+        rows += [row({i_x: ra_xa, i_v: ra_va, i_pa: -ga * (k_a1 + k_a2), i_hp: ga * k_a1 * dp_hp, i_lp: ga * k_a2 * dp_lp}),
+                 row({i_x: ra_xb, i_v: ra_vb, i_pb: -gb * (k_b1 + k_b2), i_hp: gb * k_b1 * dp_hp, i_lp: gb * k_b2 * dp_lp}),
+                 row({i_w: mw_w, i_hp: mw_hp * dp_hp, i_lp: mw_lp * dp_lp}),
+                 row({i_pa: k_a1, i_pb: k_b1, i_hp: -(k_a1 + k_b1) * dp_hp, i_w: -qm_w}),
+                 row({i_pa: k_a2, i_pb: k_b2, i_lp: -(k_a2 + k_b2) * dp_lp, i_w: qm_w})]
+        return jnp.stack(rows)
 
     def low_rank_support(self, params):
         """The states each valve's a_k and b_k can be nonzero in (:meth:`low_rank_jacobian`): its

@@ -260,6 +260,20 @@ def _scaled_low_rank(model: AbstractModel, params: WEC, scale):
     return jacobian, switches, model.low_rank_support(params)
 
 
+def _scaled_jacobian(model: AbstractModel, params: WEC, scale):
+    """The model's hand-formed ``jacobian`` on the scaled states u = y / scale, as
+    ``integrate_batch`` takes it (``(t, u, args)``; args unused: the excitation enters the rhs
+    alone), or None for a model without one. Entry (i, j) of d f_u / du is that of d f_y / dy
+    times scale_j / scale_i."""
+    if type(model).jacobian is AbstractModel.jacobian:
+        return None
+
+    def jacobian(t, u, _):
+        return model.jacobian(t, u * scale, params) * scale[None, :] / scale[:, None]
+
+    return jacobian
+
+
 def _scaled_linear_block(model: AbstractModel, params: WEC, scale):
     """The model's ``linear_block`` on the scaled states u = y / scale (entry (i, j) of d f_u / du
     is that of d f_y / dy times scale_j / scale_i), or None."""
@@ -320,6 +334,7 @@ def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model
     low_rank, switches, support = (_scaled_low_rank(model, params, scale) if solver.low_rank_newton and solver.uses_newton
                                    else (None, None, None))
     linear_block = _scaled_linear_block(model, params, scale) if solver.linear_block else None
+    jacobian = _scaled_jacobian(model, params, scale) if solver.model_jacobian else None
 
     fold = jax.vmap(lambda sums, sign, alive, t_a, ys, result, steps, exc: _fold_chunk(
         sums, sign, alive, t_a, t_a + local, ys, result, steps, params, exc, levels, model, s), in_axes=(0, 0, 0, None, 0, 0, 0, 0))
@@ -333,7 +348,7 @@ def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model
                                       pcoeff=s.pcoeff, icoeff=s.icoeff, h0=h, event=event,
                                       max_steps=per_solve * s.max_steps_per_chunk, low_rank_jacobian=low_rank,
                                       low_rank_switches=switches, linear_block=linear_block,
-                                      low_rank_support=support)
+                                      low_rank_support=support, jacobian=jacobian)
         # A chunk whose samples are all finite was integrated before any failure (samples after
         # a lane stops stay NaN); the first one that is not gets the lane's outcome.
         failure = jnp.select(

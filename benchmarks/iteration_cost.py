@@ -1,0 +1,135 @@
+"""Same-process A/B of the fused solver's cost per loop iteration (one step attempt of every lane).
+
+Whole-ensemble A/B runs (``ensemble_ab.py``) move by 10-30 % from round to round on this shared
+machine, which hides a change of a few percent per step. This script measures the loop itself:
+one group of ``--lanes`` lanes of the throughput case (Hs = 4.25 m, Tp = 9.5 s; scaled states,
+the valve hooks, the radiation block and the model's Jacobian as ``wecjax.montecarlo`` passes
+them) is integrated from rest to ``--t-mid`` s with the first solver, and from that state every
+solver runs ``--n1`` and then ``--n2`` loop iterations (``integrate_batch``'s ``max_steps``);
+the difference of the two walls over ``n2 - n1`` is its time per iteration, free of the compile,
+the start and the sample buffer's set-up. The solvers alternate for ``--rounds`` rounds; each
+solver's figure is the median over the rounds of its ratio to the first solver's time in the
+same round (the order rotates from round to round, as the time of a position in a round drifts).
+The first solver is also run a second time under the name "control", whose ratio shows what the
+method resolves.
+
+The per-iteration time is what a change to the step's arithmetic changes; a change to the
+number of steps shows in the steps printed (and in ``ensemble_accuracy.py``), not here. The
+request for loop kernels is made first, as ``wecjax run`` makes it.
+
+    python benchmarks/iteration_cost.py [--solvers fused fused:model_jacobian=False] [--tol 2e-4] [--rounds 30] [--json]
+
+Solver names are those of ``_harness.make_solver`` (with ":field=value,..." overrides).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from wecjax import batched
+
+if not batched.request_loop_kernels():  # before JAX starts its backend
+    sys.exit("request_loop_kernels needs a process whose JAX backend has not started")
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import wecjax  # noqa: E402
+from wecjax import montecarlo as mc  # noqa: E402
+from wecjax.model import Compressible  # noqa: E402
+from wecjax.simulate import sea_excitation  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _harness  # noqa: E402
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--solvers", nargs="+", default=["fused", "fused:model_jacobian=False"])
+    p.add_argument("--tol", type=float, default=2e-4)
+    p.add_argument("--lanes", type=int, default=8)
+    p.add_argument("--t-mid", type=float, default=100.0, help="start of the timed iterations [s]")
+    p.add_argument("--n1", type=int, default=1024)
+    p.add_argument("--n2", type=int, default=8192)
+    p.add_argument("--rounds", type=int, default=30)
+    p.add_argument("--seed", type=int, default=5)
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args()
+    if not (0 < args.n1 < args.n2 and args.rounds >= 1 and args.t_mid > 0):
+        sys.exit("need 0 < n1 < n2, rounds >= 1 and t-mid > 0")
+    log = sys.stderr if args.json else sys.stdout
+    params, model = wecjax.reference_config(), Compressible()
+    scale = model.state_scale(params)
+    span = args.t_mid + 2.0 * 0.07 * args.n2 + 1.0  # room for n2 steps at the step cap after t_mid
+    keys = jax.random.split(jax.random.PRNGKey(args.seed), args.lanes)
+    exc = jax.vmap(lambda k: sea_excitation(k, wecjax.SeaState(4.25, 9.5), params.body, span))(keys)
+
+    def rhs(t, u, e):
+        return model.rhs(t, u * scale, (params, e)) / scale
+
+    low_rank, switches, support = mc._scaled_low_rank(model, params, scale)
+    hooks = dict(low_rank_jacobian=low_rank, low_rank_switches=switches, low_rank_support=support,
+                 linear_block=mc._scaled_linear_block(model, params, scale))
+    jacobian = mc._scaled_jacobian(model, params, scale)
+    names = [*args.solvers, "control"]
+    solvers = {name: _harness.make_solver(args.solvers[0] if name == "control" else name, args.tol) for name in names}
+    for name, s in solvers.items():
+        if not isinstance(s, batched.FusedSolver):
+            sys.exit(f"{name!r} is not a fused solver")
+
+    def solve(solver, u, h, t0, n_samples, max_steps):
+        return batched.integrate_batch(rhs, exc, u, t0, 0.01, n_samples, solver, rtol=args.tol, atol=args.tol, h0=h,
+                                       max_steps=max_steps, jacobian=jacobian if solver.model_jacobian else None, **hooks)
+
+    n_mid = int(round(args.t_mid / 0.01))
+    u0 = jnp.broadcast_to(model.initial_state(params) / scale, (args.lanes, scale.shape[0]))
+    warm = jax.jit(lambda u: solve(solvers[names[0]], u, None, 0.0, n_mid, 10 ** 7))(u0)
+    if not np.all(np.asarray(warm.status) == batched.DONE):
+        sys.exit("the run to t-mid did not finish")
+    u_mid, h_mid = warm.ys[:, -1], warm.h
+    n_rest = int((span - 1.0 - args.t_mid) / 0.01)
+    fns = {name: jax.jit(lambda u, h, m, s=s: solve(s, u, h, args.t_mid, n_rest, m), static_argnums=2)
+           for name, s in solvers.items()}
+    steps = {}
+    for name, fn in fns.items():
+        for m in (args.n1, args.n2):
+            sol = jax.block_until_ready(fn(u_mid, h_mid, m))
+        if np.any(np.asarray(sol.status) == batched.DONE):
+            sys.exit(f"{name}: a lane reached the end within n2 iterations; raise the span")
+        steps[name] = {"mean_rejected_per_lane": float(np.mean(sol.num_rejected)),
+                       "simulated_s_per_lane": float(np.mean(np.sum(np.isfinite(np.asarray(sol.ys[:, :, 0])), axis=1)) * 0.01)}
+    times = {name: [] for name in names}
+    for r in range(args.rounds):
+        for name in names[r % len(names):] + names[:r % len(names)]:  # each round starts one solver later
+            fn = fns[name]
+            walls = []
+            for m in (args.n1, args.n2):
+                t0 = time.perf_counter()
+                jax.block_until_ready(fn(u_mid, h_mid, m).ys)
+                walls.append(time.perf_counter() - t0)
+            times[name].append((walls[1] - walls[0]) / (args.n2 - args.n1) * 1e6)
+    ref = np.asarray(times[names[0]])
+    out = {"tol": args.tol, "lanes": args.lanes, "t_mid_s": args.t_mid, "n1": args.n1, "n2": args.n2, "rounds": args.rounds,
+           "cpu": _harness.cpu_model(), "solvers": {}}
+    for name in names:
+        t = np.asarray(times[name])
+        ratio = float(np.median(t / ref))
+        out["solvers"][name] = {"us_per_iteration_median": float(np.median(t)), "us_per_iteration": t.tolist(),
+                                "median_ratio_to_first": ratio, **steps[name]}
+        print(f"{name:45s} {np.median(t):6.1f} us per iteration (median of {args.rounds}), {ratio:.3f}x the first's time; "
+              f"over the n2 iterations {steps[name]['simulated_s_per_lane']:.1f} s per lane, "
+              f"{steps[name]['mean_rejected_per_lane']:.0f} rejected", file=log)
+    if args.json:
+        print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
