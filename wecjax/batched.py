@@ -18,9 +18,10 @@ batch axis:
   Jacobian whose slopes jump as a valve opens), each Newton iteration corrects that matrix for
   the slopes at its iterate by Sherman-Morrison, so a valve opening within a step does not make
   the iteration fail;
-* the Jacobian and df/dt come from one forward-mode pass (n + 1 tangents) at the start of a
-  step, and that pass also gives the f(t1, y1) needed by the step's Hermite dense output, so
-  an accepted step's end values are the next step's start values (first same as last);
+* the Jacobian and df/dt come from one forward-mode pass (n + 1 tangents), or from a Jacobian
+  formed by hand (``jacobian``, e.g. :meth:`wecjax.model.Compressible.jacobian`), at the start
+  of a step, and that pass also gives the f(t1, y1) needed by the step's Hermite dense output,
+  so an accepted step's end values are the next step's start values (first same as last);
 * the matrix inverse is written in jnp with the batch axis last (no pivoting, see
   :func:`inverse`), so XLA vectorises it across lanes instead of calling LAPACK per lane,
   and each linear solve is a mat-vec;
