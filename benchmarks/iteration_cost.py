@@ -75,10 +75,6 @@ def main():
     def rhs(t, u, e):
         return model.rhs(t, u * scale, (params, e)) / scale
 
-    low_rank, switches, support = mc._scaled_low_rank(model, params, scale)
-    hooks = dict(low_rank_jacobian=low_rank, low_rank_switches=switches, low_rank_support=support,
-                 linear_block=mc._scaled_linear_block(model, params, scale))
-    jacobian = mc._scaled_jacobian(model, params, scale)
     names = [*args.solvers, "control"]
     solvers = {name: _harness.make_solver(args.solvers[0] if name == "control" else name, args.tol) for name in names}
     for name, s in solvers.items():
@@ -87,7 +83,7 @@ def main():
 
     def solve(solver, u, h, t0, n_samples, max_steps):
         return batched.integrate_batch(rhs, exc, u, t0, 0.01, n_samples, solver, rtol=args.tol, atol=args.tol, h0=h,
-                                       max_steps=max_steps, jacobian=jacobian if solver.model_jacobian else None, **hooks)
+                                       max_steps=max_steps, **mc._fused_hooks(model, params, scale, solver))
 
     n_mid = int(round(args.t_mid / 0.01))
     u0 = jnp.broadcast_to(model.initial_state(params) / scale, (args.lanes, scale.shape[0]))

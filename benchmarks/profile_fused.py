@@ -58,8 +58,9 @@ def loop_time(step, x0, reps):
 def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSolver, dt: float = 0.01, **options):
     """One fused solve of ``batch`` reference-machine lanes (Hs = 4.25 m, from rest, ``duration`` s)
     as the study runs it: scaled states, the cylinder-end event and, when the solver asks for it,
-    the valve-aware iteration's low-rank hooks; ``options`` go to ``integrate_batch`` (pcoeff,
-    icoeff, max_steps). Returns the pieces and the jitted ``solve(u0, exc)``."""
+    the hooks it asks for (``wecjax.montecarlo._fused_hooks``: the valve-aware iteration's, the
+    radiation block, the hand-formed Jacobian); ``options`` go to ``integrate_batch`` (pcoeff,
+    icoeff, max_steps, or a hook replaced). Returns the pieces and the jitted ``solve(u0, exc)``."""
     params, model = wecjax.reference_config(), Compressible()
     sea = wecjax.SeaState(4.25, 9.5)
     scale = model.state_scale(params)
@@ -73,14 +74,11 @@ def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSol
         return _cylinder_end_reached(None, u * scale, (params, e))
 
     u0 = jnp.broadcast_to(model.initial_state(params) / scale, (batch, scale.shape[0]))
-    low_rank, switches, support = mc._scaled_low_rank(model, params, scale) if solver.low_rank_newton else (None, None, None)
-    options.setdefault("linear_block", mc._scaled_linear_block(model, params, scale) if solver.linear_block else None)
+    kw = {**mc._fused_hooks(model, params, scale, solver), **options}
     solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, dt, int(round(duration / dt)), solver, rtol=tol,
-                                                         atol=tol, event=event, low_rank_jacobian=low_rank,
-                                                         low_rank_switches=switches,
-                                                         low_rank_support=support, **options))
-    return SimpleNamespace(exc=exc, rhs=rhs, u0=u0, low_rank=low_rank, switches=switches, support=support, solve=solve,
-                           linear_block=options["linear_block"])
+                                                         atol=tol, event=event, **kw))
+    return SimpleNamespace(exc=exc, rhs=rhs, u0=u0, low_rank=kw["low_rank_jacobian"], switches=kw["low_rank_switches"],
+                           support=kw["low_rank_support"], solve=solve, linear_block=kw["linear_block"])
 
 
 def timed_solve(case, repeats: int = 1):

@@ -705,8 +705,11 @@ def jacobian_pass(rhs, n: int, linear_block=None, time_derivative: bool = True, 
     whole rhs): the pass then evaluates the rhs, that, and df/dt by one tangent along t if asked."""
     if jacobian is not None:
         def given(t, u, a):
-            f = rhs(t, u, a)
-            dfdt = jax.jvp(lambda tt: rhs(tt, u, a), (t,), (jnp.ones_like(t),))[1] if time_derivative else jnp.zeros_like(f)
+            if time_derivative:
+                f, dfdt = jax.jvp(lambda tt: rhs(tt, u, a), (t,), (jnp.ones_like(t),))
+            else:
+                f = rhs(t, u, a)
+                dfdt = jnp.zeros_like(f)
             return f, jax.lax.stop_gradient((dfdt, jacobian(t, jax.lax.stop_gradient(u), a)))
         return given
     value_and_jacobians = functools.partial(_value_and_jacobians, time_derivative=time_derivative)
@@ -1190,7 +1193,7 @@ class _ReverseStatic(NamedTuple):
     jacobian: object = None
 
 
-def _bind(static: _ReverseStatic, rhs_k, ev_k, lr_k, sw_k, cols, jac_k=()):
+def _bind(static: _ReverseStatic, rhs_k, ev_k, lr_k, sw_k, cols, jac_k):
     """The functions of ``static`` with their hoisted arrays put back (the hand-formed Jacobian's
     last)."""
     def with_consts(fn, consts):

@@ -222,10 +222,11 @@ class Compressible(AbstractModel):
         chamber pressure rates, friction, end stop, motor), each taken by a one-tangent jvp of
         the law itself, so that it is the same matrix as ``jax.jacfwd(rhs)`` (including the
         one-sided conventions of ``jnp.maximum`` at a valve's kink and at the volume floors)
-        at a fraction of its cost: 13 tangents through the whole rhs against a few scalar ones.
+        at a fraction of its cost: 13 tangents through the whole rhs (7 with the radiation
+        block's columns given) against a few scalar ones.
         The excitation depends on t alone, so it does not enter."""
         x, v, z, p_a, p_b, w_m, q_hp, q_lp = self._unpack(y, params)
-        cyl, body, oil, valve = params.cylinder, params.body, params.oil, params.valve
+        cyl, body, oil = params.cylinder, params.body, params.oil
         rad = body.radiation
         nr = z.shape[0]
         one = jnp.ones_like(x)
@@ -236,8 +237,7 @@ class Compressible(AbstractModel):
 
         p_hp, (dp_hp,) = pto.accumulator_pressure(q_hp, params.hp), d(lambda q: pto.accumulator_pressure(q, params.hp), q_hp)
         p_lp, (dp_lp,) = pto.accumulator_pressure(q_lp, params.lp), d(lambda q: pto.accumulator_pressure(q, params.lp), q_lp)
-        drops = self._valve_drops(p_a, p_b, p_hp, p_lp)
-        k_a1, k_a2, k_b1, k_b2 = (d(lambda dp: pto.valve_flow(dp, valve, oil), dp)[0] for dp in drops)
+        k_a1, k_a2, k_b1, k_b2 = self.low_rank_switches(y, params)[0]  # the valves' slopes dq/d(dp)
         q_a1, q_a2, q_b1, q_b2 = self._valve_flows(p_a, p_b, p_hp, p_lp, params)
         rates = lambda xx, vv, qa, qb: jnp.stack(pto.chamber_pressure_rates(xx, vv, qa, qb, cyl, oil))  # noqa: E731
         ra_x, ra_v, ra_qa, ra_qb = d(rates, x, v, q_a1 + q_a2, q_b1 + q_b2)  # each (dP_A/dt, dP_B/dt)

@@ -274,6 +274,18 @@ def _scaled_jacobian(model: AbstractModel, params: WEC, scale):
     return jacobian
 
 
+def _fused_hooks(model: AbstractModel, params: WEC, scale, solver: FusedSolver) -> dict:
+    """The keyword hooks ``integrate_batch`` takes for ``model`` on the scaled states, as ``solver``
+    asks for them: the valve-aware iteration's low-rank factors, switches and support (Kvaerno
+    methods with ``low_rank_newton``), the radiation block (``linear_block``) and the hand-formed
+    Jacobian (``model_jacobian``); None for each one not asked for or that the model lacks."""
+    low_rank, switches, support = (_scaled_low_rank(model, params, scale) if solver.low_rank_newton and solver.uses_newton
+                                   else (None, None, None))
+    return dict(low_rank_jacobian=low_rank, low_rank_switches=switches, low_rank_support=support,
+                linear_block=_scaled_linear_block(model, params, scale) if solver.linear_block else None,
+                jacobian=_scaled_jacobian(model, params, scale) if solver.model_jacobian else None)
+
+
 def _scaled_linear_block(model: AbstractModel, params: WEC, scale):
     """The model's ``linear_block`` on the scaled states u = y / scale (entry (i, j) of d f_u / du
     is that of d f_y / dy times scale_j / scale_i), or None."""
@@ -331,10 +343,7 @@ def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model
     def event(u, exc):
         return _cylinder_end_reached(None, u * scale, (params, exc))
 
-    low_rank, switches, support = (_scaled_low_rank(model, params, scale) if solver.low_rank_newton and solver.uses_newton
-                                   else (None, None, None))
-    linear_block = _scaled_linear_block(model, params, scale) if solver.linear_block else None
-    jacobian = _scaled_jacobian(model, params, scale) if solver.model_jacobian else None
+    hooks = _fused_hooks(model, params, scale, solver)
 
     fold = jax.vmap(lambda sums, sign, alive, t_a, ys, result, steps, exc: _fold_chunk(
         sums, sign, alive, t_a, t_a + local, ys, result, steps, params, exc, levels, model, s), in_axes=(0, 0, 0, None, 0, 0, 0, 0))
@@ -346,9 +355,7 @@ def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model
         exc = jax.vmap(lambda w: excitation_history(w, gain_om, gain, None, t0=t_a, dt=excitation_dt, n=exc_n))(waves)
         sol = batched.integrate_batch(rhs, exc, u, t_a, s.sample_dt, per_solve * n, solver, rtol=s.rtol, atol=s.atol,
                                       pcoeff=s.pcoeff, icoeff=s.icoeff, h0=h, event=event,
-                                      max_steps=per_solve * s.max_steps_per_chunk, low_rank_jacobian=low_rank,
-                                      low_rank_switches=switches, linear_block=linear_block,
-                                      low_rank_support=support, jacobian=jacobian)
+                                      max_steps=per_solve * s.max_steps_per_chunk, **hooks)
         # A chunk whose samples are all finite was integrated before any failure (samples after
         # a lane stops stay NaN); the first one that is not gets the lane's outcome.
         failure = jnp.select(
