@@ -223,7 +223,7 @@ def make_solver(solver: str, rtol: float | None = None):
     """A wecjax solver by name: a diffrax solver ("Kvaerno3", ...), one of ``wecjax.solvers``
     ("Rodas3", "Ros3p"), or the fused ensemble integrator: "fused" (Kvaerno4, as ``wecjax run`` uses it for the
     compressible model; with loop kernels and a tolerance looser than 2e-5 (1e-5 until 2026-12-22), Kvaerno3 with its loose-tolerance settings), "fused-plain" (Kvaerno3 without the valve-aware Newton iteration, as ``wecjax optimise``
-    uses it), "fused-newton3" ("fused" at a loose tolerance, with the cuts at the valves' kinks but at most 3 Newton iterations instead of 5), "fused-kvaerno4-loose" ("fused" at a loose tolerance, cuts, filter and up to 5 iterations, with Kvaerno4, as before 2026-12-21, instead of Kvaerno3), "fused-loose" and "fused-tight" ("fused" with the settings it has above and at or below its switch, 2e-5, at any tolerance), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
+    uses it), "fused-newton3" ("fused" at a loose tolerance, with at most 3 Newton iterations instead of 5; with the cuts at the valves' kinks before 2026-12-23, evening, with their balance since), "fused-kvaerno4-loose" ("fused" at a loose tolerance, cuts, filter and up to 5 iterations, with Kvaerno4, as before 2026-12-21, instead of Kvaerno3), "fused-loose" and "fused-tight" ("fused" with the settings it has above and at or below its switch, 2e-5, at any tolerance), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
     the radiation states: every state's Jacobian tangent and one 13 x 13 inverse), "fused-rodas3", "fused-kvaerno4-newton2" (Kvaerno4
     with 2 Newton iterations per stage instead of 3). Any fused name followed by
     ":field=value,..." has those ``FusedSolver`` fields replaced (values as Python literals), e.g.
@@ -273,7 +273,7 @@ def make_solver(solver: str, rtol: float | None = None):
 
         from wecjax.study import fused_solver
 
-        change = {"fused-newton3": dict(newton_iterations=3, cut_at_switches=True),  # at most 3 Newton iterations
+        change = {"fused-newton3": dict(newton_iterations=3),  # at most 3 Newton iterations
                   "fused-kvaerno4-loose": dict(method="kvaerno4")}[solver]  # Kvaerno4's tableau (before 2026-12-21)
         return dataclasses.replace(fused_solver("compressible", 1e-4), **change)
     if solver == "fused-plain":  # without the valve-aware Newton iteration

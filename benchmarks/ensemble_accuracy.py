@@ -18,7 +18,7 @@ always "fused").
 
     python benchmarks/ensemble_accuracy.py [--realizations 64] [--wecjax-tols 1e-4 1e-5]
         [--lsoda-tols 1e-7] [--cvodes-tols 1e-6] [--wecjax-solvers fused fused-kvaerno4-loose]
-        [--loop-kernels] [--pin] [--json]
+        [--loop-kernels] [--pin] [--reference-cache ref.npz] [--json]
 """
 
 from __future__ import annotations
@@ -57,6 +57,27 @@ def summary(bores, rings, ref_bores, ref_rings):
             "per_realization": e.tolist()}
 
 
+def reference(args, wecjax_run, log):
+    """The reference solve's wear ({"bore", "ring"}), from ``args.reference_cache`` if it holds one
+    of the same settings (realizations, duration, start, tolerance, seed, package version; the
+    cache does not know of code changes, so delete it after changing the reference's solver),
+    else solved (and then written there)."""
+    settings = np.array([args.realizations, args.duration, args.t_start, args.ref_tol, args.seed])
+    cache = args.reference_cache
+    if cache is not None and cache.exists():
+        with np.load(cache) as z:
+            if np.array_equal(z["settings"], settings) and str(z["version"]) == wecjax.__version__:
+                log(f"reference: from {cache}")
+                return {"bore": z["bore"], "ring": z["ring"]}
+        log(f"reference: {cache} holds other settings; solving again")
+    ref = wecjax_run(args.ref_tol)
+    log(f"reference: wecjax fused Kvaerno4 at {args.ref_tol:g}, {args.realizations} x {args.duration:g} s, {ref['wall_s']:.1f} s, "
+        f"failed {ref['failed']}")
+    if cache is not None:
+        np.savez(cache, settings=settings, version=wecjax.__version__, bore=np.asarray(ref["bore"]), ring=np.asarray(ref["ring"]))
+    return ref
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--realizations", type=int, default=64)
@@ -71,6 +92,8 @@ def main():
     p.add_argument("--wecjax-solvers", nargs="+", default=["fused"], help="names for _harness.make_solver")
     p.add_argument("--loop-kernels", action="store_true", help="request XLA's whole-loop kernels first, as throughput.py does")
     p.add_argument("--pin", action="store_true", help="pin each pool worker to its own CPU, as throughput.py does")
+    p.add_argument("--reference-cache", type=Path, default=None,
+                   help="an .npz holding the reference's wear (written if absent, reused if its settings match)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     if args.loop_kernels and not batched.request_loop_kernels():  # the pools inherit it
@@ -90,8 +113,7 @@ def main():
         return hz.wecjax_pool(np.asarray(keys), levels, T, t0s, hs=4.25, tp=9.5, tol=tol, solver=solver, processes=args.processes,
                               pin=args.pin)
 
-    ref = wecjax_run(args.ref_tol)
-    log(f"reference: wecjax fused Kvaerno4 at {args.ref_tol:g}, {args.realizations} x {T:g} s, {ref['wall_s']:.1f} s, failed {ref['failed']}")
+    ref = reference(args, wecjax_run, log)
     rb, rr = ref["bore"], ref["ring"]
 
     def report(name, tol, bores, rings, wall, steps=None):

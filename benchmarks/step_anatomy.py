@@ -75,7 +75,7 @@ def main():
         from wecjax import montecarlo as mc
         from wecjax.simulate import _cylinder_end_reached
 
-        low_rank, switches, support = mc._scaled_low_rank(model, params, scale)
+        low_rank, switches, _, support = mc._scaled_low_rank(model, params, scale)
         if args.fused_name is None:
             integrator = batched.FusedSolver()
         else:

@@ -244,10 +244,10 @@ def test_newton_step_cut_at_a_kink_stops_the_iteration_cycling():
         slopes = (lambda z, _: (_turbulent_slope(z, k), z)) if switched else (lambda z, _: (_turbulent_slope(z, k), None))
         # Shut at the step's start: M = 1, and the law's part a diag(kappa) b^T has a = -1, b = 1.
         correction = (jnp.zeros((1, 1)), -jnp.ones((1, 1, 1)), jnp.ones((1, 1, 1)), -jnp.ones((1, 1)))
-        return batched._newton(lambda t, z, _: _turbulent(t, z, k), slopes,
+        return batched._newton(lambda t, z, _: _turbulent(t, z, k), slopes, None,
                                batched.FusedSolver(newton_iterations=iterations, cut_at_switches=True), None,
                                jnp.full((1, 1), -0.1), jnp.full((1, 1), base), 0.0, jnp.full((1,), hg), jnp.full((1, 1), 1e-6),
-                               jnp.ones((1, 1, 1)), correction, None, (), (), jnp.ones((1,), bool))
+                               jnp.ones((1, 1, 1)), correction, None, (), (), (), jnp.ones((1,), bool))
 
     for iterations in (3, 10):
         z, good = solve(iterations, False)
@@ -255,6 +255,44 @@ def test_newton_step_cut_at_a_kink_stops_the_iteration_cycling():
     z, good = solve(5, True)
     assert bool(good[0])
     np.testing.assert_allclose(float(z[0, 0]), root, rtol=1e-6)
+
+
+def _turbulent_balance(c, g, k):
+    # The flow Q = K q of _turbulent's law at its balance Q = K q(c + g Q), g <= 0: with
+    # q = sqrt(y + w^2) - w, (Q/K)^2 + (2w/K - g) Q - c = 0.
+    b = 2 * W_TURB / k - g
+    c = jnp.maximum(c, 0.0)
+    return 2 * c / (b + jnp.sqrt(b * b + 4 * c / k ** 2))
+
+
+@pytest.mark.parametrize("predictor", [-0.1, 0.0, 2e-3, 0.05])
+def test_newton_at_the_laws_balance_converges_where_the_tangent_cycles(predictor):
+    """The stage of test_newton_step_cut_at_a_kink_stops_the_iteration_cycling (a valve-like law,
+    shut at the step's start), by batched._newton with the law at its balance
+    (_balanced_update): the stage equation is linear but for the law, so the first iteration
+    lands on the root (found by bisection) from any predictor, shut, at the kink, open a little
+    or far, and the iteration converges at the second, the earliest the test allows. From the
+    same predictors the tangent with the cut needs 5 or 6 (from the one at the kink, it had not
+    converged in 8 when written)."""
+    import scipy.optimize
+
+    k, hg, base = 1e4, 0.01, 0.5
+    root = scipy.optimize.brentq(lambda z: z - base - hg * float(_turbulent(0.0, jnp.array(z), k)), -1.0, 1.0, xtol=1e-15)
+    slopes = lambda z, _: (_turbulent_slope(z, k), z)  # noqa: E731
+    correction = (jnp.zeros((1, 1)), -jnp.ones((1, 1, 1)), jnp.ones((1, 1, 1)), -jnp.ones((1, 1)))
+
+    def solve(iterations, balanced):
+        balance = (lambda c, g, _: _turbulent_balance(c, g, k)) if balanced else None
+        return batched._newton(lambda t, z, _: _turbulent(t, z, k), slopes, balance,
+                               batched.FusedSolver(newton_iterations=iterations, cut_at_switches=True), None,
+                               jnp.full((1, 1), predictor), jnp.full((1, 1), base), 0.0, jnp.full((1,), hg),
+                               jnp.full((1, 1), 1e-9), jnp.ones((1, 1, 1)), correction, None, (), (), (), jnp.ones((1,), bool))
+
+    z, good = solve(2, True)
+    assert bool(good[0])
+    np.testing.assert_allclose(float(z[0, 0]), root, rtol=1e-12)
+    z, good = solve(4, False)
+    assert not bool(good[0])
 
 
 @pytest.mark.parametrize("method, delta", [("kvaerno4", 1e-5), ("kvaerno3", 1e-5), ("rodas3", 1e-3)])
@@ -313,6 +351,42 @@ def test_step_cut_at_a_kink_takes_fewer_steps_for_the_same_solution():
     assert at_kink[True, True] < 0.5 * at_kink[True, False]
 
 
+def test_balance_at_a_kink_needs_the_samples_check_and_gives_the_solution_in_both_modes():
+    """The problem of test_step_cut_at_a_kink_takes_fewer_steps_for_the_same_solution with the
+    laws at their balance (FusedSolver.balance_at_switches) instead of the cut. Without the samples
+    check its steps cross the switch in one go (10 steps, none rejected, when written) and the
+    samples interpolated across the kink are off by 1e-2; with the check they are on the closed
+    form again, as with the cut. The reverse-mode gradient in K equals forward mode's to rounding
+    (the reverse pass replays the same balanced iterations)."""
+    k = 1e4
+    t = np.arange(41) * 0.05
+    exact = _turbulent_exact(t, k)
+    away = t != 1.0
+    switches = lambda y, kk: (_turbulent_slope(y[:1], kk), y[:1])  # noqa: E731
+    balance = lambda c, g, kk: _turbulent_balance(c, g, kk)  # noqa: E731
+
+    def solve(kk, checked=True, differentiation="forward"):
+        solver = batched.FusedSolver(balance_at_switches=True, check_samples_at_switches=checked,
+                                     differentiation=differentiation)
+        return batched.integrate_batch(_turbulent, kk, jnp.array([[-1.0]]), 0.0, 0.05, 40, solver, rtol=1e-6, atol=1e-6,
+                                       low_rank_jacobian=_turbulent_low_rank, low_rank_switches=switches,
+                                       low_rank_balance=balance)
+
+    unchecked, checked = solve(jnp.array([k]), False), solve(jnp.array([k]))
+    for sol in (unchecked, checked):
+        assert int(sol.status[0]) == batched.DONE
+    assert np.max(np.abs(np.asarray(unchecked.ys[0, away, 0]) - exact[away])) > 1e-3
+    np.testing.assert_allclose(np.asarray(checked.ys[0, away, 0]), exact[away], rtol=1e-6, atol=1e-12)
+    assert abs(float(checked.ys[0, 20, 0]) - exact[20]) < 1e-5
+
+    w = jnp.asarray(np.cos(3 * t))
+    objective = lambda kk, mode: jnp.sum(solve(kk, differentiation=mode).ys[0, :, 0] * w)  # noqa: E731
+    forward = jax.jacfwd(lambda kk: objective(kk, "forward"))(jnp.array([k]))
+    reverse = jax.grad(lambda kk: objective(kk, "reverse"))(jnp.array([k]))
+    assert float(forward[0]) != 0.0
+    np.testing.assert_allclose(np.asarray(reverse), np.asarray(forward), rtol=1e-10)
+
+
 def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     """The compressible model's valve part of the Jacobian (Compressible.low_rank_jacobian) in
     the fused solver, 4 lanes x 20 s from rest at 1e-6: fewer step attempts, fewer rejections,
@@ -329,19 +403,25 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     def rhs(t, u, e):
         return model.rhs(t, u * scale, (params, e)) / scale
 
-    low_rank, slopes, _ = mc._scaled_low_rank(model, params, scale)
+    low_rank, slopes, balance, _ = mc._scaled_low_rank(model, params, scale)
 
-    def solve(tol, lr, sl):
-        return batched.integrate_batch(rhs, exc, u0, 0.0, 0.01, int(T / 0.01), batched.FusedSolver(), rtol=tol, atol=tol,
-                                       low_rank_jacobian=lr, low_rank_switches=sl)
+    def solve(tol, lr, sl, bl=None):
+        solver = batched.FusedSolver(balance_at_switches=bl is not None, check_samples_at_switches=bl is not None)
+        return batched.integrate_batch(rhs, exc, u0, 0.0, 0.01, int(T / 0.01), solver, rtol=tol, atol=tol,
+                                       low_rank_jacobian=lr, low_rank_switches=sl, low_rank_balance=bl)
 
     ref, plain, corrected = solve(1e-9, None, None), solve(1e-6, None, None), solve(1e-6, low_rank, slopes)
-    for sol in (ref, plain, corrected):
+    # The valves at their balance (Compressible.low_rank_balance, in SI units against the scaled
+X
+    # 9645 when written), the same solution (5.5e-4 off).
+    balanced = solve(1e-6, low_rank, slopes, balance)
+    for sol in (ref, plain, corrected, balanced):
         assert np.all(np.asarray(sol.status) == batched.DONE)
     assert int(corrected.num_steps.sum()) < int(plain.num_steps.sum())
     assert int(corrected.num_rejected.sum()) < int(plain.num_rejected.sum())
+    assert int(balanced.num_steps.sum()) < int(corrected.num_steps.sum())
     err = lambda sol: float(jnp.max(jnp.abs(sol.ys - ref.ys)))  # noqa: E731
-    assert err(corrected) < 5e-3 and err(plain) < 5e-3
+    assert err(corrected) < 5e-3 and err(plain) < 5e-3 and err(balanced) < 5e-3
 
 
 _A_BLOCK = np.array([[-1500.0, 200.0], [-300.0, -800.0]])
@@ -613,16 +693,18 @@ def test_study_fused_solver_rule():
     assert fused_solver("incompressible", 1e-4).method == "kvaerno3"
     tight = fused_solver("compressible", 1e-6)
     assert tight.method == "kvaerno4" and not tight.cut_at_switches and tight.newton_iterations == 3
+    assert not tight.balance_at_switches
     assert not tight.filter_error and not tight.check_samples_at_switches
     loose = fused_solver("compressible", 1e-4)
     kernels = batched.loop_kernels_active()
-    assert loose.cut_at_switches == kernels and loose.newton_iterations == (5 if kernels else 3)
+    assert loose.balance_at_switches == kernels and not loose.cut_at_switches
+    assert loose.newton_iterations == (5 if kernels else 3)
     assert loose.filter_error == kernels and loose.check_samples_at_switches == kernels
     assert loose.state_tolerance_factors == (((0, 0.1), (1, 0.1)) if kernels else ())
     assert tight.state_tolerance_factors == ()
     # the switch between 2e-5 (tight) and 5e-5 (loose, with the kernels)
     assert fused_solver("compressible", 2e-5).method == "kvaerno4"
-    assert fused_solver("compressible", 5e-5).cut_at_switches == kernels
+    assert fused_solver("compressible", 5e-5).balance_at_switches == kernels
     assert loose.method == ("kvaerno3" if kernels else "kvaerno4")
     with pytest.raises(ValueError, match="model_name"):
         fused_solver("rigid", 1e-6)

@@ -29,6 +29,22 @@ def test_valve_inverse(params):
     np.testing.assert_allclose(pto.valve_flow(dp, params.valve, params.oil), q, atol=1e-15)
 
 
+def test_valve_balance_solves_its_equation(params):
+    """q = valve_balance(c, g) is the flow with q = valve_flow(c + g q): checked through the
+    independent inverse law (valve_pressure_drop(q) = c + g q), over drops from laminar to
+    turbulent and compliances from none to stiff; 0 for c <= 0 (shut); valve_flow itself at g = 0."""
+    valve, oil = params.valve, params.oil
+    c = jnp.array([1e-2, 1.0, 1e2, 1e4, 1e6, 3e7])[:, None]
+    g = -jnp.array([0.0, 1e6, 1e9, 1e12])[None, :]
+    q = pto.valve_balance(c, g, valve, oil)
+    assert np.all(np.asarray(q) > 0)
+    # The residual against the drop (at stiff compliances c + g q cancels down to a small drop).
+    residual = pto.valve_pressure_drop(q, valve, oil) - (c + g * q)
+    assert np.all(np.abs(np.asarray(residual)) <= 1e-13 * np.asarray(c))
+    np.testing.assert_allclose(q[:, 0], pto.valve_flow(c[:, 0], valve, oil), rtol=1e-10)
+    assert float(pto.valve_balance(-1e5, -1e9, valve, oil)) == 0.0 == float(pto.valve_balance(0.0, -1e9, valve, oil))
+
+
 def test_accumulator_isentropic(params):
     acc = params.hp
     assert float(pto.accumulator_pressure(0.0, acc)) == pytest.approx(6e6)

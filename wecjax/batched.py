@@ -280,6 +280,21 @@ class FusedSolver(eqx.Module):
             step that crosses an opening are interpolated across the bend in dP/dt
             (``check_samples_at_switches``, which should go with it). :func:`wecjax.study.fused_solver`
             turns both on, with up to 5 iterations, at tolerances looser than 2e-5.
+        balance_at_switches: with ``low_rank_switches`` and a ``low_rank_balance`` (the
+            compressible model's valves: :meth:`wecjax.model.Compressible.low_rank_balance`), each
+            Newton iteration takes the switching laws' flows at their balance with the rest of
+            the linearised stage equation instead of along their tangents (:func:`_balanced_update`),
+            and no step is cut (it replaces ``cut_at_switches``, which stays the fallback for a
+            model without a balance). A check valve's turbulent law is concave: its tangent from a
+            shut or barely open valve throws the iterate far into the open side and back, and the
+            cut lands it at the kink, from which it crawls to the stage over 2-3 more iterations
+            while the other lanes wait (``benchmarks/README.md``, "2026-12-23, later"); the
+            balance lands it where the valve's flow matches the pressure change that flow makes.
+            On the throughput ensemble (64 x 1500 s against a 1e-8 solve, the loose settings
+            otherwise): 42.3k steps a realization against 46.7k with the cuts at 2e-4, 50.8k
+            against 56.5k at 1e-4, for the same wear error (median 3.1e-4 and 2.4e-4 against
+            3.9e-4 and 2.4e-4; 3 and 0 realizations over 1 % against 2 and 1;
+            ``benchmarks/README.md``, "2026-12-23, evening"). Off by default, as the cut is.
         check_samples_at_switches: with ``low_rank_switches``, a step in which a switch changes
             sign between the step's ends (a valve opens or shuts) is accepted only if its cubic
             Hermite interpolant also matches its interior stage (Kvaerno3's at 0.87 h,
@@ -361,6 +376,7 @@ class FusedSolver(eqx.Module):
     steps_per_write: int = eqx.field(static=True, default=0)
     max_lanes: int | None = eqx.field(static=True, default=None)
     cut_at_switches: bool = eqx.field(static=True, default=False)
+    balance_at_switches: bool = eqx.field(static=True, default=False)
     check_samples_at_switches: bool = eqx.field(static=True, default=False)
     filter_error: bool = eqx.field(static=True, default=False)
     state_tolerance_factors: tuple = eqx.field(static=True, default=())
@@ -528,7 +544,8 @@ def _inverse_times_low_rank(m_inv, a, support):
 _KINK_MARGIN = 1e-3
 
 
-def _newton(f, kappa, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live):
+def _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts,
+            b_consts, live):
     """Simplified Newton on the stage equation z - base - hg f(t_i, z, args, *f_consts) = 0 from
     the predictor z, lane by lane (arrays batch-last), with the iteration matrix ``m_inv`` =
     (I - hg J)^-1 (lanes first, (B, n, n): :func:`_lanes_first`), at most
@@ -548,7 +565,10 @@ def _newton(f, kappa, integrator, support, z, base, t_i, hg, sc, m_inv, correcti
     the iteration matrix corrected for the slopes at its iterate (:func:`_newton_update`), and a
     step that takes a switch s_k (a valve's pressure drop, b_k^T z to first order) across zero
     is cut to land a fraction ``_KINK_MARGIN`` of s_k short of zero on the open side (s > 0),
-    once per valve and stage. Without the cut the iteration cycles: from a shut valve the
+    once per valve and stage (``integrator.cut_at_switches``; with ``balance``, the model's
+    ``low_rank_balance`` called as ``balance(c, g, args, *b_consts)``, and
+    ``integrator.balance_at_switches``, each iteration instead takes the laws at their balance,
+    :func:`_balanced_update`, and nothing is cut). Without the cut the iteration cycles: from a shut valve the
     iterate jumps far into the open side, where the turbulent law's tangent, concave, throws it
     back shut, and so on (measured on 8 lanes x 100 s at 1e-4: 95 % of rejected steps were
     Newton failures, nearly all such two-cycles). From the kink the open (laminar) slope takes
@@ -563,10 +583,13 @@ def _newton(f, kappa, integrator, support, z, base, t_i, hg, sc, m_inv, correcti
         slopes = switch = None
         if kinks:
             slopes, switch = kappa(z, args, *k_consts)
-        dz = -_newton_update(f, kappa, z, z - base - hg * f(t_i, z, args, *f_consts), hg, m_inv, correction, args, k_consts,
-                             slopes, support)
+        r = z - base - hg * f(t_i, z, args, *f_consts)
+        if balance is not None and switch is not None:
+            dz = -_balanced_update(balance, z, r, switch, hg, m_inv, correction, args, b_consts, support)
+        else:
+            dz = -_newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts, slopes, support)
         was_cut = jnp.zeros(hg.shape, bool)
-        if switch is not None and integrator.cut_at_switches:
+        if switch is not None and integrator.cut_at_switches and balance is None:
             switch_new = switch + _low_rank_dot(correction[2], dz, support)
             cross = ((switch > 0) != (switch_new > 0)) & ~cut
             frac = switch / jnp.where(cross, switch - switch_new, 1.0) * (1.0 - _KINK_MARGIN * jnp.sign(switch))
@@ -600,6 +623,30 @@ def _newton(f, kappa, integrator, support, z, base, t_i, hg, sc, m_inv, correcti
     return z, conv & ok
 
 
+def _balanced_update(balance, z, r, switch, hg, m_inv, correction, args, b_consts, support):
+    """The Newton update of the valve-aware iteration with each switching law at its balance
+    rather than on its tangent: the stage equation linearised in everything but the laws' flows
+    q_k(s_k), which enter it exactly, as hg a_k q_k. Term by term (as :func:`_newton_update`),
+    with M_0 = (M^-1 + hg kappa0_k a_k b_k^T)^-1 the iteration matrix without law k's slope,
+    b_k^T M_0 = b_k^T M / D_k and M_0 a_k = M a_k / D_k, D_k = 1 + hg kappa0_k b_k^T M a_k: the
+    step dz = -M_0 r + hg M_0 a_k (q_k' - q_k) takes s_k to s_k' = c_k + g_k q_k', with
+    c_k = s_k - b_k^T M r / D_k - g_k q_k and the compliance g_k = hg b_k^T M a_k / D_k, and
+    ``balance(c, g, args, *b_consts)`` gives the flow q_k' of that balance (the model's
+    ``low_rank_balance``). So dz = -M r + M a_k hg (kappa0_k b_k^T M r + q_k' - q_k) / D_k,
+    which is :func:`_newton_update`'s step when q_k is linear in s_k, with slope kappa_k.
+    For a check valve, whose turbulent law is concave, the tangent from a shut valve throws the
+    iterate far into the open side and back; the balance lands it where the valve's flow
+    matches the pressure change that flow makes. Returns the update (dz = -update)."""
+    kappa0, m_a, lr_bv, b_m_a = correction
+    m_r = _matvec_lanes_first(m_inv, r)
+    rho = _low_rank_dot(lr_bv, m_r, support)
+    d = 1.0 + hg * kappa0 * b_m_a
+    g = jnp.minimum(hg * b_m_a / d, 0.0)  # <= 0 for a law that lowers its own drop
+    q = balance(switch, jnp.zeros_like(switch), args, *b_consts)
+    q_new = balance(switch - rho / d - g * q, g, args, *b_consts)
+    return m_r - jnp.einsum("ikb,kb->ib", m_a, hg * (kappa0 * rho + q_new - q) / d)
+
+
 def _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts, slopes=None, support=None):
     """The iteration matrix applied to a residual r at the iterate z: M r, or with the valve-aware
     correction (M^-1 - hg dk_k a_k b_k^T)^-1 r = M r + M a_k hg dk_k b_k^T M r / (1 - hg dk_k b_k^T M a_k)
@@ -615,9 +662,9 @@ def _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts, slopes
     return dz
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3))
-def _staggered_newton(f, kappa, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live,
-                      known=None):
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3, 4))
+def _staggered_newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts,
+                      b_consts, live, known=None):
     """:func:`_newton`, whose tangent is not that of its iterations but the staggered one (as
     CVODES's staggered corrector): after the stage has converged to z*,
     ``integrator.sensitivity_iterations`` iterations of the linearised stage equation at z*,
@@ -628,7 +675,8 @@ def _staggered_newton(f, kappa, integrator, support, z, base, t_i, hg, sc, m_inv
     iterations then, only the tangent (its own tangent is not used)."""
     if known is not None:
         return known, jnp.ones(hg.shape, bool)
-    return _newton(f, kappa, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live)
+    return _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts,
+                   b_consts, live)
 
 
 def _is_zero(t):
@@ -653,14 +701,14 @@ def _jvp_nonzero(fun, primals, tangents):
     return jax.jvp(along, [leaves[i] for i in live], [dleaves[i] for i in live])
 
 
-def _staggered_newton_jvp(f, kappa, integrator, support, primals, tangents):
+def _staggered_newton_jvp(f, kappa, balance, integrator, support, primals, tangents):
     # Symbolic zeros: most of the arguments (the excitation table, often the time) have no
     # tangent, and instantiating zeros the size of the table at every stage would cost more
     # than the tangent itself.
-    z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, live, known = primals
-    dz0, dbase, dt_i, dhg, _, _, _, dargs, df_consts, _, _, _ = tangents
-    z, good = _staggered_newton.fun(f, kappa, integrator, support, z0, base, t_i, hg, sc, m_inv, correction, args, f_consts,
-                                    k_consts, live, known)
+    z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, live, known = primals
+    dz0, dbase, dt_i, dhg, _, _, _, dargs, df_consts, _, _, _, _ = tangents
+    z, good = _staggered_newton.fun(f, kappa, balance, integrator, support, z0, base, t_i, hg, sc, m_inv, correction, args,
+                                    f_consts, k_consts, b_consts, live, known)
     fz, f_others = _jvp_nonzero(lambda tt, aa, cc: f(tt, z, aa, *cc), (t_i, args, f_consts), (dt_i, dargs, df_consts))
     forcing = jnp.zeros_like(z) if _is_zero(dbase) else dbase
     if not _is_zero(dhg):
@@ -815,7 +863,7 @@ def _tolerances(integrator: FusedSolver, rtol, atol, n: int):
 
 
 def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_rank_jacobian, low_rank_switches,
-                    linear_block, dtype, low_rank_support=None, jacobian=None):
+                    linear_block, dtype, low_rank_support=None, jacobian=None, low_rank_balance=None):
     """The per-lane functions of a step, vmapped so that vectors come out batch-last ((n, B),
     (n, n, B)): (f_b, fj_b, kappa_b, stages) with f_b(t, u, args) the rhs, fj_b(t, u, args) ->
     (f, (df/dt, df/du)) the step's start pass, kappa_b(u, args) -> (slopes, switches) or None,
@@ -839,6 +887,8 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
         low_rank_switches = lambda u, a: (low_rank_jacobian(u, a)[0], None)  # noqa: E731
     kappa_b = None if low_rank_switches is None else jax.vmap(
         lambda u, a: jax.lax.stop_gradient(low_rank_switches(u, a)), in_axes=(1, 0), out_axes=1)
+    balance_b = None if low_rank_balance is None or not integrator.balance_at_switches else jax.vmap(
+        lambda c, g, a: jax.lax.stop_gradient(low_rank_balance(c, g, a)), in_axes=(1, 1, 0), out_axes=1)
 
     def rosenbrock_stages(s: _Lanes, h, running, end=None):
         tab = integrator.tableau
@@ -882,6 +932,8 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
         # them, are passed as explicit arguments).
         f_c, f_consts = jax.closure_convert(f_b, s.t, s.u, args)
         k_c, k_consts = (None, ()) if kappa_b is None else jax.closure_convert(kappa_b, s.u, args)
+        b_c, b_consts = (None, ()) if balance_b is None or correction is None else jax.closure_convert(
+            balance_b, correction[0], correction[0], args)
         ks = [s.f]
         conv_all = jnp.ones(h.shape, bool)
         interior = None  # (c, z) of the first stage strictly inside the step
@@ -895,8 +947,8 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
             sc = atol + rtol * jnp.abs(s.u)
 
             known = end if i == len(tab.b_sol) - 1 else None
-            z, good = _staggered_newton(f_c, k_c, integrator, low_rank_support, z, base, t_i, h * g, sc, m_inv, correction, args,
-                                        f_consts, k_consts, running, known)
+            z, good = _staggered_newton(f_c, k_c, b_c, integrator, low_rank_support, z, base, t_i, h * g, sc, m_inv, correction,
+                                        args, f_consts, k_consts, b_consts, running, known)
             # k_i from the stage equation itself (no extra evaluation): k = (z - base) / (h gamma).
             # (Its tangent so too: from the linearisation, dk = J dz + ..., the stiff J multiplies
             # what is left of the tangent's iteration, and the tangents blew up to NaN.)
@@ -918,7 +970,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
                     *, rtol: float, atol: float, pcoeff: float = 0.2, icoeff: float = 0.4,
                     h0=None, event=None, max_steps: int | None = None, low_rank_jacobian=None,
                     low_rank_switches=None, linear_block=None, trace_steps: int = 0, record_steps: int = 0,
-                    low_rank_support=None, jacobian=None) -> BatchedSolution:
+                    low_rank_support=None, jacobian=None, low_rank_balance=None) -> BatchedSolution:
     """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
 
     Differentiable in forward mode, or with ``integrator.differentiation == "reverse"`` in reverse
@@ -953,6 +1005,13 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             cut short at the kink (:func:`_newton`), which keeps the iteration from cycling
             between the two sides; ``integrator.check_samples_at_switches`` uses them too.
             Default: ``(low_rank_jacobian(u, args)[0], None)``, no switches.
+        low_rank_balance: optional ``low_rank_balance(c, g, args) -> q`` (m,): the flows q_k of
+            the switching laws (those whose slopes are kappa_k, so that the rhs has the part
+            a_k q_k(s_k)) at their balance with a linear compliance, q_k = law_k(c_k + g_k q_k),
+            g_k <= 0 (for a check valve :func:`wecjax.pto.valve_balance`). With
+            ``integrator.balance_at_switches`` and ``low_rank_switches``, each Newton iteration
+            then lands each law on that balance (:func:`_balanced_update`) instead of following
+            its tangent.
         low_rank_support: optional, static: for each column k of the low-rank term, the states
             (indices into u) in which a_k and b_k can be nonzero, e.g. ``((8, 11), (8, 12), (9, 11),
             (9, 12))`` for the compressible model's valves (``Compressible.low_rank_support``: each
@@ -988,7 +1047,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         return _reverse_integrate(rhs, args, u0, t0, sample_dt, n_samples, integrator, rtol=rtol, atol=atol, pcoeff=pcoeff,
                                   icoeff=icoeff, h0=h0, event=event, max_steps=max_steps, low_rank_jacobian=low_rank_jacobian,
                                   low_rank_switches=low_rank_switches, linear_block=linear_block,
-                                  low_rank_support=low_rank_support, jacobian=jacobian)
+                                  low_rank_support=low_rank_support, jacobian=jacobian, low_rank_balance=low_rank_balance)
     if low_rank_jacobian is not None and not integrator.uses_newton:
         raise ValueError(f"low_rank_jacobian needs a Kvaerno method (it corrects Newton iterations), got {integrator.method!r}")
     k_max = integrator.max_samples_per_step
@@ -1002,7 +1061,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     rtol_n, atol_n = _tolerances(integrator, rtol, atol, n)  # the error norm's, per state if asked
     f_b, fj_b, kappa_b, stages = _step_functions(rhs, args, n, integrator, rtol, atol, low_rank_jacobian,
                                                  low_rank_switches, linear_block, dtype, _check_support(low_rank_support, n),
-                                                 jacobian)
+                                                 jacobian, low_rank_balance)
     event_b = None if event is None else jax.vmap(event, in_axes=(1, 0))
 
     t_init = jnp.full((batch,), t0, dtype)
@@ -1190,27 +1249,30 @@ class _ReverseStatic(NamedTuple):
     max_steps: int | None
     record_steps: int
     low_rank_support: tuple | None
-    jacobian: object = None
+    jacobian: object
+    low_rank_balance: object
 
 
-def _bind(static: _ReverseStatic, rhs_k, ev_k, lr_k, sw_k, cols, jac_k):
-    """The functions of ``static`` with their hoisted arrays put back (the hand-formed Jacobian's
-    last)."""
+def _bind(static: _ReverseStatic, rhs_k, hooks_k, cols):
+    """The functions of ``static`` with their hoisted arrays put back: (rhs, (event, low-rank
+    Jacobian, switches, hand-formed Jacobian, balance), linear block), ``hooks_k`` the hooks'
+    arrays in that order."""
     def with_consts(fn, consts):
         return None if fn is None else (lambda *xs: fn(*xs, *consts))
 
     block = None if static.linear_block is None else static.linear_block._replace(columns=cols)
-    return (with_consts(static.rhs, rhs_k), with_consts(static.event, ev_k), with_consts(static.low_rank_jacobian, lr_k),
-            with_consts(static.low_rank_switches, sw_k), block, with_consts(static.jacobian, jac_k))
+    hooks = (static.event, static.low_rank_jacobian, static.low_rank_switches, static.jacobian, static.low_rank_balance)
+    return with_consts(static.rhs, rhs_k), tuple(map(with_consts, hooks, hooks_k)), block
 
 
-def _forward_solve(static: _ReverseStatic, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, jac_k, record_steps: int):
-    rhs, event, lr, sw, block, jac = _bind(static, rhs_k, ev_k, lr_k, sw_k, cols, jac_k)
+def _forward_solve(static: _ReverseStatic, u0, t0, h0, rhs_k, args, hooks_k, cols, record_steps: int):
+    rhs, (event, lr, sw, jac, bl), block = _bind(static, rhs_k, hooks_k, cols)
     forward = dataclasses.replace(static.integrator, differentiation="forward")
     return integrate_batch(rhs, args, u0, t0, static.sample_dt, static.n_samples, forward, rtol=static.rtol,
                       atol=static.atol, pcoeff=static.pcoeff, icoeff=static.icoeff, h0=h0, event=event,
                       max_steps=static.max_steps, low_rank_jacobian=lr, low_rank_switches=sw, linear_block=block,
-                      record_steps=record_steps, low_rank_support=static.low_rank_support, jacobian=jac)
+                      record_steps=record_steps, low_rank_support=static.low_rank_support, jacobian=jac,
+                      low_rank_balance=bl)
 
 
 def _outputs(sol: BatchedSolution):
@@ -1218,17 +1280,17 @@ def _outputs(sol: BatchedSolution):
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _reverse_solve(static, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, jac_k):
+def _reverse_solve(static, u0, t0, h0, rhs_k, args, hooks_k, cols):
     """:func:`integrate_batch` as a function of arrays only, with a custom VJP: the forward pass
     records every accepted step (its start and end), and the backward pass replays the steps in reverse,
     differentiating each (:func:`_reverse_bwd`)."""
-    return _outputs(_forward_solve(static, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, jac_k, 0))
+    return _outputs(_forward_solve(static, u0, t0, h0, rhs_k, args, hooks_k, cols, 0))
 
 
-def _reverse_fwd(static, u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, jac_k):
+def _reverse_fwd(static, u0, t0, h0, rhs_k, args, hooks_k, cols):
     value = lambda tree: jax.tree_util.tree_map(lambda p: p.value, tree)  # noqa: E731
     perturbed = lambda tree: any(p.perturbed for p in jax.tree_util.tree_leaves(tree))  # noqa: E731
-    vals = [value(x) for x in (u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, jac_k)]
+    vals = [value(x) for x in (u0, t0, h0, rhs_k, args, hooks_k, cols)]
     sol = _forward_solve(static, *vals, static.record_steps)
     # which of (u0, rhs_k, args) need cotangents, as pytree structure (residuals are arrays only)
     need = tuple(() if perturbed(x) else None for x in (u0, rhs_k, args))
@@ -1252,14 +1314,14 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
     iteration matrices are held fixed, as under forward mode, so this is the transpose of the
     forward-mode tangent map (an implicit stage's cotangent by the transpose of its staggered
     iterations, :func:`_staggered_newton`)."""
-    (u0, t0, h0, rhs_k, args, ev_k, lr_k, sw_k, cols, jac_k), (rec_t, rec_h, rec_next, rec_u), count, need = res
+    (u0, t0, h0, rhs_k, args, hooks_k, cols), (rec_t, rec_h, rec_next, rec_u), count, need = res
     ys_bar = cts[0]
     batch, n = u0.shape
     dtype = u0.dtype
     integ = static.integrator
     if isinstance(ys_bar, jax.custom_derivatives.SymbolicZero):
         ys_bar = jnp.zeros((batch, static.n_samples + 1, n), dtype)
-    _, _, lr, sw, block, jac = _bind(static, rhs_k, ev_k, lr_k, sw_k, cols, jac_k)
+    _, (_, lr, sw, jac, bl), block = _bind(static, rhs_k, hooks_k, cols)
     k_max = integ.max_samples_per_step
     lanes_idx = jnp.arange(batch)
     t_end = t0 + static.n_samples * static.sample_dt
@@ -1269,7 +1331,7 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
     def replay(u, rk, a, t, h, nxt, active, end):
         rhs = lambda tt, uu, aa: static.rhs(tt, uu, aa, *rk)  # noqa: E731
         f_b, fj_b, _, stages = _step_functions(rhs, a, n, integ, static.rtol, static.atol, lr, sw, block, dtype,
-                                               static.low_rank_support, jac)
+                                               static.low_rank_support, jac, bl)
         f0 = f_b(t, u, a)
         _, (dfdt0, jac0) = fj_b(t, jax.lax.stop_gradient(u), a)
         zeros = jnp.zeros((batch,), dtype)
@@ -1328,7 +1390,7 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
     rk_bar = jax.tree_util.tree_map(lambda x: x + poison, rk_bar) if want_k else jax.tree_util.tree_map(_zero_cotangent, rhs_k)
     a_bar = jax.tree_util.tree_map(lambda x: x + poison, a_bar) if want_args else jax.tree_util.tree_map(_zero_cotangent, args)
     zero = lambda tree: jax.tree_util.tree_map(_zero_cotangent, tree)  # noqa: E731
-    return u0_bar, zero(t0), zero(h0), rk_bar, a_bar, zero(ev_k), zero(lr_k), zero(sw_k), zero(cols), zero(jac_k)
+    return u0_bar, zero(t0), zero(h0), rk_bar, a_bar, zero(hooks_k), zero(cols)
 
 
 _reverse_solve.defvjp(_reverse_fwd, _reverse_bwd, symbolic_zeros=True)
@@ -1336,7 +1398,7 @@ _reverse_solve.defvjp(_reverse_fwd, _reverse_bwd, symbolic_zeros=True)
 
 def _reverse_integrate(rhs, args, u0, t0, sample_dt, n_samples, integrator, *, rtol, atol, pcoeff, icoeff, h0, event,
                        max_steps, low_rank_jacobian, low_rank_switches, linear_block, low_rank_support,
-                       jacobian=None) -> BatchedSolution:
+                       jacobian=None, low_rank_balance=None) -> BatchedSolution:
     """:func:`integrate_batch` differentiable in reverse mode (``FusedSolver.differentiation="reverse"``)."""
     batch, n = u0.shape
     dtype = u0.dtype
@@ -1351,12 +1413,16 @@ def _reverse_integrate(rhs, args, u0, t0, sample_dt, n_samples, integrator, *, r
     lr_c, lr_k = convert(low_rank_jacobian)
     sw_c, sw_k = convert(low_rank_switches)
     jac_c, jac_k = (None, []) if jacobian is None else jax.closure_convert(jacobian, t_ex, u_ex, lane)
+    bl_c, bl_k = None, []
+    if low_rank_balance is not None and low_rank_switches is not None:
+        drops = jnp.zeros(jax.eval_shape(low_rank_switches, u_ex, lane)[1].shape, dtype)
+        bl_c, bl_k = jax.closure_convert(low_rank_balance, drops, drops, lane)
     cols = None if linear_block is None else jnp.asarray(linear_block.columns, dtype)
     cap = int(np.ceil(integrator.reverse_record_per_sample * n_samples)) + _RECORD_EXTRA
     static = _ReverseStatic(rhs_c, ev_c, lr_c, sw_c, None if linear_block is None else linear_block._replace(columns=None),
                             float(sample_dt), int(n_samples), integrator, float(rtol), float(atol), float(pcoeff), float(icoeff),
-                            max_steps, cap, _check_support(low_rank_support, n), jac_c)
+                            max_steps, cap, _check_support(low_rank_support, n), jac_c, bl_c)
     h0 = jnp.full((batch,), integrator.first_step, dtype) if h0 is None else jnp.asarray(h0, dtype)
-    ys, status, num_steps, num_rejected, h = _reverse_solve(static, u0, jnp.asarray(t0, dtype), h0, rhs_k, args, ev_k, lr_k,
-                                                            sw_k, cols, jac_k)
+    ys, status, num_steps, num_rejected, h = _reverse_solve(static, u0, jnp.asarray(t0, dtype), h0, rhs_k, args,
+                                                            (ev_k, lr_k, sw_k, jac_k, bl_k), cols)
     return BatchedSolution(ys=ys, status=status, num_steps=num_steps, num_rejected=num_rejected, h=h)

@@ -122,6 +122,13 @@ class AbstractModel(eqx.Module):
         b_k = d s_k / dy; see :meth:`Compressible.low_rank_switches`."""
         return None
 
+    def low_rank_balance(self, drops, compliances, params: WEC):
+        """None, or the flows q (m,) of the switching laws at their balance with a linear
+        compliance: q_k = law_k(drops_k + compliances_k q_k), law_k the law whose slope is kappa_k
+        in :meth:`low_rank_jacobian` and drops the switching functions s; see
+        :meth:`Compressible.low_rank_balance`."""
+        return None
+
     def jacobian(self, t, y, params: WEC):
         """d rhs / dy (n, n) at (t, y), formed by hand, or None where the model has none (the
         fused integrator then forms it by forward-mode autodiff); see :meth:`Compressible.jacobian`."""
@@ -197,6 +204,13 @@ class Compressible(AbstractModel):
         and their pressure drops dp [Pa] in the flow direction (a valve is open where dp > 0)."""
         drops = self._drops(y, params)
         return jax.vmap(jax.grad(lambda dp: pto.valve_flow(dp, params.valve, params.oil)))(drops), drops
+
+    def low_rank_balance(self, drops, compliances, params):
+        """The valves' flows dq [m^3/s] in their flow direction (:meth:`low_rank_switches`'s order
+        and sign) at the balance q = valve_flow(drops + compliances q) (:func:`wecjax.pto.valve_balance`):
+        where the fused integrator's Newton iteration lands each valve, its drop [Pa] at no flow
+        and compliance [Pa s/m^3] from the linearised stage equation."""
+        return pto.valve_balance(drops, compliances, params.valve, params.oil)
 
     def low_rank_jacobian(self, y, params):
         """The check valves' part of the Jacobian of ``rhs``: (kappa, a, b) with

@@ -248,7 +248,7 @@ def _scaled_low_rank(model: AbstractModel, params: WEC, scale):
     (scaling moves no zero), or (None, None, None) for a model without them. With
     d f_u / du = S^-1 (d f_y / dy) S, a scales as a / scale and b as b * scale."""
     if type(model).low_rank_jacobian is AbstractModel.low_rank_jacobian:
-        return None, None, None
+        return None, None, None, None
 
     def jacobian(u, _):
         kappa, a, b = model.low_rank_jacobian(u * scale, params)
@@ -257,7 +257,10 @@ def _scaled_low_rank(model: AbstractModel, params: WEC, scale):
     def switches(u, _):
         return model.low_rank_switches(u * scale, params)
 
-    return jacobian, switches, model.low_rank_support(params)
+    def balance(drops, compliances, _):  # in SI units: a and b carry the scaling
+        return model.low_rank_balance(drops, compliances, params)
+
+    return jacobian, switches, balance, model.low_rank_support(params)
 
 
 def _scaled_jacobian(model: AbstractModel, params: WEC, scale):
@@ -279,9 +282,9 @@ def _fused_hooks(model: AbstractModel, params: WEC, scale, solver: FusedSolver) 
     asks for them: the valve-aware iteration's low-rank factors, switches and support (Kvaerno
     methods with ``low_rank_newton``), the radiation block (``linear_block``) and the hand-formed
     Jacobian (``model_jacobian``); None for each one not asked for or that the model lacks."""
-    low_rank, switches, support = (_scaled_low_rank(model, params, scale) if solver.low_rank_newton and solver.uses_newton
-                                   else (None, None, None))
-    return dict(low_rank_jacobian=low_rank, low_rank_switches=switches, low_rank_support=support,
+    low_rank, switches, balance, support = (_scaled_low_rank(model, params, scale)
+                                            if solver.low_rank_newton and solver.uses_newton else (None, None, None, None))
+    return dict(low_rank_jacobian=low_rank, low_rank_switches=switches, low_rank_support=support, low_rank_balance=balance,
                 linear_block=_scaled_linear_block(model, params, scale) if solver.linear_block else None,
                 jacobian=_scaled_jacobian(model, params, scale) if solver.model_jacobian else None)
 

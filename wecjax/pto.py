@@ -13,6 +13,7 @@ from .params import Accumulator, CheckValve, Cylinder, EndStop, Friction, MotorG
 __all__ = [
     "valve_flow",
     "valve_pressure_drop",
+    "valve_balance",
     "accumulator_pressure",
     "accumulator_volume_at",
     "chamber_volumes",
@@ -56,6 +57,27 @@ def valve_pressure_drop(q, valve: CheckValve, oil: Oil):
     w = _laminar_velocity(valve, oil)
     u = jnp.maximum(q, 0.0) / (valve.discharge_coefficient * valve.area)
     return 0.5 * oil.density * (u * u + 2.0 * u * w)
+
+
+def valve_balance(drop, compliance, valve: CheckValve, oil: Oil):
+    """The flow q [m^3/s] of a check valve whose pressure drop falls as its flow rises:
+    q = valve_flow(drop + compliance q), with ``drop`` [Pa] the drop at no flow and
+    ``compliance`` <= 0 [Pa s/m^3] the drop's change per unit flow (a valve between compliant
+    volumes: the oil through it lowers the pressure upstream and raises it downstream).
+
+    Closed form: with u = q/(c_t A_v), valve_pressure_drop(q) = drop + compliance q is the
+    quadratic rho/2 u^2 + (rho w - compliance c_t A_v) u - drop = 0, whose root u >= 0 is
+    2 drop / (b + sqrt(b^2 + 2 rho drop)), b = rho w - compliance c_t A_v > 0 (0 for drop <= 0:
+    the valve stays shut). At compliance 0 it is :func:`valve_flow` (in a form without its
+    cancellation at small drops). The fused integrator's Newton iteration lands each valve on
+    this balance (``wecjax.batched``), instead of following the flow law's tangent.
+    """
+    w = _laminar_velocity(valve, oil)
+    ca = valve.discharge_coefficient * valve.area
+    rho = oil.density
+    b = rho * w - compliance * ca
+    c = jnp.maximum(drop, 0.0)
+    return ca * 2.0 * c / (b + jnp.sqrt(b * b + 2.0 * rho * c))
 
 
 def accumulator_pressure(q_in, acc: Accumulator):

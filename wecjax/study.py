@@ -185,7 +185,11 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     whole ensemble (0 realizations over 1 % either way; medians 8.9e-5 and 7.8e-5) in fewer steps
     (83.1k against 90.3k) and ran 1.26x as fast in 4 same-run rounds
     (``benchmarks/ensemble_ab_switch_2e-5_2026-12-22.json``), so the switch sits between 2e-5 and
-    5e-5. So at ``wecjax run``'s
+    5e-5. Since 2026-12-23 (evening) the loose settings land each valve's Newton step on the
+    balance of its flow with the pressure change that flow makes, instead of cutting it at the
+    kink (``FusedSolver.balance_at_switches``; the model's ``low_rank_balance``): on the same
+    ensemble, 42.3k steps a realization at 2e-4 against 46.7k, 50.8k at 1e-4 against 56.5k, for
+    the same wear error (``benchmarks/README.md``, "2026-12-23, evening"). So at ``wecjax run``'s
     1e-6 the solver is as it was before the cuts: Kvaerno4, 3 iterations, the plain estimate."""
     if model_name not in ("compressible", "incompressible"):
         raise ValueError(f"model_name must be 'compressible' or 'incompressible', got {model_name!r}")
@@ -195,7 +199,7 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
         loose = kernels and rtol > 2e-5  # 2e-5 and tighter: Kvaerno4 tight is 1.26x the loose settings at 2e-5
         # States 0 and 1 are X and V (Compressible._unpack), which the wear statistics read.
         return FusedSolver(method="kvaerno3" if loose else "kvaerno4", newton_iterations=5 if loose else 3,
-                           cut_at_switches=loose, check_samples_at_switches=loose, filter_error=loose,
+                           balance_at_switches=loose, check_samples_at_switches=loose, filter_error=loose,
                            state_tolerance_factors=((0, 0.1), (1, 0.1)) if loose else (), steps_per_write=32,
                            max_lanes=lanes)
     return FusedSolver(method="kvaerno3", steps_per_write=32, max_lanes=lanes)
