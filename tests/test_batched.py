@@ -412,8 +412,8 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
 
     ref, plain, corrected = solve(1e-9, None, None), solve(1e-6, None, None), solve(1e-6, low_rank, slopes)
     # The valves at their balance (Compressible.low_rank_balance, in SI units against the scaled
-X
-    # 9645 when written), the same solution (5.5e-4 off).
+    # states' factors), with the samples check that goes with it: fewer steps again (9108 against
+    # 9645 when written), the same solution (5.7e-4 off).
     balanced = solve(1e-6, low_rank, slopes, balance)
     for sol in (ref, plain, corrected, balanced):
         assert np.all(np.asarray(sol.status) == batched.DONE)
