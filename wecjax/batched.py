@@ -568,9 +568,9 @@ def _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv,
     once per valve and stage (``integrator.cut_at_switches``; with ``balance``, the model's
     ``low_rank_balance`` called as ``balance(c, g, args, *b_consts)``, and
     ``integrator.balance_at_switches``, each iteration instead takes the laws at their balance,
-    :func:`_balanced_update`, and nothing is cut). Without the cut the iteration cycles: from a shut valve the
-    iterate jumps far into the open side, where the turbulent law's tangent, concave, throws it
-    back shut, and so on (measured on 8 lanes x 100 s at 1e-4: 95 % of rejected steps were
+    :func:`_balanced_update`, and nothing is cut). Without the cut the iteration cycles: from
+    a shut valve the iterate jumps far into the open side, where the turbulent law's tangent,
+    concave, throws it back shut, and so on (measured on 8 lanes x 100 s at 1e-4: 95 % of rejected steps were
     Newton failures, nearly all such two-cycles). From the kink the open (laminar) slope takes
     it to the stage in one more iteration, or a little past it into the shut side when the valve
     stays shut, where the next iteration is linear. The contraction rate is not measured across
