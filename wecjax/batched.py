@@ -279,7 +279,8 @@ class FusedSolver(eqx.Module):
             1e-6 (8 lanes x 300 s: 0.657 s against 0.655 s without), and the samples inside a
             step that crosses an opening are interpolated across the bend in dP/dt
             (``check_samples_at_switches``, which should go with it). :func:`wecjax.study.fused_solver`
-            turns both on, with up to 5 iterations, at tolerances looser than 2e-5.
+            turned both on, with up to 5 iterations, at tolerances looser than 2e-5, until the
+            balance replaced the cut there (``balance_at_switches``, 2026-12-23).
         balance_at_switches: with ``low_rank_switches`` and a ``low_rank_balance`` (the
             compressible model's valves: :meth:`wecjax.model.Compressible.low_rank_balance`), each
             Newton iteration takes the switching laws' flows at their balance with the rest of
@@ -313,7 +314,8 @@ class FusedSolver(eqx.Module):
             4.1e-4 with it, 15 and 5 realizations more than 1 % off, for 14 % more steps
             (``benchmarks/ensemble_accuracy_samples_check_2026-12-22.json``; the 4 check
             realizations of ``benchmarks/work_precision.py`` had not shown it). Off by default,
-            where the cuts are: :func:`wecjax.study.fused_solver` turns both on together.
+            where the cuts and the balance are (which cross openings in one go alike):
+            :func:`wecjax.study.fused_solver` turns it on with the balance.
         filter_error: control the step size with the error estimate filtered by the step's
             iteration matrix, (I - h gamma J)^-1 e (one more mat-vec a step), as Hairer and Wanner
             do in RADAU5 (Solving ODEs II, Section IV.8). The embedded methods of Kvaerno's pairs
@@ -331,8 +333,8 @@ class FusedSolver(eqx.Module):
             solution depends less smoothly on the parameters (4 lanes x 50 s at 1e-6, the wear
             sums' forward-mode tangents in the half-length against central differences: within
             1.4 % with it, 0.7 % without; the differences at h = 3e-3 and 3e-4 within 1.3 % against
-            0.5 %). :func:`wecjax.study.fused_solver` turns it on where it pays, with the cuts at
-            tolerances looser than 2e-5. ``tests/test_batched.py`` checks it on a stiff
+            0.5 %). :func:`wecjax.study.fused_solver` turns it on where it pays, with the balance
+            (the cuts before 2026-12-23) at tolerances looser than 2e-5. ``tests/test_batched.py`` checks it on a stiff
             transient with a closed form.
         state_tolerance_factors: pairs (state index, factor): those (scaled) states' rtol and atol
             are multiplied by the factor, in the error norm, the samples check and the Newton
