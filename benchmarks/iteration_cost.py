@@ -2,7 +2,7 @@
 
 Whole-ensemble A/B runs (``ensemble_ab.py``) move by 10-30 % from round to round on this shared
 machine, which hides a change of a few percent per step. This script measures the loop itself:
-one group of ``--lanes`` lanes of the throughput case (Hs = 4.25 m, Tp = 9.5 s; scaled states,
+one group of ``--lanes`` lanes of the throughput case (Hs = 4.25 m, Tp = 9.5 s, or ``--hs``, ``--tp``; scaled states,
 the valve hooks, the radiation block and the model's Jacobian as ``wecjax.montecarlo`` passes
 them) is integrated from rest to ``--t-mid`` s with the first solver, and from that state every
 solver runs ``--n1`` and then ``--n2`` loop iterations (``integrate_batch``'s ``max_steps``);
@@ -61,6 +61,8 @@ def main():
     p.add_argument("--n2", type=int, default=8192)
     p.add_argument("--rounds", type=int, default=30)
     p.add_argument("--seed", type=int, default=5)
+    p.add_argument("--hs", type=float, default=4.25, help="significant wave height [m]")
+    p.add_argument("--tp", type=float, default=9.5, help="peak period [s]")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     if not (0 < args.n1 < args.n2 and args.rounds >= 1 and args.t_mid > 0):
@@ -70,7 +72,7 @@ def main():
     scale = model.state_scale(params)
     span = args.t_mid + 2.0 * 0.07 * args.n2 + 1.0  # room for n2 steps at the step cap after t_mid
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.lanes)
-    exc = jax.vmap(lambda k: sea_excitation(k, wecjax.SeaState(4.25, 9.5), params.body, span))(keys)
+    exc = jax.vmap(lambda k: sea_excitation(k, wecjax.SeaState(args.hs, args.tp), params.body, span))(keys)
 
     def rhs(t, u, e):
         return model.rhs(t, u * scale, (params, e)) / scale
@@ -113,7 +115,7 @@ def main():
                 walls.append(time.perf_counter() - t0)
             times[name].append((walls[1] - walls[0]) / (args.n2 - args.n1) * 1e6)
     ref = np.asarray(times[names[0]])
-    out = {"tol": args.tol, "lanes": args.lanes, "t_mid_s": args.t_mid, "n1": args.n1, "n2": args.n2, "rounds": args.rounds,
+    out = {"tol": args.tol, "hs": args.hs, "tp": args.tp, "lanes": args.lanes, "t_mid_s": args.t_mid, "n1": args.n1, "n2": args.n2, "rounds": args.rounds,
            "cpu": _harness.cpu_model(), "solvers": {}}
     for name in names:
         t = np.asarray(times[name])
