@@ -363,7 +363,7 @@ def test_balance_at_a_kink_needs_the_samples_check_and_gives_the_solution_in_bot
     exact = _turbulent_exact(t, k)
     away = t != 1.0
     switches = lambda y, kk: (_turbulent_slope(y[:1], kk), y[:1])  # noqa: E731
-    balance = lambda c, g, kk: _turbulent_balance(c, g, kk)  # noqa: E731
+    balance = _turbulent_balance
 
     def solve(kk, checked=True, differentiation="forward"):
         solver = batched.FusedSolver(balance_at_switches=True, check_samples_at_switches=checked,

@@ -587,7 +587,7 @@ def _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv,
             slopes, switch = kappa(z, args, *k_consts)
         r = z - base - hg * f(t_i, z, args, *f_consts)
         if balance is not None and switch is not None:
-            dz = -_balanced_update(balance, z, r, switch, hg, m_inv, correction, args, b_consts, support)
+            dz = -_balanced_update(balance, r, switch, hg, m_inv, correction, args, b_consts, support)
         else:
             dz = -_newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts, slopes, support)
         was_cut = jnp.zeros(hg.shape, bool)
@@ -625,7 +625,7 @@ def _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv,
     return z, conv & ok
 
 
-def _balanced_update(balance, z, r, switch, hg, m_inv, correction, args, b_consts, support):
+def _balanced_update(balance, r, switch, hg, m_inv, correction, args, b_consts, support):
     """The Newton update of the valve-aware iteration with each switching law at its balance
     rather than on its tangent: the stage equation linearised in everything but the laws' flows
     q_k(s_k), which enter it exactly, as hg a_k q_k. Term by term (as :func:`_newton_update`),
@@ -1416,7 +1416,7 @@ def _reverse_integrate(rhs, args, u0, t0, sample_dt, n_samples, integrator, *, r
     sw_c, sw_k = convert(low_rank_switches)
     jac_c, jac_k = (None, []) if jacobian is None else jax.closure_convert(jacobian, t_ex, u_ex, lane)
     bl_c, bl_k = None, []
-    if low_rank_balance is not None and low_rank_switches is not None:
+    if low_rank_balance is not None and low_rank_switches is not None and integrator.balance_at_switches:
         drops = jnp.zeros(jax.eval_shape(low_rank_switches, u_ex, lane)[1].shape, dtype)
         bl_c, bl_k = jax.closure_convert(low_rank_balance, drops, drops, lane)
     cols = None if linear_block is None else jnp.asarray(linear_block.columns, dtype)

@@ -243,10 +243,13 @@ def wear_statistics(
 
 
 def _scaled_low_rank(model: AbstractModel, params: WEC, scale):
-    """The model's ``low_rank_jacobian`` and ``low_rank_switches`` on the scaled states u = y / scale,
-    as ``integrate_batch`` takes them (``(u, args)``; args unused), and its ``low_rank_support``
-    (scaling moves no zero), or (None, None, None) for a model without them. With
-    d f_u / du = S^-1 (d f_y / dy) S, a scales as a / scale and b as b * scale."""
+    """The model's ``low_rank_jacobian``, ``low_rank_switches`` and ``low_rank_balance`` on the
+    scaled states u = y / scale, as ``integrate_batch`` takes them (``(u, args)`` and
+    ``(c, g, args)``; args unused), and its ``low_rank_support`` (scaling moves no zero), or
+    (None, None, None, None) for a model without them (the balance alone None for a model
+    without one). With d f_u / du = S^-1 (d f_y / dy) S, a scales as a / scale and b as
+    b * scale; the balance's drops, compliances and flows stay in SI units, since a and b carry
+    the scaling."""
     if type(model).low_rank_jacobian is AbstractModel.low_rank_jacobian:
         return None, None, None, None
 
@@ -257,10 +260,11 @@ def _scaled_low_rank(model: AbstractModel, params: WEC, scale):
     def switches(u, _):
         return model.low_rank_switches(u * scale, params)
 
-    def balance(drops, compliances, _):  # in SI units: a and b carry the scaling
+    def balance(drops, compliances, _):
         return model.low_rank_balance(drops, compliances, params)
 
-    return jacobian, switches, balance, model.low_rank_support(params)
+    has_balance = type(model).low_rank_balance is not AbstractModel.low_rank_balance
+    return jacobian, switches, balance if has_balance else None, model.low_rank_support(params)
 
 
 def _scaled_jacobian(model: AbstractModel, params: WEC, scale):
