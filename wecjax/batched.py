@@ -359,6 +359,26 @@ class FusedSolver(eqx.Module):
             lane's record holds per sample interval of a solve (plus 4096 for the start-up and
             short solves). The reference machine takes ~1.2 per 0.01 s at 1e-6 and ~2.7 at 1e-7
             over 50 s from rest; if a lane takes more, the gradient is NaN.
+        matrix_reuse_factor: None (the default: every step attempt forms its iteration matrix
+            M = (I - h gamma J)^-1 afresh), or a factor F > 1: a step keeps the matrix of an
+            earlier attempt, with the valve-aware correction's factors formed with it, while
+            every running lane of the batch has h gamma within [1/F, F] of the h gamma its
+            matrix was formed with, has kept it fewer than ``matrix_reuse_steps`` attempts, and
+            did not fail its last attempt's Newton iteration; otherwise every lane forms a
+            fresh one (the lanes step in lockstep, so skipping the block inverse saves time
+            only where all of them skip it; refreshing all at once keeps them in step). The
+            valve-aware correction then takes the valves' slopes out of M as M was formed
+            (with h gamma kappa of its formation), which keeps the correction consistent with
+            M: a matrix formed with 0.5-1.5 times the step's h gamma, consistently so, cost the
+            throughput case's 8 lanes at 2e-4 no progress and 0-4 % per iteration, where an M
+            whose valve slopes the correction took out at the step's own h gamma collapsed
+            the steps at a 5 % mismatch (``benchmarks/matrix_reuse.py``). A reused M only
+            changes how the iteration converges, not what it converges to (the same test); but
+            the stage tangents of forward mode take ``sensitivity_iterations`` iterations with
+            M, so a differentiated solve must not reuse it: the forward-mode rule raises, and
+            reverse mode is refused here.
+        matrix_reuse_steps: with ``matrix_reuse_factor``, the most step attempts a matrix is
+            kept for (the Jacobian it was formed from goes stale as the state moves).
     """
 
     method: str = eqx.field(static=True, default="kvaerno3")
@@ -385,6 +405,8 @@ class FusedSolver(eqx.Module):
     model_jacobian: bool = eqx.field(static=True, default=True)
     differentiation: str = eqx.field(static=True, default="forward")
     reverse_record_per_sample: float = eqx.field(static=True, default=4.0)
+    matrix_reuse_factor: float | None = eqx.field(static=True, default=None)
+    matrix_reuse_steps: int = eqx.field(static=True, default=8)
 
     def __check_init__(self):
         if self.differentiation not in ("forward", "reverse"):
@@ -418,6 +440,16 @@ class FusedSolver(eqx.Module):
             raise ValueError("need factor_min <= factor_min_accepted <= 1")
         if not self.solve_length > 0:
             raise ValueError(f"solve_length must be positive [s], got {self.solve_length}")
+        if self.matrix_reuse_factor is not None:
+            if not (isinstance(self.matrix_reuse_factor, (int, float)) and self.matrix_reuse_factor > 1):
+                raise ValueError(f"matrix_reuse_factor must be None or a number > 1, got {self.matrix_reuse_factor!r}")
+            if self.method not in _ESDIRK:
+                raise ValueError(f"matrix_reuse_factor needs a Kvaerno method (an iteration matrix), got {self.method!r}")
+            if self.differentiation != "forward":
+                raise ValueError("matrix_reuse_factor is for solves that are not differentiated; it needs "
+                                 "differentiation='forward' (and then no jax.jvp through the solve)")
+        if not (isinstance(self.matrix_reuse_steps, int) and self.matrix_reuse_steps >= 1):
+            raise ValueError(f"matrix_reuse_steps must be an int >= 1, got {self.matrix_reuse_steps!r}")
 
     def chunks_per_solve(self, n_chunks: int, chunk: float) -> int:
         """How many of ``n_chunks`` streaming chunks of ``chunk`` seconds one batched solve spans:
@@ -707,6 +739,9 @@ def _staggered_newton_jvp(f, kappa, balance, integrator, support, primals, tange
     # Symbolic zeros: most of the arguments (the excitation table, often the time) have no
     # tangent, and instantiating zeros the size of the table at every stage would cost more
     # than the tangent itself.
+    if integrator.matrix_reuse_factor is not None:
+        raise ValueError("FusedSolver(matrix_reuse_factor=...) is for solves that are not differentiated: a stage's "
+                         "tangent takes sensitivity_iterations iterations with the reused matrix")
     z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, live, known = primals
     dz0, dbase, dt_i, dhg, _, _, _, dargs, df_consts, _, _, _, _ = tangents
     z, good = _staggered_newton.fun(f, kappa, balance, integrator, support, z0, base, t_i, hg, sc, m_inv, correction, args,
@@ -829,6 +864,9 @@ class _Lanes(eqx.Module):
     status: jax.Array
     num_steps: jax.Array
     num_rejected: jax.Array
+    # With FusedSolver.matrix_reuse_factor: the iteration matrix kept from an earlier attempt and
+    # what it was formed with (see _esdirk_matrix); None otherwise.
+    matrix: tuple | None = None
 
 
 def _hermite(theta, ends):
@@ -912,7 +950,20 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
         e = sum(tab.e[i] * us[i] for i in range(tab.stages) if tab.e[i] != 0)
         if integrator.filter_error:  # (I - h gamma J)^-1 e, with w_inv = h gamma (I - h gamma J)^-1
             e = matvec(w_inv, e) / (h * tab.gamma)
-        return u1, e, jnp.ones(h.shape, bool), None
+        return u1, e, jnp.ones(h.shape, bool), None, None
+
+    def esdirk_matrix(s: _Lanes, hg):
+        """The iteration matrix M = (I - hg J)^-1 at the step's start (lanes first), and the
+        valve-aware correction's factors formed with it, (kappa0, M a, b, b^T M a), or None."""
+        m_inv = _lanes_first(invert(eye - hg * s.jac))
+        if lr_b is None:
+            return m_inv, None
+        # J = (rest) + a diag(kappa) b^T, with kappa jumping as valves open and shut: each
+        # iteration corrects M for kappa at its iterate, term by term (Sherman-Morrison; exact
+        # when one kappa has changed since the step's start, an approximation when several have).
+        kappa0, lr_a, lr_bv = lr_b(s.u, args)
+        m_a = _inverse_times_low_rank(m_inv, lr_a, low_rank_support)  # M a_k
+        return m_inv, (kappa0, m_a, lr_bv, _low_rank_dot(lr_bv, m_a, low_rank_support))  # ..., b_k^T M a_k
 
     def esdirk_stages(s: _Lanes, h, running, end=None):
         # Kvaerno ESDIRK: z_i = y0 + h sum_j a_ij k_j + h gamma k_i, k_i = f(t0 + c_i h, z_i), by
@@ -920,15 +971,25 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
         # end if known (a replay of an accepted step), which is the last stage (stiffly accurate).
         tab = _ESDIRK[integrator.method][0]
         g = float(tab.a_diagonal[1])
-        m_inv = _lanes_first(invert(eye - (h * g) * s.jac))
-        correction = None
-        if lr_b is not None:
-            # J = (rest) + a diag(kappa) b^T, with kappa jumping as valves open and shut: each
-            # iteration corrects M for kappa at its iterate, term by term (Sherman-Morrison; exact
-            # when one kappa has changed since the step's start, an approximation when several have).
-            kappa0, lr_a, lr_bv = lr_b(s.u, args)
-            m_a = _inverse_times_low_rank(m_inv, lr_a, low_rank_support)  # M a_k
-            correction = (kappa0, m_a, lr_bv, _low_rank_dot(lr_bv, m_a, low_rank_support))  # ..., b_k^T M a_k
+        hg = h * g
+        matrix = None
+        if s.matrix is None:
+            m_inv, correction = esdirk_matrix(s, hg)
+        else:
+            # FusedSolver.matrix_reuse_factor: keep the matrix of an earlier attempt unless some
+            # running lane needs a fresh one, then form it for all (a conditional on all lanes).
+            m_prev, hg_prev, low_prev, age, failed = s.matrix
+            factor = integrator.matrix_reuse_factor
+            stale = running & ((hg > factor * hg_prev) | (hg * factor < hg_prev) | (age >= integrator.matrix_reuse_steps) | failed)
+
+            def fresh(_):
+                m, lo = esdirk_matrix(s, hg)
+                # The valves' slopes are kept as h gamma kappa of the matrix's formation.
+                return m, hg, None if lo is None else (hg * lo[0], *lo[1:]), jnp.zeros_like(age)
+
+            m_inv, hg_m, low, age = jax.lax.cond(jnp.any(stale), fresh, lambda _: (m_prev, hg_prev, low_prev, age), None)
+            matrix = (m_inv, hg_m, low, age + 1)
+            correction = None if low is None else (low[0] / hg, *low[1:])
         # Under jax.jvp a stage's tangent comes from the linearised stage equation at the converged
         # stage (a custom_jvp, to which the functions' closed-over values, the parameters among
         # them, are passed as explicit arguments).
@@ -949,7 +1010,7 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
             sc = atol + rtol * jnp.abs(s.u)
 
             known = end if i == len(tab.b_sol) - 1 else None
-            z, good = _staggered_newton(f_c, k_c, b_c, integrator, low_rank_support, z, base, t_i, h * g, sc, m_inv, correction,
+            z, good = _staggered_newton(f_c, k_c, b_c, integrator, low_rank_support, z, base, t_i, hg, sc, m_inv, correction,
                                         args, f_consts, k_consts, b_consts, running, known)
             # k_i from the stage equation itself (no extra evaluation): k = (z - base) / (h gamma).
             # (Its tangent so too: from the linearisation, dk = J dz + ..., the stiff J multiplies
@@ -962,10 +1023,21 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
         e = h * sum(float(tab.b_error[j]) * ks[j] for j in range(len(ks)))
         if integrator.filter_error:  # (I - h gamma J)^-1 e, with the step's iteration matrix
             e = _matvec_lanes_first(m_inv, e)
-        return u1, e, conv_all, interior
+        return u1, e, conv_all, interior, matrix
+
+    def initial_matrix(s: _Lanes):
+        """What ``_Lanes.matrix`` starts as: None without matrix reuse; with it, the matrix for
+        the first step's h, marked for a refresh (as if its Newton iteration had failed), so
+        that every later one comes from the same code."""
+        if integrator.matrix_reuse_factor is None:
+            return None
+        hg = s.h * float(_ESDIRK[integrator.method][0].a_diagonal[1])
+        m, lo = esdirk_matrix(s, hg)
+        return (m, hg, None if lo is None else (hg * lo[0], *lo[1:]), jnp.zeros(s.h.shape, jnp.int32),
+                jnp.ones(s.h.shape, bool))
 
     stages = rosenbrock_stages if integrator.method in _TABLEAUS else esdirk_stages
-    return f_b, fj_b, kappa_b, stages
+    return f_b, fj_b, kappa_b, stages, initial_matrix
 
 
 def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integrator: FusedSolver,
@@ -1061,7 +1133,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     sample_offsets = jnp.arange(k_max)[:, None]
 
     rtol_n, atol_n = _tolerances(integrator, rtol, atol, n)  # the error norm's, per state if asked
-    f_b, fj_b, kappa_b, stages = _step_functions(rhs, args, n, integrator, rtol, atol, low_rank_jacobian,
+    f_b, fj_b, kappa_b, stages, initial_matrix = _step_functions(rhs, args, n, integrator, rtol, atol, low_rank_jacobian,
                                                  low_rank_switches, linear_block, dtype, _check_support(low_rank_support, n),
                                                  jacobian, low_rank_balance)
     event_b = None if event is None else jax.vmap(event, in_axes=(1, 0))
@@ -1077,6 +1149,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         status=jnp.zeros((batch,), jnp.int32), num_steps=jnp.zeros((batch,), jnp.int32),
         num_rejected=jnp.zeros((batch,), jnp.int32),
     )
+    lanes = eqx.tree_at(lambda s: s.matrix, lanes, initial_matrix(lanes), is_leaf=lambda x: x is None)
     # Samples never reached (after a failure or an event) stay NaN, so they cannot pass for data.
     buf = jnp.full((batch, n_samples + 1, n), jnp.nan, dtype).at[:, 0].set(u0)
     lane_index = jnp.arange(batch)[:, None]
@@ -1087,7 +1160,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         last = s.h >= remaining * (1 - 1e-12)
         h = jnp.where(last, remaining, s.h)
         h = jnp.where(running, h, 1.0)  # finished lanes compute on a harmless step
-        u1, e, solved, interior = stages(s, h, running)
+        u1, e, solved, interior, matrix = stages(s, h, running)
         scale = atol_n + rtol_n * jnp.maximum(jnp.abs(s.u), jnp.abs(u1))
         err = jnp.sqrt(jnp.mean((e / scale) ** 2, axis=0))
         finite = jnp.isfinite(err) & jnp.all(jnp.isfinite(u1), axis=0) & solved
@@ -1141,6 +1214,8 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             status=status,
             num_steps=s.num_steps + running.astype(jnp.int32),
             num_rejected=s.num_rejected + (running & ~accept).astype(jnp.int32),
+            # the matrix in use, kept whether the step is accepted or not, and whether its Newton failed
+            matrix=None if matrix is None else (*matrix, running & ~solved),
         )
         return new, (theta, ends), write, (accept, s.t, h, s.next_sample)
 
@@ -1332,7 +1407,7 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
 
     def replay(u, rk, a, t, h, nxt, active, end):
         rhs = lambda tt, uu, aa: static.rhs(tt, uu, aa, *rk)  # noqa: E731
-        f_b, fj_b, _, stages = _step_functions(rhs, a, n, integ, static.rtol, static.atol, lr, sw, block, dtype,
+        f_b, fj_b, _, stages, _ = _step_functions(rhs, a, n, integ, static.rtol, static.atol, lr, sw, block, dtype,
                                                static.low_rank_support, jac, bl)
         f0 = f_b(t, u, a)
         _, (dfdt0, jac0) = fj_b(t, jax.lax.stop_gradient(u), a)
