@@ -387,6 +387,64 @@ def test_balance_at_a_kink_needs_the_samples_check_and_gives_the_solution_in_bot
     np.testing.assert_allclose(np.asarray(reverse), np.asarray(forward), rtol=1e-10)
 
 
+def test_a_kept_iteration_matrix_gives_the_solution_and_refuses_derivatives(monkeypatch):
+    """FusedSolver.matrix_reuse_factor: the iteration matrix is formed afresh (counted by a
+    callback in the inverse) in fewer step attempts than there are, and the samples are still
+    on the closed forms: the Prothero-Robinson problem of _f on three lanes of stiffness 1e2 to
+    1e6 with the filtered estimate (as in the loose settings), and the valve-like law of
+    test_balance_at_a_kink_needs_the_samples_check_and_gives_the_solution_in_both_modes with the
+    balance and the samples check. A derivative through such a solve is refused, as are
+    settings it cannot honour."""
+    inverses = []
+    plain_inverse = batched.inverse
+
+    def counted(w):
+        jax.debug.callback(lambda: inverses.append(1))
+        return plain_inverse(w)
+
+    monkeypatch.setattr(batched, "inverse", counted)
+    reuse = dict(matrix_reuse_factor=1.5, matrix_reuse_steps=32)
+    y0 = jnp.array([[1.0, 0.3]] * 3)
+    lam = jnp.array([-1e2, -1e4, -1e6])
+    ts = 0.05 * np.arange(41)
+    for kept in (False, True):
+        inverses.clear()
+        sol = batched.integrate_batch(_f, lam, y0, 0.0, 0.05, 40, batched.FusedSolver(filter_error=True, **(reuse if kept else {})),
+                                      rtol=1e-6, atol=1e-6)
+        jax.block_until_ready(sol.ys)
+        assert np.all(np.asarray(sol.status) == batched.DONE)
+        attempts = int(jnp.max(sol.num_steps))
+        for b in range(3):
+            np.testing.assert_allclose(np.asarray(sol.ys[b, 1:]), _exact(ts[1:], np.asarray(y0[b]), float(lam[b])), atol=1e-5)
+        # one for the first step's start (and, kept, under the conditional when a lane needs one)
+        assert len(inverses) < 0.7 * attempts if kept else len(inverses) == attempts
+    k = 1e4
+    t = np.arange(41) * 0.05
+    exact = _turbulent_exact(t, k)
+    switches = lambda y, kk: (_turbulent_slope(y[:1], kk), y[:1])  # noqa: E731
+
+    def solve(kk):
+        solver = batched.FusedSolver(balance_at_switches=True, check_samples_at_switches=True, **reuse)
+        return batched.integrate_batch(_turbulent, kk, jnp.array([[-1.0]]), 0.0, 0.05, 40, solver, rtol=1e-6, atol=1e-6,
+                                       low_rank_jacobian=_turbulent_low_rank, low_rank_switches=switches,
+                                       low_rank_balance=_turbulent_balance)
+
+    sol = solve(jnp.array([k]))
+    assert int(sol.status[0]) == batched.DONE
+    away = t != 1.0
+    # Within a hundredth of the tolerance (with a fresh matrix the iteration lands on the
+    # equilibrium after the switch, 2.1e-7, exactly; with a kept one 5e-12 off, when written).
+    np.testing.assert_allclose(np.asarray(sol.ys[0, away, 0]), exact[away], rtol=1e-6, atol=1e-8)
+    with pytest.raises(ValueError, match="not differentiated"):
+        jax.jvp(lambda kk: solve(kk).ys, (jnp.array([k]),), (jnp.array([1.0]),))
+    for bad in (dict(matrix_reuse_factor=1.0), dict(matrix_reuse_factor=2.0, method="rodas3"),
+                dict(matrix_reuse_factor=2.0, differentiation="reverse")):
+        with pytest.raises(ValueError, match="matrix_reuse_factor"):
+            batched.FusedSolver(**bad)
+    with pytest.raises(ValueError, match="matrix_reuse_steps"):
+        batched.FusedSolver(matrix_reuse_factor=2.0, matrix_reuse_steps=0)
+
+
 def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     """The compressible model's valve part of the Jacobian (Compressible.low_rank_jacobian) in
     the fused solver, 4 lanes x 20 s from rest at 1e-6: fewer step attempts, fewer rejections,
@@ -405,23 +463,27 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
 
     low_rank, slopes, balance, _ = mc._scaled_low_rank(model, params, scale)
 
-    def solve(tol, lr, sl, bl=None):
-        solver = batched.FusedSolver(balance_at_switches=bl is not None, check_samples_at_switches=bl is not None)
+    def solve(tol, lr, sl, bl=None, **kept):
+        solver = batched.FusedSolver(balance_at_switches=bl is not None, check_samples_at_switches=bl is not None, **kept)
         return batched.integrate_batch(rhs, exc, u0, 0.0, 0.01, int(T / 0.01), solver, rtol=tol, atol=tol,
-                                       low_rank_jacobian=lr, low_rank_switches=sl, low_rank_balance=bl)
+                                       low_rank_jacobian=lr, low_rank_switches=sl, low_rank_balance=bl,
+                                       **({"linear_block": mc._scaled_linear_block(model, params, scale)} if kept else {}))
 
     ref, plain, corrected = solve(1e-9, None, None), solve(1e-6, None, None), solve(1e-6, low_rank, slopes)
     # The valves at their balance (Compressible.low_rank_balance, in SI units against the scaled
     # states' factors), with the samples check that goes with it: fewer steps again (9108 against
     # 9645 when written), the same solution (5.7e-4 off).
     balanced = solve(1e-6, low_rank, slopes, balance)
-    for sol in (ref, plain, corrected, balanced):
+    # And keeping the iteration matrix (FusedSolver.matrix_reuse_factor, inverted by blocks as the
+    # streaming statistics do): the same solution again.
+    kept = solve(1e-6, low_rank, slopes, balance, matrix_reuse_factor=1.5, matrix_reuse_steps=32)
+    for sol in (ref, plain, corrected, balanced, kept):
         assert np.all(np.asarray(sol.status) == batched.DONE)
     assert int(corrected.num_steps.sum()) < int(plain.num_steps.sum())
     assert int(corrected.num_rejected.sum()) < int(plain.num_rejected.sum())
     assert int(balanced.num_steps.sum()) < int(corrected.num_steps.sum())
     err = lambda sol: float(jnp.max(jnp.abs(sol.ys - ref.ys)))  # noqa: E731
-    assert err(corrected) < 5e-3 and err(plain) < 5e-3 and err(balanced) < 5e-3
+    assert err(corrected) < 5e-3 and err(plain) < 5e-3 and err(balanced) < 5e-3 and err(kept) < 5e-3
 
 
 _A_BLOCK = np.array([[-1500.0, 200.0], [-300.0, -800.0]])
@@ -702,6 +764,7 @@ def test_study_fused_solver_rule():
     assert loose.filter_error == kernels and loose.check_samples_at_switches == kernels
     assert loose.state_tolerance_factors == (((0, 0.1), (1, 0.1)) if kernels else ())
     assert tight.state_tolerance_factors == ()
+    assert loose.matrix_reuse_factor == (1.5 if kernels else None) and tight.matrix_reuse_factor is None
     # the switch between 2e-5 (tight) and 5e-5 (loose, with the kernels)
     assert fused_solver("compressible", 2e-5).method == "kvaerno4"
     assert fused_solver("compressible", 5e-5).balance_at_switches == kernels

@@ -1023,6 +1023,11 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
         e = h * sum(float(tab.b_error[j]) * ks[j] for j in range(len(ks)))
         if integrator.filter_error:  # (I - h gamma J)^-1 e, with the step's iteration matrix
             e = _matvec_lanes_first(m_inv, e)
+            if matrix is not None:
+                # A kept M formed with a larger h gamma (h_m) divides a stiff component by
+                # h_m gamma |lambda| instead of h gamma |lambda|: scaled back by h_m / h, the
+                # estimate is at least the fresh one's in stiff and slow components alike.
+                e = e * jnp.maximum(1.0, matrix[1] / hg)[None]
         return u1, e, conv_all, interior, matrix
 
     def initial_matrix(s: _Lanes):

@@ -189,8 +189,13 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     balance of its flow with the pressure change that flow makes, instead of cutting it at the
     kink (``FusedSolver.balance_at_switches``; the model's ``low_rank_balance``): on the same
     ensemble, 42.3k steps a realization at 2e-4 against 46.7k, 50.8k at 1e-4 against 56.5k, for
-    the same wear error (``benchmarks/README.md``, "2026-12-23, evening"). So at ``wecjax run``'s
-    1e-6 the solver is as it was before the cuts: Kvaerno4, 3 iterations, the plain estimate."""
+    the same wear error (``benchmarks/README.md``, "2026-12-23, evening"). Since 2026-12-23 (night)
+    they also keep an attempt's iteration matrix while every lane's h gamma stays within 1.5x of
+    the one it was formed with (``FusedSolver.matrix_reuse_factor``): 0.89x the time per loop
+    iteration for 0.8 % fewer simulated seconds, and the same whole-ensemble wear error
+    (``benchmarks/README.md``, "2026-12-23, night"); these solves are not differentiated. So at
+    ``wecjax run``'s 1e-6 the solver is as it was before the cuts: Kvaerno4, 3 iterations, the
+    plain estimate, a fresh matrix every attempt."""
     if model_name not in ("compressible", "incompressible"):
         raise ValueError(f"model_name must be 'compressible' or 'incompressible', got {model_name!r}")
     kernels = loop_kernels_active()
@@ -201,7 +206,7 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
         return FusedSolver(method="kvaerno3" if loose else "kvaerno4", newton_iterations=5 if loose else 3,
                            balance_at_switches=loose, check_samples_at_switches=loose, filter_error=loose,
                            state_tolerance_factors=((0, 0.1), (1, 0.1)) if loose else (), steps_per_write=32,
-                           max_lanes=lanes)
+                           max_lanes=lanes, matrix_reuse_factor=1.5 if loose else None, matrix_reuse_steps=32)
     return FusedSolver(method="kvaerno3", steps_per_write=32, max_lanes=lanes)
 
 
