@@ -376,7 +376,14 @@ class FusedSolver(eqx.Module):
             changes how the iteration converges, not what it converges to (the same test); but
             the stage tangents of forward mode take ``sensitivity_iterations`` iterations with
             M, so a differentiated solve must not reuse it: the forward-mode rule raises, and
-            reverse mode is refused here.
+            reverse mode is refused here. With ``filter_error``, a kept matrix formed with a
+            larger h gamma (h_m) would divide the estimate's stiff components by more than a
+            fresh one, so the filtered estimate is scaled back by max(1, h_m / h): on the
+            throughput ensemble at F = 3 that took the realizations over 1 % at 2e-4 from 9 to
+            5 (3 with fresh matrices). :func:`wecjax.study.fused_solver` takes F = 1.5 with 32
+            attempts at loose tolerances: 0.89x the time per loop iteration for 0.8 % fewer
+            simulated seconds, and no worse whole-ensemble accuracy (``benchmarks/README.md``,
+            "2026-12-23, night").
         matrix_reuse_steps: with ``matrix_reuse_factor``, the most step attempts a matrix is
             kept for (the Jacobian it was formed from goes stale as the state moves).
     """
@@ -865,7 +872,7 @@ class _Lanes(eqx.Module):
     num_steps: jax.Array
     num_rejected: jax.Array
     # With FusedSolver.matrix_reuse_factor: the iteration matrix kept from an earlier attempt and
-    # what it was formed with (see _esdirk_matrix); None otherwise.
+    # what it was formed with (_step_functions' esdirk_stages); None otherwise.
     matrix: tuple | None = None
 
 
@@ -905,11 +912,12 @@ def _tolerances(integrator: FusedSolver, rtol, atol, n: int):
 def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_rank_jacobian, low_rank_switches,
                     linear_block, dtype, low_rank_support=None, jacobian=None, low_rank_balance=None):
     """The per-lane functions of a step, vmapped so that vectors come out batch-last ((n, B),
-    (n, n, B)): (f_b, fj_b, kappa_b, stages) with f_b(t, u, args) the rhs, fj_b(t, u, args) ->
+    (n, n, B)): (f_b, fj_b, kappa_b, stages, initial_matrix) with f_b(t, u, args) the rhs, fj_b(t, u, args) ->
     (f, (df/dt, df/du)) the step's start pass, kappa_b(u, args) -> (slopes, switches) or None,
-    and stages(lanes, h, running, end=None) -> (u1, error estimate, solved, interior stage or None)
-    one step's stages on ``args`` (``end``: the step's end, if known: the last stage then needs
-    no Newton iterations). :func:`integrate_batch` steps with them, and the reverse pass
+    stages(lanes, h, running, end=None) -> (u1, error estimate, solved, interior stage or None,
+    kept matrix or None) one step's stages on ``args`` (``end``: the step's end, if known: the last
+    stage then needs no Newton iterations), and initial_matrix(lanes) the ``_Lanes.matrix`` a solve
+    starts with (``FusedSolver.matrix_reuse_factor``). :func:`integrate_batch` steps with them, and the reverse pass
     (:func:`_reverse_bwd`) replays accepted steps with them."""
     rtol, atol = _tolerances(integrator, rtol, atol, n)  # per state, if the integrator asks
     eye = jnp.eye(n, dtype=dtype)[:, :, None]
@@ -980,7 +988,8 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
             # running lane needs a fresh one, then form it for all (a conditional on all lanes).
             m_prev, hg_prev, low_prev, age, failed = s.matrix
             factor = integrator.matrix_reuse_factor
-            stale = running & ((hg > factor * hg_prev) | (hg * factor < hg_prev) | (age >= integrator.matrix_reuse_steps) | failed)
+            moved = (hg > factor * hg_prev) | (hg * factor < hg_prev)
+            stale = running & (moved | (age >= integrator.matrix_reuse_steps) | failed)
 
             def fresh(_):
                 m, lo = esdirk_matrix(s, hg)
