@@ -960,10 +960,11 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
             e = matvec(w_inv, e) / (h * tab.gamma)
         return u1, e, jnp.ones(h.shape, bool), None, None
 
-    def esdirk_matrix(s: _Lanes, hg):
-        """The iteration matrix M = (I - hg J)^-1 at the step's start (lanes first), and the
-        valve-aware correction's factors formed with it, (kappa0, M a, b, b^T M a), or None."""
-        m_inv = _lanes_first(invert(eye - hg * s.jac))
+    def esdirk_matrix(s: _Lanes, hg, jac=None):
+        """The iteration matrix M = (I - hg J)^-1 at the step's start (lanes first), with J
+        ``jac`` or else ``s.jac``, and the valve-aware correction's factors formed with it,
+        (kappa0, M a, b, b^T M a), or None."""
+        m_inv = _lanes_first(invert(eye - hg * (s.jac if jac is None else jac)))
         if lr_b is None:
             return m_inv, None
         # J = (rest) + a diag(kappa) b^T, with kappa jumping as valves open and shut: each
@@ -992,7 +993,9 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
             stale = running & (moved | (age >= integrator.matrix_reuse_steps) | failed)
 
             def fresh(_):
-                m, lo = esdirk_matrix(s, hg)
+                # The Jacobian too is formed only here (the end pass forms only f): fj_b's value
+                # is unused, and XLA drops it.
+                m, lo = esdirk_matrix(s, hg, fj_b(s.t, s.u, args)[1][1])
                 # The valves' slopes are kept as h gamma kappa of the matrix's formation.
                 return m, hg, None if lo is None else (hg * lo[0], *lo[1:]), jnp.zeros_like(age)
 
@@ -1181,8 +1184,15 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         t1 = jnp.where(last, t_end, s.t + h)
         u1 = jnp.where(finite, u1, s.u)
         # The next step's start values, which are also this step's end values for the dense output.
-        f1, (dfdt1, jac1) = fj_b(t1, u1, args)
-        good_end = jnp.all(jnp.isfinite(f1), axis=0) & jnp.all(jnp.isfinite(jac1), axis=(0, 1))
+        if integrator.matrix_reuse_factor is None:
+            f1, (dfdt1, jac1) = fj_b(t1, u1, args)
+            good_end = jnp.all(jnp.isfinite(f1), axis=0) & jnp.all(jnp.isfinite(jac1), axis=(0, 1))
+        else:
+            # A kept matrix: the Jacobian is formed when a matrix is (esdirk_stages), so s.jac and
+            # s.dfdt stay those of the solve's start, unused after it. (A non-finite Jacobian then
+            # fails the Newton iteration of every attempt from that state, and the lane fails.)
+            f1, dfdt1, jac1 = f_b(t1, u1, args), s.dfdt, s.jac
+            good_end = jnp.all(jnp.isfinite(f1), axis=0)
         # The step's ends (4, n, B), from which `hermite` forms its samples.
         ends = jnp.stack([s.u, h * s.f, u1, h * f1])
         if integrator.check_samples_at_switches and interior is not None and kappa_b is not None:
