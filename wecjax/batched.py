@@ -367,6 +367,8 @@ class FusedSolver(eqx.Module):
             did not fail its last attempt's Newton iteration; otherwise every lane forms a
             fresh one (the lanes step in lockstep, so skipping the block inverse saves time
             only where all of them skip it; refreshing all at once keeps them in step). The
+            Jacobian is then formed only with a fresh matrix, at the step's start, not in every
+            attempt's end pass. The
             valve-aware correction then takes the valves' slopes out of M as M was formed
             (with h gamma kappa of its formation), which keeps the correction consistent with
             M: a matrix formed with 0.5-1.5 times the step's h gamma, consistently so, cost the
@@ -381,7 +383,7 @@ class FusedSolver(eqx.Module):
             fresh one, so the filtered estimate is scaled back by max(1, h_m / h): on the
             throughput ensemble at F = 3 that took the realizations over 1 % at 2e-4 from 9 to
             5 (3 with fresh matrices). :func:`wecjax.study.fused_solver` takes F = 1.5 with 32
-            attempts at loose tolerances: 0.89x the time per loop iteration for 0.8 % fewer
+            attempts at loose tolerances: 0.83x the time per loop iteration for 0.8 % fewer
             simulated seconds, and no worse whole-ensemble accuracy (``benchmarks/README.md``,
             "2026-12-23, night").
         matrix_reuse_steps: with ``matrix_reuse_factor``, the most step attempts a matrix is

@@ -191,7 +191,7 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     ensemble, 42.3k steps a realization at 2e-4 against 46.7k, 50.8k at 1e-4 against 56.5k, for
     the same wear error (``benchmarks/README.md``, "2026-12-23, evening"). Since 2026-12-23 (night)
     they also keep an attempt's iteration matrix while every lane's h gamma stays within 1.5x of
-    the one it was formed with (``FusedSolver.matrix_reuse_factor``): 0.89x the time per loop
+    the one it was formed with (``FusedSolver.matrix_reuse_factor``): 0.83x the time per loop
     iteration for 0.8 % fewer simulated seconds, and the same whole-ensemble wear error
     (``benchmarks/README.md``, "2026-12-23, night"); these solves are not differentiated. So at
     ``wecjax run``'s 1e-6 the solver is as it was before the cuts: Kvaerno4, 3 iterations, the
