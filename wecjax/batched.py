@@ -976,6 +976,12 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
         m_a = _inverse_times_low_rank(m_inv, lr_a, low_rank_support)  # M a_k
         return m_inv, (kappa0, m_a, lr_bv, _low_rank_dot(lr_bv, m_a, low_rank_support))  # ..., b_k^T M a_k
 
+    def kept_matrix(s: _Lanes, hg, jac=None):
+        """``esdirk_matrix`` as ``_Lanes.matrix`` keeps it (FusedSolver.matrix_reuse_factor):
+        (M, hg, factors or None), the valves' slopes as hg kappa0 of the matrix's formation."""
+        m, lo = esdirk_matrix(s, hg, jac)
+        return m, hg, None if lo is None else (hg * lo[0], *lo[1:])
+
     def esdirk_stages(s: _Lanes, h, running, end=None):
         # Kvaerno ESDIRK: z_i = y0 + h sum_j a_ij k_j + h gamma k_i, k_i = f(t0 + c_i h, z_i), by
         # simplified Newton with M = (I - h gamma J)^-1 from the step's start. ``end``: the step's
@@ -997,9 +1003,7 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
             def fresh(_):
                 # The Jacobian too is formed only here (the end pass forms only f): fj_b's value
                 # is unused, and XLA drops it.
-                m, lo = esdirk_matrix(s, hg, fj_b(s.t, s.u, args)[1][1])
-                # The valves' slopes are kept as h gamma kappa of the matrix's formation.
-                return m, hg, None if lo is None else (hg * lo[0], *lo[1:]), jnp.zeros_like(age)
+                return *kept_matrix(s, hg, fj_b(s.t, s.u, args)[1][1]), jnp.zeros_like(age)
 
             m_inv, hg_m, low, age = jax.lax.cond(jnp.any(stale), fresh, lambda _: (m_prev, hg_prev, low_prev, age), None)
             matrix = (m_inv, hg_m, low, age + 1)
@@ -1051,9 +1055,7 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
         if integrator.matrix_reuse_factor is None:
             return None
         hg = s.h * float(_ESDIRK[integrator.method][0].a_diagonal[1])
-        m, lo = esdirk_matrix(s, hg)
-        return (m, hg, None if lo is None else (hg * lo[0], *lo[1:]), jnp.zeros(s.h.shape, jnp.int32),
-                jnp.ones(s.h.shape, bool))
+        return (*kept_matrix(s, hg), jnp.zeros(s.h.shape, jnp.int32), jnp.ones(s.h.shape, bool))
 
     stages = rosenbrock_stages if integrator.method in _TABLEAUS else esdirk_stages
     return f_b, fj_b, kappa_b, stages, initial_matrix
