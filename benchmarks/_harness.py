@@ -437,3 +437,84 @@ def reference(params, sea, keys, levels, T, t_start, cache=None):
         Path(cache).parent.mkdir(parents=True, exist_ok=True)
         np.savez(cache, tag=tag, bore=ref["bore"], ring=ref["ring"], wall_s=ref["wall_s"], steps=ref["steps"], failed=ref["failed"])
     return {**ref, "cached": False}
+
+
+class LoopCase:
+    """One group of ``lanes`` lanes of the throughput case (Hs = ``hs``, Tp = ``tp``; scaled states,
+    the hooks as ``wecjax.montecarlo`` passes them), for timing the fused loop itself
+    (``iteration_cost.py``, ``matrix_reuse.py``): its excitation spans ``t_mid`` plus room for
+    ``n2`` steps at the step cap, and :meth:`iterations` runs a solver from the state at ``t_mid``.
+    Import it after the loop-kernel request, as JAX is used from here on."""
+
+    def __init__(self, *, lanes: int, seed: int, hs: float, tp: float, t_mid: float, n2: int, tol: float):
+        import jax
+        import jax.numpy as jnp
+
+        import wecjax
+        from wecjax.model import Compressible
+        from wecjax.simulate import sea_excitation
+
+        self.params, self.model, self.tol, self.t_mid = wecjax.reference_config(), Compressible(), tol, t_mid
+        self.scale = self.model.state_scale(self.params)
+        span = t_mid + 2.0 * 0.07 * n2 + 1.0  # room for n2 steps at the step cap after t_mid
+        keys = jax.random.split(jax.random.PRNGKey(seed), lanes)
+        self.exc = jax.vmap(lambda k: sea_excitation(k, wecjax.SeaState(hs, tp), self.params.body, span))(keys)
+        self.n_rest = int((span - 1.0 - t_mid) / 0.01)
+        self.u0 = jnp.broadcast_to(self.model.initial_state(self.params) / self.scale, (lanes, self.scale.shape[0]))
+
+    def rhs(self, t, u, e):
+        return self.model.rhs(t, u * self.scale, (self.params, e)) / self.scale
+
+    def hooks(self, solver) -> dict:
+        from wecjax import montecarlo as mc
+
+        return mc._fused_hooks(self.model, self.params, self.scale, solver)
+
+    def solve(self, solver, u, h, t0, n_samples, max_steps, hooks=None, trace_steps=0):
+        from wecjax import batched
+
+        return batched.integrate_batch(self.rhs, self.exc, u, t0, 0.01, n_samples, solver, rtol=self.tol, atol=self.tol,
+                                       h0=h, max_steps=max_steps, trace_steps=trace_steps,
+                                       **(self.hooks(solver) if hooks is None else hooks))
+
+    def start(self, solver, hooks=None):
+        """The lanes' state and step sizes at ``t_mid``, integrated from rest with ``solver``."""
+        import jax
+
+        from wecjax import batched
+
+        warm = jax.jit(lambda u: self.solve(solver, u, None, 0.0, int(round(self.t_mid / 0.01)), 10 ** 7, hooks))(self.u0)
+        if not np.all(np.asarray(warm.status) == batched.DONE):
+            sys.exit("the run to t-mid did not finish")
+        return warm.ys[:, -1], warm.h
+
+    def iterations(self, solver, hooks=None):
+        """``fn(u, h, max_steps)``, compiled: ``solver`` from ``t_mid`` for ``max_steps`` loop iterations."""
+        import jax
+
+        return jax.jit(lambda u, h, m: self.solve(solver, u, h, self.t_mid, self.n_rest, m, hooks), static_argnums=2)
+
+
+def loop_progress(sol) -> dict:
+    """What a run of loop iterations reached: the simulated seconds and rejected attempts per lane."""
+    return {"mean_rejected_per_lane": float(np.mean(sol.num_rejected)),
+            "simulated_s_per_lane": float(np.mean(np.sum(np.isfinite(np.asarray(sol.ys[:, :, 0])), axis=1)) * 0.01)}
+
+
+def rotating_rounds(fns: dict, u, h, n1: int, n2: int, rounds: int) -> dict:
+    """Time per loop iteration [us] of each ``fns[name](u, h, max_steps)``, as the difference of its
+    walls at ``n2`` and ``n1`` iterations over ``n2 - n1``, for ``rounds`` rounds in which the
+    names alternate, each round starting one name later (the time of a position drifts)."""
+    import jax
+
+    names = list(fns)
+    times = {name: [] for name in names}
+    for r in range(rounds):
+        for name in names[r % len(names):] + names[:r % len(names)]:
+            walls = []
+            for m in (n1, n2):
+                t0 = time.perf_counter()
+                jax.block_until_ready(fns[name](u, h, m).ys)
+                walls.append(time.perf_counter() - t0)
+            times[name].append((walls[1] - walls[0]) / (n2 - n1) * 1e6)
+    return times

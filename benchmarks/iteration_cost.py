@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 from wecjax import batched
@@ -39,13 +38,8 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-import wecjax  # noqa: E402
-from wecjax import montecarlo as mc  # noqa: E402
-from wecjax.model import Compressible  # noqa: E402
-from wecjax.simulate import sea_excitation  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _harness  # noqa: E402
@@ -68,52 +62,23 @@ def main():
     if not (0 < args.n1 < args.n2 and args.rounds >= 1 and args.t_mid > 0):
         sys.exit("need 0 < n1 < n2, rounds >= 1 and t-mid > 0")
     log = sys.stderr if args.json else sys.stdout
-    params, model = wecjax.reference_config(), Compressible()
-    scale = model.state_scale(params)
-    span = args.t_mid + 2.0 * 0.07 * args.n2 + 1.0  # room for n2 steps at the step cap after t_mid
-    keys = jax.random.split(jax.random.PRNGKey(args.seed), args.lanes)
-    exc = jax.vmap(lambda k: sea_excitation(k, wecjax.SeaState(args.hs, args.tp), params.body, span))(keys)
-
-    def rhs(t, u, e):
-        return model.rhs(t, u * scale, (params, e)) / scale
-
+    case = _harness.LoopCase(lanes=args.lanes, seed=args.seed, hs=args.hs, tp=args.tp, t_mid=args.t_mid, n2=args.n2,
+                             tol=args.tol)
     names = [*args.solvers, "control"]
     solvers = {name: _harness.make_solver(args.solvers[0] if name == "control" else name, args.tol) for name in names}
     for name, s in solvers.items():
         if not isinstance(s, batched.FusedSolver):
             sys.exit(f"{name!r} is not a fused solver")
-
-    def solve(solver, u, h, t0, n_samples, max_steps):
-        return batched.integrate_batch(rhs, exc, u, t0, 0.01, n_samples, solver, rtol=args.tol, atol=args.tol, h0=h,
-                                       max_steps=max_steps, **mc._fused_hooks(model, params, scale, solver))
-
-    n_mid = int(round(args.t_mid / 0.01))
-    u0 = jnp.broadcast_to(model.initial_state(params) / scale, (args.lanes, scale.shape[0]))
-    warm = jax.jit(lambda u: solve(solvers[names[0]], u, None, 0.0, n_mid, 10 ** 7))(u0)
-    if not np.all(np.asarray(warm.status) == batched.DONE):
-        sys.exit("the run to t-mid did not finish")
-    u_mid, h_mid = warm.ys[:, -1], warm.h
-    n_rest = int((span - 1.0 - args.t_mid) / 0.01)
-    fns = {name: jax.jit(lambda u, h, m, s=s: solve(s, u, h, args.t_mid, n_rest, m), static_argnums=2)
-           for name, s in solvers.items()}
+    u_mid, h_mid = case.start(solvers[names[0]])
+    fns = {name: case.iterations(s) for name, s in solvers.items()}
     steps = {}
     for name, fn in fns.items():
         for m in (args.n1, args.n2):
             sol = jax.block_until_ready(fn(u_mid, h_mid, m))
         if np.any(np.asarray(sol.status) == batched.DONE):
             sys.exit(f"{name}: a lane reached the end within n2 iterations; raise the span")
-        steps[name] = {"mean_rejected_per_lane": float(np.mean(sol.num_rejected)),
-                       "simulated_s_per_lane": float(np.mean(np.sum(np.isfinite(np.asarray(sol.ys[:, :, 0])), axis=1)) * 0.01)}
-    times = {name: [] for name in names}
-    for r in range(args.rounds):
-        for name in names[r % len(names):] + names[:r % len(names)]:  # each round starts one solver later
-            fn = fns[name]
-            walls = []
-            for m in (args.n1, args.n2):
-                t0 = time.perf_counter()
-                jax.block_until_ready(fn(u_mid, h_mid, m).ys)
-                walls.append(time.perf_counter() - t0)
-            times[name].append((walls[1] - walls[0]) / (args.n2 - args.n1) * 1e6)
+        steps[name] = _harness.loop_progress(sol)
+    times = _harness.rotating_rounds(fns, u_mid, h_mid, args.n1, args.n2, args.rounds)
     ref = np.asarray(times[names[0]])
     out = {"tol": args.tol, "hs": args.hs, "tp": args.tp, "lanes": args.lanes, "t_mid_s": args.t_mid, "n1": args.n1, "n2": args.n2, "rounds": args.rounds,
            "cpu": _harness.cpu_model(), "solvers": {}}

@@ -4,7 +4,8 @@ CVODES and RADAU5 keep their iteration matrix M = (I - h gamma J)^-1 over severa
 fused solver a step attempt forms M afresh for every lane (the block inverse and the Jacobian of
 the step's start pass, about a quarter of a loop iteration). This script measures the two things
 a reuse would depend on, on one group of ``--lanes`` lanes of the throughput case (Hs = 4.25 m,
-Tp = 9.5 s), from the state at ``--t-mid`` s, with the default loose settings at ``--tol``:
+Tp = 9.5 s), from the state at ``--t-mid`` s, with the loose settings at ``--tol`` but a fresh
+matrix every attempt (as they were before they took ``FusedSolver.matrix_reuse_factor``):
 
 1. **How much a matrix formed for another step size costs.** A reused M was formed with the
    h gamma of an earlier step. Here every step forms M from the Jacobian times a ``--factors``
@@ -31,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 from wecjax import batched
@@ -46,10 +46,6 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-import wecjax  # noqa: E402
-from wecjax import montecarlo as mc  # noqa: E402
-from wecjax.model import Compressible  # noqa: E402
-from wecjax.simulate import sea_excitation  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _harness  # noqa: E402
@@ -73,18 +69,12 @@ def main():
     if not (args.factors and args.factors[0] == 1.0):
         sys.exit("the first factor must be 1 (the baseline)")
     log = sys.stderr if args.json else sys.stdout
-    params, model = wecjax.reference_config(), Compressible()
-    scale = model.state_scale(params)
-    span = args.t_mid + 2.0 * 0.07 * args.n2 + 1.0
-    keys = jax.random.split(jax.random.PRNGKey(args.seed), args.lanes)
-    exc = jax.vmap(lambda k: sea_excitation(k, wecjax.SeaState(4.25, 9.5), params.body, span))(keys)
-    solver = _harness.make_solver("fused", args.tol)
-
-    def rhs(t, u, e):
-        return model.rhs(t, u * scale, (params, e)) / scale
+    case = _harness.LoopCase(lanes=args.lanes, seed=args.seed, hs=4.25, tp=9.5, t_mid=args.t_mid, n2=args.n2, tol=args.tol)
+    # Fresh matrices, as the loose settings formed them when this was measured (they keep them since).
+    solver = _harness.make_solver("fused:matrix_reuse_factor=None", args.tol)
 
     def hooks(factor):
-        h = mc._fused_hooks(model, params, scale, solver)
+        h = case.hooks(solver)
         if args.valves_out:
             # M without the valves' slopes: J - a diag(kappa) b^T, and the correction's kappa0 = 0,
             # so that each iteration adds the valves' terms whole.
@@ -105,36 +95,18 @@ def main():
             h["low_rank_switches"] = lambda u, a: (lambda k, sw: (factor * k, sw))(*switches(u, a))
         return h
 
-    def solve(u, hh, t0, n_samples, max_steps, factor=1.0, trace_steps=0):
-        return batched.integrate_batch(rhs, exc, u, t0, 0.01, n_samples, solver, rtol=args.tol, atol=args.tol, h0=hh,
-                                       max_steps=max_steps, trace_steps=trace_steps, **hooks(factor))
-
-    n_mid = int(round(args.t_mid / 0.01))
-    u0 = jnp.broadcast_to(model.initial_state(params) / scale, (args.lanes, scale.shape[0]))
-    warm = jax.jit(lambda u: solve(u, None, 0.0, n_mid, 10 ** 7))(u0)
-    if not np.all(np.asarray(warm.status) == batched.DONE):
-        sys.exit("the run to t-mid did not finish")
-    u_mid, h_mid = warm.ys[:, -1], warm.h
+    u_mid, h_mid = case.start(solver, hooks(1.0))
     out = {"tol": args.tol, "lanes": args.lanes, "t_mid_s": args.t_mid, "n1": args.n1, "n2": args.n2, "rounds": args.rounds,
            "cpu": _harness.cpu_model(), "mismatch": {}, "dead_zone": {}}
 
     # 1. M formed with f h gamma.
-    n_rest = int((span - 1.0 - args.t_mid) / 0.01)
-    fns = {f: jax.jit(lambda u, hh, m, f=f: solve(u, hh, args.t_mid, n_rest, m, f), static_argnums=2) for f in args.factors}
+    fns = {f: case.iterations(solver, hooks(f)) for f in args.factors}
     for f, fn in fns.items():
         jax.block_until_ready(fn(u_mid, h_mid, args.n1))
-        sol = jax.block_until_ready(fn(u_mid, h_mid, args.n2))
-        out["mismatch"][f] = {"simulated_s_per_lane": float(np.mean(np.sum(np.isfinite(np.asarray(sol.ys[:, :, 0])), axis=1)) * 0.01),
-                              "mean_rejected_per_lane": float(np.mean(sol.num_rejected)), "us_per_iteration": []}
+        out["mismatch"][f] = _harness.loop_progress(jax.block_until_ready(fn(u_mid, h_mid, args.n2)))
+    for f, t in _harness.rotating_rounds(fns, u_mid, h_mid, args.n1, args.n2, args.rounds).items():
+        out["mismatch"][f]["us_per_iteration"] = t
     names = list(fns)
-    for r in range(args.rounds):
-        for f in names[r % len(names):] + names[:r % len(names)]:
-            walls = []
-            for m in (args.n1, args.n2):
-                t0 = time.perf_counter()
-                jax.block_until_ready(fns[f](u_mid, h_mid, m).ys)
-                walls.append(time.perf_counter() - t0)
-            out["mismatch"][f]["us_per_iteration"].append((walls[1] - walls[0]) / (args.n2 - args.n1) * 1e6)
     ref = np.asarray(out["mismatch"][1.0]["us_per_iteration"])
     base = out["mismatch"][1.0]["simulated_s_per_lane"]
     for f in names:
@@ -147,7 +119,7 @@ def main():
 
     # 2. The step-size ratios of the solver's own accepted steps.
     n_trace = int(round(100.0 / 0.01))
-    sol = jax.jit(lambda u, hh: solve(u, hh, args.t_mid, n_trace, 10 ** 7, trace_steps=20000))(u_mid, h_mid)
+    sol = jax.jit(lambda u, hh: case.solve(solver, u, hh, args.t_mid, n_trace, 10 ** 7, hooks(1.0), trace_steps=20000))(u_mid, h_mid)
     if not np.all(np.asarray(sol.status) == batched.DONE):
         sys.exit("the traced run did not finish")
     t = np.asarray(sol.step_t)
