@@ -94,10 +94,11 @@ def test_a_failed_member_leaves_the_ensemble_gradient_finite(params):
     # relative step it moved from -1.08e-9 to -1.27e-9 and -1.37e-9 between builds that only
     # round differently (the gradient stayed at -1.0655e-9 to 5 digits), with 3e-3 to 3e-2 it
     # gave -0.96e-9 to -1.05e-9. So the reference is the slope at rg of a least-squares
-    # quadratic through 11 values within +-2 % (-1.054e-9 in both builds).
-    f = jax.jit(lambda r: total(r)[0])
+    # quadratic through 11 values within +-2 % (-1.054e-9 in both builds). The 11 solves run as
+    # one vmapped batch (one compile and one loop, 6 s less than one after another).
     steps = np.linspace(-0.02, 0.02, 11) * rg
-    fd = np.polyfit(steps, [float(f(rg + s)) for s in steps], 2)[1]
+    values = jax.jit(jax.vmap(lambda r: total(r)[0]))(rg + steps)
+    fd = np.polyfit(steps, np.asarray(values), 2)[1]
     assert np.isfinite(float(g)) and abs(float(g)) > 0
     assert float(g) == pytest.approx(fd, rel=0.03)
     per, per_ok = jax.jit(jax.vmap(jax.grad(member, has_aux=True), in_axes=(None, 0)))(rg, excs)

@@ -344,8 +344,12 @@ def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model
     gain_om, gain = params.body.excitation_omega, params.body.excitation_gain
     local = jnp.arange(n + 1) * s.sample_dt
 
-    def rhs(t, u, exc):
+    @eqx.filter_jit  # traced once for all its calls, as in simulate._diffeqsolve
+    def scaled_rhs(t, u, exc, params, scale):
         return model.rhs(t, u * scale, (params, exc)) / scale
+
+    def rhs(t, u, exc):
+        return scaled_rhs(t, u, exc, params, scale)
 
     def event(u, exc):
         return _cylinder_end_reached(None, u * scale, (params, exc))

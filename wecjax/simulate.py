@@ -166,8 +166,15 @@ def _diffeqsolve(diff, arrays, controller, adjoint, record, replay=None, *, mode
         solver = ReplaySolver(solver, replay)
     scale = model.state_scale(params)
 
-    def scaled_rhs(t, u, args):
+    # Jitted, so that its many calls in diffrax's step, Newton iteration and Jacobian trace it
+    # once and JAX transforms (vmap, linearize, transpose) that one trace: a 2-member reverse-mode
+    # gradient took 19.6 s to trace instead of 26.8 s (the compiled program is the same).
+    @eqx.filter_jit
+    def rhs(t, u, args, scale):
         return model.rhs(t, u * scale, args) / scale
+
+    def scaled_rhs(t, u, args):
+        return rhs(t, u, args, scale)
 
     def end_event(t, u, args, **kwargs):
         return _cylinder_end_reached(t, u * scale, args)

@@ -1,0 +1,120 @@
+"""Time to trace (``lower``) and to compile the suite's and the command's largest programs, for
+this checkout and, with ``--baseline``, another (e.g. the commit before a change, checked out with
+``git worktree add /tmp/old <commit>``), each program in a fresh process pinned to one CPU.
+
+Most of the test suite's time, and the start-up of ``wecjax run`` and ``wecjax optimise``, is
+JAX tracing and XLA compiling these programs, not running them. The programs:
+
+- ``simulate_grad``: ``jax.grad`` of an objective of a 2-member ``vmap`` of ``wecjax.simulate``
+  (4 s, the default ReplayAdjoint), as in ``tests/test_simulate.py``.
+- ``design_reverse``: the design gradient through the diffrax solves (reverse mode, 2 x 20 s),
+  as ``tests/test_design.py``'s reference gradient.
+- ``design_fused_forward``: the same gradient by forward mode through the fused solver.
+- ``ensemble``: the fused wear statistics of ``wecjax run`` (8 realizations, at 1e-6).
+
+Each child prints its lower and compile seconds, the first call's run and a checksum of the
+outputs (equal between checkouts when a change leaves the compiled program's arithmetic alone).
+
+    python benchmarks/trace_time.py [--baseline /tmp/old] [--programs ...] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent.parent
+PROGRAMS = ("simulate_grad", "design_reverse", "design_fused_forward", "ensemble")
+
+CHILD = r"""
+import json, sys, time
+import jax
+jax.config.update("jax_enable_x64", True)
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import wecjax
+from wecjax import design as dz, montecarlo as mc
+from wecjax.batched import FusedSolver
+from wecjax.study import fused_solver
+name = sys.argv[1]
+params = wecjax.reference_config()
+if name == "simulate_grad":
+    t1 = 4.0
+    sea = lambda hs: wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(hs, 9.5), params.body, t1)
+    excs = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), sea(1.0), sea(4.25))
+    def total(rg):
+        p = eqx.tree_at(lambda q: q.motor.generator_damping, params, rg)
+        return jnp.sum(jax.vmap(lambda e: jnp.mean(wecjax.simulate(p, e, t1=t1, save_dt=0.25).state("X") ** 2))(excs))
+    fn, args = jax.jit(jax.value_and_grad(total)), (float(params.motor.generator_damping),)
+elif name.startswith("design"):
+    st = mc.StreamSettings(duration=20.0, t_start=5.0, chunk=10.0, soft_width=0.05, rtol=1e-7, atol=1e-7)
+    obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.5, 1.5, 31),
+                           settings=st, power_target=1e5)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    solver = FusedSolver() if name == "design_fused_forward" else None
+    fn, args = eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=solver)), (dz.Design.of(params),)
+else:
+    sea = wecjax.SeaState(4.25, 9.5)
+    settings = mc.StreamSettings(duration=100.0, t_start=20.0, chunk=50.0, rtol=1e-6, atol=1e-6)
+    keys = jax.random.split(jax.random.PRNGKey(0), 8)
+    levels = mc.default_levels(params, 0.05)
+    solver = fused_solver("compressible", 1e-6)
+    fn = jax.jit(lambda p, k: mc.ensemble_statistics(p, sea, k, levels, settings=settings, solver=solver))
+    args = (params, keys)
+t = time.perf_counter(); lowered = fn.lower(*args); lower = time.perf_counter() - t
+t = time.perf_counter(); compiled = lowered.compile(); comp = time.perf_counter() - t
+t = time.perf_counter(); out = jax.block_until_ready(compiled(*args)); run = time.perf_counter() - t
+leaves = [np.asarray(x, dtype=float) for x in jax.tree_util.tree_leaves(out)]
+checksum = float(sum(np.nansum(np.abs(x)) for x in leaves))
+print(json.dumps({"wecjax": wecjax.__file__, "program": name, "lower_s": lower, "compile_s": comp, "run_s": run,
+                  "checksum": checksum}))
+"""
+
+
+def child(tree: Path, program: str, cpu: int | None) -> dict:
+    env = dict(os.environ, PYTHONPATH=f"{tree}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    cmd = [sys.executable, "-c", CHILD, program]
+    if cpu is not None:
+        cmd = ["taskset", "-c", str(cpu), *cmd]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tree)
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr[-3000:])
+    row = json.loads(out.stdout.strip().splitlines()[-1])
+    if not row["wecjax"].startswith(str(tree)):
+        raise RuntimeError(f"{tree}: imported {row['wecjax']}")
+    return row
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--baseline", type=Path, help="another checkout to time the same programs in")
+    ap.add_argument("--programs", nargs="+", choices=PROGRAMS, default=list(PROGRAMS))
+    ap.add_argument("--cpu", type=int, default=1, help="CPU to pin each child to (-1: none)")
+    ap.add_argument("--json", action="store_true", help="print the record as JSON at the end")
+    a = ap.parse_args(argv)
+    trees = {"this": HERE} | ({"baseline": a.baseline.resolve()} if a.baseline else {})
+    rows = []
+    for program in a.programs:
+        for label, tree in trees.items():
+            row = child(tree, program, None if a.cpu < 0 else a.cpu) | {"checkout": label}
+            rows.append(row)
+            print(f"{program:22s} {label:8s} lower {row['lower_s']:6.1f} s  compile {row['compile_s']:6.1f} s  "
+                  f"first run {row['run_s']:6.2f} s  checksum {row['checksum']:.15e}", flush=True)
+        if a.baseline:
+            this, base = rows[-2], rows[-1]
+            print(f"{'':22s} this / baseline: lower {this['lower_s'] / base['lower_s']:.2f}x, "
+                  f"compile {this['compile_s'] / base['compile_s']:.2f}x, outputs "
+                  f"{'equal' if this['checksum'] == base['checksum'] else 'differ'}", flush=True)
+    record = {"rows": rows, "cpu": a.cpu}
+    if a.json:
+        print(json.dumps(record))
+    return record
+
+
+if __name__ == "__main__":
+    main()
