@@ -9,7 +9,8 @@ JAX tracing and XLA compiling these programs, not running them. The programs:
   (4 s, the default ReplayAdjoint), as in ``tests/test_simulate.py``.
 - ``design_reverse``: the design gradient through the diffrax solves (reverse mode, 2 x 20 s),
   as ``tests/test_design.py``'s reference gradient.
-- ``design_fused_forward``: the same gradient by forward mode through the fused solver.
+- ``design_fused_forward``, ``design_fused_reverse``: the same gradient by forward mode and by
+  reverse mode (the discrete adjoint) through the fused solver.
 - ``ensemble``: the fused wear statistics of ``wecjax run`` (8 realizations, at 1e-6).
 
 Each child prints its lower and compile seconds, the first call's run and a checksum of the
@@ -28,7 +29,7 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent.parent
-PROGRAMS = ("simulate_grad", "design_reverse", "design_fused_forward", "ensemble")
+PROGRAMS = ("simulate_grad", "design_reverse", "design_fused_forward", "design_fused_reverse", "ensemble")
 
 CHILD = r"""
 import json, sys, time
@@ -56,7 +57,7 @@ elif name.startswith("design"):
     obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.5, 1.5, 31),
                            settings=st, power_target=1e5)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
-    solver = FusedSolver() if name == "design_fused_forward" else None
+    solver = {"design_fused_forward": FusedSolver(), "design_fused_reverse": FusedSolver(differentiation="reverse")}.get(name)
     fn, args = eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=solver)), (dz.Design.of(params),)
 else:
     sea = wecjax.SeaState(4.25, 9.5)
