@@ -34,7 +34,7 @@ from .params import WEC, traced_floats
 from . import batched
 from .adjoint import ReplayAdjoint
 from .batched import FusedSolver
-from .simulate import SimulationResult, _cylinder_end_reached, _solve
+from .simulate import SimulationResult, _cylinder_end_reached, _scaled_rhs, _solve
 from .waves import WaveComponents, excitation_history
 
 __all__ = ["StreamSettings", "WearSums", "wear_statistics", "ensemble_statistics", "sharded_ensemble_statistics", "monte_carlo",
@@ -344,12 +344,8 @@ def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model
     gain_om, gain = params.body.excitation_omega, params.body.excitation_gain
     local = jnp.arange(n + 1) * s.sample_dt
 
-    @eqx.filter_jit  # traced once for all its calls, as in simulate._diffeqsolve
-    def scaled_rhs(t, u, exc, params, scale):
-        return model.rhs(t, u * scale, (params, exc)) / scale
-
     def rhs(t, u, exc):
-        return scaled_rhs(t, u, exc, params, scale)
+        return _scaled_rhs(model, t, u, (params, exc), scale)
 
     def event(u, exc):
         return _cylinder_end_reached(None, u * scale, (params, exc))

@@ -155,6 +155,16 @@ def _cylinder_end_reached(t, y, args, **kwargs):
     return (va < 0.01 * va0) | (vb < 0.01 * vb0)
 
 
+@eqx.filter_jit
+def _scaled_rhs(model, t, u, args, scale):
+    """``model.rhs`` on the scaled states u = y / scale, as the solvers integrate them. Jitted, so
+    that its many calls in a solver's step, Newton iteration and Jacobian are traced once and JAX
+    transforms (vmap, linearize, transpose) that one trace; XLA inlines it, so the compiled
+    arithmetic is the same. A 2-member reverse-mode gradient of :func:`simulate` took 19.6 s to
+    trace instead of 26.8 s (``benchmarks/trace_time.py``)."""
+    return model.rhs(t, u * scale, args) / scale
+
+
 def _diffeqsolve(diff, arrays, controller, adjoint, record, replay=None, *, model, solver, max_steps, check_end):
     """The diffrax solve itself: ``(ys, result, stats), recorded, ok``. ``record``: also return
     the accepted steps as ``recorded = (step ends, scaled states at their starts)``, padded with
@@ -166,15 +176,8 @@ def _diffeqsolve(diff, arrays, controller, adjoint, record, replay=None, *, mode
         solver = ReplaySolver(solver, replay)
     scale = model.state_scale(params)
 
-    # Jitted, so that its many calls in diffrax's step, Newton iteration and Jacobian trace it
-    # once and JAX transforms (vmap, linearize, transpose) that one trace: a 2-member reverse-mode
-    # gradient took 19.6 s to trace instead of 26.8 s (the compiled program is the same).
-    @eqx.filter_jit
-    def rhs(t, u, args, scale):
-        return model.rhs(t, u * scale, args) / scale
-
     def scaled_rhs(t, u, args):
-        return rhs(t, u, args, scale)
+        return _scaled_rhs(model, t, u, args, scale)
 
     def end_event(t, u, args, **kwargs):
         return _cylinder_end_reached(t, u * scale, args)
