@@ -68,6 +68,82 @@ def test_bulk_modulus_gradient_by_reverse_mode_forward_mode_and_central_differen
     assert abs(reverse) > 0
 
 
+def test_the_replays_stopping_rule_accepts_an_update_under_the_tolerance():
+    """wecjax.adjoint._ReplayChord against diffrax's VeryChord, on iteration states (iteration,
+    scaled size of the last update, of the one before): the same where VeryChord converges; where
+    it would fail after the second iteration with an update under the tolerance, the replay
+    stops successfully; a large update is iterated on, a non-finite one fails. The first case is
+    the replay that failed at t = 0.72 s (test below), whose updates cycled around a kink."""
+    import optimistix as optx
+
+    from wecjax import adjoint
+
+    chord = diffrax.VeryChord(rtol=1e-9, atol=1e-9, norm=optx.rms_norm)
+    fn = lambda y, args: (y - 1.0, None)  # noqa: E731
+    y = jnp.zeros(2)
+    state = chord.init(fn, y, None, {}, jax.ShapeDtypeStruct((2,), jnp.float64), None, frozenset())
+
+    def decide(finder, step, size, prev):
+        s = eqx.tree_at(lambda s: (s.step, s.diffsize, s.diffsize_prev), state,
+                        (jnp.asarray(step), jnp.asarray(size), jnp.asarray(prev)))
+        stop, result = finder.terminate(fn, y, None, {}, s, frozenset())
+        # optimistix iterates while neither stopped nor failed
+        return ("stop" if bool(stop) else "go on") if result == optx.RESULTS.successful else "fail"
+
+    rule = adjoint._ReplayChord(chord)
+    cases = {  # (iteration, update, update before): (VeryChord, the replay's rule)
+        (2, 0.0617, 0.1181): ("fail", "stop"),  # error estimate 0.067 > kappa = 0.01
+        (2, 0.13, 0.04): ("fail", "stop"),  # "diverging" (rate > 2), but within the tolerance
+        (2, 1e-3, 1.0): ("stop", "stop"),  # converged by VeryChord's test
+        (2, 5.0, 1.0): ("fail", "go on"),
+        (2, np.inf, 1.0): ("fail", "fail"),
+        (1, 0.01, np.inf): ("go on", "go on"),  # after one iteration neither decides
+    }
+    for (step, size, prev), want in cases.items():
+        assert (decide(chord, step, size, prev), decide(rule, step, size, prev)) == want, (step, size, prev)
+
+
+def test_the_replay_finishes_where_rounding_moves_a_stage_solve_across_its_stopping_test(params):
+    """The gradient's replay (wecjax.adjoint) starts each step from the recorded state, but it is
+    another compiled program, so its stage solves can differ from the forward pass's by rounding.
+    Here the recorded states are perturbed by 1e-15 and 1e-13 (relative, random signs; four
+    draws each), standing in for that: every replay finishes, with the forward pass's steps, on
+    its trajectory. With diffrax's own stopping rule (before _ReplayChord), of 24 replays of this
+    solve perturbed by 1e-15, 1e-14 and 1e-13 (eight draws each) 17 stopped at a step the
+    forward pass took, which makes the gradient NaN, when the test ran alone; run after
+    test_vmap_over_wave_keys in the same process, none did (the forward pass then compiles to
+    other rounding: the failure is a matter of last digits, and so is where it happens)."""
+    import importlib
+
+    from wecjax import adjoint
+    from wecjax.params import traced_floats
+
+    simulate_module = importlib.import_module("wecjax.simulate")  # the package's name is the function
+    t1, tol = 1.0, 1e-9
+    model = wecjax.Compressible()
+    ts = jnp.asarray(0.25 * np.arange(5))
+    controller = diffrax.PIDController(rtol=tol, atol=tol, pcoeff=0.2, icoeff=0.4)
+    diff = (traced_floats(params), sea(params, t1=t1), model.initial_state(params))
+    solve = eqx.Partial(simulate_module._diffeqsolve, model=model, solver=diffrax.Kvaerno3(), max_steps=4000, check_end=True)
+    (ys, _, _), (step_ts, states), ok = jax.jit(
+        lambda d: solve(d, (ts,), controller, diffrax.RecursiveCheckpointAdjoint(), True))(diff)
+    assert bool(ok)
+    count = int(jnp.sum(jnp.isfinite(step_ts)))
+    size = jnp.repeat(jnp.asarray([1e-15, 1e-13]), 4)[:, None, None]
+    perturbed = states * (1 + size * jax.random.rademacher(jax.random.PRNGKey(0), (8,) + states.shape, dtype=states.dtype))
+    replay = adjoint._Replay(step_ts, ts[-1], tol, tol, controller.norm)
+
+    def one(recorded):
+        (ys, _, stats), _, finished = solve(diff, (ts,), replay, diffrax.RecursiveCheckpointAdjoint(), False, recorded)
+        return finished, stats["num_accepted_steps"], ys
+
+    finished, steps, replayed_ys = jax.jit(jax.vmap(one))(perturbed)
+    assert np.asarray(finished).all()
+    assert np.asarray(steps).tolist() == [count] * 8
+    scale = model.state_scale(params)
+    assert float(jnp.max(jnp.abs(replayed_ys - ys[None]) / scale)) < 1e-9
+
+
 def test_a_failed_member_leaves_the_ensemble_gradient_finite(params):
     """A member whose solve fails (here its step budget: 1382 steps needed, 1100 allowed) is left
     out of an ensemble objective with a zero cotangent. Its replay stops where its forward pass

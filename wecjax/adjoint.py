@@ -36,9 +36,22 @@ realization. Starting each step from the recorded state removes the drift.
 Cost: one extra forward solve (the replay's) per gradient, and the record: ``max_steps`` step
 times and states per solve (``max_steps`` x 14 float64 values for the 13-state model). Without
 differentiation nothing changes: the plain solve runs, and records nothing. If a replayed step's
-implicit solve still fails (it converged in the forward pass from the same state, so only a
-rounding-level difference between the two compiled programs can make it fail) the gradient is
-NaN, not silently wrong. A solve that failed in the forward pass (its step budget, the cylinder
+implicit solve fails the gradient is NaN, not silently wrong.
+
+Why the replay's stage solves stop on their own rule. diffrax's ``VeryChord`` decides after its
+second iteration: it goes on only if the estimated error of the iterate, ``d rate / (1 - rate)``
+in units of the tolerance (d the scaled size of the last update), is under ``kappa = 0.01``, and
+otherwise reports a divergence, on which the forward pass rejects the step. An accepted step
+passed that test, but the replay is another compiled program, and a rounding-level difference
+can put the same iteration on the other side of it. On ``tests/test_simulate.py``'s 4 s solve at
+rtol = 1e-9, the recorded states perturbed by 1e-15 ... 1e-11 (relative, random signs; four
+draws each) made 14 of 20 replays fail, most near t = 0.72 s, where at one step the updates
+cycled between 0.04 and 0.13 of the tolerance (a valve law's kink) and never met ``kappa``; and
+with XLA's backend at optimisation level 0 the unperturbed test gradient was NaN. So the replay's stage solve (:class:`_ReplayChord`)
+accepts, from the second iteration on, what ``VeryChord`` accepts (the same iterations, so the
+same gradient wherever the forward pass converged cleanly) and also an iterate whose last
+update was under the tolerance; it fails only on a non-finite iterate or after diffrax's
+``root_find_max_steps`` iterations. All 20 perturbed replays then finished. A solve that failed in the forward pass (its step budget, the cylinder
 end) is replayed up to where it stopped and keeps a finite gradient, so that an ensemble that
 leaves it out (a zero cotangent) keeps a finite one too.
 """
@@ -51,6 +64,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import optimistix as optx
 
 __all__ = ["ReplayAdjoint"]
 
@@ -110,6 +124,61 @@ class ReplaySolver(diffrax.AbstractWrappedSolver):
 
     def func(self, terms, t0, y0, args):
         return self.solver.func(terms, t0, y0, args)
+
+
+class _ReplayChord(optx.AbstractRootFinder):
+    """The forward pass's ``diffrax.VeryChord`` with a rule for the replay of an accepted step
+    (the module docstring, "Why the replay's stage solves stop on their own rule"): stop from the
+    second iteration on where ``VeryChord`` stops successfully, or where the last update was
+    smaller than the tolerance (its scaled size under 1); fail on a failed linear solve or a
+    non-finite update, or after the solver's ``root_find_max_steps`` iterations."""
+
+    chord: diffrax.VeryChord
+
+    # The tolerances and norm are the chord's: diffrax fills them from the step-size controller.
+    @property
+    def rtol(self):
+        return self.chord.rtol
+
+    @property
+    def atol(self):
+        return self.chord.atol
+
+    @property
+    def norm(self):
+        return self.chord.norm
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        return self.chord.init(fn, y, args, options, f_struct, aux_struct, tags)
+
+    def step(self, fn, y, args, options, state, tags):
+        return self.chord.step(fn, y, args, options, state, tags)
+
+    def terminate(self, fn, y, args, options, state, tags):
+        chord_stops, chord_result = self.chord.terminate(fn, y, args, options, state, tags)
+        linear_failed = state.result != optx.RESULTS.successful
+        at_least_two = state.step >= 2
+        finite = jnp.isfinite(state.diffsize)
+        accept = (chord_stops & (chord_result == optx.RESULTS.successful)) | (state.diffsize < 1)
+        stop = linear_failed | (at_least_two & (accept | ~finite))
+        result = optx.RESULTS.where(
+            linear_failed,
+            state.result,
+            optx.RESULTS.where(at_least_two & ~finite, optx.RESULTS.nonlinear_divergence, optx.RESULTS.successful),
+        )
+        return stop, result
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result):
+        return self.chord.postprocess(fn, y, aux, args, options, state, tags, result)
+
+
+def replay_solver(solver: diffrax.AbstractSolver, states: jax.Array) -> ReplaySolver:
+    """``solver`` for the replay: a :class:`ReplaySolver` starting its steps from ``states``,
+    whose stage solves (where ``solver`` uses diffrax's ``VeryChord``) stop by
+    :class:`_ReplayChord`'s rule."""
+    if isinstance(getattr(solver, "root_finder", None), diffrax.VeryChord):
+        solver = eqx.tree_at(lambda s: s.root_finder, solver, _ReplayChord(solver.root_finder))
+    return ReplaySolver(solver, states)
 
 
 class _Replay(diffrax.AbstractAdaptiveStepSizeController):

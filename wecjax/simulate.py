@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import pto
-from .adjoint import ReplayAdjoint, ReplaySolver, replayed_solve
+from .adjoint import ReplayAdjoint, replay_solver, replayed_solve
 from .model import AbstractModel, Compressible
 from .params import WEC, Body, traced_floats, validate
 from .waves import ExcitationHistory, SeaState, excitation_history, realize
@@ -169,11 +169,11 @@ def _diffeqsolve(diff, arrays, controller, adjoint, record, replay=None, *, mode
     """The diffrax solve itself: ``(ys, result, stats), recorded, ok``. ``record``: also return
     the accepted steps as ``recorded = (step ends, scaled states at their starts)``, padded with
     inf (else None). ``replay``: such recorded states, to start each step from
-    (:class:`wecjax.adjoint.ReplaySolver`; with the replaying controller)."""
+    (:func:`wecjax.adjoint.replay_solver`; with the replaying controller)."""
     params, excitation, y0 = diff
     (ts,) = arrays
     if replay is not None:
-        solver = ReplaySolver(solver, replay)
+        solver = replay_solver(solver, replay)
     scale = model.state_scale(params)
 
     def scaled_rhs(t, u, args):
