@@ -69,11 +69,14 @@ def test_bulk_modulus_gradient_by_reverse_mode_forward_mode_and_central_differen
 
 
 def test_the_replays_stopping_rule_accepts_an_update_under_the_tolerance():
-    """wecjax.adjoint._ReplayChord against diffrax's VeryChord, on iteration states (iteration,
-    scaled size of the last update, of the one before): the same where VeryChord converges; where
-    it would fail after the second iteration with an update under the tolerance, the replay
-    stops successfully; a large update is iterated on, a non-finite one fails. The first case is
-    the replay that failed at t = 0.72 s (test below), whose updates cycled around a kink."""
+    """wecjax.adjoint._ReplayChord on iteration states (iteration, scaled size of the last
+    update, of the one before): it stops where diffrax's VeryChord converges; after the second
+    iteration it also stops, successfully, on an update under the tolerance, where diffrax
+    0.7.2's VeryChord fails (the first two cases; the first is the replayed step at t = 0.72 s of
+    the test below, whose updates cycled around a kink); a large update is iterated on, a
+    non-finite one fails. (diffrax 0.7.2 fails every second iteration that has not converged;
+    diffrax's pull request 754, merged after that release, iterates on there instead, so only
+    the converged case is checked against VeryChord itself.)"""
     import optimistix as optx
 
     from wecjax import adjoint
@@ -91,16 +94,17 @@ def test_the_replays_stopping_rule_accepts_an_update_under_the_tolerance():
         return ("stop" if bool(stop) else "go on") if result == optx.RESULTS.successful else "fail"
 
     rule = adjoint._ReplayChord(chord)
-    cases = {  # (iteration, update, update before): (VeryChord, the replay's rule)
-        (2, 0.0617, 0.1181): ("fail", "stop"),  # error estimate 0.067 > kappa = 0.01
-        (2, 0.13, 0.04): ("fail", "stop"),  # "diverging" (rate > 2), but within the tolerance
-        (2, 1e-3, 1.0): ("stop", "stop"),  # converged by VeryChord's test
-        (2, 5.0, 1.0): ("fail", "go on"),
-        (2, np.inf, 1.0): ("fail", "fail"),
-        (1, 0.01, np.inf): ("go on", "go on"),  # after one iteration neither decides
+    cases = {  # (iteration, update, update before): the replay's decision
+        (2, 0.0617, 0.1181): "stop",  # VeryChord's error estimate 0.067 > kappa = 0.01
+        (2, 0.13, 0.04): "stop",  # "diverging" (rate > 2), but within the tolerance
+        (2, 1e-3, 1.0): "stop",  # converged by VeryChord's test
+        (2, 5.0, 1.0): "go on",
+        (2, np.inf, 1.0): "fail",
+        (1, 0.01, np.inf): "go on",  # after one iteration nothing is decided
     }
     for (step, size, prev), want in cases.items():
-        assert (decide(chord, step, size, prev), decide(rule, step, size, prev)) == want, (step, size, prev)
+        assert decide(rule, step, size, prev) == want, (step, size, prev)
+    assert decide(chord, 2, 1e-3, 1.0) == "stop"
 
 
 def test_the_replay_finishes_where_rounding_moves_a_stage_solve_across_its_stopping_test(params):
@@ -147,10 +151,12 @@ def test_the_replay_finishes_where_rounding_moves_a_stage_solve_across_its_stopp
 def test_a_failed_member_leaves_the_ensemble_gradient_finite(params):
     """A member whose solve fails (here its step budget: 1382 steps needed, 1100 allowed) is left
     out of an ensemble objective with a zero cotangent. Its replay stops where its forward pass
-    stopped, so the ensemble's reverse-mode gradient stays finite and is that of the member
-    that finished (against a central difference). The same members through ``vmap`` of
-    ``grad`` (the other order of the two transformations, through the public API) give each
-    member's own gradient: the finished one's equals the ensemble's, the failed one's is zero."""
+    stopped, so its gradient is exactly zero, not NaN, and the ensemble's gradient (the sum of
+    the members') is that of the member that finished, against a central difference. The members
+    go through ``vmap`` of ``grad``, which batches the replays as the other order does; ``grad``
+    of ``vmap``, the order of an ensemble objective, is test_design.py's diffrax gradient. (Both
+    orders were computed here until 2026-12-23; grad of vmap cost 40 s more of tracing and
+    compiling in every suite run.)"""
     t1 = 4.0
     excs = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), sea(params, hs=1.0, t1=t1), sea(params, hs=4.25, t1=t1))
 
@@ -159,29 +165,22 @@ def test_a_failed_member_leaves_the_ensemble_gradient_finite(params):
         sol = wecjax.simulate(p, e, t1=t1, save_dt=0.25, max_steps=1100)
         return jnp.where(sol.ok, jnp.mean(sol.state("X") ** 2), 0.0), sol.ok
 
-    def total(rg):
-        values, ok = jax.vmap(lambda e: member(rg, e))(excs)
-        return jnp.sum(values), ok
-
     rg = float(params.motor.generator_damping)
-    (_, ok), g = jax.jit(jax.value_and_grad(total, has_aux=True))(rg)
+    per, ok = jax.jit(jax.vmap(jax.grad(member, has_aux=True), in_axes=(None, 0)))(rg, excs)
     assert np.asarray(ok).tolist() == [True, False]
+    assert float(per[1]) == 0.0
+    g = float(jnp.sum(per))
     # A single central difference is at the mercy of the adaptive steps here: with a 1e-3
     # relative step it moved from -1.08e-9 to -1.27e-9 and -1.37e-9 between builds that only
     # round differently (the gradient stayed at -1.0655e-9 to 5 digits), with 3e-3 to 3e-2 it
     # gave -0.96e-9 to -1.05e-9. So the reference is the slope at rg of a least-squares
-    # quadratic through 11 values within +-2 % (-1.054e-9 in both builds). The 11 solves run as
-    # one vmapped batch (one compile and one loop, 6 s less than one after another).
+    # quadratic through 11 values of the ensemble's objective within +-2 % (-1.054e-9 in both
+    # builds). The 11 x 2 solves run as one vmapped batch (one compile and one loop).
     steps = np.linspace(-0.02, 0.02, 11) * rg
-    values = jax.jit(jax.vmap(lambda r: total(r)[0]))(rg + steps)
+    values = jax.jit(jax.vmap(lambda r: jnp.sum(jax.vmap(lambda e: member(r, e)[0])(excs))))(rg + steps)
     fd = np.polyfit(steps, np.asarray(values), 2)[1]
-    assert np.isfinite(float(g)) and abs(float(g)) > 0
-    assert float(g) == pytest.approx(fd, rel=0.03)
-    per, per_ok = jax.jit(jax.vmap(jax.grad(member, has_aux=True), in_axes=(None, 0)))(rg, excs)
-    assert np.asarray(per_ok).tolist() == [True, False]
-    # Another compiled program (batched differently), so equal to the gradient's own accuracy.
-    assert float(per[0]) == pytest.approx(float(g), rel=0.03)
-    assert float(per[1]) == 0.0
+    assert np.isfinite(g) and abs(g) > 0
+    assert g == pytest.approx(fd, rel=0.03)
 
 
 def test_gradient_matches_finite_differences(params):

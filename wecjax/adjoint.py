@@ -39,9 +39,12 @@ differentiation nothing changes: the plain solve runs, and records nothing. If a
 implicit solve fails the gradient is NaN, not silently wrong.
 
 Why the replay's stage solves stop on their own rule. diffrax's ``VeryChord`` decides after its
-second iteration: it goes on only if the estimated error of the iterate, ``d rate / (1 - rate)``
-in units of the tolerance (d the scaled size of the last update), is under ``kappa = 0.01``, and
-otherwise reports a divergence, on which the forward pass rejects the step. An accepted step
+second iteration: it accepts the iterate only if its estimated error, ``d rate / (1 - rate)`` in
+units of the tolerance (d the scaled size of the last update), is under ``kappa = 0.01``, and
+otherwise reports a divergence, on which the forward pass rejects the step (diffrax 0.7.2;
+diffrax's pull request 754, merged after that release, is described as iterating on where the
+iteration has not converged; a rate above 2, which a cycling update trips, is still a
+divergence in the code it changes). An accepted step
 passed that test, but the replay is another compiled program, and a rounding-level difference
 can put the same iteration on the other side of it. On ``tests/test_simulate.py``'s 4 s solve at
 rtol = 1e-9, the recorded states perturbed by 1e-15 ... 1e-11 (relative, random signs; four
