@@ -43,20 +43,22 @@ second iteration: it accepts the iterate only if its estimated error, ``d rate /
 units of the tolerance (d the scaled size of the last update), is under ``kappa = 0.01``, and
 otherwise reports a divergence, on which the forward pass rejects the step (diffrax 0.7.2;
 diffrax's pull request 754, merged after that release, is described as iterating on where the
-iteration has not converged; a rate above 2, which a cycling update trips, is still a
-divergence in the code it changes). An accepted step
-passed that test, but the replay is another compiled program, and a rounding-level difference
-can put the same iteration on the other side of it. On ``tests/test_simulate.py``'s 4 s solve at
-rtol = 1e-9, the recorded states perturbed by 1e-15 ... 1e-11 (relative, random signs; four
-draws each) made 14 of 20 replays fail, most near t = 0.72 s, where at one step the updates
-cycled between 0.04 and 0.13 of the tolerance (a valve law's kink) and never met ``kappa``; and
-with XLA's backend at optimisation level 0 the unperturbed test gradient was NaN. So the replay's stage solve (:class:`_ReplayChord`)
-accepts, from the second iteration on, what ``VeryChord`` accepts (the same iterations, so the
-same gradient wherever the forward pass converged cleanly) and also an iterate whose last
-update was under the tolerance; it fails only on a non-finite iterate or after diffrax's
-``root_find_max_steps`` iterations. All 20 perturbed replays then finished. A solve that failed in the forward pass (its step budget, the cylinder
-end) is replayed up to where it stopped and keeps a finite gradient, so that an ensemble that
-leaves it out (a zero cotangent) keeps a finite one too.
+iteration has not converged; a rate above 2, which a cycling update trips, is still a divergence
+in the code it changes). An accepted step passed that test, but the replay is another compiled
+program, and a rounding-level difference can put the same iteration on the other side of it. On
+``tests/test_simulate.py``'s 4 s solve at rtol = 1e-9, the recorded states perturbed by 1e-15
+... 1e-11 (relative, random signs; four draws each) made 14 of 20 replays fail, most near t =
+0.72 s, where at one step the updates cycled between 0.04 and 0.13 of the tolerance (a valve
+law's kink) and never met ``kappa``; and with XLA's backend at optimisation level 0 the
+unperturbed test gradient was NaN. So the replay's stage solve (:class:`_ReplayChord`) accepts,
+from the second iteration on, what ``VeryChord`` accepts (the same iterations, so the same
+gradient wherever the forward pass converged cleanly) and also an iterate whose last update was
+under the tolerance; it fails only on a non-finite iterate or after diffrax's
+``root_find_max_steps`` iterations. All 20 perturbed replays then finished.
+
+A solve that failed in the forward pass (its step budget, the cylinder end) is replayed up to
+where it stopped and keeps a finite gradient, so that an ensemble that leaves it out (a zero
+cotangent) keeps a finite one too.
 """
 
 from __future__ import annotations
