@@ -36,7 +36,8 @@ realization. Starting each step from the recorded state removes the drift.
 Cost: one extra forward solve (the replay's) per gradient, and the record: ``max_steps`` step
 times and states per solve (``max_steps`` x 14 float64 values for the 13-state model). Without
 differentiation nothing changes: the plain solve runs, and records nothing. If a replayed step's
-implicit solve fails the gradient is NaN, not silently wrong.
+implicit solve fails, the gradient is NaN or the backward pass stops with lineax's error on a
+non-finite input to the implicit stage's linear solve: never silently wrong.
 
 Why the replay's stage solves stop on their own rule. diffrax's ``VeryChord`` decides after its
 second iteration: it accepts the iterate only if its estimated error, ``d rate / (1 - rate)`` in
@@ -54,7 +55,10 @@ unperturbed test gradient was NaN. So the replay's stage solve (:class:`_ReplayC
 from the second iteration on, what ``VeryChord`` accepts (the same iterations, so the same
 gradient wherever the forward pass converged cleanly) and also an iterate whose last update was
 under the tolerance; it fails only on a non-finite iterate or after diffrax's
-``root_find_max_steps`` iterations. All 20 perturbed replays then finished.
+``root_find_max_steps`` iterations. All 20 perturbed replays then finished. At the default build
+and tolerance (1e-6) it happened too: the design objective's diffrax gradient over 8
+realizations x 200 s stopped with lineax's error in one of eight batches (keys 100 ... 107)
+before this rule, and finished every batch after it (``experiments/replay_design_gradient.py``).
 
 A solve that failed in the forward pass (its step budget, the cylinder end) is replayed up to
 where it stopped and keeps a finite gradient, so that an ensemble that leaves it out (a zero
