@@ -138,8 +138,8 @@ def test_the_replay_finishes_where_rounding_moves_a_stage_solve_across_its_stopp
     replay = adjoint._Replay(step_ts, ts[-1], tol, tol, controller.norm)
 
     def one(recorded):
-        (ys, _, stats), _, finished = solve(diff, (ts,), replay, diffrax.RecursiveCheckpointAdjoint(), False, recorded)
-        return finished, stats["num_accepted_steps"], ys
+        (replayed, _, stats), _, finished = solve(diff, (ts,), replay, diffrax.RecursiveCheckpointAdjoint(), False, recorded)
+        return finished, stats["num_accepted_steps"], replayed
 
     finished, steps, replayed_ys = jax.jit(jax.vmap(one))(perturbed)
     assert np.asarray(finished).all()
