@@ -4,8 +4,9 @@ Its ``terminate`` reports a divergence at the second iteration unless the iterat
 by its ``kappa`` test (or the update is at rounding level), so a stage that a third iteration
 would have converged fails, and the step is rejected. diffrax's pull request 754 (merged after
 0.7.2, the latest release on 2026-12-23) reports a divergence only where the iteration
-diverges (rate > 2) and iterates on otherwise, up to ``root_find_max_steps``. ``Iterating``
-below is that rule, as a subclass.
+diverges (rate > 2) and iterates on otherwise, up to ``root_find_max_steps``.
+``wecjax.solvers.IteratingChord`` is that rule, as a subclass, and ``wecjax.solvers.kvaerno3()``
+the Kvaerno3 that uses it.
 
 This matters for wecjax's diffrax path (``wecjax.simulate`` with its default ``Kvaerno3``, the
 diffrax ensemble statistics, the design gradient's default), not for the fused solver (``wecjax
@@ -24,9 +25,11 @@ noisy):
 | 20 s, 1e-7 | 5809, 1028, 0.46 / 0.35 s | 4961, 413, 0.34 / 0.30 s | 6.4e-6 |
 
 So 0.76-0.88x the step attempts at the same tolerance (the step counts repeat exactly; the
-walls of single calls this short do not settle which is faster). Not adopted yet: it changes
-``simulate``'s results within the tolerance, and tests that depend on a step count (the
-failed-member test's budget) and the diffrax-path benchmark figures would have to be revisited.
+walls of single calls this short do not settle which is faster). On 300 s solves at 1e-6
+(``benchmarks/ensemble_ab.py``, benchmarks/README.md, "2026-12-23, late"), it is faster for
+one realization per process (1.23x, 0.79x the steps) but slower for eight vmapped ones
+(0.83x): under ``vmap`` a stage solve iterates until every lane has stopped. So it is an
+option (``solver=wecjax.solvers.kvaerno3()``), not ``simulate``'s default.
 
 Run: ``python experiments/verychord_two_iterations.py``.
 """
@@ -35,38 +38,19 @@ import time
 
 import diffrax
 import jax
-import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
 import wecjax
+from wecjax.solvers import kvaerno3
 
 jax.config.update("jax_enable_x64", True)
-
-
-class Iterating(diffrax.VeryChord):
-    """``VeryChord`` with the termination of diffrax's pull request 754: a divergence only where
-    the rate exceeds 2 (or is not finite); not yet converged, it iterates on."""
-
-    def terminate(self, fn, y, args, options, state, tags):
-        at_least_two = state.step >= 2
-        rate = state.diffsize / state.diffsize_prev
-        factor = state.diffsize * rate / (1 - rate)
-        small = state.diffsize < 10 ** (2 - jnp.finfo(state.diffsize.dtype).precision)
-        diverged = ~jnp.isfinite(rate) | (rate > 2)
-        converged = (factor > 0) & (factor < self.kappa)
-        stop = at_least_two & (small | diverged | converged)
-        result = optx.RESULTS.where(at_least_two & ~small & diverged & ~converged, optx.RESULTS.nonlinear_divergence,
-                                    optx.RESULTS.successful)
-        linear_failed = state.result != optx.RESULTS.successful
-        return linear_failed | stop, optx.RESULTS.where(linear_failed, state.result, result)
 
 
 def main():
     params = wecjax.reference_config()
     scale = np.asarray(wecjax.Compressible().state_scale(params))
     solvers = {"diffrax 0.7.2": diffrax.Kvaerno3(),
-               "PR 754's rule": diffrax.Kvaerno3(root_finder=diffrax.with_stepsize_controller_tols(Iterating)())}
+               "PR 754's rule": kvaerno3()}
     for t1, tol in ((4.0, 1e-9), (20.0, 1e-6), (20.0, 1e-7)):
         exc = wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(4.25, 9.5), params.body, t1)
         ys = []

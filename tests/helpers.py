@@ -1,5 +1,6 @@
-"""Test helpers: deterministic excitations and small runs."""
+"""Test helpers: deterministic excitations and small runs, and a root finder's decision."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -21,3 +22,18 @@ def calm(t1, dt=0.1):
     """No waves."""
     n = int(round(t1 / dt)) + 1
     return ExcitationHistory(t0=jnp.asarray(0.0), dt=jnp.asarray(dt), force=jnp.zeros(n), rate=jnp.zeros(n))
+
+
+def chord_decision(finder, step, size, prev):
+    """What an optimistix root finder decides on an iteration state (iteration, scaled size of
+    the last update, of the one before): "stop" (successfully), "go on" or "fail". optimistix
+    iterates while the finder neither says stop nor reports a failure."""
+    import optimistix as optx
+
+    fn = lambda y, args: (y - 1.0, None)  # noqa: E731
+    y = jnp.zeros(2)
+    state = finder.init(fn, y, None, {}, jax.ShapeDtypeStruct((2,), jnp.float64), None, frozenset())
+    state = eqx.tree_at(lambda s: (s.step, s.diffsize, s.diffsize_prev), state,
+                        (jnp.asarray(step), jnp.asarray(size), jnp.asarray(prev)))
+    stop, result = finder.terminate(fn, y, None, {}, state, frozenset())
+    return ("stop" if bool(stop) else "go on") if result == optx.RESULTS.successful else "fail"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import wecjax
-from helpers import sea
+from helpers import chord_decision, sea
 
 
 def test_vmap_over_wave_keys(params):
@@ -70,41 +70,44 @@ def test_bulk_modulus_gradient_by_reverse_mode_forward_mode_and_central_differen
 
 def test_the_replays_stopping_rule_accepts_an_update_under_the_tolerance():
     """wecjax.adjoint._ReplayChord on iteration states (iteration, scaled size of the last
-    update, of the one before): it stops where diffrax's VeryChord converges; after the second
-    iteration it also stops, successfully, on an update under the tolerance, where diffrax
-    0.7.2's VeryChord fails (the first two cases; the first is the replayed step at t = 0.72 s of
-    the test below, whose updates cycled around a kink); a large update is iterated on, a
-    non-finite one fails. (diffrax 0.7.2 fails every second iteration that has not converged;
-    diffrax's pull request 754, merged after that release, iterates on there instead, so only
-    the converged case is checked against VeryChord itself.)"""
+    update, of the one before), around diffrax 0.7.2's VeryChord (simulate's default) and
+    wecjax.solvers.IteratingChord: it stops where the chord converges; from the second iteration
+    on it also stops, successfully, where the chord would fail but the update is under the
+    tolerance (the VeryChord cases marked so; the first is the replayed step at t = 0.72 s of
+    the test below, whose updates cycled around a kink); where the chord iterates on, so does
+    the replay; a large update is iterated on, a non-finite one fails. (diffrax 0.7.2 fails every
+    second iteration that has not converged; diffrax's pull request 754, merged after that
+    release, iterates on there instead, as IteratingChord does, so only the converged case is
+    checked against VeryChord itself.)"""
     import optimistix as optx
 
     from wecjax import adjoint
+    from wecjax.solvers import IteratingChord
 
-    chord = diffrax.VeryChord(rtol=1e-9, atol=1e-9, norm=optx.rms_norm)
-    fn = lambda y, args: (y - 1.0, None)  # noqa: E731
-    y = jnp.zeros(2)
-    state = chord.init(fn, y, None, {}, jax.ShapeDtypeStruct((2,), jnp.float64), None, frozenset())
-
-    def decide(finder, step, size, prev):
-        s = eqx.tree_at(lambda s: (s.step, s.diffsize, s.diffsize_prev), state,
-                        (jnp.asarray(step), jnp.asarray(size), jnp.asarray(prev)))
-        stop, result = finder.terminate(fn, y, None, {}, s, frozenset())
-        # optimistix iterates while neither stopped nor failed
-        return ("stop" if bool(stop) else "go on") if result == optx.RESULTS.successful else "fail"
-
-    rule = adjoint._ReplayChord(chord)
-    cases = {  # (iteration, update, update before): the replay's decision
-        (2, 0.0617, 0.1181): "stop",  # VeryChord's error estimate 0.067 > kappa = 0.01
-        (2, 0.13, 0.04): "stop",  # "diverging" (rate > 2), but within the tolerance
-        (2, 1e-3, 1.0): "stop",  # converged by VeryChord's test
-        (2, 5.0, 1.0): "go on",
-        (2, np.inf, 1.0): "fail",
-        (1, 0.01, np.inf): "go on",  # after one iteration nothing is decided
+    tols = dict(rtol=1e-9, atol=1e-9, norm=optx.rms_norm)
+    cases = {  # (iteration, update, update before): the replay's decision around each chord
+        diffrax.VeryChord(**tols): {
+            (2, 0.0617, 0.1181): "stop",  # VeryChord's error estimate 0.067 > kappa = 0.01: VeryChord fails
+            (2, 0.13, 0.04): "stop",  # "diverging" (rate > 2), but within the tolerance
+            (2, 1e-3, 1.0): "stop",  # converged by VeryChord's test
+            (2, 5.0, 1.0): "go on",
+            (2, np.inf, 1.0): "fail",
+            (1, 0.01, np.inf): "go on",  # after one iteration nothing is decided
+        },
+        IteratingChord(**tols): {
+            (2, 0.0617, 0.1181): "go on",  # the chord iterates on, so the replay does
+            (2, 0.13, 0.04): "stop",  # the chord fails (rate > 2), but within the tolerance
+            (2, 1e-3, 1.0): "stop",
+            (2, 5.0, 1.0): "go on",
+            (2, np.inf, 1.0): "fail",
+            (1, 0.01, np.inf): "go on",
+        },
     }
-    for (step, size, prev), want in cases.items():
-        assert decide(rule, step, size, prev) == want, (step, size, prev)
-    assert decide(chord, 2, 1e-3, 1.0) == "stop"
+    for chord, table in cases.items():
+        rule = adjoint._ReplayChord(chord)
+        for (step, size, prev), want in table.items():
+            assert chord_decision(rule, step, size, prev) == want, (type(chord).__name__, step, size, prev)
+    assert chord_decision(diffrax.VeryChord(**tols), 2, 1e-3, 1.0) == "stop"
 
 
 def test_the_replay_finishes_where_rounding_moves_a_stage_solve_across_its_stopping_test(params):

@@ -1,13 +1,16 @@
-"""The Rosenbrock solvers of wecjax.solvers: order, error estimate, stability, and the WEC model."""
+"""wecjax.solvers: the Rosenbrock solvers (order, error estimate, stability, the WEC model) and
+the iterating chord root finder of kvaerno3() (its stopping rule, the WEC model, gradients)."""
 
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import wecjax
-from wecjax.solvers import Rodas3, Ros3p
+from helpers import chord_decision, sea
+from wecjax.solvers import IteratingChord, Rodas3, Ros3p, kvaerno3
 
 LAM = -2.0
 
@@ -63,3 +66,55 @@ def test_wec_solution_agrees_with_kvaerno3(params, solver):
     assert float(jnp.max(jnp.abs(sol.state("X") - ref.state("X")))) < 1e-5
     assert float(jnp.max(jnp.abs(sol.state("P_A") - ref.state("P_A")))) < 2e3  # Pa
     assert float(jnp.max(jnp.abs(ref.state("X")))) > 0.3  # the buoy moved
+
+
+def test_iterating_chord_iterates_on_where_the_iteration_contracts():
+    """IteratingChord's rule (diffrax's pull request 754), case by case, from the iteration's
+    estimated remaining error d rate / (1 - rate) with rate = d / d_before, in units of the
+    tolerance, against kappa = 0.01: converged -> stop; contracting but not yet converged -> go
+    on (where diffrax 0.7.2's VeryChord fails, which only the converged case is checked
+    against, since that release's rule is the one replaced); rate over 2 or an update that is
+    not finite -> fail; nothing is decided after one iteration; an update at rounding level
+    stops."""
+    import optimistix as optx
+
+    chord = IteratingChord(rtol=1e-9, atol=1e-9, norm=optx.rms_norm)
+    cases = {
+        (2, 1e-3, 1.0): "stop",  # estimate 1e-3 < kappa
+        (2, 0.0617, 0.1181): "go on",  # estimate 0.067 > kappa, rate 0.52
+        (3, 0.5, 1.0): "go on",  # estimate 0.5, rate 0.5
+        (2, 0.13, 0.04): "fail",  # rate 3.25
+        (2, 5.0, 1.0): "fail",  # rate 5
+        (2, np.inf, 1.0): "fail",
+        (1, 0.01, np.inf): "go on",
+        (2, 1e-17, 1e-17): "stop",  # rate 1, but the update is at rounding level
+    }
+    for (step, size, prev), want in cases.items():
+        assert chord_decision(chord, step, size, prev) == want, (step, size, prev)
+    assert chord_decision(diffrax.VeryChord(rtol=1e-9, atol=1e-9, norm=optx.rms_norm), 2, 1e-3, 1.0) == "stop"
+
+
+def test_kvaerno3_with_the_iterating_chord_rejects_fewer_steps_and_differentiates(params):
+    """The same WEC solve with diffrax's Kvaerno3 and with wecjax.solvers.kvaerno3(): the same
+    solution to the tolerance, with fewer rejected steps (a stage that a third iteration
+    converges no longer rejects its step); and reverse mode (the replay, whose stage solves stop
+    by the chord's rule) is finite and agrees with a central difference."""
+    t1, tol = 2.0, 1e-8
+    exc = sea(params, t1=t1)
+    run = lambda p, solver: wecjax.simulate(p, exc, t1=t1, save_dt=0.25, rtol=tol, atol=tol,  # noqa: E731
+                                            solver=solver, max_steps=20_000)
+    ref, sol = run(params, None), run(params, kvaerno3())
+    assert bool(ref.ok) and bool(sol.ok)
+    scale = np.asarray(wecjax.Compressible().state_scale(params))
+    np.testing.assert_allclose(np.asarray(sol.ys) / scale, np.asarray(ref.ys) / scale, rtol=0, atol=1e-5)
+    assert int(sol.num_rejected_steps) < 0.8 * int(ref.num_rejected_steps)
+
+    def of_beta(beta):
+        return jnp.mean(run(eqx.tree_at(lambda p: p.oil.bulk_modulus, params, beta), kvaerno3()).state("X") ** 2)
+
+    beta = jnp.asarray(params.oil.bulk_modulus)
+    reverse = float(jax.grad(of_beta)(beta))
+    h = 1e-3 * float(beta)
+    central = float(of_beta(beta + h) - of_beta(beta - h)) / (2 * h)  # the solve compiled above
+    # 139 and 67 rejected steps, and 1.4e-5 apart, when written
+    assert reverse == pytest.approx(central, rel=2e-3, abs=0)  # abs=0: |g| is ~1e-12

@@ -59,6 +59,9 @@ under the tolerance; it fails only on a non-finite iterate or after diffrax's
 and tolerance (1e-6) it happened too: the design objective's diffrax gradient over 8
 realizations x 200 s stopped with lineax's error in one of eight batches (keys 100 ... 107)
 before this rule, and finished every batch after it (``experiments/replay_design_gradient.py``).
+Around :class:`wecjax.solvers.IteratingChord` (``solver=wecjax.solvers.kvaerno3()``), which
+iterates on where 0.7.2's ``VeryChord`` fails, the replay iterates on as it does, and accepts an
+update under the tolerance only where that chord would report a divergence.
 
 A solve that failed in the forward pass (its step budget, the cylinder end) is replayed up to
 where it stopped and keeps a finite gradient, so that an ensemble that leaves it out (a zero
@@ -136,11 +139,15 @@ class ReplaySolver(diffrax.AbstractWrappedSolver):
 
 
 class _ReplayChord(optx.AbstractRootFinder):
-    """The forward pass's ``diffrax.VeryChord`` with a rule for the replay of an accepted step
-    (the module docstring, "Why the replay's stage solves stop on their own rule"): stop from the
-    second iteration on where ``VeryChord`` stops successfully, or where the last update was
-    smaller than the tolerance (its scaled size under 1); fail on a failed linear solve or a
-    non-finite update, or after the solver's ``root_find_max_steps`` iterations."""
+    """The forward pass's ``diffrax.VeryChord`` (or a subclass, such as
+    :class:`wecjax.solvers.IteratingChord`) with a rule for the replay of an accepted step (the
+    module docstring, "Why the replay's stage solves stop on their own rule"): from the second
+    iteration on, stop where the chord stops successfully, and where it would stop with a
+    failure (diffrax 0.7.2's ``VeryChord``: every second iteration that has not converged;
+    ``IteratingChord``: a contraction rate over 2) but the last update was smaller than the
+    tolerance (its scaled size under 1); iterate on where the chord does, or where it would fail
+    on a larger update; fail on a failed linear solve or a non-finite update, or after the
+    solver's ``root_find_max_steps`` iterations."""
 
     chord: diffrax.VeryChord
 
@@ -168,7 +175,10 @@ class _ReplayChord(optx.AbstractRootFinder):
         linear_failed = state.result != optx.RESULTS.successful
         at_least_two = state.step >= 2
         finite = jnp.isfinite(state.diffsize)
-        accept = (chord_stops & (chord_result == optx.RESULTS.successful)) | (state.diffsize < 1)
+        chord_succeeds = chord_result == optx.RESULTS.successful
+        # optimistix stops the iteration where terminate says so or its result is a failure
+        chord_would_stop = chord_stops | ~chord_succeeds
+        accept = chord_would_stop & (chord_succeeds | (state.diffsize < 1))
         stop = linear_failed | (at_least_two & (accept | ~finite))
         result = optx.RESULTS.where(
             linear_failed,

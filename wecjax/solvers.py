@@ -1,4 +1,5 @@
-"""Rosenbrock (linearly implicit) solvers for diffrax, written for small stiff systems.
+"""Solvers for diffrax, written for small stiff systems: Rosenbrock (linearly implicit) methods,
+and a root finder for the stage solves of diffrax's implicit methods (:func:`kvaerno3`).
 
 A Rosenbrock method replaces the Newton iterations of an implicit Runge-Kutta method with a
 fixed number of linear solves against one matrix per step, W = I / (h gamma) - J with J the
@@ -46,8 +47,9 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
+import optimistix as optx
 
-__all__ = ["RosenbrockTableau", "Rodas3", "Ros3p"]
+__all__ = ["RosenbrockTableau", "Rodas3", "Ros3p", "IteratingChord", "kvaerno3"]
 
 
 class RosenbrockTableau:
@@ -172,3 +174,47 @@ class Ros3p(_AbstractRosenbrock):
     """ROS3P (Lang & Verwer 2001): 3 stages, order 3, A-stable; embedded order 2."""
 
     tableau: ClassVar[RosenbrockTableau] = _ROS3P
+
+
+class IteratingChord(diffrax.VeryChord):
+    """diffrax's ``VeryChord`` (the chord method, with the Jacobian of the step's start) with the
+    stopping rule of diffrax's pull request 754: from the second iteration on it stops where the
+    iterate has converged by ``VeryChord``'s own test (the estimated remaining error under
+    ``kappa``, default 0.01, of the tolerance) or the update is at rounding level, reports a
+    divergence where the contraction rate exceeds 2 (or is not finite), and otherwise iterates
+    on, up to the solver's ``root_find_max_steps`` (Kvaerno3's default: 10).
+
+    diffrax 0.7.2's ``VeryChord`` (the latest release on 2026-12-23) reports a divergence at the
+    second iteration whenever the iterate has not converged by then, so a stage that a third
+    iteration would have converged fails and the whole step is rejected and retried smaller.
+    Only the stopping rule differs, so a stage that 0.7.2 converges in two iterations is the
+    same here, to the last digit. ``experiments/verychord_two_iterations.py`` measures the steps
+    of the two; ``tests/test_solvers.py`` checks the rule case by case.
+    """
+
+    def terminate(self, fn, y, args, options, state, tags):
+        del fn, y, args, options, tags
+        at_least_two = state.step >= 2
+        rate = state.diffsize / state.diffsize_prev
+        factor = state.diffsize * rate / (1 - rate)
+        small = state.diffsize < 10 ** (2 - jnp.finfo(state.diffsize.dtype).precision)  # as VeryChord's
+        diverged = ~jnp.isfinite(rate) | (rate > 2)
+        converged = (factor > 0) & (factor < self.kappa)
+        stop = at_least_two & (small | diverged | converged)
+        # rate > 2 makes factor negative, so a diverged iterate is never also converged.
+        result = optx.RESULTS.where(at_least_two & ~small & diverged, optx.RESULTS.nonlinear_divergence,
+                                    optx.RESULTS.successful)
+        linear_failed = state.result != optx.RESULTS.successful
+        return linear_failed | stop, optx.RESULTS.where(linear_failed, state.result, result)
+
+
+def kvaerno3() -> diffrax.Kvaerno3:
+    """diffrax's ``Kvaerno3`` with :class:`IteratingChord` as its stage solves' root finder (its
+    tolerances taken from the step-size controller, as for diffrax's default root finder), for
+    ``solver=`` of :func:`wecjax.simulate` and the diffrax ensemble statistics.
+
+    For one solve at a time it is the faster choice: on 300 s solves at 1e-6, 0.79x the steps
+    and 1.23x the speed. Under ``vmap`` it is not, and so it is not the default: a stage solve
+    then iterates until every member has stopped, and eight vmapped realizations ran at 0.83x
+    (benchmarks/README.md, "2026-12-23, late")."""
+    return diffrax.Kvaerno3(root_finder=diffrax.with_stepsize_controller_tols(IteratingChord)())
