@@ -25,7 +25,10 @@ joins), for an A/B of compiler settings.
 Each child prints its lower and compile seconds, the first call's run and a checksum of the
 outputs (equal between checkouts when a change leaves the compiled program's arithmetic alone).
 
-    python benchmarks/trace_time.py [--baseline /tmp/old] [--variant-flags FLAGS] [--programs ...] [--json]
+``--calls N`` times N calls of each compiled program after the first (the fastest is printed), and
+``--rounds R`` repeats the whole comparison R times, alternating the checkouts.
+
+    python benchmarks/trace_time.py [--baseline /tmp/old] [--variant-flags FLAGS] [--programs ...] [--calls N] [--rounds R] [--json]
 """
 
 from __future__ import annotations
@@ -91,18 +94,21 @@ else:
 t = time.perf_counter(); lowered = fn.lower(*args); lower = time.perf_counter() - t
 t = time.perf_counter(); compiled = lowered.compile(); comp = time.perf_counter() - t
 t = time.perf_counter(); out = jax.block_until_ready(compiled(*args)); run = time.perf_counter() - t
+calls = []
+for _ in range(int(sys.argv[2])):
+    t = time.perf_counter(); jax.block_until_ready(compiled(*args)); calls.append(time.perf_counter() - t)
 leaves = [np.asarray(x, dtype=float) for x in jax.tree_util.tree_leaves(out)]
 checksum = float(sum(np.nansum(np.abs(x)) for x in leaves))
 print(json.dumps({"wecjax": wecjax.__file__, "program": name, "lower_s": lower, "compile_s": comp, "run_s": run,
-                  "checksum": checksum}))
+                  "calls_s": calls, "checksum": checksum}))
 """
 
 
-def child(tree: Path, program: str, cpu: int | None, flags: str = "") -> dict:
+def child(tree: Path, program: str, cpu: int | None, flags: str = "", calls: int = 0) -> dict:
     env = dict(os.environ, PYTHONPATH=f"{tree}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
     if flags:
         env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {flags}".strip()
-    cmd = [sys.executable, "-c", CHILD, program]
+    cmd = [sys.executable, "-c", CHILD, program, str(calls)]
     if cpu is not None:
         cmd = ["taskset", "-c", str(cpu), *cmd]
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tree)
@@ -120,6 +126,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--variant-flags", default="", help="time every program again in this checkout with these XLA_FLAGS added")
     ap.add_argument("--programs", nargs="+", choices=PROGRAMS, default=list(PROGRAMS))
     ap.add_argument("--cpu", type=int, default=1, help="CPU to pin each child to (-1: none)")
+    ap.add_argument("--calls", type=int, default=0, help="calls of each compiled program after the first, timed (the fastest is printed)")
+    ap.add_argument("--rounds", type=int, default=1, help="times to repeat the whole A/B (each a fresh process per program)")
     ap.add_argument("--json", action="store_true", help="print the record as JSON at the end")
     a = ap.parse_args(argv)
     runs = {"this": (HERE, "")}
@@ -128,18 +136,19 @@ def main(argv=None) -> dict:
     if a.baseline:
         runs["baseline"] = (a.baseline.resolve(), "")
     rows = []
-    for program in a.programs:
+    for program in [p for _ in range(a.rounds) for p in a.programs]:
         for label, (tree, flags) in runs.items():
-            row = child(tree, program, None if a.cpu < 0 else a.cpu, flags) | {"checkout": label, "extra_xla_flags": flags}
+            row = child(tree, program, None if a.cpu < 0 else a.cpu, flags, a.calls) | {"checkout": label, "extra_xla_flags": flags}
             rows.append(row)
+            fastest = f"  fastest of {a.calls} calls {min(row['calls_s']):6.3f} s" if a.calls else ""
             print(f"{program:22s} {label:8s} lower {row['lower_s']:6.1f} s  compile {row['compile_s']:6.1f} s  "
-                  f"first run {row['run_s']:6.2f} s  checksum {row['checksum']:.15e}", flush=True)
+                  f"first run {row['run_s']:6.2f} s{fastest}  checksum {row['checksum']:.15e}", flush=True)
         this = rows[-len(runs)]
         for other in rows[len(rows) - len(runs) + 1:]:
             print(f"{'':22s} this / {other['checkout']}: lower {this['lower_s'] / other['lower_s']:.2f}x, "
                   f"compile {this['compile_s'] / other['compile_s']:.2f}x, outputs "
                   f"{'equal' if this['checksum'] == other['checksum'] else 'differ'}", flush=True)
-    record = {"rows": rows, "cpu": a.cpu, "variant_flags": a.variant_flags}
+    record = {"rows": rows, "cpu": a.cpu, "variant_flags": a.variant_flags, "calls": a.calls, "rounds": a.rounds}
     if a.json:
         print(json.dumps(record))
     return record

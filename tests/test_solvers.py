@@ -94,27 +94,38 @@ def test_iterating_chord_iterates_on_where_the_iteration_contracts():
     assert chord_decision(diffrax.VeryChord(rtol=1e-9, atol=1e-9, norm=optx.rms_norm), 2, 1e-3, 1.0) == "stop"
 
 
-def test_kvaerno3_with_the_iterating_chord_rejects_fewer_steps_and_differentiates(params):
+def test_kvaerno3_with_the_iterating_chord_rejects_fewer_steps_and_replays(params):
     """The same WEC solve with diffrax's Kvaerno3 and with wecjax.solvers.kvaerno3(): the same
     solution to the tolerance, with fewer rejected steps (a stage that a third iteration
-    converges no longer rejects its step); and reverse mode (the replay, whose stage solves stop
-    by the chord's rule) is finite and agrees with a central difference."""
+    converges no longer rejects its step); and the reverse-mode replay (wecjax.adjoint, whose
+    stage solves stop by the chord's rule) finishes along the recorded steps, on the recorded
+    trajectory. (The replay's VJP does not depend on the chord: test_simulate.py checks it.)"""
+    import importlib
+
+    from wecjax import adjoint
+    from wecjax.params import traced_floats
+
     t1, tol = 2.0, 1e-8
     exc = sea(params, t1=t1)
-    run = lambda p, solver: wecjax.simulate(p, exc, t1=t1, save_dt=0.25, rtol=tol, atol=tol,  # noqa: E731
-                                            solver=solver, max_steps=20_000)
-    ref, sol = run(params, None), run(params, kvaerno3())
-    assert bool(ref.ok) and bool(sol.ok)
-    scale = np.asarray(wecjax.Compressible().state_scale(params))
-    np.testing.assert_allclose(np.asarray(sol.ys) / scale, np.asarray(ref.ys) / scale, rtol=0, atol=1e-5)
-    assert int(sol.num_rejected_steps) < 0.8 * int(ref.num_rejected_steps)
+    ref = wecjax.simulate(params, exc, t1=t1, save_dt=0.25, rtol=tol, atol=tol, max_steps=20_000)
+    assert bool(ref.ok)
 
-    def of_beta(beta):
-        return jnp.mean(run(eqx.tree_at(lambda p: p.oil.bulk_modulus, params, beta), kvaerno3()).state("X") ** 2)
+    simulate_module = importlib.import_module("wecjax.simulate")  # the package's name is the function
+    model = wecjax.Compressible()
+    controller = diffrax.PIDController(rtol=tol, atol=tol, pcoeff=0.2, icoeff=0.4)
+    diff = (traced_floats(params), exc, model.initial_state(params))
+    solve = eqx.Partial(simulate_module._diffeqsolve, model=model, solver=kvaerno3(), max_steps=20_000, check_end=True)
+    (ys, _, stats), (step_ts, states), ok = jax.jit(
+        lambda d: solve(d, (ref.ts,), controller, diffrax.RecursiveCheckpointAdjoint(), True))(diff)
+    assert bool(ok)
+    scale = np.asarray(model.state_scale(params))
+    np.testing.assert_allclose(np.asarray(ys) / scale, np.asarray(ref.ys) / scale, rtol=0, atol=1e-5)
+    # 139 and 67 rejected steps when written
+    assert int(stats["num_rejected_steps"]) < 0.8 * int(ref.num_rejected_steps)
 
-    beta = jnp.asarray(params.oil.bulk_modulus)
-    reverse = float(jax.grad(of_beta)(beta))
-    h = 1e-3 * float(beta)
-    central = float(of_beta(beta + h) - of_beta(beta - h)) / (2 * h)  # the solve compiled above
-    # 139 and 67 rejected steps, and 1.4e-5 apart, when written
-    assert reverse == pytest.approx(central, rel=2e-3, abs=0)  # abs=0: |g| is ~1e-12
+    replay = adjoint._Replay(step_ts, ref.ts[-1], tol, tol, controller.norm)
+    (replayed, _, replay_stats), _, finished = jax.jit(
+        lambda d: solve(d, (ref.ts,), replay, diffrax.RecursiveCheckpointAdjoint(), False, states))(diff)
+    assert bool(finished)
+    assert int(replay_stats["num_accepted_steps"]) == int(jnp.sum(jnp.isfinite(step_ts)))
+    assert float(jnp.max(jnp.abs(replayed - ys) / scale)) < 1e-9
