@@ -5,8 +5,9 @@ by its ``kappa`` test (or the update is at rounding level), so a stage that a th
 would have converged fails, and the step is rejected. diffrax's pull request 754 (merged after
 0.7.2, the latest release on 2026-12-23) reports a divergence only where the iteration
 diverges (rate > 2) and iterates on otherwise, up to ``root_find_max_steps``.
-``wecjax.solvers.IteratingChord`` is that rule, as a subclass, and ``wecjax.solvers.kvaerno3()``
-the Kvaerno3 that uses it.
+``wecjax.solvers.IteratingChord`` is that rule, as a subclass, and
+``wecjax.solvers.kvaerno3(root_find_max_steps=10)`` the Kvaerno3 that uses it with diffrax's
+limit of 10 iterations per stage (``kvaerno3()`` allows 3).
 
 This matters for wecjax's diffrax path (``wecjax.simulate`` with its default ``Kvaerno3``, the
 diffrax ensemble statistics, the design gradient's default), not for the fused solver (``wecjax
@@ -28,8 +29,9 @@ So 0.76-0.88x the step attempts at the same tolerance (the step counts repeat ex
 walls of single calls this short do not settle which is faster). On 300 s solves at 1e-6
 (``benchmarks/ensemble_ab.py``, benchmarks/README.md, "2026-12-23, late"), it is faster for
 one realization per process (1.23x, 0.79x the steps) but slower for eight vmapped ones
-(0.83x): under ``vmap`` a stage solve iterates until every lane has stopped. So it is an
-option (``solver=wecjax.solvers.kvaerno3()``), not ``simulate``'s default.
+(0.83x): under ``vmap`` a stage solve iterates until every lane has stopped. With at most 3
+iterations per stage (``kvaerno3()``'s default): 1.15x for one, about 1.0x for eight. So it is
+an option (``solver=wecjax.solvers.kvaerno3()``), not ``simulate``'s default.
 
 Run: ``python experiments/verychord_two_iterations.py``.
 """
@@ -50,7 +52,7 @@ def main():
     params = wecjax.reference_config()
     scale = np.asarray(wecjax.Compressible().state_scale(params))
     solvers = {"diffrax 0.7.2": diffrax.Kvaerno3(),
-               "PR 754's rule": kvaerno3()}
+               "PR 754's rule": kvaerno3(root_find_max_steps=10)}
     for t1, tol in ((4.0, 1e-9), (20.0, 1e-6), (20.0, 1e-7)):
         exc = wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(4.25, 9.5), params.body, t1)
         ys = []

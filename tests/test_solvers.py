@@ -94,6 +94,13 @@ def test_iterating_chord_iterates_on_where_the_iteration_contracts():
     assert chord_decision(diffrax.VeryChord(rtol=1e-9, atol=1e-9, norm=optx.rms_norm), 2, 1e-3, 1.0) == "stop"
 
 
+@pytest.mark.parametrize("bad", [1, 0, 2.5, None])
+def test_kvaerno3_refuses_fewer_than_two_iterations(bad):
+    assert kvaerno3(5).root_find_max_steps == 5
+    with pytest.raises(ValueError, match="root_find_max_steps"):
+        kvaerno3(bad)
+
+
 def test_kvaerno3_with_the_iterating_chord_rejects_fewer_steps_and_replays(params):
     """The same WEC solve with diffrax's Kvaerno3 and with wecjax.solvers.kvaerno3(): the same
     solution to the tolerance, with fewer rejected steps (a stage that a third iteration
@@ -120,7 +127,7 @@ def test_kvaerno3_with_the_iterating_chord_rejects_fewer_steps_and_replays(param
     assert bool(ok)
     scale = np.asarray(model.state_scale(params))
     np.testing.assert_allclose(np.asarray(ys) / scale, np.asarray(ref.ys) / scale, rtol=0, atol=1e-5)
-    # 139 and 67 rejected steps when written
+    # 139 and 76 rejected steps when written (67 with up to 10 iterations per stage)
     assert int(stats["num_rejected_steps"]) < 0.8 * int(ref.num_rejected_steps)
 
     replay = adjoint._Replay(step_ts, ref.ts[-1], tol, tol, controller.norm)

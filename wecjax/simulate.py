@@ -253,10 +253,9 @@ def simulate(
         model: :class:`~wecjax.model.Compressible` (default), ``Incompressible`` or ``LinearDamper``.
         y0: initial state (SI); default ``model.initial_state(params)``.
         rtol, atol: tolerances on the scaled states (see the module docstring).
-        solver: a diffrax solver; default ``diffrax.Kvaerno3()``. For one solve at a time (not
-            under ``vmap``), :func:`wecjax.solvers.kvaerno3` rejects fewer steps and ran 1.23x
-            faster on 300 s solves at 1e-6; under ``vmap`` it ran 0.83x as fast (its stage
-            solves iterate until every member has converged; benchmarks/README.md).
+        solver: a diffrax solver; default ``diffrax.Kvaerno3()``. :func:`wecjax.solvers.kvaerno3`
+            rejects fewer steps: 1.15x faster for one solve at a time on 300 s solves at 1e-6,
+            about as fast under ``vmap`` (benchmarks/README.md).
         pcoeff, icoeff, dtmax: PID step-size controller settings.
         max_steps: step budget; default 1000 per simulated second plus 4096 (the reference case
             takes 200-300 per second; a rare realization has taken 6x that under vmap).

@@ -182,7 +182,7 @@ class IteratingChord(diffrax.VeryChord):
     iterate has converged by ``VeryChord``'s own test (the estimated remaining error under
     ``kappa``, default 0.01, of the tolerance) or the update is at rounding level, reports a
     divergence where the contraction rate exceeds 2 (or is not finite), and otherwise iterates
-    on, up to the solver's ``root_find_max_steps`` (Kvaerno3's default: 10).
+    on, up to the solver's ``root_find_max_steps`` (diffrax's Kvaerno3: 10; :func:`kvaerno3`: 3).
 
     diffrax 0.7.2's ``VeryChord`` (the latest release on 2026-12-23) reports a divergence at the
     second iteration whenever the iterate has not converged by then, so a stage that a third
@@ -208,13 +208,22 @@ class IteratingChord(diffrax.VeryChord):
         return linear_failed | stop, optx.RESULTS.where(linear_failed, state.result, result)
 
 
-def kvaerno3() -> diffrax.Kvaerno3:
+def kvaerno3(root_find_max_steps: int = 3) -> diffrax.Kvaerno3:
     """diffrax's ``Kvaerno3`` with :class:`IteratingChord` as its stage solves' root finder (its
     tolerances taken from the step-size controller, as for diffrax's default root finder), for
     ``solver=`` of :func:`wecjax.simulate` and the diffrax ensemble statistics.
 
-    For one solve at a time it is the faster choice: on 300 s solves at 1e-6, 0.79x the steps
-    and 1.23x the speed. Under ``vmap`` it is not, and so it is not the default: a stage solve
-    then iterates until every member has stopped, and eight vmapped realizations ran at 0.83x
-    (benchmarks/README.md, "2026-12-23, late")."""
-    return diffrax.Kvaerno3(root_finder=diffrax.with_stepsize_controller_tols(IteratingChord)())
+    ``root_find_max_steps``: chord iterations a stage solve may take before its step is
+    rejected (diffrax's Kvaerno3 allows 10, but 0.7.2's rule stops every stage at 2). Measured on
+    300 s solves at 1e-6 (benchmarks/README.md, "2026-12-23, late"): with 3, 0.85x the steps
+    and 1.15x the speed of diffrax's Kvaerno3 for one solve at a time (faster in all 5 rounds),
+    and about the same speed for eight vmapped realizations (per-round ratios 0.95-1.47, median
+    1.00 over 9 rounds); with 10, 0.79x the steps and 1.23x for one solve, but 0.83x vmapped,
+    where a stage solve iterates until every member has stopped. Not :func:`wecjax.simulate`'s
+    default (yet): changing it moves every diffrax-path result within its tolerance.
+    """
+    if not (isinstance(root_find_max_steps, int) and root_find_max_steps >= 2):
+        raise ValueError(f"root_find_max_steps must be an integer >= 2 (the chord decides from its second "
+                         f"iteration on), got {root_find_max_steps!r}")
+    return diffrax.Kvaerno3(root_finder=diffrax.with_stepsize_controller_tols(IteratingChord)(),
+                            root_find_max_steps=root_find_max_steps)
