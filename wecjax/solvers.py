@@ -217,8 +217,8 @@ def kvaerno3(root_find_max_steps: int = 3) -> diffrax.Kvaerno3:
     rejected (diffrax's Kvaerno3 allows 10, but 0.7.2's rule stops every stage at 2). Measured on
     300 s solves at 1e-6 (benchmarks/README.md, "2026-12-23, late"): with 3, 0.85x the steps
     and 1.15x the speed of diffrax's Kvaerno3 for one solve at a time (faster in all 5 rounds),
-    and about the same speed for eight vmapped realizations (per-round ratios 0.95-1.47, median
-    1.00 over 9 rounds); with 10, 0.79x the steps and 1.23x for one solve, but 0.83x vmapped,
+    and about the same speed for eight vmapped realizations (per-round ratios 0.90-1.47, median
+    1.02 over 14 rounds); with 10, 0.79x the steps and 1.23x for one solve, but 0.83x vmapped,
     where a stage solve iterates until every member has stopped. Not :func:`wecjax.simulate`'s
     default (yet): changing it moves every diffrax-path result within its tolerance.
     """
