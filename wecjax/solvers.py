@@ -193,19 +193,12 @@ class IteratingChord(diffrax.VeryChord):
     """
 
     def terminate(self, fn, y, args, options, state, tags):
-        del fn, y, args, options, tags
-        at_least_two = state.step >= 2
-        rate = state.diffsize / state.diffsize_prev
-        factor = state.diffsize * rate / (1 - rate)
-        small = state.diffsize < 10 ** (2 - jnp.finfo(state.diffsize.dtype).precision)  # as VeryChord's
-        diverged = ~jnp.isfinite(rate) | (rate > 2)
-        converged = (factor > 0) & (factor < self.kappa)
-        stop = at_least_two & (small | diverged | converged)
-        # rate > 2 makes factor negative, so a diverged iterate is never also converged.
-        result = optx.RESULTS.where(at_least_two & ~small & diverged, optx.RESULTS.nonlinear_divergence,
-                                    optx.RESULTS.successful)
-        linear_failed = state.result != optx.RESULTS.successful
-        return linear_failed | stop, optx.RESULTS.where(linear_failed, state.result, result)
+        # VeryChord's own tests (its thresholds, its linear-solve failure) decide where to stop
+        # and how. Where it does not stop it still reports a divergence from the second
+        # iteration on (diffrax 0.7.2), which makes optimistix end the solve; going on there is
+        # the whole change.
+        stop, result = super().terminate(fn, y, args, options, state, tags)
+        return stop, optx.RESULTS.where(stop, result, optx.RESULTS.successful)
 
 
 def kvaerno3(root_find_max_steps: int = 3) -> diffrax.Kvaerno3:
