@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import wecjax
-from helpers import chord_decision, sea
+from helpers import chord_decision, recorded_solve, sea
 
 
 def test_vmap_over_wave_keys(params):
@@ -120,34 +120,16 @@ def test_the_replay_finishes_where_rounding_moves_a_stage_solve_across_its_stopp
     forward pass took, which makes the gradient NaN, when the test ran alone; run after
     test_vmap_over_wave_keys in the same process, none did (the forward pass then compiles to
     other rounding: the failure is a matter of last digits, and so is where it happens)."""
-    import importlib
-
-    from wecjax import adjoint
-    from wecjax.params import traced_floats
-
-    simulate_module = importlib.import_module("wecjax.simulate")  # the package's name is the function
-    t1, tol = 1.0, 1e-9
-    model = wecjax.Compressible()
     ts = jnp.asarray(0.25 * np.arange(5))
-    controller = diffrax.PIDController(rtol=tol, atol=tol, pcoeff=0.2, icoeff=0.4)
-    diff = (traced_floats(params), sea(params, t1=t1), model.initial_state(params))
-    solve = eqx.Partial(simulate_module._diffeqsolve, model=model, solver=diffrax.Kvaerno3(), max_steps=4000, check_end=True)
-    (ys, _, _), (step_ts, states), ok = jax.jit(
-        lambda d: solve(d, (ts,), controller, diffrax.RecursiveCheckpointAdjoint(), True))(diff)
-    assert bool(ok)
-    count = int(jnp.sum(jnp.isfinite(step_ts)))
+    rec = recorded_solve(params, sea(params, t1=1.0), ts, tol=1e-9, solver=diffrax.Kvaerno3(), max_steps=4000)
+    assert bool(rec.ok)
+    ys, count = rec.ys, int(jnp.sum(jnp.isfinite(rec.step_ts)))
     size = jnp.repeat(jnp.asarray([1e-15, 1e-13]), 4)[:, None, None]
-    perturbed = states * (1 + size * jax.random.rademacher(jax.random.PRNGKey(0), (8,) + states.shape, dtype=states.dtype))
-    replay = adjoint._Replay(step_ts, ts[-1], tol, tol, controller.norm)
-
-    def one(recorded):
-        (replayed, _, stats), _, finished = solve(diff, (ts,), replay, diffrax.RecursiveCheckpointAdjoint(), False, recorded)
-        return finished, stats["num_accepted_steps"], replayed
-
-    finished, steps, replayed_ys = jax.jit(jax.vmap(one))(perturbed)
+    perturbed = rec.states * (1 + size * jax.random.rademacher(jax.random.PRNGKey(0), (8,) + rec.states.shape, dtype=rec.states.dtype))
+    replayed_ys, stats, finished = jax.jit(jax.vmap(rec.replay))(perturbed)
     assert np.asarray(finished).all()
-    assert np.asarray(steps).tolist() == [count] * 8
-    scale = model.state_scale(params)
+    assert np.asarray(stats["num_accepted_steps"]).tolist() == [count] * 8
+    scale = wecjax.Compressible().state_scale(params)
     assert float(jnp.max(jnp.abs(replayed_ys - ys[None]) / scale)) < 1e-9
 
 

@@ -2,14 +2,13 @@
 the iterating chord root finder of kvaerno3() (its stopping rule, the WEC model, gradients)."""
 
 import diffrax
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import wecjax
-from helpers import chord_decision, sea
+from helpers import chord_decision, recorded_solve, sea
 from wecjax.solvers import IteratingChord, Rodas3, Ros3p, kvaerno3
 
 LAM = -2.0
@@ -107,32 +106,20 @@ def test_kvaerno3_with_the_iterating_chord_rejects_fewer_steps_and_replays(param
     converges no longer rejects its step); and the reverse-mode replay (wecjax.adjoint, whose
     stage solves stop by the chord's rule) finishes along the recorded steps, on the recorded
     trajectory. (The replay's VJP does not depend on the chord: test_simulate.py checks it.)"""
-    import importlib
-
-    from wecjax import adjoint
-    from wecjax.params import traced_floats
-
     t1, tol = 2.0, 1e-8
     exc = sea(params, t1=t1)
     ref = wecjax.simulate(params, exc, t1=t1, save_dt=0.25, rtol=tol, atol=tol, max_steps=20_000)
     assert bool(ref.ok)
 
-    simulate_module = importlib.import_module("wecjax.simulate")  # the package's name is the function
-    model = wecjax.Compressible()
-    controller = diffrax.PIDController(rtol=tol, atol=tol, pcoeff=0.2, icoeff=0.4)
-    diff = (traced_floats(params), exc, model.initial_state(params))
-    solve = eqx.Partial(simulate_module._diffeqsolve, model=model, solver=kvaerno3(), max_steps=20_000, check_end=True)
-    (ys, _, stats), (step_ts, states), ok = jax.jit(
-        lambda d: solve(d, (ref.ts,), controller, diffrax.RecursiveCheckpointAdjoint(), True))(diff)
-    assert bool(ok)
-    scale = np.asarray(model.state_scale(params))
+    rec = recorded_solve(params, exc, ref.ts, tol=tol, solver=kvaerno3(), max_steps=20_000)
+    assert bool(rec.ok)
+    ys = rec.ys
+    scale = np.asarray(wecjax.Compressible().state_scale(params))
     np.testing.assert_allclose(np.asarray(ys) / scale, np.asarray(ref.ys) / scale, rtol=0, atol=1e-5)
     # 139 and 76 rejected steps when written (67 with up to 10 iterations per stage)
-    assert int(stats["num_rejected_steps"]) < 0.8 * int(ref.num_rejected_steps)
+    assert int(rec.stats["num_rejected_steps"]) < 0.8 * int(ref.num_rejected_steps)
 
-    replay = adjoint._Replay(step_ts, ref.ts[-1], tol, tol, controller.norm)
-    (replayed, _, replay_stats), _, finished = jax.jit(
-        lambda d: solve(d, (ref.ts,), replay, diffrax.RecursiveCheckpointAdjoint(), False, states))(diff)
+    replayed, replay_stats, finished = jax.jit(rec.replay)(rec.states)
     assert bool(finished)
-    assert int(replay_stats["num_accepted_steps"]) == int(jnp.sum(jnp.isfinite(step_ts)))
+    assert int(replay_stats["num_accepted_steps"]) == int(jnp.sum(jnp.isfinite(rec.step_ts)))
     assert float(jnp.max(jnp.abs(replayed - ys) / scale)) < 1e-9
