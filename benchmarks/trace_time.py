@@ -25,10 +25,13 @@ joins), for an A/B of compiler settings.
 Each child prints its lower and compile seconds, the first call's run and a checksum of the
 outputs (equal between checkouts when a change leaves the compiled program's arithmetic alone).
 
+``--unpinned-too`` times every program once more in this checkout without pinning, free to use
+every core as ``wecjax optimise`` is (XLA compiles a program's kernels on several threads).
+
 ``--calls N`` times N calls of each compiled program after the first (the fastest is printed), and
 ``--rounds R`` repeats the whole comparison R times, alternating the checkouts.
 
-    python benchmarks/trace_time.py [--baseline /tmp/old] [--variant-flags FLAGS] [--programs ...] [--calls N] [--rounds R] [--json]
+    python benchmarks/trace_time.py [--baseline /tmp/old] [--variant-flags FLAGS] [--unpinned-too] [--programs ...] [--calls N] [--rounds R] [--json]
 """
 
 from __future__ import annotations
@@ -126,29 +129,33 @@ def main(argv=None) -> dict:
     ap.add_argument("--variant-flags", default="", help="time every program again in this checkout with these XLA_FLAGS added")
     ap.add_argument("--programs", nargs="+", choices=PROGRAMS, default=list(PROGRAMS))
     ap.add_argument("--cpu", type=int, default=1, help="CPU to pin each child to (-1: none)")
+    ap.add_argument("--unpinned-too", action="store_true", help="time every program again in this checkout, not pinned")
     ap.add_argument("--calls", type=int, default=0, help="calls of each compiled program after the first, timed (the fastest is printed)")
     ap.add_argument("--rounds", type=int, default=1, help="times to repeat the whole A/B (each a fresh process per program)")
     ap.add_argument("--json", action="store_true", help="print the record as JSON at the end")
     a = ap.parse_args(argv)
-    runs = {"this": (HERE, "")}
+    cpu = None if a.cpu < 0 else a.cpu
+    runs = {"this": (HERE, "", cpu)}
     if a.variant_flags:
-        runs["variant"] = (HERE, a.variant_flags)
+        runs["variant"] = (HERE, a.variant_flags, cpu)
     if a.baseline:
-        runs["baseline"] = (a.baseline.resolve(), "")
+        runs["baseline"] = (a.baseline.resolve(), "", cpu)
+    if a.unpinned_too:
+        runs["unpinned"] = (HERE, "", None)
     rows = []
     for program in [p for _ in range(a.rounds) for p in a.programs]:
-        for label, (tree, flags) in runs.items():
-            row = child(tree, program, None if a.cpu < 0 else a.cpu, flags, a.calls) | {"checkout": label, "extra_xla_flags": flags}
+        for label, (tree, flags, pin) in runs.items():
+            row = child(tree, program, pin, flags, a.calls) | {"checkout": label, "extra_xla_flags": flags, "cpu": pin}
             rows.append(row)
             fastest = f"  fastest of {a.calls} calls {min(row['calls_s']):6.3f} s" if a.calls else ""
             print(f"{program:22s} {label:8s} lower {row['lower_s']:6.1f} s  compile {row['compile_s']:6.1f} s  "
-                  f"first run {row['run_s']:6.2f} s{fastest}  checksum {row['checksum']:.15e}", flush=True)
+                  f"first run {row['run_s']:6.2f} s  (in all {row['lower_s'] + row['compile_s'] + row['run_s']:5.1f} s){fastest}  checksum {row['checksum']:.15e}", flush=True)
         this = rows[-len(runs)]
         for other in rows[len(rows) - len(runs) + 1:]:
             print(f"{'':22s} this / {other['checkout']}: lower {this['lower_s'] / other['lower_s']:.2f}x, "
                   f"compile {this['compile_s'] / other['compile_s']:.2f}x, outputs "
                   f"{'equal' if this['checksum'] == other['checksum'] else 'differ'}", flush=True)
-    record = {"rows": rows, "cpu": a.cpu, "variant_flags": a.variant_flags, "calls": a.calls, "rounds": a.rounds}
+    record = {"rows": rows, "cpu": a.cpu, "variant_flags": a.variant_flags, "unpinned_too": a.unpinned_too, "calls": a.calls, "rounds": a.rounds}
     if a.json:
         print(json.dumps(record))
     return record
