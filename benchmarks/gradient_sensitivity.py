@@ -76,7 +76,7 @@ def main():
     p.add_argument("--duration", type=float, default=300.0)
     p.add_argument("--tolerances", type=float, nargs="+", default=[1e-6, 1e-7])
     p.add_argument("--variants", nargs="+", default=["2", "3"])
-    p.add_argument("--reference", type=Path, default=HERE / "gradient_accuracy_2026-12-13.json",
+    p.add_argument("--reference", type=Path, default=HERE / "records" / "gradient_accuracy_2026-12-13.json",
                    help="a gradient_accuracy.py JSON record whose 'reference' gradient is for the same realizations and duration")
     args = p.parse_args()
     log = sys.stderr if args.json else sys.stdout

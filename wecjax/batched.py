@@ -317,7 +317,7 @@ class FusedSolver(eqx.Module):
             realizations x 1500 s at 1e-4 against a 1e-8 solve, with the cuts, 5 iterations,
             the filter and Kvaerno3, the median wear-profile error was 6.0e-3 without it and
             4.1e-4 with it, 15 and 5 realizations more than 1 % off, for 14 % more steps
-            (``benchmarks/ensemble_accuracy_samples_check_2026-12-22.json``; the 4 check
+            (``benchmarks/records/ensemble_accuracy_samples_check_2026-12-22.json``; the 4 check
             realizations of ``benchmarks/work_precision.py`` had not shown it). Off by default,
             where the cuts and the balance are (which cross openings in one go alike):
             :func:`wecjax.study.fused_solver` turns it on with the balance.

@@ -58,7 +58,7 @@ def soft_crossings(x, levels, width, weights=None, batch_size: int = 9):
     (78 MB per array for the design objective's 4 lanes x 81 levels x 6 chunks of a 300 s solve),
     freshly paged in at every call. Recomputed, the fused solver's reverse-mode design gradient
     took 1.74 s against 1.94 s, at 1048 against 1261 MB peak, the same gradient to every digit
-    (``benchmarks/gradient_soft_checkpoint_2026-12-22.json``). Forward mode is unaffected."""
+    (``benchmarks/records/gradient_soft_checkpoint_2026-12-22.json``). Forward mode is unaffected."""
     x = jnp.asarray(x)
     w = jnp.ones(x.shape[0] - 1) if weights is None else jnp.asarray(weights)
     if w.ndim not in (1, 2) or w.shape[-1] != x.shape[0] - 1:

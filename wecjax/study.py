@@ -176,7 +176,7 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     1e-8 solve, the median wear-profile error was 6.0e-3 and 15 realizations were more than 1 %
     off; with it, 4.1e-4 and 5, for 14 % more steps, and it ran 1.28x as fast as the unchecked
     settings at 2e-5, where their accuracy is the same (4.0e-4 and 3; the median of 4 same-run
-    rounds, ``benchmarks/ensemble_ab_samples_check_2026-12-22.json``). And the loose settings
+    rounds, ``benchmarks/records/ensemble_ab_samples_check_2026-12-22.json``). And the loose settings
     hold the buoy's position and velocity, which the statistics read (level crossings,
     int P |V| dt), to a tenth of the tolerance (``FusedSolver.state_tolerance_factors``): on the
     same ensemble at 5e-5, 0 realizations over 1 % and a median of 1.7e-4 with 69.3k steps a
@@ -184,7 +184,7 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     "2026-12-22, late night"). With those, at 2e-5 the tight settings are as accurate on the
     whole ensemble (0 realizations over 1 % either way; medians 8.9e-5 and 7.8e-5) in fewer steps
     (83.1k against 90.3k) and ran 1.26x as fast in 4 same-run rounds
-    (``benchmarks/ensemble_ab_switch_2e-5_2026-12-22.json``), so the switch sits between 2e-5 and
+    (``benchmarks/records/ensemble_ab_switch_2e-5_2026-12-22.json``), so the switch sits between 2e-5 and
     5e-5. Since 2026-12-23 (evening) the loose settings land each valve's Newton step on the
     balance of its flow with the pressure change that flow makes, instead of cutting it at the
     kink (``FusedSolver.balance_at_switches``; the model's ``low_rank_balance``): on the same
