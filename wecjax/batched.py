@@ -52,17 +52,17 @@ derivatives are formed, nothing is stored per step, and a tangent costs a fracti
 
 Reverse mode (``jax.grad``, ``jax.vjp``) works with ``FusedSolver(differentiation="reverse")``,
 by a discrete adjoint (``lax.while_loop`` itself has no transpose): the forward pass records the
-start (t, h, next sample) and end state of every accepted step of every lane; the backward pass
-replays the accepted steps from the last to the first, each from its start (the end of the step
-before) with the same h (the same Newton matrix and iterations; the last stage of these stiffly
-accurate methods is the recorded end, so it needs none), and takes the VJP of (its end state, the samples it
-wrote), carrying the state's cotangent back step by step and summing the cotangents of
+start (t, h, next sample), implicit stages and end state of every accepted step of every lane;
+the backward pass replays the accepted steps from the last to the first, each from its start (the
+end of the step before) with the same h and Newton matrix, its stages taken from the record (the
+last stage of these stiffly accurate methods is the recorded end), so with no Newton iterations,
+and takes the VJP of (its end state, the samples it wrote), carrying the state's cotangent back step by step and summing the cotangents of
 whatever the rhs closes over. An implicit stage's cotangent is then the transpose of its
 staggered iterations, which JAX derives from :func:`_staggered_newton`'s tangent rule, so the
 gradient is the transpose of forward mode's tangent map along the same steps (tested equal to
 rounding). It costs one backward pass whatever the number of parameters, and memory for the
-record: per lane ``reverse_record_per_sample`` steps per sample plus 4096, 124 bytes each for the
-13-state model (15 MB per lane for a 300 s solve at the default; more accepted steps than that
+record: per lane ``reverse_record_per_sample`` steps per sample plus 4096, 332 bytes each for the
+13-state model with Kvaerno3 (41 MB per lane for a 300 s solve at the default; more accepted steps than that
 make the gradient NaN, which
 :func:`wecjax.design.optimise` refuses with a hint). Such a solver has no forward mode (a
 ``custom_vjp``); :mod:`wecjax.design` uses forward mode for the default ``"forward"``.
@@ -916,14 +916,23 @@ def _tolerances(integrator: FusedSolver, rtol, atol, n: int):
     return rtol * w, atol * w
 
 
+def _inner_stages(integrator: FusedSolver) -> int:
+    """How many implicit stages a step of ``integrator``'s method has before its last (which is
+    the step's end): what the reverse pass's record keeps besides the end; 0 for a Rosenbrock
+    method, whose stages are linear solves."""
+    return 0 if integrator.method in _TABLEAUS else len(_ESDIRK[integrator.method][0].b_sol) - 2
+
+
 def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_rank_jacobian, low_rank_switches,
                     linear_block, dtype, low_rank_support=None, jacobian=None, low_rank_balance=None):
     """The per-lane functions of a step, vmapped so that vectors come out batch-last ((n, B),
     (n, n, B)): (f_b, fj_b, kappa_b, stages, initial_matrix) with f_b(t, u, args) the rhs, fj_b(t, u, args) ->
     (f, (df/dt, df/du)) the step's start pass, kappa_b(u, args) -> (slopes, switches) or None,
-    stages(lanes, h, running, end=None) -> (u1, error estimate, solved, interior stage or None,
-    kept matrix or None) one step's stages on ``args`` (``end``: the step's end, if known: the last
-    stage then needs no Newton iterations), and initial_matrix(lanes) the ``_Lanes.matrix`` a solve
+    stages(lanes, h, running, known=None) -> (u1, error estimate, solved, interior stage or None,
+    kept matrix or None, inner stages or None) one step's stages on ``args`` (``known``: the
+    converged implicit stages, if known, the last of them the step's end: then no Newton
+    iterations; "inner stages": the converged implicit stages before the last, (S, n, B), for the
+    reverse pass's record), and initial_matrix(lanes) the ``_Lanes.matrix`` a solve
     starts with (``FusedSolver.matrix_reuse_factor``). :func:`integrate_batch` steps with them, and the reverse pass
     (:func:`_reverse_bwd`) replays accepted steps with them."""
     rtol, atol = _tolerances(integrator, rtol, atol, n)  # per state, if the integrator asks
@@ -945,7 +954,7 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
     balance_b = None if low_rank_balance is None or not integrator.balance_at_switches else jax.vmap(
         lambda c, g, a: jax.lax.stop_gradient(low_rank_balance(c, g, a)), in_axes=(1, 1, 0), out_axes=1)
 
-    def rosenbrock_stages(s: _Lanes, h, running, end=None):
+    def rosenbrock_stages(s: _Lanes, h, running, known=None):
         tab = integrator.tableau
         w_inv = invert(eye / (h * tab.gamma) - s.jac)
         us = []
@@ -965,7 +974,7 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
         e = sum(tab.e[i] * us[i] for i in range(tab.stages) if tab.e[i] != 0)
         if integrator.filter_error:  # (I - h gamma J)^-1 e, with w_inv = h gamma (I - h gamma J)^-1
             e = matvec(w_inv, e) / (h * tab.gamma)
-        return u1, e, jnp.ones(h.shape, bool), None, None
+        return u1, e, jnp.ones(h.shape, bool), None, None, None
 
     def esdirk_matrix(s: _Lanes, hg, jac=None):
         """The iteration matrix M = (I - hg J)^-1 at the step's start (lanes first), with J
@@ -987,10 +996,11 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
         m, lo = esdirk_matrix(s, hg, jac)
         return m, hg, None if lo is None else (hg * lo[0], *lo[1:])
 
-    def esdirk_stages(s: _Lanes, h, running, end=None):
+    def esdirk_stages(s: _Lanes, h, running, known=None):
         # Kvaerno ESDIRK: z_i = y0 + h sum_j a_ij k_j + h gamma k_i, k_i = f(t0 + c_i h, z_i), by
-        # simplified Newton with M = (I - h gamma J)^-1 from the step's start. ``end``: the step's
-        # end if known (a replay of an accepted step), which is the last stage (stiffly accurate).
+        # simplified Newton with M = (I - h gamma J)^-1 from the step's start. ``known``: the
+        # converged z_1 ... z_{s-1} if known (a replay of an accepted step: the recorded inner
+        # stages and the step's end, which is the last stage, the methods being stiffly accurate).
         tab = _ESDIRK[integrator.method][0]
         g = float(tab.a_diagonal[1])
         hg = h * g
@@ -1021,6 +1031,7 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
         b_c, b_consts = (None, ()) if balance_b is None or correction is None else jax.closure_convert(
             balance_b, correction[0], correction[0], args)
         ks = [s.f]
+        zs = []
         conv_all = jnp.ones(h.shape, bool)
         interior = None  # (c, z) of the first stage strictly inside the step
         for i in range(1, len(tab.b_sol)):
@@ -1032,9 +1043,9 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
             t_i = s.t + float(tab.c[i - 1]) * h
             sc = atol + rtol * jnp.abs(s.u)
 
-            known = end if i == len(tab.b_sol) - 1 else None
             z, good = _staggered_newton(f_c, k_c, b_c, integrator, low_rank_support, z, base, t_i, hg, sc, m_inv, correction,
-                                        args, f_consts, k_consts, b_consts, running, known)
+                                        args, f_consts, k_consts, b_consts, running, None if known is None else known[i - 1])
+            zs.append(z)
             # k_i from the stage equation itself (no extra evaluation): k = (z - base) / (h gamma).
             # (Its tangent so too: from the linearisation, dk = J dz + ..., the stiff J multiplies
             # what is left of the tangent's iteration, and the tangents blew up to NaN.)
@@ -1051,7 +1062,7 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
                 # h_m gamma |lambda| instead of h gamma |lambda|: scaled back by h_m / h, the
                 # estimate is at least the fresh one's in stiff and slow components alike.
                 e = e * jnp.maximum(1.0, matrix[1] / hg)[None]
-        return u1, e, conv_all, interior, matrix
+        return u1, e, conv_all, interior, matrix, jnp.stack(zs[:-1]) if len(zs) > 1 else None
 
     def initial_matrix(s: _Lanes):
         """What ``_Lanes.matrix`` starts as: None without matrix reuse; with it, the matrix for
@@ -1132,8 +1143,10 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             steps (``BatchedSolution.step_t``, ``step_u``); 0, the default, keeps none.
         record_steps: keep each lane's first ``record_steps`` accepted steps, what a replay of
             them needs (``BatchedSolution.record``: the start time, h and next sample index of
-            each, shape (record_steps, B), and its end state, (record_steps, B, n), which is the
-            next step's start; the first step starts at u0); the reverse pass
+            each, shape (record_steps, B), its end state, (record_steps, B, n), which is the
+            next step's start (the first step starts at u0), and its converged implicit stages
+            before the last, (record_steps, B, S, n) with S = 2 for Kvaerno3, 3 for Kvaerno4,
+            0 for the Rosenbrock methods); the reverse pass
             (``FusedSolver.differentiation="reverse"``) uses it. 0, the default, keeps none.
     """
     if jnp.ndim(u0) != 2:
@@ -1157,6 +1170,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     order = float(integrator.order)
     dtype = u0.dtype
     sample_offsets = jnp.arange(k_max)[:, None]
+    n_inner = _inner_stages(integrator)
 
     rtol_n, atol_n = _tolerances(integrator, rtol, atol, n)  # the error norm's, per state if asked
     f_b, fj_b, kappa_b, stages, initial_matrix = _step_functions(rhs, args, n, integrator, rtol, atol, low_rank_jacobian,
@@ -1186,7 +1200,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         last = s.h >= remaining * (1 - 1e-12)
         h = jnp.where(last, remaining, s.h)
         h = jnp.where(running, h, 1.0)  # finished lanes compute on a harmless step
-        u1, e, solved, interior, matrix = stages(s, h, running)
+        u1, e, solved, interior, matrix, inner = stages(s, h, running)
         scale = atol_n + rtol_n * jnp.maximum(jnp.abs(s.u), jnp.abs(u1))
         err = jnp.sqrt(jnp.mean((e / scale) ** 2, axis=0))
         finite = jnp.isfinite(err) & jnp.all(jnp.isfinite(u1), axis=0) & solved
@@ -1250,7 +1264,8 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             # the matrix in use, kept whether the step is accepted or not, and whether its Newton failed
             matrix=None if matrix is None else (*matrix, running & ~solved),
         )
-        return new, (theta, ends), write, (accept, s.t, h, s.next_sample)
+        inner = jnp.zeros((n_inner, n, batch), dtype) if inner is None else inner
+        return new, (theta, ends), write, (accept, s.t, h, s.next_sample, inner)
 
     budget = integrator.max_steps if max_steps is None else max_steps
 
@@ -1263,20 +1278,21 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
 
     group = 0 if trace_steps else integrator.steps_per_write  # a trace records step by step
 
-    def put_record(rec, lanes, accepted, t, h, nxt, u):
-        """The accepted attempts among (G, B) ones (with u (G, n, B) their end states) into the
-        record, each lane at its count of accepted steps."""
+    def put_record(rec, lanes, accepted, t, h, nxt, inner, u):
+        """The accepted attempts among (G, B) ones (with u (G, n, B) their end states, inner
+        (G, S, n, B) their inner stages) into the record, each lane at its count of accepted steps."""
         count = (lanes.num_steps - lanes.num_rejected)[None] + jnp.cumsum(accepted, axis=0) - 1
         slot = jnp.where(accepted, count, record_steps)
         at = lambda a, x: a.at[slot, lane_index[:, 0][None]].set(x, mode="drop")  # noqa: E731
-        return at(rec[0], t), at(rec[1], h), at(rec[2], nxt), at(rec[3], jnp.swapaxes(u, 1, 2))
+        return (at(rec[0], t), at(rec[1], h), at(rec[2], nxt), at(rec[3], jnp.swapaxes(u, 1, 2)),
+                at(rec[4], jnp.transpose(inner, (0, 3, 1, 2))))
 
     def body(carry):
         lanes, buf, it, trace, rec = carry
         if not group:
-            new, (theta, ends), write, (acc, t_a, h_a, nxt_a) = step(lanes)
+            new, (theta, ends), write, (acc, t_a, h_a, nxt_a, z_a) = step(lanes)
             if record_steps:
-                rec = put_record(rec, lanes, acc[None], t_a[None], h_a[None], nxt_a[None], ends[2][None])
+                rec = put_record(rec, lanes, acc[None], t_a[None], h_a[None], nxt_a[None], z_a[None], ends[2][None])
             buf = write_samples(buf, _hermite(theta, ends), write)
             it = it + 1
         else:
@@ -1290,9 +1306,9 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             drop = n_samples + 1 + jnp.arange(group * k_max).reshape(group, k_max, 1)
             init = (lanes, jnp.zeros((), jnp.int32), it, jnp.zeros((group, k_max, 1, batch), dtype),
                     jnp.zeros((group, 4, n, batch), dtype), jnp.broadcast_to(drop, (group, k_max, batch)).astype(jnp.int32),
-                    # the attempts' (accepted, t, h, next sample) for the record
+                    # the attempts' (accepted, t, h, next sample, inner stages) for the record
                     (jnp.zeros((group, batch), bool), jnp.zeros((group, batch), dtype), jnp.ones((group, batch), dtype),
-                     jnp.zeros((group, batch), jnp.int32)) if record_steps else None)
+                     jnp.zeros((group, batch), jnp.int32), jnp.zeros((group, n_inner, n, batch), dtype)) if record_steps else None)
 
             def inner_cond(c):
                 s, j, i = c[:3]
@@ -1323,7 +1339,8 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
 
     trace = (jnp.full((batch, trace_steps), jnp.nan, dtype), jnp.full((batch, trace_steps, n), jnp.nan, dtype)) if trace_steps else None
     rec = (jnp.zeros((record_steps, batch), dtype), jnp.ones((record_steps, batch), dtype),
-           jnp.zeros((record_steps, batch), jnp.int32), jnp.zeros((record_steps, batch, n), dtype)) if record_steps else None
+           jnp.zeros((record_steps, batch), jnp.int32), jnp.zeros((record_steps, batch, n), dtype),
+           jnp.zeros((record_steps, batch, n_inner, n), dtype)) if record_steps else None
     lanes, buf, _, trace, rec = jax.lax.while_loop(cond, body, (lanes, buf, jnp.zeros((), jnp.int32), trace, rec))
     status = jnp.where(lanes.status == _RUNNING, FAILED, lanes.status)
     step_t, step_u = trace if trace_steps else (None, None)
@@ -1415,16 +1432,16 @@ def _zero_cotangent(x):
 def _reverse_bwd(static: _ReverseStatic, res, cts):
     """The discrete adjoint. With lam the cotangent of a lane's state at the end of its current
     step, for its accepted steps from the last to the first: replay the step from its recorded
-    start (same h, same stages: the Newton matrix from the start's Jacobian, the same iterations),
-    take the VJP of (step end, the samples it wrote) on (lam, the samples' cotangents), and carry
-    lam to the step's start and the rest to the arrays the rhs closes over. The step's last
-    stage is its recorded end (Kvaerno's methods are stiffly accurate), so the replay iterates
-    only the stages before it; the last one's cotangent still goes through its staggered
-    iterations, linearised at that recorded end, as forward mode's tangent is. The step sizes and
+    start (same h, the Newton matrix from the start's Jacobian, the recorded stages: the last
+    is the recorded end, Kvaerno's methods being stiffly accurate, so no Newton iterations), take
+    the VJP of (step end, the samples it wrote) on (lam, the samples' cotangents), and carry
+    lam to the step's start and the rest to the arrays the rhs closes over. Each stage's
+    cotangent goes through its staggered iterations linearised at the recorded stage, as forward
+    mode's tangent is at the converged one. The step sizes and
     iteration matrices are held fixed, as under forward mode, so this is the transpose of the
     forward-mode tangent map (an implicit stage's cotangent by the transpose of its staggered
     iterations, :func:`_staggered_newton`)."""
-    (u0, t0, h0, rhs_k, args, hooks_k, cols), (rec_t, rec_h, rec_next, rec_u), count, need = res
+    (u0, t0, h0, rhs_k, args, hooks_k, cols), (rec_t, rec_h, rec_next, rec_u, rec_z), count, need = res
     ys_bar = cts[0]
     batch, n = u0.shape
     dtype = u0.dtype
@@ -1438,7 +1455,7 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
     want_u0, want_k, want_args = (x is not None for x in need)
     cap = static.record_steps
 
-    def replay(u, rk, a, t, h, nxt, active, end):
+    def replay(u, rk, a, t, h, nxt, active, known):
         rhs = lambda tt, uu, aa: static.rhs(tt, uu, aa, *rk)  # noqa: E731
         f_b, fj_b, _, stages, _ = _step_functions(rhs, a, n, integ, static.rtol, static.atol, lr, sw, block, dtype,
                                                static.low_rank_support, jac, bl)
@@ -1447,7 +1464,7 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
         zeros = jnp.zeros((batch,), dtype)
         s = _Lanes(t=t, u=u, f=f0, dfdt=dfdt0, jac=jac0, h=h, inv_err_prev=zeros, rejected_last=zeros, next_sample=nxt,
                    status=nxt, num_steps=nxt, num_rejected=nxt)
-        u1 = stages(s, h, active, end)[0]
+        u1 = stages(s, h, active, known)[0]
         last = h >= (t_end - t) * (1 - 1e-12)
         t1 = jnp.where(last, t_end, t + h)
         f1 = f_b(t1, u1, a)
@@ -1469,6 +1486,8 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
         # The record holds each step's end; its start is the end of the step before (u0 for the first).
         u = jnp.where((active & (k > 0))[None], rec_u[jnp.maximum(k - 1, 0)].T, u_safe)
         end = jnp.where(active[None], rec_u[k].T, u_safe)
+        inner = jnp.where(active[None, None], jnp.transpose(rec_z[k], (1, 2, 0)), u_safe[None])  # (S, n, B)
+        known = (*(inner[j] for j in range(inner.shape[0])), end)
         primals = [u] + ([rhs_k] if want_k else []) + ([args] if want_args else [])
 
         def fn(*xs):
@@ -1476,7 +1495,7 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
             uu = xs.pop(0)
             rk = xs.pop(0) if want_k else rhs_k
             a = xs.pop(0) if want_args else args
-            return replay(uu, rk, a, t, h, nxt, active, end)
+            return replay(uu, rk, a, t, h, nxt, active, known)
 
         (u1, smp), vjp_fn, (idx, inside) = jax.vjp(fn, *primals, has_aux=True)
         got = ys_bar[lanes_idx[None], jnp.minimum(idx, static.n_samples)]  # (K, B, n)
