@@ -710,17 +710,20 @@ def _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts, slopes
     return dz
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3, 4))
-def _staggered_newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts,
-                      b_consts, live, known=None):
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3, 4, 5))
+def _staggered_newton(f, kappa, balance, integrator, support, jac, z, base, t_i, hg, sc, m_inv, correction, args, f_consts,
+                      k_consts, b_consts, j_consts, live, known=None):
     """:func:`_newton`, whose tangent is not that of its iterations but the staggered one (as
     CVODES's staggered corrector): after the stage has converged to z*,
     ``integrator.sensitivity_iterations`` iterations of the linearised stage equation at z*,
     dz - dbase - d(hg) f - hg (J(z*) dz + f_args dargs + ...) = 0, with the same iteration
     matrix, from the predictor's tangent. The primal solve carries no tangents.
-    ``known``: the converged stage z* itself, if already known (the reverse pass's replay of a
-    stiffly accurate method's last stage, which is the step's recorded end): no Newton
-    iterations then, only the tangent (its own tangent is not used)."""
+    ``jac``: the hand-formed Jacobian, ``jac(t, z, args, *j_consts) -> (n, n, B)``, or None (the
+    rhs's linearisation at z*). With it, J(z*) dz is that matrix's product, whose transpose in
+    reverse mode is a mat-vec instead of a VJP of the rhs (the same to rounding).
+    ``known``: the converged stage z* itself, if already known (the reverse pass's replay of an
+    accepted step takes its stages from the record): no Newton iterations then, only the
+    tangent (its own tangent is not used)."""
     if known is not None:
         return known, jnp.ones(hg.shape, bool)
     return _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts,
@@ -749,24 +752,28 @@ def _jvp_nonzero(fun, primals, tangents):
     return jax.jvp(along, [leaves[i] for i in live], [dleaves[i] for i in live])
 
 
-def _staggered_newton_jvp(f, kappa, balance, integrator, support, primals, tangents):
+def _staggered_newton_jvp(f, kappa, balance, integrator, support, jac, primals, tangents):
     # Symbolic zeros: most of the arguments (the excitation table, often the time) have no
     # tangent, and instantiating zeros the size of the table at every stage would cost more
     # than the tangent itself.
     if integrator.matrix_reuse_factor is not None:
         raise ValueError("FusedSolver(matrix_reuse_factor=...) is for solves that are not differentiated: a stage's "
                          "tangent takes sensitivity_iterations iterations with the reused matrix")
-    z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, live, known = primals
-    dz0, dbase, dt_i, dhg, _, _, _, dargs, df_consts, _, _, _, _ = tangents
-    z, good = _staggered_newton.fun(f, kappa, balance, integrator, support, z0, base, t_i, hg, sc, m_inv, correction, args,
-                                    f_consts, k_consts, b_consts, live, known)
+    z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, j_consts, live, known = primals
+    dz0, dbase, dt_i, dhg, _, _, _, dargs, df_consts, _, _, _, _, _ = tangents
+    z, good = _staggered_newton.fun(f, kappa, balance, integrator, support, jac, z0, base, t_i, hg, sc, m_inv, correction, args,
+                                    f_consts, k_consts, b_consts, j_consts, live, known)
     fz, f_others = _jvp_nonzero(lambda tt, aa, cc: f(tt, z, aa, *cc), (t_i, args, f_consts), (dt_i, dargs, df_consts))
     forcing = jnp.zeros_like(z) if _is_zero(dbase) else dbase
     if not _is_zero(dhg):
         forcing = forcing + dhg * fz
     if f_others is not None:
         forcing = forcing + hg * f_others
-    _, jac_z = jax.linearize(lambda zz: f(t_i, zz, args, *f_consts), z)
+    if jac is None:
+        _, jac_z = jax.linearize(lambda zz: f(t_i, zz, args, *f_consts), z)
+    else:  # the hand-formed Jacobian at z (n, n, B): its transpose is a mat-vec, not a VJP of the rhs
+        jz = jax.lax.stop_gradient(jac(t_i, z, args, *j_consts))
+        jac_z = lambda w: jnp.einsum("ijb,jb->ib", jz, w)  # noqa: E731
     w = jnp.zeros_like(z) if _is_zero(dz0) else dz0
     for _ in range(integrator.sensitivity_iterations):
         r = w - forcing - hg * jac_z(w)
@@ -945,6 +952,12 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
     invert = inverse if linear_block is None else (lambda w: block_inverse(w, linear_block))
 
     fj_b = jax.vmap(value_and_frozen_jacobians, in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
+    # The hand-formed Jacobian for the stages' tangents, in reverse mode only: there the transpose
+    # of its product is a mat-vec where the rhs's linearisation would transpose to a VJP of the
+    # rhs (the design gradient 1.085x as fast); under forward mode's 7 tangents the linearisation
+    # costs less than forming J at every stage (0.90x) (benchmarks/README.md, "2026-12-24, late").
+    jb_b = None if jacobian is None or integrator.differentiation != "reverse" else jax.vmap(
+        jacobian, in_axes=(0, 1, 0), out_axes=2)  # (n, n, B)
     lr_b = None if low_rank_jacobian is None else jax.vmap(
         lambda u, a: jax.lax.stop_gradient(low_rank_jacobian(u, a)), in_axes=(1, 0), out_axes=(1, 2, 2))
     if low_rank_switches is None and low_rank_jacobian is not None:
@@ -1027,6 +1040,7 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
         # stage (a custom_jvp, to which the functions' closed-over values, the parameters among
         # them, are passed as explicit arguments).
         f_c, f_consts = jax.closure_convert(f_b, s.t, s.u, args)
+        j_c, j_consts = (None, ()) if jb_b is None else jax.closure_convert(jb_b, s.t, s.u, args)
         k_c, k_consts = (None, ()) if kappa_b is None else jax.closure_convert(kappa_b, s.u, args)
         b_c, b_consts = (None, ()) if balance_b is None or correction is None else jax.closure_convert(
             balance_b, correction[0], correction[0], args)
@@ -1043,8 +1057,9 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
             t_i = s.t + float(tab.c[i - 1]) * h
             sc = atol + rtol * jnp.abs(s.u)
 
-            z, good = _staggered_newton(f_c, k_c, b_c, integrator, low_rank_support, z, base, t_i, hg, sc, m_inv, correction,
-                                        args, f_consts, k_consts, b_consts, running, None if known is None else known[i - 1])
+            z, good = _staggered_newton(f_c, k_c, b_c, integrator, low_rank_support, j_c, z, base, t_i, hg, sc, m_inv,
+                                        correction, args, f_consts, k_consts, b_consts, j_consts, running,
+                                        None if known is None else known[i - 1])
             zs.append(z)
             # k_i from the stage equation itself (no extra evaluation): k = (z - base) / (h gamma).
             # (Its tangent so too: from the linearisation, dk = J dz + ..., the stiff J multiplies
