@@ -56,14 +56,16 @@ start (t, h, next sample), implicit stages and end state of every accepted step 
 the backward pass replays the accepted steps from the last to the first, each from its start (the
 end of the step before) with the same h and Newton matrix, its stages taken from the record (the
 last stage of these stiffly accurate methods is the recorded end), so with no Newton iterations,
-and takes the VJP of (its end state, the samples it wrote), carrying the state's cotangent back step by step and summing the cotangents of
-whatever the rhs closes over. An implicit stage's cotangent is then the transpose of its
-staggered iterations, which JAX derives from :func:`_staggered_newton`'s tangent rule, so the
+and takes the VJP of (its end state, the samples it wrote), carrying the state's cotangent back
+step by step and summing the cotangents of whatever the rhs closes over. An implicit stage's
+cotangent is then the transpose of its staggered iterations (their J^T products by the
+hand-formed Jacobian, where the solve has one), which JAX derives from
+:func:`_staggered_newton`'s tangent rule, so the
 gradient is the transpose of forward mode's tangent map along the same steps (tested equal to
 rounding). It costs one backward pass whatever the number of parameters, and memory for the
 record: per lane ``reverse_record_per_sample`` steps per sample plus 4096, 332 bytes each for the
-13-state model with Kvaerno3 (41 MB per lane for a 300 s solve at the default; more accepted steps than that
-make the gradient NaN, which
+13-state model with Kvaerno3 (41 MB per lane for a 300 s solve at the default; more accepted
+steps than that make the gradient NaN, which
 :func:`wecjax.design.optimise` refuses with a hint). Such a solver has no forward mode (a
 ``custom_vjp``); :mod:`wecjax.design` uses forward mode for the default ``"forward"``.
 """
