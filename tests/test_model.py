@@ -9,7 +9,7 @@ import scipy.integrate
 
 import wecjax
 from wecjax import pto
-from helpers import calm, regular, sea
+from helpers import calm, exact_stick_slip, regular, sea
 
 
 class _CompressibleWithStorage(wecjax.Compressible):
@@ -133,6 +133,27 @@ def test_diffrax_matches_scipy_radau(params):
     assert np.max(np.abs(ys[:, 0] - ys_ref[:, 0])) < 1e-5  # X [m]
     assert np.max(np.abs(ys[:, names.index("P_A")] - ys_ref[:, names.index("P_A")])) < 1e3  # [Pa] of ~1e7
     assert np.max(np.abs(ys[:, 0])) > 0.3  # it moved
+
+
+def test_incompressible_matches_an_exact_event_driven_stick_slip_solution(params):
+    """Incompressible against an independent exact switched solution (tests/helpers.py: numpy,
+    scipy DOP853, stick and release located as events) on the same sea: its regularised stick
+    may move X by at most stick_velocity * stick_time = 1e-6 m per stop, and outside the stick
+    band its velocity is the exact one (a model that, inside the band, slid with the resistance
+    of the direction the force pushes was 0.75 mm and 2.2 mm/s off over 200 s)."""
+    t1 = 60.0
+    exc = sea(params, t1=t1)
+    model = wecjax.Incompressible()
+    sol = wecjax.simulate(params, exc, t1=t1, model=model, save_dt=0.01, rtol=1e-9, atol=1e-9, max_steps=400_000).raise_for_status()
+    ys = np.asarray(sol.ys)
+    ref = exact_stick_slip(params, exc, t1, np.asarray(sol.ts))
+    stops = np.sum((ref[1:, 1] == 0) & (ref[:-1, 1] != 0))
+    assert stops >= 8 and np.max(np.abs(ref[:, 0])) > 1.0  # it stuck and slid, many times
+    assert np.max(np.abs(ys[:, 0] - ref[:, 0])) < 2e-6 * stops
+    sliding = (np.abs(ys[:, 1]) > model.stick_velocity) & (np.abs(ref[:, 1]) > model.stick_velocity)
+    assert np.max(np.abs(ys[sliding, 1] - ref[sliding, 1])) < 1e-4
+    # Every sample the exact solution holds still, the model is stuck or within the band.
+    assert np.all(np.abs(ys[ref[:, 1] == 0, 1]) < model.stick_velocity)
 
 
 def test_incompressible_is_the_infinite_bulk_modulus_limit(params):

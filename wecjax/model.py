@@ -369,25 +369,32 @@ class Incompressible(AbstractModel):
     With rigid oil the chamber pressures are algebraic. Moving up (V > 0) chamber A delivers
     A_p V to HP through valve A1 and B sucks alpha A_p V from LP through B2, so
     P_A = P_HP + dp(A_p V), P_B = P_LP - dp(alpha A_p V) with dp the valves' pressure drop;
-    moving down, B delivers alpha A_p |V| to HP and A sucks A_p |V| from LP. At V = 0 the
-    PTO-plus-seal force can be anything in [R_down, R_up] with
-    R_up = A_p (P_HP - alpha P_LP) + F_c0 + F_s0 and R_down = A_p (P_LP - alpha P_HP) - F_c0 - F_s0:
-    the buoy is *blocked* while the rest of the force F = F_exc - C z - S X lies in that range.
+    moving down, B delivers alpha A_p |V| to HP and A sucks A_p |V| from LP. The PTO-plus-seal
+    resistance of each direction at speed |V| is R_up(|V|) and R_down(|V|); at V = 0 it can be
+    anything in [R_down(0), R_up(0)], with R_up(0) = A_p (P_HP - alpha P_LP) + F_c0 + F_s0 and
+    R_down(0) = A_p (P_LP - alpha P_HP) - F_c0 - F_s0: the buoy is *blocked* while the rest of
+    the force F = F_exc - C z - S X lies in that range.
 
-    Switched formulation (Karnopp 1985): inside the band |V| < ``stick_velocity`` with
-    R_down <= F <= R_up the buoy is stuck and V relaxes to 0 with time constant
-    ``stick_time`` (V ~ 1e-3 m/s at most, so X moves by under 1e-6 m); otherwise it slides
-    with the resistance of the direction it moves, or, inside the band, of the direction the
-    net force pushes it (evaluated at |V|, so the resistance is continuous at the band edge;
-    with the resistance evaluated at V = 0 instead, the buoy chattered on the band edge). The band only avoids deciding stick on an exact zero that a solver
-    never hits; tests show the model is the beta -> infinity limit of :class:`Compressible`.
-    During stick, reported pressures split the force linearly between the two valve limits
-    (P_A from P_LP to P_HP, P_B from P_HP to P_LP); they do not enter the dynamics.
+    The exact switched model: while V != 0 the buoy slides with the resistance of the direction
+    V has; at V = 0 it sticks while F is in the range and leaves in the direction F pushes it
+    otherwise. Here the slide is exactly that, everywhere (also inside the band below). Only
+    sticking is regularised (Karnopp 1985), since a solver never lands on V = 0: inside the band
+    |V| < ``stick_velocity`` with F between the threshold V is heading for at its speed and the
+    static one beyond zero (F <= R_up(V) for V > 0, F >= R_down(|V|) for V < 0) the buoy is
+    *stuck*: it decelerates at its exact rate, but no faster than |V| / ``stick_time`` (an
+    exponential approach to V = 0 that never overshoots it), so each stop ends within a few
+    ``stick_time`` of the exact one, with X differing from the exact stop by less than
+    stick_velocity * stick_time (1e-6 m at the defaults; tested against an event-driven exact
+    solution). During stick,
+    reported pressures split the force linearly between the two valve limits (P_A from P_LP to
+    P_HP, P_B from P_HP to P_LP); they do not enter the dynamics. Tests show the model is the
+    beta -> infinity limit of :class:`Compressible`.
     """
 
     name: ClassVar[str] = "incompressible"
     stick_velocity: float = 1e-3
     stick_time: float = 1e-3
+    rest_velocity: float = 1e-9
 
     def state_names(self, params):
         n = _radiation_states(params)
@@ -408,36 +415,49 @@ class Incompressible(AbstractModel):
         p_b = jnp.where(up, p_lp - drop_b, p_hp + drop_b)
         return p_a, p_b
 
+    def _resistance(self, direction, speed, p_hp, p_lp, params):
+        """The PTO-plus-seal force [N] (positive down) sliding in ``direction`` (+1 up, -1 down)
+        at ``speed`` = |V| >= 0: F_m at the valve-loaded pressures plus Stribeck friction."""
+        fr = params.friction
+        p_a, p_b = self._pressures(direction, speed, p_hp, p_lp, params)
+        seal = fr.viscous * direction * speed + direction * (fr.coulomb + fr.stribeck * jnp.exp(-speed / fr.stribeck_velocity))
+        return pto.pto_force(p_a, p_b, params.cylinder) + seal
+
     def _state(self, t, y, params, excitation):
         x, v, z, w_m, q_hp, q_lp = self._unpack(y, params)
-        cyl, fr = params.cylinder, params.friction
+        cyl = params.cylinder
         p_hp = pto.accumulator_pressure(q_hp, params.hp)
         p_lp = pto.accumulator_pressure(q_lp, params.lp)
         drive, dz = _hydro_forces(t, x, v, z, params, excitation)
-        static = fr.coulomb + fr.stribeck
-        r_up = pto.pto_force(p_hp, p_lp, cyl) + static
-        r_down = pto.pto_force(p_lp, p_hp, cyl) - static
-        in_band = jnp.abs(v) < self.stick_velocity
-        stuck = in_band & (drive >= r_down) & (drive <= r_up)
-        # Inside the band the direction is the net force's; the resistance is still evaluated
-        # at |V| so that it is continuous across the band edge (no chattering sliding mode).
-        direction = jnp.where(in_band, jnp.where(drive > r_up, 1.0, -1.0), jnp.sign(v))
         speed = jnp.abs(v)
+        zero = jnp.zeros_like(speed)
+        r_up0, r_down0 = self._resistance(1.0, zero, p_hp, p_lp, params), self._resistance(-1.0, zero, p_hp, p_lp, params)
+        r_up, r_down = self._resistance(1.0, speed, p_hp, p_lp, params), self._resistance(-1.0, speed, p_hp, p_lp, params)
+        # Stick: inside the band, F between the threshold of the direction V has (at its speed)
+        # and the static threshold beyond V = 0, where the exact model would stop and stay.
+        hi = jnp.where(v > 0, r_up, r_up0)
+        lo = jnp.where(v < 0, r_down, r_down0)
+        stuck = (speed < self.stick_velocity) & (drive >= lo) & (drive <= hi)
+        # Slide in the direction V has; from rest (|V| <= rest_velocity), the way the force pushes.
+        rest = self.rest_velocity
+        direction = jnp.where(v > rest, 1.0, jnp.where(v < -rest, -1.0, jnp.where(drive > r_up0, 1.0, -1.0)))
         p_a, p_b = self._pressures(direction, speed, p_hp, p_lp, params)
-        theta = jnp.clip((drive - r_down) / (r_up - r_down), 0.0, 1.0)
+        theta = jnp.clip((drive - r_down0) / (r_up0 - r_down0), 0.0, 1.0)
         p_a = jnp.where(stuck, p_lp + theta * (p_hp - p_lp), p_a)
         p_b = jnp.where(stuck, p_hp - theta * (p_hp - p_lp), p_b)
+        resistance = jnp.where(direction > 0, r_up, r_down)
         return dict(x=x, v=v, w_m=w_m, q_hp=q_hp, q_lp=q_lp, p_hp=p_hp, p_lp=p_lp, drive=drive, dz=dz,
-                    stuck=stuck, direction=direction, speed=speed, p_a=p_a, p_b=p_b)
+                    stuck=stuck, resistance=resistance, p_a=p_a, p_b=p_b)
 
     def rhs(self, t, y, args):
         params, excitation = args
         s = self._state(t, y, params, excitation)
-        cyl, body, fr = params.cylinder, params.body, params.friction
+        cyl, body = params.cylinder, params.body
         v = s["v"]
-        friction = fr.viscous * v + s["direction"] * (fr.coulomb + fr.stribeck * jnp.exp(-s["speed"] / fr.stribeck_velocity))
-        slide = s["drive"] - pto.pto_force(s["p_a"], s["p_b"], cyl) - friction - pto.end_stop_force(s["x"], v, params.end_stop)
-        dv = jnp.where(s["stuck"], -v / self.stick_time, slide / (body.mass + body.added_mass_inf))
+        slide = (s["drive"] - s["resistance"] - pto.end_stop_force(s["x"], v, params.end_stop)) / (body.mass + body.added_mass_inf)
+        # Stuck: the exact deceleration, but at most |V| / stick_time (never past V = 0).
+        bound = -v / self.stick_time
+        dv = jnp.where(s["stuck"], jnp.clip(slide, jnp.minimum(bound, 0.0), jnp.maximum(bound, 0.0)), slide)
         ap, alpha = cyl.piston_area, cyl.area_ratio
         v_up, v_down = jnp.maximum(v, 0.0), jnp.maximum(-v, 0.0)
         q_to_hp = ap * v_up + alpha * ap * v_down
