@@ -22,13 +22,15 @@ power) with ensemble means, standard deviations and Student-t confidence interva
 
 from __future__ import annotations
 
+import dataclasses
+
 import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import crossings, spectra, wear
+from . import blocked as blocked_periods, crossings, spectra, wear
 from .model import AbstractModel, Compressible
 from .params import WEC, traced_floats
 from . import batched
@@ -105,7 +107,8 @@ class WearSums(eqx.Module):
     sealed pressure [Pa] over crossings, per level; soft_*: the same, soft; reversals,
     soft_reversals: velocity zero crossings; sliding: int |V| dt [m]; ring: int P |V| dt [Pa m];
     pressure: int P dt [Pa s]; energy: int generator power dt [J]; psd: summed periodograms of
-    X [m^2 s/rad]; segments: how many; max_abs_x [m]; num_steps; result (SimulationResult code).
+    X [m^2 s/rad]; segments: how many; max_abs_x [m]; num_steps; result (SimulationResult code);
+    blocked: the blocked periods and their HFO (:class:`wecjax.blocked.BlockedSums`).
     """
 
     time: jax.Array
@@ -124,12 +127,29 @@ class WearSums(eqx.Module):
     max_abs_x: jax.Array
     num_steps: jax.Array
     result: jax.Array
+    blocked: blocked_periods.BlockedSums
+
+
+def sums_to_arrays(sums: WearSums) -> dict:
+    """The sums as a flat {name: numpy array} (``blocked_<field>`` for the blocked periods'), for
+    ``numpy.savez``; :func:`sums_from_arrays` inverts it."""
+    out = {f.name: np.asarray(getattr(sums, f.name)) for f in dataclasses.fields(WearSums) if f.name != "blocked"}
+    out.update({f"blocked_{f.name}": np.asarray(getattr(sums.blocked, f.name)) for f in dataclasses.fields(blocked_periods.BlockedSums)})
+    return out
+
+
+def sums_from_arrays(data) -> WearSums:
+    """A :class:`WearSums` from :func:`sums_to_arrays`' form (a dict or an ``np.load`` file);
+    KeyError names a missing field."""
+    blocked = blocked_periods.BlockedSums(**{f.name: data[f"blocked_{f.name}"] for f in dataclasses.fields(blocked_periods.BlockedSums)})
+    return WearSums(**{f.name: data[f.name] for f in dataclasses.fields(WearSums) if f.name != "blocked"}, blocked=blocked)
 
 
 def _zeros(n_levels, n_freq):
     z = jnp.zeros(())
     return WearSums(z, jnp.zeros(n_levels), jnp.zeros(n_levels), jnp.zeros(n_levels), jnp.zeros(n_levels),
-                    z, z, z, z, z, z, jnp.zeros(n_freq), z, z, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+                    z, z, z, z, z, z, jnp.zeros(n_freq), z, z, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
+                    blocked_periods.zeros(n_levels, n_freq))
 
 
 def _fold_chunk(sums, last_sign, alive, t_a, ts, ys, result, num_steps, params, exc, levels, model, s: StreamSettings):
@@ -182,6 +202,7 @@ def _fold_chunk(sums, last_sign, alive, t_a, ts, ys, result, num_steps, params, 
         max_abs_x=jnp.maximum(sums.max_abs_x, jnp.max(jnp.where(in_window, jnp.abs(x_safe[:-1]), 0.0))),
         num_steps=sums.num_steps + num_steps.astype(jnp.int32),
         result=jnp.where(sums.result == 0, result, sums.result).astype(jnp.int32),
+        blocked=blocked_periods.fold_blocked(sums.blocked, x_safe, v_safe, obs, in_window, segment_ok, params, s.sample_dt, levels),
     )
     return new, sign, ok
 
@@ -524,5 +545,39 @@ def monte_carlo(sums: WearSums, levels, *, wear_params: wear.WearParameters = we
         out["mean_pressure"] = np.where(counts > 0, get(sums.pressure_at_crossings).sum(axis=0) / counts, np.nan)
     seg = get(sums.segments)
     out["psd"] = get(sums.psd).sum(axis=0) / max(seg.sum(), 1)
+    out.update(_blocked_statistics(jax.tree_util.tree_map(get, sums.blocked), time, wear_params, level, per))
+    out["psd_blocked"] = get(sums.blocked.psd).sum(axis=0) / max(seg.sum(), 1)
     out["per_realization"] = per
+    return out
+
+
+def _blocked_statistics(b, time, wear_params, level, per) -> dict:
+    """The blocked periods' statistics (:mod:`wecjax.blocked`) from the good realizations' sums:
+    per-realization rates with intervals (added to ``per``), pooled medians and means."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        per["blocked_fraction"] = np.asarray(b.time) / time
+        per["blocked_period_rate"] = np.asarray(b.periods) / time
+        per["hfo_cycles_per_blocked_period"] = np.asarray(b.cycles) / np.asarray(b.periods)
+        per["blocked_crossing_rate"] = np.asarray(b.crossings) / time[:, None]
+        per["blocked_entry_rate"] = np.asarray(b.entry_positions) / time[:, None]
+        per["blocked_bore_wear_rate"] = np.asarray(wear.bore_wear_rate(np.asarray(b.pressure_at_crossings), time[:, None], wear_params))
+    out = {}
+    for name in ("blocked_fraction", "blocked_period_rate", "hfo_cycles_per_blocked_period", "blocked_crossing_rate", "blocked_bore_wear_rate",
+                 "blocked_entry_rate"):
+        values = per[name]
+        m, sd, half = confidence_interval(np.nan_to_num(values), level=level)
+        out[name], out[name + "_std"], out[name + "_ci"] = m, sd, half
+    periods, entries = float(np.sum(b.periods)), float(np.sum(b.entries))
+    hist = np.asarray(b.amplitude_hist).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out.update({
+            "blocked_periods": periods,
+            "hfo_amplitude_histogram": hist,
+            "hfo_amplitude_median": blocked_periods.histogram_median(hist),
+            "hfo_amplitude_mean": float(np.sum(b.amplitude_sum)) / periods,
+            "entry_amplitude_mean": float(np.sum(b.entry_amplitude)) / entries,
+            "entry_deceleration_mean": float(np.sum(b.entry_deceleration)) / entries,
+            "dead_band_mean": float(np.sum(b.dead_band)) / entries,
+            "blocked_exits": {v: float(c) for v, c in zip(blocked_periods.VALVES, np.asarray(b.exits).sum(axis=0))},
+        })
     return out

@@ -88,13 +88,13 @@ class StudySettings:
 
 def _save_batch(path: Path, sums: mc.WearSums):
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **{f.name: np.asarray(getattr(sums, f.name)) for f in dataclasses.fields(sums)})
+    np.savez(tmp, **mc.sums_to_arrays(sums))
     tmp.replace(path)  # atomic: a batch file is complete or absent
 
 
 def _load_batch(path: Path) -> mc.WearSums:
     with np.load(path) as data:
-        return mc.WearSums(**{f.name: data[f.name] for f in dataclasses.fields(mc.WearSums)})
+        return mc.sums_from_arrays(data)
 
 
 def _stack(parts):
@@ -110,7 +110,7 @@ def _task_inputs(settings: StudySettings, model_name: str):
 
 
 def _arrays(sums: mc.WearSums) -> dict:
-    return {f.name: np.asarray(getattr(sums, f.name)) for f in dataclasses.fields(sums)}
+    return mc.sums_to_arrays(sums)
 
 
 def _batch_task(settings: StudySettings, model_name: str, lo: int, hi: int) -> dict:
@@ -250,7 +250,7 @@ def run_study(settings: StudySettings, out: str | Path, *, progress=None, client
 
     def finished(task, data, seconds, together=1):
         name, lo, hi = task
-        _save_batch(paths[task], mc.WearSums(**data))
+        _save_batch(paths[task], mc.sums_from_arrays(data))
         note = f", {together} batches at once on {together} devices" if together > 1 else ""
         progress(f"[{name}] realizations {lo}-{hi - 1} done in {seconds:.0f} s ({time.perf_counter() - start:.0f} s elapsed{note})")
 
