@@ -40,7 +40,7 @@ from .simulate import SimulationResult, _cylinder_end_reached, _scaled_rhs, _sol
 from .waves import WaveComponents, excitation_history
 
 __all__ = ["StreamSettings", "WearSums", "wear_statistics", "ensemble_statistics", "sharded_ensemble_statistics", "monte_carlo",
-           "confidence_interval", "default_levels"]
+           "confidence_interval", "paired_ratio", "band_ratio", "default_levels", "sums_to_arrays", "sums_from_arrays"]
 
 
 def default_levels(params: WEC, spacing: float = 0.05):
@@ -508,6 +508,46 @@ def confidence_interval(samples, axis=0, level=0.95):
     return mean, std, half
 
 
+def paired_ratio(a, b, level: float = 0.95):
+    """The ratio mean(a) / mean(b) of paired samples (a_i, b_i from the same realization, e.g.
+    the same wave key under two models) and the half-width of its ``level`` confidence interval,
+    by the delta method: var(R) ~ (s_a^2 - 2 R s_ab + R^2 s_b^2) / (n mean(b)^2), Student-t. Pairing
+    removes the sea's variability that both share (the interval is much narrower than that of
+    two independent means)."""
+    from scipy import stats
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"paired_ratio needs two 1-d samples of one length, got shapes {a.shape} and {b.shape}")
+    n = a.shape[0]
+    ratio = a.mean() / b.mean()
+    if n < 2:
+        return float(ratio), float("inf")
+    cov = np.cov(a, b, ddof=1)
+    var = (cov[0, 0] - 2 * ratio * cov[0, 1] + ratio**2 * cov[1, 1]) / (n * b.mean() ** 2)
+    return float(ratio), float(stats.t.ppf(0.5 + level / 2, n - 1) * np.sqrt(max(var, 0.0)))
+
+
+def band_ratio(compressible: dict, incompressible: dict, *, lo: float, hi: float, key: str = "bore_wear_rate",
+               level: float = 0.95):
+    """The paired ratio (:func:`paired_ratio`) of ``key`` averaged over the bore levels in
+    [lo, hi] [m], between two :func:`monte_carlo` results of the same keys (e.g. the compressible
+    and the incompressible model): per realization, the level mean of each, over the
+    realizations that both solved. Returns (ratio, half-width)."""
+    levels = np.asarray(compressible["levels"])
+    band = (levels >= lo - 1e-12) & (levels <= hi + 1e-12)
+    if not band.any():
+        raise ValueError(f"no bore level in [{lo}, {hi}] m")
+    both = compressible["good"] & incompressible["good"]
+
+    def per(result):  # the good realizations' rows, for those good in both
+        rows = np.flatnonzero(result["good"])
+        keep = both[rows]
+        return np.asarray(result["per_realization"][key])[keep][:, band].mean(axis=1)
+
+    return paired_ratio(per(compressible), per(incompressible), level)
+
+
 def monte_carlo(sums: WearSums, levels, *, wear_params: wear.WearParameters = wear.WearParameters(), level: float = 0.95) -> dict:
     """Ensemble statistics from stacked per-realization sums (leading axis = realization).
 
@@ -535,7 +575,7 @@ def monte_carlo(sums: WearSums, levels, *, wear_params: wear.WearParameters = we
         "mean_power": get(sums.energy) / time,
         "max_abs_x": get(sums.max_abs_x),
     }
-    out = {"levels": levels, "n_realizations": int(good.sum()), "n_failed": int((~good).sum()), "confidence_level": level}
+    out = {"levels": levels, "n_realizations": int(good.sum()), "n_failed": int((~good).sum()), "confidence_level": level, "good": good}
     for name, values in per.items():
         m, sd, half = confidence_interval(values, level=level)
         out[name], out[name + "_std"], out[name + "_ci"] = m, sd, half

@@ -45,6 +45,11 @@ class StudyError(RuntimeError):
     pass
 
 
+# The HFO's spectral peak is looked for above this [rad/s]: above the wave band (0.25-2.5 rad/s)
+# and its first harmonic, below the lowest omega_min of the paper's cylinders (3.93 rad/s, L = 4 m).
+HFO_SEARCH_FROM = 3.0
+
+
 @dataclasses.dataclass(frozen=True)
 class StudySettings:
     """Everything that defines a study (and its fingerprint for resuming)."""
@@ -83,6 +88,8 @@ class StudySettings:
             solvers = {name: _solver(self, name) for name in ("compressible", "incompressible")}
             fields["fused_solver"] = {name: {f.name: getattr(solver, f.name) for f in dataclasses.fields(solver)}
                                       for name, solver in solvers.items()}
+        # What a batch file holds: a folder written by code with other sums is another study.
+        fields["sums"] = sorted(mc.sums_to_arrays(mc._zeros(1, 1)))
         return hashlib.sha256(json.dumps(fields, sort_keys=True, default=list).encode()).hexdigest()[:16]
 
 
@@ -308,8 +315,17 @@ def _summary(settings, results, levels, wall):
         "units": {"levels": "m", "bore_wear_rate": "m/s", "crossing_rate": "1/s", "mean_pressure": "Pa",
                   "ring_wear_rate": "m/s", "velocity_zero_crossing_rate": "1/s", "mean_power": "W", "wall_seconds": "s"},
     }
+    s["units"].update(blocked_fraction="-", hfo_amplitude_median="m", hfo_cycles_per_blocked_period="-", hfo_peak_omega="rad/s")
+    stream = _stream(settings)
+    s.update(_hfo_summary(c, levels, np.asarray(spectra.psd_frequencies(stream.samples_per_chunk, stream.sample_dt))))
     if "incompressible" in results:
         i = results["incompressible"]
+        s["blocked_fraction_incompressible"] = float(i["blocked_fraction"])
+        s["mid_stroke_ratio"] = list(mc.band_ratio(c, i, lo=-0.3, hi=0.3))
+        s["ratio_at_minus_0_02"] = list(mc.band_ratio(c, i, lo=-0.02, hi=-0.02))
+        s["units"]["blocked_fraction_incompressible"] = "-"
+        s["units"].update(mid_stroke_ratio="[compressible / incompressible bore wear over |X| <= 0.3 m, 95 % half-width]",
+                          ratio_at_minus_0_02="[the same at X = -0.02 m, 95 % half-width]")
         s["bore_wear_rate_incompressible"] = i["bore_wear_rate"].tolist()
         s["bore_wear_rate_incompressible_ci"] = i["bore_wear_rate_ci"].tolist()
         s["crossing_rate_incompressible"] = i["crossing_rate"].tolist()
@@ -323,6 +339,39 @@ def _summary(settings, results, levels, wall):
             "note": "[ours (Monte Carlo mean), paper] at X = -0.02 m, m/s",
         }
     return s
+
+
+def _hfo_summary(c: dict, levels, omega) -> dict:
+    """The blocked periods and HFO of one :func:`wecjax.montecarlo.monte_carlo` result (the
+    compressible model's), as summary.json reports them (:mod:`wecjax.blocked`)."""
+    from . import blocked
+
+    above = omega >= HFO_SEARCH_FROM
+    peak = float(omega[above][np.argmax(c["psd_blocked"][above])]) if np.any(c["psd_blocked"][above] > 0) else float("nan")
+    mid = np.abs(levels) <= 0.3 + 1e-12
+    spacing = float(levels[1] - levels[0])
+    predicted = blocked.predicted_crossing_rate(c["blocked_entry_rate"], spacing, c["hfo_amplitude_mean"], c["hfo_cycles_per_blocked_period"])
+    return {
+        "blocked_fraction": float(c["blocked_fraction"]),
+        "hfo_amplitude_median": float(c["hfo_amplitude_median"]),
+        "hfo_cycles_per_blocked_period": float(c["hfo_cycles_per_blocked_period"]),
+        "hfo_peak_omega": peak,
+        "hfo": {
+            "blocked_period_rate": float(c["blocked_period_rate"]),
+            "hfo_amplitude_mean": float(c["hfo_amplitude_mean"]),
+            "entry_deceleration_mean": float(c["entry_deceleration_mean"]),
+            "entry_amplitude_mean": float(c["entry_amplitude_mean"]),
+            "dead_band_mean": float(c["dead_band_mean"]),
+            "periods_ended_by_valve": c["blocked_exits"],
+            "blocked_crossing_rate_mid": float(np.mean(c["blocked_crossing_rate"][mid])),
+            "predicted_blocked_crossing_rate_mid": float(np.mean(np.nan_to_num(predicted)[mid])),
+            "crossing_rate_mid": float(np.mean(c["crossing_rate"][mid])),
+            "note": ("HFO amplitude: largest distance from the oil spring's equilibrium per blocked period, (m + A_inf) |dV/dt| / "
+                     "(K_fluid + S); entry amplitude: deceleration at entry / omega_n^2; dead band: (P_HP - P_LP) A_p (1 + alpha) / "
+                     "K_fluid at entry; crossing rates are means over |X| <= 0.3 m, the predicted one from the periods alone "
+                     "(wecjax.blocked.predicted_crossing_rate); see docs/hfo.md"),
+        },
+    }
 
 
 def _write_netcdf(path, results, settings, stream, param_table):
@@ -340,6 +389,10 @@ def _write_netcdf(path, results, settings, stream, param_table):
         for key in ("ring_wear_rate", "velocity_zero_crossing_rate", "mean_power", "mean_cylinder_pressure"):
             data[f"{key}_per_realization_{name}"] = (("realization_" + name,), r["per_realization"][key])
         data[f"psd_{name}"] = ("omega", np.asarray(r["psd"]))
+        data[f"psd_blocked_{name}"] = ("omega", np.asarray(r["psd_blocked"]))
+        for key in ("blocked_crossing_rate", "blocked_bore_wear_rate"):
+            data[f"{key}_{name}"] = ("level", np.asarray(r[key]))
+            data[f"{key}_ci_{name}"] = ("level", np.asarray(r[key + "_ci"]))
     ds = xr.Dataset(data, coords={"level": levels, "omega": omega})
     ds.attrs["settings"] = json.dumps(dataclasses.asdict(settings), default=list)
     ds.attrs["parameters"] = json.dumps(param_table)
@@ -387,10 +440,12 @@ def _plots(out, results, params, stream):
     wmin = float(pto.natural_frequency(pto.minimum_stiffness_position(params.cylinder), params.cylinder, params.oil.bulk_modulus,
                                        body.mass + body.added_mass_inf, body.hydrostatic_stiffness))
     fig, ax = plt.subplots(figsize=(8, 4))
-    keep = (omega >= 3.0) & (omega <= 25.0)
-    ax.plot(omega[keep], 1e6 * results["compressible"]["psd"][keep], label="compressible, high-passed at 3 rad/s")
-    ax.plot([wmin], [0.0], "ro", label=f"omega_min = {wmin:.2f} rad/s")
-    ax.set(xlabel="omega [rad/s]", ylabel="PSD [mm^2 s]", title="HFO spectrum of X")
+    keep = (omega >= HFO_SEARCH_FROM) & (omega <= 25.0)
+    c = results["compressible"]
+    ax.semilogy(omega[keep], 1e6 * c["psd_blocked"][keep], label="blocked periods only (V gated, over omega^2)")
+    ax.semilogy(omega[keep], 1e6 * c["psd"][keep], lw=0.8, alpha=0.7, label="whole record (X, high-passed)")
+    ax.axvline(wmin, color="r", lw=0.8, label=f"omega_min = {wmin:.2f} rad/s")
+    ax.set(xlabel="omega [rad/s]", ylabel="PSD [mm^2 s/rad]", title="HFO spectrum of X, compressible oil")
     ax.legend()
     fig.tight_layout()
     fig.savefig(out / "hfo_spectrum.png", dpi=120)
