@@ -244,14 +244,16 @@ def test_low_rank_jacobian_is_the_valve_part_of_the_jacobian():
                                    rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(valves)) + 1.0), err_msg=label)
 
 
-def test_hand_formed_jacobian_is_that_of_the_rhs():
+@pytest.mark.parametrize("air", [0.0, 0.01])
+def test_hand_formed_jacobian_is_that_of_the_rhs(air):
     """Compressible.jacobian against forward-mode AD of the whole rhs: at rest (every valve's
     pressure drop exactly zero, where jnp.maximum's derivative is one half), with valves A1 + B2
     open, A2 + B1 open, all shut, the buoy at rest in a stroke (friction's |V| at zero), and near
-    an end stop (its exponential large)."""
+    an end stop (its exponential large); for air-free oil and with 1 % entrained air (the
+    chamber rates then depend on the chamber pressures through beta_eff)."""
     from wecjax.model import Compressible
 
-    params = wecjax.reference_config()
+    params = eqx.tree_at(lambda p: p.oil.air_fraction, wecjax.reference_config(), air)
     model = Compressible()
     names = model.state_names(params)
     exc = wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(4.25, 9.5), params.body, 20.0)
@@ -293,3 +295,88 @@ def test_assemble_is_a_concatenation_under_vmap_and_jvp():
                                rtol=1e-15)
     with pytest.raises(ValueError, match="1-d"):
         assemble(jnp.ones((2, 2)))
+
+
+def test_effective_bulk_modulus_limits():
+    """pto.effective_bulk_modulus: beta exactly without air; with rigid oil (beta -> inf) the
+    polytropic air alone, -V / (dV/dP) of V(P) = x (p0/P)^(1/n) + 1 - x by central differences;
+    with real oil, to first order in P/beta of the same with the oil's volume (1 - x)(1 - P/beta)."""
+    oil = wecjax.Oil(density=850.0, kinematic_viscosity=4e-5, bulk_modulus=1.4e9)
+    p = jnp.array([2e5, 5e5, 2e6, 2e7, 4e7])
+    np.testing.assert_array_equal(np.asarray(pto.effective_bulk_modulus(p, oil)), 1.4e9)
+    p0 = pto.ATMOSPHERIC_PRESSURE
+    for x, n in ((0.01, 1.4), (0.2, 1.0)):
+        for beta in (1e30, 1.4e9):
+            mix = wecjax.Oil(density=850.0, kinematic_viscosity=4e-5, bulk_modulus=beta, air_fraction=x, air_polytropic_index=n)
+
+            def volume(pp):
+                return x * (p0 / pp) ** (1 / n) + (1 - x) * (1 - (pp - p0) / beta)
+
+            h = 1e-4 * np.asarray(p)
+            want = -volume(np.asarray(p)) / ((volume(np.asarray(p) + h) - volume(np.asarray(p) - h)) / (2 * h))
+            got = np.asarray(pto.effective_bulk_modulus(p, mix))
+            np.testing.assert_allclose(got, want, rtol=1e-6 if beta > 1e20 else 0.03)
+    # 1 % air: soft near the LP pressure, nearly the oil's at the HP pressure.
+    one = wecjax.Oil(density=850.0, kinematic_viscosity=4e-5, bulk_modulus=1.4e9, air_fraction=0.01)
+    lo, hi = (float(pto.effective_bulk_modulus(pp, one)) for pp in (5e5, 2e7))
+    assert lo < 0.2e9 and hi > 0.98 * 1.4e9
+
+
+def test_chamber_stiffness_is_fluid_stiffness_for_air_free_oil(params):
+    x = jnp.linspace(-2.0, 2.0, 9)
+    k = pto.chamber_stiffness(x, 1e7, 2e6, params.cylinder, params.oil)
+    np.testing.assert_allclose(np.asarray(k), np.asarray(pto.fluid_stiffness(x, params.cylinder, params.oil.bulk_modulus)), rtol=1e-14)
+
+
+def test_compressible_as_printed_differs_only_in_the_lower_chamber_volume(params):
+    """The diagnostic variant's rhs is Compressible's but for dP_B/dt, scaled by
+    V_B / V_B,printed = (V_B0 + alpha A_p X) / (V_B0 - alpha A_p X), the misprint of eq. 21."""
+    exc = sea(params, t1=20.0)
+    right, printed = wecjax.Compressible(), wecjax.CompressibleAsPrinted()
+    names = right.state_names(params)
+    y = right.initial_state(params).at[0].set(0.5).at[1].set(0.4)
+    a, b = np.asarray(right.rhs(1.0, y, (params, exc))), np.asarray(printed.rhs(1.0, y, (params, exc)))
+    i = names.index("P_B")
+    assert a[i] != 0
+    np.testing.assert_array_equal(np.delete(a, i), np.delete(b, i))
+    cyl = params.cylinder
+    vb0, s = float(cyl.chamber_volumes_at_rest[1]), float(cyl.area_ratio * cyl.piston_area) * 0.5
+    assert b[i] / a[i] == pytest.approx((vb0 + s) / (vb0 - s), rel=1e-12)
+
+
+def test_valve_dynamics_tends_to_instant_valves(params):
+    """CompressibleValveDynamics tends to Compressible as the valves' opening time, cracking and
+    opening pressures shrink together (measured over 40 s at Hs = 4.25 m: max |dX| 20 mm at
+    10 ms, 1e5 and 2e5 Pa; 2.0 mm at 1 ms, 1e4 and 2e4 Pa): an order of magnitude each decade."""
+    t1 = 40.0
+    exc = sea(params, t1=t1)
+    ref = np.asarray(wecjax.simulate(params, exc, t1=t1, save_dt=0.05, rtol=1e-8, atol=1e-8).raise_for_status().state("X"))
+    errors = []
+    for tau, crack in ((1e-2, 1e5), (1e-3, 1e4)):
+        model = wecjax.CompressibleValveDynamics(cracking_pressure=crack, opening_pressure=2 * crack, opening_time=tau)
+        sol = wecjax.simulate(params, exc, t1=t1, model=model, save_dt=0.05, rtol=1e-8, atol=1e-8, max_steps=400_000)
+        errors.append(np.max(np.abs(np.asarray(sol.raise_for_status().state("X")) - ref)))
+    assert errors[1] < 0.2 * errors[0] and errors[1] < 5e-3
+    assert errors[0] > 1e-3  # the dynamics are not negligible at the defaults' scale
+
+
+def test_valve_dynamics_passes_backflow_until_seated(params):
+    """A valve still open when its drop reverses passes oil backwards (s q(|dp|) sign(dp)); a
+    seated one passes none, and only a drop above its cracking pressure opens it."""
+    model = wecjax.CompressibleValveDynamics()
+    names = model.state_names(params)
+    y = model.initial_state(params)
+    p_hp = float(params.hp.initial_pressure)
+    y = y.at[names.index("P_A")].set(p_hp - 2e5).at[names.index("s_A1")].set(0.5)  # A1 half open, drop -0.2 MPa
+    drops, flows, _, _ = model._flows(y, params)
+    law = float(pto.valve_flow(2e5, params.valve, params.oil))
+    assert float(flows[0]) == pytest.approx(0.5 * law, rel=1e-9)  # oil from HP back into chamber A
+    assert float(flows[1]) == 0.0 and float(flows[2]) == 0.0 and float(flows[3]) == 0.0  # the others seated
+    rates = model.rhs(0.0, y, (params, calm(1.0)))
+    assert float(rates[names.index("s_A1")]) < 0  # closing
+    seated = y.at[names.index("s_A1")].set(0.0)
+    assert float(model.rhs(0.0, seated, (params, calm(1.0)))[names.index("s_A1")]) == 0.0
+    cracking = y.at[names.index("s_A1")].set(0.0).at[names.index("P_A")].set(p_hp + 0.5 * model.cracking_pressure)
+    assert float(model.rhs(0.0, cracking, (params, calm(1.0)))[names.index("s_A1")]) == 0.0  # below cracking: stays shut
+    opening = cracking.at[names.index("P_A")].set(p_hp + 2 * model.cracking_pressure)
+    assert float(model.rhs(0.0, opening, (params, calm(1.0)))[names.index("s_A1")]) > 0

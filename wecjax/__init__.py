@@ -12,6 +12,8 @@ from .hydro import HydroCoefficients as HydroCoefficients, from_capytaine as fro
 from .model import (
     AbstractModel as AbstractModel,
     Compressible as Compressible,
+    CompressibleAsPrinted as CompressibleAsPrinted,
+    CompressibleValveDynamics as CompressibleValveDynamics,
     Incompressible as Incompressible,
     LinearDamper as LinearDamper,
 )

@@ -7,14 +7,15 @@ and rings at omega_n(X) (paper Section 3, eq. 27) about its quasi-static equilib
 position where the oil spring balances the slowly varying wave force. Its distance from that
 equilibrium is, sample by sample,
 
-    delta = (m + A_inf) dV/dt / (K_fluid(X) + S)        [m],
+    delta = (m + A_inf) dV/dt / (K + S)                 [m],
 
-exact for the oscillator and computed from V alone (central differences of the samples,
+with K the oil spring at the chambers' pressures (K_fluid(X) of eq. 25 for air-free oil,
+:func:`wecjax.pto.chamber_stiffness`), exact for the linearised oscillator and computed from V (central differences of the samples,
 accurate to (omega dt)^2 / 6, 0.2 % at omega = 12 rad/s and dt = 0.01 s). At the start of a
 period V = 0, so delta there is the buoy's deceleration a over omega_n^2: the HFO's initial
 amplitude. The oscillation can stay shut only inside the dead band
 
-    (P_HP - P_LP) A_p (1 + alpha) / K_fluid(X)          [m],
+    (P_HP - P_LP) A_p (1 + alpha) / K                   [m],
 
 the travel that takes a chamber from one accumulator's pressure to the other's; it is clipped
 by a valve opening where it would leave it.
@@ -96,12 +97,20 @@ def valve_drops(obs: dict):
     return jnp.stack([p_a - p_hp, p_lp - p_a, p_b - p_hp, p_lp - p_b], axis=-1)
 
 
+def open_valves(obs: dict):
+    """(n, 4) whether each valve (:data:`VALVES`) is open: as the model reports it
+    (``valves_open``, models with valve dynamics), otherwise where its pressure drop is positive."""
+    if "valves_open" in obs:
+        return jnp.asarray(obs["valves_open"], bool)
+    return valve_drops(obs) > 0.0
+
+
 def blocked_samples(obs: dict):
     """Per sample, whether no oil flows through the cylinder: the buoy stuck (models reporting
     ``stuck``, the incompressible one), otherwise all four valves shut."""
     if "stuck" in obs:
         return jnp.asarray(obs["stuck"], bool)
-    return jnp.all(valve_drops(obs) <= 0.0, axis=-1)
+    return ~jnp.any(open_valves(obs), axis=-1)
 
 
 def _acceleration(v, dt: float):
@@ -122,7 +131,8 @@ def fold_blocked(sums: BlockedSums, x, v, obs: dict, in_window, segment_ok, para
     blocked = blocked_samples(obs)
     spring = "stuck" not in obs  # a model without an oil spring has no HFO: its delta and cycles are 0
     b = blocked[:-1] & blocked[1:] & in_window  # (n,) blocked intervals
-    stiffness = pto.fluid_stiffness(x, cyl, params.oil.bulk_modulus) + body.hydrostatic_stiffness
+    spring_k = pto.chamber_stiffness(x, obs["P_A"], obs["P_B"], cyl, params.oil)
+    stiffness = spring_k + body.hydrostatic_stiffness
     accel = _acceleration(v, dt)
     delta = (body.mass + body.added_mass_inf) * jnp.abs(accel) / stiffness * spring  # (n + 1,)
     was_open = sums.open > 0
@@ -147,8 +157,8 @@ def fold_blocked(sums: BlockedSums, x, v, obs: dict, in_window, segment_ok, para
     bins = jnp.clip(jnp.searchsorted(edges, jnp.log10(jnp.maximum(amp, 1e-30)), side="right") - 1, 0, edges.shape[0] - 2)
     hist = jnp.zeros(edges.shape[0] - 1).at[bins].add(closed.astype(jnp.float64))
     e = entry.astype(jnp.float64)
-    dead = (obs["P_HP"] - obs["P_LP"]) * cyl.piston_area * (1.0 + cyl.area_ratio) / pto.fluid_stiffness(x, cyl, params.oil.bulk_modulus)
-    opened = (valve_drops(obs)[1:] > 0.0) & exit_[:, None]  # the valves open at the end of each period
+    dead = (obs["P_HP"] - obs["P_LP"]) * cyl.piston_area * (1.0 + cyl.area_ratio) / spring_k
+    opened = open_valves(obs)[1:] & exit_[:, None]  # the valves open at the end of each period
     p = jnp.maximum(obs["P_A"], obs["P_B"])
     x_safe = jnp.where(jnp.isfinite(x), x, 0.0)
     bw = b.astype(jnp.float64)

@@ -62,6 +62,8 @@ REFERENCE_SOURCES: dict[str, tuple[float, str, str]] = {
     "oil.density": (850.0, "kg/m^3", "WEC-Sim RM3 hydraulic PTO example; mineral oil VG32-46"),
     "oil.kinematic_viscosity": (4e-5, "m^2/s", "VG32-46 oil at ~40 C (3-5e-5)"),
     "oil.bulk_modulus": (1.4e9, "Pa", "paper, Section 2 and Fig. 5 (Table 1 alone needs 1.0e9; docs/decisions.md)"),
+    "oil.air_fraction": (0.0, "-", "air-free oil, as the paper (docs/hfo.md measures entrained air)"),
+    "oil.air_polytropic_index": (1.4, "-", "adiabatic air bubbles (used only with oil.air_fraction > 0)"),
     "valve.diameter": (0.05, "m", "chosen: pressure drop ~0.2 MPa at the peak flow 0.04 m^3/s"),
     "valve.discharge_coefficient": (0.7, "-", "Simscape orifice default"),
     "valve.transition_reynolds": (100.0, "-", "chosen (Simscape critical Re ~ 12; Borutzky et al. use 10-100)"),

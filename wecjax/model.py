@@ -3,6 +3,8 @@
 Three models share the buoy and radiation; they differ in the power take-off:
 
 * :class:`Compressible` — the paper's 13-state model (eqs. 7-22, typos fixed; SPEC section 1).
+* :class:`CompressibleAsPrinted` — a diagnostic: eq. 21's misprinted lower-chamber volume.
+* :class:`CompressibleValveDynamics` — check valves with cracking pressure and opening time.
 * :class:`Incompressible` — Falcao (2007): no chamber pressures; the buoy sticks (V = 0) while
   the net force cannot open the valves. A switched (Karnopp 1985) formulation, see the class.
 * :class:`LinearDamper` — a linear PTO F = c V + k X, for validation against the frequency domain.
@@ -24,7 +26,7 @@ from . import pto
 from .params import WEC
 from .waves import ExcitationHistory
 
-__all__ = ["AbstractModel", "Compressible", "Incompressible", "LinearDamper", "LinearBlock", "assemble"]
+__all__ = ["AbstractModel", "Compressible", "CompressibleAsPrinted", "CompressibleValveDynamics", "Incompressible", "LinearDamper", "LinearBlock", "assemble"]
 
 
 class LinearBlock(NamedTuple):
@@ -222,7 +224,8 @@ class Compressible(AbstractModel):
         Used by the fused integrator to correct its Newton matrix when valves switch."""
         i_pa, i_pb, i_hp, i_lp = self._valve_states(params)
         va, vb = pto.chamber_volumes(y[0], params.cylinder)
-        ka, kb = params.oil.bulk_modulus / va, params.oil.bulk_modulus / vb
+        p_a, p_b = y[i_pa], y[i_pb]
+        ka, kb = pto.effective_bulk_modulus(p_a, params.oil) / va, pto.effective_bulk_modulus(p_b, params.oil) / vb
         a = jnp.zeros((y.shape[0], 4), y.dtype)
         a = a.at[i_pa, 0].set(-ka).at[i_hp, 0].set(1.0)  # A1: flow out of A into HP
         a = a.at[i_pa, 1].set(ka).at[i_lp, 1].set(-1.0)  # A2: out of LP into A
@@ -253,8 +256,8 @@ class Compressible(AbstractModel):
         p_lp, (dp_lp,) = pto.accumulator_pressure(q_lp, params.lp), d(lambda q: pto.accumulator_pressure(q, params.lp), q_lp)
         k_a1, k_a2, k_b1, k_b2 = self.low_rank_switches(y, params)[0]  # the valves' slopes dq/d(dp)
         q_a1, q_a2, q_b1, q_b2 = self._valve_flows(p_a, p_b, p_hp, p_lp, params)
-        rates = lambda xx, vv, qa, qb: jnp.stack(pto.chamber_pressure_rates(xx, vv, qa, qb, cyl, oil))  # noqa: E731
-        ra_x, ra_v, ra_qa, ra_qb = d(rates, x, v, q_a1 + q_a2, q_b1 + q_b2)  # each (dP_A/dt, dP_B/dt)
+        rates = lambda xx, vv, qa, qb, pa, pb: jnp.stack(pto.chamber_pressure_rates(xx, vv, qa, qb, pa, pb, cyl, oil))  # noqa: E731
+        ra_x, ra_v, ra_qa, ra_qb, ra_pa, ra_pb = d(rates, x, v, q_a1 + q_a2, q_b1 + q_b2, p_a, p_b)  # each (dP_A/dt, dP_B/dt)
         mass = body.mass + body.added_mass_inf
         fe_x, fe_v = d(lambda xx, vv: pto.end_stop_force(xx, vv, params.end_stop), x, v)
         (ff_v,) = d(lambda vv: pto.friction_force(vv, params.friction), v)
@@ -263,9 +266,9 @@ class Compressible(AbstractModel):
         (qm_w,) = d(lambda w: pto.motor_flow(w, params.motor), w_m)
         # The shared scalars written once (assemble), so the matrix below only reads them.
         sh = assemble(k_a1, k_a2, k_b1, k_b2, dp_hp, dp_lp, ra_x, ra_v, ra_qa[0], ra_qb[1], fe_x, fe_v, ff_v, fm_a, fm_b,
-                      mw_w, mw_hp, mw_lp, qm_w)
-        k_a1, k_a2, k_b1, k_b2, dp_hp, dp_lp, ra_xa, ra_xb, ra_va, ra_vb, ga, gb, fe_x, fe_v, ff_v, fm_a, fm_b, mw_w, mw_hp, mw_lp, qm_w = (
-            sh[i] for i in range(21))
+                      mw_w, mw_hp, mw_lp, qm_w, ra_pa[0], ra_pb[1])
+        (k_a1, k_a2, k_b1, k_b2, dp_hp, dp_lp, ra_xa, ra_xb, ra_va, ra_vb, ga, gb, fe_x, fe_v, ff_v, fm_a, fm_b, mw_w, mw_hp, mw_lp, qm_w,
+         ra_papa, ra_pbpb) = (sh[i] for i in range(23))
         zero = jnp.zeros_like(x)
         i_x, i_v, i_pa, i_pb, i_w, i_hp, i_lp = 0, 1, 2 + nr, 3 + nr, 4 + nr, 5 + nr, 6 + nr
         n = 7 + nr
@@ -282,8 +285,8 @@ class Compressible(AbstractModel):
                 row({i_x: (-body.hydrostatic_stiffness - fe_x) / mass, i_v: -(ff_v + fe_v) / mass, i_pa: -fm_a / mass,
                      i_pb: -fm_b / mass}, -rad.C / mass)]
         rows += [row({i_v: rad.B[r]}, rad.A[r]) for r in range(nr)]
-        rows += [row({i_x: ra_xa, i_v: ra_va, i_pa: -ga * (k_a1 + k_a2), i_hp: ga * k_a1 * dp_hp, i_lp: ga * k_a2 * dp_lp}),
-                 row({i_x: ra_xb, i_v: ra_vb, i_pb: -gb * (k_b1 + k_b2), i_hp: gb * k_b1 * dp_hp, i_lp: gb * k_b2 * dp_lp}),
+        rows += [row({i_x: ra_xa, i_v: ra_va, i_pa: ra_papa - ga * (k_a1 + k_a2), i_hp: ga * k_a1 * dp_hp, i_lp: ga * k_a2 * dp_lp}),
+                 row({i_x: ra_xb, i_v: ra_vb, i_pb: ra_pbpb - gb * (k_b1 + k_b2), i_hp: gb * k_b1 * dp_hp, i_lp: gb * k_b2 * dp_lp}),
                  row({i_w: mw_w, i_hp: mw_hp * dp_hp, i_lp: mw_lp * dp_lp}),
                  row({i_pa: k_a1, i_pb: k_b1, i_hp: -(k_a1 + k_b1) * dp_hp, i_w: -qm_w}),
                  row({i_pa: k_a2, i_pb: k_b2, i_lp: -(k_a2 + k_b2) * dp_lp, i_w: qm_w})]
@@ -324,7 +327,7 @@ class Compressible(AbstractModel):
             - pto.end_stop_force(x, v, params.end_stop)
         )
         dv = force / (body.mass + body.added_mass_inf)
-        dp_a, dp_b = pto.chamber_pressure_rates(x, v, q_a1 + q_a2, q_b1 + q_b2, cyl, params.oil)
+        dp_a, dp_b = pto.chamber_pressure_rates(x, v, q_a1 + q_a2, q_b1 + q_b2, p_a, p_b, cyl, params.oil)
         q_m = pto.motor_flow(w_m, params.motor)
         dw = pto.motor_acceleration(w_m, p_hp, p_lp, params.motor)
         return assemble(v, dv, dz, dp_a, dp_b, dw, -q_a1 - q_b1 - q_m, q_m - q_a2 - q_b2)
@@ -361,6 +364,109 @@ class Compressible(AbstractModel):
             "generator_power": params.motor.generator_damping * w_m**2,
             "omega_m": w_m,
         }
+
+
+class CompressibleAsPrinted(Compressible):
+    """A diagnostic variant, not a model to use: :class:`Compressible` with the lower chamber's
+    volume in dP_B/dt as the paper's state-space eq. 21 prints it, V_B = V_B0 - alpha A_p X, instead
+    of eq. 10's V_B0 + alpha A_p X (eq. 12 prints a third form, V_A0 + alpha A_p X). It answers
+    whether the misprint, had it been in the paper's code, could explain the paper's results
+    (docs/hfo.md). The oil-volume observable keeps the geometric volumes, so it is not conserved.
+    The fused integrator forms its Jacobian by autodiff for it (no hand-formed hooks)."""
+
+    name: ClassVar[str] = "compressible_as_printed"
+
+    low_rank_jacobian = AbstractModel.low_rank_jacobian
+    low_rank_switches = AbstractModel.low_rank_switches
+    low_rank_balance = AbstractModel.low_rank_balance
+    low_rank_support = AbstractModel.low_rank_support
+    jacobian = AbstractModel.jacobian
+
+    def rhs(self, t, y, args):
+        params, _ = args
+        dy = super().rhs(t, y, args)
+        i_pb = self._valve_states(params)[1]
+        cyl = params.cylinder
+        vb0 = cyl.chamber_volumes_at_rest[1]
+        floor = pto._VOLUME_FLOOR * vb0
+        right = jnp.maximum(pto.chamber_volumes(y[0], cyl)[1], floor)
+        printed = jnp.maximum(vb0 - cyl.area_ratio * cyl.piston_area * y[0], floor)
+        return dy.at[i_pb].multiply(right / printed)
+
+
+class CompressibleValveDynamics(AbstractModel):
+    """:class:`Compressible` with check valves that take time to open and close. State: X, V,
+    z (n), P_A, P_B, omega_m, Q_HP, Q_LP, s_A1, s_A2, s_B1, s_B2.
+
+    Each valve is a spring-loaded poppet whose opening s in [0, 1] (the fraction of its flow area)
+    follows its pressure drop dp (in the valve's forward direction) with a time constant:
+
+        ds/dt = (s*(dp) - s) / ``opening_time``,   s* = clip((dp - ``cracking_pressure``) / ``opening_pressure``, -eps, 1),
+
+    with eps = ``seat_margin``: a closing poppet is driven a little past its seat, so it reaches
+    s = 0 in a finite time (about opening_time ln(1 + 1/eps) from fully open) and stays seated
+    while s* <= 0. The flow is s q(|dp|) sign(dp), with q the orifice law of
+    :func:`wecjax.pto.valve_flow`: forward through an open valve above its cracking pressure,
+    and *backwards* through a valve that has not closed yet when the drop reverses, so that closure
+    can be abrupt (a valve that closes while oil flows back). As opening_time, cracking_pressure
+    and opening_pressure go to 0 it tends to :class:`Compressible` (tested). The fused integrator
+    forms its Jacobian by autodiff for it (no hand-formed hooks).
+    """
+
+    name: ClassVar[str] = "compressible_valve_dynamics"
+    cracking_pressure: float = 1e5  # Pa
+    opening_pressure: float = 2e5  # Pa beyond cracking to open fully
+    opening_time: float = 0.01  # s
+    seat_margin: float = 0.05  # -
+
+    def state_names(self, params):
+        return (*Compressible().state_names(params), "s_A1", "s_A2", "s_B1", "s_B2")
+
+    def _split(self, y, params):
+        n = 7 + _radiation_states(params)
+        return y[:n], y[n:]
+
+    def _flows(self, y, params):
+        """The valves' forward drops dp (4,) [Pa] and flows into the chambers (q_A1, q_A2, q_B1, q_B2) [m^3/s]."""
+        base, s = self._split(y, params)
+        _, _, _, p_a, p_b, _, q_hp, q_lp = Compressible()._unpack(base, params)
+        p_hp = pto.accumulator_pressure(q_hp, params.hp)
+        p_lp = pto.accumulator_pressure(q_lp, params.lp)
+        drops = jnp.stack(Compressible._valve_drops(p_a, p_b, p_hp, p_lp))
+        law = pto.valve_flow(jnp.abs(drops), params.valve, params.oil)
+        forward = jnp.maximum(s, 0.0) * jnp.sign(drops) * law
+        into = forward * jnp.array([-1.0, 1.0, -1.0, 1.0])  # A1, B1 leave their chamber; A2, B2 enter it
+        return drops, into, p_hp, p_lp
+
+    def rhs(self, t, y, args):
+        params, excitation = args
+        base, s = self._split(y, params)
+        x, v, z, p_a, p_b, w_m, q_hp, q_lp = Compressible()._unpack(base, params)
+        cyl, body = params.cylinder, params.body
+        drops, (q_a1, q_a2, q_b1, q_b2), p_hp, p_lp = self._flows(y, params)
+        hydro, dz = _hydro_forces(t, x, v, z, params, excitation)
+        force = hydro - pto.pto_force(p_a, p_b, cyl) - pto.friction_force(v, params.friction) - pto.end_stop_force(x, v, params.end_stop)
+        dv = force / (body.mass + body.added_mass_inf)
+        dp_a, dp_b = pto.chamber_pressure_rates(x, v, q_a1 + q_a2, q_b1 + q_b2, p_a, p_b, cyl, params.oil)
+        q_m = pto.motor_flow(w_m, params.motor)
+        dw = pto.motor_acceleration(w_m, p_hp, p_lp, params.motor)
+        target = jnp.clip((drops - self.cracking_pressure) / self.opening_pressure, -self.seat_margin, 1.0)
+        ds = (target - s) / self.opening_time
+        ds = jnp.where(s <= 0.0, jnp.maximum(ds, 0.0), ds)  # seated: only opening moves it
+        return assemble(v, dv, dz, dp_a, dp_b, dw, -q_a1 - q_b1 - q_m, q_m - q_a2 - q_b2, ds)
+
+    def initial_state(self, params):
+        return jnp.concatenate([Compressible().initial_state(params), jnp.zeros(4)])
+
+    def state_scale(self, params):
+        return jnp.concatenate([Compressible().state_scale(params), jnp.ones(4)])
+
+    def observables(self, t, y, params, excitation):
+        base, s = self._split(y, params)
+        out = Compressible().observables(t, base, params, excitation)
+        out["valve_opening"] = s
+        out["valves_open"] = s > 0.0
+        return out
 
 
 class Incompressible(AbstractModel):

@@ -106,7 +106,7 @@ class WearSums(eqx.Module):
     time: window length [s]; crossings, pressure_at_crossings: hard counts and sums of the
     sealed pressure [Pa] over crossings, per level; soft_*: the same, soft; reversals,
     soft_reversals: velocity zero crossings; sliding: int |V| dt [m]; ring: int P |V| dt [Pa m];
-    pressure: int P dt [Pa s]; energy: int generator power dt [J]; psd: summed periodograms of
+    pressure: int P dt [Pa s]; hp_pressure, lp_pressure: int P_HP dt, int P_LP dt [Pa s]; energy: int generator power dt [J]; psd: summed periodograms of
     X [m^2 s/rad]; segments: how many; max_abs_x [m]; num_steps; result (SimulationResult code);
     blocked: the blocked periods and their HFO (:class:`wecjax.blocked.BlockedSums`).
     """
@@ -121,6 +121,8 @@ class WearSums(eqx.Module):
     sliding: jax.Array
     ring: jax.Array
     pressure: jax.Array
+    hp_pressure: jax.Array
+    lp_pressure: jax.Array
     energy: jax.Array
     psd: jax.Array
     segments: jax.Array
@@ -148,7 +150,7 @@ def sums_from_arrays(data) -> WearSums:
 def _zeros(n_levels, n_freq):
     z = jnp.zeros(())
     return WearSums(z, jnp.zeros(n_levels), jnp.zeros(n_levels), jnp.zeros(n_levels), jnp.zeros(n_levels),
-                    z, z, z, z, z, z, jnp.zeros(n_freq), z, z, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
+                    z, z, z, z, z, z, z, z, jnp.zeros(n_freq), z, z, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
                     blocked_periods.zeros(n_levels, n_freq))
 
 
@@ -196,6 +198,8 @@ def _fold_chunk(sums, last_sign, alive, t_a, ts, ys, result, num_steps, params, 
         sliding=sums.sliding + jnp.sum(speed * dt),
         ring=sums.ring + jnp.sum(jnp.where(in_window, p_mid * speed, 0.0) * s.sample_dt),
         pressure=sums.pressure + jnp.sum(jnp.where(in_window, p_mid, 0.0) * s.sample_dt),
+        hp_pressure=sums.hp_pressure + jnp.sum(jnp.where(in_window, 0.5 * (obs["P_HP"][:-1] + obs["P_HP"][1:]), 0.0) * s.sample_dt),
+        lp_pressure=sums.lp_pressure + jnp.sum(jnp.where(in_window, 0.5 * (obs["P_LP"][:-1] + obs["P_LP"][1:]), 0.0) * s.sample_dt),
         energy=sums.energy + jnp.sum(0.5 * (gen[:-1] + gen[1:]) * dt),
         psd=sums.psd + psd,
         segments=sums.segments + segment_ok,
@@ -572,6 +576,8 @@ def monte_carlo(sums: WearSums, levels, *, wear_params: wear.WearParameters = we
         "soft_velocity_zero_crossing_rate": get(sums.soft_reversals) / time,
         "sliding_speed": get(sums.sliding) / time,
         "mean_cylinder_pressure": get(sums.pressure) / time,
+        "mean_hp_pressure": get(sums.hp_pressure) / time,
+        "mean_lp_pressure": get(sums.lp_pressure) / time,
         "mean_power": get(sums.energy) / time,
         "max_abs_x": get(sums.max_abs_x),
     }

@@ -88,11 +88,24 @@ class Cylinder(eqx.Module):
 
 
 class Oil(eqx.Module):
-    """Hydraulic oil. density [kg/m^3], kinematic_viscosity nu [m^2/s], bulk_modulus beta [Pa]."""
+    """Hydraulic oil.
+
+    Attributes:
+        density: rho [kg/m^3].
+        kinematic_viscosity: nu [m^2/s].
+        bulk_modulus: beta of the air-free oil [Pa].
+        air_fraction: volume fraction of free (entrained) air at atmospheric pressure [-]; 0
+            for air-free oil, whose bulk modulus is then beta at every pressure
+            (:func:`wecjax.pto.effective_bulk_modulus`).
+        air_polytropic_index: n of the air's compression, p V^n constant [-] (1 isothermal,
+            1.4 adiabatic).
+    """
 
     density: Scalar
     kinematic_viscosity: Scalar
     bulk_modulus: Scalar
+    air_fraction: Scalar = 0.0
+    air_polytropic_index: Scalar = 1.4
 
 
 class CheckValve(eqx.Module):
@@ -248,6 +261,10 @@ def validate(params: WEC) -> WEC:
     positive("oil.density", params.oil.density)
     positive("oil.kinematic_viscosity", params.oil.kinematic_viscosity)
     positive("oil.bulk_modulus", params.oil.bulk_modulus)
+    positive("oil.air_polytropic_index", params.oil.air_polytropic_index)
+    x = float(_value(params.oil.air_fraction))
+    if not 0 <= x < 1:
+        raise ParameterError(f"oil.air_fraction must be in [0, 1), got {x!r}")
     positive("valve.diameter", params.valve.diameter)
     positive("valve.discharge_coefficient", params.valve.discharge_coefficient)
     positive("valve.transition_reynolds", params.valve.transition_reynolds)

@@ -18,6 +18,8 @@ __all__ = [
     "accumulator_volume_at",
     "chamber_volumes",
     "chamber_pressure_rates",
+    "effective_bulk_modulus",
+    "chamber_stiffness",
     "pto_force",
     "friction_force",
     "end_stop_force",
@@ -33,6 +35,8 @@ __all__ = [
 # so a failing trajectory stays finite long enough for the solver to report it; simulate()
 # stops with "piston reached the cylinder end" well before that floor matters.
 _VOLUME_FLOOR = 1e-3
+_PRESSURE_FLOOR = 1e4  # Pa: where the effective bulk modulus stops following the air's pressure
+ATMOSPHERIC_PRESSURE = 101325.0  # Pa: the reference of oil.air_fraction
 
 
 def _laminar_velocity(valve: CheckValve, oil: Oil):
@@ -98,8 +102,26 @@ def chamber_volumes(x, cyl: Cylinder):
     return va0 - ap * x, vb0 + cyl.area_ratio * ap * x
 
 
-def chamber_pressure_rates(x, v, q_a, q_b, cyl: Cylinder, oil: Oil):
-    """dP_A/dt = beta/V_A (q_A + A_p V), dP_B/dt = beta/V_B (q_B - alpha A_p V) [Pa/s].
+def effective_bulk_modulus(p, oil: Oil):
+    """beta_eff(P) [Pa] of oil carrying free air, volume fraction x = ``oil.air_fraction`` at
+    atmospheric pressure p0 (Merritt 1967; the review of Gholizadeh, Burton & Schoenau 2011):
+    the air's volume x (p0/P)^(1/n) shrinks polytropically, the oil's (1 - x) with beta, so
+
+        beta_eff = (x a + 1 - x) / (x a / (n P) + (1 - x) / beta),   a = (p0 / P)^(1/n),
+
+    written as beta (1 - x + x a) / (1 - x + x a beta / (n P)), which is beta exactly for x = 0.
+    With 1 % air, beta = 1.4e9 and n = 1.4: 1.4e9 at 20 MPa, 0.19e9 at 0.5 MPa. P is floored at
+    10 kPa (the oil cavitates long before)."""
+    x, n, beta = oil.air_fraction, oil.air_polytropic_index, oil.bulk_modulus
+    p = jnp.maximum(p, _PRESSURE_FLOOR)
+    a = jnp.exp(jnp.log(ATMOSPHERIC_PRESSURE / p) / n)
+    return beta * (1.0 - x + x * a) / (1.0 - x + x * a * beta / (n * p))
+
+
+def chamber_pressure_rates(x, v, q_a, q_b, p_a, p_b, cyl: Cylinder, oil: Oil):
+    """dP_A/dt = beta_A/V_A (q_A + A_p V), dP_B/dt = beta_B/V_B (q_B - alpha A_p V) [Pa/s],
+    beta_A, beta_B the effective bulk moduli at the chambers' pressures P_A, P_B [Pa]
+    (:func:`effective_bulk_modulus`; beta itself for air-free oil).
 
     q_A, q_B are the net valve flows into each chamber [m^3/s].
     """
@@ -108,7 +130,16 @@ def chamber_pressure_rates(x, v, q_a, q_b, cyl: Cylinder, oil: Oil):
     va = jnp.maximum(va, _VOLUME_FLOOR * va0)
     vb = jnp.maximum(vb, _VOLUME_FLOOR * vb0)
     ap = cyl.piston_area
-    return oil.bulk_modulus / va * (q_a + ap * v), oil.bulk_modulus / vb * (q_b - cyl.area_ratio * ap * v)
+    beta_a, beta_b = effective_bulk_modulus(p_a, oil), effective_bulk_modulus(p_b, oil)
+    return beta_a / va * (q_a + ap * v), beta_b / vb * (q_b - cyl.area_ratio * ap * v)
+
+
+def chamber_stiffness(x, p_a, p_b, cyl: Cylinder, oil: Oil):
+    """The oil spring of the shut cylinder, K = A_p^2 (beta_A / V_A + alpha^2 beta_B / V_B) [N/m],
+    at the chambers' effective bulk moduli: :func:`fluid_stiffness` for air-free oil."""
+    va, vb = chamber_volumes(x, cyl)
+    ap, a = cyl.piston_area, cyl.area_ratio
+    return ap * ap * (effective_bulk_modulus(p_a, oil) / va + a * a * effective_bulk_modulus(p_b, oil) / vb)
 
 
 def pto_force(p_a, p_b, cyl: Cylinder):

@@ -1,0 +1,327 @@
+"""When does oil compressibility raise bore wear near mid-stroke, and by how much (issue 38).
+
+The paper's headline (Fig. 16): compressible/incompressible bore wear of about 1.48 at
+X = -0.02 m, from the HFO in blocked periods. This study measures, with paired 95 % intervals
+(the same wave keys for both models), the mid-stroke ratio (bore wear averaged over
+|X| <= 0.3 m, compressible over incompressible) and the ratio at X = -0.02 m:
+
+* ``hypotheses``: one factor at a time at the reference sea state (Hs = 4.25 m, Tp = 9.5 s),
+  each with the blocked-period figures that explain it (wecjax.blocked);
+* ``map``: PTO force level x bulk modulus at Hs = 4.25 m and 1.5 m. The force level is
+  F_m = A_p (mean P_HP - mean P_LP), set through the generator damping R_g (the HP accumulator's
+  pre-charge and initial pressure follow a pilot run's mean HP pressure, so every machine starts
+  near its operating point), and reported against F_m,opt, the force of the power-optimal R_g
+  of the incompressible model in that sea state (Falcao 2007), found on the same grid. Two
+  comparison protocols: ``same_machine`` (both models with the same parameters) and
+  ``same_hp_pressure`` (the incompressible model's R_g rescaled so that its mean HP pressure is
+  the compressible one's).
+
+Every cell is a Monte Carlo run of its own, recorded under experiments/records/hfo_study/ (one
+JSON file per cell, named by a hash of what defines it) and reused when present, so an
+interrupted study resumes and ``--quick`` reads the full study's cells. ``--quick`` recomputes
+four hypotheses at 4 x 700 s (statistics from 200 s) and reports the recorded rest.
+
+    python experiments/hfo_study.py --json [--quick] [--part hypotheses|map|all]
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+import time
+from pathlib import Path
+
+from wecjax.batched import request_loop_kernels
+
+request_loop_kernels()  # before JAX starts: the fused solver's loops as one kernel each, as wecjax run
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_num_cpu_devices", 2)
+
+import numpy as np  # noqa: E402
+
+import wecjax  # noqa: E402
+from wecjax import montecarlo as mc, study  # noqa: E402
+from wecjax.config import reference_config  # noqa: E402
+
+RECORDS = Path(__file__).resolve().parent / "records" / "hfo_study"
+PAPER_RATIO = 1.58e-14 / 1.07e-14  # Fig. 15 at X = -0.02 m
+FULL = dict(n=16, duration=1500.0, t_start=500.0)
+QUICK = dict(n=4, duration=700.0, t_start=200.0)
+R_G = 20.0  # the reference generator damping [N m s/rad]
+R_G_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
+BULK_MODULI = (0.5e9, 0.7e9, 1.0e9, 1.4e9, 1.8e9)
+SEAS = ((4.25, 9.5), (1.5, 9.5))
+
+# One factor at a time at the reference sea state: (name, dotted-path overrides, run options).
+HYPOTHESES = [
+    ("reference", {}, {}),
+    ("heavy PTO (R_g x 2)", {"motor.generator_damping": 40.0}, {"pilot": True}),
+    ("light PTO (R_g x 0.5)", {"motor.generator_damping": 10.0}, {"pilot": True}),
+    ("bulk modulus 1.0e9 (Table 1's)", {"oil.bulk_modulus": 1.0e9}, {}),
+    ("bulk modulus 1.0e9, heavy PTO", {"oil.bulk_modulus": 1.0e9, "motor.generator_damping": 40.0}, {"pilot": True}),
+    ("no seal friction", {"friction.coulomb": 0.0, "friction.stribeck": 0.0, "friction.viscous": 0.0}, {}),
+    ("seal friction x 5", {"friction.coulomb": 5e3, "friction.stribeck": 2.5e3, "friction.viscous": 5e3}, {}),
+    ("valve diameter x 0.5", {"valve.diameter": 0.025}, {}),
+    ("valve diameter x 2", {"valve.diameter": 0.1}, {}),
+    ("accumulators x 0.3", {"hp.gas_volume": 0.9, "lp.gas_volume": 0.9}, {}),
+    ("solver tolerance 1e-8", {}, {"rtol": 1e-8}),
+    ("bore levels every 0.01 m", {}, {"spacing": 0.01}),
+    ("0.1 % entrained air", {"oil.air_fraction": 0.001}, {}),
+    ("1 % entrained air", {"oil.air_fraction": 0.01}, {}),
+    ("1 % entrained air, heavy PTO", {"oil.air_fraction": 0.01, "motor.generator_damping": 40.0}, {"pilot": True}),
+    ("check-valve dynamics (10 ms, cracking 0.1 MPa)", {}, {"variant": "valve_dynamics"}),
+    ("check-valve dynamics, heavy PTO", {"motor.generator_damping": 40.0}, {"variant": "valve_dynamics", "pilot": True}),
+    ("paper's eq. 21 as printed (V_B sign)", {}, {"variant": "as_printed"}),
+]
+AIR_FRACTIONS = (0.001, 0.01)  # the map's entrained-air column, at beta = 1.4e9
+
+# The compressible model's variants (wecjax.model) and the fused solver each runs with.
+VARIANTS = {
+    "compressible": (wecjax.Compressible, "compressible"),
+    "as_printed": (wecjax.CompressibleAsPrinted, "compressible"),
+    "valve_dynamics": (wecjax.CompressibleValveDynamics, "incompressible"),  # Kvaerno3: Kvaerno4's steps fail on its seats
+    "incompressible": (wecjax.Incompressible, "incompressible"),
+}
+QUICK_HYPOTHESES = ("reference", "heavy PTO (R_g x 2)", "bulk modulus 1.0e9 (Table 1's)", "no seal friction")
+
+
+def _key(spec: dict) -> str:
+    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _band(levels, lo, hi):
+    return (levels >= lo - 1e-9) & (levels <= hi + 1e-9)
+
+
+def run_cell(hs, tp, overrides, model, *, n, duration, t_start, rtol=1e-6, spacing=0.02, seed=0, log=print) -> dict:
+    """One Monte Carlo run (recorded): ensemble statistics of ``model`` ("compressible" or
+    "incompressible") on the reference machine with ``overrides`` (dotted paths)."""
+    if model == "incompressible":  # rigid oil: the bulk modulus enters neither its motion nor its wear
+        overrides = {k: v for k, v in overrides.items() if k != "oil.bulk_modulus"}
+    spec = dict(hs=hs, tp=tp, overrides={k: float(v) for k, v in sorted(overrides.items())}, model=model, n=n,
+                duration=duration, t_start=t_start, rtol=rtol, spacing=spacing, seed=seed, version=1)
+    path = RECORDS / f"{_key(spec)}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    t0 = time.perf_counter()
+    params = reference_config(**{k.replace(".", "__"): v for k, v in overrides.items()})
+    levels = mc.default_levels(params, spacing)
+    settings = mc.StreamSettings(duration=duration, t_start=t_start, rtol=rtol, atol=rtol)
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    cls, solver_of = VARIANTS[model]
+    solver, m = study.fused_solver(solver_of, rtol), cls()
+    sea = wecjax.SeaState(hs=hs, tp=tp)
+    if n % jax.local_device_count() == 0:
+        sums = mc.sharded_ensemble_statistics(params, sea, keys, levels, model=m, settings=settings, solver=solver)
+    else:
+        sums = mc.ensemble_statistics(params, sea, keys, levels, model=m, settings=settings, solver=solver)
+    r = mc.monte_carlo(jax.device_get(sums), levels)
+    mid, at = _band(levels, -0.3, 0.3), _band(levels, -0.02, -0.02)
+    wear = np.asarray(r["per_realization"]["bore_wear_rate"])
+    rows = np.full((n, 2), np.nan)
+    rows[np.flatnonzero(r["good"])] = np.stack([wear[:, mid].mean(axis=1), wear[:, at].mean(axis=1)], axis=1)
+    area = float(params.cylinder.piston_area)
+    rec = dict(spec=spec, n_failed=r["n_failed"], seconds=time.perf_counter() - t0,
+               per_realization_mid=rows[:, 0].tolist(), per_realization_at=rows[:, 1].tolist(),
+               mean_hp_pressure=float(r["mean_hp_pressure"]), mean_lp_pressure=float(r["mean_lp_pressure"]),
+               force_level=area * float(r["mean_hp_pressure"] - r["mean_lp_pressure"]),
+               mean_power=float(r["mean_power"]), mean_power_ci=float(r["mean_power_ci"]),
+               blocked_fraction=float(r["blocked_fraction"]), blocked_period_rate=float(r["blocked_period_rate"]),
+               hfo_amplitude_median=float(r["hfo_amplitude_median"]), hfo_amplitude_mean=float(r["hfo_amplitude_mean"]),
+               hfo_cycles_per_blocked_period=float(np.nan_to_num(r["hfo_cycles_per_blocked_period"])),
+               entry_amplitude_mean=float(r["entry_amplitude_mean"]), entry_deceleration_mean=float(r["entry_deceleration_mean"]),
+               dead_band_mean=float(r["dead_band_mean"]), blocked_exits=r["blocked_exits"],
+               crossing_rate_mid=float(r["crossing_rate"][mid].mean()),
+               blocked_crossing_rate_mid=float(r["blocked_crossing_rate"][mid].mean()),
+               blocked_entry_rate_mid=float(r["blocked_entry_rate"][mid].mean()),
+               velocity_zero_crossing_rate=float(r["velocity_zero_crossing_rate"]),
+               levels=levels.tolist(), bore_wear_rate=[float(f"{v:.5g}") for v in r["bore_wear_rate"]],
+               crossing_rate=[float(f"{v:.5g}") for v in r["crossing_rate"]],
+               blocked_crossing_rate=[float(f"{v:.5g}") for v in r["blocked_crossing_rate"]])
+    RECORDS.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(rec, indent=0))
+    log(f"  {model:>14s} hs={hs} {overrides} n={n} x {duration:.0f} s: {rec['seconds']:.0f} s, "
+        f"F_m {rec['force_level'] / 1e3:.0f} kN, blocked {rec['blocked_fraction']:.2f}")
+    return rec
+
+
+def paired(c: dict, i: dict, key: str):
+    """(ratio, 95 % half-width) of compressible over incompressible, paired by realization."""
+    a, b = np.asarray(c[key], float), np.asarray(i[key], float)
+    ok = np.isfinite(a) & np.isfinite(b)
+    return mc.paired_ratio(a[ok], b[ok])
+
+
+def operating(hs, tp, overrides, size, log) -> dict:
+    """``overrides`` with the HP accumulator started at the mean HP pressure of a pilot run of
+    the incompressible model (4 x 600 s), and pre-charged at a third of it as the reference is."""
+    pilot = run_cell(hs, tp, overrides, "incompressible", n=4, duration=600.0, t_start=300.0, log=log)
+    p = pilot["mean_hp_pressure"]
+    return {**overrides, "hp.initial_pressure": p, "hp.precharge_pressure": p / 3.0}
+
+
+def compare(hs, tp, overrides, size, *, rtol=1e-6, spacing=0.02, protocol="same_machine", pilot=False, variant="compressible",
+            log=print) -> dict:
+    """Both models on one machine; the paired ratios and the compressible model's HFO figures."""
+    if pilot:
+        overrides = operating(hs, tp, overrides, size, log)
+    c = run_cell(hs, tp, overrides, variant, **size, rtol=rtol, spacing=spacing, log=log)
+    i = run_cell(hs, tp, overrides, "incompressible", **size, rtol=rtol, spacing=spacing, log=log)
+    if protocol == "same_hp_pressure":
+        # Rescale the incompressible machine's R_g by the ratio of pressure differences (the
+        # motor flow D_m^2 dP / R_g balances the pumped flow), started at the target pressure.
+        r_g = overrides.get("motor.generator_damping", R_G)
+        target = c["mean_hp_pressure"] - c["mean_lp_pressure"]
+        scale = target / (i["mean_hp_pressure"] - i["mean_lp_pressure"])
+        adj = {**overrides, "motor.generator_damping": r_g * scale, "hp.initial_pressure": c["mean_hp_pressure"],
+               "hp.precharge_pressure": c["mean_hp_pressure"] / 3.0}
+        i = run_cell(hs, tp, adj, "incompressible", **size, rtol=rtol, spacing=spacing, log=log)
+    mid, mid_ci = paired(c, i, "per_realization_mid")
+    at, at_ci = paired(c, i, "per_realization_at")
+    return dict(ratio_mid=mid, ratio_mid_ci=mid_ci, ratio_at_minus_0_02=at, ratio_at_minus_0_02_ci=at_ci,
+                compressible=c, incompressible=i, hp_pressure_mismatch=c["mean_hp_pressure"] / i["mean_hp_pressure"] - 1.0)
+
+
+def _brief(rec: dict) -> dict:
+    keys = ("blocked_fraction", "blocked_period_rate", "hfo_amplitude_median", "hfo_cycles_per_blocked_period",
+            "entry_amplitude_mean", "dead_band_mean", "crossing_rate_mid", "blocked_crossing_rate_mid", "blocked_entry_rate_mid",
+            "mean_hp_pressure", "force_level", "mean_power", "blocked_exits")
+    return {k: rec[k] for k in keys}
+
+
+def hypotheses(quick: bool, log) -> list[dict]:
+    out = []
+    for name, overrides, options in HYPOTHESES:
+        size = QUICK if quick and name in QUICK_HYPOTHESES else FULL
+        if quick and name not in QUICK_HYPOTHESES and not _recorded(overrides, options, size):
+            continue
+        res = compare(4.25, 9.5, overrides, size, log=log, **options)
+        c = res["compressible"]
+        out.append(dict(name=name, parameters={**overrides, **({"model": options["variant"]} if "variant" in options else {})},
+                        ratio_mid=res["ratio_mid"], ratio_mid_ci=res["ratio_mid_ci"],
+                        ratio_at_minus_0_02=res["ratio_at_minus_0_02"], ratio_at_minus_0_02_ci=res["ratio_at_minus_0_02_ci"],
+                        blocked_fraction=c["blocked_fraction"], hfo_amplitude_median=c["hfo_amplitude_median"],
+                        n_realizations=size["n"], duration=size["duration"], compressible=_brief(c),
+                        incompressible=_brief(res["incompressible"]), hp_pressure_mismatch=res["hp_pressure_mismatch"]))
+    return out
+
+
+def _recorded(overrides, options, size) -> bool:
+    """Whether a hypothesis's compressible cell is on record (``--quick`` reports only those)."""
+    if options.get("pilot"):
+        return False
+    spec = dict(hs=4.25, tp=9.5, overrides={k: float(v) for k, v in sorted(overrides.items())}, model=options.get("variant", "compressible"),
+                n=size["n"], duration=size["duration"], t_start=size["t_start"], rtol=options.get("rtol", 1e-6),
+                spacing=options.get("spacing", 0.02), seed=0, version=1)
+    return (RECORDS / f"{_key(spec)}.json").exists()
+
+
+def force_map(quick: bool, log) -> tuple[list[dict], dict]:
+    """The map's cells and, per sea state, the power-optimal force F_m,opt."""
+    size = QUICK if quick else FULL
+    cells, optimum = [], {}
+    for hs, tp in SEAS:
+        machines = {f: operating(hs, tp, {"motor.generator_damping": R_G * f}, size, log) for f in R_G_FACTORS}
+        power = {f: run_cell(hs, tp, machines[f], "incompressible", **size, log=log) for f in R_G_FACTORS}
+        best = max(R_G_FACTORS, key=lambda f: power[f]["mean_power"])
+        optimum[hs] = dict(generator_damping=R_G * best, force_level=power[best]["force_level"], mean_power=power[best]["mean_power"],
+                           sweep=[dict(generator_damping=R_G * f, force_level=power[f]["force_level"], mean_power=power[f]["mean_power"])
+                                  for f in R_G_FACTORS])
+        for f in R_G_FACTORS:
+            oils = [{"oil.bulk_modulus": beta} for beta in BULK_MODULI] + [{"oil.air_fraction": x} for x in AIR_FRACTIONS]
+            for oil in oils:
+                for protocol in ("same_machine", "same_hp_pressure"):
+                    res = compare(hs, tp, {**machines[f], **oil}, size, protocol=protocol, log=log)
+                    c = res["compressible"]
+                    cells.append(dict(force_level=c["force_level"] / optimum[hs]["force_level"], force=c["force_level"],
+                                      generator_damping=R_G * f, bulk_modulus=oil.get("oil.bulk_modulus", 1.4e9),
+                                      air_fraction=oil.get("oil.air_fraction", 0.0), hs=hs, protocol=protocol,
+                                      ratio_mid=res["ratio_mid"], ratio_mid_ci=res["ratio_mid_ci"],
+                                      ratio_at_minus_0_02=res["ratio_at_minus_0_02"],
+                                      ratio_at_minus_0_02_ci=res["ratio_at_minus_0_02_ci"],
+                                      blocked_fraction=c["blocked_fraction"], hfo_amplitude_median=c["hfo_amplitude_median"],
+                                      hfo_cycles_per_blocked_period=c["hfo_cycles_per_blocked_period"],
+                                      dead_band_mean=c["dead_band_mean"], entry_amplitude_mean=c["entry_amplitude_mean"],
+                                      mean_power=c["mean_power"], mean_power_incompressible=res["incompressible"]["mean_power"],
+                                      hp_pressure_mismatch=res["hp_pressure_mismatch"]))
+    return cells, optimum
+
+
+def plot_map(cells: list[dict], optimum: dict, out: Path) -> list[Path]:
+    """Contour maps of the mid-stroke ratio over force level x bulk modulus, one per sea state and
+    protocol, with the paper's point (F_m,opt, beta = 1.4e9: 1.48) and wecjax's reference marked;
+    the entrained-air cells as a strip at the bottom."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for hs in sorted({c["hs"] for c in cells}, reverse=True):
+        fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
+        for ax, protocol in zip(axes, ("same_machine", "same_hp_pressure")):
+            rows = [c for c in cells if c["hs"] == hs and c["protocol"] == protocol and c["air_fraction"] == 0]
+            x = np.log10([c["force_level"] for c in rows])
+            y = np.array([c["bulk_modulus"] / 1e9 for c in rows])
+            z = np.array([c["ratio_mid"] for c in rows])
+            levels = np.arange(0.80, 1.5001, 0.025)
+            cs = ax.tricontourf(x, y, z, levels=levels, cmap="RdBu_r", extend="both")
+            ax.tricontour(x, y, z, levels=[1.0], colors="k", linewidths=1.0)
+            ax.plot(x, y, "k.", ms=3)
+            for c, xx, yy in zip(rows, x, y):
+                ax.annotate(f"{c['ratio_mid']:.2f}", (xx, yy), fontsize=6, xytext=(2, 2), textcoords="offset points")
+            ref = [c for c in rows if c["generator_damping"] == R_G and c["bulk_modulus"] == 1.4e9]
+            if ref:
+                ax.plot(np.log10(ref[0]["force_level"]), 1.4, "g*", ms=14, label=f"wecjax reference: {ref[0]['ratio_mid']:.2f}")
+            ax.plot(0.0, 1.4, "mX", ms=11, label=f"paper (F_m,opt, beta = 1.4e9): {PAPER_RATIO:.2f} at -0.02 m")
+            air = [c for c in cells if c["hs"] == hs and c["protocol"] == protocol and c["air_fraction"] > 0]
+            for c in air:
+                yy = 0.3 if c["air_fraction"] < 0.005 else 0.2
+                ax.scatter(np.log10(c["force_level"]), yy, c=[c["ratio_mid"]], cmap="RdBu_r", vmin=levels[0], vmax=levels[-1],
+                           s=60, marker="s", edgecolors="k")
+                ax.annotate(f"{c['ratio_mid']:.2f}", (np.log10(c["force_level"]), yy), fontsize=6, xytext=(3, 3), textcoords="offset points")
+            ax.set(xlabel="log10 F_m / F_m,opt", title=f"Hs = {hs} m, {protocol.replace('_', ' ')}")
+            ax.legend(fontsize=7, loc="upper left")
+        axes[0].set_ylabel("bulk modulus [GPa]  (squares: 1.4 GPa with 0.1 % / 1 % air)")
+        fig.colorbar(cs, ax=axes, label="mid-stroke bore wear, compressible / incompressible")
+        path = out / f"hfo_map_hs{hs:g}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--quick", action="store_true", help="4 hypotheses at 4 x 700 s; the rest from the records")
+    p.add_argument("--part", choices=("hypotheses", "map", "all"), default="all")
+    p.add_argument("--plot", metavar="DIR", help="write the contour maps there")
+    args = p.parse_args(argv)
+    log = (lambda m: print(m, file=sys.stderr)) if args.json else print
+    out = {"paper_ratio_at_minus_0_02": PAPER_RATIO}
+    if args.part in ("hypotheses", "all"):
+        out["hypotheses"] = hypotheses(args.quick, log)
+    if args.part in ("map", "all") and not args.quick:
+        out["map"], out["force_optimum"] = force_map(False, log)
+        if args.plot:
+            for path in plot_map(out["map"], out["force_optimum"], Path(args.plot)):
+                log(f"wrote {path}")
+    if args.json:
+        print(json.dumps(out, indent=1, default=float))
+    else:
+        for h in out.get("hypotheses", []):
+            print(f"{h['name']:<34s} ratio mid {h['ratio_mid']:.3f} +- {h['ratio_mid_ci']:.3f}, at -0.02 m "
+                  f"{h['ratio_at_minus_0_02']:.3f} +- {h['ratio_at_minus_0_02_ci']:.3f}; blocked {h['blocked_fraction']:.2f}, "
+                  f"HFO {1e3 * h['hfo_amplitude_median']:.1f} mm")
+    return out
+
+
+if __name__ == "__main__":
+    main()
