@@ -53,7 +53,7 @@ PAPER_RATIO = 1.58e-14 / 1.07e-14  # Fig. 15 at X = -0.02 m
 FULL = dict(n=16, duration=1500.0, t_start=500.0)
 QUICK = dict(n=4, duration=700.0, t_start=200.0)
 R_G = 20.0  # the reference generator damping [N m s/rad]
-R_G_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
+R_G_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
 BULK_MODULI = (0.5e9, 0.7e9, 1.0e9, 1.4e9, 1.8e9)
 SEAS = ((4.25, 9.5), (1.5, 9.5))
 
@@ -101,8 +101,8 @@ def _band(levels, lo, hi):
 def run_cell(hs, tp, overrides, model, *, n, duration, t_start, rtol=1e-6, spacing=0.02, seed=0, log=print) -> dict:
     """One Monte Carlo run (recorded): ensemble statistics of ``model`` ("compressible" or
     "incompressible") on the reference machine with ``overrides`` (dotted paths)."""
-    if model == "incompressible":  # rigid oil: the bulk modulus enters neither its motion nor its wear
-        overrides = {k: v for k, v in overrides.items() if k != "oil.bulk_modulus"}
+    if model == "incompressible":  # rigid oil: its compressibility enters neither its motion nor its wear
+        overrides = {k: v for k, v in overrides.items() if k not in ("oil.bulk_modulus", "oil.air_fraction")}
     spec = dict(hs=hs, tp=tp, overrides={k: float(v) for k, v in sorted(overrides.items())}, model=model, n=n,
                 duration=duration, t_start=t_start, rtol=rtol, spacing=spacing, seed=seed, version=1)
     path = RECORDS / f"{_key(spec)}.json"
@@ -128,6 +128,7 @@ def run_cell(hs, tp, overrides, model, *, n, duration, t_start, rtol=1e-6, spaci
     area = float(params.cylinder.piston_area)
     rec = dict(spec=spec, n_failed=r["n_failed"], seconds=time.perf_counter() - t0,
                per_realization_mid=rows[:, 0].tolist(), per_realization_at=rows[:, 1].tolist(),
+               per_realization_peak=_per_good(r, wear.max(axis=1), n).tolist(),
                mean_hp_pressure=float(r["mean_hp_pressure"]), mean_lp_pressure=float(r["mean_lp_pressure"]),
                force_level=area * float(r["mean_hp_pressure"] - r["mean_lp_pressure"]),
                mean_power=float(r["mean_power"]), mean_power_ci=float(r["mean_power_ci"]),
@@ -148,6 +149,12 @@ def run_cell(hs, tp, overrides, model, *, n, duration, t_start, rtol=1e-6, spaci
     log(f"  {model:>14s} hs={hs} {overrides} n={n} x {duration:.0f} s: {rec['seconds']:.0f} s, "
         f"F_m {rec['force_level'] / 1e3:.0f} kN, blocked {rec['blocked_fraction']:.2f}")
     return rec
+
+
+def _per_good(r, values, n):
+    out = np.full(n, np.nan)
+    out[np.flatnonzero(r["good"])] = values
+    return out
 
 
 def paired(c: dict, i: dict, key: str):
@@ -173,18 +180,52 @@ def compare(hs, tp, overrides, size, *, rtol=1e-6, spacing=0.02, protocol="same_
     c = run_cell(hs, tp, overrides, variant, **size, rtol=rtol, spacing=spacing, log=log)
     i = run_cell(hs, tp, overrides, "incompressible", **size, rtol=rtol, spacing=spacing, log=log)
     if protocol == "same_hp_pressure":
-        # Rescale the incompressible machine's R_g by the ratio of pressure differences (the
-        # motor flow D_m^2 dP / R_g balances the pumped flow), started at the target pressure.
-        r_g = overrides.get("motor.generator_damping", R_G)
+        # Rescale the incompressible machine's R_g until the mean HP pressures agree to 1 % (at
+        # most five runs): first by the ratio of pressure differences (the motor flow
+        # D_m^2 dP / R_g balances the pumped flow), then by the secant of log dP in log R_g
+        # (a heavier PTO pumps less, so dP grows more slowly than R_g), each run started at the
+        # target pressure.
         target = c["mean_hp_pressure"] - c["mean_lp_pressure"]
-        scale = target / (i["mean_hp_pressure"] - i["mean_lp_pressure"])
-        adj = {**overrides, "motor.generator_damping": r_g * scale, "hp.initial_pressure": c["mean_hp_pressure"],
-               "hp.precharge_pressure": c["mean_hp_pressure"] / 3.0}
-        i = run_cell(hs, tp, adj, "incompressible", **size, rtol=rtol, spacing=spacing, log=log)
+        points = [(overrides.get("motor.generator_damping", R_G), i["mean_hp_pressure"] - i["mean_lp_pressure"])]
+        for _ in range(5):
+            if abs(c["mean_hp_pressure"] / i["mean_hp_pressure"] - 1.0) < 0.01:
+                break
+            slope = 1.0
+            if len(points) > 1:
+                (g0, p0), (g1, p1) = points[-2:]
+                slope = float(np.clip(np.log(p1 / p0) / np.log(g1 / g0), 0.1, 2.0))
+            r_g = points[-1][0] * (target / points[-1][1]) ** (1.0 / slope)
+            adj = {**overrides, "motor.generator_damping": r_g, "hp.initial_pressure": c["mean_hp_pressure"],
+                   "hp.precharge_pressure": c["mean_hp_pressure"] / 3.0}
+            i = run_cell(hs, tp, adj, "incompressible", **size, rtol=rtol, spacing=spacing, log=log)
+            points.append((r_g, i["mean_hp_pressure"] - i["mean_lp_pressure"]))
     mid, mid_ci = paired(c, i, "per_realization_mid")
     at, at_ci = paired(c, i, "per_realization_at")
     return dict(ratio_mid=mid, ratio_mid_ci=mid_ci, ratio_at_minus_0_02=at, ratio_at_minus_0_02_ci=at_ci,
                 compressible=c, incompressible=i, hp_pressure_mismatch=c["mean_hp_pressure"] / i["mean_hp_pressure"] - 1.0)
+
+
+def mechanism(c: dict, i: dict) -> dict:
+    """What explains a cell's ratio, over |X| <= 0.3 m: the clipping number chi = 2 A_entry / D
+    (the HFO's first swing against the dead band: above 1 a valve opens within the first swing),
+    the crossing rate inside blocked periods against its prediction from the periods alone
+    (:func:`wecjax.blocked.predicted_crossing_rate`), the crossing excess over the incompressible
+    model and the ratio of the mean sealed pressure at the crossings (wear = k t_R P_bar kappa)."""
+    from wecjax import blocked
+
+    levels = np.asarray(c["levels"])
+    mid = _band(levels, -0.3, 0.3)
+    spacing = float(levels[1] - levels[0])
+    predicted = blocked.predicted_crossing_rate(c["blocked_entry_rate_mid"], spacing, c["hfo_amplitude_mean"],
+                                                c["hfo_cycles_per_blocked_period"])
+
+    def sealed(r):  # mean sealed pressure at the crossings of the band [Pa], from wear = k t_R P_bar kappa
+        return np.sum(np.asarray(r["bore_wear_rate"])[mid]) / (1e-18 * 3e-3 * np.sum(np.asarray(r["crossing_rate"])[mid]))
+
+    return dict(clipping=2 * c["entry_amplitude_mean"] / c["dead_band_mean"],
+                blocked_crossing_rate_mid=c["blocked_crossing_rate_mid"], predicted_blocked_crossing_rate_mid=float(predicted),
+                crossing_rate_mid=c["crossing_rate_mid"], crossing_rate_mid_incompressible=i["crossing_rate_mid"],
+                sealed_pressure_ratio_mid=float(sealed(c) / sealed(i)))
 
 
 def _brief(rec: dict) -> dict:
@@ -248,8 +289,40 @@ def force_map(quick: bool, log) -> tuple[list[dict], dict]:
                                       hfo_cycles_per_blocked_period=c["hfo_cycles_per_blocked_period"],
                                       dead_band_mean=c["dead_band_mean"], entry_amplitude_mean=c["entry_amplitude_mean"],
                                       mean_power=c["mean_power"], mean_power_incompressible=res["incompressible"]["mean_power"],
-                                      hp_pressure_mismatch=res["hp_pressure_mismatch"]))
+                                      hp_pressure_mismatch=res["hp_pressure_mismatch"], **mechanism(c, res["incompressible"])))
     return cells, optimum
+
+
+SIZE_LENGTHS = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
+SIZE_MACHINES = (("reference force (R_g = 20 at L = 2.5 m)", 1.0, 1.4e9), ("heavy PTO (R_g = 160 at L = 2.5 m)", 8.0, 1.4e9),
+                 ("heavy PTO, beta = 0.7e9", 8.0, 0.7e9))
+
+
+def size_sweep(log) -> list[dict]:
+    """The paper's second claim (Section 4): bore wear against the cylinder's half length L at
+    fixed volume and machinery force (wecjax.config.resize_cylinder(keep="force"): R_g by
+    (A_p,ref / A_p)^2 and the HP pressures by A_p,ref / A_p, the end stop 0.5 m inside the
+    cylinder end), for the reference force and the map's heavy-PTO side, both models, 16 x
+    1500 s; the peak of the bore-wear profile and its mid-stroke mean, with 95 % intervals over
+    realizations."""
+    rows = []
+    for label, factor, beta in SIZE_MACHINES:
+        base = operating(4.25, 9.5, {"motor.generator_damping": R_G * factor}, FULL, log)
+        for length in SIZE_LENGTHS:
+            r = length / 2.5  # A_p,ref / A_p at the reference volume
+            overrides = {"cylinder.half_length": length, "end_stop.x_end": length - 0.5, "oil.bulk_modulus": beta,
+                         "motor.generator_damping": base["motor.generator_damping"] * r * r,
+                         "hp.initial_pressure": base["hp.initial_pressure"] * r, "hp.precharge_pressure": base["hp.precharge_pressure"] * r}
+            row = dict(machine=label, half_length=length, bulk_modulus=beta)
+            for model in ("compressible", "incompressible"):
+                rec = run_cell(4.25, 9.5, overrides, model, **FULL, log=log)
+                for key, name in (("per_realization_peak", "peak"), ("per_realization_mid", "mid")):
+                    m, _, half = mc.confidence_interval(np.asarray(rec[key])[np.isfinite(rec[key])])
+                    row[f"{name}_{model}"], row[f"{name}_{model}_ci"] = float(m), float(half)
+                row[f"mean_power_{model}"] = rec["mean_power"]
+                row[f"blocked_fraction_{model}"] = rec["blocked_fraction"]
+            rows.append(row)
+    return rows
 
 
 def plot_map(cells: list[dict], optimum: dict, out: Path) -> list[Path]:
@@ -297,12 +370,61 @@ def plot_map(cells: list[dict], optimum: dict, out: Path) -> list[Path]:
     return paths
 
 
+def markdown(out: dict) -> str:
+    """The tables docs/hfo.md shows, from a study's results."""
+    lines = []
+    if "hypotheses" in out:
+        lines += ["| factor | ratio over \\|X\\| <= 0.3 m | ratio at X = -0.02 m | blocked | HFO amplitude | cycles / period | dead band |",
+                  "|---|---|---|---|---|---|---|"]
+        for h in out["hypotheses"]:
+            c = h["compressible"]
+            lines.append(f"| {h['name']} | {h['ratio_mid']:.3f} +- {h['ratio_mid_ci']:.3f} | {h['ratio_at_minus_0_02']:.3f} +- "
+                         f"{h['ratio_at_minus_0_02_ci']:.3f} | {h['blocked_fraction']:.2f} | {1e3 * h['hfo_amplitude_median']:.1f} mm | "
+                         f"{c['hfo_cycles_per_blocked_period']:.2f} | {1e3 * c['dead_band_mean']:.0f} mm |")
+        lines.append("")
+    if "map" in out:
+        for hs in sorted({c["hs"] for c in out["map"]}, reverse=True):
+            for protocol in ("same_machine", "same_hp_pressure"):
+                rows = [c for c in out["map"] if c["hs"] == hs and c["protocol"] == protocol]
+                oils = sorted({(c["air_fraction"], c["bulk_modulus"]) for c in rows}, key=lambda o: (o[0] > 0, o[1], o[0]))
+                head = [f"air {100 * a:g} %" if a > 0 else f"beta {b / 1e9:.1f} GPa" for a, b in oils]
+                lines += [f"Hs = {hs} m, {protocol.replace('_', ' ')}: mid-stroke ratio (95 % half-width)", "",
+                          "| R_g | F_m / F_m,opt | blocked | " + " | ".join(head) + " |", "|---" * (3 + len(head)) + "|"]
+                for rg in sorted({c["generator_damping"] for c in rows}):
+                    cells = {(c["air_fraction"], c["bulk_modulus"]): c for c in rows if c["generator_damping"] == rg}
+                    ref = cells.get((0.0, 1.4e9), next(iter(cells.values())))
+                    vals = [f"{cells[o]['ratio_mid']:.2f} +- {cells[o]['ratio_mid_ci']:.2f}" if o in cells else "" for o in oils]
+                    lines.append(f"| {rg:g} | {ref['force_level']:.2f} | {ref['blocked_fraction']:.2f} | " + " | ".join(vals) + " |")
+                lines.append("")
+        lines += ["Mechanism, Hs = 4.25 m, beta = 1.4 GPa, same machine (means over \\|X\\| <= 0.3 m):", "",
+                  "| F_m / F_m,opt | chi = 2 A_entry / D | cycles / period | kappa in blocked periods [1/s], measured | predicted | "
+                  "kappa, incompressible [1/s] | kappa excess [1/s] | sealed pressure ratio | wear ratio |", "|---|---|---|---|---|---|---|---|---|"]
+        for c in sorted((c for c in out["map"] if c["hs"] == 4.25 and c["protocol"] == "same_machine" and c["bulk_modulus"] == 1.4e9
+                         and c["air_fraction"] == 0 and "clipping" in c), key=lambda c: c["force_level"]):
+            excess = c["crossing_rate_mid"] - c["crossing_rate_mid_incompressible"]
+            lines.append(f"| {c['force_level']:.2f} | {c['clipping']:.2f} | {c['hfo_cycles_per_blocked_period']:.2f} | "
+                         f"{c['blocked_crossing_rate_mid']:.4f} | {c['predicted_blocked_crossing_rate_mid']:.4f} | "
+                         f"{c['crossing_rate_mid_incompressible']:.4f} | {excess:+.4f} | "
+                         f"{c['sealed_pressure_ratio_mid']:.3f} | {c['ratio_mid']:.3f} |")
+        lines.append("")
+    if "size" in out:
+        lines += ["| machine | L [m] | peak bore wear, compressible [1e-14 m/s] | incompressible | mid-stroke, compressible | incompressible |",
+                  "|---|---|---|---|---|---|"]
+        for r in out["size"]:
+            lines.append(f"| {r['machine']} | {r['half_length']:g} | {1e14 * r['peak_compressible']:.3f} +- {1e14 * r['peak_compressible_ci']:.3f} | "
+                         f"{1e14 * r['peak_incompressible']:.3f} +- {1e14 * r['peak_incompressible_ci']:.3f} | "
+                         f"{1e14 * r['mid_compressible']:.3f} +- {1e14 * r['mid_compressible_ci']:.3f} | "
+                         f"{1e14 * r['mid_incompressible']:.3f} +- {1e14 * r['mid_incompressible_ci']:.3f} |")
+    return "\n".join(lines)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--quick", action="store_true", help="4 hypotheses at 4 x 700 s; the rest from the records")
-    p.add_argument("--part", choices=("hypotheses", "map", "all"), default="all")
+    p.add_argument("--part", choices=("hypotheses", "map", "size", "all"), default="all")
     p.add_argument("--plot", metavar="DIR", help="write the contour maps there")
+    p.add_argument("--markdown", action="store_true", help="print the tables of docs/hfo.md")
     args = p.parse_args(argv)
     log = (lambda m: print(m, file=sys.stderr)) if args.json else print
     out = {"paper_ratio_at_minus_0_02": PAPER_RATIO}
@@ -313,8 +435,12 @@ def main(argv=None):
         if args.plot:
             for path in plot_map(out["map"], out["force_optimum"], Path(args.plot)):
                 log(f"wrote {path}")
+    if args.part in ("size", "all") and not args.quick:
+        out["size"] = size_sweep(log)
     if args.json:
         print(json.dumps(out, indent=1, default=float))
+    elif args.markdown:
+        print(markdown(out))
     else:
         for h in out.get("hypotheses", []):
             print(f"{h['name']:<34s} ratio mid {h['ratio_mid']:.3f} +- {h['ratio_mid_ci']:.3f}, at -0.02 m "

@@ -143,12 +143,16 @@ def test_resumed_study_equals_uninterrupted(tmp_path, short_study_settings):
     messages = []
     b = run_study(short_study_settings, tmp_path / "a", progress=messages.append)
     assert sum("reused" in m for m in messages) == 2
-    for key in ("bore_wear_rate", "crossing_rate", "ring_wear_rate", "velocity_zero_crossing_rate", "bore_wear_rate_incompressible"):
+    for key in ("bore_wear_rate", "crossing_rate", "ring_wear_rate", "velocity_zero_crossing_rate", "bore_wear_rate_incompressible",
+                "blocked_fraction", "hfo_amplitude_median", "hfo_cycles_per_blocked_period", "mid_stroke_ratio"):
         np.testing.assert_array_equal(np.asarray(a[key]), np.asarray(b[key]))
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     for key in ("n_realizations", "levels", "bore_wear_rate", "bore_wear_rate_ci", "bore_wear_rate_incompressible", "crossing_rate",
-                "mean_pressure", "ring_wear_rate", "velocity_zero_crossing_rate", "mean_power", "wall_seconds"):
+                "mean_pressure", "ring_wear_rate", "velocity_zero_crossing_rate", "mean_power", "wall_seconds", "blocked_fraction",
+                "blocked_fraction_incompressible", "hfo_amplitude_median", "hfo_cycles_per_blocked_period", "hfo_peak_omega",
+                "mid_stroke_ratio", "ratio_at_minus_0_02"):
         assert key in summary
+    assert 0 < summary["blocked_fraction"] < 1 and 0 < summary["blocked_fraction_incompressible"] < 1
     assert summary["n_realizations"] == 4
     for name in ("results.nc", "wear_profile.png", "compressible_vs_incompressible.png", "hfo_spectrum.png"):
         assert (tmp_path / "a" / name).stat().st_size > 0

@@ -322,10 +322,11 @@ def _summary(settings, results, levels, wall):
         i = results["incompressible"]
         s["blocked_fraction_incompressible"] = float(i["blocked_fraction"])
         s["mid_stroke_ratio"] = list(mc.band_ratio(c, i, lo=-0.3, hi=0.3))
-        s["ratio_at_minus_0_02"] = list(mc.band_ratio(c, i, lo=-0.02, hi=-0.02))
+        near = float(levels[int(np.argmin(np.abs(levels + 0.02)))])  # the level nearest to the paper's X = -0.02 m
+        s["ratio_at_minus_0_02"] = list(mc.band_ratio(c, i, lo=near, hi=near))
         s["units"]["blocked_fraction_incompressible"] = "-"
         s["units"].update(mid_stroke_ratio="[compressible / incompressible bore wear over |X| <= 0.3 m, 95 % half-width]",
-                          ratio_at_minus_0_02="[the same at X = -0.02 m, 95 % half-width]")
+                          ratio_at_minus_0_02="[the same at the level nearest to X = -0.02 m, 95 % half-width]")
         s["bore_wear_rate_incompressible"] = i["bore_wear_rate"].tolist()
         s["bore_wear_rate_incompressible_ci"] = i["bore_wear_rate_ci"].tolist()
         s["crossing_rate_incompressible"] = i["crossing_rate"].tolist()
