@@ -13,13 +13,15 @@ X = -0.02 m, from the HFO in blocked periods. This study measures, with paired 9
   near its operating point), and reported against F_m,opt, the force of the power-optimal R_g
   of the incompressible model in that sea state (Falcao 2007), found on the same grid. Two
   comparison protocols: ``same_machine`` (both models with the same parameters) and
-  ``same_hp_pressure`` (the incompressible model's R_g rescaled so that its mean HP pressure is
-  the compressible one's).
+  ``same_hp_pressure`` (the incompressible model's R_g rescaled so that its mean pressure
+  difference P_HP - P_LP, hence its force level, is the compressible one's; each cell's
+  ``hp_pressure_mismatch`` is what is left of the difference).
 
 Every cell is a Monte Carlo run of its own, recorded under experiments/records/hfo_study/ (one
 JSON file per cell, named by a hash of what defines it) and reused when present, so an
 interrupted study resumes and ``--quick`` reads the full study's cells. ``--quick`` recomputes
-four hypotheses at 4 x 700 s (statistics from 200 s) and reports the recorded rest.
+four hypotheses at 4 x 700 s (statistics from 200 s), each beside its recorded ratio
+(``recorded_ratio_mid``), and reports the recorded rest.
 
     python experiments/hfo_study.py --json [--quick] [--part hypotheses|map|all]
 """
@@ -98,15 +100,17 @@ def _band(levels, lo, hi):
     return (levels >= lo - 1e-9) & (levels <= hi + 1e-9)
 
 
-def run_cell(hs, tp, overrides, model, *, n, duration, t_start, rtol=1e-6, spacing=0.02, seed=0, log=print) -> dict:
-    """One Monte Carlo run (recorded): ensemble statistics of ``model`` ("compressible" or
-    "incompressible") on the reference machine with ``overrides`` (dotted paths)."""
+def run_cell(hs, tp, overrides, model, *, n, duration, t_start, rtol=1e-6, spacing=0.02, seed=0, refresh=False, log=print) -> dict:
+    """One Monte Carlo run (recorded): ensemble statistics of ``model`` (a key of
+    :data:`VARIANTS`) on the reference machine with ``overrides`` (dotted paths). ``refresh``:
+    compute it even if recorded, without overwriting the record, and return both
+    (``recorded``: the record's paired-ratio inputs) so that a rerun can be checked against it."""
     if model == "incompressible":  # rigid oil: its compressibility enters neither its motion nor its wear
         overrides = {k: v for k, v in overrides.items() if k not in ("oil.bulk_modulus", "oil.air_fraction")}
     spec = dict(hs=hs, tp=tp, overrides={k: float(v) for k, v in sorted(overrides.items())}, model=model, n=n,
                 duration=duration, t_start=t_start, rtol=rtol, spacing=spacing, seed=seed, version=1)
     path = RECORDS / f"{_key(spec)}.json"
-    if path.exists():
+    if path.exists() and not refresh:
         return json.loads(path.read_text())
     t0 = time.perf_counter()
     params = reference_config(**{k.replace(".", "__"): v for k, v in overrides.items()})
@@ -144,8 +148,11 @@ def run_cell(hs, tp, overrides, model, *, n, duration, t_start, rtol=1e-6, spaci
                levels=levels.tolist(), bore_wear_rate=[float(f"{v:.5g}") for v in r["bore_wear_rate"]],
                crossing_rate=[float(f"{v:.5g}") for v in r["crossing_rate"]],
                blocked_crossing_rate=[float(f"{v:.5g}") for v in r["blocked_crossing_rate"]])
-    RECORDS.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(rec, indent=0))
+    if refresh and path.exists():
+        rec["recorded"] = json.loads(path.read_text())
+    else:
+        RECORDS.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(rec, indent=0))
     log(f"  {model:>14s} hs={hs} {overrides} n={n} x {duration:.0f} s: {rec['seconds']:.0f} s, "
         f"F_m {rec['force_level'] / 1e3:.0f} kN, blocked {rec['blocked_fraction']:.2f}")
     return rec
@@ -173,22 +180,22 @@ def operating(hs, tp, overrides, size, log) -> dict:
 
 
 def compare(hs, tp, overrides, size, *, rtol=1e-6, spacing=0.02, protocol="same_machine", pilot=False, variant="compressible",
-            log=print) -> dict:
+            refresh=False, log=print) -> dict:
     """Both models on one machine; the paired ratios and the compressible model's HFO figures."""
     if pilot:
         overrides = operating(hs, tp, overrides, size, log)
-    c = run_cell(hs, tp, overrides, variant, **size, rtol=rtol, spacing=spacing, log=log)
-    i = run_cell(hs, tp, overrides, "incompressible", **size, rtol=rtol, spacing=spacing, log=log)
+    c = run_cell(hs, tp, overrides, variant, **size, rtol=rtol, spacing=spacing, refresh=refresh, log=log)
+    i = run_cell(hs, tp, overrides, "incompressible", **size, rtol=rtol, spacing=spacing, refresh=refresh, log=log)
     if protocol == "same_hp_pressure":
-        # Rescale the incompressible machine's R_g until the mean HP pressures agree to 1 % (at
-        # most five runs): first by the ratio of pressure differences (the motor flow
+        # Rescale the incompressible machine's R_g until the mean pressure differences P_HP - P_LP
+        # (the force level) agree to 1 % (at most five runs): first by their ratio (the motor flow
         # D_m^2 dP / R_g balances the pumped flow), then by the secant of log dP in log R_g
         # (a heavier PTO pumps less, so dP grows more slowly than R_g), each run started at the
         # target pressure.
         target = c["mean_hp_pressure"] - c["mean_lp_pressure"]
         points = [(overrides.get("motor.generator_damping", R_G), i["mean_hp_pressure"] - i["mean_lp_pressure"])]
         for _ in range(5):
-            if abs(c["mean_hp_pressure"] / i["mean_hp_pressure"] - 1.0) < 0.01:
+            if abs(target / (i["mean_hp_pressure"] - i["mean_lp_pressure"]) - 1.0) < 0.01:
                 break
             slope = 1.0
             if len(points) > 1:
@@ -201,8 +208,12 @@ def compare(hs, tp, overrides, size, *, rtol=1e-6, spacing=0.02, protocol="same_
             points.append((r_g, i["mean_hp_pressure"] - i["mean_lp_pressure"]))
     mid, mid_ci = paired(c, i, "per_realization_mid")
     at, at_ci = paired(c, i, "per_realization_at")
-    return dict(ratio_mid=mid, ratio_mid_ci=mid_ci, ratio_at_minus_0_02=at, ratio_at_minus_0_02_ci=at_ci,
-                compressible=c, incompressible=i, hp_pressure_mismatch=c["mean_hp_pressure"] / i["mean_hp_pressure"] - 1.0)
+    extra = {}
+    if "recorded" in c and "recorded" in i:  # a recomputation: the recorded run's ratio beside it
+        extra["recorded_ratio_mid"] = paired(c["recorded"], i["recorded"], "per_realization_mid")[0]
+    return dict(**extra, ratio_mid=mid, ratio_mid_ci=mid_ci, ratio_at_minus_0_02=at, ratio_at_minus_0_02_ci=at_ci,
+                compressible=c, incompressible=i,
+                hp_pressure_mismatch=(c["mean_hp_pressure"] - c["mean_lp_pressure"]) / (i["mean_hp_pressure"] - i["mean_lp_pressure"]) - 1.0)
 
 
 def mechanism(c: dict, i: dict) -> dict:
@@ -241,14 +252,15 @@ def hypotheses(quick: bool, log) -> list[dict]:
         size = QUICK if quick and name in QUICK_HYPOTHESES else FULL
         if quick and name not in QUICK_HYPOTHESES and not _recorded(overrides, options, size):
             continue
-        res = compare(4.25, 9.5, overrides, size, log=log, **options)
+        res = compare(4.25, 9.5, overrides, size, refresh=quick and name in QUICK_HYPOTHESES, log=log, **options)
         c = res["compressible"]
         out.append(dict(name=name, parameters={**overrides, **({"model": options["variant"]} if "variant" in options else {})},
                         ratio_mid=res["ratio_mid"], ratio_mid_ci=res["ratio_mid_ci"],
                         ratio_at_minus_0_02=res["ratio_at_minus_0_02"], ratio_at_minus_0_02_ci=res["ratio_at_minus_0_02_ci"],
                         blocked_fraction=c["blocked_fraction"], hfo_amplitude_median=c["hfo_amplitude_median"],
                         n_realizations=size["n"], duration=size["duration"], compressible=_brief(c),
-                        incompressible=_brief(res["incompressible"]), hp_pressure_mismatch=res["hp_pressure_mismatch"]))
+                        incompressible=_brief(res["incompressible"]), hp_pressure_mismatch=res["hp_pressure_mismatch"],
+                        **({"recorded_ratio_mid": res["recorded_ratio_mid"]} if "recorded_ratio_mid" in res else {})))
     return out
 
 
@@ -326,9 +338,9 @@ def size_sweep(log) -> list[dict]:
 
 
 def plot_map(cells: list[dict], optimum: dict, out: Path) -> list[Path]:
-    """Contour maps of the mid-stroke ratio over force level x bulk modulus, one per sea state and
-    protocol, with the paper's point (F_m,opt, beta = 1.4e9: 1.48) and wecjax's reference marked;
-    the entrained-air cells as a strip at the bottom."""
+    """Contour maps of the mid-stroke ratio over force level x bulk modulus, one figure per sea
+    state with both protocols, the paper's point (F_m,opt, beta = 1.4 GPa, where the paper's 1.48
+    should be) and wecjax's reference marked; the entrained-air cells as a strip below."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -336,35 +348,37 @@ def plot_map(cells: list[dict], optimum: dict, out: Path) -> list[Path]:
 
     out.mkdir(parents=True, exist_ok=True)
     paths = []
+    levels = np.arange(0.80, 1.6001, 0.05)
     for hs in sorted({c["hs"] for c in cells}, reverse=True):
-        fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
+        fig, axes = plt.subplots(1, 2, figsize=(13, 5.8), sharey=True)
         for ax, protocol in zip(axes, ("same_machine", "same_hp_pressure")):
             rows = [c for c in cells if c["hs"] == hs and c["protocol"] == protocol and c["air_fraction"] == 0]
             x = np.log10([c["force_level"] for c in rows])
             y = np.array([c["bulk_modulus"] / 1e9 for c in rows])
             z = np.array([c["ratio_mid"] for c in rows])
-            levels = np.arange(0.80, 1.5001, 0.025)
             cs = ax.tricontourf(x, y, z, levels=levels, cmap="RdBu_r", extend="both")
-            ax.tricontour(x, y, z, levels=[1.0], colors="k", linewidths=1.0)
-            ax.plot(x, y, "k.", ms=3)
+            ax.tricontour(x, y, z, levels=[1.0, 1.48], colors="k", linewidths=[1.0, 1.5], linestyles=["-", "--"])
             for c, xx, yy in zip(rows, x, y):
-                ax.annotate(f"{c['ratio_mid']:.2f}", (xx, yy), fontsize=6, xytext=(2, 2), textcoords="offset points")
+                ax.annotate(f"{c['ratio_mid']:.2f}", (xx, yy), fontsize=7, ha="center", va="bottom", xytext=(0, 2), textcoords="offset points")
             ref = [c for c in rows if c["generator_damping"] == R_G and c["bulk_modulus"] == 1.4e9]
             if ref:
-                ax.plot(np.log10(ref[0]["force_level"]), 1.4, "g*", ms=14, label=f"wecjax reference: {ref[0]['ratio_mid']:.2f}")
-            ax.plot(0.0, 1.4, "mX", ms=11, label=f"paper (F_m,opt, beta = 1.4e9): {PAPER_RATIO:.2f} at -0.02 m")
-            air = [c for c in cells if c["hs"] == hs and c["protocol"] == protocol and c["air_fraction"] > 0]
-            for c in air:
-                yy = 0.3 if c["air_fraction"] < 0.005 else 0.2
+                ax.plot(np.log10(ref[0]["force_level"]), 1.4, "g*", ms=15, mec="k", label=f"wecjax reference: {ref[0]['ratio_mid']:.2f}")
+            ax.plot(0.0, 1.4, "mX", ms=12, mec="k", label=f"paper's stated machine (F_m,opt, 1.4 GPa); paper: {PAPER_RATIO:.2f}")
+            for c in (c for c in cells if c["hs"] == hs and c["protocol"] == protocol and c["air_fraction"] > 0):
+                yy = 0.3 if c["air_fraction"] < 0.005 else 0.15
                 ax.scatter(np.log10(c["force_level"]), yy, c=[c["ratio_mid"]], cmap="RdBu_r", vmin=levels[0], vmax=levels[-1],
-                           s=60, marker="s", edgecolors="k")
-                ax.annotate(f"{c['ratio_mid']:.2f}", (np.log10(c["force_level"]), yy), fontsize=6, xytext=(3, 3), textcoords="offset points")
-            ax.set(xlabel="log10 F_m / F_m,opt", title=f"Hs = {hs} m, {protocol.replace('_', ' ')}")
-            ax.legend(fontsize=7, loc="upper left")
-        axes[0].set_ylabel("bulk modulus [GPa]  (squares: 1.4 GPa with 0.1 % / 1 % air)")
-        fig.colorbar(cs, ax=axes, label="mid-stroke bore wear, compressible / incompressible")
+                           s=70, marker="s", edgecolors="k")
+                ax.annotate(f"{c['ratio_mid']:.2f}", (np.log10(c["force_level"]), yy), fontsize=7, ha="center", va="bottom",
+                            xytext=(0, 5), textcoords="offset points")
+            ax.axhline(0.42, color="0.5", lw=0.6)
+            ax.set_xlim(x.min() - 0.05, x.max() + 0.05)
+            ax.set(xlabel="log10 (F_m / F_m,opt)", title=f"Hs = {hs} m, {protocol.replace('_', ' ')}")
+            ax.legend(fontsize=8, loc="upper left", framealpha=0.9)
+        axes[0].set_yticks([0.15, 0.3, 0.5, 0.7, 1.0, 1.4, 1.8], ["1.4 + 1 % air", "1.4 + 0.1 % air", "0.5", "0.7", "1.0", "1.4", "1.8"])
+        axes[0].set_ylabel("bulk modulus [GPa]")
+        fig.colorbar(cs, ax=axes, label="mid-stroke bore wear, compressible / incompressible (dashed: 1.48)")
         path = out / f"hfo_map_hs{hs:g}.png"
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=100)
         plt.close(fig)
         paths.append(path)
     return paths
@@ -430,13 +444,18 @@ def main(argv=None):
     out = {"paper_ratio_at_minus_0_02": PAPER_RATIO}
     if args.part in ("hypotheses", "all"):
         out["hypotheses"] = hypotheses(args.quick, log)
-    if args.part in ("map", "all") and not args.quick:
+    if args.part in ("map", "all"):  # --quick: the recorded full map (nothing is recomputed where every cell is on record)
         out["map"], out["force_optimum"] = force_map(False, log)
         if args.plot:
             for path in plot_map(out["map"], out["force_optimum"], Path(args.plot)):
                 log(f"wrote {path}")
-    if args.part in ("size", "all") and not args.quick:
+    if args.part in ("size", "all"):
         out["size"] = size_sweep(log)
+    # Issue 38 items 4 and 5 (the paper's machine by a gradient fit, the worst case by gradient
+    # ascent) are not done yet: said so, not filled with stand-ins.
+    out["paper_fit"] = None
+    out["worst_case"] = None
+    out["not_done"] = ["paper_fit", "worst_case"]
     if args.json:
         print(json.dumps(out, indent=1, default=float))
     elif args.markdown:

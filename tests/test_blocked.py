@@ -86,6 +86,22 @@ def test_periods_cycles_amplitudes_and_exits_of_a_known_record(params, record):
     assert float(sums.dead_band) / float(sums.entries) == pytest.approx(np.mean(dead), rel=1e-9)
 
 
+def test_per_period_records_agree_with_the_streaming_sums(params, record):
+    """blocked.periods (numpy, one dict per period) against fold_blocked's sums of the same record,
+    and against the record's construction."""
+    periods, x, v, obs, omega = record
+    levels = np.arange(-10, 11) * 0.02
+    sums = _fold(params, x, v, obs, levels, cuts=[101, 333])
+    rows = blocked.periods(np.arange(x.size) * DT, x, v, obs, params)
+    assert len(rows) == len(periods) == float(sums.periods)
+    assert [r["cycles"] for r in rows] == [c for _, c, _ in periods]
+    assert [r["ended_by"] for r in rows] == [[e] for _, _, e in periods]
+    np.testing.assert_allclose(sum(r["amplitude"] for r in rows), float(sums.amplitude_sum), rtol=1e-12)
+    np.testing.assert_allclose(sum(r["entry_amplitude"] for r in rows), float(sums.entry_amplitude), rtol=1e-12)
+    np.testing.assert_allclose(sum(r["duration"] for r in rows), float(sums.time), rtol=1e-12)
+    np.testing.assert_allclose([r["amplitude"] for r in rows], [a for a, _, _ in periods], rtol=0.03)
+
+
 def test_crossings_inside_blocked_periods_are_counted_directly(params, record):
     periods, x, v, obs, _ = record
     levels = np.array([0.09, 0.1, 0.11, 0.12])

@@ -37,7 +37,7 @@ from . import crossings, pto, spectra
 from .params import WEC
 
 __all__ = ["BlockedSums", "AMPLITUDE_BINS", "VALVES", "blocked_samples", "fold_blocked", "zeros", "histogram_median",
-           "predicted_crossing_rate"]
+           "predicted_crossing_rate", "periods"]
 
 # Bin edges [m] of the per-period HFO amplitude histogram: 10 per decade from 1 um to 1 m.
 AMPLITUDE_BINS = np.logspace(-6.0, 0.0, 61)
@@ -218,3 +218,36 @@ def histogram_median(hist, edges=AMPLITUDE_BINS) -> float:
     frac = (0.5 * total - below) / hist[k] if hist[k] > 0 else 0.0
     lo, hi = np.log10(edges[k]), np.log10(edges[k + 1])
     return float(10 ** (lo + frac * (hi - lo)))
+
+
+def periods(ts, x, v, obs: dict, params: WEC) -> list[dict]:
+    """Every blocked period of one sampled record, one dict each (numpy; for reading a record,
+    e.g. ``wecjax.simulate``'s with :func:`wecjax.observables.along`, where :func:`fold_blocked`
+    keeps only sums): ``start`` and ``duration`` [s], ``position`` (X at entry) [m],
+    ``entry_deceleration`` |dV/dt| at entry [m/s^2], ``entry_amplitude`` (that over the oil
+    spring, (m + A_inf) |dV/dt| / (K + S)) and ``amplitude`` (its largest in the period) [m],
+    ``dead_band`` at entry [m], ``cycles`` ((velocity reversals + 1) / 2), ``ended_by`` (the
+    valves open at its end, e.g. ``["A2"]``; ``[]`` if the record ends first). Periods are runs
+    of blocked intervals, as in :func:`fold_blocked`."""
+    ts, x, v = (np.asarray(a, float) for a in (ts, x, v))
+    obs = {k: np.asarray(a) for k, a in obs.items()}
+    dt = float(ts[1] - ts[0])
+    shut = np.asarray(blocked_samples(obs))
+    b = shut[:-1] & shut[1:]
+    accel = np.asarray(_acceleration(jnp.asarray(v), dt))
+    body, cyl = params.body, params.cylinder
+    spring_k = np.asarray(pto.chamber_stiffness(jnp.asarray(x), jnp.asarray(obs["P_A"]), jnp.asarray(obs["P_B"]), cyl, params.oil))
+    spring = "stuck" not in obs
+    delta = float(body.mass + body.added_mass_inf) * np.abs(accel) / (spring_k + float(body.hydrostatic_stiffness)) * spring
+    dead = (obs["P_HP"] - obs["P_LP"]) * float(cyl.piston_area) * (1.0 + float(cyl.area_ratio)) / spring_k
+    valves = np.asarray(open_valves(obs))
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], b.astype(int), [0]])))
+    out = []
+    for k0, k1 in zip(edges[::2], edges[1::2]):  # intervals k0 .. k1 - 1 are blocked
+        reversals = int(np.sum(v[k0:k1] * v[k0 + 1:k1 + 1] < 0)) * spring
+        out.append(dict(start=float(ts[k0]), duration=float(ts[k1] - ts[k0]), position=float(x[k0]),
+                        entry_deceleration=float(abs(accel[k0])), entry_amplitude=float(delta[k0]),
+                        amplitude=float(max(delta[k0:k1 + 1].max(), 0.0)), dead_band=float(dead[k0]),
+                        cycles=0.5 * (reversals + spring),
+                        ended_by=[name for name, o in zip(VALVES, valves[k1 + 1]) if o] if k1 + 1 < ts.shape[0] else []))
+    return out
