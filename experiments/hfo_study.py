@@ -267,7 +267,11 @@ def hypotheses(quick: bool, log) -> list[dict]:
 def _recorded(overrides, options, size) -> bool:
     """Whether a hypothesis's compressible cell is on record (``--quick`` reports only those)."""
     if options.get("pilot"):
-        return False
+        spec = dict(hs=4.25, tp=9.5, overrides={k: float(v) for k, v in sorted(overrides.items()) if k not in ("oil.bulk_modulus", "oil.air_fraction")},
+                    model="incompressible", n=4, duration=600.0, t_start=300.0, rtol=1e-6, spacing=0.02, seed=0, version=1)
+        if not (RECORDS / f"{_key(spec)}.json").exists():
+            return False
+        overrides = operating(4.25, 9.5, overrides, size, lambda m: None)
     spec = dict(hs=4.25, tp=9.5, overrides={k: float(v) for k, v in sorted(overrides.items())}, model=options.get("variant", "compressible"),
                 n=size["n"], duration=size["duration"], t_start=size["t_start"], rtol=options.get("rtol", 1e-6),
                 spacing=options.get("spacing", 0.02), seed=0, version=1)
@@ -384,6 +388,27 @@ def plot_map(cells: list[dict], optimum: dict, out: Path) -> list[Path]:
     return paths
 
 
+POWER_FRACTIONS = (0.9, 0.8, 0.7, 0.6, 0.5)
+
+
+def worst_on_grid(cells: list[dict], optimum: dict) -> list[dict]:
+    """The largest mid-stroke ratio on the map's grid (same machine) among the machines whose
+    mean power is at least each fraction of the power-optimal incompressible machine's: what
+    the paper's effect costs in power. A grid search, not the gradient ascent of issue 38 item 5."""
+    rows = []
+    for hs, opt in optimum.items():
+        hs = float(hs)
+        for frac in POWER_FRACTIONS:
+            ok = [c for c in cells if c["hs"] == hs and c["protocol"] == "same_machine" and c["mean_power"] >= frac * opt["mean_power"]]
+            if ok:
+                c = max(ok, key=lambda c: c["ratio_mid"])
+                rows.append(dict(hs=hs, power_fraction=frac, ratio_mid=c["ratio_mid"], ratio_mid_ci=c["ratio_mid_ci"],
+                                 ratio_at_minus_0_02=c["ratio_at_minus_0_02"], ratio_at_minus_0_02_ci=c["ratio_at_minus_0_02_ci"],
+                                 generator_damping=c["generator_damping"], bulk_modulus=c["bulk_modulus"], air_fraction=c["air_fraction"],
+                                 force_level=c["force_level"], mean_power=c["mean_power"] / opt["mean_power"]))
+    return rows
+
+
 def markdown(out: dict) -> str:
     """The tables docs/hfo.md shows, from a study's results."""
     lines = []
@@ -421,6 +446,15 @@ def markdown(out: dict) -> str:
                          f"{c['crossing_rate_mid_incompressible']:.4f} | {excess:+.4f} | "
                          f"{c['sealed_pressure_ratio_mid']:.3f} | {c['ratio_mid']:.3f} |")
         lines.append("")
+    if "worst_on_grid" in out:
+        lines += ["| Hs [m] | power at least | largest ratio over \\|X\\| <= 0.3 m | at X = -0.02 m | R_g | oil | F_m / F_m,opt | its power |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in out["worst_on_grid"]:
+            oil = f"{r['bulk_modulus'] / 1e9:.1f} GPa" + (f" + {100 * r['air_fraction']:g} % air" if r["air_fraction"] else "")
+            lines.append(f"| {r['hs']:g} | {r['power_fraction']:.0%} of P_opt | {r['ratio_mid']:.2f} +- {r['ratio_mid_ci']:.2f} | "
+                         f"{r['ratio_at_minus_0_02']:.2f} +- {r['ratio_at_minus_0_02_ci']:.2f} | {r['generator_damping']:g} | {oil} | "
+                         f"{r['force_level']:.2f} | {r['mean_power']:.2f} P_opt |")
+        lines.append("")
     if "size" in out:
         lines += ["| machine | L [m] | peak bore wear, compressible [1e-14 m/s] | incompressible | mid-stroke, compressible | incompressible |",
                   "|---|---|---|---|---|---|"]
@@ -446,6 +480,7 @@ def main(argv=None):
         out["hypotheses"] = hypotheses(args.quick, log)
     if args.part in ("map", "all"):  # --quick: the recorded full map (nothing is recomputed where every cell is on record)
         out["map"], out["force_optimum"] = force_map(False, log)
+        out["worst_on_grid"] = worst_on_grid(out["map"], out["force_optimum"])
         if args.plot:
             for path in plot_map(out["map"], out["force_optimum"], Path(args.plot)):
                 log(f"wrote {path}")
