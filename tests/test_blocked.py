@@ -149,3 +149,25 @@ def test_incompressible_has_blocked_periods_but_no_hfo(params):
     assert i["hfo_amplitude_mean"] == 0 and i["hfo_cycles_per_blocked_period"] == 0
     assert 1e-3 < c["hfo_amplitude_median"] < 0.1  # millimetres to centimetres (docs/hfo.md)
     assert np.all(i["blocked_crossing_rate"] == 0)  # a stuck buoy crosses nothing
+
+
+def test_paired_ratio_interval_covers_the_true_ratio():
+    """montecarlo.paired_ratio's delta-method 95 % interval, on paired samples with a known ratio
+    of means (b ~ N(1, 0.1), a = 1.3 b + N(0, 0.02): strongly paired, like two models on the same
+    waves), covers it in 93-97 % of 2000 draws of 16 pairs, and is much narrower than the
+    interval that ignores the pairing."""
+    from wecjax import montecarlo as mc
+
+    rng = np.random.default_rng(1)
+    hits, widths, unpaired = 0, [], []
+    for _ in range(2000):
+        b = rng.normal(1.0, 0.1, 16)
+        a = 1.3 * b + rng.normal(0.0, 0.02, 16)
+        ratio, half = mc.paired_ratio(a, b)
+        hits += abs(ratio - 1.3) <= half
+        widths.append(half)
+        unpaired.append(1.3 * np.hypot(mc.confidence_interval(a)[2] / a.mean(), mc.confidence_interval(b)[2] / b.mean()))
+    assert 0.93 <= hits / 2000 <= 0.97
+    assert np.median(widths) < 0.3 * np.median(unpaired)
+    with pytest.raises(ValueError, match="paired_ratio"):
+        mc.paired_ratio(np.ones(3), np.ones(4))
