@@ -147,7 +147,8 @@ def run_cell(hs, tp, overrides, model, *, n, duration, t_start, rtol=1e-6, spaci
                velocity_zero_crossing_rate=float(r["velocity_zero_crossing_rate"]),
                levels=levels.tolist(), bore_wear_rate=[float(f"{v:.5g}") for v in r["bore_wear_rate"]],
                crossing_rate=[float(f"{v:.5g}") for v in r["crossing_rate"]],
-               blocked_crossing_rate=[float(f"{v:.5g}") for v in r["blocked_crossing_rate"]])
+               blocked_crossing_rate=[float(f"{v:.5g}") for v in r["blocked_crossing_rate"]],
+               blocked_entry_rate=[float(f"{v:.5g}") for v in r["blocked_entry_rate"]])
     if refresh and path.exists():
         rec["recorded"] = json.loads(path.read_text())
     else:
@@ -341,6 +342,55 @@ def size_sweep(log) -> list[dict]:
     return rows
 
 
+LEVEL_CHECK = (1.0, 4.0, 8.0)  # R_g factors (0.63, 1.28, 1.58 F_m,opt at Hs = 4.25 m)
+
+
+def level_check(out_dir: Path | None, log) -> list[dict]:
+    """The crossing prediction level by level (issue 38, item 1): at three force levels
+    (Hs = 4.25 m, beta = 1.4 GPa), kappa inside blocked periods against 4 N A rho(X) from the
+    periods alone, and the compressible model's crossing excess over the incompressible one, per
+    bore level. Recorded runs (16 x 1500 s) of their own, keeping the per-level start rates."""
+    from wecjax import blocked
+
+    rows, panels = [], []
+    for factor in LEVEL_CHECK:
+        machine = operating(4.25, 9.5, {"motor.generator_damping": R_G * factor}, FULL, log)
+        machine = {**machine, "oil.bulk_modulus": 1.4e9}
+        c = run_cell(4.25, 9.5, machine, "compressible", **FULL, seed=100, log=log)
+        i = run_cell(4.25, 9.5, machine, "incompressible", **FULL, seed=100, log=log)
+        levels = np.asarray(c["levels"])
+        predicted = blocked.predicted_crossing_rate(np.asarray(c["blocked_entry_rate"]), float(levels[1] - levels[0]),
+                                                    c["hfo_amplitude_mean"], c["hfo_cycles_per_blocked_period"])
+        measured = np.asarray(c["blocked_crossing_rate"])
+        excess = np.asarray(c["crossing_rate"]) - np.asarray(i["crossing_rate"])
+        band = np.abs(levels) <= 1.5
+        rows.append(dict(generator_damping=R_G * factor, force=c["force_level"],
+                         predicted_over_measured=float(predicted[band].sum() / measured[band].sum()),
+                         correlation=float(np.corrcoef(predicted[band], measured[band])[0, 1]),
+                         blocked_share_of_excess=float(measured[band].sum() / excess[band].sum())))
+        panels.append((factor, levels, measured, predicted, excess))
+    if out_dir is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(len(panels), 1, figsize=(9, 3.2 * len(panels)), sharex=True)
+        for ax, (factor, levels, measured, predicted, excess), row in zip(axes, panels, rows):
+            ax.plot(levels, measured, label="crossings inside blocked periods (simulated)")
+            ax.plot(levels, predicted, "--", label="4 N A rho(X), from the periods alone")
+            ax.plot(levels, excess, lw=0.8, label="compressible minus incompressible crossings")
+            ax.axhline(0, color="k", lw=0.5)
+            ax.set(ylabel="crossing rate [1/s]", title=f"R_g = {R_G * factor:g} ({row['force'] / 1e3:.0f} kN), Hs = 4.25 m, 1.4 GPa")
+            ax.legend(fontsize=7)
+        axes[-1].set(xlabel="X [m]", xlim=(-2.0, 2.0))
+        fig.tight_layout()
+        out_dir.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out_dir / "hfo_levels.png", dpi=100)
+        plt.close(fig)
+    return rows
+
+
 def plot_map(cells: list[dict], optimum: dict, out: Path) -> list[Path]:
     """Contour maps of the mid-stroke ratio over force level x bulk modulus, one figure per sea
     state with both protocols, the paper's point (F_m,opt, beta = 1.4 GPa, where the paper's 1.48
@@ -470,7 +520,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--quick", action="store_true", help="4 hypotheses at 4 x 700 s; the rest from the records")
-    p.add_argument("--part", choices=("hypotheses", "map", "size", "all"), default="all")
+    p.add_argument("--part", choices=("hypotheses", "map", "size", "levels", "all"), default="all")
     p.add_argument("--plot", metavar="DIR", help="write the contour maps there")
     p.add_argument("--markdown", action="store_true", help="print the tables of docs/hfo.md")
     args = p.parse_args(argv)
@@ -486,6 +536,8 @@ def main(argv=None):
                 log(f"wrote {path}")
     if args.part in ("size", "all"):
         out["size"] = size_sweep(log)
+    if args.part in ("levels", "all"):
+        out["levels"] = level_check(Path(args.plot) if args.plot else None, log)
     # Issue 38 items 4 and 5 (the paper's machine by a gradient fit, the worst case by gradient
     # ascent) are not done yet: said so, not filled with stand-ins.
     out["paper_fit"] = None
