@@ -495,6 +495,13 @@ class Incompressible(AbstractModel):
     reported pressures split the force linearly between the two valve limits (P_A from P_LP to
     P_HP, P_B from P_HP to P_LP); they do not enter the dynamics. Tests show the model is the
     beta -> infinity limit of :class:`Compressible`.
+
+    Derivatives: the right-hand side jumps where the buoy sticks and where it is released, and
+    autodiff of the discrete solution (forward or reverse mode, fused or diffrax) does not see
+    how those switching times move with the parameters. Its parameter derivatives are biased:
+    d(ring-wear integral)/d(generator damping) over 2 x 50 s came out 1.21x the converged
+    central difference by both routes (the compressible model's: 0.998x). Use finite
+    differences for this model's sensitivities.
     """
 
     name: ClassVar[str] = "incompressible"
