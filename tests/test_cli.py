@@ -50,6 +50,7 @@ def test_simulate_json_and_outputs(tmp_path, capsys):
         (["--hp-precharge", "3e7"], "hp.precharge_pressure"),
         (["--set", "oil.bulk_modulus=-1"], "oil.bulk_modulus"),
         (["--set", "motor.nothing=1"], "motor.nothing"),
+        (["--set", "cylinder.half_length=abc"], "cylinder.half_length"),
     ],
 )
 def test_bad_input_is_a_clear_error(argv, names, capsys):
@@ -77,6 +78,18 @@ def test_run_with_a_toml_config(tmp_path, capsys):
     # A different setting in the same folder is refused, not mixed in.
     assert main(["run", "--config", str(cfg), "--out", str(out), "--no-incompressible", "--seed", "3"]) == 2
     assert "other settings" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("text, names", [('hs = "big"\n', ["hs", "bad.toml"]),
+                                         ('[parameters]\n"motor.generator_damping" = "x"\n', ["parameters.motor.generator_damping", "bad.toml"])])
+def test_run_names_the_key_and_file_of_a_bad_config_value(text, names, tmp_path, capsys):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    out = tmp_path / "o"
+    assert main(["run", "--config", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("wecjax: error:") and all(n in err for n in names) and "Traceback" not in err
+    assert not out.exists()  # nothing written
 
 
 def test_run_rejects_unknown_config_keys(tmp_path, capsys):

@@ -107,7 +107,10 @@ def _overrides(args) -> dict:
         if "=" not in item:
             raise UsageError(f"--set expects PATH=VALUE (e.g. motor.generator_damping=15), got {item!r}")
         path, value = item.split("=", 1)
-        out[path.strip().replace(".", "__")] = _finite(path.strip())(value)
+        try:
+            out[path.strip().replace(".", "__")] = _finite(path.strip())(value)
+        except argparse.ArgumentTypeError as err:
+            raise UsageError(f"--set {err}") from None
     named = {
         "end_stop__x_end": getattr(args, "x_end", None),
         "hp__precharge_pressure": getattr(args, "hp_precharge", None),
@@ -314,6 +317,13 @@ def _dask_client(args):
     return local_client(args.workers, pin=args.pin)
 
 
+def _toml_number(key: str, value, path) -> float:
+    """A TOML value that must be a finite number, or a UsageError naming the key and the file."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise UsageError(f"{key} in {path} must be a finite number, got {value!r}")
+    return value
+
+
 def cmd_run(args) -> int:
     import tomllib
 
@@ -328,9 +338,17 @@ def cmd_run(args) -> int:
             raise UsageError(f"cannot read --config {args.config}: {err}") from None
         for key, value in table.items():
             if key == "parameters":
-                overrides.update({k: float(v) for k, v in value.items()})
+                if not isinstance(value, dict):
+                    raise UsageError(f"[parameters] in {args.config} must be a table of dotted paths and numbers")
+                for k, v in value.items():
+                    overrides[k] = _toml_number(f"parameters.{k}", v, args.config)
             elif key.replace("-", "_") in opts:
-                opts[key.replace("-", "_")] = value
+                if key == "solver":
+                    if not isinstance(value, str):
+                        raise UsageError(f"solver in {args.config} must be a string ('fused' or 'diffrax'), got {value!r}")
+                    opts["solver"] = value
+                else:
+                    opts[key.replace("-", "_")] = _toml_number(key, value, args.config)
             else:
                 raise UsageError(f"unknown key {key!r} in {args.config}; known: {sorted(opts)} and a [parameters] table")
     for key in opts:
