@@ -51,6 +51,7 @@ def test_simulate_json_and_outputs(tmp_path, capsys):
         (["--set", "oil.bulk_modulus=-1"], "oil.bulk_modulus"),
         (["--set", "motor.nothing=1"], "motor.nothing"),
         (["--set", "cylinder.half_length=abc"], "cylinder.half_length"),
+        (["--length", "0.1"], "end_stop_margin"),
     ],
 )
 def test_bad_input_is_a_clear_error(argv, names, capsys):

@@ -158,6 +158,21 @@ def test_resumed_study_equals_uninterrupted(tmp_path, short_study_settings):
         assert (tmp_path / "a" / name).stat().st_size > 0
 
 
+def test_a_damaged_batch_file_is_recomputed_and_a_broken_study_record_named(tmp_path, short_study_settings):
+    from wecjax.study import StudyError, run_study
+
+    a = run_study(short_study_settings, tmp_path / "a", progress=lambda m: None)
+    batch = sorted((tmp_path / "a" / "batches").glob("*.npz"))[0]
+    batch.write_bytes(batch.read_bytes()[:100])  # truncated, as by a crash mid-write outside the atomic rename
+    messages = []
+    b = run_study(short_study_settings, tmp_path / "a", progress=messages.append)
+    assert any("cannot be read" in m and batch.name in m for m in messages)
+    np.testing.assert_array_equal(np.asarray(a["bore_wear_rate"]), np.asarray(b["bore_wear_rate"]))
+    (tmp_path / "a" / "study.json").write_text("{not json")
+    with pytest.raises(StudyError, match="study.json is not a readable study record"):
+        run_study(short_study_settings, tmp_path / "a", progress=lambda m: None)
+
+
 def test_study_refuses_other_settings_in_the_same_folder(tmp_path, short_study_settings):
     import dataclasses
 

@@ -373,6 +373,10 @@ def cmd_run(args) -> int:
         summary = run_study(settings, args.out, progress=lambda msg: print(msg, file=sys.stderr, flush=True), client=client)
     except StudyError as err:
         raise UsageError(str(err)) from None
+    except KeyboardInterrupt:
+        print(f"wecjax: interrupted; the finished batches are kept in {Path(args.out) / 'batches'}: "
+              "rerun the same command to resume from them", file=sys.stderr)
+        return 130
     finally:
         if client is not None:
             client.close()  # and the LocalCluster of --workers, which the client owns

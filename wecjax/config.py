@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .hydro import hemisphere
-from .params import WEC, Accumulator, Body, CheckValve, Cylinder, EndStop, Friction, MotorGenerator, Oil, validate
+from .params import WEC, Accumulator, Body, CheckValve, Cylinder, EndStop, Friction, MotorGenerator, Oil, ParameterError, validate
 from .radiation import RadiationFit, fit_state_space
 
 __all__ = ["reference_config", "cylinder_variant", "resize_cylinder", "make_body", "reference_radiation_fit", "REFERENCE_SOURCES", "to_dict", "from_dict", "PAPER", "PAPER_TABLE1"]
@@ -137,6 +137,10 @@ def reference_config(
     flat["cylinder.half_length"] = half_length
     flat["cylinder.volume"] = volume
     flat["end_stop.x_end"] = half_length - end_stop_margin
+    if half_length <= end_stop_margin and "end_stop__x_end" not in overrides and "end_stop.x_end" not in overrides:
+        raise ParameterError(f"cylinder.half_length = {half_length} m leaves no room for the end stop, which sits end_stop_margin = "
+                             f"{end_stop_margin} m inside the cylinder end (end_stop.x_end = L - {end_stop_margin} = "
+                             f"{half_length - end_stop_margin:.3g} m): use a half length above {end_stop_margin} m or set end_stop.x_end")
     for key, value in overrides.items():
         path = key.replace("__", ".")
         if path not in flat:

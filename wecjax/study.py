@@ -104,6 +104,18 @@ def _load_batch(path: Path) -> mc.WearSums:
         return mc.sums_from_arrays(data)
 
 
+def _readable_batch(path: Path, progress) -> bool:
+    """Whether a batch file on disk can be reused; an unreadable one (truncated, corrupt, or
+    written by code with other sums) is removed with a warning, to be recomputed."""
+    try:
+        _load_batch(path)
+        return True
+    except Exception as err:  # noqa: BLE001 - numpy raises several kinds for a damaged .npz
+        progress(f"warning: {path} cannot be read ({type(err).__name__}: {err}); recomputing it")
+        path.unlink(missing_ok=True)
+        return False
+
+
 def _stack(parts):
     return jax.tree_util.tree_map(lambda *a: np.concatenate(a, axis=0), *parts)
 
@@ -240,8 +252,11 @@ def run_study(settings: StudySettings, out: str | Path, *, progress=None, client
     meta_path = out / "study.json"
     meta = {"fingerprint": settings.fingerprint(), "settings": dataclasses.asdict(settings)}
     if meta_path.exists():
-        old = json.loads(meta_path.read_text())
-        if old.get("fingerprint") != meta["fingerprint"]:
+        try:
+            old = json.loads(meta_path.read_text())
+        except (OSError, ValueError) as err:
+            raise StudyError(f"{meta_path} is not a readable study record ({err}); delete it or choose another --out folder") from None
+        if not isinstance(old, dict) or old.get("fingerprint") != meta["fingerprint"]:
             raise StudyError(f"{out} holds a study with other settings; choose another --out folder or delete it")
     meta_path.write_text(json.dumps(meta, indent=1, default=list))
     models = [Compressible()] + ([Incompressible()] if settings.incompressible else [])
@@ -250,7 +265,7 @@ def run_study(settings: StudySettings, out: str | Path, *, progress=None, client
     paths = {(m.name, lo, hi): out / "batches" / f"{m.name}_{lo:05d}_{hi:05d}.npz" for m in models for lo, hi in bounds}
     todo = []
     for (name, lo, hi), path in paths.items():
-        if path.exists():
+        if path.exists() and _readable_batch(path, progress):
             progress(f"[{name}] realizations {lo}-{hi - 1}: reused from {path.name}")
         else:
             todo.append((name, lo, hi))
