@@ -119,6 +119,20 @@ def _acceleration(v, dt: float):
     return jnp.concatenate([(v[1:2] - v[:1]) / dt, inner, (v[-1:] - v[-2:-1]) / dt])
 
 
+def _per_sample(x, v, obs: dict, params: WEC, dt: float) -> dict:
+    """What both :func:`fold_blocked` and :func:`periods` read at every sample: ``blocked``,
+    ``spring`` (whether the model has an oil spring: one reporting ``stuck`` has no HFO, so its
+    delta and cycles are 0), |dV/dt| ``accel`` [m/s^2], the distance from the spring's
+    equilibrium ``delta`` [m] and the ``dead_band`` [m]."""
+    body, cyl = params.body, params.cylinder
+    spring = "stuck" not in obs
+    spring_k = pto.chamber_stiffness(x, obs["P_A"], obs["P_B"], cyl, params.oil)
+    accel = jnp.abs(_acceleration(v, dt))
+    return dict(blocked=blocked_samples(obs), spring=spring, accel=accel,
+                delta=(body.mass + body.added_mass_inf) * accel / (spring_k + body.hydrostatic_stiffness) * spring,
+                dead_band=(obs["P_HP"] - obs["P_LP"]) * cyl.piston_area * (1.0 + cyl.area_ratio) / spring_k)
+
+
 def fold_blocked(sums: BlockedSums, x, v, obs: dict, in_window, segment_ok, params: WEC, dt: float, levels) -> BlockedSums:
     """``sums`` plus one chunk of one realization: samples ``x``, ``v`` (n + 1,) every ``dt``
     [s], ``obs`` the model's observables there, ``in_window`` (n,) whether each interval
@@ -127,14 +141,9 @@ def fold_blocked(sums: BlockedSums, x, v, obs: dict, in_window, segment_ok, para
     last interval is blocked (the next chunk's first sample is this chunk's last)."""
     x, v, obs = jax.lax.stop_gradient((x, v, obs))
     n = x.shape[0] - 1
-    body, cyl = params.body, params.cylinder
-    blocked = blocked_samples(obs)
-    spring = "stuck" not in obs  # a model without an oil spring has no HFO: its delta and cycles are 0
+    q = _per_sample(x, v, obs, params, dt)
+    blocked, spring, delta = q["blocked"], q["spring"], q["delta"]  # delta: (n + 1,)
     b = blocked[:-1] & blocked[1:] & in_window  # (n,) blocked intervals
-    spring_k = pto.chamber_stiffness(x, obs["P_A"], obs["P_B"], cyl, params.oil)
-    stiffness = spring_k + body.hydrostatic_stiffness
-    accel = _acceleration(v, dt)
-    delta = (body.mass + body.added_mass_inf) * jnp.abs(accel) / stiffness * spring  # (n + 1,)
     was_open = sums.open > 0
     before = jnp.concatenate([was_open[None], b[:-1]])
     entry = b & ~before
@@ -157,7 +166,6 @@ def fold_blocked(sums: BlockedSums, x, v, obs: dict, in_window, segment_ok, para
     bins = jnp.clip(jnp.searchsorted(edges, jnp.log10(jnp.maximum(amp, 1e-30)), side="right") - 1, 0, edges.shape[0] - 2)
     hist = jnp.zeros(edges.shape[0] - 1).at[bins].add(closed.astype(jnp.float64))
     e = entry.astype(jnp.float64)
-    dead = (obs["P_HP"] - obs["P_LP"]) * cyl.piston_area * (1.0 + cyl.area_ratio) / spring_k
     opened = open_valves(obs)[1:] & exit_[:, None]  # the valves open at the end of each period
     p = jnp.maximum(obs["P_A"], obs["P_B"])
     x_safe = jnp.where(jnp.isfinite(x), x, 0.0)
@@ -174,8 +182,8 @@ def fold_blocked(sums: BlockedSums, x, v, obs: dict, in_window, segment_ok, para
         amplitude_sum=sums.amplitude_sum + jnp.sum(jnp.where(closed, amp, 0.0)),
         entries=sums.entries + jnp.sum(e),
         entry_amplitude=sums.entry_amplitude + jnp.sum(e * delta[:-1]),
-        entry_deceleration=sums.entry_deceleration + jnp.sum(e * jnp.abs(accel[:-1])),
-        dead_band=sums.dead_band + jnp.sum(e * dead[:-1]),
+        entry_deceleration=sums.entry_deceleration + jnp.sum(e * q["accel"][:-1]),
+        dead_band=sums.dead_band + jnp.sum(e * q["dead_band"][:-1]),
         exits=sums.exits + jnp.sum(opened, axis=0),
         entry_positions=sums.entry_positions + _nearest_level_counts(x_safe[:-1], e, levels),
         crossings=sums.crossings + crossings.hard_crossings(x_safe, levels, weights=bw),
@@ -231,22 +239,16 @@ def periods(ts, x, v, obs: dict, params: WEC) -> list[dict]:
     of blocked intervals, as in :func:`fold_blocked`."""
     ts, x, v = (np.asarray(a, float) for a in (ts, x, v))
     obs = {k: np.asarray(a) for k, a in obs.items()}
-    dt = float(ts[1] - ts[0])
-    shut = np.asarray(blocked_samples(obs))
-    b = shut[:-1] & shut[1:]
-    accel = np.asarray(_acceleration(jnp.asarray(v), dt))
-    body, cyl = params.body, params.cylinder
-    spring_k = np.asarray(pto.chamber_stiffness(jnp.asarray(x), jnp.asarray(obs["P_A"]), jnp.asarray(obs["P_B"]), cyl, params.oil))
-    spring = "stuck" not in obs
-    delta = float(body.mass + body.added_mass_inf) * np.abs(accel) / (spring_k + float(body.hydrostatic_stiffness)) * spring
-    dead = (obs["P_HP"] - obs["P_LP"]) * float(cyl.piston_area) * (1.0 + float(cyl.area_ratio)) / spring_k
+    q = {k: np.asarray(a) for k, a in _per_sample(jnp.asarray(x), jnp.asarray(v), obs, params, float(ts[1] - ts[0])).items()}
+    spring, accel, delta, dead = bool(q["spring"]), q["accel"], q["delta"], q["dead_band"]
+    b = q["blocked"][:-1] & q["blocked"][1:]
     valves = np.asarray(open_valves(obs))
     edges = np.flatnonzero(np.diff(np.concatenate([[0], b.astype(int), [0]])))
     out = []
     for k0, k1 in zip(edges[::2], edges[1::2]):  # intervals k0 .. k1 - 1 are blocked
         reversals = int(np.sum(v[k0:k1] * v[k0 + 1:k1 + 1] < 0)) * spring
         out.append(dict(start=float(ts[k0]), duration=float(ts[k1] - ts[k0]), position=float(x[k0]),
-                        entry_deceleration=float(abs(accel[k0])), entry_amplitude=float(delta[k0]),
+                        entry_deceleration=float(accel[k0]), entry_amplitude=float(delta[k0]),
                         amplitude=float(max(delta[k0:k1 + 1].max(), 0.0)), dead_band=float(dead[k0]),
                         cycles=0.5 * (reversals + spring),
                         ended_by=[name for name, o in zip(VALVES, valves[k1 + 1]) if o] if k1 + 1 < ts.shape[0] else []))
