@@ -580,6 +580,7 @@ def monte_carlo(sums: WearSums, levels, *, wear_params: wear.WearParameters = we
         "mean_lp_pressure": get(sums.lp_pressure) / time,
         "mean_power": get(sums.energy) / time,
         "max_abs_x": get(sums.max_abs_x),
+        **_blocked_rates(jax.tree_util.tree_map(get, sums.blocked), time, wear_params),
     }
     out = {"levels": levels, "n_realizations": int(good.sum()), "n_failed": int((~good).sum()), "confidence_level": level, "good": good}
     for name, values in per.items():
@@ -591,39 +592,40 @@ def monte_carlo(sums: WearSums, levels, *, wear_params: wear.WearParameters = we
         out["mean_pressure"] = np.where(counts > 0, get(sums.pressure_at_crossings).sum(axis=0) / counts, np.nan)
     seg = get(sums.segments)
     out["psd"] = get(sums.psd).sum(axis=0) / max(seg.sum(), 1)
-    out.update(_blocked_statistics(jax.tree_util.tree_map(get, sums.blocked), time, wear_params, level, per))
+    out.update(_blocked_pooled(jax.tree_util.tree_map(get, sums.blocked)))
     out["psd_blocked"] = get(sums.blocked.psd).sum(axis=0) / max(seg.sum(), 1)
     out["per_realization"] = per
     return out
 
 
-def _blocked_statistics(b, time, wear_params, level, per) -> dict:
-    """The blocked periods' statistics (:mod:`wecjax.blocked`) from the good realizations' sums:
-    per-realization rates with intervals (added to ``per``), pooled medians and means."""
+def _blocked_rates(b, time, wear_params) -> dict:
+    """The blocked periods' per-realization rates (:mod:`wecjax.blocked`), from the good
+    realizations' sums; a realization without a completed period has 0 cycles per period."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        per["blocked_fraction"] = np.asarray(b.time) / time
-        per["blocked_period_rate"] = np.asarray(b.periods) / time
-        per["hfo_cycles_per_blocked_period"] = np.asarray(b.cycles) / np.asarray(b.periods)
-        per["blocked_crossing_rate"] = np.asarray(b.crossings) / time[:, None]
-        per["blocked_entry_rate"] = np.asarray(b.entry_positions) / time[:, None]
-        per["blocked_bore_wear_rate"] = np.asarray(wear.bore_wear_rate(np.asarray(b.pressure_at_crossings), time[:, None], wear_params))
-    out = {}
-    for name in ("blocked_fraction", "blocked_period_rate", "hfo_cycles_per_blocked_period", "blocked_crossing_rate", "blocked_bore_wear_rate",
-                 "blocked_entry_rate"):
-        values = per[name]
-        m, sd, half = confidence_interval(np.nan_to_num(values), level=level)
-        out[name], out[name + "_std"], out[name + "_ci"] = m, sd, half
-    periods, entries = float(np.sum(b.periods)), float(np.sum(b.entries))
+        cycles = np.nan_to_num(np.asarray(b.cycles) / np.asarray(b.periods))
+    return {
+        "blocked_fraction": np.asarray(b.time) / time,
+        "blocked_period_rate": np.asarray(b.periods) / time,
+        "hfo_cycles_per_blocked_period": cycles,
+        "blocked_crossing_rate": np.asarray(b.crossings) / time[:, None],
+        "blocked_entry_rate": np.asarray(b.entry_positions) / time[:, None],
+        "blocked_bore_wear_rate": np.asarray(wear.bore_wear_rate(np.asarray(b.pressure_at_crossings), time[:, None], wear_params)),
+    }
+
+
+def _blocked_pooled(b) -> dict:
+    """The blocked periods' figures pooled over the good realizations: the amplitude histogram and
+    its median, mean amplitudes, deceleration and dead band, and the valves that ended them."""
+    periods, entries = np.sum(b.periods), np.sum(b.entries)
     hist = np.asarray(b.amplitude_hist).sum(axis=0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out.update({
-            "blocked_periods": periods,
+    with np.errstate(invalid="ignore", divide="ignore"):  # NaN where no period was seen
+        return {
+            "blocked_periods": float(periods),
             "hfo_amplitude_histogram": hist,
             "hfo_amplitude_median": blocked_periods.histogram_median(hist),
-            "hfo_amplitude_mean": float(np.sum(b.amplitude_sum)) / periods,
-            "entry_amplitude_mean": float(np.sum(b.entry_amplitude)) / entries,
-            "entry_deceleration_mean": float(np.sum(b.entry_deceleration)) / entries,
-            "dead_band_mean": float(np.sum(b.dead_band)) / entries,
+            "hfo_amplitude_mean": float(np.sum(b.amplitude_sum) / periods),
+            "entry_amplitude_mean": float(np.sum(b.entry_amplitude) / entries),
+            "entry_deceleration_mean": float(np.sum(b.entry_deceleration) / entries),
+            "dead_band_mean": float(np.sum(b.dead_band) / entries),
             "blocked_exits": {v: float(c) for v, c in zip(blocked_periods.VALVES, np.asarray(b.exits).sum(axis=0))},
-        })
-    return out
+        }
