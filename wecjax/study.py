@@ -93,9 +93,10 @@ class StudySettings:
         return hashlib.sha256(json.dumps(fields, sort_keys=True, default=list).encode()).hexdigest()[:16]
 
 
-def _save_batch(path: Path, sums: mc.WearSums):
+def _save_batch(path: Path, arrays: dict):
+    """Write a batch's sums in :func:`wecjax.montecarlo.sums_to_arrays`' form."""
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **mc.sums_to_arrays(sums))
+    np.savez(tmp, **arrays)
     tmp.replace(path)  # atomic: a batch file is complete or absent
 
 
@@ -104,16 +105,17 @@ def _load_batch(path: Path) -> mc.WearSums:
         return mc.sums_from_arrays(data)
 
 
-def _readable_batch(path: Path, progress) -> bool:
-    """Whether a batch file on disk can be reused; an unreadable one (truncated, corrupt, or
-    written by code with other sums) is removed with a warning, to be recomputed."""
+def _reusable_batch(path: Path, progress) -> mc.WearSums | None:
+    """A batch file's sums, or None if there is none or it cannot be read (truncated, corrupt, or
+    written by code with other sums): then it is removed with a warning, to be recomputed."""
+    if not path.exists():
+        return None
     try:
-        _load_batch(path)
-        return True
+        return _load_batch(path)
     except Exception as err:  # noqa: BLE001 - numpy raises several kinds for a damaged .npz
         progress(f"warning: {path} cannot be read ({type(err).__name__}: {err}); recomputing it")
         path.unlink(missing_ok=True)
-        return False
+        return None
 
 
 def _stack(parts):
@@ -128,15 +130,11 @@ def _task_inputs(settings: StudySettings, model_name: str):
     return params, model, keys, SeaState(hs=settings.hs, tp=settings.tp), mc.default_levels(params, settings.level_spacing)
 
 
-def _arrays(sums: mc.WearSums) -> dict:
-    return mc.sums_to_arrays(sums)
-
-
 def _batch_task(settings: StudySettings, model_name: str, lo: int, hi: int) -> dict:
     """One batch, as a self-contained task (for Dask workers): numpy arrays of its WearSums."""
     jax.config.update("jax_enable_x64", True)
     params, model, keys, sea, levels = _task_inputs(settings, model_name)
-    return _arrays(mc.ensemble_statistics(params, sea, keys[lo:hi], levels, model=model, settings=_stream(settings),
+    return mc.sums_to_arrays(mc.ensemble_statistics(params, sea, keys[lo:hi], levels, model=model, settings=_stream(settings),
                                           scheme=settings.scheme, solver=_solver(settings, model_name)))
 
 
@@ -144,7 +142,7 @@ def _round_task(settings: StudySettings, model_name: str, bounds) -> list[dict]:
     """Equal-sized batches at once, one per local device (``montecarlo.sharded_ensemble_statistics``)."""
     params, model, keys, sea, levels = _task_inputs(settings, model_name)
     keys = jax.numpy.concatenate([keys[lo:hi] for lo, hi in bounds])
-    data = _arrays(mc.sharded_ensemble_statistics(params, sea, keys, levels, devices=jax.local_devices()[:len(bounds)], model=model,
+    data = mc.sums_to_arrays(mc.sharded_ensemble_statistics(params, sea, keys, levels, devices=jax.local_devices()[:len(bounds)], model=model,
                                                   settings=_stream(settings), scheme=settings.scheme, solver=_solver(settings, model_name)))
     size = bounds[0][1] - bounds[0][0]
     return [{k: v[i * size:(i + 1) * size] for k, v in data.items()} for i in range(len(bounds))]
@@ -263,16 +261,19 @@ def run_study(settings: StudySettings, out: str | Path, *, progress=None, client
     start = time.perf_counter()
     bounds = [(lo, min(lo + settings.batch, settings.realizations)) for lo in range(0, settings.realizations, settings.batch)]
     paths = {(m.name, lo, hi): out / "batches" / f"{m.name}_{lo:05d}_{hi:05d}.npz" for m in models for lo, hi in bounds}
-    todo = []
+    todo, done = [], {}  # done: each batch's sums, reused from disk or computed now
     for (name, lo, hi), path in paths.items():
-        if path.exists() and _readable_batch(path, progress):
+        sums = _reusable_batch(path, progress)
+        if sums is not None:
+            done[(name, lo, hi)] = sums
             progress(f"[{name}] realizations {lo}-{hi - 1}: reused from {path.name}")
         else:
             todo.append((name, lo, hi))
 
     def finished(task, data, seconds, together=1):
         name, lo, hi = task
-        _save_batch(paths[task], mc.sums_from_arrays(data))
+        _save_batch(paths[task], data)
+        done[task] = mc.sums_from_arrays(data)
         note = f", {together} batches at once on {together} devices" if together > 1 else ""
         progress(f"[{name}] realizations {lo}-{hi - 1} done in {seconds:.0f} s ({time.perf_counter() - start:.0f} s elapsed{note})")
 
@@ -297,7 +298,7 @@ def run_study(settings: StudySettings, out: str | Path, *, progress=None, client
             finished(futures[future], future.result(), time.perf_counter() - start)
     results = {}
     for model in models:
-        parts = [_load_batch(paths[(model.name, lo, hi)]) for lo, hi in bounds]
+        parts = [done[(model.name, lo, hi)] for lo, hi in bounds]
         results[model.name] = mc.monte_carlo(_stack(parts), levels)
     wall = time.perf_counter() - start
     summary = _summary(settings, results, levels, wall)
