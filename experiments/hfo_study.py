@@ -54,6 +54,7 @@ RECORDS = Path(__file__).resolve().parent / "records" / "hfo_study"
 PAPER_RATIO = 1.58e-14 / 1.07e-14  # Fig. 15 at X = -0.02 m
 FULL = dict(n=16, duration=1500.0, t_start=500.0)
 QUICK = dict(n=4, duration=700.0, t_start=200.0)
+PILOT = dict(n=4, duration=600.0, t_start=300.0)  # the run that finds a machine's operating HP pressure
 R_G = 20.0  # the reference generator damping [N m s/rad]
 R_G_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
 BULK_MODULI = (0.5e9, 0.7e9, 1.0e9, 1.4e9, 1.8e9)
@@ -100,16 +101,23 @@ def _band(levels, lo, hi):
     return (levels >= lo - 1e-9) & (levels <= hi + 1e-9)
 
 
+def record(hs, tp, overrides, model, *, n, duration, t_start, rtol=1e-6, spacing=0.02, seed=0) -> tuple[dict, dict, Path]:
+    """What defines a run (its overrides as the model reads them: rigid oil ignores the oil's
+    compressibility), the spec it is recorded under, and the record's path."""
+    if model == "incompressible":  # rigid oil: its compressibility enters neither its motion nor its wear
+        overrides = {k: v for k, v in overrides.items() if k not in ("oil.bulk_modulus", "oil.air_fraction")}
+    spec = dict(hs=hs, tp=tp, overrides={k: float(v) for k, v in sorted(overrides.items())}, model=model, n=n,
+                duration=duration, t_start=t_start, rtol=rtol, spacing=spacing, seed=seed, version=1)
+    return overrides, spec, RECORDS / f"{_key(spec)}.json"
+
+
 def run_cell(hs, tp, overrides, model, *, n, duration, t_start, rtol=1e-6, spacing=0.02, seed=0, refresh=False, log=print) -> dict:
     """One Monte Carlo run (recorded): ensemble statistics of ``model`` (a key of
     :data:`VARIANTS`) on the reference machine with ``overrides`` (dotted paths). ``refresh``:
     compute it even if recorded, without overwriting the record, and return both
     (``recorded``: the record's paired-ratio inputs) so that a rerun can be checked against it."""
-    if model == "incompressible":  # rigid oil: its compressibility enters neither its motion nor its wear
-        overrides = {k: v for k, v in overrides.items() if k not in ("oil.bulk_modulus", "oil.air_fraction")}
-    spec = dict(hs=hs, tp=tp, overrides={k: float(v) for k, v in sorted(overrides.items())}, model=model, n=n,
-                duration=duration, t_start=t_start, rtol=rtol, spacing=spacing, seed=seed, version=1)
-    path = RECORDS / f"{_key(spec)}.json"
+    overrides, spec, path = record(hs, tp, overrides, model, n=n, duration=duration, t_start=t_start, rtol=rtol, spacing=spacing,
+                                   seed=seed)
     if path.exists() and not refresh:
         return json.loads(path.read_text())
     t0 = time.perf_counter()
@@ -175,7 +183,7 @@ def paired(c: dict, i: dict, key: str):
 def operating(hs, tp, overrides, size, log) -> dict:
     """``overrides`` with the HP accumulator started at the mean HP pressure of a pilot run of
     the incompressible model (4 x 600 s), and pre-charged at a third of it as the reference is."""
-    pilot = run_cell(hs, tp, overrides, "incompressible", n=4, duration=600.0, t_start=300.0, log=log)
+    pilot = run_cell(hs, tp, overrides, "incompressible", **PILOT, log=log)
     p = pilot["mean_hp_pressure"]
     return {**overrides, "hp.initial_pressure": p, "hp.precharge_pressure": p / 3.0}
 
@@ -268,15 +276,11 @@ def hypotheses(quick: bool, log) -> list[dict]:
 def _recorded(overrides, options, size) -> bool:
     """Whether a hypothesis's compressible cell is on record (``--quick`` reports only those)."""
     if options.get("pilot"):
-        spec = dict(hs=4.25, tp=9.5, overrides={k: float(v) for k, v in sorted(overrides.items()) if k not in ("oil.bulk_modulus", "oil.air_fraction")},
-                    model="incompressible", n=4, duration=600.0, t_start=300.0, rtol=1e-6, spacing=0.02, seed=0, version=1)
-        if not (RECORDS / f"{_key(spec)}.json").exists():
+        if not record(4.25, 9.5, overrides, "incompressible", **PILOT)[2].exists():
             return False
         overrides = operating(4.25, 9.5, overrides, size, lambda m: None)
-    spec = dict(hs=4.25, tp=9.5, overrides={k: float(v) for k, v in sorted(overrides.items())}, model=options.get("variant", "compressible"),
-                n=size["n"], duration=size["duration"], t_start=size["t_start"], rtol=options.get("rtol", 1e-6),
-                spacing=options.get("spacing", 0.02), seed=0, version=1)
-    return (RECORDS / f"{_key(spec)}.json").exists()
+    return record(4.25, 9.5, overrides, options.get("variant", "compressible"), **size, rtol=options.get("rtol", 1e-6),
+                  spacing=options.get("spacing", 0.02))[2].exists()
 
 
 def force_map(quick: bool, log) -> tuple[list[dict], dict]:
