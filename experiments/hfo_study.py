@@ -520,6 +520,33 @@ def markdown(out: dict) -> str:
     return "\n".join(lines)
 
 
+def fitted_results() -> tuple[dict | None, dict | None]:
+    """The paper's machine and the worst plausible case, as experiments/paper_fit.py recorded
+    them (None where it has not been run): the fitted parameters, each target beside the
+    paper's value (the wear from hard counts on fresh realizations), and the worst case's ratio."""
+    base = RECORDS.parent / "paper_fit"
+    fit = worst = None
+    if (base / "fit.json").exists():
+        r = json.loads((base / "fit.json").read_text())
+        chk = r["check"]
+        from paper_fit import TARGETS, k_min
+
+        ours = {"bore_wear_at_minus_0_02": chk["bore_wear_at_minus_0_02"],
+                "bore_wear_at_minus_0_02_incompressible": chk["bore_wear_at_minus_0_02_incompressible"],
+                "table1_k_min": k_min(r["parameters"]["oil.bulk_modulus"])}
+        fit = dict(parameters={**r["parameters"], "hp.precharge_pressure": r["accumulator"]["precharge_pressure"],
+                               "hp.initial_pressure": r["accumulator"]["initial_pressure"]},
+                   targets=[dict(name=k, paper=TARGETS[k][0], wecjax=ours[k], unit=TARGETS[k][1], source=TARGETS[k][2]) for k in TARGETS],
+                   check=chk, preset="paper")
+    if (base / "worst.json").exists():
+        r = json.loads((base / "worst.json").read_text())
+        chk = r["check"]
+        worst = dict(parameters=r["parameters"], ratio_mid=chk["ratio_mid"], ratio_mid_ci=chk["ratio_mid_ci"],
+                     ratio_at_minus_0_02=chk["ratio_at_minus_0_02"], ratio_at_minus_0_02_ci=chk["ratio_at_minus_0_02_ci"],
+                     mean_power=chk["mean_power"], power_floor=r["power_fraction"] * r["power_optimum"])
+    return fit, worst
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--json", action="store_true", help="print the results as JSON")
@@ -542,11 +569,7 @@ def main(argv=None):
         out["size"] = size_sweep(log)
     if args.part in ("levels", "all"):
         out["levels"] = level_check(Path(args.plot) if args.plot else None, log)
-    # Issue 38 items 4 and 5 (the paper's machine by a gradient fit, the worst case by gradient
-    # ascent) are not done yet: said so, not filled with stand-ins.
-    out["paper_fit"] = None
-    out["worst_case"] = None
-    out["not_done"] = ["paper_fit", "worst_case"]
+    out["paper_fit"], out["worst_case"] = fitted_results()
     if args.json:
         print(json.dumps(out, indent=1, default=float))
     elif args.markdown:

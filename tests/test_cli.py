@@ -156,3 +156,44 @@ def test_the_command_fills_and_reuses_its_compilation_cache(tmp_path):
     assert entries, "nothing was cached"
     assert run() == first
     assert sorted(p.name for p in cache.iterdir()) == entries  # the second process compiled nothing new
+
+
+def test_the_paper_preset_is_the_recorded_fit():
+    """The shipped preset is experiments/paper_fit.py's recorded result (3 significant digits)."""
+    from pathlib import Path
+
+    from wecjax.presets import preset
+
+    record = json.loads((Path(__file__).resolve().parents[1] / "experiments/records/paper_fit/fit.json").read_text())
+    fitted = {**record["parameters"], "hp.precharge_pressure": record["accumulator"]["precharge_pressure"],
+              "hp.initial_pressure": record["accumulator"]["initial_pressure"]}
+    shipped = preset("paper")
+    assert set(shipped) == set(fitted)
+    for path, value in fitted.items():
+        assert shipped[path] == pytest.approx(value, rel=5e-3), path
+
+
+def test_config_with_a_preset_names_where_each_value_comes_from(capsys):
+    assert main(["config", "--json", "--preset", "paper", "--set", "oil.bulk_modulus=1.2e9"]) == 0
+    table = json.loads(capsys.readouterr().out)
+    assert table["motor.generator_damping"]["value"] == 189.0
+    assert "preset 'paper'" in table["motor.generator_damping"]["source"]
+    assert table["oil.bulk_modulus"]["value"] == 1.2e9  # --set wins over the preset
+    assert table["oil.bulk_modulus"]["source"] == "set on the command line"
+    with pytest.raises(SystemExit) as exc:
+        main(["config", "--preset", "nope"])
+    assert exc.value.code == 2 and "nope" in capsys.readouterr().err
+
+
+def test_run_applies_the_preset_then_the_config_file_then_set(tmp_path, capsys):
+    cfg = tmp_path / "study.toml"
+    cfg.write_text('realizations = 2\nbatch = 2\nduration = 20.0\nt_start = 10.0\nchunk = 10.0\n[parameters]\n"oil.bulk_modulus" = 1.2e9\n'
+                   '"hp.gas_volume" = 4.0\n')
+    out = tmp_path / "run"
+    assert main(["run", "--preset", "paper", "--config", str(cfg), "--set", "hp.gas_volume=5", "--out", str(out), "--no-incompressible",
+                 "--json"]) == 0
+    capsys.readouterr()
+    overrides = dict(json.loads((out / "study.json").read_text())["settings"]["overrides"])
+    assert overrides["motor.generator_damping"] == 189.0  # the preset's
+    assert overrides["oil.bulk_modulus"] == 1.2e9  # the file's, over the preset's
+    assert overrides["hp.gas_volume"] == 5.0  # --set's, over the file's

@@ -14,7 +14,10 @@ import sys
 import time
 from pathlib import Path
 
+
 import numpy as np
+
+from .presets import PRESETS
 
 TABLE1_LENGTHS = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
 
@@ -100,9 +103,18 @@ def _finite(name):
     return parse
 
 
-def _overrides(args) -> dict:
-    """--set path=value pairs and the named options, as reference_config keywords."""
-    out = {}
+def _preset(args) -> dict:
+    """The --preset machine's overrides, as reference_config keywords (empty without --preset)."""
+    from .config import preset
+
+    name = getattr(args, "preset", None)
+    return {} if name is None else {k.replace(".", "__"): v for k, v in preset(name).items()}
+
+
+def _overrides(args, *, with_preset: bool = True) -> dict:
+    """--preset's overrides, then --set path=value pairs and the named options (which win), as
+    reference_config keywords."""
+    out = _preset(args) if with_preset else {}
     for item in args.set or []:
         if "=" not in item:
             raise UsageError(f"--set expects PATH=VALUE (e.g. motor.generator_damping=15), got {item!r}")
@@ -163,6 +175,11 @@ def cmd_config(args) -> int:
     from .config import to_dict
 
     table = to_dict(_params(args))
+    preset, given = _preset(args), _overrides(args, with_preset=False)
+    for key in preset.keys() | given.keys():
+        path = key.replace("__", ".")
+        if path in table:  # the reference's source no longer describes the value
+            table[path]["source"] = "set on the command line" if key in given else f"preset {args.preset!r} (wecjax.presets)"
     if args.json:
         print(json.dumps(table, indent=1))
     else:
@@ -330,7 +347,7 @@ def cmd_run(args) -> int:
     from .study import StudySettings, run_study
 
     opts = dict(RUN_DEFAULTS)
-    overrides = {}
+    overrides = {k.replace("__", "."): v for k, v in _preset(args).items()}  # then the TOML file's, then --set's
     if args.config:
         try:
             table = tomllib.loads(Path(args.config).read_text())
@@ -354,7 +371,7 @@ def cmd_run(args) -> int:
     for key in opts:
         if getattr(args, key, None) is not None:
             opts[key] = getattr(args, key)
-    overrides.update({k.replace("__", "."): v for k, v in _overrides(args).items()})
+    overrides.update({k.replace("__", "."): v for k, v in _overrides(args, with_preset=False).items()})
     settings = StudySettings(
         hs=float(opts["hs"]), tp=float(opts["tp"]), half_length=float(opts["length"]),
         volume=None if opts["volume"] is None else float(opts["volume"]),
@@ -460,6 +477,8 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--hp-pressure", type=_finite("--hp-pressure"), help="initial HP pressure [Pa]")
         q.add_argument("--bulk-modulus", type=_finite("--bulk-modulus"), help="oil bulk modulus [Pa]")
         q.add_argument("--set", action="append", metavar="PATH=VALUE", help="any parameter by dotted path, e.g. motor.generator_damping=15 (repeatable)")
+        q.add_argument("--preset", choices=sorted(PRESETS), help="start from a named machine instead of the reference: "
+                       + "; ".join(f"{k}: {v['description']}" for k, v in PRESETS.items()) + " (the options above and --set override it)")
 
     c = sub.add_parser("config", help="the full reference parameter set with units and sources")
     c.add_argument("--json", action="store_true")

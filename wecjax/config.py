@@ -16,10 +16,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from .hydro import hemisphere
+from .presets import PRESETS, preset
 from .params import WEC, Accumulator, Body, CheckValve, Cylinder, EndStop, Friction, MotorGenerator, Oil, ParameterError, validate
 from .radiation import RadiationFit, fit_state_space
 
-__all__ = ["reference_config", "cylinder_variant", "resize_cylinder", "make_body", "reference_radiation_fit", "REFERENCE_SOURCES", "to_dict", "from_dict", "PAPER", "PAPER_TABLE1"]
+__all__ = ["reference_config", "cylinder_variant", "resize_cylinder", "make_body", "reference_radiation_fit", "REFERENCE_SOURCES", "to_dict", "from_dict", "PAPER", "PAPER_TABLE1", "PRESETS", "preset"]
 
 # Numbers the paper states (Yang, Hals & Moan 2010).
 PAPER = {
