@@ -316,7 +316,7 @@ def force_map(quick: bool, log) -> tuple[list[dict], dict]:
 
 SIZE_LENGTHS = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
 SIZE_MACHINES = (("reference force (R_g = 20 at L = 2.5 m)", 1.0, 1.4e9), ("heavy PTO (R_g = 160 at L = 2.5 m)", 8.0, 1.4e9),
-                 ("heavy PTO, beta = 0.7e9", 8.0, 0.7e9))
+                 ("heavy PTO, beta = 0.7e9", 8.0, 0.7e9), ("the paper preset (R_g = 189 at L = 2.5 m, 1.0 GPa)", "paper", None))
 
 
 def size_sweep(log) -> list[dict]:
@@ -324,11 +324,17 @@ def size_sweep(log) -> list[dict]:
     fixed volume and machinery force (wecjax.config.resize_cylinder(keep="force"): R_g by
     (A_p,ref / A_p)^2 and the HP pressures by A_p,ref / A_p, the end stop 0.5 m inside the
     cylinder end), for the reference force and the map's heavy-PTO side, both models, 16 x
-    1500 s; the peak of the bore-wear profile and its mid-stroke mean, with 95 % intervals over
+    1500 s, and for the paper preset (wecjax.presets); the peak of the bore-wear profile and its mid-stroke mean, with 95 % intervals over
     realizations."""
     rows = []
+    from wecjax.presets import preset
+
     for label, factor, beta in SIZE_MACHINES:
-        base = operating(4.25, 9.5, {"motor.generator_damping": R_G * factor}, FULL, log)
+        if isinstance(factor, str):  # a named machine, as it is (no pilot)
+            base = preset(factor)
+            beta = base["oil.bulk_modulus"]
+        else:
+            base = operating(4.25, 9.5, {"motor.generator_damping": R_G * factor}, FULL, log)
         for length in SIZE_LENGTHS:
             r = length / 2.5  # A_p,ref / A_p at the reference volume
             overrides = {"cylinder.half_length": length, "end_stop.x_end": length - 0.5, "oil.bulk_modulus": beta,
@@ -538,6 +544,17 @@ def fitted_results() -> tuple[dict | None, dict | None]:
                                "hp.initial_pressure": r["accumulator"]["initial_pressure"]},
                    targets=[dict(name=k, paper=TARGETS[k][0], wecjax=ours[k], unit=TARGETS[k][1], source=TARGETS[k][2]) for k in TARGETS],
                    check=chk, preset="paper")
+        if (base / "figures.json").exists():  # the preset against the paper's other figures (ranges read off them)
+            fig = json.loads((base / "figures.json").read_text())
+            heavy, light = fig["hs_4.25"], fig["hs_1.5"]
+            fit["targets"] += [
+                dict(name="max_abs_x", paper=[0.0, 2.5], wecjax=heavy["max_abs_x_median"], unit="m", source="Fig. 7"),
+                dict(name="crossing_rate_over_abs_x_le_1_5", paper=[0.05, 0.2], wecjax=heavy["crossing_rate_range"], unit="1/s",
+                     source="Fig. 14"),
+                dict(name="mean_sealed_pressure_hs_1_5", paper=[5e6, 10e6], wecjax=light["mean_sealed_pressure"], unit="Pa",
+                     source="Fig. 17, L = 2.5 m"),
+                dict(name="velocity_zero_crossing_rate_hs_1_5", paper=[0.5, 2.0], wecjax=light["velocity_zero_crossing_rate"], unit="1/s",
+                     source="Fig. 17, L = 2.5 m")]
     if (base / "worst.json").exists():
         r = json.loads((base / "worst.json").read_text())
         chk = r["check"]

@@ -84,6 +84,10 @@ SOFT_WIDTH = 0.02  # [m]
 FD_STEP = 0.05  # of the incompressible model's central difference, in log p
 POWER_OPTIMUM = 188e3  # [W], the power-optimal machine at Hs = 4.25 m (hfo_study's force map: R_g = 40)
 POWER_FRACTION = 0.7
+# The worst case starts feasible, from the map's worst cell at 70 % of the optimum power (R_g = 80,
+# 0.5 GPa; beta from 0.7 GPa, inside the bounds), the rest at the reference's values.
+WORST_START = {"motor.generator_damping": 80.0, "oil.bulk_modulus": 0.7e9, "valve.diameter": 0.05, "hp.gas_volume": 3.0,
+               "cylinder.area_ratio": 0.75}
 
 
 class Problem:
@@ -232,8 +236,7 @@ def worst(iterations: int, learning_rate: float, log, size: dict = SIZE, fractio
     """Adam ascent of the soft log mid-stroke ratio over WORST_BOUNDS with the compressible
     machine's mean power >= ``fraction`` x POWER_OPTIMUM (squared hinge in log power, weight 50)."""
     prob = Problem(WORST_BOUNDS, size, seed=0)
-    start = {**FIT_START, "valve.diameter": 0.05, "hp.gas_volume": 3.0, "cylinder.area_ratio": 0.75}
-    start.update(_fitted_or_none() or {})
+    start = dict(WORST_START)
     state = accumulator(start["motor.generator_damping"], log)
     u = prob.coordinates(start)
     opt = optax.adam(optax.cosine_decay_schedule(learning_rate, max(iterations, 1), alpha=0.1))
@@ -263,11 +266,6 @@ def worst(iterations: int, learning_rate: float, log, size: dict = SIZE, fractio
     best = max(ok or history, key=lambda h: h["objective"])
     return dict(parameters=best["values"], accumulator=dict(precharge_pressure=state["precharge"], initial_pressure=best["mean_hp_pressure"]),
                 power_fraction=fraction, power_optimum=POWER_OPTIMUM, history=history, best_iteration=best["iteration"])
-
-
-def _fitted_or_none():
-    path = RECORDS / "fit.json"
-    return json.loads(path.read_text())["parameters"] if path.exists() else None
 
 
 def check(result: dict, log) -> dict:
@@ -312,9 +310,42 @@ def gradient_check(log, size: dict = dict(n=8, duration=1000.0, t_start=300.0), 
     return dict(size=size, elasticities=out)
 
 
+def figures(log, name: str = "paper") -> dict:
+    """The preset machine against the paper's other published figures, compressible model,
+    hard counts, 16 x 1500 s (seed 1): Fig. 7 (|X| within about 2.5 m), Fig. 14 (crossing
+    rates 0.05-0.2 1/s over |X| <= 1.5 m) at Hs = 4.25 m, and Fig. 17's L = 2.5 m point at
+    Hs = 1.5 m (velocity zero crossings 0.5-2 1/s, mean sealed pressure 5-10 MPa), started
+    at the operating HP pressure of an incompressible pilot run in that sea state."""
+    from wecjax.presets import preset
+
+    machine = preset(name)
+    out = {}
+    for hs in (4.25, 1.5):
+        overrides = dict(machine)
+        if hs != SEA[0]:
+            pilot = hfo_study.run_cell(hs, SEA[1], machine, "incompressible", **hfo_study.PILOT, log=log)
+            overrides["hp.initial_pressure"] = pilot["mean_hp_pressure"]
+        params = reference_config(**{k.replace(".", "__"): v for k, v in overrides.items()})
+        levels = mc.default_levels(params, 0.05)
+        settings = mc.StreamSettings(duration=SIZE["duration"], t_start=SIZE["t_start"])
+        keys = jax.random.split(jax.random.PRNGKey(1), SIZE["n"])
+        sums = mc.sharded_ensemble_statistics(params, wecjax.SeaState(hs=hs, tp=SEA[1]), keys, levels, settings=settings,
+                                              solver=study.fused_solver("compressible", 1e-6))
+        r = mc.monte_carlo(jax.device_get(sums), levels)
+        band = np.abs(levels) <= 1.5 + 1e-9
+        out[f"hs_{hs:g}"] = dict(
+            hs=hs, max_abs_x_median=float(np.median(r["per_realization"]["max_abs_x"])),
+            crossing_rate_range=[float(np.min(r["crossing_rate"][band])), float(np.max(r["crossing_rate"][band]))],
+            velocity_zero_crossing_rate=float(r["velocity_zero_crossing_rate"]), mean_sealed_pressure=float(r["mean_cylinder_pressure"]),
+            mean_hp_pressure=float(r["mean_hp_pressure"]), mean_power=float(r["mean_power"]), blocked_fraction=float(r["blocked_fraction"]),
+            hfo_amplitude_median=float(r["hfo_amplitude_median"]), n_failed=int(r["n_failed"]))
+        log(f"{name} at Hs = {hs}: {out[f'hs_{hs:g}']}")
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--part", choices=("fit", "worst", "gradient-check", "all"), default="all")
+    ap.add_argument("--part", choices=("fit", "worst", "gradient-check", "figures", "all"), default="all")
     ap.add_argument("--iterations", type=int, default=12)
     ap.add_argument("--lr", type=float, default=0.1)
     ap.add_argument("--size", help="N,DURATION,T_START of the ensemble (a trial: nothing is recorded or checked)")
@@ -327,6 +358,9 @@ def main(argv=None):
     out = {}
     if args.part == "gradient-check":
         (RECORDS / "gradient_check.json").write_text(json.dumps(gradient_check(log), indent=1))
+        return
+    if args.part == "figures":
+        (RECORDS / "figures.json").write_text(json.dumps(figures(log), indent=1))
         return
     for part, run in (("fit", fit), ("worst", worst)):
         if args.part in (part, "all"):
