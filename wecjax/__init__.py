@@ -7,6 +7,7 @@ change global JAX configuration itself; :func:`simulate` refuses to run without 
 
 from . import crossings as crossings, montecarlo as montecarlo, spectra as spectra, wear as wear
 from . import blocked as blocked, design as design, study as study
+from . import ndbc as ndbc, seastates as seastates, site as site
 from . import adjoint as adjoint, batched as batched, observables as observables, hydro as hydro, pto as pto, radiation as radiation, solvers as solvers, waves as waves
 from .config import PAPER as PAPER, cylinder_variant as cylinder_variant, make_body as make_body, reference_config as reference_config, to_dict as to_dict
 from .hydro import HydroCoefficients as HydroCoefficients, from_capytaine as from_capytaine, hemisphere as hemisphere
@@ -40,6 +41,6 @@ from .simulate import (
     sea_excitation as sea_excitation,
     simulate as simulate,
 )
-from .waves import SeaState as SeaState, bretschneider as bretschneider, jonswap as jonswap, realize as realize
+from .waves import MeasuredSea as MeasuredSea, SeaState as SeaState, bretschneider as bretschneider, jonswap as jonswap, realize as realize
 
 __version__ = "0.1.0"

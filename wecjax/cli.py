@@ -1,6 +1,6 @@
 """The ``wecjax`` command: parses, reports, never computes physics itself.
 
-Subcommands: ``table1``, ``config``, ``simulate``. Bad input ends with a one-line
+Subcommands: ``run``, ``site``, ``simulate``, ``optimise``, ``config``, ``table1``. Bad input ends with a one-line
 ``wecjax: error: ...`` naming the parameter and exit status 2, never a traceback.
 """
 
@@ -61,7 +61,7 @@ def _setup_jax(args=None):
     from .batched import request_loop_kernels
 
     # For `run` and `optimise`, whose fused solves use the inner loops (FusedSolver.steps_per_write).
-    if getattr(args, "func", None) in (cmd_run, cmd_optimise) and loop_kernels_wanted():
+    if getattr(args, "func", None) in (cmd_run, cmd_optimise, cmd_site) and loop_kernels_wanted():
         request_loop_kernels()  # read when the backend starts (none if it has); LocalCluster workers inherit it
     jax.config.update("jax_enable_x64", True)
     cache = compilation_cache_dir()
@@ -413,6 +413,65 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _site_sea_states(args):
+    """The --sea-states, --scatter or --ndbc input as SeaStates (warnings, e.g. weights normalised, on stderr)."""
+    import warnings
+
+    from . import ndbc, seastates
+
+    shape = dict(spectrum=args.spectrum, gamma=args.gamma)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            if args.sea_states:
+                states = seastates.read_sea_states(args.sea_states, **shape)
+            elif args.scatter:
+                states = seastates.read_scatter(args.scatter, units=args.scatter_units, **shape)
+            else:
+                record = ndbc.read_swden_files(args.ndbc)
+                if record.skipped:
+                    print(f"wecjax: {record.skipped} hourly spectra with missing values (999) skipped", file=sys.stderr)
+                states = ndbc.bin_spectra(record, **shape)
+        except seastates.SiteDataError as err:
+            raise UsageError(str(err)) from None
+    for w in caught:
+        print(f"wecjax: warning: {w.message}", file=sys.stderr)
+    return states
+
+
+def cmd_site(args) -> int:
+    from .site import SiteError, SiteSettings, run_site
+
+    if args.gamma < 1:
+        raise UsageError(f"--gamma must be >= 1, got {args.gamma}")
+    states = _site_sea_states(args)
+    overrides = tuple(sorted((k.replace("__", "."), v) for k, v in _overrides(args).items()))
+    try:
+        settings = SiteSettings(realizations=args.realizations, duration=args.duration, t_start=args.t_start, chunk=args.chunk,
+                                seed=args.seed, cut_out_hs=args.cut_out_hs, wear_limit=args.wear_limit, model=args.model,
+                                overrides=overrides)
+        settings.params()  # validate before any long work
+        summary = run_site(states, settings, args.out, progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+    except SiteError as err:
+        raise UsageError(str(err)) from None
+    except KeyError as err:
+        raise UsageError(str(err.args[0])) from None
+    except KeyboardInterrupt:
+        print(f"wecjax: interrupted; the finished sea states are kept in {Path(args.out) / 'sea_states'}: "
+              "rerun the same command to resume from them", file=sys.stderr)
+        return 130
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    else:
+        print(f"{summary['n_sea_states']} sea states ({summary['n_simulated']} simulated, {summary['cut_out_hours']:.0f} h/yr above the cut-out); "
+              f"results in {args.out}")
+        print(f"  peak annual bore wear {1e6 * summary['peak_annual_bore_wear']:.3g} +- {1e6 * summary['peak_annual_bore_wear_ci']:.2g} um/yr "
+              f"at X = {summary['peak_position']:.2f} m; {summary['years_to_wear_limit']:.3g} years to {1e3 * summary['wear_limit']:.3g} mm")
+        print(f"  annual ring wear {1e6 * summary['annual_ring_wear']:.3g} um/yr; annual energy {summary['annual_energy_mwh']:.4g} "
+              f"+- {summary['annual_energy_mwh_ci']:.2g} MWh/yr")
+    return 0
+
+
 def _optimise_solver(differentiation: str = "forward"):
     from .batched import FusedSolver, loop_kernels_active
 
@@ -527,6 +586,32 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print summary.json")
     machine_options(r)
     r.set_defaults(func=cmd_run)
+
+    si = sub.add_parser("site", help="lifetime wear at a site: Monte Carlo wear in every sea state, weighted by occurrence (resumable)")
+    source = si.add_mutually_exclusive_group(required=True)
+    source.add_argument("--sea-states", metavar="CSV", help="CSV of Hm0 [m], Te and/or Tp [s], weights (e.g. MHKiT's PacWave clusters)")
+    source.add_argument("--scatter", metavar="CSV", help="occurrence table: corner cell 'Hm0\\Te' (or Tp), Te bins across, Hm0 rows")
+    source.add_argument("--ndbc", metavar="FILE", nargs="+", help="NDBC spectral density files (swden; either layout, .gz or not), "
+                        "binned 0.5 m x 1 s in Hm0 x Te, each bin simulated from its mean measured spectrum")
+    si.add_argument("--scatter-units", choices=("auto", "percent", "hours"), default="auto",
+                    help="of --scatter (default auto: percent if the table sums to 100, else hours)")
+    si.add_argument("--spectrum", choices=("bretschneider", "jonswap"), default="bretschneider",
+                    help="shape of parametric sea states, also for Te <-> Tp (default bretschneider; NDBC bins keep their measured shape)")
+    si.add_argument("--gamma", type=_finite("--gamma"), default=3.3, help="JONSWAP peak enhancement (default 3.3)")
+    si.add_argument("--realizations", type=int, default=8, help="realizations per sea state (default 8)")
+    si.add_argument("--duration", type=_finite("--duration"), default=1500.0, help="simulated time per realization [s] (default 1500)")
+    si.add_argument("--t-start", dest="t_start", type=_finite("--t-start"), default=500.0, help="statistics start [s] (default 500)")
+    si.add_argument("--chunk", type=_finite("--chunk"), default=50.0, help="streaming chunk [s] (default 50)")
+    si.add_argument("--seed", type=int, default=0, help="master seed; sea state s uses fold_in(PRNGKey(seed), s) (default 0)")
+    si.add_argument("--cut-out-hs", type=_finite("--cut-out-hs"), help="Hm0 [m] above which the machine is locked (default: never)")
+    si.add_argument("--wear-limit", type=_finite("--wear-limit"), default=1e-4,
+                    help="bore wear depth [m] that ends the cylinder's life (default 1e-4: the H9 tolerance of the 160 mm bore)")
+    si.add_argument("--model", choices=("compressible", "incompressible"), default="compressible", help="oil model (default compressible)")
+    si.add_argument("--devices", type=int, default=0, help="JAX CPU devices sharing each sea state's realizations (default 0: one per core)")
+    si.add_argument("--out", default="results/site", help="output folder (default results/site); rerun to resume")
+    si.add_argument("--json", action="store_true", help="print summary.json")
+    machine_options(si)
+    si.set_defaults(func=cmd_site)
 
     o = sub.add_parser("optimise", help="gradient-based design for lower bore wear at no less than a target power")
     o.add_argument("--hs", type=_finite("--hs"), default=4.25)

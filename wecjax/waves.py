@@ -35,6 +35,7 @@ import numpy as np
 
 __all__ = [
     "SeaState",
+    "MeasuredSea",
     "bretschneider",
     "jonswap",
     "WaveComponents",
@@ -77,6 +78,40 @@ class SeaState(eqx.Module):
         if self.spectrum == "bretschneider":
             return bretschneider(omega, self.hs, self.tp)
         return jonswap(omega, self.hs, self.tp, self.gamma)
+
+
+class MeasuredSea(eqx.Module):
+    """A sea state given by a measured spectrum, its shape kept as measured.
+
+    S(omega) is linear between the measured bands and zero outside them, so a realization's
+    harmonics sample the measured shape. Build it from a buoy's S(f) with :meth:`from_hz`.
+
+    Attributes:
+        omega: band frequencies [rad/s], increasing.
+        values: S(omega) at those bands [m^2 s/rad].
+    """
+
+    omega: jax.Array
+    values: jax.Array
+
+    def __check_init__(self):
+        if isinstance(self.values, jax.core.Tracer) or isinstance(self.omega, jax.core.Tracer):
+            return
+        w, v = np.asarray(self.omega, float), np.asarray(self.values, float)
+        if w.ndim != 1 or w.shape != v.shape or w.size < 2 or np.any(np.diff(w) <= 0):
+            raise ValueError("MeasuredSea needs increasing band frequencies and one density per band")
+        if not np.all(np.isfinite(v) & (v >= 0)):
+            raise ValueError("MeasuredSea: the spectral density must be finite and non-negative")
+
+    @classmethod
+    def from_hz(cls, f, s) -> "MeasuredSea":
+        """From S(f) [m^2/Hz] over f [Hz] (NDBC, MHKiT): omega = 2 pi f, S(omega) = S(f) / (2 pi)."""
+        f = jnp.asarray(f, dtype=jnp.float64)
+        return cls(omega=2.0 * jnp.pi * f, values=jnp.asarray(s, dtype=jnp.float64) / (2.0 * jnp.pi))
+
+    def density(self, omega) -> jax.Array:
+        """S(omega) [m^2 s/rad]."""
+        return jnp.interp(jnp.asarray(omega), self.omega, self.values, left=0.0, right=0.0)
 
 
 def bretschneider(omega, hs, tp) -> jax.Array:
