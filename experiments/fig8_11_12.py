@@ -32,6 +32,7 @@ def main():
     p.add_argument("--duration", type=float, default=1500.0)
     p.add_argument("--generator-damping", type=float, default=None, help="R_g [N m s/rad] at L = 2.5 m (default: the reference's)")
     p.add_argument("--hp-pressure", type=float, default=None, help="initial HP pressure [Pa] with --generator-damping")
+    p.add_argument("--preset", help="a named machine (wecjax.presets, e.g. paper) at L = 2.5 m, its R_g scaled as above")
     args = p.parse_args()
     out = outdir(args.out)
     fig, axes = plt.subplots(3, 1, figsize=(8, 9))
@@ -42,6 +43,11 @@ def main():
             overrides = {"motor__generator_damping": args.generator_damping * length / 2.5}  # keep="pressure": R_g by A_p,ref / A_p
             if args.hp_pressure is not None:
                 overrides.update(hp__initial_pressure=args.hp_pressure, hp__precharge_pressure=args.hp_pressure / 3)
+        if args.preset is not None:
+            from wecjax.presets import preset
+
+            overrides = {k.replace(".", "__"): v for k, v in preset(args.preset).items()}
+            overrides["motor__generator_damping"] *= length / 2.5
         params = cylinder_variant(length, keep="pressure", **overrides)
         r = ensemble(params, 4.25, realizations=args.realizations, duration=args.duration, t_start=args.duration / 3, fused=True)
         omega = np.asarray(r["psd_omega"])
@@ -70,10 +76,11 @@ def main():
         ax.legend()
     axes[-1].set_xlabel("omega [rad/s]")
     fig.tight_layout()
-    fig.savefig(out / "fig8_11_12_hfo_spectra.png", dpi=120)
+    name = "fig8_11_12_hfo_spectra" + (f"_{args.preset}" if args.preset else "") + ".png"
+    fig.savefig(out / name, dpi=120)
     order = peaks[1.5] < peaks[2.5] < peaks[4.0]
     print(f"HFO power density at omega_min grows with L as the paper's peaks do (0.4, 3.5, 25 mm^2 s for L = 1.5, 2.5, 4.0): {'yes' if order else 'no'}")
-    print(f"wrote {out / 'fig8_11_12_hfo_spectra.png'}")
+    print(f"wrote {out / name}")
 
 
 if __name__ == "__main__":

@@ -197,3 +197,13 @@ def test_run_applies_the_preset_then_the_config_file_then_set(tmp_path, capsys):
     assert overrides["motor.generator_damping"] == 189.0  # the preset's
     assert overrides["oil.bulk_modulus"] == 1.2e9  # the file's, over the preset's
     assert overrides["hp.gas_volume"] == 5.0  # --set's, over the file's
+
+
+def test_run_takes_a_jonswap_sea(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "--spectrum", "jonswap", "--gamma", "2.0", "--realizations", "2", "--batch", "2", "--duration", "20",
+                 "--t-start", "10", "--chunk", "10", "--no-incompressible", "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["sea_state"] == {"hs": 4.25, "tp": 9.5, "spectrum": "jonswap", "gamma": 2.0}
+    assert main(["run", "--spectrum", "jonswap", "--gamma", "0.5", "--out", str(tmp_path / "o")]) == 2
+    assert "gamma" in capsys.readouterr().err and not (tmp_path / "o").exists()

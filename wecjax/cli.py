@@ -202,7 +202,7 @@ def cmd_simulate(args) -> int:
     if args.realizations < 1:
         raise UsageError(f"--realizations must be >= 1, got {args.realizations}")
     params = _params(args)
-    sea = SeaState(hs=args.hs, tp=args.tp)
+    sea = SeaState(hs=args.hs, tp=args.tp, spectrum=args.spectrum, gamma=args.gamma)
     model = Incompressible() if args.incompressible else Compressible()
     t1 = args.duration
     skip = t1 / 3 if args.skip is None else args.skip
@@ -311,7 +311,8 @@ def _plot(path, sols, summary):
 
 
 RUN_DEFAULTS = {"hs": 4.25, "tp": 9.5, "length": 2.5, "volume": None, "realizations": 16, "batch": 8, "seed": 0,
-                "duration": 1500.0, "t_start": 500.0, "chunk": 50.0, "solver": "fused"}
+                "duration": 1500.0, "t_start": 500.0, "chunk": 50.0, "solver": "fused", "spectrum": "bretschneider", "gamma": 3.3}
+TEXT_OPTIONS = {"solver": ("fused", "diffrax"), "spectrum": ("bretschneider", "jonswap")}
 
 
 def _dask_client(args):
@@ -360,10 +361,10 @@ def cmd_run(args) -> int:
                 for k, v in value.items():
                     overrides[k] = _toml_number(f"parameters.{k}", v, args.config)
             elif key.replace("-", "_") in opts:
-                if key == "solver":
-                    if not isinstance(value, str):
-                        raise UsageError(f"solver in {args.config} must be a string ('fused' or 'diffrax'), got {value!r}")
-                    opts["solver"] = value
+                if key in TEXT_OPTIONS:
+                    if value not in TEXT_OPTIONS[key]:
+                        raise UsageError(f"{key} in {args.config} must be one of {list(TEXT_OPTIONS[key])}, got {value!r}")
+                    opts[key] = value
                 else:
                     opts[key.replace("-", "_")] = _toml_number(key, value, args.config)
             else:
@@ -377,10 +378,11 @@ def cmd_run(args) -> int:
         volume=None if opts["volume"] is None else float(opts["volume"]),
         realizations=int(opts["realizations"]), batch=int(opts["batch"]), seed=int(opts["seed"]),
         duration=float(opts["duration"]), t_start=float(opts["t_start"]), chunk=float(opts["chunk"]),
-        solver=str(opts["solver"]), incompressible=not args.no_incompressible, overrides=tuple(sorted(overrides.items())),
+        solver=str(opts["solver"]), spectrum=str(opts["spectrum"]), gamma=float(opts["gamma"]), incompressible=not args.no_incompressible, overrides=tuple(sorted(overrides.items())),
     )
     try:
         settings.params()  # validate before any long work
+        settings.sea()
     except KeyError as err:
         raise UsageError(str(err.args[0])) from None
     from .study import StudyError
@@ -494,7 +496,7 @@ def cmd_optimise(args) -> int:
               f"ring {rec['ring_wear_rate']:.4g} m/s, power {rec['mean_power'] / 1e3:.1f} kW"
               + (f", {rec['failed']} failed" if rec["failed"] else ""), file=sys.stderr, flush=True)
 
-    result = design_study(params, sea=SeaState(hs=args.hs, tp=args.tp), realizations=args.realizations, seed=args.seed,
+    result = design_study(params, sea=SeaState(hs=args.hs, tp=args.tp, spectrum=args.spectrum, gamma=args.gamma), realizations=args.realizations, seed=args.seed,
                           settings=settings, iterations=args.iterations, learning_rate=args.lr,
                           power_fraction=args.power_fraction, names=args.params, keep=args.keep,
                           ring_weight=args.ring_weight, progress=progress,
@@ -528,6 +530,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--bulk-modulus", type=_finite("--bulk-modulus"), help="oil bulk modulus [Pa] (default 1.0e9, the value that reproduces the paper's Table 1; the dynamic reference uses 1.4e9)")
     t.set_defaults(func=cmd_table1)
 
+    def spectrum_options(q, default=True):
+        q.add_argument("--spectrum", choices=("bretschneider", "jonswap"), default="bretschneider" if default else None,
+                       help="wave spectrum (default bretschneider)")
+        q.add_argument("--gamma", type=_finite("--gamma"), default=3.3 if default else None, help="JONSWAP peak enhancement factor (default 3.3)")
+
     def machine_options(q):
         q.add_argument("--length", type=_finite("--length"), help="cylinder half length L [m] (default 2.5)")
         q.add_argument("--volume", type=_finite("--volume"), help="cylinder volume V = 2 A_p L [m^3] (default 0.100531)")
@@ -545,6 +552,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_config)
 
     s = sub.add_parser("simulate", help="simulate one sea state (an ensemble of realizations)")
+    spectrum_options(s)
     s.add_argument("--hs", type=_finite("--hs"), default=4.25, help="significant wave height [m] (default 4.25)")
     s.add_argument("--tp", type=_finite("--tp"), default=9.5, help="peak period [s] (default 9.5)")
     s.add_argument("--duration", type=_finite("--duration"), default=200.0, help="simulated time [s] (default 200)")
@@ -561,6 +569,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_simulate)
 
     r = sub.add_parser("run", help="the main job: Monte Carlo bore and ring wear study (resumable)")
+    spectrum_options(r, default=False)
     r.add_argument("--hs", type=_finite("--hs"), help="significant wave height [m] (default 4.25)")
     r.add_argument("--tp", type=_finite("--tp"), help="peak period [s] (default 9.5)")
     r.add_argument("--realizations", type=int, help="number of sea realizations (default 16)")
@@ -614,6 +623,7 @@ def build_parser() -> argparse.ArgumentParser:
     si.set_defaults(func=cmd_site)
 
     o = sub.add_parser("optimise", help="gradient-based design for lower bore wear at no less than a target power")
+    spectrum_options(o)
     o.add_argument("--hs", type=_finite("--hs"), default=4.25)
     o.add_argument("--tp", type=_finite("--tp"), default=9.5)
     o.add_argument("--realizations", type=int, default=4, help="sea realizations (common random numbers; default 4)")

@@ -133,6 +133,14 @@ def _sea_state_sums(settings: SiteSettings, states: SeaStates, i: int, levels) -
     return mc.sums_to_arrays(jax.device_get(sums))
 
 
+def _failures(codes) -> dict:
+    """{reason: count} of the failed realizations' result codes (:class:`wecjax.SimulationResult`)."""
+    from .simulate import SimulationResult
+
+    codes = np.asarray(codes)
+    return {SimulationResult(int(c)).name.lower(): int(np.sum(codes == c)) for c in np.unique(codes) if c != 0}
+
+
 def _load(path: Path, progress):
     if not path.exists():
         return None
@@ -187,6 +195,11 @@ def run_site(states: SeaStates, settings: SiteSettings, out, *, progress=None) -
         else:
             progress(f"{label}: reused from {path.name}")
         results[i] = mc.monte_carlo(mc.sums_from_arrays(data), levels)
+        results[i]["failures"] = _failures(data["result"])
+        if results[i]["failures"]:
+            progress(f"warning: {label}: {results[i]['n_failed']} of {settings.realizations} realizations failed and are left out of its "
+                     f"statistics ({', '.join(f'{k}: {v}' for k, v in results[i]['failures'].items())}); its wear is then biased low: "
+                     "consider a cut-out below this Hm0 (--cut-out-hs)")
     summary = combine(states, settings, results, levels, locked)
     summary["wall_seconds"] = time.perf_counter() - start
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
@@ -220,7 +233,7 @@ def combine(states: SeaStates, settings: SiteSettings, results: dict, levels, lo
             row.update(bore_wear_peak=float(r["bore_wear_rate"][k]), bore_wear_peak_position=float(levels[k]),
                        ring_wear_rate=float(r["ring_wear_rate"]), mean_power=float(r["mean_power"]),
                        mean_power_ci=float(r["mean_power_ci"]), mean_hp_pressure=float(r["mean_hp_pressure"]),
-                       n_realizations=int(r["n_realizations"]), n_failed=int(r["n_failed"]),
+                       n_realizations=int(r["n_realizations"]), n_failed=int(r["n_failed"]), failures=r["failures"],
                        simulated_m0_fraction=simulated_fraction(states.sea(i)))
         else:
             row.update(bore_wear_peak=0.0, ring_wear_rate=0.0, mean_power=0.0)

@@ -69,12 +69,17 @@ class StudySettings:
     soft_width: float = 0.01
     incompressible: bool = True
     scheme: str = "paper"
+    spectrum: str = "bretschneider"  # or "jonswap" (wecjax.waves.SeaState)
+    gamma: float = 3.3  # JONSWAP peak enhancement
     solver: str = "fused"  # "fused" (wecjax.batched.FusedSolver) or "diffrax" (vmapped diffrax Kvaerno3)
     overrides: tuple = ()  # ((dotted path, value), ...)
 
     def __post_init__(self):
         if self.solver not in ("diffrax", "fused"):
             raise ValueError(f"solver must be 'diffrax' or 'fused', got {self.solver!r}")
+
+    def sea(self) -> SeaState:
+        return SeaState(hs=self.hs, tp=self.tp, spectrum=self.spectrum, gamma=self.gamma)
 
     def params(self):
         kw = {k.replace(".", "__"): v for k, v in self.overrides}
@@ -127,7 +132,7 @@ def _task_inputs(settings: StudySettings, model_name: str):
     params = settings.params()
     model = {"compressible": Compressible(), "incompressible": Incompressible()}[model_name]
     keys = jax.random.split(jax.random.PRNGKey(settings.seed), settings.realizations)
-    return params, model, keys, SeaState(hs=settings.hs, tp=settings.tp), mc.default_levels(params, settings.level_spacing)
+    return params, model, keys, settings.sea(), mc.default_levels(params, settings.level_spacing)
 
 
 def _batch_task(settings: StudySettings, model_name: str, lo: int, hi: int) -> dict:
@@ -313,7 +318,8 @@ def _summary(settings, results, levels, wall):
     s = {
         "n_realizations": c["n_realizations"],
         "n_failed": c["n_failed"],
-        "sea_state": {"hs": settings.hs, "tp": settings.tp},
+        "sea_state": {"hs": settings.hs, "tp": settings.tp, "spectrum": settings.spectrum,
+                      **({"gamma": settings.gamma} if settings.spectrum == "jonswap" else {})},
         "half_length": settings.half_length,
         "statistics_window": [settings.t_start, settings.duration],
         "confidence_level": c["confidence_level"],
