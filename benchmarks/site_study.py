@@ -6,7 +6,7 @@ issue's target: under 10 minutes on 2 cores), in a fresh folder, and prints the 
 first sea state's (which includes the one compile) against the median of the rest, and the
 sums' share of the wall. The compilation cache is off, so the compile is measured too.
 
-    python benchmarks/site.py [--realizations 8] [--duration 1500] [--json] [--record PATH]
+    python benchmarks/site_study.py [--realizations 8] [--duration 1500] [--json] [--record PATH]
 """
 
 from __future__ import annotations
