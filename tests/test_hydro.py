@@ -1,5 +1,7 @@
 """Hemisphere coefficients (Hulme 1982) and the Capytaine loader."""
 
+import json
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -107,3 +109,59 @@ def test_a_capytaine_body_drives_the_simulator(params, hydro, tmp_path):
     x1 = wecjax.simulate(params, regular(params, omega, t1), t1=t1, model=model, save_dt=0.1).raise_for_status().state("X")
     x2 = wecjax.simulate(p2, regular(p2, omega, t1), t1=t1, model=model, save_dt=0.1).raise_for_status().state("X")
     assert float(jnp.max(jnp.abs(x2 - x1))) < 0.01 * float(jnp.max(jnp.abs(x1)))
+
+
+def _with_irregular_frequencies(hydro):
+    """The hemisphere in Capytaine's layout with two BEM irregular-frequency artefacts: negative
+    damping at one frequency and an isolated spike of damping and excitation at another."""
+    ds = _capytaine_like(hydro, True)
+    om = ds["omega"].values
+    i, j = int(np.argmin(np.abs(om - 3.5))), int(np.argmin(np.abs(om - 4.0)))
+    rd = ds["radiation_damping"].values.copy()
+    rd[i, 1, 1] = -0.3 * rd[i, 1, 1]
+    rd[j, 1, 1] = 4.0 * rd[j, 1, 1]
+    ds["radiation_damping"] = (ds["radiation_damping"].dims, rd)
+    return ds, om[[i, j]]
+
+
+def test_irregular_frequencies_are_named_and_can_be_dropped(hydro):
+    ds, bad = _with_irregular_frequencies(hydro)
+    with pytest.raises(ValueError, match=f"negative at omega = {bad[0]:.4g} rad/s"):
+        wecjax.from_capytaine(ds)
+    with pytest.warns(UserWarning, match="dropped 2 irregular frequencies") as caught:
+        cleaned = wecjax.from_capytaine(ds, drop_frequencies="irregular")
+    assert all(f"{w:.4g}" in str(caught[0].message) for w in bad)
+    keep = ~np.isin(hydro.omega[1:], bad)
+    np.testing.assert_array_equal(cleaned.omega, hydro.omega[1:][keep])
+    np.testing.assert_allclose(cleaned.damping, hydro.damping[1:][keep])
+    by_hand = wecjax.from_capytaine(ds, drop_frequencies=tuple(bad))
+    np.testing.assert_array_equal(by_hand.omega, cleaned.omega)
+    assert wecjax.from_capytaine(ds, max_frequency=3.4).omega.max() <= 3.4
+
+
+def test_a_smooth_table_has_no_irregular_frequencies(hydro):
+    assert not np.any(wecjax.hydro.irregular_frequencies(hydro.omega, hydro.damping, hydro.excitation))
+
+
+def test_the_commands_take_your_own_body(hydro, tmp_path, capsys):
+    from wecjax.cli import main
+
+    ds, bad = _with_irregular_frequencies(hydro)
+    path = tmp_path / "buoy.nc"
+    ds.to_netcdf(path, engine="h5netcdf")
+    assert main(["config", "--body", str(path), "--json"]) == 2  # negative damping: named, with the way out
+    assert "drop_frequencies" in capsys.readouterr().err
+    assert main(["config", "--body", str(path), "--drop-frequencies", "irregular", "--json"]) == 2  # no mass in the file
+    assert "body.mass" in capsys.readouterr().err
+    dofs = ["Surge", "Heave"]
+    ds["inertia_matrix"] = (("influenced_dof", "radiating_dof"), np.diag([1.0, 3.0e5]))
+    ds["hydrostatic_stiffness"] = (("influenced_dof", "radiating_dof"), np.diag([0.0, 8.0e5]))
+    ds = ds.assign_coords(influenced_dof=dofs, radiating_dof=dofs)
+    ds.to_netcdf(path, engine="h5netcdf")
+    assert main(["config", "--body", str(path), "--drop-frequencies", "irregular", "--json"]) == 0
+    out = capsys.readouterr()
+    table = json.loads(out.out)
+    assert table["body.mass"]["value"] == 3.0e5 and table["body.hydrostatic_stiffness"]["value"] == 8.0e5
+    assert str(path) in table["body.mass"]["source"]
+    assert table["body.radiation.damping_max_rel_error"]["value"] < 0.2  # the fit's quality is reported
+    assert "irregular frequencies" in out.err

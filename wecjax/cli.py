@@ -133,10 +133,39 @@ def _overrides(args, *, with_preset: bool = True) -> dict:
     return out
 
 
+def _body(args):
+    """--body FILE.nc (with --drop-frequencies, --max-frequency) as a BodyFile, or None."""
+    from .config import BodyFile
+
+    path = getattr(args, "body", None)
+    if path is None:
+        if getattr(args, "drop_frequencies", None) is not None or getattr(args, "max_frequency", None) is not None:
+            raise UsageError("--drop-frequencies and --max-frequency apply to --body FILE.nc")
+        return None
+    if not Path(path).is_file():
+        raise UsageError(f"--body {path}: no such file")
+    drop = args.drop_frequencies
+    if drop is not None and drop != "irregular":
+        try:
+            drop = tuple(float(w) for w in drop.split(","))
+        except ValueError:
+            raise UsageError(f"--drop-frequencies expects 'irregular' or frequencies in rad/s separated by commas, got {drop!r}") from None
+    body = BodyFile(str(path), drop, args.max_frequency)
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:  # read it now: its problems before any long work, as one line each
+        warnings.simplefilter("always")
+        body.hydro()
+    for w in caught:
+        print(f"wecjax: warning: {body.path}: {w.message}", file=sys.stderr)
+    return body
+
+
 def _params(args):
     from .config import reference_config
 
     kwargs = _overrides(args)
+    kwargs["body"] = _body(args)
     if getattr(args, "length", None) is not None:
         kwargs["half_length"] = args.length
     if getattr(args, "volume", None) is not None:
@@ -174,7 +203,18 @@ def cmd_table1(args) -> int:
 def cmd_config(args) -> int:
     from .config import to_dict
 
-    table = to_dict(_params(args))
+    params = _params(args)
+    table = to_dict(params)
+    body = _body(args)
+    if body is not None:
+        from .radiation import fit_state_space
+
+        for path in ("body.mass", "body.added_mass_inf", "body.hydrostatic_stiffness"):
+            table[path]["source"] = f"from {body.path}"
+        fit = fit_state_space(body.hydro(), int(params.body.radiation.order)).summary()
+        for key, value in fit.items():
+            if key != "order":
+                table[f"body.radiation.{key}"] = {"value": float(value), "unit": "-", "source": f"the radiation fit to {body.path}"}
     preset, given = _preset(args), _overrides(args, with_preset=False)
     for key in preset.keys() | given.keys():
         path = key.replace("__", ".")
@@ -378,7 +418,8 @@ def cmd_run(args) -> int:
         volume=None if opts["volume"] is None else float(opts["volume"]),
         realizations=int(opts["realizations"]), batch=int(opts["batch"]), seed=int(opts["seed"]),
         duration=float(opts["duration"]), t_start=float(opts["t_start"]), chunk=float(opts["chunk"]),
-        solver=str(opts["solver"]), spectrum=str(opts["spectrum"]), gamma=float(opts["gamma"]), incompressible=not args.no_incompressible, overrides=tuple(sorted(overrides.items())),
+        solver=str(opts["solver"]), spectrum=str(opts["spectrum"]), gamma=float(opts["gamma"]), body=_body(args),
+        incompressible=not args.no_incompressible, overrides=tuple(sorted(overrides.items())),
     )
     try:
         settings.params()  # validate before any long work
@@ -451,7 +492,7 @@ def cmd_site(args) -> int:
     try:
         settings = SiteSettings(realizations=args.realizations, duration=args.duration, t_start=args.t_start, chunk=args.chunk,
                                 seed=args.seed, cut_out_hs=args.cut_out_hs, wear_limit=args.wear_limit, model=args.model,
-                                overrides=overrides)
+                                overrides=overrides, body=_body(args))
         settings.params()  # validate before any long work
         summary = run_site(states, settings, args.out, progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     except SiteError as err:
@@ -543,6 +584,12 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--hp-pressure", type=_finite("--hp-pressure"), help="initial HP pressure [Pa]")
         q.add_argument("--bulk-modulus", type=_finite("--bulk-modulus"), help="oil bulk modulus [Pa]")
         q.add_argument("--set", action="append", metavar="PATH=VALUE", help="any parameter by dotted path, e.g. motor.generator_damping=15 (repeatable)")
+        q.add_argument("--body", metavar="FILE.nc", help="your own buoy: a Capytaine dataset (added mass, damping, excitation; mass and "
+                       "hydrostatic stiffness from its inertia_matrix and hydrostatic_stiffness, else --set body.mass=... "
+                       "body.hydrostatic_stiffness=...)")
+        q.add_argument("--drop-frequencies", metavar="irregular|W1,W2", help="with --body: drop BEM irregular frequencies "
+                       "('irregular': negative damping and isolated spikes, found and named) or the listed ones [rad/s]")
+        q.add_argument("--max-frequency", type=_finite("--max-frequency"), help="with --body: drop the table above this [rad/s]")
         q.add_argument("--preset", choices=sorted(PRESETS), help="start from a named machine instead of the reference: "
                        + "; ".join(f"{k}: {v['description']}" for k, v in PRESETS.items()) + " (the options above and --set override it)")
 

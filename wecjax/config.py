@@ -8,8 +8,10 @@ flat, unit-annotated form that ``wecjax config --json`` prints and TOML files ov
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
+from pathlib import Path
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -20,7 +22,7 @@ from .presets import PRESETS, preset
 from .params import WEC, Accumulator, Body, CheckValve, Cylinder, EndStop, Friction, MotorGenerator, Oil, ParameterError, validate
 from .radiation import RadiationFit, fit_state_space
 
-__all__ = ["reference_config", "cylinder_variant", "resize_cylinder", "make_body", "reference_radiation_fit", "REFERENCE_SOURCES", "to_dict", "from_dict", "PAPER", "PAPER_TABLE1", "PRESETS", "preset"]
+__all__ = ["reference_config", "cylinder_variant", "resize_cylinder", "make_body", "reference_radiation_fit", "REFERENCE_SOURCES", "to_dict", "from_dict", "PAPER", "PAPER_TABLE1", "PRESETS", "preset", "BodyFile"]
 
 # Numbers the paper states (Yang, Hals & Moan 2010).
 PAPER = {
@@ -119,22 +121,74 @@ def make_body(
     )
 
 
+@dataclasses.dataclass(frozen=True)
+class BodyFile:
+    """Your own buoy: a Capytaine dataset (netCDF) and how to read it (see
+    :func:`wecjax.hydro.from_capytaine`: ``drop_frequencies`` None, "irregular" or a tuple of
+    frequencies [rad/s]; ``max_frequency`` [rad/s]). Its mass and hydrostatic stiffness come from
+    the dataset's ``inertia_matrix`` and ``hydrostatic_stiffness`` where present; otherwise
+    ``body.mass`` and ``body.hydrostatic_stiffness`` must be given as overrides."""
+
+    path: str
+    drop_frequencies: str | tuple | None = None
+    max_frequency: float | None = None
+
+    def hydro(self):
+        path = Path(self.path).resolve()
+        stat = path.stat()  # in the cache key, so that a rewritten file is read again
+        return _capytaine(str(path), stat.st_mtime_ns, stat.st_size, self.drop_frequencies, self.max_frequency)
+
+    def mass_and_stiffness(self):
+        from .hydro import capytaine_mass_and_stiffness
+
+        return capytaine_mass_and_stiffness(str(self.path))
+
+    def digest(self) -> str:
+        """sha256 of the file's bytes (a study's fingerprint holds it, not just the path)."""
+        import hashlib
+
+        return hashlib.sha256(Path(self.path).read_bytes()).hexdigest()
+
+
+@functools.lru_cache(maxsize=8)
+def _capytaine(path: str, mtime_ns: int, size: int, drop, max_frequency):
+    from .hydro import from_capytaine
+
+    return from_capytaine(path, drop_frequencies=drop, max_frequency=max_frequency)
+
+
 def reference_config(
     *,
     half_length: float = 2.5,
     volume: float = REFERENCE_VOLUME,
     radiation_order: int = 6,
     end_stop_margin: float = 0.5,
+    body: BodyFile | None = None,
     **overrides: float,
 ) -> WEC:
     """The reference WEC. ``half_length``/``volume`` choose the cylinder (piston area follows);
     the end stop sits ``end_stop_margin`` [m] inside the cylinder end (x_end = L - margin).
+    ``body``: a :class:`BodyFile` for your own buoy instead of the paper's hemisphere (its
+    radiation fitted at ``radiation_order``; A_inf, the mass and the stiffness from the file).
     ``overrides`` set any other parameter by dotted path with "." replaced by "__", e.g.
     ``reference_config(motor__generator_damping=4.0)``.
     """
-    fit = reference_radiation_fit(5.0, radiation_order)
-    hydro = hemisphere(5.0, rho=RHO_SEAWATER, g=GRAVITY)
     flat = {k: v[0] for k, v in REFERENCE_SOURCES.items()}
+    if body is None:
+        fit = reference_radiation_fit(5.0, radiation_order)
+        hydro = hemisphere(5.0, rho=RHO_SEAWATER, g=GRAVITY)
+    else:
+        hydro = body.hydro()
+        fit = fit_state_space(hydro, radiation_order)
+        flat["body.added_mass_inf"] = hydro.added_mass_inf
+        mass, stiffness = body.mass_and_stiffness()
+        for path, value in (("body.mass", mass), ("body.hydrostatic_stiffness", stiffness)):
+            given = path.replace(".", "__") in overrides or path in overrides
+            if value is None and not given:
+                raise ParameterError(f"{body.path} has no {'inertia_matrix' if path == 'body.mass' else 'hydrostatic_stiffness'}: "
+                                     f"give {path} (e.g. --set {path}=...)")
+            if value is not None:
+                flat[path] = value
     flat["cylinder.half_length"] = half_length
     flat["cylinder.volume"] = volume
     flat["end_stop.x_end"] = half_length - end_stop_margin

@@ -24,7 +24,7 @@ from importlib import resources
 
 import numpy as np
 
-__all__ = ["HydroCoefficients", "hemisphere", "from_capytaine", "load_hulme_table"]
+__all__ = ["HydroCoefficients", "hemisphere", "from_capytaine", "irregular_frequencies", "capytaine_mass_and_stiffness", "load_hulme_table"]
 
 # High-frequency limit of the hemisphere's heave added mass, mu(ka -> inf) = 0.5 (Hulme 1982,
 # Table 1; the tabulated values approach it from below: 0.4771 at ka = 10).
@@ -63,8 +63,14 @@ class HydroCoefficients:
                 raise ValueError(f"HydroCoefficients.{name} must have the shape of omega {om.shape}")
         if om.ndim != 1 or om.size < 4 or np.any(np.diff(om) <= 0) or om[0] < 0:
             raise ValueError("HydroCoefficients.omega must be >= 0, strictly increasing, with >= 4 values")
-        if np.any(~np.isfinite(self.damping)) or np.any(np.asarray(self.damping) < -1e-9 * np.max(np.abs(self.damping))):
-            raise ValueError("HydroCoefficients.damping must be finite and non-negative")
+        b = np.asarray(self.damping, dtype=float)
+        if np.any(~np.isfinite(b)):
+            raise ValueError(f"HydroCoefficients.damping must be finite; it is not at omega = {_listed(om[~np.isfinite(b)])} rad/s")
+        negative = b < -1e-9 * np.max(np.abs(b))
+        if np.any(negative):
+            raise ValueError(f"HydroCoefficients.damping must be non-negative; it is negative at omega = {_listed(om[negative])} rad/s "
+                             "(in BEM output, typically irregular frequencies: drop them, e.g. from_capytaine(..., "
+                             "drop_frequencies='irregular'), or cut the table with max_frequency)")
 
     def damping_at(self, omega) -> np.ndarray:
         """B(omega) [kg/s]: monotone cubic interpolation inside the table, the fitted power-law
@@ -165,7 +171,31 @@ def _complex(da) -> np.ndarray:
     return values.astype(complex)
 
 
-def from_capytaine(path_or_dataset, *, wave_direction: float = 0.0) -> HydroCoefficients:
+def _listed(omega) -> str:
+    return ", ".join(f"{w:.4g}" for w in np.asarray(omega, float))
+
+
+def irregular_frequencies(omega, damping, excitation, *, spike: float = 0.5) -> np.ndarray:
+    """A mask of the frequencies where BEM output is spoiled by irregular frequencies: the
+    radiation damping is negative, or B or |F_exc| departs from the mean of its two neighbours by
+    more than ``spike`` times the larger neighbour (and by more than 2 % of the table's largest
+    value), as an isolated spike does and a smooth curve sampled finely enough does not.
+
+    Irregular frequencies are a property of the boundary-integral method on a surface-piercing
+    body: near them the damping and excitation spike or change sign. Capytaine removes them with
+    a lid (``lid_mesh``); without one, drop the points this finds."""
+    omega, damping, excitation = (np.asarray(a, float) for a in (omega, damping, excitation))
+    bad = damping < 0
+    for y in (damping, np.abs(excitation)):
+        mean = 0.5 * (y[:-2] + y[2:])
+        side = np.maximum(np.abs(y[:-2]), np.abs(y[2:]))
+        jump = np.abs(y[1:-1] - mean)
+        bad[1:-1] |= (jump > spike * side) & (jump > 0.02 * np.max(np.abs(y)))
+    return bad
+
+
+def from_capytaine(path_or_dataset, *, wave_direction: float = 0.0, drop_frequencies=None,
+                   max_frequency: float | None = None) -> HydroCoefficients:
     """Heave coefficients from a Capytaine dataset (a netCDF path or an ``xarray.Dataset``).
 
     Reads ``added_mass``, ``radiation_damping`` and the excitation, either ``excitation_force``
@@ -175,6 +205,12 @@ def from_capytaine(path_or_dataset, *, wave_direction: float = 0.0) -> HydroCoef
     dataset when present. A_inf is taken from an ``added_mass`` entry at omega = inf if there
     is one, else from the highest frequency (then supply frequencies high enough for A to have
     levelled off).
+
+    ``drop_frequencies``: None (keep every frequency; negative damping is then an error naming
+    them), "irregular" (drop the points :func:`irregular_frequencies` finds, with a warning
+    naming them) or a list of frequencies [rad/s] to drop (each the nearest one in the table).
+    ``max_frequency`` [rad/s]: drop everything above it. Check the radiation fit afterwards
+    (``fit_state_space(hydro, order).summary()``; ``wecjax config --body`` prints it).
     """
     import xarray as xr
 
@@ -207,14 +243,50 @@ def from_capytaine(path_or_dataset, *, wave_direction: float = 0.0) -> HydroCoef
     a_inf = float(a_v[~finite][0]) if np.any(np.isinf(omega)) else float(a_v[finite][-1])
     rho = float(ds["rho"].values) if "rho" in ds else 1025.0
     g = float(ds["g"].values) if "g" in ds else 9.81
-    om, bv = omega[finite], b_v[finite]
+    f_v = np.reshape(f_v, omega.shape)
+    keep = finite.copy()
+    if max_frequency is not None:
+        keep &= omega <= max_frequency
+    if isinstance(drop_frequencies, str):
+        if drop_frequencies != "irregular":
+            raise ValueError(f"drop_frequencies must be 'irregular', a list of frequencies or None, got {drop_frequencies!r}")
+        bad = np.zeros_like(keep)
+        bad[keep] = irregular_frequencies(omega[keep], b_v[keep], f_v[keep])
+        if np.any(bad):
+            import warnings
+
+            warnings.warn(f"dropped {int(bad.sum())} irregular frequencies: omega = {_listed(omega[bad])} rad/s", stacklevel=2)
+        keep &= ~bad
+    elif drop_frequencies is not None:
+        for w in np.atleast_1d(np.asarray(drop_frequencies, float)):
+            keep[np.flatnonzero(finite)[np.argmin(np.abs(omega[finite] - w))]] = False
+    om, bv = omega[keep], b_v[keep]
     return HydroCoefficients(
         omega=om,
-        added_mass=a_v[finite],
+        added_mass=a_v[keep],
         damping=bv,
-        excitation=np.reshape(f_v, omega.shape)[finite],
+        excitation=f_v[keep],
         added_mass_inf=a_inf,
         rho=rho,
         g=g,
         damping_tail_exponent=_tail_exponent(om, np.maximum(bv, 1e-300)),
     )
+
+
+def capytaine_mass_and_stiffness(path_or_dataset) -> tuple[float | None, float | None]:
+    """The heave mass [kg] and hydrostatic stiffness [N/m] of a Capytaine dataset, from its
+    ``inertia_matrix`` and ``hydrostatic_stiffness`` variables (None where absent)."""
+    import xarray as xr
+
+    ds = path_or_dataset if isinstance(path_or_dataset, xr.Dataset) else xr.open_dataset(path_or_dataset)
+    out = []
+    for name in ("inertia_matrix", "hydrostatic_stiffness"):
+        if name not in ds:
+            out.append(None)
+            continue
+        da = ds[name]
+        for dim in da.dims:
+            if da.sizes[dim] > 1 and "Heave" in np.asarray(da[dim].values).tolist():
+                da = da.sel({dim: "Heave"})
+        out.append(float(np.squeeze(da.values)))
+    return out[0], out[1]

@@ -21,7 +21,7 @@ reference's initial pressure is its operating pressure at Hs = 4.25 m, Tp = 9.5 
 least 1.1 times the pre-charge; the statistics window discards the rest of the transient.
 
 Cost: one ensemble per sea state (32 sea states x 8 realizations x 1500 s: see
-``benchmarks/site.py``).
+``benchmarks/site_study.py``).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import jax
 import numpy as np
 
 from . import montecarlo as mc
-from .config import reference_config
+from .config import BodyFile, reference_config
 from .model import Compressible, Incompressible
 from .seastates import HOURS_PER_YEAR, SeaStates
 from .study import fused_solver
@@ -63,7 +63,8 @@ class SiteSettings:
         seed: the master seed. cut_out_hs [m]: None (never locked) or the Hm0 above which the
         machine is locked. wear_limit [m]: bore wear depth that ends the cylinder's life.
         level_spacing [m]: of the bore levels. model: "compressible" or "incompressible".
-        overrides: ((dotted path, value), ...) on the reference machine.
+        overrides: ((dotted path, value), ...) on the reference machine. body: your own buoy
+        (:class:`wecjax.config.BodyFile`), or None for the paper's hemisphere.
     """
 
     realizations: int = 8
@@ -76,6 +77,7 @@ class SiteSettings:
     level_spacing: float = 0.02
     model: str = "compressible"
     overrides: tuple = ()
+    body: BodyFile | None = None
 
     def __post_init__(self):
         if self.realizations < 1:
@@ -90,7 +92,7 @@ class SiteSettings:
             raise SiteError(f"model must be 'compressible' or 'incompressible', got {self.model!r}")
 
     def params(self):
-        return reference_config(**{k.replace(".", "__"): v for k, v in self.overrides})
+        return reference_config(body=self.body, **{k.replace(".", "__"): v for k, v in self.overrides})
 
     def stream(self) -> mc.StreamSettings:
         return mc.StreamSettings(duration=self.duration, t_start=self.t_start, chunk=self.chunk)
@@ -98,6 +100,7 @@ class SiteSettings:
 
 def _fingerprint(settings: SiteSettings, states: SeaStates) -> str:
     fields = {"settings": dataclasses.asdict(settings), "sea_states": states.table(), "spectrum": [states.spectrum, states.gamma],
+              "body_sha256": None if settings.body is None else settings.body.digest(),
               "spectra": None if states.spectra is None else hashlib.sha256(np.asarray(states.spectra).tobytes()).hexdigest(),
               "solver": repr(fused_solver(settings.model, settings.stream().rtol)), "sums": sorted(mc.sums_to_arrays(mc._zeros(1, 1)))}
     return hashlib.sha256(json.dumps(fields, sort_keys=True, default=list).encode()).hexdigest()[:16]

@@ -34,7 +34,7 @@ import numpy as np
 from . import montecarlo as mc
 from .batched import FusedSolver, loop_kernels_active
 from . import spectra
-from .config import reference_config, to_dict
+from .config import BodyFile, reference_config, to_dict
 from .model import Compressible, Incompressible
 from .waves import SeaState
 
@@ -73,6 +73,7 @@ class StudySettings:
     gamma: float = 3.3  # JONSWAP peak enhancement
     solver: str = "fused"  # "fused" (wecjax.batched.FusedSolver) or "diffrax" (vmapped diffrax Kvaerno3)
     overrides: tuple = ()  # ((dotted path, value), ...)
+    body: BodyFile | None = None  # your own buoy (a Capytaine file); None: the paper's hemisphere
 
     def __post_init__(self):
         if self.solver not in ("diffrax", "fused"):
@@ -85,10 +86,11 @@ class StudySettings:
         kw = {k.replace(".", "__"): v for k, v in self.overrides}
         if self.volume is not None:
             kw["volume"] = self.volume
-        return reference_config(half_length=self.half_length, **kw)
+        return reference_config(half_length=self.half_length, body=self.body, **kw)
 
     def fingerprint(self) -> str:
         fields = {k: v for k, v in dataclasses.asdict(self).items() if k != "batch"}
+        fields["body_sha256"] = None if self.body is None else self.body.digest()  # the file's content, not only its path
         if self.solver == "fused":  # the fused solver's own settings are part of what a batch was computed with
             solvers = {name: _solver(self, name) for name in ("compressible", "incompressible")}
             fields["fused_solver"] = {name: {f.name: getattr(solver, f.name) for f in dataclasses.fields(solver)}
