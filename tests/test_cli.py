@@ -101,7 +101,8 @@ def test_run_rejects_unknown_config_keys(tmp_path, capsys):
 
 
 def test_optimise_json(capsys):
-    argv = ["optimise", "--iterations", "1", "--realizations", "1", "--duration", "20", "--t-start", "10", "--chunk", "10", "--json"]
+    argv = ["optimise", "--iterations", "1", "--realizations", "1", "--duration", "20", "--t-start", "10", "--chunk", "10", "--json",
+            "--gradient", "forward"]
     assert main(argv) == 0
     result = json.loads(capsys.readouterr().out)
     assert [h["iteration"] for h in result["history"]] == [0, 1]

@@ -214,3 +214,44 @@ def test_the_site_command_runs_the_pacwave_file_and_refuses_bad_input(tmp_path, 
         assert key in summary, key
     assert "normalised" in out.err  # two of 32 clusters do not sum to 1
     assert set(summary["sea_states"][0]) >= {"hm0", "te", "tp", "weight", "bore_wear_peak", "mean_power"}
+
+
+def test_the_site_objective_gradient_matches_finite_differences():
+    import equinox as eqx
+
+    from wecjax import design, site_design
+    from wecjax.batched import FusedSolver
+
+    states = _two_states()
+    base = site.SiteSettings().params()
+    settings = mc.StreamSettings(duration=40.0, t_start=20.0, chunk=20.0, soft_width=0.05)
+    obj = site_design.SiteObjective(seas=site_design.stacked_seas(states), weights=jax.numpy.asarray(states.weights),
+                                    start_scale=jax.numpy.asarray((states.hm0 / 4.25) * (9.5 / states.tp)),
+                                    levels=mc.default_levels(base, 0.1), settings=settings, ring_weight=0.5)
+    keys = site_design.site_keys(0, len(states), 2)
+    solver = FusedSolver(method="kvaerno3", low_rank_newton=False)
+    d = design.Design.of(base, ["generator_damping"])
+    (j, _), g = eqx.filter_jit(lambda d: design.value_and_grad(d, keys, obj, base, solver=solver))(d)
+    f = eqx.filter_jit(lambda d: design.evaluate(d, keys, obj, base, solver=solver)[0])
+    h = 1e-3
+    shifted = lambda s: design.Design(u={"generator_damping": d.u["generator_damping"] + s})  # noqa: E731
+    fd = (float(f(shifted(h))) - float(f(shifted(-h)))) / (2 * h)
+    # The gradient holds the step sequence fixed and the difference does not: they agree to the
+    # solver's step-sequence noise (about 1e-3 here), not to rounding.
+    assert float(g.u["generator_damping"]) == pytest.approx(fd, rel=1e-2)
+
+
+def test_optimise_for_a_site_reports_out_of_sample_and_elasticities(tmp_path, capsys):
+    path = tmp_path / "two.csv"
+    path.write_text("Hm0,Te,weights\n1.5,7.0,0.6\n3.0,8.5,0.4\n")
+    argv = ["optimise", "--sea-states", str(path), "--params", "generator_damping", "--iterations", "1", "--realizations", "4",
+            "--duration", "20", "--t-start", "10", "--chunk", "10", "--elasticities", "--json"]
+    assert main(argv) == 0
+    result = json.loads(capsys.readouterr().out)
+    for side in ("best", "reference"):
+        assert result["out_of_sample"][side]["annual_energy_mwh"] > 0
+    assert result["out_of_sample"]["seed"] == 1  # fresh realizations
+    e = result["elasticities"]["generator_damping"]
+    assert np.isfinite(e["elasticity"]) and e["ci"] > 0
+    assert result["gradient"] == "forward"  # auto: one free parameter
+    assert main(argv[:-2] + ["--realizations", "3", "--elasticities"]) == 2  # 3 realizations do not split into 4 groups

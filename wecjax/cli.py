@@ -523,37 +523,54 @@ def _optimise_solver(differentiation: str = "forward"):
 
 
 def cmd_optimise(args) -> int:
-    from .design import design_study
+    from .design import DESIGN_BOUNDS, design_study
     from .montecarlo import StreamSettings
+    from .site_design import REVERSE_FROM
     from .waves import SeaState
 
     if args.iterations < 0 or args.realizations < 1:
         raise UsageError("--iterations must be >= 0 and --realizations >= 1")
+    site = args.sea_states or args.scatter or args.ndbc
+    if not site and (args.elasticities or args.cut_out_hs is not None):
+        raise UsageError("--elasticities and --cut-out-hs need a site (--sea-states, --scatter or --ndbc)")
+    if args.elasticities and args.realizations % 4:
+        raise UsageError(f"--elasticities splits the realizations into 4 groups: --realizations must be a multiple of 4, got {args.realizations}")
     params = _params(args)
     settings = StreamSettings(duration=args.duration, t_start=args.t_start, chunk=args.chunk, soft_width=args.soft_width)
+    n_free = len(args.params or DESIGN_BOUNDS)
+    mode = args.gradient if args.gradient != "auto" else ("reverse" if n_free >= REVERSE_FROM else "forward")
+    # Kvaerno3 without the valve-aware Newton iteration: for the forward-mode gradient of a small
+    # ensemble the extra tangent work of either costs more than the steps it saves (benchmarks/README).
+    solver = _optimise_solver(mode) if args.solver == "fused" else None
 
     def progress(rec):
         print(f"iteration {rec['iteration']:3d}: objective {rec['objective']:.5f}, bore wear peak {rec['bore_wear_peak']:.4g} m/s, "
               f"ring {rec['ring_wear_rate']:.4g} m/s, power {rec['mean_power'] / 1e3:.1f} kW"
               + (f", {rec['failed']} failed" if rec["failed"] else ""), file=sys.stderr, flush=True)
 
-    result = design_study(params, sea=SeaState(hs=args.hs, tp=args.tp, spectrum=args.spectrum, gamma=args.gamma), realizations=args.realizations, seed=args.seed,
-                          settings=settings, iterations=args.iterations, learning_rate=args.lr,
-                          power_fraction=args.power_fraction, names=args.params, keep=args.keep,
-                          ring_weight=args.ring_weight, progress=progress,
-                          # Kvaerno3 without the valve-aware Newton iteration: for the forward-mode gradient
-                          # of a small ensemble the extra tangent work of either costs more than the steps
-                          # it saves (4 x 300 s: the valve-aware iteration 1.3-1.5x the gradient's wall,
-                          # Kvaerno4 1.15x; benchmarks/README; --gradient reverse keeps this solver). The
-                          # inner loops that loop kernels compile whole: the 4 x 300 s gradient 2.9 s
-                          # against 7.8 s (benchmarks/gradient.py).
-                          solver=_optimise_solver(args.gradient) if args.solver == "fused" else None)
+    common = dict(realizations=args.realizations, seed=args.seed, settings=settings, iterations=args.iterations, learning_rate=args.lr,
+                  power_fraction=args.power_fraction, names=args.params, keep=args.keep, ring_weight=args.ring_weight, progress=progress,
+                  solver=solver)
+    if site:
+        from .site_design import site_design_study
+
+        result = site_design_study(params, _site_sea_states(args), cut_out_hs=args.cut_out_hs, elasticities=args.elasticities, **common)
+    else:
+        result = design_study(params, sea=SeaState(hs=args.hs, tp=args.tp, spectrum=args.spectrum, gamma=args.gamma), **common)
+    result["gradient"] = mode
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "optimise.json").write_text(json.dumps(result, indent=1))
     if args.json:
         print(json.dumps(result, indent=1))
+    elif site:
+        for name, r in (("reference", result["out_of_sample"]["reference"]), ("best", result["out_of_sample"]["best"])):
+            print(f"{name + ':':<10s} peak annual bore wear {1e6 * r['peak_annual_bore_wear']:.4g} +- {1e6 * r['peak_annual_bore_wear_ci']:.2g} "
+                  f"um/yr, ring {1e6 * r['annual_ring_wear']:.4g} um/yr, energy {r['annual_energy_mwh']:.4g} MWh/yr (fresh realizations)")
+        print("design: " + ", ".join(f"{k} {v:.4g}" for k, v in result["design"].items()))
+        for k, e in result.get("elasticities", {}).items():
+            print(f"  d log J / d log {k}: {e['elasticity']:+.3f} +- {e['ci']:.3f}")
     else:
         ref = result["reference"]
         print(f"reference: bore wear peak {ref['bore_wear_peak']:.4g} m/s, ring {ref['ring_wear_rate']:.4g} m/s, power {ref['mean_power'] / 1e3:.1f} kW")
@@ -575,6 +592,16 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--spectrum", choices=("bretschneider", "jonswap"), default="bretschneider" if default else None,
                        help="wave spectrum (default bretschneider)")
         q.add_argument("--gamma", type=_finite("--gamma"), default=3.3 if default else None, help="JONSWAP peak enhancement factor (default 3.3)")
+
+    def site_inputs(q, required):
+        source = q.add_mutually_exclusive_group(required=required)
+        source.add_argument("--sea-states", metavar="CSV", help="CSV of Hm0 [m], Te and/or Tp [s], weights (e.g. MHKiT's PacWave clusters)")
+        source.add_argument("--scatter", metavar="CSV", help="occurrence table: corner cell 'Hm0\\Te' (or Tp), Te bins across, Hm0 rows")
+        source.add_argument("--ndbc", metavar="FILE", nargs="+", help="NDBC spectral density files (swden; either layout, .gz or not), "
+                            "binned 0.5 m x 1 s in Hm0 x Te, each bin simulated from its mean measured spectrum")
+        q.add_argument("--scatter-units", choices=("auto", "percent", "hours"), default="auto",
+                       help="of --scatter (default auto: percent if the table sums to 100, else hours)")
+        q.add_argument("--cut-out-hs", type=_finite("--cut-out-hs"), help="Hm0 [m] above which the machine is locked (default: never)")
 
     def machine_options(q):
         q.add_argument("--length", type=_finite("--length"), help="cylinder half length L [m] (default 2.5)")
@@ -644,22 +671,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
 
     si = sub.add_parser("site", help="lifetime wear at a site: Monte Carlo wear in every sea state, weighted by occurrence (resumable)")
-    source = si.add_mutually_exclusive_group(required=True)
-    source.add_argument("--sea-states", metavar="CSV", help="CSV of Hm0 [m], Te and/or Tp [s], weights (e.g. MHKiT's PacWave clusters)")
-    source.add_argument("--scatter", metavar="CSV", help="occurrence table: corner cell 'Hm0\\Te' (or Tp), Te bins across, Hm0 rows")
-    source.add_argument("--ndbc", metavar="FILE", nargs="+", help="NDBC spectral density files (swden; either layout, .gz or not), "
-                        "binned 0.5 m x 1 s in Hm0 x Te, each bin simulated from its mean measured spectrum")
-    si.add_argument("--scatter-units", choices=("auto", "percent", "hours"), default="auto",
-                    help="of --scatter (default auto: percent if the table sums to 100, else hours)")
-    si.add_argument("--spectrum", choices=("bretschneider", "jonswap"), default="bretschneider",
-                    help="shape of parametric sea states, also for Te <-> Tp (default bretschneider; NDBC bins keep their measured shape)")
-    si.add_argument("--gamma", type=_finite("--gamma"), default=3.3, help="JONSWAP peak enhancement (default 3.3)")
+    site_inputs(si, required=True)
+    spectrum_options(si)
     si.add_argument("--realizations", type=int, default=8, help="realizations per sea state (default 8)")
     si.add_argument("--duration", type=_finite("--duration"), default=1500.0, help="simulated time per realization [s] (default 1500)")
     si.add_argument("--t-start", dest="t_start", type=_finite("--t-start"), default=500.0, help="statistics start [s] (default 500)")
     si.add_argument("--chunk", type=_finite("--chunk"), default=50.0, help="streaming chunk [s] (default 50)")
     si.add_argument("--seed", type=int, default=0, help="master seed; sea state s uses fold_in(PRNGKey(seed), s) (default 0)")
-    si.add_argument("--cut-out-hs", type=_finite("--cut-out-hs"), help="Hm0 [m] above which the machine is locked (default: never)")
     si.add_argument("--wear-limit", type=_finite("--wear-limit"), default=1e-4,
                     help="bore wear depth [m] that ends the cylinder's life (default 1e-4: the H9 tolerance of the 160 mm bore)")
     si.add_argument("--model", choices=("compressible", "incompressible"), default="compressible", help="oil model (default compressible)")
@@ -669,8 +687,13 @@ def build_parser() -> argparse.ArgumentParser:
     machine_options(si)
     si.set_defaults(func=cmd_site)
 
-    o = sub.add_parser("optimise", help="gradient-based design for lower bore wear at no less than a target power")
+    o = sub.add_parser("optimise", help="gradient-based design for lower bore wear at no less than a target power (one sea state, "
+                       "or a site's lifetime wear with --sea-states, --scatter or --ndbc)")
     spectrum_options(o)
+    site_inputs(o, required=False)
+    o.add_argument("--elasticities", action="store_true",
+                   help="with a site: d log J / d log p of the reference design for every free parameter, with 95 %% intervals "
+                        "(4 groups of realizations; --realizations a multiple of 4)")
     o.add_argument("--hs", type=_finite("--hs"), default=4.25)
     o.add_argument("--tp", type=_finite("--tp"), default=9.5)
     o.add_argument("--realizations", type=int, default=4, help="sea realizations (common random numbers; default 4)")
@@ -688,12 +711,10 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--solver", choices=("fused", "diffrax"), default="fused",
                    help="fused (default): the fused ensemble solver, gradient as --gradient says; diffrax: vmapped "
                         "diffrax Kvaerno3 solves, gradient by reverse mode (several times slower, see benchmarks/README.md)")
-    o.add_argument("--gradient", choices=("forward", "reverse"), default="forward",
-                   help="with the fused solver: forward mode (default; one tangent per design parameter) or reverse mode "
-                        "(its discrete adjoint: one backward pass whatever the number of parameters, 0.78 against 1.05 s "
-                        "per gradient of the default run, but longer to compile: the default run took 99 against 80 s "
-                        "without a compilation cache on 2 cores, so it pays only over many iterations or parameters; "
-                        "benchmarks/README.md)")
+    o.add_argument("--gradient", choices=("auto", "forward", "reverse"), default="auto",
+                   help="with the fused solver: forward mode (one tangent per design parameter), reverse mode (its discrete "
+                        "adjoint: one backward pass whatever the number of parameters, longer to compile) or auto (default: "
+                        "reverse from wecjax.site_design.REVERSE_FROM free parameters on, the crossover benchmarks/site_gradient.py measures)")
     o.add_argument("--devices", type=int, default=0,
                    help="JAX CPU devices, each taking an equal share of the realizations with the fused solver "
                         "(default 0: one per core, when they divide --realizations)")

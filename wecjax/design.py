@@ -204,6 +204,25 @@ class WearObjective(eqx.Module):
         if len(self.sea_states) != len(self.weights) or not self.sea_states:
             raise ValueError("one weight per sea state, at least one sea state")
 
+    def __call__(self, params: WEC, keys, solver=None):
+        """J and a dict of its parts: the bore profile, its peak and its smooth peak [m/s] (the
+        term J uses, times bore_ref), ring wear, power, failures; each weighted over sea states."""
+        j = 0.0
+        aux = {"bore_wear_rate": 0.0, "bore_wear_smooth_peak": 0.0, "ring_wear_rate": 0.0, "mean_power": 0.0, "failed": 0}
+        for sea, w in zip(self.sea_states, self.weights):
+            bore, ring, power, failed = _sea_terms(params, sea, keys, self, solver)
+            b = bore / self.bore_ref
+            smax = self.temperature * jax.nn.logsumexp(b / self.temperature)
+            shortfall = jnp.maximum((self.power_target - power) / self.power_scale, 0.0)
+            j = j + w * (smax + self.ring_weight * ring / self.ring_ref + self.power_weight * shortfall**2)
+            aux["bore_wear_rate"] = aux["bore_wear_rate"] + w * bore
+            aux["bore_wear_smooth_peak"] = aux["bore_wear_smooth_peak"] + w * self.bore_ref * smax
+            aux["ring_wear_rate"] = aux["ring_wear_rate"] + w * ring
+            aux["mean_power"] = aux["mean_power"] + w * power
+            aux["failed"] = aux["failed"] + failed
+        aux["bore_wear_peak"] = self.bore_ref * jnp.max(aux["bore_wear_rate"] / self.bore_ref)
+        return j, aux
+
 
 def _sea_terms(params: WEC, sea: SeaState, keys, obj: WearObjective, solver):
     if isinstance(solver, FusedSolver):
@@ -222,29 +241,15 @@ def _sea_terms(params: WEC, sea: SeaState, keys, obj: WearObjective, solver):
     return bore, ring, power, failed
 
 
-def evaluate(design: Design, keys, obj: WearObjective, base: WEC, solver: FusedSolver | None = None):
-    """J and a dict of its parts: the bore profile, its peak and its smooth peak [m/s] (the
-    term J uses, times bore_ref), ring wear, power, failures; each weighted over sea states.
+def evaluate(design: Design, keys, obj, base: WEC, solver: FusedSolver | None = None):
+    """J and a dict of its parts for the machine ``base`` with ``design``: ``obj(params, keys,
+    solver)`` (a :class:`WearObjective`, or :class:`wecjax.site_design.SiteObjective` for a
+    site's lifetime wear).
 
     ``solver``: None (diffrax Kvaerno3, one solve per realization, vmapped) or a
     :class:`wecjax.batched.FusedSolver` (the whole ensemble in fused solves of up to
     ``solve_length`` seconds each)."""
-    params = to_params(design, base)
-    j = 0.0
-    aux = {"bore_wear_rate": 0.0, "bore_wear_smooth_peak": 0.0, "ring_wear_rate": 0.0, "mean_power": 0.0, "failed": 0}
-    for sea, w in zip(obj.sea_states, obj.weights):
-        bore, ring, power, failed = _sea_terms(params, sea, keys, obj, solver)
-        b = bore / obj.bore_ref
-        smax = obj.temperature * jax.nn.logsumexp(b / obj.temperature)
-        shortfall = jnp.maximum((obj.power_target - power) / obj.power_scale, 0.0)
-        j = j + w * (smax + obj.ring_weight * ring / obj.ring_ref + obj.power_weight * shortfall**2)
-        aux["bore_wear_rate"] = aux["bore_wear_rate"] + w * bore
-        aux["bore_wear_smooth_peak"] = aux["bore_wear_smooth_peak"] + w * obj.bore_ref * smax
-        aux["ring_wear_rate"] = aux["ring_wear_rate"] + w * ring
-        aux["mean_power"] = aux["mean_power"] + w * power
-        aux["failed"] = aux["failed"] + failed
-    aux["bore_wear_peak"] = obj.bore_ref * jnp.max(aux["bore_wear_rate"] / obj.bore_ref)
-    return j, aux
+    return obj(to_params(design, base), keys, solver)
 
 
 def value_and_grad(design: Design, keys, obj: WearObjective, base: WEC, solver: FusedSolver | None = None):
