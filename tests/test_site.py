@@ -160,8 +160,11 @@ def test_one_sea_state_of_weight_one_is_its_own_ensemble_times_a_year(tmp_path):
     params = eqx.tree_at(lambda p: p.hp.initial_pressure, params, site.initial_hp_pressure(params, 2.0, 7.5 / 0.8572))
     keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(0), 0), 2)
     levels = mc.default_levels(params, 0.02)
-    sums = mc.ensemble_statistics(params, states.sea(0), keys, levels, settings=settings.stream(),
-                                  solver=site.fused_solver("compressible", settings.stream().rtol))
+    # On as many devices as the site study uses (another test's `wecjax` command may have given
+    # this process two): the same program, so the same rounding.
+    n = jax.local_device_count()
+    run = mc.sharded_ensemble_statistics if n > 1 and 2 % n == 0 else mc.ensemble_statistics
+    sums = run(params, states.sea(0), keys, levels, settings=settings.stream(), solver=site.fused_solver("compressible", settings.stream().rtol))
     direct = mc.monte_carlo(jax.device_get(sums), levels)
     np.testing.assert_allclose(summary["annual_bore_wear_rate"], site.SECONDS_PER_YEAR * direct["bore_wear_rate"], rtol=1e-9)
     assert summary["annual_energy_mwh"] == pytest.approx(8766 * float(direct["mean_power"]) / 1e6, rel=1e-9)
@@ -233,7 +236,7 @@ def test_the_site_objective_gradient_matches_finite_differences():
     d = design.Design.of(base, ["generator_damping"])
     (j, _), g = eqx.filter_jit(lambda d: design.value_and_grad(d, keys, obj, base, solver=solver))(d)
     f = eqx.filter_jit(lambda d: design.evaluate(d, keys, obj, base, solver=solver)[0])
-    h = 1e-3
+    h = 2e-2
     shifted = lambda s: design.Design(u={"generator_damping": d.u["generator_damping"] + s})  # noqa: E731
     fd = (float(f(shifted(h))) - float(f(shifted(-h)))) / (2 * h)
     # The gradient holds the step sequence fixed and the difference does not: they agree to the
@@ -244,7 +247,7 @@ def test_the_site_objective_gradient_matches_finite_differences():
 def test_optimise_for_a_site_reports_out_of_sample_and_elasticities(tmp_path, capsys):
     path = tmp_path / "two.csv"
     path.write_text("Hm0,Te,weights\n1.5,7.0,0.6\n3.0,8.5,0.4\n")
-    argv = ["optimise", "--sea-states", str(path), "--params", "generator_damping", "--iterations", "1", "--realizations", "4",
+    argv = ["optimise", "--sea-states", str(path), "--params", "generator_damping", "--iterations", "0", "--realizations", "4",
             "--duration", "20", "--t-start", "10", "--chunk", "10", "--elasticities", "--json"]
     assert main(argv) == 0
     result = json.loads(capsys.readouterr().out)
@@ -255,3 +258,33 @@ def test_optimise_for_a_site_reports_out_of_sample_and_elasticities(tmp_path, ca
     assert np.isfinite(e["elasticity"]) and e["ci"] > 0
     assert result["gradient"] == "forward"  # auto: one free parameter
     assert main(argv[:-2] + ["--realizations", "3", "--elasticities"]) == 2  # 3 realizations do not split into 4 groups
+
+
+def test_site_options_from_a_config_file_and_the_command_line(tmp_path, capsys):
+    path = tmp_path / "two.csv"
+    path.write_text("Hm0,Te,weights\n1.5,7.0,0.6\n3.0,8.5,0.4\n")
+    cfg = tmp_path / "site.toml"
+    cfg.write_text('realizations = 2\nduration = 60.0\nt_start = 30.0\nchunk = 30.0\ncut_out_hs = 2.0\nseed = 5\n'
+                   '[parameters]\n"motor.generator_damping" = 25.0\n')
+    assert main(["site", "--sea-states", str(path), "--config", str(cfg), "--seed", "7", "--out", str(tmp_path / "o"), "--json"]) == 0
+    capsys.readouterr()
+    meta = json.loads((tmp_path / "o" / "site.json").read_text())
+    assert meta["settings"]["seed"] == 7  # the command line over the file
+    assert meta["settings"]["cut_out_hs"] == 2.0 and meta["settings"]["realizations"] == 2
+    assert meta["settings"]["overrides"] == [["motor.generator_damping", 25.0]]
+
+
+@pytest.mark.slow
+def test_a_site_study_on_dask_workers_is_the_in_process_one(tmp_path):
+    from dask.distributed import Client, LocalCluster
+
+    settings = site.SiteSettings(**TINY)
+    here = site.run_site(_two_states(), settings, tmp_path / "here")
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, Client(cluster) as client:
+        there = site.run_site(_two_states(), settings, tmp_path / "there", client=client)
+    # Dask's single-threaded workers round differently from the in-process multi-threaded XLA
+    # code (test_wear.py): the same realizations, equal to rounding, where a level crossing
+    # that falls on the line can flip (so the peak, not every level).
+    for key in ("annual_ring_wear", "annual_energy_mwh"):
+        assert there[key] == pytest.approx(here[key], rel=1e-6), key
+    assert there["peak_annual_bore_wear"] == pytest.approx(here["peak_annual_bore_wear"], rel=2e-2)

@@ -7,9 +7,9 @@ change global JAX configuration itself; :func:`simulate` refuses to run without 
 
 from . import crossings as crossings, montecarlo as montecarlo, spectra as spectra, wear as wear
 from . import blocked as blocked, design as design, study as study
-from . import ndbc as ndbc, seastates as seastates, site as site
+from . import ndbc as ndbc, presets as presets, seastates as seastates, site as site, site_design as site_design
 from . import adjoint as adjoint, batched as batched, observables as observables, hydro as hydro, pto as pto, radiation as radiation, solvers as solvers, waves as waves
-from .config import PAPER as PAPER, cylinder_variant as cylinder_variant, make_body as make_body, reference_config as reference_config, to_dict as to_dict
+from .config import PAPER as PAPER, BodyFile as BodyFile, cylinder_variant as cylinder_variant, make_body as make_body, reference_config as reference_config, to_dict as to_dict
 from .hydro import HydroCoefficients as HydroCoefficients, from_capytaine as from_capytaine, hemisphere as hemisphere
 from .model import (
     AbstractModel as AbstractModel,
@@ -44,3 +44,66 @@ from .simulate import (
 from .waves import MeasuredSea as MeasuredSea, SeaState as SeaState, bretschneider as bretschneider, jonswap as jonswap, realize as realize
 
 __version__ = "0.1.0"
+
+__all__ = [
+    "crossings",
+    "montecarlo",
+    "spectra",
+    "wear",
+    "blocked",
+    "design",
+    "study",
+    "ndbc",
+    "presets",
+    "seastates",
+    "site",
+    "site_design",
+    "adjoint",
+    "batched",
+    "observables",
+    "hydro",
+    "pto",
+    "radiation",
+    "solvers",
+    "waves",
+    "PAPER",
+    "BodyFile",
+    "cylinder_variant",
+    "make_body",
+    "reference_config",
+    "to_dict",
+    "HydroCoefficients",
+    "from_capytaine",
+    "hemisphere",
+    "AbstractModel",
+    "Compressible",
+    "CompressibleAsPrinted",
+    "CompressibleValveDynamics",
+    "Incompressible",
+    "LinearDamper",
+    "WEC",
+    "Accumulator",
+    "Body",
+    "CheckValve",
+    "Cylinder",
+    "EndStop",
+    "Friction",
+    "MotorGenerator",
+    "Oil",
+    "ParameterError",
+    "validate",
+    "RadiationStateSpace",
+    "fit_state_space",
+    "retardation_kernel",
+    "ReplayAdjoint",
+    "SimulationError",
+    "SimulationResult",
+    "Solution",
+    "sea_excitation",
+    "simulate",
+    "MeasuredSea",
+    "SeaState",
+    "bretschneider",
+    "jonswap",
+    "realize",
+]

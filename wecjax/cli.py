@@ -352,7 +352,9 @@ def _plot(path, sols, summary):
 
 RUN_DEFAULTS = {"hs": 4.25, "tp": 9.5, "length": 2.5, "volume": None, "realizations": 16, "batch": 8, "seed": 0,
                 "duration": 1500.0, "t_start": 500.0, "chunk": 50.0, "solver": "fused", "spectrum": "bretschneider", "gamma": 3.3}
-TEXT_OPTIONS = {"solver": ("fused", "diffrax"), "spectrum": ("bretschneider", "jonswap")}
+SITE_DEFAULTS = {"realizations": 8, "duration": 1500.0, "t_start": 500.0, "chunk": 50.0, "seed": 0, "cut_out_hs": None,
+                 "wear_limit": 1e-4, "model": "compressible", "spectrum": "bretschneider", "gamma": 3.3}
+TEXT_OPTIONS = {"solver": ("fused", "diffrax"), "spectrum": ("bretschneider", "jonswap"), "model": ("compressible", "incompressible")}
 
 
 def _dask_client(args):
@@ -382,37 +384,46 @@ def _toml_number(key: str, value, path) -> float:
     return value
 
 
-def cmd_run(args) -> int:
+def _options(args, defaults: dict) -> tuple[dict, dict]:
+    """A command's options and parameter overrides {dotted path: value}: ``defaults``, then the
+    --config TOML file's keys and [parameters] table, then the command line (--preset's
+    overrides first, then the file's, then --set's and the named options')."""
     import tomllib
 
-    from .study import StudySettings, run_study
-
-    opts = dict(RUN_DEFAULTS)
-    overrides = {k.replace("__", "."): v for k, v in _preset(args).items()}  # then the TOML file's, then --set's
-    if args.config:
+    opts = dict(defaults)
+    overrides = {k.replace("__", "."): v for k, v in _preset(args).items()}
+    if getattr(args, "config", None):
         try:
             table = tomllib.loads(Path(args.config).read_text())
         except (OSError, tomllib.TOMLDecodeError) as err:
             raise UsageError(f"cannot read --config {args.config}: {err}") from None
         for key, value in table.items():
+            name = key.replace("-", "_")
             if key == "parameters":
                 if not isinstance(value, dict):
                     raise UsageError(f"[parameters] in {args.config} must be a table of dotted paths and numbers")
                 for k, v in value.items():
                     overrides[k] = _toml_number(f"parameters.{k}", v, args.config)
-            elif key.replace("-", "_") in opts:
-                if key in TEXT_OPTIONS:
-                    if value not in TEXT_OPTIONS[key]:
-                        raise UsageError(f"{key} in {args.config} must be one of {list(TEXT_OPTIONS[key])}, got {value!r}")
-                    opts[key] = value
+            elif name in opts:
+                if name in TEXT_OPTIONS:
+                    if value not in TEXT_OPTIONS[name]:
+                        raise UsageError(f"{key} in {args.config} must be one of {list(TEXT_OPTIONS[name])}, got {value!r}")
+                    opts[name] = value
                 else:
-                    opts[key.replace("-", "_")] = _toml_number(key, value, args.config)
+                    opts[name] = _toml_number(key, value, args.config)
             else:
                 raise UsageError(f"unknown key {key!r} in {args.config}; known: {sorted(opts)} and a [parameters] table")
     for key in opts:
         if getattr(args, key, None) is not None:
             opts[key] = getattr(args, key)
     overrides.update({k.replace("__", "."): v for k, v in _overrides(args, with_preset=False).items()})
+    return opts, overrides
+
+
+def cmd_run(args) -> int:
+    from .study import StudySettings, run_study
+
+    opts, overrides = _options(args, RUN_DEFAULTS)
     settings = StudySettings(
         hs=float(opts["hs"]), tp=float(opts["tp"]), half_length=float(opts["length"]),
         volume=None if opts["volume"] is None else float(opts["volume"]),
@@ -485,24 +496,33 @@ def _site_sea_states(args):
 def cmd_site(args) -> int:
     from .site import SiteError, SiteSettings, run_site
 
+    opts, overrides = _options(args, SITE_DEFAULTS)
+    args.spectrum, args.gamma = opts["spectrum"], opts["gamma"]  # the sea states' shape, for _site_sea_states
     if args.gamma < 1:
         raise UsageError(f"--gamma must be >= 1, got {args.gamma}")
     states = _site_sea_states(args)
-    overrides = tuple(sorted((k.replace("__", "."), v) for k, v in _overrides(args).items()))
     try:
-        settings = SiteSettings(realizations=args.realizations, duration=args.duration, t_start=args.t_start, chunk=args.chunk,
-                                seed=args.seed, cut_out_hs=args.cut_out_hs, wear_limit=args.wear_limit, model=args.model,
-                                overrides=overrides, body=_body(args))
+        settings = SiteSettings(realizations=int(opts["realizations"]), duration=float(opts["duration"]), t_start=float(opts["t_start"]),
+                                chunk=float(opts["chunk"]), seed=int(opts["seed"]), cut_out_hs=opts["cut_out_hs"],
+                                wear_limit=float(opts["wear_limit"]), model=str(opts["model"]), overrides=tuple(sorted(overrides.items())),
+                                body=_body(args))
         settings.params()  # validate before any long work
-        summary = run_site(states, settings, args.out, progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     except SiteError as err:
         raise UsageError(str(err)) from None
     except KeyError as err:
         raise UsageError(str(err.args[0])) from None
+    client = _dask_client(args)
+    try:
+        summary = run_site(states, settings, args.out, progress=lambda msg: print(msg, file=sys.stderr, flush=True), client=client)
+    except SiteError as err:
+        raise UsageError(str(err)) from None
     except KeyboardInterrupt:
         print(f"wecjax: interrupted; the finished sea states are kept in {Path(args.out) / 'sea_states'}: "
               "rerun the same command to resume from them", file=sys.stderr)
         return 130
+    finally:
+        if client is not None:
+            client.close()
     if args.json:
         print(json.dumps(summary, indent=1))
     else:
@@ -601,7 +621,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "binned 0.5 m x 1 s in Hm0 x Te, each bin simulated from its mean measured spectrum")
         q.add_argument("--scatter-units", choices=("auto", "percent", "hours"), default="auto",
                        help="of --scatter (default auto: percent if the table sums to 100, else hours)")
-        q.add_argument("--cut-out-hs", type=_finite("--cut-out-hs"), help="Hm0 [m] above which the machine is locked (default: never)")
+        q.add_argument("--cut-out-hs", dest="cut_out_hs", type=_finite("--cut-out-hs"), help="Hm0 [m] above which the machine is locked (default: never)")
 
     def machine_options(q):
         q.add_argument("--length", type=_finite("--length"), help="cylinder half length L [m] (default 2.5)")
@@ -672,15 +692,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     si = sub.add_parser("site", help="lifetime wear at a site: Monte Carlo wear in every sea state, weighted by occurrence (resumable)")
     site_inputs(si, required=True)
-    spectrum_options(si)
-    si.add_argument("--realizations", type=int, default=8, help="realizations per sea state (default 8)")
-    si.add_argument("--duration", type=_finite("--duration"), default=1500.0, help="simulated time per realization [s] (default 1500)")
-    si.add_argument("--t-start", dest="t_start", type=_finite("--t-start"), default=500.0, help="statistics start [s] (default 500)")
-    si.add_argument("--chunk", type=_finite("--chunk"), default=50.0, help="streaming chunk [s] (default 50)")
-    si.add_argument("--seed", type=int, default=0, help="master seed; sea state s uses fold_in(PRNGKey(seed), s) (default 0)")
-    si.add_argument("--wear-limit", type=_finite("--wear-limit"), default=1e-4,
-                    help="bore wear depth [m] that ends the cylinder's life (default 1e-4: the H9 tolerance of the 160 mm bore)")
-    si.add_argument("--model", choices=("compressible", "incompressible"), default="compressible", help="oil model (default compressible)")
+    spectrum_options(si, default=False)
+    d = SITE_DEFAULTS
+    si.add_argument("--realizations", type=int, help=f"realizations per sea state (default {d['realizations']})")
+    si.add_argument("--duration", type=_finite("--duration"), help=f"simulated time per realization [s] (default {d['duration']:g})")
+    si.add_argument("--t-start", dest="t_start", type=_finite("--t-start"), help=f"statistics start [s] (default {d['t_start']:g})")
+    si.add_argument("--chunk", type=_finite("--chunk"), help=f"streaming chunk [s] (default {d['chunk']:g})")
+    si.add_argument("--seed", type=int, help=f"master seed; sea state s uses fold_in(PRNGKey(seed), s) (default {d['seed']})")
+    si.add_argument("--wear-limit", type=_finite("--wear-limit"),
+                    help=f"bore wear depth [m] that ends the cylinder's life (default {d['wear_limit']:g}: the H9 tolerance of the 160 mm bore)")
+    si.add_argument("--model", choices=("compressible", "incompressible"), help=f"oil model (default {d['model']})")
+    si.add_argument("--config", help="TOML file: any of these options as keys, and a [parameters] table of dotted paths")
+    si.add_argument("--workers", type=int, help="run the sea states on a local Dask cluster of this many worker processes (0: one per core)")
+    si.add_argument("--scheduler", help="run the sea states on an existing Dask cluster, e.g. tcp://host:8786")
+    si.add_argument("--pin", dest="pin", action=argparse.BooleanOptionalAction, default=None,
+                    help="with --workers: pin each worker process to its own CPU (default: only when the workers take every CPU)")
     si.add_argument("--devices", type=int, default=0, help="JAX CPU devices sharing each sea state's realizations (default 0: one per core)")
     si.add_argument("--out", default="results/site", help="output folder (default results/site); rerun to resume")
     si.add_argument("--json", action="store_true", help="print summary.json")

@@ -171,38 +171,66 @@ def _prepare(out: Path, settings: SiteSettings, states: SeaStates) -> None:
     meta_path.write_text(json.dumps(meta, indent=1, default=list))
 
 
-def run_site(states: SeaStates, settings: SiteSettings, out, *, progress=None) -> dict:
+def _save(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **data)
+    tmp.replace(path)  # atomic: a sea state's file is complete or absent
+
+
+def _sea_state_task(settings: SiteSettings, states: SeaStates, i: int, levels) -> dict:
+    """One sea state as a self-contained task (for Dask workers)."""
+    jax.config.update("jax_enable_x64", True)
+    return _sea_state_sums(settings, states, i, levels)
+
+
+def run_site(states: SeaStates, settings: SiteSettings, out, *, progress=None, client=None) -> dict:
     """Run (or resume) the site study; write summary.json, results.nc and the figures under
-    ``out``; return the summary dict. ``progress`` gets one line per sea state."""
+    ``out``; return the summary dict. ``progress`` gets one line per sea state. ``client``: a
+    ``dask.distributed.Client``; the missing sea states then run as tasks on its workers (each
+    saved as soon as it arrives; the results do not depend on the number of workers)."""
     progress = progress or (lambda message: None)
     out = Path(out)
     _prepare(out, settings, states)
     levels = mc.default_levels(settings.params(), settings.level_spacing)
     locked = np.array([settings.cut_out_hs is not None and h > settings.cut_out_hs for h in states.hm0])
     start = time.perf_counter()
-    results = {}
+    label = lambda i: (f"sea state {i + 1}/{len(states)} (Hm0 {states.hm0[i]:.2f} m, Te {states.te[i]:.2f} s, "  # noqa: E731
+                       f"weight {states.weights[i]:.2%})")
+    path = lambda i: out / "sea_states" / f"{i:04d}.npz"  # noqa: E731
+    data, todo = {}, []
     for i in range(len(states)):
-        label = f"sea state {i + 1}/{len(states)} (Hm0 {states.hm0[i]:.2f} m, Te {states.te[i]:.2f} s, weight {states.weights[i]:.2%})"
         if locked[i]:
-            progress(f"{label}: above the cut-out, locked")
+            progress(f"{label(i)}: above the cut-out, locked")
             continue
-        path = out / "sea_states" / f"{i:04d}.npz"
-        data = _load(path, progress)
-        if data is None:
-            t0 = time.perf_counter()
-            data = _sea_state_sums(settings, states, i, levels)
-            tmp = path.with_suffix(".tmp.npz")
-            np.savez(tmp, **data)
-            tmp.replace(path)  # atomic: a sea state's file is complete or absent
-            progress(f"{label}: {time.perf_counter() - t0:.0f} s ({time.perf_counter() - start:.0f} s elapsed)")
+        data[i] = _load(path(i), progress)
+        if data[i] is None:
+            todo.append(i)
         else:
-            progress(f"{label}: reused from {path.name}")
-        results[i] = mc.monte_carlo(mc.sums_from_arrays(data), levels)
-        results[i]["failures"] = _failures(data["result"])
+            progress(f"{label(i)}: reused from {path(i).name}")
+    if client is None:
+        for i in todo:
+            t0 = time.perf_counter()
+            data[i] = _sea_state_sums(settings, states, i, levels)
+            _save(path(i), data[i])
+            progress(f"{label(i)}: {time.perf_counter() - t0:.0f} s ({time.perf_counter() - start:.0f} s elapsed)")
+    elif todo:
+        from dask.distributed import as_completed
+
+        futures = {client.submit(_sea_state_task, settings, states, i, levels, pure=False): i for i in todo}
+        progress(f"{len(todo)} sea states submitted to {len(client.scheduler_info().get('workers', {}))} Dask workers")
+        for future in as_completed(futures):
+            i = futures[future]
+            data[i] = future.result()
+            _save(path(i), data[i])
+            progress(f"{label(i)}: done ({time.perf_counter() - start:.0f} s elapsed)")
+    results = {}
+    for i, d in sorted(data.items()):
+        results[i] = mc.monte_carlo(mc.sums_from_arrays(d), levels)
+        results[i]["failures"] = _failures(d["result"])
         if results[i]["failures"]:
-            progress(f"warning: {label}: {results[i]['n_failed']} of {settings.realizations} realizations failed and are left out of its "
-                     f"statistics ({', '.join(f'{k}: {v}' for k, v in results[i]['failures'].items())}); its wear is then biased low: "
-                     "consider a cut-out below this Hm0 (--cut-out-hs)")
+            progress(f"warning: {label(i)}: {results[i]['n_failed']} of {settings.realizations} realizations failed and are left out of "
+                     f"its statistics ({', '.join(f'{k}: {v}' for k, v in results[i]['failures'].items())}); its wear is then biased "
+                     "low: consider a cut-out below this Hm0 (--cut-out-hs)")
     summary = combine(states, settings, results, levels, locked)
     summary["wall_seconds"] = time.perf_counter() - start
     (out / "summary.json").write_text(json.dumps(summary, indent=1))

@@ -76,6 +76,8 @@ class StudySettings:
     body: BodyFile | None = None  # your own buoy (a Capytaine file); None: the paper's hemisphere
 
     def __post_init__(self):
+        if self.realizations < 1 or self.batch < 1:
+            raise ValueError(f"realizations and batch must be >= 1, got realizations = {self.realizations}, batch = {self.batch}")
         if self.solver not in ("diffrax", "fused"):
             raise ValueError(f"solver must be 'diffrax' or 'fused', got {self.solver!r}")
 
