@@ -61,8 +61,9 @@ def _rhs(t, y, d, A, B, C, f_exc):
     return ca.vertcat(v, dv, dz, dp_a, dp_b, dw, -q_a1 - q_b1 - q_m, q_m - q_a2 - q_b2)
 
 
-def make_integrator(d: dict, A, B, C, scale, t_grid_exc, force, t_out, *, rtol: float, atol: float, max_num_steps: int = 10_000_000,
-                    options: dict | None = None):
+def make_integrator(
+    d: dict, A, B, C, scale, t_grid_exc, force, t_out, *, rtol: float, atol: float, max_num_steps: int = 10_000_000, options: dict | None = None
+):
     """The CVODES integrator of one realization: x0 (scaled initial state) to the scaled
     states at ``t_out[1:]`` (``t_out[0]`` is the initial time). ``d, A, B, C``:
     ``_numpy_model._derived(extract_params(params)[0])`` and the radiation matrices;

@@ -50,8 +50,16 @@ def design_objective(base, duration: float, tol: float = 1e-6):
     from wecjax import montecarlo as mc
 
     settings = mc.StreamSettings(duration=duration, t_start=duration / 3, chunk=50.0, soft_width=0.02, rtol=tol, atol=tol)
-    return dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=mc.default_levels(base, 0.05),
-                            settings=settings, power_target=1.4e5, power_scale=3e3, bore_ref=1.2e-14, ring_ref=9e-12)
+    return dz.WearObjective(
+        sea_states=(wecjax.SeaState(4.25, 9.5),),
+        weights=(1.0,),
+        levels=mc.default_levels(base, 0.05),
+        settings=settings,
+        power_target=1.4e5,
+        power_scale=3e3,
+        bore_ref=1.2e-14,
+        ring_ref=9e-12,
+    )
 
 
 def gradient_solver(name: str):
@@ -60,11 +68,15 @@ def gradient_solver(name: str):
     from wecjax.batched import FusedSolver
 
     kernel = dict(steps_per_write=32, max_lanes=8)  # the loop-kernel settings of wecjax run's study
-    solvers = {"diffrax": None, "fused": FusedSolver(), "fused-plain": FusedSolver(low_rank_newton=False),
-               "fused-kvaerno4-plain": FusedSolver(method="kvaerno4", low_rank_newton=False),
-               "fused-plain-kernel": FusedSolver(low_rank_newton=False, **kernel),
-               "fused-kernel": FusedSolver(newton_iterations=5, cut_at_switches=True, **kernel),
-               "fused-plain-reverse": FusedSolver(low_rank_newton=False, differentiation="reverse", **kernel)}
+    solvers = {
+        "diffrax": None,
+        "fused": FusedSolver(),
+        "fused-plain": FusedSolver(low_rank_newton=False),
+        "fused-kvaerno4-plain": FusedSolver(method="kvaerno4", low_rank_newton=False),
+        "fused-plain-kernel": FusedSolver(low_rank_newton=False, **kernel),
+        "fused-kernel": FusedSolver(newton_iterations=5, cut_at_switches=True, **kernel),
+        "fused-plain-reverse": FusedSolver(low_rank_newton=False, differentiation="reverse", **kernel),
+    }
     if name not in solvers:
         raise ValueError(f"unknown gradient solver {name!r}; known: {', '.join(solvers)}")
     return solvers[name]
@@ -120,11 +132,11 @@ def wear_error(bore, ring, ref_bore, ref_ring) -> float:
 def _sampled_wear(ts, u, job):
     y = u * job["scale"]
     n_rad = job["B"].shape[0]
-    return wear_from_samples(ts, y[:, 0], y[:, 1], y[:, 2 + n_rad], y[:, 3 + n_rad], job["levels"], job["t_start"],
-                             job["k_wear"], job["t_ring"])
+    return wear_from_samples(ts, y[:, 0], y[:, 1], y[:, 2 + n_rad], y[:, 3 + n_rad], job["levels"], job["t_start"], job["k_wear"], job["t_ring"])
 
 
 # --- foreign solvers, one realization per call (process-pool workers) -------------------------
+
 
 def scipy_job(job):
     """job: dict(method, rtol, atol, d, A, B, C, exc, scale, y0, T, t_start, levels, sample_dt)."""
@@ -154,8 +166,19 @@ def casadi_job(job):
     ts = np.arange(int(round(job["T"] / job["sample_dt"])) + 1) * job["sample_dt"]
     t0 = time.perf_counter()
     scale, y0 = job["scale"], job["y0"]
-    integ = cm.make_integrator(job["d"], job["A"], job["B"], job["C"], scale, job["force_grid"], job["force"], ts,
-                               rtol=job["rtol"], atol=job["atol"], options=job.get("cvodes_options"))
+    integ = cm.make_integrator(
+        job["d"],
+        job["A"],
+        job["B"],
+        job["C"],
+        scale,
+        job["force_grid"],
+        job["force"],
+        ts,
+        rtol=job["rtol"],
+        atol=job["atol"],
+        options=job.get("cvodes_options"),
+    )
     build = time.perf_counter() - t0
     t0 = time.perf_counter()
     try:
@@ -191,6 +214,7 @@ def run_pool(fn, jobs, processes, pin=False):
 
 def _warm(_):
     import scipy.integrate  # noqa: F401
+
     try:
         import casadi  # noqa: F401
     except ImportError:
@@ -211,13 +235,30 @@ def foreign_inputs(params, exc_list, T, t_start, levels, sample_dt=0.01):
     for e in exc_list:
         exc = npm.excitation_arrays(e)
         grid = exc[0] + exc[1] * np.arange(exc[2].shape[-1])
-        out.append({"d": d, "A": A, "B": B, "C": C, "exc": exc, "scale": scale, "y0": y0, "T": T, "t_start": t_start,
-                    "levels": np.asarray(levels, float), "sample_dt": sample_dt, "force_grid": grid, "force": exc[2],
-                    "k_wear": wp.wear_coefficient, "t_ring": wp.ring_thickness})
+        out.append(
+            {
+                "d": d,
+                "A": A,
+                "B": B,
+                "C": C,
+                "exc": exc,
+                "scale": scale,
+                "y0": y0,
+                "T": T,
+                "t_start": t_start,
+                "levels": np.asarray(levels, float),
+                "sample_dt": sample_dt,
+                "force_grid": grid,
+                "force": exc[2],
+                "k_wear": wp.wear_coefficient,
+                "t_ring": wp.ring_thickness,
+            }
+        )
     return out
 
 
 # --- wecjax -----------------------------------------------------------------------------------
+
 
 def make_solver(solver: str, rtol: float | None = None):
     """A wecjax solver by name: a diffrax solver ("Kvaerno3", ...), one of ``wecjax.solvers``
@@ -273,16 +314,17 @@ def make_solver(solver: str, rtol: float | None = None):
 
         from wecjax.study import fused_solver
 
-        change = {"fused-newton3": dict(newton_iterations=3),  # at most 3 Newton iterations
-                  "fused-kvaerno4-loose": dict(method="kvaerno4")}[solver]  # Kvaerno4's tableau (before 2026-12-21)
+        change = {
+            "fused-newton3": dict(newton_iterations=3),  # at most 3 Newton iterations
+            "fused-kvaerno4-loose": dict(method="kvaerno4"),
+        }[solver]  # Kvaerno4's tableau (before 2026-12-21)
         return dataclasses.replace(fused_solver("compressible", 1e-4), **change)
     if solver == "fused-plain":  # without the valve-aware Newton iteration
         return batched.FusedSolver(low_rank_newton=False)
     if solver == "fused-full-jacobian":  # "fused" without the radiation states' linear block
         return batched.FusedSolver(method="kvaerno4", linear_block=False)
     if solver == "fused-kvaerno4-newton2":
-        return batched.FusedSolver(method="kvaerno4", newton_iterations=2, steps_per_write=32,
-                                   max_lanes=8 if batched.loop_kernels_active() else None)
+        return batched.FusedSolver(method="kvaerno4", newton_iterations=2, steps_per_write=32, max_lanes=8 if batched.loop_kernels_active() else None)
     if solver.startswith("fused-"):
         return batched.FusedSolver(method=solver.split("-", 1)[1])
     return (getattr(diffrax, solver, None) or getattr(rosenbrock, solver))()
@@ -293,8 +335,9 @@ def stream_settings(T, t_start, *, rtol, atol, pcoeff=0.2, icoeff=0.4):
     crossings), for every script that runs its fused ensemble."""
     from wecjax import montecarlo as mc
 
-    return mc.StreamSettings(duration=T, t_start=t_start, chunk=50.0, soft_width=None, rtol=rtol, atol=atol,
-                             pcoeff=pcoeff, icoeff=icoeff, max_steps_per_chunk=400_000)
+    return mc.StreamSettings(
+        duration=T, t_start=t_start, chunk=50.0, soft_width=None, rtol=rtol, atol=atol, pcoeff=pcoeff, icoeff=icoeff, max_steps_per_chunk=400_000
+    )
 
 
 def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kvaerno3", pcoeff=0.2, icoeff=0.4, repeats=1):
@@ -323,9 +366,15 @@ def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kv
         times.append(time.perf_counter() - t0)
     wall = min(times) if times else first
     s = jax.device_get(sums)
-    return {"ok": bool(np.all(s.result == 0)), "bore": bore_wear_rate(s.pressure_at_crossings, s.time[:, None]),
-            "ring": ring_wear_rate(s.ring, s.time), "wall_s": wall, "compile_s": max(first - wall, 0.0) if times else None,
-            "failed": int(np.sum(s.result != 0)), "steps": float(np.mean(s.num_steps))}
+    return {
+        "ok": bool(np.all(s.result == 0)),
+        "bore": bore_wear_rate(s.pressure_at_crossings, s.time[:, None]),
+        "ring": ring_wear_rate(s.ring, s.time),
+        "wall_s": wall,
+        "compile_s": max(first - wall, 0.0) if times else None,
+        "failed": int(np.sum(s.result != 0)),
+        "steps": float(np.mean(s.num_steps)),
+    }
 
 
 barrier = None  # set in the pool workers of wecjax_pool, so that their timed calls start together
@@ -346,8 +395,18 @@ def _wecjax_job(job):
 
     params = wecjax.reference_config()
     sea = wecjax.SeaState(job["hs"], job["tp"])
-    out = wecjax_wear(params, sea, np.asarray(job["keys"], dtype=np.uint32), job["levels"], job["T"], job["t_start"],
-                      rtol=job["tol"], atol=job["tol"], solver=job["solver"], repeats=1)
+    out = wecjax_wear(
+        params,
+        sea,
+        np.asarray(job["keys"], dtype=np.uint32),
+        job["levels"],
+        job["T"],
+        job["t_start"],
+        rtol=job["tol"],
+        atol=job["tol"],
+        solver=job["solver"],
+        repeats=1,
+    )
     return out
 
 
@@ -365,10 +424,15 @@ def wecjax_pool(keys, levels, T, t_start, *, hs, tp, tol, solver, processes, pin
     jobs = [dict(keys=k, levels=np.asarray(levels), T=T, t_start=t_start, hs=hs, tp=tp, tol=tol, solver=solver) for k in parts]
     with ctx.Pool(processes, initializer=_wecjax_worker_init, initargs=(b, sorted(os.sched_getaffinity(0)) if pin else None)) as pool:
         res = pool.map(_wecjax_job, jobs, chunksize=1)
-    return {"ok": all(r["ok"] for r in res), "bore": np.concatenate([r["bore"] for r in res]),
-            "ring": np.concatenate([r["ring"] for r in res]), "wall_s": max(r["wall_s"] for r in res),
-            "compile_s": max(r["compile_s"] for r in res), "failed": sum(r["failed"] for r in res),
-            "steps": float(np.mean([r["steps"] for r in res]))}
+    return {
+        "ok": all(r["ok"] for r in res),
+        "bore": np.concatenate([r["bore"] for r in res]),
+        "ring": np.concatenate([r["ring"] for r in res]),
+        "wall_s": max(r["wall_s"] for r in res),
+        "compile_s": max(r["compile_s"] for r in res),
+        "failed": sum(r["failed"] for r in res),
+        "steps": float(np.mean([r["steps"] for r in res])),
+    }
 
 
 def realization_errors(bores, rings, ref) -> list:
@@ -425,13 +489,20 @@ def reference(params, sea, keys, levels, T, t_start, cache=None):
     """The tight-tolerance reference (Kvaerno3, rtol = atol = 1e-9; Kvaerno4/5 exhaust their step
     budget at this tolerance here). ``cache``: an .npz path; reused when it holds the same case
     (the keys, levels, T and t_start), so throughput.py and work_precision.py can share it."""
-    tag = np.concatenate([np.asarray(keys, float).ravel(),
-                          np.asarray(levels, float), [T, t_start, float(params.motor.generator_damping), float(sea.hs), float(sea.tp)]])
+    tag = np.concatenate(
+        [np.asarray(keys, float).ravel(), np.asarray(levels, float), [T, t_start, float(params.motor.generator_damping), float(sea.hs), float(sea.tp)]]
+    )
     if cache is not None and Path(cache).exists():
         with np.load(cache) as data:
             if data["tag"].shape == tag.shape and np.array_equal(data["tag"], tag):
-                return {"bore": data["bore"], "ring": data["ring"], "wall_s": float(data["wall_s"]), "steps": float(data["steps"]),
-                        "failed": int(data["failed"]), "cached": True}
+                return {
+                    "bore": data["bore"],
+                    "ring": data["ring"],
+                    "wall_s": float(data["wall_s"]),
+                    "steps": float(data["steps"]),
+                    "failed": int(data["failed"]),
+                    "cached": True,
+                }
     ref = wecjax_wear(params, sea, keys, levels, T, t_start, rtol=1e-9, atol=1e-9, repeats=0)
     if cache is not None:
         Path(cache).parent.mkdir(parents=True, exist_ok=True)
@@ -473,9 +544,21 @@ class LoopCase:
     def solve(self, solver, u, h, t0, n_samples, max_steps, hooks=None, trace_steps=0):
         from wecjax import batched
 
-        return batched.integrate_batch(self.rhs, self.exc, u, t0, 0.01, n_samples, solver, rtol=self.tol, atol=self.tol,
-                                       h0=h, max_steps=max_steps, trace_steps=trace_steps,
-                                       **(self.hooks(solver) if hooks is None else hooks))
+        return batched.integrate_batch(
+            self.rhs,
+            self.exc,
+            u,
+            t0,
+            0.01,
+            n_samples,
+            solver,
+            rtol=self.tol,
+            atol=self.tol,
+            h0=h,
+            max_steps=max_steps,
+            trace_steps=trace_steps,
+            **(self.hooks(solver) if hooks is None else hooks),
+        )
 
     def start(self, solver, hooks=None):
         """The lanes' state and step sizes at ``t_mid``, integrated from rest with ``solver``."""
@@ -483,7 +566,7 @@ class LoopCase:
 
         from wecjax import batched
 
-        warm = jax.jit(lambda u: self.solve(solver, u, None, 0.0, int(round(self.t_mid / 0.01)), 10 ** 7, hooks))(self.u0)
+        warm = jax.jit(lambda u: self.solve(solver, u, None, 0.0, int(round(self.t_mid / 0.01)), 10**7, hooks))(self.u0)
         if not np.all(np.asarray(warm.status) == batched.DONE):
             sys.exit("the run to t-mid did not finish")
         return warm.ys[:, -1], warm.h
@@ -497,8 +580,10 @@ class LoopCase:
 
 def loop_progress(sol) -> dict:
     """What a run of loop iterations reached: the simulated seconds and rejected attempts per lane."""
-    return {"mean_rejected_per_lane": float(np.mean(sol.num_rejected)),
-            "simulated_s_per_lane": float(np.mean(np.sum(np.isfinite(np.asarray(sol.ys[:, :, 0])), axis=1)) * 0.01)}
+    return {
+        "mean_rejected_per_lane": float(np.mean(sol.num_rejected)),
+        "simulated_s_per_lane": float(np.mean(np.sum(np.isfinite(np.asarray(sol.ys[:, :, 0])), axis=1)) * 0.01),
+    }
 
 
 def rotating_rounds(fns: dict, u, h, n1: int, n2: int, rounds: int) -> dict:
@@ -510,7 +595,7 @@ def rotating_rounds(fns: dict, u, h, n1: int, n2: int, rounds: int) -> dict:
     names = list(fns)
     times = {name: [] for name in names}
     for r in range(rounds):
-        for name in names[r % len(names):] + names[:r % len(names)]:
+        for name in names[r % len(names) :] + names[: r % len(names)]:
             walls = []
             for m in (n1, n2):
                 t0 = time.perf_counter()

@@ -62,13 +62,13 @@ def main():
 
     # (n, B) -> (n, B), as in batched.integrate_batch; the parameters are shared by the lanes.
     f_b = jax.vmap(rhs, in_axes=(0, 1, 0, None), out_axes=1)
-    u0 = (jnp.broadcast_to(model.initial_state(params) / scale, (B, scale.shape[0])).T
-          * (1 + 0.01 * jax.random.normal(jax.random.PRNGKey(1), (scale.shape[0], B))))
+    u0 = jnp.broadcast_to(model.initial_state(params) / scale, (B, scale.shape[0])).T * (
+        1 + 0.01 * jax.random.normal(jax.random.PRNGKey(1), (scale.shape[0], B))
+    )
     du = jax.random.normal(jax.random.PRNGKey(2), (P, *u0.shape))
     # Tangents in the states and in every parameter (the design's reach most of them).
     leaves, tree = jax.tree_util.tree_flatten(prm)
-    dq = jax.tree_util.tree_unflatten(tree, [jax.random.normal(jax.random.PRNGKey(3 + i), (P, *jnp.shape(x))) * 1e-3 * x
-                                             for i, x in enumerate(leaves)])
+    dq = jax.tree_util.tree_unflatten(tree, [jax.random.normal(jax.random.PRNGKey(3 + i), (P, *jnp.shape(x))) * 1e-3 * x for i, x in enumerate(leaves)])
 
     def jvp_p(u):
         _, tangents = jax.vmap(lambda d, q: jax.jvp(lambda v, r: f_b(ts, v, exc, r), (u, prm), (d, q)))(du, dq)
@@ -79,15 +79,26 @@ def main():
         bu, bq = back(u)
         return u + 1e-12 * (bu + sum(jnp.sum(x) for x in jax.tree_util.tree_leaves(bq)))
 
-    times = {"rhs": loop_time(lambda u: u + 1e-12 * f_b(ts, u, exc, prm), u0, args.reps),
-             f"jvp, {P} tangents": loop_time(jvp_p, u0, args.reps),
-             "vjp, 1 cotangent": loop_time(vjp_1, u0, args.reps)}
+    times = {
+        "rhs": loop_time(lambda u: u + 1e-12 * f_b(ts, u, exc, prm), u0, args.reps),
+        f"jvp, {P} tangents": loop_time(jvp_p, u0, args.reps),
+        "vjp, 1 cotangent": loop_time(vjp_1, u0, args.reps),
+    }
     base = times["rhs"]
     for name, t in times.items():
         print(f"  {name:18s} {t * 1e6:7.2f} us  ({t / base:4.2f}x the rhs)", file=sys.stderr if args.json else sys.stdout)
     if args.json:
-        print(json.dumps({"batch": B, "tangents": P, "us": {k: v * 1e6 for k, v in times.items()},
-                          "vjp_over_jvp": times["vjp, 1 cotangent"] / times[f"jvp, {P} tangents"]}, indent=1))
+        print(
+            json.dumps(
+                {
+                    "batch": B,
+                    "tangents": P,
+                    "us": {k: v * 1e6 for k, v in times.items()},
+                    "vjp_over_jvp": times["vjp, 1 cotangent"] / times[f"jvp, {P} tangents"],
+                },
+                indent=1,
+            )
+        )
 
 
 if __name__ == "__main__":

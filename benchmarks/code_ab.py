@@ -88,9 +88,18 @@ print(json.dumps({"wecjax": wecjax.__file__, "first_call_s": first, "walls_s": w
 
 def run(tree: Path, args) -> dict:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tree), str(HERE / "benchmarks")]))
-    cmd = ["taskset", "-c", str(args.cpu), sys.executable, "-c", GRADIENT_CHILD if args.gradient else CHILD,
-           str(args.realizations), str(args.duration),
-           str(args.tol), str(args.repeats)]
+    cmd = [
+        "taskset",
+        "-c",
+        str(args.cpu),
+        sys.executable,
+        "-c",
+        GRADIENT_CHILD if args.gradient else CHILD,
+        str(args.realizations),
+        str(args.duration),
+        str(args.tol),
+        str(args.repeats),
+    ]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True, cwd="/")
     row = json.loads(out.stdout.strip().splitlines()[-1])
     if not row["wecjax"].startswith(str(tree)):
@@ -107,8 +116,7 @@ def main():
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--cpu", type=int, default=1, help="the CPU each child is pinned to")
-    p.add_argument("--gradient", action="store_true",
-                   help="time the reverse-mode design gradient (gradient.py's fused-plain-reverse) instead")
+    p.add_argument("--gradient", action="store_true", help="time the reverse-mode design gradient (gradient.py's fused-plain-reverse) instead")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     trees = {"baseline": args.baseline.resolve(), "this": HERE}
@@ -122,18 +130,17 @@ def main():
             row = run(tree, args) | {"round": r, "code": name}
             rows.append(row)
             if args.gradient:
-                what = (f"objective {row['objective']:.9e}, largest gradient component "
-                        f"{max(row['gradient'].values(), key=abs):.9e}")
+                what = f"objective {row['objective']:.9e}, largest gradient component {max(row['gradient'].values(), key=abs):.9e}"
             else:
                 what = f"steps {row['mean_steps']:.0f}, ring {row['mean_ring']:.6e}"
-            print(f"round {r} {name:8s} {row['rs_per_s']:8.0f} realization-s per wall-s, {what}, "
-                  f"compile+first {row['first_call_s']:.1f} s", file=out, flush=True)
+            print(
+                f"round {r} {name:8s} {row['rs_per_s']:8.0f} realization-s per wall-s, {what}, compile+first {row['first_call_s']:.1f} s", file=out, flush=True
+            )
     ratios = [t["rs_per_s"] / b["rs_per_s"] for b, t in zip(rows[0::2], rows[1::2])]
     summary = {"ratio_per_round": ratios, "median_ratio": statistics.median(ratios)}
     print(f"this / baseline: {' '.join(f'{x:.3f}' for x in ratios)} (median {summary['median_ratio']:.3f})", file=out)
     if args.json:
-        print(json.dumps({"rows": rows, **summary, "settings": vars(args) | {"baseline": str(args.baseline)}}, indent=1,
-                         default=str))
+        print(json.dumps({"rows": rows, **summary, "settings": vars(args) | {"baseline": str(args.baseline)}}, indent=1, default=str))
 
 
 if __name__ == "__main__":

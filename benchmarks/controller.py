@@ -46,8 +46,7 @@ def main():
     p.add_argument("--duration", type=float, default=100.0)
     p.add_argument("--method", default="kvaerno4")
     p.add_argument("--tolerances", type=float, nargs="+", default=[1e-4, 1e-5])
-    p.add_argument("--variants", nargs="+", default=["default:", "shrink 0.5:factor_min_accepted=0.5",
-                                                     "safety 0.8:safety=0.8", "I:pcoeff=0,icoeff=1"])
+    p.add_argument("--variants", nargs="+", default=["default:", "shrink 0.5:factor_min_accepted=0.5", "safety 0.8:safety=0.8", "I:pcoeff=0,icoeff=1"])
     p.add_argument("--repeats", type=int, default=3, help="timed calls per configuration; the fastest is reported")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
@@ -64,14 +63,25 @@ def main():
         for name, fields in map(parse_variant, args.variants):
             sol, wall = run(tol, fields)
             steps = np.asarray(sol.num_steps)
-            row = {"tol": tol, "variant": name, "fields": fields, "wall_s": wall, "mean_steps": float(steps.mean()),
-                   "max_steps": int(steps.max()), "rejected_share": float(np.asarray(sol.num_rejected).sum() / steps.sum()),
-                   "all_done": bool(np.all(np.asarray(sol.status) == batched.DONE)),
-                   "max_sample_error": float(np.nanmax(np.abs(np.asarray(sol.ys - ref.ys))))}
+            row = {
+                "tol": tol,
+                "variant": name,
+                "fields": fields,
+                "wall_s": wall,
+                "mean_steps": float(steps.mean()),
+                "max_steps": int(steps.max()),
+                "rejected_share": float(np.asarray(sol.num_rejected).sum() / steps.sum()),
+                "all_done": bool(np.all(np.asarray(sol.status) == batched.DONE)),
+                "max_sample_error": float(np.nanmax(np.abs(np.asarray(sol.ys - ref.ys)))),
+            }
             rows.append(row)
-            print(f"tol {tol:g}, {name:>14}: {wall:.2f} s, steps per lane mean {row['mean_steps']:.0f} max {row['max_steps']}, "
-                  f"rejected {100 * row['rejected_share']:.1f} %, max sample error {row['max_sample_error']:.1e}, "
-                  f"all done {row['all_done']}", file=log, flush=True)
+            print(
+                f"tol {tol:g}, {name:>14}: {wall:.2f} s, steps per lane mean {row['mean_steps']:.0f} max {row['max_steps']}, "
+                f"rejected {100 * row['rejected_share']:.1f} %, max sample error {row['max_sample_error']:.1e}, "
+                f"all done {row['all_done']}",
+                file=log,
+                flush=True,
+            )
     if args.json:
         print(json.dumps({"batch": args.batch, "duration_s": args.duration, "method": args.method, "rows": rows}, indent=1))
 

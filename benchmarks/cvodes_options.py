@@ -69,18 +69,33 @@ def main():
     rows = []
     for name in args.settings:
         for tol in args.tolerances:
-            res, wall = hz.run_pool(hz.casadi_job, [dict(j, rtol=tol, atol=tol, cvodes_options=SETTINGS[name]) for j in jobs],
-                                    args.processes)
+            res, wall = hz.run_pool(hz.casadi_job, [dict(j, rtol=tol, atol=tol, cvodes_options=SETTINGS[name]) for j in jobs], args.processes)
             ok = [r["ok"] for r in res]
             error = hz.errors([r["bore"] for r in res], [r["ring"] for r in res], ref) if all(ok) else float("inf")
-            row = {"setting": name, "options": SETTINGS[name], "tol": tol, "finished": int(sum(ok)), "error": error,
-                   "wall_s": wall, "throughput": len(jobs) * T / wall,
-                   "messages": [r.get("message", "") for r in res if not r["ok"]]}
+            row = {
+                "setting": name,
+                "options": SETTINGS[name],
+                "tol": tol,
+                "finished": int(sum(ok)),
+                "error": error,
+                "wall_s": wall,
+                "throughput": len(jobs) * T / wall,
+                "messages": [r.get("message", "") for r in res if not r["ok"]],
+            }
             rows.append(row)
-            log(f"{name:22s} tol {tol:7.0e}: {sum(ok)}/{len(ok)} finished, error {error:.2e}, "
-                f"{row['throughput']:7.1f} realization-s per wall-s" + (f" ({row['messages'][0][:90]})" if row["messages"] else ""))
-    record = {"date": time.strftime("%Y-%m-%d"), "realizations": args.realizations, "duration_s": T, "t_start_s": t0s,
-              "processes": args.processes, "rows": rows, "machine": {"cpu_model": hz.cpu_model(), "nproc": os.cpu_count()}}
+            log(
+                f"{name:22s} tol {tol:7.0e}: {sum(ok)}/{len(ok)} finished, error {error:.2e}, "
+                f"{row['throughput']:7.1f} realization-s per wall-s" + (f" ({row['messages'][0][:90]})" if row["messages"] else "")
+            )
+    record = {
+        "date": time.strftime("%Y-%m-%d"),
+        "realizations": args.realizations,
+        "duration_s": T,
+        "t_start_s": t0s,
+        "processes": args.processes,
+        "rows": rows,
+        "machine": {"cpu_model": hz.cpu_model(), "nproc": os.cpu_count()},
+    }
     if args.json:
         print(json.dumps(record, indent=1))
 

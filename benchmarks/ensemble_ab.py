@@ -50,8 +50,9 @@ def main():
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--processes", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-loop-kernels", action="store_true",
-                   help="leave XLA's small-while-loop threshold at its default (throughput.py requests the loop kernels)")
+    p.add_argument(
+        "--no-loop-kernels", action="store_true", help="leave XLA's small-while-loop threshold at its default (throughput.py requests the loop kernels)"
+    )
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     if not args.no_loop_kernels and not batched.request_loop_kernels():  # as throughput.py does; the pools inherit it
@@ -68,15 +69,25 @@ def main():
         for s in args.solvers:
             name, _, flag = s.partition("+")
             name, _, tol = name.partition("@")
-            f = hz.wecjax_pool(keys, levels, T, args.t_start, hs=4.25, tp=9.5, tol=float(tol) if tol else args.tol, solver=name,
-                               processes=args.processes,
-                               pin=flag == "pin")
+            f = hz.wecjax_pool(
+                keys, levels, T, args.t_start, hs=4.25, tp=9.5, tol=float(tol) if tol else args.tol, solver=name, processes=args.processes, pin=flag == "pin"
+            )
             thr = args.realizations * T / f["wall_s"]
-            runs[s].append({"throughput": thr, "wall_s": f["wall_s"], "compile_s": f["compile_s"], "steps": f["steps"],
-                            "failed": f["failed"], "time": time.strftime("%H:%M:%S")})
+            runs[s].append(
+                {
+                    "throughput": thr,
+                    "wall_s": f["wall_s"],
+                    "compile_s": f["compile_s"],
+                    "steps": f["steps"],
+                    "failed": f["failed"],
+                    "time": time.strftime("%H:%M:%S"),
+                }
+            )
             wear[s] = (f["bore"], f["ring"])
-            log(f"round {r + 1} {s:24s} {thr:8.1f} realization-s per wall-s ({f['wall_s']:.1f} s, compile {f['compile_s']:.1f} s, "
-                f"{f['steps']:.0f} steps per realization, failed {f['failed']})")
+            log(
+                f"round {r + 1} {s:24s} {thr:8.1f} realization-s per wall-s ({f['wall_s']:.1f} s, compile {f['compile_s']:.1f} s, "
+                f"{f['steps']:.0f} steps per realization, failed {f['failed']})"
+            )
     base = args.solvers[0]
     med = {s: statistics.median(x["throughput"] for x in v) for s, v in runs.items()}
     ratios = {s: med[s] / med[base] for s in args.solvers}
@@ -85,10 +96,23 @@ def main():
     for s in args.solvers:
         log(f"{s:24s} median {med[s]:8.1f}, {ratios[s]:.3f}x {base}; wear error against {base}: {diffs[s]:.2e}")
     if args.json:
-        print(json.dumps({"realizations": args.realizations, "duration_s": T, "tol": args.tol, "processes": args.processes,
-                          "loop_kernels": batched.loop_kernels_active(), "runs": runs, "median_throughput": med,
-                          "ratio_to_first": ratios, "wear_error_to_first": diffs,
-                          "machine": {"cpu_model": hz.cpu_model(), "nproc": os.cpu_count(), "load_average_at_start": load}}, indent=1))
+        print(
+            json.dumps(
+                {
+                    "realizations": args.realizations,
+                    "duration_s": T,
+                    "tol": args.tol,
+                    "processes": args.processes,
+                    "loop_kernels": batched.loop_kernels_active(),
+                    "runs": runs,
+                    "median_throughput": med,
+                    "ratio_to_first": ratios,
+                    "wear_error_to_first": diffs,
+                    "machine": {"cpu_model": hz.cpu_model(), "nproc": os.cpu_count(), "load_average_at_start": load},
+                },
+                indent=1,
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -51,10 +51,18 @@ def summary(bores, rings, ref_bores, ref_rings):
     e_bore, e_ring = parts[:, 0], parts[:, 1]  # the error's two parts apart
     e = parts.max(axis=1)  # hz.wear_error of each realization
     mean = hz.wear_error(np.mean(bores, axis=0), np.mean(rings), np.mean(ref_bores, axis=0), np.mean(ref_rings))
-    return {"median": float(np.median(e)), "p90": float(np.quantile(e, 0.9)), "max": float(e.max()), "argmax": int(e.argmax()),
-            "above_1e-3": int(np.sum(e > 1e-3)), "above_1e-2": int(np.sum(e > 1e-2)), "ensemble_mean_error": float(mean),
-            "median_bore": float(np.median(e_bore)), "median_ring": float(np.median(e_ring)),
-            "per_realization": e.tolist()}
+    return {
+        "median": float(np.median(e)),
+        "p90": float(np.quantile(e, 0.9)),
+        "max": float(e.max()),
+        "argmax": int(e.argmax()),
+        "above_1e-3": int(np.sum(e > 1e-3)),
+        "above_1e-2": int(np.sum(e > 1e-2)),
+        "ensemble_mean_error": float(mean),
+        "median_bore": float(np.median(e_bore)),
+        "median_ring": float(np.median(e_ring)),
+        "per_realization": e.tolist(),
+    }
 
 
 def reference(args, wecjax_run, log):
@@ -71,8 +79,7 @@ def reference(args, wecjax_run, log):
                 return {"bore": z["bore"], "ring": z["ring"]}
         log(f"reference: {cache} holds other settings; solving again")
     ref = wecjax_run(args.ref_tol)
-    log(f"reference: wecjax fused Kvaerno4 at {args.ref_tol:g}, {args.realizations} x {args.duration:g} s, {ref['wall_s']:.1f} s, "
-        f"failed {ref['failed']}")
+    log(f"reference: wecjax fused Kvaerno4 at {args.ref_tol:g}, {args.realizations} x {args.duration:g} s, {ref['wall_s']:.1f} s, failed {ref['failed']}")
     if cache is not None:
         np.savez(cache, settings=settings, version=wecjax.__version__, bore=np.asarray(ref["bore"]), ring=np.asarray(ref["ring"]))
     return ref
@@ -92,8 +99,7 @@ def main():
     p.add_argument("--wecjax-solvers", nargs="+", default=["fused"], help="names for _harness.make_solver")
     p.add_argument("--loop-kernels", action="store_true", help="request XLA's whole-loop kernels first, as throughput.py does")
     p.add_argument("--pin", action="store_true", help="pin each pool worker to its own CPU, as throughput.py does")
-    p.add_argument("--reference-cache", type=Path, default=None,
-                   help="an .npz holding the reference's wear (written if absent, reused if its settings match)")
+    p.add_argument("--reference-cache", type=Path, default=None, help="an .npz holding the reference's wear (written if absent, reused if its settings match)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     if args.loop_kernels and not batched.request_loop_kernels():  # the pools inherit it
@@ -104,14 +110,20 @@ def main():
     T, t0s = args.duration, args.t_start
     levels = mc.default_levels(params, 0.05)
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.realizations)  # throughput.py's ensemble
-    record = {"realizations": args.realizations, "duration_s": T, "t_start_s": t0s, "ref_tol": args.ref_tol,
-              "loop_kernels": args.loop_kernels, "pinned": args.pin,
-              "machine": {"cpu_model": hz.cpu_model(), "nproc": os.cpu_count(), "load_average_at_start": os.getloadavg()[0]},
-              "date": time.strftime("%Y-%m-%d %H:%M"), "results": []}
+    record = {
+        "realizations": args.realizations,
+        "duration_s": T,
+        "t_start_s": t0s,
+        "ref_tol": args.ref_tol,
+        "loop_kernels": args.loop_kernels,
+        "pinned": args.pin,
+        "machine": {"cpu_model": hz.cpu_model(), "nproc": os.cpu_count(), "load_average_at_start": os.getloadavg()[0]},
+        "date": time.strftime("%Y-%m-%d %H:%M"),
+        "results": [],
+    }
 
     def wecjax_run(tol, solver="fused"):
-        return hz.wecjax_pool(np.asarray(keys), levels, T, t0s, hs=4.25, tp=9.5, tol=tol, solver=solver, processes=args.processes,
-                              pin=args.pin)
+        return hz.wecjax_pool(np.asarray(keys), levels, T, t0s, hs=4.25, tp=9.5, tol=tol, solver=solver, processes=args.processes, pin=args.pin)
 
     ref = reference(args, wecjax_run, log)
     rb, rr = ref["bore"], ref["ring"]
@@ -119,9 +131,11 @@ def main():
     def report(name, tol, bores, rings, wall, steps=None):
         s = summary(bores, rings, rb, rr)
         record["results"].append({"solver": name, "tol": tol, "wall_s": wall, "steps": steps, **s})
-        log(f"  {name:8s} {tol:7.0e}: {args.realizations * T / wall:7.1f} realization-s per wall-s, per realization median {s['median']:.1e}, 90 % {s['p90']:.1e}, max {s['max']:.2e} "
+        log(
+            f"  {name:8s} {tol:7.0e}: {args.realizations * T / wall:7.1f} realization-s per wall-s, per realization median {s['median']:.1e}, 90 % {s['p90']:.1e}, max {s['max']:.2e} "
             f"(#{s['argmax']}), {s['above_1e-3']} above 1e-3, {s['above_1e-2']} above 1e-2; ensemble mean {s['ensemble_mean_error']:.1e}; "
-            f"medians bore {s['median_bore']:.1e}, ring {s['median_ring']:.1e}")
+            f"medians bore {s['median_bore']:.1e}, ring {s['median_ring']:.1e}"
+        )
 
     for solver in args.wecjax_solvers:
         for tol in args.wecjax_tols:

@@ -81,12 +81,14 @@ def main():
     p.add_argument("--json", action="store_true")
     p.add_argument("--realizations", type=int, default=4)
     p.add_argument("--durations", type=float, nargs="+", default=[300.0, 1500.0])
-    p.add_argument("--solvers", nargs="+", choices=("diffrax", "fused", "fused-plain", "fused-kvaerno4-plain", "fused-plain-kernel", "fused-kernel",
-                                                      "fused-plain-reverse"), default=["diffrax", "fused"])
-    p.add_argument("--repeats", type=int, default=3,
-                   help="timed calls after the compiling one; the fastest is reported (the machines are noisy)")
-    p.add_argument("--loop-kernels", action="store_true",
-                   help="each child calls wecjax.batched.request_loop_kernels() first, as wecjax run does")
+    p.add_argument(
+        "--solvers",
+        nargs="+",
+        choices=("diffrax", "fused", "fused-plain", "fused-kvaerno4-plain", "fused-plain-kernel", "fused-kernel", "fused-plain-reverse"),
+        default=["diffrax", "fused"],
+    )
+    p.add_argument("--repeats", type=int, default=3, help="timed calls after the compiling one; the fastest is reported (the machines are noisy)")
+    p.add_argument("--loop-kernels", action="store_true", help="each child calls wecjax.batched.request_loop_kernels() first, as wecjax run does")
     args = p.parse_args()
     log = sys.stderr if args.json else sys.stdout
     rows = []
@@ -94,33 +96,43 @@ def main():
         runs = {}
         for solver in args.solvers:
             for mode in ("forward", "gradient"):
-                runs[solver, mode] = run_child(CHILD, [args.realizations, duration, mode, solver,
-                                                       "loop-kernels" if args.loop_kernels else "default", args.repeats],
-                                               what=f"{solver} {mode}, {duration} s")
+                runs[solver, mode] = run_child(
+                    CHILD,
+                    [args.realizations, duration, mode, solver, "loop-kernels" if args.loop_kernels else "default", args.repeats],
+                    what=f"{solver} {mode}, {duration} s",
+                )
         fastest = min(runs[s, "forward"]["wall_s"] for s in args.solvers)
         for solver in args.solvers:
             fwd, grad = runs[solver, "forward"], runs[solver, "gradient"]
-            row = {"realizations": args.realizations, "duration_s": duration, "solver": solver, "forward": fwd, "gradient": grad,
-                   "gradient_over_forward": grad["wall_s"] / fwd["wall_s"],
-                   "gradient_over_fastest_forward": grad["wall_s"] / fastest,
-                   "central_fd_over_gradient": 14 * fastest / grad["wall_s"],
-                   # issue 5's target is stated for 8 parameters (16 solves); the design has 7
-                   "central_fd_8_over_gradient": 16 * fastest / grad["wall_s"]}
+            row = {
+                "realizations": args.realizations,
+                "duration_s": duration,
+                "solver": solver,
+                "forward": fwd,
+                "gradient": grad,
+                "gradient_over_forward": grad["wall_s"] / fwd["wall_s"],
+                "gradient_over_fastest_forward": grad["wall_s"] / fastest,
+                "central_fd_over_gradient": 14 * fastest / grad["wall_s"],
+                # issue 5's target is stated for 8 parameters (16 solves); the design has 7
+                "central_fd_8_over_gradient": 16 * fastest / grad["wall_s"],
+            }
             others = [s for s in args.solvers if s != solver]
             if others:
                 g, h = grad["gradient"], runs[others[0], "gradient"]["gradient"]
                 row["difference_to_" + others[0]] = gradient_difference(g, h)
             rows.append(row)
-            print(f"{args.realizations} x {duration:.0f} s, {solver}: forward {fwd['wall_s']:.1f} s ({fwd['peak_rss_mb']:.0f} MB), "
-                  f"value+gradient {grad['wall_s']:.1f} s ({grad['peak_rss_mb']:.0f} MB); gradient / forward "
-                  f"{row['gradient_over_forward']:.2f}x, / fastest forward {row['gradient_over_fastest_forward']:.2f}x; "
-                  f"central differences over the 7 parameters (fastest forward) would cost "
-                  f"{row['central_fd_over_gradient']:.1f}x the gradient, over 8 (the issue's) "
-                  f"{row['central_fd_8_over_gradient']:.1f}x; compile+first call {fwd['first_call_s']:.0f} s / "
-                  f"{grad['first_call_s']:.0f} s; failed {fwd['failed']}/{grad['failed']}"
-                  + (f"; gradient differs from {others[0]}'s by {row['difference_to_' + others[0]]:.1e} of its largest component"
-                     if others else ""),
-                  file=log, flush=True)
+            print(
+                f"{args.realizations} x {duration:.0f} s, {solver}: forward {fwd['wall_s']:.1f} s ({fwd['peak_rss_mb']:.0f} MB), "
+                f"value+gradient {grad['wall_s']:.1f} s ({grad['peak_rss_mb']:.0f} MB); gradient / forward "
+                f"{row['gradient_over_forward']:.2f}x, / fastest forward {row['gradient_over_fastest_forward']:.2f}x; "
+                f"central differences over the 7 parameters (fastest forward) would cost "
+                f"{row['central_fd_over_gradient']:.1f}x the gradient, over 8 (the issue's) "
+                f"{row['central_fd_8_over_gradient']:.1f}x; compile+first call {fwd['first_call_s']:.0f} s / "
+                f"{grad['first_call_s']:.0f} s; failed {fwd['failed']}/{grad['failed']}"
+                + (f"; gradient differs from {others[0]}'s by {row['difference_to_' + others[0]]:.1e} of its largest component" if others else ""),
+                file=log,
+                flush=True,
+            )
     if args.json:
         print(json.dumps({"runs": rows, "loop_kernels": args.loop_kernels}, indent=1))
 

@@ -59,19 +59,27 @@ def summarise(rows):
     for row in rows:
         fm = row["forward_mode"]
         same = min(row["central_differences"], key=lambda fd: fd["error"])
-        entry = {"tol": fm["tol"], "error": fm["error"], "wall_s": fm["wall_s"],
-                 "same_tol_best_fd": {"delta": same["delta"], "error": same["error"], "wall_s": same["wall_s"]},
-                 "central_fd_over_gradient_same_tol": same["wall_s"] / fm["wall_s"]}
-        line = (f"forward mode at {fm['tol']:g}: error {fm['error']:.1e} in {fm['wall_s']:.2f} s. At the same tolerance the "
-                f"most accurate central differences (delta {same['delta']:g}) have error {same['error']:.1e} and cost "
-                f"{entry['central_fd_over_gradient_same_tol']:.1f}x the gradient. ")
+        entry = {
+            "tol": fm["tol"],
+            "error": fm["error"],
+            "wall_s": fm["wall_s"],
+            "same_tol_best_fd": {"delta": same["delta"], "error": same["error"], "wall_s": same["wall_s"]},
+            "central_fd_over_gradient_same_tol": same["wall_s"] / fm["wall_s"],
+        }
+        line = (
+            f"forward mode at {fm['tol']:g}: error {fm['error']:.1e} in {fm['wall_s']:.2f} s. At the same tolerance the "
+            f"most accurate central differences (delta {same['delta']:g}) have error {same['error']:.1e} and cost "
+            f"{entry['central_fd_over_gradient_same_tol']:.1f}x the gradient. "
+        )
         matched = [(fd, r["tol"]) for r in rows for fd in r["central_differences"] if fd["error"] <= fm["error"]]
         if matched:
             fd, tol = min(matched, key=lambda m: m[0]["wall_s"])
             entry["matched_fd"] = {"tol": tol, "delta": fd["delta"], "error": fd["error"], "wall_s": fd["wall_s"]}
             entry["central_fd_over_gradient_matched"] = fd["wall_s"] / fm["wall_s"]
-            line += (f"The cheapest at least as accurate: tol {tol:g}, delta {fd['delta']:g}, error {fd['error']:.1e}, "
-                     f"{fd['wall_s']:.1f} s = {entry['central_fd_over_gradient_matched']:.1f}x the gradient.")
+            line += (
+                f"The cheapest at least as accurate: tol {tol:g}, delta {fd['delta']:g}, error {fd['error']:.1e}, "
+                f"{fd['wall_s']:.1f} s = {entry['central_fd_over_gradient_matched']:.1f}x the gradient."
+            )
         else:
             entry["matched_fd"] = entry["central_fd_over_gradient_matched"] = None
             line += "No central-difference gradient tried is as accurate."
@@ -103,8 +111,14 @@ def main():
         fn = eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, base, solver=solver))
         (_, first) = _timed(fn, d0)
         ((j, aux), g), wall = _timed(fn, d0)
-        return {"tol": tol, "objective": float(j), "failed": int(aux["failed"]), "wall_s": wall, "first_call_s": first,
-                "gradient": {k: float(v) for k, v in g.u.items()}}
+        return {
+            "tol": tol,
+            "objective": float(j),
+            "failed": int(aux["failed"]),
+            "wall_s": wall,
+            "first_call_s": first,
+            "gradient": {k: float(v) for k, v in g.u.items()},
+        }
 
     ref = gradient(args.reference_tol)
     print(f"reference: forward mode at {args.reference_tol:g}, J = {ref['objective']:.8f}, {ref['wall_s']:.1f} s", file=log, flush=True)
@@ -116,8 +130,11 @@ def main():
     for tol in args.tolerances:
         fm = gradient(tol)
         fm["error"] = gradient_difference(fm["gradient"], ref["gradient"])
-        print(f"tol {tol:g}: forward mode error {fm['error']:.1e}, value + gradient {fm['wall_s']:.2f} s "
-              f"(compile + first call {fm['first_call_s']:.0f} s)", file=log, flush=True)
+        print(
+            f"tol {tol:g}: forward mode error {fm['error']:.1e}, value + gradient {fm['wall_s']:.2f} s (compile + first call {fm['first_call_s']:.0f} s)",
+            file=log,
+            flush=True,
+        )
         obj = design_objective(base, args.duration, tol)
         fwd = eqx.filter_jit(lambda d, obj=obj: dz.evaluate(d, keys, obj, base, solver=solver)[0])
         _, first = _timed(fwd, d0)
@@ -136,18 +153,30 @@ def main():
                 g[k] = (vals[0] - vals[1]) / (2 * delta)
             fd = {"delta": delta, "gradient": g, "wall_s": sum(walls), "error": gradient_difference(g, ref["gradient"])}
             fds.append(fd)
-            print(f"  central differences, delta {delta:g}: error {fd['error']:.1e}, {fd['wall_s']:.2f} s "
-                  f"({len(walls)} forward solves)", file=log, flush=True)
-        rows.append({"tol": tol, "forward_mode": fm, "forward_wall_s": wall0, "forward_first_call_s": first,
-                     "objective": float(j0), "central_differences": fds})
+            print(f"  central differences, delta {delta:g}: error {fd['error']:.1e}, {fd['wall_s']:.2f} s ({len(walls)} forward solves)", file=log, flush=True)
+        rows.append(
+            {"tol": tol, "forward_mode": fm, "forward_wall_s": wall0, "forward_first_call_s": first, "objective": float(j0), "central_differences": fds}
+        )
 
     summary = {"reference_tol": args.reference_tol, "reference_error_bound": ref_error, "forward_mode": summarise(rows)}
     print(file=log)
     for entry in summary["forward_mode"]:
         print(entry.pop("line"), file=log)
     if args.json:
-        print(json.dumps({"realizations": args.realizations, "duration_s": args.duration, "parameters": names,
-                          "reference": ref, "reference_check": check, "rows": rows, "summary": summary}, indent=1))
+        print(
+            json.dumps(
+                {
+                    "realizations": args.realizations,
+                    "duration_s": args.duration,
+                    "parameters": names,
+                    "reference": ref,
+                    "reference_check": check,
+                    "rows": rows,
+                    "summary": summary,
+                },
+                indent=1,
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -76,14 +76,20 @@ def main():
     p.add_argument("--duration", type=float, default=300.0)
     p.add_argument("--tolerances", type=float, nargs="+", default=[1e-6, 1e-7])
     p.add_argument("--variants", nargs="+", default=["2", "3"])
-    p.add_argument("--reference", type=Path, default=HERE / "records" / "gradient_accuracy_2026-12-13.json",
-                   help="a gradient_accuracy.py JSON record whose 'reference' gradient is for the same realizations and duration")
+    p.add_argument(
+        "--reference",
+        type=Path,
+        default=HERE / "records" / "gradient_accuracy_2026-12-13.json",
+        help="a gradient_accuracy.py JSON record whose 'reference' gradient is for the same realizations and duration",
+    )
     args = p.parse_args()
     log = sys.stderr if args.json else sys.stdout
     ref_record = json.loads(args.reference.read_text())
     if (ref_record["realizations"], ref_record["duration_s"]) != (args.realizations, args.duration):
-        sys.exit(f"the reference is for {ref_record['realizations']} x {ref_record['duration_s']} s, not "
-                 f"{args.realizations} x {args.duration} s: rebuild one with gradient_accuracy.py")
+        sys.exit(
+            f"the reference is for {ref_record['realizations']} x {ref_record['duration_s']} s, not "
+            f"{args.realizations} x {args.duration} s: rebuild one with gradient_accuracy.py"
+        )
     ref = ref_record["reference"]["gradient"]
     rows = []
     for tol in args.tolerances:
@@ -95,12 +101,27 @@ def main():
             r["gradient_over_forward"] = r["wall_s"] / fwd["wall_s"]
             r["forward_wall_s"] = fwd["wall_s"]
             rows.append(r)
-            print(f"tol {tol:g}, {variant}: value+gradient {r['wall_s']:.2f} s ({r['gradient_over_forward']:.2f}x the forward "
-                  f"solve), error {r['error']:.2e} of the largest component, failed {r['failed']}", file=log, flush=True)
+            print(
+                f"tol {tol:g}, {variant}: value+gradient {r['wall_s']:.2f} s ({r['gradient_over_forward']:.2f}x the forward "
+                f"solve), error {r['error']:.2e} of the largest component, failed {r['failed']}",
+                file=log,
+                flush=True,
+            )
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE).stdout.strip()
     if args.json:
-        print(json.dumps({"realizations": args.realizations, "duration_s": args.duration, "commit": commit, "cpu": cpu_model(),
-                          "reference": str(args.reference.name), "rows": rows}, indent=1))
+        print(
+            json.dumps(
+                {
+                    "realizations": args.realizations,
+                    "duration_s": args.duration,
+                    "commit": commit,
+                    "cpu": cpu_model(),
+                    "reference": str(args.reference.name),
+                    "rows": rows,
+                },
+                indent=1,
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -62,8 +62,7 @@ def main():
     if not (0 < args.n1 < args.n2 and args.rounds >= 1 and args.t_mid > 0):
         sys.exit("need 0 < n1 < n2, rounds >= 1 and t-mid > 0")
     log = sys.stderr if args.json else sys.stdout
-    case = _harness.LoopCase(lanes=args.lanes, seed=args.seed, hs=args.hs, tp=args.tp, t_mid=args.t_mid, n2=args.n2,
-                             tol=args.tol)
+    case = _harness.LoopCase(lanes=args.lanes, seed=args.seed, hs=args.hs, tp=args.tp, t_mid=args.t_mid, n2=args.n2, tol=args.tol)
     names = [*args.solvers, "control"]
     solvers = {name: _harness.make_solver(args.solvers[0] if name == "control" else name, args.tol) for name in names}
     for name, s in solvers.items():
@@ -80,16 +79,28 @@ def main():
         steps[name] = _harness.loop_progress(sol)
     times = _harness.rotating_rounds(fns, u_mid, h_mid, args.n1, args.n2, args.rounds)
     ref = np.asarray(times[names[0]])
-    out = {"tol": args.tol, "hs": args.hs, "tp": args.tp, "lanes": args.lanes, "t_mid_s": args.t_mid, "n1": args.n1, "n2": args.n2, "rounds": args.rounds,
-           "cpu": _harness.cpu_model(), "solvers": {}}
+    out = {
+        "tol": args.tol,
+        "hs": args.hs,
+        "tp": args.tp,
+        "lanes": args.lanes,
+        "t_mid_s": args.t_mid,
+        "n1": args.n1,
+        "n2": args.n2,
+        "rounds": args.rounds,
+        "cpu": _harness.cpu_model(),
+        "solvers": {},
+    }
     for name in names:
         t = np.asarray(times[name])
         ratio = float(np.median(t / ref))
-        out["solvers"][name] = {"us_per_iteration_median": float(np.median(t)), "us_per_iteration": t.tolist(),
-                                "median_ratio_to_first": ratio, **steps[name]}
-        print(f"{name:45s} {np.median(t):6.1f} us per iteration (median of {args.rounds}), {ratio:.3f}x the first's time; "
-              f"over the n2 iterations {steps[name]['simulated_s_per_lane']:.1f} s per lane, "
-              f"{steps[name]['mean_rejected_per_lane']:.0f} rejected", file=log)
+        out["solvers"][name] = {"us_per_iteration_median": float(np.median(t)), "us_per_iteration": t.tolist(), "median_ratio_to_first": ratio, **steps[name]}
+        print(
+            f"{name:45s} {np.median(t):6.1f} us per iteration (median of {args.rounds}), {ratio:.3f}x the first's time; "
+            f"over the n2 iterations {steps[name]['simulated_s_per_lane']:.1f} s per lane, "
+            f"{steps[name]['mean_rejected_per_lane']:.0f} rejected",
+            file=log,
+        )
     if args.json:
         print(json.dumps(out, indent=1))
 

@@ -62,8 +62,7 @@ def main():
         sys.exit("needs os.sched_setaffinity (Linux)")
     log = sys.stderr if args.json else sys.stdout
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    rows = [run_child(CHILD, [args.realizations, args.duration, args.t_start, lanes, args.repeats], env, what=f"max_lanes {lanes}")
-            for lanes in args.max_lanes]
+    rows = [run_child(CHILD, [args.realizations, args.duration, args.t_start, lanes, args.repeats], env, what=f"max_lanes {lanes}") for lanes in args.max_lanes]
     import numpy as np
 
     base = rows[0]
@@ -72,14 +71,31 @@ def main():
         if r is base:
             ref_bore, ref_ring = bore, ring
         r["speedup"] = r["throughput"] / base["throughput"]
-        r["max_wear_difference"] = float(max(np.max(np.abs(bore - ref_bore) / np.max(ref_bore, axis=1, keepdims=True)),
-                                             np.max(np.abs(ring - ref_ring) / ref_ring)))
-        print(f"max_lanes {r['max_lanes']:>4}: {r['wall_s']:.3f} s, {r['throughput']:.0f} realization-s per wall-s "
-              f"(x{r['speedup']:.2f}), compile {r['compile_s']:.1f} s, {r['steps']:.0f} steps per realization, "
-              f"wear difference from one batch {r['max_wear_difference']:.1e}", file=log, flush=True)
+        r["max_wear_difference"] = float(
+            max(np.max(np.abs(bore - ref_bore) / np.max(ref_bore, axis=1, keepdims=True)), np.max(np.abs(ring - ref_ring) / ref_ring))
+        )
+        print(
+            f"max_lanes {r['max_lanes']:>4}: {r['wall_s']:.3f} s, {r['throughput']:.0f} realization-s per wall-s "
+            f"(x{r['speedup']:.2f}), compile {r['compile_s']:.1f} s, {r['steps']:.0f} steps per realization, "
+            f"wear difference from one batch {r['max_wear_difference']:.1e}",
+            file=log,
+            flush=True,
+        )
     if args.json:
-        print(json.dumps({"runs": rows, "realizations": args.realizations, "duration_s": args.duration, "t_start_s": args.t_start,
-                          "tolerance": 1e-4, "method": "kvaerno4", "nproc": os.cpu_count()}, indent=1))
+        print(
+            json.dumps(
+                {
+                    "runs": rows,
+                    "realizations": args.realizations,
+                    "duration_s": args.duration,
+                    "t_start_s": args.t_start,
+                    "tolerance": 1e-4,
+                    "method": "kvaerno4",
+                    "nproc": os.cpu_count(),
+                },
+                indent=1,
+            )
+        )
 
 
 if __name__ == "__main__":

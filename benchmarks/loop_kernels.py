@@ -86,14 +86,17 @@ def main():
             pair = {form: run(form, pin, batch, args.duration, args.repeats) for form in ("dispatch", "kernel")}
             ratio = pair["dispatch"]["us_per_lane_step"] / pair["kernel"]["us_per_lane_step"]
             for form, r in pair.items():
-                print(f"{batch:3d} lanes, {pin:8s}, {form:8s}: {r['wall_s']:.3f} s, {r['loop_iterations']} iterations, "
-                      f"{r['us_per_lane_step']:.2f} us per lane-step, compile {r['compile_s']:.1f} s, "
-                      f"loops hoisted {r['hoisted_loops']}", file=log, flush=True)
+                print(
+                    f"{batch:3d} lanes, {pin:8s}, {form:8s}: {r['wall_s']:.3f} s, {r['loop_iterations']} iterations, "
+                    f"{r['us_per_lane_step']:.2f} us per lane-step, compile {r['compile_s']:.1f} s, "
+                    f"loops hoisted {r['hoisted_loops']}",
+                    file=log,
+                    flush=True,
+                )
             print(f"    kernel / dispatch: x{ratio:.2f} per lane-step", file=log, flush=True)
             rows.append({"batch": batch, "pin": pin, **pair, "speedup_per_lane_step": ratio})
     if args.json:
-        print(json.dumps({"runs": rows, "duration_s": args.duration, "tolerance": 1e-4, "method": "kvaerno4",
-                          "nproc": os.cpu_count()}, indent=1))
+        print(json.dumps({"runs": rows, "duration_s": args.duration, "tolerance": 1e-4, "method": "kvaerno4", "nproc": os.cpu_count()}, indent=1))
 
 
 if __name__ == "__main__":

@@ -76,11 +76,27 @@ def main():
     iters = int(jnp.max(sol.num_steps))
     log = sys.stderr if args.json else sys.stdout
     print(f"while body: {sum(ops.values())} instructions, {dict(ops.most_common())}", file=log)
-    print(f"{B} lanes x {T:g} s at {args.tol:g}: {wall:.2f} s, {iters} iterations, {wall / iters * 1e6:.0f} us per iteration, "
-          f"{wall / iters / B * 1e6:.2f} us per lane-step", file=log)
+    print(
+        f"{B} lanes x {T:g} s at {args.tol:g}: {wall:.2f} s, {iters} iterations, {wall / iters * 1e6:.0f} us per iteration, "
+        f"{wall / iters / B * 1e6:.2f} us per lane-step",
+        file=log,
+    )
     if args.json:
-        print(json.dumps({"batch": B, "duration_s": T, "tol": args.tol, "method": args.method, "body_ops": dict(ops),
-                          "wall_s": wall, "iterations": iters, "us_per_iteration": wall / iters * 1e6}, indent=1))
+        print(
+            json.dumps(
+                {
+                    "batch": B,
+                    "duration_s": T,
+                    "tol": args.tol,
+                    "method": args.method,
+                    "body_ops": dict(ops),
+                    "wall_s": wall,
+                    "iterations": iters,
+                    "us_per_iteration": wall / iters * 1e6,
+                },
+                indent=1,
+            )
+        )
 
 
 if __name__ == "__main__":

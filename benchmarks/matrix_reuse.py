@@ -62,8 +62,7 @@ def main():
     p.add_argument("--rounds", type=int, default=4)
     p.add_argument("--dead-zones", type=float, nargs="+", default=[0.1, 0.2])
     p.add_argument("--seed", type=int, default=5)
-    p.add_argument("--valves-out", action="store_true",
-                   help="form M without the valves' slopes (J - a diag(kappa) b^T), each iteration adding them whole")
+    p.add_argument("--valves-out", action="store_true", help="form M without the valves' slopes (J - a diag(kappa) b^T), each iteration adding them whole")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     if not (args.factors and args.factors[0] == 1.0):
@@ -96,8 +95,17 @@ def main():
         return h
 
     u_mid, h_mid = case.start(solver, hooks(1.0))
-    out = {"tol": args.tol, "lanes": args.lanes, "t_mid_s": args.t_mid, "n1": args.n1, "n2": args.n2, "rounds": args.rounds,
-           "cpu": _harness.cpu_model(), "mismatch": {}, "dead_zone": {}}
+    out = {
+        "tol": args.tol,
+        "lanes": args.lanes,
+        "t_mid_s": args.t_mid,
+        "n1": args.n1,
+        "n2": args.n2,
+        "rounds": args.rounds,
+        "cpu": _harness.cpu_model(),
+        "mismatch": {},
+        "dead_zone": {},
+    }
 
     # 1. M formed with f h gamma.
     fns = {f: case.iterations(solver, hooks(f)) for f in args.factors}
@@ -113,13 +121,16 @@ def main():
         rec = out["mismatch"][f]
         rec["median_time_ratio"] = float(np.median(np.asarray(rec["us_per_iteration"]) / ref))
         rec["progress_ratio"] = rec["simulated_s_per_lane"] / base
-        print(f"M with {f:5.3f} h gamma: {rec['simulated_s_per_lane']:6.1f} simulated s per lane over {args.n2} iterations "
-              f"({rec['progress_ratio']:.3f}x), {rec['mean_rejected_per_lane']:.0f} rejected, "
-              f"{rec['median_time_ratio']:.3f}x the time per iteration", file=log)
+        print(
+            f"M with {f:5.3f} h gamma: {rec['simulated_s_per_lane']:6.1f} simulated s per lane over {args.n2} iterations "
+            f"({rec['progress_ratio']:.3f}x), {rec['mean_rejected_per_lane']:.0f} rejected, "
+            f"{rec['median_time_ratio']:.3f}x the time per iteration",
+            file=log,
+        )
 
     # 2. The step-size ratios of the solver's own accepted steps.
     n_trace = int(round(100.0 / 0.01))
-    sol = jax.jit(lambda u, hh: case.solve(solver, u, hh, args.t_mid, n_trace, 10 ** 7, hooks(1.0), trace_steps=20000))(u_mid, h_mid)
+    sol = jax.jit(lambda u, hh: case.solve(solver, u, hh, args.t_mid, n_trace, 10**7, hooks(1.0), trace_steps=20000))(u_mid, h_mid)
     if not np.all(np.asarray(sol.status) == batched.DONE):
         sys.exit("the traced run did not finish")
     t = np.asarray(sol.step_t)
@@ -132,8 +143,11 @@ def main():
         fr = [float(np.mean((r >= 1 - 1e-9) & (r < 1 + d))) for r in ratios]
         all_lanes = float(np.prod(fr))
         out["dead_zone"][d] = {"per_lane": fr, "all_lanes_if_independent": all_lanes}
-        print(f"h within [1, {1 + d:.2f}) of the step before: {np.mean(fr):.3f} of a lane's steps (lanes {min(fr):.3f}-{max(fr):.3f}); "
-              f"all {args.lanes} lanes at once: {all_lanes:.3f}", file=log)
+        print(
+            f"h within [1, {1 + d:.2f}) of the step before: {np.mean(fr):.3f} of a lane's steps (lanes {min(fr):.3f}-{max(fr):.3f}); "
+            f"all {args.lanes} lanes at once: {all_lanes:.3f}",
+            file=log,
+        )
     if args.json:
         print(json.dumps(out, indent=1))
 

@@ -41,10 +41,13 @@ def main():
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--json", action="store_true")
     p.add_argument("--full", action="store_true", help="also run 256 realizations x 1500 s")
-    p.add_argument("--solver", choices=("diffrax", "fused"), default="diffrax",
-                   help="the vmapped diffrax path (ensemble_statistics' default) or wecjax.batched.FusedSolver")
-    p.add_argument("--configs", nargs="+", metavar="NxD",
-                   help="realizations x duration [s] to run instead of the default 16x100 16x400 16x1500 64x100")
+    p.add_argument(
+        "--solver",
+        choices=("diffrax", "fused"),
+        default="diffrax",
+        help="the vmapped diffrax path (ensemble_statistics' default) or wecjax.batched.FusedSolver",
+    )
+    p.add_argument("--configs", nargs="+", metavar="NxD", help="realizations x duration [s] to run instead of the default 16x100 16x400 16x1500 64x100")
     args = p.parse_args()
     if args.configs:
         try:
@@ -59,8 +62,12 @@ def main():
         out = subprocess.run([sys.executable, "-c", CHILD, str(n), str(duration), args.solver], capture_output=True, text=True, check=True)
         row = json.loads(out.stdout.strip().splitlines()[-1])
         rows.append(row)
-        print(f"{n:4d} realizations x {duration:6.0f} s: peak RSS {row['peak_rss_mb']:7.0f} MB, wall {row['wall_s']:6.1f} s (incl. compile), "
-              f"{row['failed']} failed", file=sys.stderr if args.json else sys.stdout, flush=True)
+        print(
+            f"{n:4d} realizations x {duration:6.0f} s: peak RSS {row['peak_rss_mb']:7.0f} MB, wall {row['wall_s']:6.1f} s (incl. compile), "
+            f"{row['failed']} failed",
+            file=sys.stderr if args.json else sys.stdout,
+            flush=True,
+        )
     base = rows[0]["peak_rss_mb"]
     ratios = {f"{r['realizations']}x{r['duration_s']:.0f}": r["peak_rss_mb"] / base for r in rows}
     print(f"peak RSS relative to {rows[0]['realizations']} x {rows[0]['duration_s']:g} s: {ratios}", file=sys.stderr if args.json else sys.stdout)

@@ -71,8 +71,9 @@ print(json.dumps(out))
 
 
 def child(mode, duration, repeats, start_at=0.0):
-    return subprocess.Popen([sys.executable, "-c", CHILD, mode, str(duration), str(repeats), str(start_at)],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-c", CHILD, mode, str(duration), str(repeats), str(start_at)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+    )
 
 
 def result(proc):
@@ -95,8 +96,9 @@ def main():
     for mode in ("default", "narrow", "narrow-widen", "wide-narrow", "devices2"):
         rows[mode] = result(child(mode, args.duration, args.repeats))
         extra = f", both devices at once {rows[mode]['both_devices_wall_s']:.3f} s" if mode == "devices2" else ""
-        print(f"{mode:13s}: one batch {rows[mode]['wall_s']:.3f} s{extra} "
-              f"({rows[mode]['threads_at_jax_start']} threads when JAX started)", file=log, flush=True)
+        print(
+            f"{mode:13s}: one batch {rows[mode]['wall_s']:.3f} s{extra} ({rows[mode]['threads_at_jax_start']} threads when JAX started)", file=log, flush=True
+        )
     start_at = time.time() + 60.0  # both compile first, then time together
     procs = [child(f"pinned-{i}", args.duration, args.repeats, start_at) for i in range(2)]
     pair = [result(q) for q in procs]

@@ -80,15 +80,18 @@ def main():
             total[e["name"]] += e["dur"]
             count[e["name"]] += 1
     out = sys.stderr if args.json else sys.stdout
-    print(f"{args.realizations} x {args.duration:g} s at {args.tol:g}: compile + first call {first:.1f} s, "
-          f"a call {wall * 1e3:.1f} ms untraced, {float(np.mean(sums.num_steps)):.0f} step attempts per lane", file=out)
-    rows = [{"kernel": k, "ms_per_call": v / 1e3 / args.calls, "runs_per_call": count[k] / args.calls}
-            for k, v in total.most_common(args.top)]
+    print(
+        f"{args.realizations} x {args.duration:g} s at {args.tol:g}: compile + first call {first:.1f} s, "
+        f"a call {wall * 1e3:.1f} ms untraced, {float(np.mean(sums.num_steps)):.0f} step attempts per lane",
+        file=out,
+    )
+    rows = [{"kernel": k, "ms_per_call": v / 1e3 / args.calls, "runs_per_call": count[k] / args.calls} for k, v in total.most_common(args.top)]
     for r in rows:
         print(f"{r['ms_per_call']:9.2f} ms {r['runs_per_call']:7.0f} x  {r['kernel'][:100]}", file=out)
     if args.json:
-        print(json.dumps({"settings": vars(args), "first_call_s": first, "wall_s": wall,
-                          "mean_steps": float(np.mean(sums.num_steps)), "kernels": rows}, indent=1))
+        print(
+            json.dumps({"settings": vars(args), "first_call_s": first, "wall_s": wall, "mean_steps": float(np.mean(sums.num_steps)), "kernels": rows}, indent=1)
+        )
 
 
 if __name__ == "__main__":

@@ -75,10 +75,17 @@ def fused_case(batch: int, duration: float, tol: float, solver: batched.FusedSol
 
     u0 = jnp.broadcast_to(model.initial_state(params) / scale, (batch, scale.shape[0]))
     kw = {**mc._fused_hooks(model, params, scale, solver), **options}
-    solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, dt, int(round(duration / dt)), solver, rtol=tol,
-                                                         atol=tol, event=event, **kw))
-    return SimpleNamespace(exc=exc, rhs=rhs, u0=u0, low_rank=kw["low_rank_jacobian"], switches=kw["low_rank_switches"],
-                           support=kw["low_rank_support"], solve=solve, linear_block=kw["linear_block"])
+    solve = jax.jit(lambda u, e: batched.integrate_batch(rhs, e, u, 0.0, dt, int(round(duration / dt)), solver, rtol=tol, atol=tol, event=event, **kw))
+    return SimpleNamespace(
+        exc=exc,
+        rhs=rhs,
+        u0=u0,
+        low_rank=kw["low_rank_jacobian"],
+        switches=kw["low_rank_switches"],
+        support=kw["low_rank_support"],
+        solve=solve,
+        linear_block=kw["linear_block"],
+    )
 
 
 def timed_solve(case, repeats: int = 1):
@@ -112,9 +119,12 @@ def main():
     sol, wall = timed_solve(case)
     iters = int(np.max(sol.num_steps))
     per_iter = wall / iters
-    print(f"fused solve: {B} lanes x {T:g} s at tol {args.tol:g}: {wall:.2f} s, {iters} iterations "
-          f"(mean lane {np.mean(sol.num_steps):.0f} steps, {np.mean(sol.num_rejected):.0f} rejected), "
-          f"{per_iter * 1e6:.1f} us per iteration, {per_iter / B * 1e6:.2f} us per lane-step", file=log)
+    print(
+        f"fused solve: {B} lanes x {T:g} s at tol {args.tol:g}: {wall:.2f} s, {iters} iterations "
+        f"(mean lane {np.mean(sol.num_steps):.0f} steps, {np.mean(sol.num_rejected):.0f} rejected), "
+        f"{per_iter * 1e6:.1f} us per iteration, {per_iter / B * 1e6:.2f} us per lane-step",
+        file=log,
+    )
 
     # Components, batch-last as inside the loop: vectors (n, B), the Jacobian (n, n, B).
     ut = jnp.asarray(u0.T) * (1 + 0.01 * jax.random.normal(jax.random.PRNGKey(1), u0.T.shape))
@@ -138,8 +148,7 @@ def main():
         "sample scatter": loop_time(lambda c: (c[0].at[lane, c[1]].set(vals, mode="drop"), (c[1] + 1) % buf.shape[1]), (buf, idx), args.reps),
     }
     iterations = stages * solver.newton_iterations
-    per_step_counts = {"rhs": iterations, "value + Jacobian": 1, "inverse": 1,
-                       "mat-vec (a solve)": iterations, "sample scatter": 1}
+    per_step_counts = {"rhs": iterations, "value + Jacobian": 1, "inverse": 1, "mat-vec (a solve)": iterations, "sample scatter": 1}
     if low_rank is not None:
         # As in batched.esdirk_stages: the factors and M a once per step (over the valves' support,
         # with the matrix lanes first); slopes and the correction per iteration.
@@ -175,12 +184,28 @@ def main():
     rest = 1 - sum(shares.values())
     print(f"  rest (element-wise work, control, loop) {100 * rest:5.1f} %", file=log)
     if args.json:
-        print(json.dumps({"batch": B, "duration_s": T, "tol": args.tol, "method": args.method,
-                          "low_rank_newton": solver.low_rank_newton, "wall_s": wall, "iterations": iters,
-                          "mean_steps": float(np.mean(sol.num_steps)), "mean_rejected": float(np.mean(sol.num_rejected)),
-                          "us_per_iteration": per_iter * 1e6, "us_per_lane_step": per_iter / B * 1e6,
-                          "components_us": {k: v * 1e6 for k, v in parts.items()}, "per_step_counts": per_step_counts,
-                          "shares": shares, "rest_share": rest}, indent=1))
+        print(
+            json.dumps(
+                {
+                    "batch": B,
+                    "duration_s": T,
+                    "tol": args.tol,
+                    "method": args.method,
+                    "low_rank_newton": solver.low_rank_newton,
+                    "wall_s": wall,
+                    "iterations": iters,
+                    "mean_steps": float(np.mean(sol.num_steps)),
+                    "mean_rejected": float(np.mean(sol.num_rejected)),
+                    "us_per_iteration": per_iter * 1e6,
+                    "us_per_lane_step": per_iter / B * 1e6,
+                    "components_us": {k: v * 1e6 for k, v in parts.items()},
+                    "per_step_counts": per_step_counts,
+                    "shares": shares,
+                    "rest_share": rest,
+                },
+                indent=1,
+            )
+        )
 
 
 if __name__ == "__main__":

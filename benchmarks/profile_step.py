@@ -70,16 +70,25 @@ def main():
     ends = jnp.array([0.0, T])
 
     def ensemble(ts, event):
-        return eqx.filter_jit(jax.vmap(lambda e: _solve(model, params, e, y0, ts, diffrax.Kvaerno3(), controller,
-                                                        diffrax.RecursiveCheckpointAdjoint(), 1_000_000, event)[2]["num_steps"]))
+        return eqx.filter_jit(
+            jax.vmap(
+                lambda e: _solve(model, params, e, y0, ts, diffrax.Kvaerno3(), controller, diffrax.RecursiveCheckpointAdjoint(), 1_000_000, event)[2][
+                    "num_steps"
+                ]
+            )
+        )
 
     rows = {}
     for name, ts, event in (("default", dense, True), ("no dense saves", ends, True), ("no saves, no event", ends, False)):
         wall, steps = timed(ensemble(ts, event), excs, repeats=1)
         rows[name] = {"wall_s": wall, "steps_mean": float(np.mean(steps)), "steps_max": int(np.max(steps))}
-        print(f"{name:20s}: {wall:7.2f} s, steps per realization mean {np.mean(steps):.0f}, max {np.max(steps)} "
-              f"(a batched loop runs max: {np.max(steps) / np.mean(steps):.2f}x the mean); "
-              f"{1e6 * wall / np.max(steps):.1f} us per batched step", file=log, flush=True)
+        print(
+            f"{name:20s}: {wall:7.2f} s, steps per realization mean {np.mean(steps):.0f}, max {np.max(steps)} "
+            f"(a batched loop runs max: {np.max(steps) / np.mean(steps):.2f}x the mean); "
+            f"{1e6 * wall / np.max(steps):.1f} us per batched step",
+            file=log,
+            flush=True,
+        )
     step_us = 1e6 * rows["default"]["wall_s"] / rows["default"]["steps_max"]
 
     scale = model.state_scale(params)
@@ -92,14 +101,17 @@ def main():
 
     def loop(body):
         """reps calls of body, each depending on the last (so none is hoisted), vmapped."""
+
         def one(y, t, e):
             def it(i, acc):
                 return acc + 1e-30 * jnp.sum(body(t + 1e-12 * acc, y, e))
+
             return jax.lax.fori_loop(0, args.reps, it, jnp.zeros(()))
+
         return eqx.filter_jit(jax.vmap(one))
 
     jac = jax.jacfwd(f, argnums=1)
-    lu = lambda t, y, e: jax.scipy.linalg.lu_factor(jnp.eye(y.shape[0]) - 0.1 * jac(t, y, e))[0]
+    lu = lambda t, y, e: jax.scipy.linalg.lu_factor(jnp.eye(y.shape[0]) - 0.1 * jac(t, y, e))[0]  # noqa: E731
 
     def lu_solve(t, y, e):
         m = jnp.eye(y.shape[0]) * (2.0 + 1e-3 * t) + 0.01 * jnp.outer(y, y)
@@ -120,8 +132,11 @@ def main():
     # Kvaerno3 + VeryChord: per step 1 Jacobian + LU; 3 implicit stages x ~2 Newton iterations
     # of (rhs + solve), plus the error estimate. An upper-bound-ish count:
     est = per["jacobian + LU factorisation"] + 6 * (per["rhs"] + per["dense solve (LU + triangular solves)"] / 2)
-    print(f"per batched step {step_us:.1f} us; linear algebra and rhs, counted as 1 (Jacobian + LU) + 6 (rhs + solve): "
-          f"~{est:.1f} us ({est / step_us:.0%}); the rest is control flow, dense output and masking", file=log)
+    print(
+        f"per batched step {step_us:.1f} us; linear algebra and rhs, counted as 1 (Jacobian + LU) + 6 (rhs + solve): "
+        f"~{est:.1f} us ({est / step_us:.0%}); the rest is control flow, dense output and masking",
+        file=log,
+    )
     if args.json:
         print(json.dumps({"solves": rows, "per_batched_step_us": step_us, "components_us": per, "estimated_algebra_fraction": est / step_us}, indent=1))
 

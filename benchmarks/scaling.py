@@ -60,6 +60,7 @@ if client is not None:
 print(json.dumps({"wall_s": wall, "bore_peak": max(summary["bore_wear_rate"]), "n": summary["n_realizations"]}))
 """
 
+
 def _difference(a: Path, b: Path) -> float:
     """Largest relative difference of the ring wear and energy sums between two studies' batches."""
     import numpy as np
@@ -80,8 +81,9 @@ def main():
     p.add_argument("--workers", type=int, nargs="+", default=[1, os.cpu_count() or 1])
     p.add_argument("--devices", type=int, nargs="+", default=[os.cpu_count() or 1], help="in-process device counts besides 1")
     p.add_argument("--unpinned", action="store_true", help="also run each Dask configuration with unpinned workers")
-    p.add_argument("--loop-kernels", action="store_true",
-                   help="every configuration asks for loop kernels first (wecjax.batched.request_loop_kernels), as wecjax run does")
+    p.add_argument(
+        "--loop-kernels", action="store_true", help="every configuration asks for loop kernels first (wecjax.batched.request_loop_kernels), as wecjax run does"
+    )
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     lk = "loop-kernels" if args.loop_kernels else "-"
@@ -93,8 +95,12 @@ def main():
         for d in (d for d in args.devices if d > 1):
             rows[f"devices-{d}"] = run_child(STUDY, [args.realizations, args.batch, args.duration, 0, d, f"{tmp}/dev{d}", "-", lk])
             rows[f"devices-{d}"]["max_relative_difference_to_one_device"] = _difference(Path(tmp) / "inproc", Path(tmp) / f"dev{d}")
-            print(f"in-process, {d} devices: {rows[f'devices-{d}']['wall_s']:.1f} s; batches differ from the 1-device ones by "
-                  f"{rows[f'devices-{d}']['max_relative_difference_to_one_device']:.1e} at most (ring, energy)", file=log, flush=True)
+            print(
+                f"in-process, {d} devices: {rows[f'devices-{d}']['wall_s']:.1f} s; batches differ from the 1-device ones by "
+                f"{rows[f'devices-{d}']['max_relative_difference_to_one_device']:.1e} at most (ring, energy)",
+                file=log,
+                flush=True,
+            )
         for w in args.workers:
             for suffix in ("", "-unpinned") if args.unpinned else ("",):
                 key = f"dask-{w}{suffix}"
@@ -116,12 +122,26 @@ def main():
         r["speedup_vs_in_process"] = base / r["wall_s"]
         if one and k.startswith("dask") and not k.endswith("unpinned"):
             r["speedup_vs_one_worker"] = one / r["wall_s"]
-        print(f"  {k:12s}: {r['wall_s']:7.1f} s, x{r['speedup_vs_in_process']:.2f} vs in-process"
-              + (f", x{r['speedup_vs_one_worker']:.2f} vs 1 worker" if "speedup_vs_one_worker" in r else ""), file=log)
+        print(
+            f"  {k:12s}: {r['wall_s']:7.1f} s, x{r['speedup_vs_in_process']:.2f} vs in-process"
+            + (f", x{r['speedup_vs_one_worker']:.2f} vs 1 worker" if "speedup_vs_one_worker" in r else ""),
+            file=log,
+        )
     if args.json:
-        print(json.dumps({"runs": rows, "identical_across_worker_counts": identical, "realizations": args.realizations,
-                          "batch": args.batch, "duration_s": args.duration, "nproc": os.cpu_count(),
-                          "loop_kernels": args.loop_kernels}, indent=1))
+        print(
+            json.dumps(
+                {
+                    "runs": rows,
+                    "identical_across_worker_counts": identical,
+                    "realizations": args.realizations,
+                    "batch": args.batch,
+                    "duration_s": args.duration,
+                    "nproc": os.cpu_count(),
+                    "loop_kernels": args.loop_kernels,
+                },
+                indent=1,
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -61,14 +61,23 @@ def main(argv=None):
     args = ap.parse_args(argv)
     all_states = seastates.read_sea_states(DATA)
     n = args.sea_states
-    states = seastates.SeaStates(hm0=all_states.hm0[:n], te=all_states.te[:n], tp=all_states.tp[:n],
-                                 weights=all_states.weights[:n] / all_states.weights[:n].sum(), source=f"first {n} PacWave clusters")
+    states = seastates.SeaStates(
+        hm0=all_states.hm0[:n],
+        te=all_states.te[:n],
+        tp=all_states.tp[:n],
+        weights=all_states.weights[:n] / all_states.weights[:n].sum(),
+        source=f"first {n} PacWave clusters",
+    )
     base = reference_config()
     settings = mc.StreamSettings(duration=args.duration, t_start=args.duration / 3, chunk=50.0, soft_width=0.02)
     keys = site_design.site_keys(0, n, args.realizations)
-    obj = site_design.SiteObjective(seas=site_design.stacked_seas(states), weights=jax.numpy.asarray(states.weights),
-                                    start_scale=jax.numpy.asarray((states.hm0 / 4.25) * (9.5 / states.tp)), levels=mc.default_levels(base, 0.05),
-                                    settings=settings)
+    obj = site_design.SiteObjective(
+        seas=site_design.stacked_seas(states),
+        weights=jax.numpy.asarray(states.weights),
+        start_scale=jax.numpy.asarray((states.hm0 / 4.25) * (9.5 / states.tp)),
+        levels=mc.default_levels(base, 0.05),
+        settings=settings,
+    )
     rows = []
     for k, names in NAMES.items():
         d = design.Design.of(base, names)
@@ -82,10 +91,20 @@ def main(argv=None):
             row[f"{mode}_seconds"] = timed(lambda: step(d), args.repeats)
             row[f"{mode}_over_objective"] = row[f"{mode}_seconds"] / row["objective_seconds"]
         rows.append(row)
-        print(f"{k} parameters: objective {row['objective_seconds']:.2f} s; value and gradient forward {row['forward_over_objective']:.2f}x, "
-              f"reverse {row['reverse_over_objective']:.2f}x the objective", flush=True)
-    result = {"rows": rows, "sea_states": n, "realizations": args.realizations, "duration": args.duration, "cores": os.cpu_count(),
-              "machine": platform.processor() or platform.machine(), "jax": jax.__version__}
+        print(
+            f"{k} parameters: objective {row['objective_seconds']:.2f} s; value and gradient forward {row['forward_over_objective']:.2f}x, "
+            f"reverse {row['reverse_over_objective']:.2f}x the objective",
+            flush=True,
+        )
+    result = {
+        "rows": rows,
+        "sea_states": n,
+        "realizations": args.realizations,
+        "duration": args.duration,
+        "cores": os.cpu_count(),
+        "machine": platform.processor() or platform.machine(),
+        "jax": jax.__version__,
+    }
     if args.json:
         print(json.dumps(result, indent=1))
     if args.record:

@@ -58,15 +58,26 @@ def main(argv=None):
         wall = time.perf_counter() - t0
     seconds = [float(re.search(r": (\d+) s \(", line).group(1)) for _, line in stamps if re.search(r": (\d+) s \(", line)]
     result = {
-        "n_sea_states": len(states), "realizations": args.realizations, "duration": args.duration, "wall_seconds": wall,
-        "first_sea_state_seconds": seconds[0], "median_other_sea_state_seconds": float(np.median(seconds[1:])),
-        "solves_share_of_wall": float(sum(seconds) / wall), "cores": os.cpu_count(), "machine": platform.processor() or platform.machine(),
-        "annual_energy_mwh": summary["annual_energy_mwh"], "peak_annual_bore_wear": summary["peak_annual_bore_wear"], "n_failed": summary["n_failed"],
+        "n_sea_states": len(states),
+        "realizations": args.realizations,
+        "duration": args.duration,
+        "wall_seconds": wall,
+        "first_sea_state_seconds": seconds[0],
+        "median_other_sea_state_seconds": float(np.median(seconds[1:])),
+        "solves_share_of_wall": float(sum(seconds) / wall),
+        "cores": os.cpu_count(),
+        "machine": platform.processor() or platform.machine(),
+        "annual_energy_mwh": summary["annual_energy_mwh"],
+        "peak_annual_bore_wear": summary["peak_annual_bore_wear"],
+        "n_failed": summary["n_failed"],
         "jax": jax.__version__,
     }
-    print(json.dumps(result, indent=1) if args.json else
-          f"{len(states)} sea states x {args.realizations} x {args.duration:.0f} s: {wall:.0f} s wall on {os.cpu_count()} cores; "
-          f"first sea state (with the compile) {seconds[0]:.0f} s, the others {result['median_other_sea_state_seconds']:.0f} s each (median)")
+    print(
+        json.dumps(result, indent=1)
+        if args.json
+        else f"{len(states)} sea states x {args.realizations} x {args.duration:.0f} s: {wall:.0f} s wall on {os.cpu_count()} cores; "
+        f"first sea state (with the compile) {seconds[0]:.0f} s, the others {result['median_other_sea_state_seconds']:.0f} s each (median)"
+    )
     if args.record:
         Path(args.record).parent.mkdir(parents=True, exist_ok=True)
         Path(args.record).write_text(json.dumps(result, indent=1))

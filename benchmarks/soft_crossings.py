@@ -72,13 +72,17 @@ def main():
     for r in rows:
         r["primal_speedup"] = base["primal_ms"] / r["primal_ms"]
         r["tangents7_speedup"] = base["tangents7_ms"] / r["tangents7_ms"]
-        print(f"batch_size {r['batch_size']}: {r['primal_ms']:.2f} ms ({r['primal_speedup']:.2f}x), with 7 tangents {r['tangents7_ms']:.2f} ms "
-              f"({r['tangents7_speedup']:.2f}x), difference {r['max_rel_diff']:.1e}", file=log)
+        print(
+            f"batch_size {r['batch_size']}: {r['primal_ms']:.2f} ms ({r['primal_speedup']:.2f}x), with 7 tangents {r['tangents7_ms']:.2f} ms "
+            f"({r['tangents7_speedup']:.2f}x), difference {r['max_rel_diff']:.1e}",
+            file=log,
+        )
     # The streaming fold's two soft sums (counts, pressure-weighted) as two calls, as before
     # 2026-12-23, against one call with both weightings, which shares the sigmoids.
     w2 = jnp.stack([w, 1e7 * jnp.abs(jnp.cos(ts[:-1]))[None] * w], axis=1)  # (lanes, 2, n - 1)
-    two = jax.vmap(lambda xx, ww: jnp.stack([crossings.soft_crossings(xx, levels, 0.02, weights=ww[0]),
-                                             crossings.soft_crossings(xx, levels, 0.02, weights=ww[1])]))
+    two = jax.vmap(
+        lambda xx, ww: jnp.stack([crossings.soft_crossings(xx, levels, 0.02, weights=ww[0]), crossings.soft_crossings(xx, levels, 0.02, weights=ww[1])])
+    )
     one = jax.vmap(lambda xx, ww: crossings.soft_crossings(xx, levels, 0.02, weights=ww))
     pair = {"two_calls_ms": [], "one_call_ms": []}
     for _ in range(3):  # alternating, on this shared machine
@@ -87,11 +91,13 @@ def main():
     ra, rb = two(x, w2), one(x, w2)
     pair["max_rel_diff"] = float(jnp.max(jnp.abs(ra - rb) / jnp.maximum(jnp.abs(ra), 1e-300)))
     pair["speedup"] = min(pair["two_calls_ms"]) / min(pair["one_call_ms"])
-    print(f"counts and pressure: two calls {min(pair['two_calls_ms']):.2f} ms, one call {min(pair['one_call_ms']):.2f} ms "
-          f"(fastest of 3 each, {pair['speedup']:.2f}x), difference {pair['max_rel_diff']:.1e}", file=log)
+    print(
+        f"counts and pressure: two calls {min(pair['two_calls_ms']):.2f} ms, one call {min(pair['one_call_ms']):.2f} ms "
+        f"(fastest of 3 each, {pair['speedup']:.2f}x), difference {pair['max_rel_diff']:.1e}",
+        file=log,
+    )
     if args.json:
-        print(json.dumps({"lanes": args.lanes, "samples": args.samples, "levels": int(levels.shape[0]), "rows": rows,
-                          "two_weightings": pair}, indent=1))
+        print(json.dumps({"lanes": args.lanes, "samples": args.samples, "levels": int(levels.shape[0]), "rows": rows, "two_weightings": pair}, indent=1))
 
 
 if __name__ == "__main__":

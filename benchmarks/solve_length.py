@@ -52,8 +52,9 @@ def main():
     sea = wecjax.SeaState(4.25, 9.5)
     levels = mc.default_levels(params, 0.05)
     keys = jax.random.split(jax.random.PRNGKey(2026), args.realizations)
-    settings = mc.StreamSettings(duration=args.duration, t_start=min(500.0, args.duration / 3), chunk=50.0, soft_width=None,
-                                 rtol=args.tol, atol=args.tol, max_steps_per_chunk=400_000)
+    settings = mc.StreamSettings(
+        duration=args.duration, t_start=min(500.0, args.duration / 3), chunk=50.0, soft_width=None, rtol=args.tol, atol=args.tol, max_steps_per_chunk=400_000
+    )
     rows, base = [], None
     for length in args.solve_lengths:
         solver = batched.FusedSolver(solve_length=length)
@@ -69,22 +70,30 @@ def main():
         s = jax.device_get(sums)
         bore = np.asarray(bore_wear_rate(s.pressure_at_crossings, s.time[:, None]))
         ring = np.asarray(ring_wear_rate(s.ring, s.time))
-        row = {"solve_length_s": length, "chunks_per_solve": solver.chunks_per_solve(settings.n_chunks, settings.chunk),
-               "wall_s": min(walls), "compile_s": max(first - min(walls), 0.0), "mean_steps": float(np.mean(s.num_steps)),
-               "failed": int(np.sum(s.result != 0))}
+        row = {
+            "solve_length_s": length,
+            "chunks_per_solve": solver.chunks_per_solve(settings.n_chunks, settings.chunk),
+            "wall_s": min(walls),
+            "compile_s": max(first - min(walls), 0.0),
+            "mean_steps": float(np.mean(s.num_steps)),
+            "failed": int(np.sum(s.result != 0)),
+        }
         if base is None:
             base = row | {"bore": bore, "ring": ring}
         row["speedup_vs_first"] = base["wall_s"] / row["wall_s"]
         row["bore_change"] = float(np.max(np.abs(bore - base["bore"])) / np.max(np.abs(base["bore"])))
         row["ring_change"] = float(np.max(np.abs(ring / base["ring"] - 1)))
         rows.append(row)
-        print(f"solve length {length:g} s ({row['chunks_per_solve']} chunks): {row['wall_s']:.2f} s "
-              f"({row['speedup_vs_first']:.2f}x the first), compile {row['compile_s']:.1f} s, "
-              f"{row['mean_steps'] / 1e3:.1f}k steps per realization, bore profile moves {row['bore_change']:.1e}, "
-              f"ring {row['ring_change']:.1e}, failed {row['failed']}", file=log, flush=True)
+        print(
+            f"solve length {length:g} s ({row['chunks_per_solve']} chunks): {row['wall_s']:.2f} s "
+            f"({row['speedup_vs_first']:.2f}x the first), compile {row['compile_s']:.1f} s, "
+            f"{row['mean_steps'] / 1e3:.1f}k steps per realization, bore profile moves {row['bore_change']:.1e}, "
+            f"ring {row['ring_change']:.1e}, failed {row['failed']}",
+            file=log,
+            flush=True,
+        )
     if args.json:
-        print(json.dumps({"machine": cpu_model(), "realizations": args.realizations, "duration_s": args.duration,
-                          "tol": args.tol, "rows": rows}, indent=1))
+        print(json.dumps({"machine": cpu_model(), "realizations": args.realizations, "duration_s": args.duration, "tol": args.tol, "rows": rows}, indent=1))
 
 
 if __name__ == "__main__":

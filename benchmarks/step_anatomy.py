@@ -65,9 +65,16 @@ def main():
     u0 = model.initial_state(params) / scale
     if args.solver == "diffrax":
         sol = diffrax.diffeqsolve(
-            diffrax.ODETerm(rhs), diffrax.Kvaerno3(), 0.0, args.duration, 1e-4, u0,
+            diffrax.ODETerm(rhs),
+            diffrax.Kvaerno3(),
+            0.0,
+            args.duration,
+            1e-4,
+            u0,
             stepsize_controller=diffrax.PIDController(rtol=args.tol, atol=args.tol, pcoeff=0.2, icoeff=0.4, dtmax=0.07),
-            saveat=diffrax.SaveAt(steps=True), max_steps=2_000_000)
+            saveat=diffrax.SaveAt(steps=True),
+            max_steps=2_000_000,
+        )
         n, rejected = int(sol.stats["num_accepted_steps"]), int(sol.stats["num_rejected_steps"])
         ts, us = sol.ts[:n], sol.ys[:n]
     else:
@@ -85,10 +92,22 @@ def main():
             integrator = _harness.make_solver(args.fused_name, args.tol)
         n_samples = int(round(args.duration / 0.01))
         sol = batched.integrate_batch(
-            rhs, jnp.zeros((1,)), u0[None], 0.0, 0.01, n_samples, integrator, rtol=args.tol, atol=args.tol,
-            event=lambda u, _: _cylinder_end_reached(None, u * scale, (params, exc)), max_steps=2_000_000,
-            low_rank_jacobian=low_rank, low_rank_switches=switches, low_rank_support=support,
-            trace_steps=200_000)
+            rhs,
+            jnp.zeros((1,)),
+            u0[None],
+            0.0,
+            0.01,
+            n_samples,
+            integrator,
+            rtol=args.tol,
+            atol=args.tol,
+            event=lambda u, _: _cylinder_end_reached(None, u * scale, (params, exc)),
+            max_steps=2_000_000,
+            low_rank_jacobian=low_rank,
+            low_rank_switches=switches,
+            low_rank_support=support,
+            trace_steps=200_000,
+        )
         if int(sol.status[0]) != batched.DONE:
             sys.exit(f"the fused solve did not finish (status {int(sol.status[0])})")
         n, rejected = int(sol.num_steps[0] - sol.num_rejected[0]), int(sol.num_rejected[0])
@@ -110,23 +129,44 @@ def main():
     states = []
     for c in np.unique(code[sel]):
         m = sel & (code == c)
-        states.append({"open": [v for i, v in enumerate(VALVES) if c >> i & 1], "steps": int(m.sum()),
-                       "time_s": float(h[m].sum()), "mean_h_s": float(h[m].mean()), "median_h_s": float(np.median(h[m]))})
-    out = {"solver": args.solver if args.fused_name is None else args.fused_name, "tol": args.tol, "duration_s": args.duration, "t_start_s": args.t_start,
-           "accepted_steps": n, "rejected_steps": rejected,
-           "steps_after_t_start": int(sel.sum()), "switches_after_t_start": int((switch & sel).sum()),
-           "steps_near_switches": int(near.sum()), "time_near_switches_s": float(h[near].sum()),
-           "fraction_at_step_cap": float((h[sel] > 0.069).mean()),
-           "h_quantiles_s": dict(zip(("5%", "25%", "50%", "75%", "95%"), np.quantile(h[sel], [0.05, 0.25, 0.5, 0.75, 0.95]).tolist())),
-           "by_open_valves": states}
+        states.append(
+            {
+                "open": [v for i, v in enumerate(VALVES) if c >> i & 1],
+                "steps": int(m.sum()),
+                "time_s": float(h[m].sum()),
+                "mean_h_s": float(h[m].mean()),
+                "median_h_s": float(np.median(h[m])),
+            }
+        )
+    out = {
+        "solver": args.solver if args.fused_name is None else args.fused_name,
+        "tol": args.tol,
+        "duration_s": args.duration,
+        "t_start_s": args.t_start,
+        "accepted_steps": n,
+        "rejected_steps": rejected,
+        "steps_after_t_start": int(sel.sum()),
+        "switches_after_t_start": int((switch & sel).sum()),
+        "steps_near_switches": int(near.sum()),
+        "time_near_switches_s": float(h[near].sum()),
+        "fraction_at_step_cap": float((h[sel] > 0.069).mean()),
+        "h_quantiles_s": dict(zip(("5%", "25%", "50%", "75%", "95%"), np.quantile(h[sel], [0.05, 0.25, 0.5, 0.75, 0.95]).tolist())),
+        "by_open_valves": states,
+    }
     span = args.duration - args.t_start
-    print(f"tol {args.tol:g}: {out['steps_after_t_start']} steps in {span:g} s ({n} accepted and {out['rejected_steps']} rejected "
-          f"over the whole run); {out['switches_after_t_start']} valve switches; {out['steps_near_switches']} steps "
-          f"({out['steps_near_switches'] / max(out['steps_after_t_start'], 1):.0%}) within {args.window:g} s of a switch, "
-          f"covering {out['time_near_switches_s']:.1f} s; {out['fraction_at_step_cap']:.0%} of the steps at the 0.07 s cap", file=log)
+    print(
+        f"tol {args.tol:g}: {out['steps_after_t_start']} steps in {span:g} s ({n} accepted and {out['rejected_steps']} rejected "
+        f"over the whole run); {out['switches_after_t_start']} valve switches; {out['steps_near_switches']} steps "
+        f"({out['steps_near_switches'] / max(out['steps_after_t_start'], 1):.0%}) within {args.window:g} s of a switch, "
+        f"covering {out['time_near_switches_s']:.1f} s; {out['fraction_at_step_cap']:.0%} of the steps at the 0.07 s cap",
+        file=log,
+    )
     for st in states:
-        print(f"  open {'+'.join(st['open']) or 'none'}: {st['steps']} steps over {st['time_s']:.1f} s, mean h "
-              f"{st['mean_h_s']:.2e} s, median {st['median_h_s']:.2e} s", file=log)
+        print(
+            f"  open {'+'.join(st['open']) or 'none'}: {st['steps']} steps over {st['time_s']:.1f} s, mean h "
+            f"{st['mean_h_s']:.2e} s, median {st['median_h_s']:.2e} s",
+            file=log,
+        )
     if args.json:
         print(json.dumps(out, indent=1))
 
@@ -136,8 +176,7 @@ def _pressures(model, y, params):
 
     names = model.state_names(params)
     p_a, p_b = y[names.index("P_A")], y[names.index("P_B")]
-    return (p_a, p_b, pto.accumulator_pressure(y[names.index("Q_HP")], params.hp),
-            pto.accumulator_pressure(y[names.index("Q_LP")], params.lp))
+    return (p_a, p_b, pto.accumulator_pressure(y[names.index("Q_HP")], params.hp), pto.accumulator_pressure(y[names.index("Q_LP")], params.lp))
 
 
 if __name__ == "__main__":

@@ -46,14 +46,17 @@ def main():
     out = {"realizations": args.realizations, "duration_s": args.duration, "runs": []}
     for method in ("kvaerno3", "kvaerno4"):
         for tol in args.tolerances:
-            st = mc.StreamSettings(duration=args.duration, t_start=min(100.0, args.duration / 3), rtol=tol, atol=tol,
-                                   soft_width=None, max_steps_per_chunk=400_000)
-            s = jax.device_get(mc.ensemble_statistics(params, sea, keys, levels, model=model, settings=st,
-                                                     solver=batched.FusedSolver(method=method)))
+            st = mc.StreamSettings(
+                duration=args.duration, t_start=min(100.0, args.duration / 3), rtol=tol, atol=tol, soft_width=None, max_steps_per_chunk=400_000
+            )
+            s = jax.device_get(mc.ensemble_statistics(params, sea, keys, levels, model=model, settings=st, solver=batched.FusedSolver(method=method)))
             row = {"method": method, "tol": tol, "failed": int(np.sum(s.result != 0)), "mean_steps": float(np.mean(s.num_steps))}
             out["runs"].append(row)
-            print(f"{method} at {tol:g}: {row['failed']} of {args.realizations} failed, {row['mean_steps']:.0f} step attempts "
-                  f"per realization", file=log, flush=True)
+            print(
+                f"{method} at {tol:g}: {row['failed']} of {args.realizations} failed, {row['mean_steps']:.0f} step attempts per realization",
+                file=log,
+                flush=True,
+            )
 
     # Part 2: where Kvaerno4 stops.
     scale = model.state_scale(params)
@@ -62,15 +65,24 @@ def main():
     def rhs(t, u, _):
         return model.rhs(t, u * scale, (params, exc)) / scale
 
-    sol = batched.integrate_batch(rhs, jnp.zeros((1,)), (model.initial_state(params) / scale)[None], 0.0, 0.01,
-                                  int(round(args.duration / 0.01)), batched.FusedSolver(method="kvaerno4"), rtol=args.probe_tol,
-                                  atol=args.probe_tol, trace_steps=400_000, max_steps=400_000)
+    sol = batched.integrate_batch(
+        rhs,
+        jnp.zeros((1,)),
+        (model.initial_state(params) / scale)[None],
+        0.0,
+        0.01,
+        int(round(args.duration / 0.01)),
+        batched.FusedSolver(method="kvaerno4"),
+        rtol=args.probe_tol,
+        atol=args.probe_tol,
+        trace_steps=400_000,
+        max_steps=400_000,
+    )
     n = int(sol.num_steps[0] - sol.num_rejected[0])
     t, u = np.asarray(sol.step_t[0, :n]), np.asarray(sol.step_u[0, :n])
     v = u[:, 1] * float(scale[1])
     probe = {"status": int(sol.status[0]), "t_last": float(t[-1]), "last_V": v[-8:].tolist(), "last_h": np.diff(t[-9:]).tolist()}
-    print(f"Kvaerno4 at {args.probe_tol:g}, one realization: status {probe['status']} (1 done, 2 failed), last accepted "
-          f"step at t = {t[-1]:.6f} s", file=log)
+    print(f"Kvaerno4 at {args.probe_tol:g}, one realization: status {probe['status']} (1 done, 2 failed), last accepted step at t = {t[-1]:.6f} s", file=log)
     for tk, vk, hk in zip(t[-8:], v[-8:], np.diff(t[-9:])):
         print(f"  t {tk:.9f} s, V {vk:.8e} m/s, h {hk:.2e} s", file=log)
     y = u[-1] * np.asarray(scale)
@@ -81,8 +93,7 @@ def main():
         yy[1] = edge + np.sign(edge) * dv
         rates[side] = float(model.rhs(t[-1], jnp.asarray(yy), (params, exc))[1])
     probe["dVdt_at_edge"] = rates
-    print(f"  dV/dt at the band edge V = {edge:g} m/s: {rates['outside']:.4g} m/s^2 outside, {rates['inside']:.4g} inside",
-          file=log)
+    print(f"  dV/dt at the band edge V = {edge:g} m/s: {rates['outside']:.4g} m/s^2 outside, {rates['inside']:.4g} inside", file=log)
     out["probe"] = probe
     if args.json:
         print(json.dumps(out, indent=1))

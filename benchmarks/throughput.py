@@ -74,9 +74,12 @@ def parse_args(argv=None):
     p.add_argument("--duration", type=float, default=1500.0)
     p.add_argument("--t-start", type=float, default=500.0)
     p.add_argument("--realizations", type=int, default=64, help="wecjax ensemble size for the throughput figure")
-    p.add_argument("--wecjax-solvers", default="fused,Kvaerno3",
-                   help="wecjax solvers, comma-separated; the first is the headline ('fused' = wecjax.batched.FusedSolver, "
-                        "'fused-rodas3', or a diffrax / wecjax.solvers name)")
+    p.add_argument(
+        "--wecjax-solvers",
+        default="fused,Kvaerno3",
+        help="wecjax solvers, comma-separated; the first is the headline ('fused' = wecjax.batched.FusedSolver, "
+        "'fused-rodas3', or a diffrax / wecjax.solvers name)",
+    )
     p.add_argument("--check-realizations", type=int, default=2, help="realizations for the accuracy check and the foreign solvers")
     p.add_argument("--processes", type=int, default=os.cpu_count(), help="scipy/CasADi pool size (default: all cores)")
     p.add_argument("--target", type=float, default=0.01, help="matched accuracy: wear-profile error at most this")
@@ -84,8 +87,7 @@ def parse_args(argv=None):
     p.add_argument("--methods", default="LSODA,BDF,Radau", help="scipy methods, comma-separated ('' for none)")
     p.add_argument("--no-casadi", action="store_true")
     p.add_argument("--no-pin", action="store_true", help="do not pin each pool worker (all methods) to its own CPU")
-    p.add_argument("--no-loop-kernels", action="store_true",
-                   help="leave XLA's small-while-loop threshold at its default (wecjax.batched.request_loop_kernels)")
+    p.add_argument("--no-loop-kernels", action="store_true", help="leave XLA's small-while-loop threshold at its default (wecjax.batched.request_loop_kernels)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--reference-cache", default="results/benchmarks/reference.npz", help="where the tight reference is kept for reuse")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout, the log on stderr")
@@ -102,9 +104,19 @@ def main(argv=None):
     def log(*a):
         print(*a, file=out, flush=True)
 
-    info = {"cpu_model": hz.cpu_model(), "nproc": os.cpu_count(), "load_average_at_start": os.getloadavg()[0],
-            "versions": {"python": platform.python_version(), "jax": jax.__version__, "diffrax": diffrax.__version__,
-                         "equinox": eqx.__version__, "numpy": np.__version__, "scipy": scipy.__version__}}
+    info = {
+        "cpu_model": hz.cpu_model(),
+        "nproc": os.cpu_count(),
+        "load_average_at_start": os.getloadavg()[0],
+        "versions": {
+            "python": platform.python_version(),
+            "jax": jax.__version__,
+            "diffrax": diffrax.__version__,
+            "equinox": eqx.__version__,
+            "numpy": np.__version__,
+            "scipy": scipy.__version__,
+        },
+    }
     try:
         import casadi
 
@@ -122,12 +134,16 @@ def main(argv=None):
 
     # Tight reference.
     ref = hz.reference(params, sea, check, levels, T, t0s, cache=args.reference_cache)
-    log(f"reference (wecjax Kvaerno3, 1e-9{', cached' if ref['cached'] else ''}): {ref['wall_s']:.1f} s, {ref['steps']:.0f} steps per realization, failed {ref['failed']}")
+    log(
+        f"reference (wecjax Kvaerno3, 1e-9{', cached' if ref['cached'] else ''}): {ref['wall_s']:.1f} s, {ref['steps']:.0f} steps per realization, failed {ref['failed']}"
+    )
     excs = [wecjax.sea_excitation(k, sea, params.body, T) for k in check]
     jobs = hz.foreign_inputs(params, excs, T, t0s, levels)
     ports = hz.check_ports(params, excs[0], jobs[0])
-    log(f"port check at 50 random states, max relative rhs difference from wecjax: numpy {ports['numpy']:.1e}, "
-        f"CasADi {ports['casadi']:.1e}; initial state {ports['y0']:.1e}")
+    log(
+        f"port check at 50 random states, max relative rhs difference from wecjax: numpy {ports['numpy']:.1e}, "
+        f"CasADi {ports['casadi']:.1e}; initial state {ports['y0']:.1e}"
+    )
     rows = []
     cross = None
     if not args.no_casadi:
@@ -149,8 +165,10 @@ def main(argv=None):
             row["throughput"] = len(check) * T / r["wall_s"]
             rows.append(row)
             each = "" if per is None else " (" + ", ".join(f"{e:.1e}" for e in per) + ")"
-            log(f"  {name:8s} tol {tol:7.0e}: error {row['error']:.2e}{each}, {row['throughput']:8.1f} realization-s per wall-s"
-                + ("" if r.get("ok", True) else f" (failed: {r.get('message', '')})"))
+            log(
+                f"  {name:8s} tol {tol:7.0e}: error {row['error']:.2e}{each}, {row['throughput']:8.1f} realization-s per wall-s"
+                + ("" if r.get("ok", True) else f" (failed: {r.get('message', '')})")
+            )
             if row["error"] <= args.target:
                 best = row
                 break
@@ -160,16 +178,29 @@ def main(argv=None):
     wsolvers = [w for w in args.wecjax_solvers.split(",") if w]
     wname = lambda w: "wecjax" if w == wsolvers[0] else f"wecjax-{w}"  # noqa: E731
     for wsolver in wsolvers:
-        matched[wname(wsolver)] = ladder(wname(wsolver), lambda tol, w=wsolver: hz.wecjax_wear(
-            params, sea, check, levels, T, t0s, rtol=tol, atol=tol, solver=w))
+        matched[wname(wsolver)] = ladder(
+            wname(wsolver), lambda tol, w=wsolver: hz.wecjax_wear(params, sea, check, levels, T, t0s, rtol=tol, atol=tol, solver=w)
+        )
     for method in [m for m in args.methods.split(",") if m]:
+
         def run(tol, method=method):
             res, wall = hz.run_pool(hz.scipy_job, [dict(j, method=method, rtol=tol, atol=tol) for j in jobs], args.processes, pin=pin)
             ok = all(r["ok"] for r in res)
-            return {"ok": ok, "wall_s": wall, "bore": [r.get("bore") for r in res], "ring": [r.get("ring") for r in res],
-                    "message": "; ".join(r.get("message", "") for r in res if not r["ok"])} if ok else {"ok": False, "wall_s": wall, "message": res[0].get("message", "")}
+            return (
+                {
+                    "ok": ok,
+                    "wall_s": wall,
+                    "bore": [r.get("bore") for r in res],
+                    "ring": [r.get("ring") for r in res],
+                    "message": "; ".join(r.get("message", "") for r in res if not r["ok"]),
+                }
+                if ok
+                else {"ok": False, "wall_s": wall, "message": res[0].get("message", "")}
+            )
+
         matched[method] = ladder(method, run)
     if not args.no_casadi:
+
         def run_c(tol):
             res, wall = hz.run_pool(hz.casadi_job, [dict(j, rtol=tol, atol=tol) for j in jobs], args.processes, pin=pin)
             ok = all(r["ok"] for r in res)
@@ -177,6 +208,7 @@ def main(argv=None):
             if ok:
                 out.update(bore=[r["bore"] for r in res], ring=[r["ring"] for r in res])
             return out
+
         matched["CVODES"] = ladder("CVODES", run_c)
 
     # wecjax throughput on the full ensemble at its matched tolerance, one process per core.
@@ -185,20 +217,26 @@ def main(argv=None):
         w = matched[wname(wsolver)]
         if w is None:
             continue
-        f = hz.wecjax_pool(np.asarray(keys), levels, T, t0s, hs=args.hs, tp=args.tp, tol=w["tol"], solver=wsolver,
-                           processes=args.processes, pin=pin)
+        f = hz.wecjax_pool(np.asarray(keys), levels, T, t0s, hs=args.hs, tp=args.tp, tol=w["tol"], solver=wsolver, processes=args.processes, pin=pin)
         f["throughput"] = args.realizations * T / f["wall_s"]
         fulls[wname(wsolver)] = {k: v for k, v in f.items() if k not in ("bore", "ring")}
-        log(f"{wname(wsolver)} ensemble of {args.realizations} at tol {w['tol']:g} on {args.processes} processes: {f['wall_s']:.1f} s, "
+        log(
+            f"{wname(wsolver)} ensemble of {args.realizations} at tol {w['tol']:g} on {args.processes} processes: {f['wall_s']:.1f} s, "
             f"{f['throughput']:.1f} realization-s per wall-s, compile {f['compile_s']:.1f} s, failed {f['failed']}, "
-            f"{f['steps']:.0f} steps per realization")
+            f"{f['steps']:.0f} steps per realization"
+        )
     w = matched["wecjax"]
     full = fulls.get("wecjax")
     scipy_best = max((m for m in args.methods.split(",") if m and matched.get(m)), key=lambda m: matched[m]["throughput"], default=None)
     ours = full["throughput"] if full else float("nan")
     record = {
         "n_realizations": args.realizations,
-        "duration_s": T, "t_start_s": t0s, "hs": args.hs, "tp": args.tp, "processes": args.processes, "pinned": pin,
+        "duration_s": T,
+        "t_start_s": t0s,
+        "hs": args.hs,
+        "tp": args.tp,
+        "processes": args.processes,
+        "pinned": pin,
         "loop_kernels": batched.loop_kernels_active(),
         "target_error": args.target,
         "wear_profile_error": w["error"] if w else None,

@@ -44,8 +44,7 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent.parent
-PROGRAMS = ("simulate_grad", "design_reverse", "design_fused_forward", "design_fused_reverse", "ensemble",
-            "optimiser_forward", "optimiser_reverse")
+PROGRAMS = ("simulate_grad", "design_reverse", "design_fused_forward", "design_fused_reverse", "ensemble", "optimiser_forward", "optimiser_reverse")
 
 CHILD = r"""
 import json, sys, time
@@ -148,13 +147,19 @@ def main(argv=None) -> dict:
             row = child(tree, program, pin, flags, a.calls) | {"checkout": label, "extra_xla_flags": flags, "cpu": pin}
             rows.append(row)
             fastest = f"  fastest of {a.calls} calls {min(row['calls_s']):6.3f} s" if a.calls else ""
-            print(f"{program:22s} {label:8s} lower {row['lower_s']:6.1f} s  compile {row['compile_s']:6.1f} s  "
-                  f"first run {row['run_s']:6.2f} s  (in all {row['lower_s'] + row['compile_s'] + row['run_s']:5.1f} s){fastest}  checksum {row['checksum']:.15e}", flush=True)
+            print(
+                f"{program:22s} {label:8s} lower {row['lower_s']:6.1f} s  compile {row['compile_s']:6.1f} s  "
+                f"first run {row['run_s']:6.2f} s  (in all {row['lower_s'] + row['compile_s'] + row['run_s']:5.1f} s){fastest}  checksum {row['checksum']:.15e}",
+                flush=True,
+            )
         this = rows[-len(runs)]
-        for other in rows[len(rows) - len(runs) + 1:]:
-            print(f"{'':22s} this / {other['checkout']}: lower {this['lower_s'] / other['lower_s']:.2f}x, "
-                  f"compile {this['compile_s'] / other['compile_s']:.2f}x, outputs "
-                  f"{'equal' if this['checksum'] == other['checksum'] else 'differ'}", flush=True)
+        for other in rows[len(rows) - len(runs) + 1 :]:
+            print(
+                f"{'':22s} this / {other['checkout']}: lower {this['lower_s'] / other['lower_s']:.2f}x, "
+                f"compile {this['compile_s'] / other['compile_s']:.2f}x, outputs "
+                f"{'equal' if this['checksum'] == other['checksum'] else 'differ'}",
+                flush=True,
+            )
     record = {"rows": rows, "cpu": a.cpu, "variant_flags": a.variant_flags, "unpinned_too": a.unpinned_too, "calls": a.calls, "rounds": a.rounds}
     if a.json:
         print(json.dumps(record))

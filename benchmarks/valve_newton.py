@@ -49,13 +49,18 @@ def main():
     args = p.parse_args()
     log = sys.stderr if args.json else sys.stdout
 
-    variants = {"fixed": (False, True, 3), "valve-aware, no cut": (True, False, 3), "valve-aware + cut": (True, True, 3),
-                f"valve-aware + cut, up to {args.more_iterations} iterations": (True, True, args.more_iterations),
-                "the same, samples checked at switches": (True, True, -args.more_iterations)}
+    variants = {
+        "fixed": (False, True, 3),
+        "valve-aware, no cut": (True, False, 3),
+        "valve-aware + cut": (True, True, 3),
+        f"valve-aware + cut, up to {args.more_iterations} iterations": (True, True, args.more_iterations),
+        "the same, samples checked at switches": (True, True, -args.more_iterations),
+    }
 
     def run(tol, corrected, cut, iterations):
-        solver = batched.FusedSolver(method=args.method, low_rank_newton=corrected, newton_iterations=abs(iterations),
-                                     cut_at_switches=cut, check_samples_at_switches=iterations < 0)
+        solver = batched.FusedSolver(
+            method=args.method, low_rank_newton=corrected, newton_iterations=abs(iterations), cut_at_switches=cut, check_samples_at_switches=iterations < 0
+        )
         case = fused_case(args.batch, args.duration, tol, solver, max_steps=2_000_000)
         return timed_solve(case, args.repeats)
 
@@ -67,17 +72,28 @@ def main():
             sol, wall = run(tol, corrected, cut, iterations)
             steps = np.asarray(sol.num_steps)
             row = {
-                "tol": tol, "variant": name, "low_rank_newton": corrected, "cut": cut, "newton_iterations": abs(iterations),
+                "tol": tol,
+                "variant": name,
+                "low_rank_newton": corrected,
+                "cut": cut,
+                "newton_iterations": abs(iterations),
                 "check_samples_at_switches": iterations < 0,
-                "wall_s": wall, "mean_steps": float(steps.mean()),
-                "max_steps": int(steps.max()), "mean_rejected": float(np.asarray(sol.num_rejected).mean()),
+                "wall_s": wall,
+                "mean_steps": float(steps.mean()),
+                "max_steps": int(steps.max()),
+                "mean_rejected": float(np.asarray(sol.num_rejected).mean()),
                 "all_done": bool(np.all(np.asarray(sol.status) == batched.DONE)),
-                "max_sample_error": float(np.nanmax(np.abs(np.asarray(sol.ys - ref.ys))))}
+                "max_sample_error": float(np.nanmax(np.abs(np.asarray(sol.ys - ref.ys)))),
+            }
             rows.append(row)
             walls[name] = wall
-            print(f"tol {tol:g}, {name:>38}: {wall:.2f} s (x{walls['fixed'] / wall:.2f}), steps per lane mean "
-                  f"{row['mean_steps']:.0f} max {row['max_steps']}, rejected {row['mean_rejected']:.0f}, "
-                  f"max sample error {row['max_sample_error']:.1e}, all done {row['all_done']}", file=log, flush=True)
+            print(
+                f"tol {tol:g}, {name:>38}: {wall:.2f} s (x{walls['fixed'] / wall:.2f}), steps per lane mean "
+                f"{row['mean_steps']:.0f} max {row['max_steps']}, rejected {row['mean_rejected']:.0f}, "
+                f"max sample error {row['max_sample_error']:.1e}, all done {row['all_done']}",
+                file=log,
+                flush=True,
+            )
     if args.json:
         print(json.dumps({"batch": args.batch, "duration_s": args.duration, "method": args.method, "rows": rows}, indent=1))
 

@@ -48,13 +48,16 @@ VARIANTS = {
     "fused Kvaerno4, 2 Newton iterations": dict(solver="fused-kvaerno4-newton2", pcoeff=0.2, icoeff=0.4),
     # "fused" at a loose tolerance with at most 3 iterations: Kvaerno3 since 2026-12-21 with --loop-kernels (name kept)
     "fused Kvaerno4, at most 3 Newton iterations": dict(solver="fused-newton3", pcoeff=0.2, icoeff=0.4),
-    "fused Kvaerno4 with the loose-tolerance settings (cuts, filter, 5 iterations; 'fused' before 2026-12-21)": dict(solver="fused-kvaerno4-loose", pcoeff=0.2, icoeff=0.4),
+    "fused Kvaerno4 with the loose-tolerance settings (cuts, filter, 5 iterations; 'fused' before 2026-12-21)": dict(
+        solver="fused-kvaerno4-loose", pcoeff=0.2, icoeff=0.4
+    ),
     # the two sides of wecjax run's switch (2e-5; 1e-5 until 2026-12-22), each at every tolerance (with --loop-kernels)
     "fused Kvaerno3 with the loose-tolerance settings at every tolerance": dict(solver="fused-loose", pcoeff=0.2, icoeff=0.4),
     "fused Kvaerno4 with the tight-tolerance settings at every tolerance": dict(solver="fused-tight", pcoeff=0.2, icoeff=0.4),
     # the loose settings as they were until 2026-12-22 (late night): no samples check, X and V at the tolerance
     "fused Kvaerno3 with the loose-tolerance settings before 2026-12-22 (late night)": dict(
-        solver="fused-loose:check_samples_at_switches=False,state_tolerance_factors=()", pcoeff=0.2, icoeff=0.4),
+        solver="fused-loose:check_samples_at_switches=False,state_tolerance_factors=()", pcoeff=0.2, icoeff=0.4
+    ),
     "Kvaerno3, PID (0.2, 0.4) [default]": dict(solver="Kvaerno3", pcoeff=0.2, icoeff=0.4),
     "Kvaerno3, I controller": dict(solver="Kvaerno3", pcoeff=0.0, icoeff=1.0),
     "Kvaerno4, PID (0.2, 0.4)": dict(solver="Kvaerno4", pcoeff=0.2, icoeff=0.4),
@@ -74,9 +77,12 @@ def main():
     p.add_argument("--foreign", help="a throughput.py --json record to overlay")
     p.add_argument("--reference-cache", default="results/benchmarks/reference.npz", help="shared with throughput.py")
     p.add_argument("--out", default="results")
-    p.add_argument("--loop-kernels", action="store_true",
-                   help="request XLA's whole-loop kernels first, as wecjax run and throughput.py do "
-                        "(wecjax.batched.request_loop_kernels); the 'fused' variant then has throughput.py's settings")
+    p.add_argument(
+        "--loop-kernels",
+        action="store_true",
+        help="request XLA's whole-loop kernels first, as wecjax run and throughput.py do "
+        "(wecjax.batched.request_loop_kernels); the 'fused' variant then has throughput.py's settings",
+    )
     p.add_argument("--repeats", type=int, default=1, help="timed calls per point after the first; the fastest is kept")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
@@ -89,18 +95,32 @@ def main():
     keys = jax.random.split(jax.random.PRNGKey(0), args.realizations)
     T, t0 = args.duration, args.t_start
     ref = hz.reference(params, sea, keys, levels, T, t0, cache=args.reference_cache)
-    print(f"reference: Kvaerno3 1e-9{' (cached)' if ref['cached'] else ''}, {ref['wall_s']:.0f} s, {ref['steps']:.0f} steps per realization", file=log, flush=True)
+    print(
+        f"reference: Kvaerno3 1e-9{' (cached)' if ref['cached'] else ''}, {ref['wall_s']:.0f} s, {ref['steps']:.0f} steps per realization", file=log, flush=True
+    )
     points = []
     for name in args.variants:
         for tol in args.tolerances:
             r = hz.wecjax_wear(params, sea, keys, levels, T, t0, rtol=tol, atol=tol, repeats=args.repeats, **VARIANTS[name])
             per = hz.realization_errors(r["bore"], r["ring"], ref)
             err = max(per) if r["ok"] else float("inf")
-            row = {"method": f"wecjax {name}", "tol": tol, "error": err, "per_realization_error": per, "wall_s": r["wall_s"],
-                   "throughput": args.realizations * T / r["wall_s"], "steps": r["steps"], "failed": r["failed"]}
+            row = {
+                "method": f"wecjax {name}",
+                "tol": tol,
+                "error": err,
+                "per_realization_error": per,
+                "wall_s": r["wall_s"],
+                "throughput": args.realizations * T / r["wall_s"],
+                "steps": r["steps"],
+                "failed": r["failed"],
+            }
             points.append(row)
-            print(f"{row['method']:45s} tol {tol:6.0e}: error {err:.2e}, {row['throughput']:7.1f} realization-s per wall-s, "
-                  f"{r['steps']:.0f} steps, failed {r['failed']}", file=log, flush=True)
+            print(
+                f"{row['method']:45s} tol {tol:6.0e}: error {err:.2e}, {row['throughput']:7.1f} realization-s per wall-s, "
+                f"{r['steps']:.0f} steps, failed {r['failed']}",
+                file=log,
+                flush=True,
+            )
     if args.foreign:
         rec = json.loads(Path(args.foreign).read_text())
         for row in rec["ladder"]:
@@ -114,8 +134,11 @@ def main():
             for r in rows:
                 ax.annotate(f"{r['tol']:.0e}", (r["throughput"], max(r["error"], 1e-8)), fontsize=6)
     ax.axhline(0.01, color="k", ls=":", lw=0.8)
-    ax.set(xlabel="realization-seconds per wall-second (higher is faster)", ylabel="wear-profile error",
-           title=f"Work-precision, {args.realizations} x {T:g} s, Hs = 4.25 m")
+    ax.set(
+        xlabel="realization-seconds per wall-second (higher is faster)",
+        ylabel="wear-profile error",
+        title=f"Work-precision, {args.realizations} x {T:g} s, Hs = 4.25 m",
+    )
     ax.legend(fontsize=7)
     fig.tight_layout()
     out = Path(args.out)
@@ -123,8 +146,21 @@ def main():
     fig.savefig(out / "work_precision.png", dpi=120)
     print(f"wrote {out / 'work_precision.png'}", file=log)
     if args.json:
-        print(json.dumps({"points": points, "realizations": args.realizations, "duration_s": T, "t_start_s": t0,
-                          "loop_kernels": batched.loop_kernels_active(), "repeats": args.repeats, "cpu_model": hz.cpu_model()}, indent=1, default=float))
+        print(
+            json.dumps(
+                {
+                    "points": points,
+                    "realizations": args.realizations,
+                    "duration_s": T,
+                    "t_start_s": t0,
+                    "loop_kernels": batched.loop_kernels_active(),
+                    "repeats": args.repeats,
+                    "cpu_model": hz.cpu_model(),
+                },
+                indent=1,
+                default=float,
+            )
+        )
 
 
 if __name__ == "__main__":

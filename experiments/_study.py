@@ -8,8 +8,7 @@ from wecjax import montecarlo as mc
 from wecjax import spectra
 
 
-def ensemble(params, hs, *, realizations=4, seed=0, model=None, duration=1500.0, t_start=500.0, levels=None, soft_width=None, tp=9.5,
-             fused=False):
+def ensemble(params, hs, *, realizations=4, seed=0, model=None, duration=1500.0, t_start=500.0, levels=None, soft_width=None, tp=9.5, fused=False):
     """Monte Carlo statistics (wecjax.montecarlo.monte_carlo) of one machine and sea state;
     ``fused``: with the fused solver wecjax run uses for the model, else vmapped diffrax."""
     model = wecjax.Compressible() if model is None else model

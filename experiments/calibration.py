@@ -68,15 +68,19 @@ def main():
             v = np.asarray(sols.state("V"))
             php = np.asarray(obs["P_HP"])
             drift = [float(php[:, (ts >= a) & (ts < a + 100)].mean()) / 1e6 for a in (0, 400, 900, 1400) if a < ts[-1]]
-            line = (f"  {name:>14s}: max|X| {float(jnp.max(stats['max_abs_X'])):.2f} m (L = {float(params.cylinder.half_length)}), "
-                    f"mean sealed pressure {float(jnp.mean(stats['mean_cylinder_pressure'])) / 1e6:.2f} MPa, "
-                    f"power {float(jnp.mean(stats['mean_power'])) / 1e3:.0f} kW, "
-                    f"velocity reversals {velocity_reversal_rate(v, ts, 500.0):.2f} 1/s")
+            line = (
+                f"  {name:>14s}: max|X| {float(jnp.max(stats['max_abs_X'])):.2f} m (L = {float(params.cylinder.half_length)}), "
+                f"mean sealed pressure {float(jnp.mean(stats['mean_cylinder_pressure'])) / 1e6:.2f} MPa, "
+                f"power {float(jnp.mean(stats['mean_power'])) / 1e3:.0f} kW, "
+                f"velocity reversals {velocity_reversal_rate(v, ts, 500.0):.2f} 1/s"
+            )
             if "blocked_fraction" in stats:
                 line += f", blocked {float(jnp.mean(stats['blocked_fraction'])):.0%} of the time"
             print(line)
-            print(f"  {'':>14s}  HP pressure by 100 s window starting at 0/400/900/1400 s: {', '.join(f'{d:.2f}' for d in drift)} MPa; "
-                  f"{int(np.mean(np.asarray(sols.num_steps)))} steps per realization, {wall:.0f} s wall")
+            print(
+                f"  {'':>14s}  HP pressure by 100 s window starting at 0/400/900/1400 s: {', '.join(f'{d:.2f}' for d in drift)} MPa; "
+                f"{int(np.mean(np.asarray(sols.num_steps)))} steps per realization, {wall:.0f} s wall"
+            )
 
 
 if __name__ == "__main__":

@@ -35,10 +35,14 @@ def main():
     inner = np.abs(x) <= 1.5
     k = int(np.argmin(np.abs(x + 0.02)))
     rel = 100 * (wc - wi) / wi
-    print(f"crossing rate over |X| <= 1.5 m: compressible {kc[inner].min():.3f}-{kc[inner].max():.3f} 1/s, "
-          f"incompressible {ki[inner].min():.3f}-{ki[inner].max():.3f} 1/s (paper 0.05-0.2)")
-    print(f"bore wear at X = {x[k]:.2f} m: compressible {wc[k]:.3g} +- {cc[k]:.2g} m/s (paper 1.58e-14), "
-          f"incompressible {wi[k]:.3g} +- {ci[k]:.2g} m/s (paper 1.07e-14)")
+    print(
+        f"crossing rate over |X| <= 1.5 m: compressible {kc[inner].min():.3f}-{kc[inner].max():.3f} 1/s, "
+        f"incompressible {ki[inner].min():.3f}-{ki[inner].max():.3f} 1/s (paper 0.05-0.2)"
+    )
+    print(
+        f"bore wear at X = {x[k]:.2f} m: compressible {wc[k]:.3g} +- {cc[k]:.2g} m/s (paper 1.58e-14), "
+        f"incompressible {wi[k]:.3g} +- {ci[k]:.2g} m/s (paper 1.07e-14)"
+    )
     print(f"ratio compressible/incompressible at X = {x[k]:.2f}: ours {wc[k] / wi[k]:.3f}, paper {1.58 / 1.07:.3f}")
     print(f"relative wear difference over |X| <= 0.5 m: {rel[np.abs(x) <= 0.5].min():+.1f} to {rel[np.abs(x) <= 0.5].max():+.1f} % (paper: up to ~+50 %)")
     per = ds["bore_wear_rate_per_realization_compressible"].values[:, k]

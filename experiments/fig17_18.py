@@ -35,23 +35,34 @@ def main():
             ratio = 2.0 * length * float(reference_config().cylinder.piston_area) / volume
             params = cylinder_variant(length, volume, keep="force", hp__initial_pressure=7.5e6 * ratio, hp__precharge_pressure=5e6 * ratio)
             r = ensemble(params, 1.5, realizations=args.realizations, duration=args.duration, t_start=args.duration / 3)
-            rows[kind].append((value, r["velocity_zero_crossing_rate"], r["velocity_zero_crossing_rate_ci"], r["mean_cylinder_pressure"], r["mean_power"], r["n_failed"]))
-            print(f"{kind} = {value:.4g}: velocity zero crossings {r['velocity_zero_crossing_rate']:.3f} +- {r['velocity_zero_crossing_rate_ci']:.2g} 1/s, "
-                  f"mean sealed pressure {r['mean_cylinder_pressure'] / 1e6:.2f} MPa, power {r['mean_power'] / 1e3:.1f} kW"
-                  + (f", {r['n_failed']} failed" if r["n_failed"] else ""), flush=True)
+            rows[kind].append(
+                (value, r["velocity_zero_crossing_rate"], r["velocity_zero_crossing_rate_ci"], r["mean_cylinder_pressure"], r["mean_power"], r["n_failed"])
+            )
+            print(
+                f"{kind} = {value:.4g}: velocity zero crossings {r['velocity_zero_crossing_rate']:.3f} +- {r['velocity_zero_crossing_rate_ci']:.2g} 1/s, "
+                f"mean sealed pressure {r['mean_cylinder_pressure'] / 1e6:.2f} MPa, power {r['mean_power'] / 1e3:.1f} kW"
+                + (f", {r['n_failed']} failed" if r["n_failed"] else ""),
+                flush=True,
+            )
     for kind, paper in (
         ("L", "falls with L (0.5-2 1/s); pressure rises with L (5-10 MPa)"),
-        ("V", "Fig. 18's axes span 0.75-1.25 1/s and 6-10 MPa; its text says to read it 'the same path as Fig. 17', i.e. through A_p, "
-              "which grows with V: zero crossings should then rise and pressure fall with V"),
+        (
+            "V",
+            "Fig. 18's axes span 0.75-1.25 1/s and 6-10 MPa; its text says to read it 'the same path as Fig. 17', i.e. through A_p, "
+            "which grows with V: zero crossings should then rise and pressure fall with V",
+        ),
     ):
         a = np.array([row[:5] for row in rows[kind]])
+
         def trend(y):
             d = np.diff(y)
             return "rises" if np.all(d > 0) else "falls" if np.all(d < 0) else "is not monotone"
 
         zc_trend, p_trend = trend(a[:, 1]), trend(a[:, 3])
-        print(f"against {kind}: zero-crossing rate {zc_trend} ({a[:, 1].min():.2f}-{a[:, 1].max():.2f} 1/s), mean pressure {p_trend} "
-              f"({a[:, 3].min() / 1e6:.1f}-{a[:, 3].max() / 1e6:.1f} MPa); paper: {paper}")
+        print(
+            f"against {kind}: zero-crossing rate {zc_trend} ({a[:, 1].min():.2f}-{a[:, 1].max():.2f} 1/s), mean pressure {p_trend} "
+            f"({a[:, 3].min() / 1e6:.1f}-{a[:, 3].max() / 1e6:.1f} MPa); paper: {paper}"
+        )
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for ax, kind, label in ((axes[0], "L", "L [m]"), (axes[1], "V", "V [m^3]")):
         a = np.array([row[:5] for row in rows[kind]])

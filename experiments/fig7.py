@@ -75,14 +75,20 @@ def main():
         omega_n.append(float(pto.natural_frequency(np.mean(xc[seg]), cyl, beta, body.mass + body.added_mass_inf, body.hydrostatic_stiffness)))
     if freqs:
         freqs, omega_n = np.array(freqs), np.array(omega_n)
-        print(f"HFO in {freqs.size} blocked periods: measured {np.median(freqs):.2f} rad/s (median), "
-              f"omega_n(X) {np.median(omega_n):.2f} rad/s, ratio {np.median(freqs / omega_n):.3f}")
-        print(f"HFO amplitude in X (half peak-to-peak after removing the drift): median {1e3 * np.median(amplitudes):.1f} mm, "
-              f"largest {1e3 * np.max(amplitudes):.1f} mm (paper Fig. 7e: a few cm)")
+        print(
+            f"HFO in {freqs.size} blocked periods: measured {np.median(freqs):.2f} rad/s (median), "
+            f"omega_n(X) {np.median(omega_n):.2f} rad/s, ratio {np.median(freqs / omega_n):.3f}"
+        )
+        print(
+            f"HFO amplitude in X (half peak-to-peak after removing the drift): median {1e3 * np.median(amplitudes):.1f} mm, "
+            f"largest {1e3 * np.max(amplitudes):.1f} mm (paper Fig. 7e: a few cm)"
+        )
         beta = float(params.oil.bulk_modulus)
         wmin = float(pto.natural_frequency(pto.minimum_stiffness_position(cyl), cyl, beta, body.mass + body.added_mass_inf, body.hydrostatic_stiffness))
-        print(f"lowest omega_n(X) over those periods {np.min(omega_n):.2f} rad/s >= omega_min {wmin:.2f} rad/s "
-              f"(beta = {beta:.2g} Pa; Table 1's 6.04 rad/s is for beta = 1.0e9)")
+        print(
+            f"lowest omega_n(X) over those periods {np.min(omega_n):.2f} rad/s >= omega_min {wmin:.2f} rad/s "
+            f"(beta = {beta:.2g} Pa; Table 1's 6.04 rad/s is for beta = 1.0e9)"
+        )
     # Every blocked period of the compressible record (all valves shut), as wecjax.blocked sees it.
     model_c, sol_c = sols["compressible"]
     obs_c = jax.vmap(lambda t, y: model_c.observables(t, y, params, exc))(sol_c.ts, sol_c.ys)
@@ -91,9 +97,11 @@ def main():
     print(f"{len(rows)} blocked periods (valves all shut) after 500 s; the first 12:")
     print("  start [s]  duration [s]  X [m]  decel [m/s^2]  a/omega^2 [mm]  amplitude [mm]  D/2 [mm]  cycles  ended by")
     for r in rows[:12]:
-        print(f"  {r['start']:9.2f}  {r['duration']:12.2f}  {r['position']:5.2f}  {r['entry_deceleration']:13.2f}  "
-              f"{1e3 * r['entry_amplitude']:14.1f}  {1e3 * r['amplitude']:14.1f}  {0.5e3 * r['dead_band']:8.1f}  {r['cycles']:6.1f}  "
-              f"{'+'.join(r['ended_by']) or 'record end'}")
+        print(
+            f"  {r['start']:9.2f}  {r['duration']:12.2f}  {r['position']:5.2f}  {r['entry_deceleration']:13.2f}  "
+            f"{1e3 * r['entry_amplitude']:14.1f}  {1e3 * r['amplitude']:14.1f}  {0.5e3 * r['dead_band']:8.1f}  {r['cycles']:6.1f}  "
+            f"{'+'.join(r['ended_by']) or 'record end'}"
+        )
     clipped = np.mean([2 * r["entry_amplitude"] > r["dead_band"] for r in rows])
     print(f"clipping number 2 A / D > 1 in {clipped:.0%} of them (the first swing reaches the far side of the dead band; docs/hfo.md)")
     print(f"wrote {out / 'fig7_motion.png'}")

@@ -18,7 +18,6 @@ from _study import ensemble
 import matplotlib.pyplot as plt
 import numpy as np
 
-import wecjax
 from wecjax import pto
 from wecjax.config import cylinder_variant
 
@@ -52,8 +51,15 @@ def main():
         r = ensemble(params, 4.25, realizations=args.realizations, duration=args.duration, t_start=args.duration / 3, fused=True)
         omega = np.asarray(r["psd_omega"])
         body = params.body
-        wmin = float(pto.natural_frequency(pto.minimum_stiffness_position(params.cylinder), params.cylinder, params.oil.bulk_modulus,
-                                           body.mass + body.added_mass_inf, body.hydrostatic_stiffness))
+        wmin = float(
+            pto.natural_frequency(
+                pto.minimum_stiffness_position(params.cylinder),
+                params.cylinder,
+                params.oil.bulk_modulus,
+                body.mass + body.added_mass_inf,
+                body.hydrostatic_stiffness,
+            )
+        )
         hp = np.where(omega >= 3.0, r["psd"], 0.0)
         band = (omega >= 3.0) & (omega <= 30)
         near = np.abs(omega - wmin) <= 0.5
@@ -61,14 +67,18 @@ def main():
         at_min, max_above = 1e6 * hp[near].mean(), 1e6 * hp[above].max()
         frac = hp[above].sum() / hp.sum()
         peaks[length] = at_min
-        print(f"L = {length} m: omega_min ours {wmin:.2f} rad/s (Table 1: {TABLE1_OMEGA_MIN[length]:.2f}); PSD at omega_min {at_min:.3g} mm^2 s, "
-              f"largest above it {max_above:.3g} mm^2 s (paper's peak ~{PAPER_PEAK[length]} mm^2 s); {frac:.1%} of the power above 3 rad/s "
-              f"lies above omega_min ({r['n_realizations']} realizations, {r['n_failed']} failed)")
+        print(
+            f"L = {length} m: omega_min ours {wmin:.2f} rad/s (Table 1: {TABLE1_OMEGA_MIN[length]:.2f}); PSD at omega_min {at_min:.3g} mm^2 s, "
+            f"largest above it {max_above:.3g} mm^2 s (paper's peak ~{PAPER_PEAK[length]} mm^2 s); {frac:.1%} of the power above 3 rad/s "
+            f"lies above omega_min ({r['n_realizations']} realizations, {r['n_failed']} failed)"
+        )
         blocked = np.asarray(r["psd_blocked"])
         peak = float(omega[band][np.argmax(blocked[band])])
         w0 = float(pto.natural_frequency(0.0, params.cylinder, params.oil.bulk_modulus, body.mass + body.added_mass_inf, body.hydrostatic_stiffness))
-        print(f"  blocked periods only: peak at {peak:.2f} rad/s, omega_n(0) {w0:.2f} rad/s, omega_min {wmin:.2f} rad/s; "
-              f"peak density {1e6 * blocked[band].max():.3g} mm^2 s/rad; blocked {r['blocked_fraction']:.2f} of the time")
+        print(
+            f"  blocked periods only: peak at {peak:.2f} rad/s, omega_n(0) {w0:.2f} rad/s, omega_min {wmin:.2f} rad/s; "
+            f"peak density {1e6 * blocked[band].max():.3g} mm^2 s/rad; blocked {r['blocked_fraction']:.2f} of the time"
+        )
         ax.semilogy(omega[band], 1e6 * hp[band], label=f"L = {length} m, whole record high-passed at 3 rad/s")
         ax.semilogy(omega[band], 1e6 * blocked[band], label="blocked periods only")
         ax.semilogy([wmin], [at_min], "ro", label=f"omega_min = {wmin:.2f} rad/s")

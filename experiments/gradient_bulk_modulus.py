@@ -63,6 +63,7 @@ def main():
     exc = sea(params, t1=t1)
     beta = jnp.asarray(params.oil.bulk_modulus)
     for tol in [float(a) for a in sys.argv[1:]] or [1e-7, 1e-9]:
+
         def rev(adjoint):
             return float(jax.grad(objective)(beta, params, exc, t1, tol, adjoint))
 

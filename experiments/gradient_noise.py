@@ -34,13 +34,13 @@ from wecjax import wear
 def smooth_peak_fn(obj, base):
     def f(d, key):
         return dz.evaluate(d, key[None], obj, base)[1]["bore_wear_smooth_peak"]
+
     return f
 
 
 def make_obj(base, duration, t_start, width):
     settings = mc.StreamSettings(duration=duration, t_start=t_start, chunk=50.0, soft_width=width)
-    return dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=mc.default_levels(base, 0.05),
-                            settings=settings, bore_ref=1.2e-14)
+    return dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=mc.default_levels(base, 0.05), settings=settings, bore_ref=1.2e-14)
 
 
 def scan_rg(base, key, duration, t_start, widths, rel=0.01, points=41):
@@ -92,10 +92,13 @@ def main():
         fd_wide = (soft[-1] - soft[0]) / (rgs[-1] - rgs[0])
         hard_fd_small = (hard[21] - hard[19]) / (rgs[21] - rgs[19])
         hard_fd_wide = (hard[-1] - hard[0]) / (rgs[-1] - rgs[0])
-        print(f"   w = {w:g} m: hard peak changes at {jumps} of 40 steps (total variation "
-              f"{np.sum(np.abs(np.diff(hard))):.3g} against net change {abs(hard[-1] - hard[0]):.3g} m/s); hard FD slope "
-              f"{hard_fd_small:+.3e} (h = 0.05 %) / {hard_fd_wide:+.3e} (h = 1 %); soft: AD {g:+.3e}, FD {fd_small:+.3e} (h = 0.05 %), "
-              f"{fd_wide:+.3e} (h = 1 %) [m/s per N m s/rad]" + (f"; failures {sum(r != 0 for r in res)}" if any(res) else ""), flush=True)
+        print(
+            f"   w = {w:g} m: hard peak changes at {jumps} of 40 steps (total variation "
+            f"{np.sum(np.abs(np.diff(hard))):.3g} against net change {abs(hard[-1] - hard[0]):.3g} m/s); hard FD slope "
+            f"{hard_fd_small:+.3e} (h = 0.05 %) / {hard_fd_wide:+.3e} (h = 1 %); soft: AD {g:+.3e}, FD {fd_small:+.3e} (h = 0.05 %), "
+            f"{fd_wide:+.3e} (h = 1 %) [m/s per N m s/rad]" + (f"; failures {sum(r != 0 for r in res)}" if any(res) else ""),
+            flush=True,
+        )
 
     # 2. and 3. Per-realization gradients.
     def spread(duration, width):
@@ -117,8 +120,11 @@ def main():
         rows.append((duration, width, mean, sd, se, need))
         print(f"2/3. {args.realizations} realizations x {duration:g} s, w = {width:g} m (bore peak {fm:.4g} m/s): elasticity of the bore-wear peak")
         for i, n in enumerate(names):
-            print(f"     {n:>18s}: mean {mean[i]:+.3f}, sd per realization {sd[i]:.3f} (CV {sd[i] / max(abs(mean[i]), 1e-12):.2f}), "
-                  f"SE of the mean {se[i]:.3f}; realizations for SE = 10 %: {need[i]:.0f}", flush=True)
+            print(
+                f"     {n:>18s}: mean {mean[i]:+.3f}, sd per realization {sd[i]:.3f} (CV {sd[i] / max(abs(mean[i]), 1e-12):.2f}), "
+                f"SE of the mean {se[i]:.3f}; realizations for SE = 10 %: {need[i]:.0f}",
+                flush=True,
+            )
 
     fig, ax = plt.subplots(1, 2, figsize=(12, 4))
     for w, (hard, soft, _, _) in scan.items():

@@ -106,8 +106,19 @@ def record(hs, tp, overrides, model, *, n, duration, t_start, rtol=1e-6, spacing
     compressibility), the spec it is recorded under, and the record's path."""
     if model == "incompressible":  # rigid oil: its compressibility enters neither its motion nor its wear
         overrides = {k: v for k, v in overrides.items() if k not in ("oil.bulk_modulus", "oil.air_fraction")}
-    spec = dict(hs=hs, tp=tp, overrides={k: float(v) for k, v in sorted(overrides.items())}, model=model, n=n,
-                duration=duration, t_start=t_start, rtol=rtol, spacing=spacing, seed=seed, version=1)
+    spec = dict(
+        hs=hs,
+        tp=tp,
+        overrides={k: float(v) for k, v in sorted(overrides.items())},
+        model=model,
+        n=n,
+        duration=duration,
+        t_start=t_start,
+        rtol=rtol,
+        spacing=spacing,
+        seed=seed,
+        version=1,
+    )
     return overrides, spec, RECORDS / f"{_key(spec)}.json"
 
 
@@ -116,8 +127,7 @@ def run_cell(hs, tp, overrides, model, *, n, duration, t_start, rtol=1e-6, spaci
     :data:`VARIANTS`) on the reference machine with ``overrides`` (dotted paths). ``refresh``:
     compute it even if recorded, without overwriting the record, and return both
     (``recorded``: the record's paired-ratio inputs) so that a rerun can be checked against it."""
-    overrides, spec, path = record(hs, tp, overrides, model, n=n, duration=duration, t_start=t_start, rtol=rtol, spacing=spacing,
-                                   seed=seed)
+    overrides, spec, path = record(hs, tp, overrides, model, n=n, duration=duration, t_start=t_start, rtol=rtol, spacing=spacing, seed=seed)
     if path.exists() and not refresh:
         return json.loads(path.read_text())
     t0 = time.perf_counter()
@@ -138,32 +148,46 @@ def run_cell(hs, tp, overrides, model, *, n, duration, t_start, rtol=1e-6, spaci
     rows = np.full((n, 2), np.nan)
     rows[np.flatnonzero(r["good"])] = np.stack([wear[:, mid].mean(axis=1), wear[:, at].mean(axis=1)], axis=1)
     area = float(params.cylinder.piston_area)
-    rec = dict(spec=spec, n_failed=r["n_failed"], seconds=time.perf_counter() - t0,
-               per_realization_mid=rows[:, 0].tolist(), per_realization_at=rows[:, 1].tolist(),
-               per_realization_peak=_per_good(r, wear.max(axis=1), n).tolist(),
-               mean_hp_pressure=float(r["mean_hp_pressure"]), mean_lp_pressure=float(r["mean_lp_pressure"]),
-               force_level=area * float(r["mean_hp_pressure"] - r["mean_lp_pressure"]),
-               mean_power=float(r["mean_power"]), mean_power_ci=float(r["mean_power_ci"]),
-               blocked_fraction=float(r["blocked_fraction"]), blocked_period_rate=float(r["blocked_period_rate"]),
-               hfo_amplitude_median=float(r["hfo_amplitude_median"]), hfo_amplitude_mean=float(r["hfo_amplitude_mean"]),
-               hfo_cycles_per_blocked_period=float(np.nan_to_num(r["hfo_cycles_per_blocked_period"])),
-               entry_amplitude_mean=float(r["entry_amplitude_mean"]), entry_deceleration_mean=float(r["entry_deceleration_mean"]),
-               dead_band_mean=float(r["dead_band_mean"]), blocked_exits=r["blocked_exits"],
-               crossing_rate_mid=float(r["crossing_rate"][mid].mean()),
-               blocked_crossing_rate_mid=float(r["blocked_crossing_rate"][mid].mean()),
-               blocked_entry_rate_mid=float(r["blocked_entry_rate"][mid].mean()),
-               velocity_zero_crossing_rate=float(r["velocity_zero_crossing_rate"]),
-               levels=levels.tolist(), bore_wear_rate=[float(f"{v:.5g}") for v in r["bore_wear_rate"]],
-               crossing_rate=[float(f"{v:.5g}") for v in r["crossing_rate"]],
-               blocked_crossing_rate=[float(f"{v:.5g}") for v in r["blocked_crossing_rate"]],
-               blocked_entry_rate=[float(f"{v:.5g}") for v in r["blocked_entry_rate"]])
+    rec = dict(
+        spec=spec,
+        n_failed=r["n_failed"],
+        seconds=time.perf_counter() - t0,
+        per_realization_mid=rows[:, 0].tolist(),
+        per_realization_at=rows[:, 1].tolist(),
+        per_realization_peak=_per_good(r, wear.max(axis=1), n).tolist(),
+        mean_hp_pressure=float(r["mean_hp_pressure"]),
+        mean_lp_pressure=float(r["mean_lp_pressure"]),
+        force_level=area * float(r["mean_hp_pressure"] - r["mean_lp_pressure"]),
+        mean_power=float(r["mean_power"]),
+        mean_power_ci=float(r["mean_power_ci"]),
+        blocked_fraction=float(r["blocked_fraction"]),
+        blocked_period_rate=float(r["blocked_period_rate"]),
+        hfo_amplitude_median=float(r["hfo_amplitude_median"]),
+        hfo_amplitude_mean=float(r["hfo_amplitude_mean"]),
+        hfo_cycles_per_blocked_period=float(np.nan_to_num(r["hfo_cycles_per_blocked_period"])),
+        entry_amplitude_mean=float(r["entry_amplitude_mean"]),
+        entry_deceleration_mean=float(r["entry_deceleration_mean"]),
+        dead_band_mean=float(r["dead_band_mean"]),
+        blocked_exits=r["blocked_exits"],
+        crossing_rate_mid=float(r["crossing_rate"][mid].mean()),
+        blocked_crossing_rate_mid=float(r["blocked_crossing_rate"][mid].mean()),
+        blocked_entry_rate_mid=float(r["blocked_entry_rate"][mid].mean()),
+        velocity_zero_crossing_rate=float(r["velocity_zero_crossing_rate"]),
+        levels=levels.tolist(),
+        bore_wear_rate=[float(f"{v:.5g}") for v in r["bore_wear_rate"]],
+        crossing_rate=[float(f"{v:.5g}") for v in r["crossing_rate"]],
+        blocked_crossing_rate=[float(f"{v:.5g}") for v in r["blocked_crossing_rate"]],
+        blocked_entry_rate=[float(f"{v:.5g}") for v in r["blocked_entry_rate"]],
+    )
     if refresh and path.exists():
         rec["recorded"] = json.loads(path.read_text())
     else:
         RECORDS.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(rec, indent=0))
-    log(f"  {model:>14s} hs={hs} {overrides} n={n} x {duration:.0f} s: {rec['seconds']:.0f} s, "
-        f"F_m {rec['force_level'] / 1e3:.0f} kN, blocked {rec['blocked_fraction']:.2f}")
+    log(
+        f"  {model:>14s} hs={hs} {overrides} n={n} x {duration:.0f} s: {rec['seconds']:.0f} s, "
+        f"F_m {rec['force_level'] / 1e3:.0f} kN, blocked {rec['blocked_fraction']:.2f}"
+    )
     return rec
 
 
@@ -188,8 +212,9 @@ def operating(hs, tp, overrides, size, log) -> dict:
     return {**overrides, "hp.initial_pressure": p, "hp.precharge_pressure": p / 3.0}
 
 
-def compare(hs, tp, overrides, size, *, rtol=1e-6, spacing=0.02, protocol="same_machine", pilot=False, variant="compressible",
-            refresh=False, log=print) -> dict:
+def compare(
+    hs, tp, overrides, size, *, rtol=1e-6, spacing=0.02, protocol="same_machine", pilot=False, variant="compressible", refresh=False, log=print
+) -> dict:
     """Both models on one machine; the paired ratios and the compressible model's HFO figures."""
     if pilot:
         overrides = operating(hs, tp, overrides, size, log)
@@ -211,8 +236,12 @@ def compare(hs, tp, overrides, size, *, rtol=1e-6, spacing=0.02, protocol="same_
                 (g0, p0), (g1, p1) = points[-2:]
                 slope = float(np.clip(np.log(p1 / p0) / np.log(g1 / g0), 0.1, 2.0))
             r_g = points[-1][0] * (target / points[-1][1]) ** (1.0 / slope)
-            adj = {**overrides, "motor.generator_damping": r_g, "hp.initial_pressure": c["mean_hp_pressure"],
-                   "hp.precharge_pressure": c["mean_hp_pressure"] / 3.0}
+            adj = {
+                **overrides,
+                "motor.generator_damping": r_g,
+                "hp.initial_pressure": c["mean_hp_pressure"],
+                "hp.precharge_pressure": c["mean_hp_pressure"] / 3.0,
+            }
             i = run_cell(hs, tp, adj, "incompressible", **size, rtol=rtol, spacing=spacing, log=log)
             points.append((r_g, i["mean_hp_pressure"] - i["mean_lp_pressure"]))
     mid, mid_ci = paired(c, i, "per_realization_mid")
@@ -220,9 +249,16 @@ def compare(hs, tp, overrides, size, *, rtol=1e-6, spacing=0.02, protocol="same_
     extra = {}
     if "recorded" in c and "recorded" in i:  # a recomputation: the recorded run's ratio beside it
         extra["recorded_ratio_mid"] = paired(c["recorded"], i["recorded"], "per_realization_mid")[0]
-    return dict(**extra, ratio_mid=mid, ratio_mid_ci=mid_ci, ratio_at_minus_0_02=at, ratio_at_minus_0_02_ci=at_ci,
-                compressible=c, incompressible=i,
-                hp_pressure_mismatch=(c["mean_hp_pressure"] - c["mean_lp_pressure"]) / (i["mean_hp_pressure"] - i["mean_lp_pressure"]) - 1.0)
+    return dict(
+        **extra,
+        ratio_mid=mid,
+        ratio_mid_ci=mid_ci,
+        ratio_at_minus_0_02=at,
+        ratio_at_minus_0_02_ci=at_ci,
+        compressible=c,
+        incompressible=i,
+        hp_pressure_mismatch=(c["mean_hp_pressure"] - c["mean_lp_pressure"]) / (i["mean_hp_pressure"] - i["mean_lp_pressure"]) - 1.0,
+    )
 
 
 def mechanism(c: dict, i: dict) -> dict:
@@ -236,22 +272,37 @@ def mechanism(c: dict, i: dict) -> dict:
     levels = np.asarray(c["levels"])
     mid = _band(levels, -0.3, 0.3)
     spacing = float(levels[1] - levels[0])
-    predicted = blocked.predicted_crossing_rate(c["blocked_entry_rate_mid"], spacing, c["hfo_amplitude_mean"],
-                                                c["hfo_cycles_per_blocked_period"])
+    predicted = blocked.predicted_crossing_rate(c["blocked_entry_rate_mid"], spacing, c["hfo_amplitude_mean"], c["hfo_cycles_per_blocked_period"])
 
     def sealed(r):  # mean sealed pressure at the crossings of the band [Pa], from wear = k t_R P_bar kappa
         return np.sum(np.asarray(r["bore_wear_rate"])[mid]) / (1e-18 * 3e-3 * np.sum(np.asarray(r["crossing_rate"])[mid]))
 
-    return dict(clipping=2 * c["entry_amplitude_mean"] / c["dead_band_mean"],
-                blocked_crossing_rate_mid=c["blocked_crossing_rate_mid"], predicted_blocked_crossing_rate_mid=float(predicted),
-                crossing_rate_mid=c["crossing_rate_mid"], crossing_rate_mid_incompressible=i["crossing_rate_mid"],
-                sealed_pressure_ratio_mid=float(sealed(c) / sealed(i)))
+    return dict(
+        clipping=2 * c["entry_amplitude_mean"] / c["dead_band_mean"],
+        blocked_crossing_rate_mid=c["blocked_crossing_rate_mid"],
+        predicted_blocked_crossing_rate_mid=float(predicted),
+        crossing_rate_mid=c["crossing_rate_mid"],
+        crossing_rate_mid_incompressible=i["crossing_rate_mid"],
+        sealed_pressure_ratio_mid=float(sealed(c) / sealed(i)),
+    )
 
 
 def _brief(rec: dict) -> dict:
-    keys = ("blocked_fraction", "blocked_period_rate", "hfo_amplitude_median", "hfo_cycles_per_blocked_period",
-            "entry_amplitude_mean", "dead_band_mean", "crossing_rate_mid", "blocked_crossing_rate_mid", "blocked_entry_rate_mid",
-            "mean_hp_pressure", "force_level", "mean_power", "blocked_exits")
+    keys = (
+        "blocked_fraction",
+        "blocked_period_rate",
+        "hfo_amplitude_median",
+        "hfo_cycles_per_blocked_period",
+        "entry_amplitude_mean",
+        "dead_band_mean",
+        "crossing_rate_mid",
+        "blocked_crossing_rate_mid",
+        "blocked_entry_rate_mid",
+        "mean_hp_pressure",
+        "force_level",
+        "mean_power",
+        "blocked_exits",
+    )
     return {k: rec[k] for k in keys}
 
 
@@ -263,13 +314,24 @@ def hypotheses(quick: bool, log) -> list[dict]:
             continue
         res = compare(4.25, 9.5, overrides, size, refresh=quick and name in QUICK_HYPOTHESES, log=log, **options)
         c = res["compressible"]
-        out.append(dict(name=name, parameters={**overrides, **({"model": options["variant"]} if "variant" in options else {})},
-                        ratio_mid=res["ratio_mid"], ratio_mid_ci=res["ratio_mid_ci"],
-                        ratio_at_minus_0_02=res["ratio_at_minus_0_02"], ratio_at_minus_0_02_ci=res["ratio_at_minus_0_02_ci"],
-                        blocked_fraction=c["blocked_fraction"], hfo_amplitude_median=c["hfo_amplitude_median"],
-                        n_realizations=size["n"], duration=size["duration"], compressible=_brief(c),
-                        incompressible=_brief(res["incompressible"]), hp_pressure_mismatch=res["hp_pressure_mismatch"],
-                        **({"recorded_ratio_mid": res["recorded_ratio_mid"]} if "recorded_ratio_mid" in res else {})))
+        out.append(
+            dict(
+                name=name,
+                parameters={**overrides, **({"model": options["variant"]} if "variant" in options else {})},
+                ratio_mid=res["ratio_mid"],
+                ratio_mid_ci=res["ratio_mid_ci"],
+                ratio_at_minus_0_02=res["ratio_at_minus_0_02"],
+                ratio_at_minus_0_02_ci=res["ratio_at_minus_0_02_ci"],
+                blocked_fraction=c["blocked_fraction"],
+                hfo_amplitude_median=c["hfo_amplitude_median"],
+                n_realizations=size["n"],
+                duration=size["duration"],
+                compressible=_brief(c),
+                incompressible=_brief(res["incompressible"]),
+                hp_pressure_mismatch=res["hp_pressure_mismatch"],
+                **({"recorded_ratio_mid": res["recorded_ratio_mid"]} if "recorded_ratio_mid" in res else {}),
+            )
+        )
     return out
 
 
@@ -279,8 +341,9 @@ def _recorded(overrides, options, size) -> bool:
         if not record(4.25, 9.5, overrides, "incompressible", **PILOT)[2].exists():
             return False
         overrides = operating(4.25, 9.5, overrides, size, lambda m: None)
-    return record(4.25, 9.5, overrides, options.get("variant", "compressible"), **size, rtol=options.get("rtol", 1e-6),
-                  spacing=options.get("spacing", 0.02))[2].exists()
+    return record(4.25, 9.5, overrides, options.get("variant", "compressible"), **size, rtol=options.get("rtol", 1e-6), spacing=options.get("spacing", 0.02))[
+        2
+    ].exists()
 
 
 def force_map(quick: bool, log) -> tuple[list[dict], dict]:
@@ -291,32 +354,52 @@ def force_map(quick: bool, log) -> tuple[list[dict], dict]:
         machines = {f: operating(hs, tp, {"motor.generator_damping": R_G * f}, size, log) for f in R_G_FACTORS}
         power = {f: run_cell(hs, tp, machines[f], "incompressible", **size, log=log) for f in R_G_FACTORS}
         best = max(R_G_FACTORS, key=lambda f: power[f]["mean_power"])
-        optimum[hs] = dict(generator_damping=R_G * best, force_level=power[best]["force_level"], mean_power=power[best]["mean_power"],
-                           sweep=[dict(generator_damping=R_G * f, force_level=power[f]["force_level"], mean_power=power[f]["mean_power"])
-                                  for f in R_G_FACTORS])
+        optimum[hs] = dict(
+            generator_damping=R_G * best,
+            force_level=power[best]["force_level"],
+            mean_power=power[best]["mean_power"],
+            sweep=[dict(generator_damping=R_G * f, force_level=power[f]["force_level"], mean_power=power[f]["mean_power"]) for f in R_G_FACTORS],
+        )
         for f in R_G_FACTORS:
             oils = [{"oil.bulk_modulus": beta} for beta in BULK_MODULI] + [{"oil.air_fraction": x} for x in AIR_FRACTIONS]
             for oil in oils:
                 for protocol in ("same_machine", "same_hp_pressure"):
                     res = compare(hs, tp, {**machines[f], **oil}, size, protocol=protocol, log=log)
                     c = res["compressible"]
-                    cells.append(dict(force_level=c["force_level"] / optimum[hs]["force_level"], force=c["force_level"],
-                                      generator_damping=R_G * f, bulk_modulus=oil.get("oil.bulk_modulus", 1.4e9),
-                                      air_fraction=oil.get("oil.air_fraction", 0.0), hs=hs, protocol=protocol,
-                                      ratio_mid=res["ratio_mid"], ratio_mid_ci=res["ratio_mid_ci"],
-                                      ratio_at_minus_0_02=res["ratio_at_minus_0_02"],
-                                      ratio_at_minus_0_02_ci=res["ratio_at_minus_0_02_ci"],
-                                      blocked_fraction=c["blocked_fraction"], hfo_amplitude_median=c["hfo_amplitude_median"],
-                                      hfo_cycles_per_blocked_period=c["hfo_cycles_per_blocked_period"],
-                                      dead_band_mean=c["dead_band_mean"], entry_amplitude_mean=c["entry_amplitude_mean"],
-                                      mean_power=c["mean_power"], mean_power_incompressible=res["incompressible"]["mean_power"],
-                                      hp_pressure_mismatch=res["hp_pressure_mismatch"], **mechanism(c, res["incompressible"])))
+                    cells.append(
+                        dict(
+                            force_level=c["force_level"] / optimum[hs]["force_level"],
+                            force=c["force_level"],
+                            generator_damping=R_G * f,
+                            bulk_modulus=oil.get("oil.bulk_modulus", 1.4e9),
+                            air_fraction=oil.get("oil.air_fraction", 0.0),
+                            hs=hs,
+                            protocol=protocol,
+                            ratio_mid=res["ratio_mid"],
+                            ratio_mid_ci=res["ratio_mid_ci"],
+                            ratio_at_minus_0_02=res["ratio_at_minus_0_02"],
+                            ratio_at_minus_0_02_ci=res["ratio_at_minus_0_02_ci"],
+                            blocked_fraction=c["blocked_fraction"],
+                            hfo_amplitude_median=c["hfo_amplitude_median"],
+                            hfo_cycles_per_blocked_period=c["hfo_cycles_per_blocked_period"],
+                            dead_band_mean=c["dead_band_mean"],
+                            entry_amplitude_mean=c["entry_amplitude_mean"],
+                            mean_power=c["mean_power"],
+                            mean_power_incompressible=res["incompressible"]["mean_power"],
+                            hp_pressure_mismatch=res["hp_pressure_mismatch"],
+                            **mechanism(c, res["incompressible"]),
+                        )
+                    )
     return cells, optimum
 
 
 SIZE_LENGTHS = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
-SIZE_MACHINES = (("reference force (R_g = 20 at L = 2.5 m)", 1.0, 1.4e9), ("heavy PTO (R_g = 160 at L = 2.5 m)", 8.0, 1.4e9),
-                 ("heavy PTO, beta = 0.7e9", 8.0, 0.7e9), ("the paper preset (R_g = 189 at L = 2.5 m, 1.0 GPa)", "paper", None))
+SIZE_MACHINES = (
+    ("reference force (R_g = 20 at L = 2.5 m)", 1.0, 1.4e9),
+    ("heavy PTO (R_g = 160 at L = 2.5 m)", 8.0, 1.4e9),
+    ("heavy PTO, beta = 0.7e9", 8.0, 0.7e9),
+    ("the paper preset (R_g = 189 at L = 2.5 m, 1.0 GPa)", "paper", None),
+)
 
 
 def size_sweep(log) -> list[dict]:
@@ -337,9 +420,14 @@ def size_sweep(log) -> list[dict]:
             base = operating(4.25, 9.5, {"motor.generator_damping": R_G * factor}, FULL, log)
         for length in SIZE_LENGTHS:
             r = length / 2.5  # A_p,ref / A_p at the reference volume
-            overrides = {"cylinder.half_length": length, "end_stop.x_end": length - 0.5, "oil.bulk_modulus": beta,
-                         "motor.generator_damping": base["motor.generator_damping"] * r * r,
-                         "hp.initial_pressure": base["hp.initial_pressure"] * r, "hp.precharge_pressure": base["hp.precharge_pressure"] * r}
+            overrides = {
+                "cylinder.half_length": length,
+                "end_stop.x_end": length - 0.5,
+                "oil.bulk_modulus": beta,
+                "motor.generator_damping": base["motor.generator_damping"] * r * r,
+                "hp.initial_pressure": base["hp.initial_pressure"] * r,
+                "hp.precharge_pressure": base["hp.precharge_pressure"] * r,
+            }
             row = dict(machine=label, half_length=length, bulk_modulus=beta)
             for model in ("compressible", "incompressible"):
                 rec = run_cell(4.25, 9.5, overrides, model, **FULL, log=log)
@@ -369,15 +457,21 @@ def level_check(out_dir: Path | None, log) -> list[dict]:
         c = run_cell(4.25, 9.5, machine, "compressible", **FULL, seed=100, log=log)
         i = run_cell(4.25, 9.5, machine, "incompressible", **FULL, seed=100, log=log)
         levels = np.asarray(c["levels"])
-        predicted = blocked.predicted_crossing_rate(np.asarray(c["blocked_entry_rate"]), float(levels[1] - levels[0]),
-                                                    c["hfo_amplitude_mean"], c["hfo_cycles_per_blocked_period"])
+        predicted = blocked.predicted_crossing_rate(
+            np.asarray(c["blocked_entry_rate"]), float(levels[1] - levels[0]), c["hfo_amplitude_mean"], c["hfo_cycles_per_blocked_period"]
+        )
         measured = np.asarray(c["blocked_crossing_rate"])
         excess = np.asarray(c["crossing_rate"]) - np.asarray(i["crossing_rate"])
         band = np.abs(levels) <= 1.5
-        rows.append(dict(generator_damping=R_G * factor, force=c["force_level"],
-                         predicted_over_measured=float(predicted[band].sum() / measured[band].sum()),
-                         correlation=float(np.corrcoef(predicted[band], measured[band])[0, 1]),
-                         blocked_share_of_excess=float(measured[band].sum() / excess[band].sum())))
+        rows.append(
+            dict(
+                generator_damping=R_G * factor,
+                force=c["force_level"],
+                predicted_over_measured=float(predicted[band].sum() / measured[band].sum()),
+                correlation=float(np.corrcoef(predicted[band], measured[band])[0, 1]),
+                blocked_share_of_excess=float(measured[band].sum() / excess[band].sum()),
+            )
+        )
         panels.append((factor, levels, measured, predicted, excess))
     if out_dir is not None:
         import matplotlib
@@ -430,10 +524,10 @@ def plot_map(cells: list[dict], optimum: dict, out: Path) -> list[Path]:
             ax.plot(0.0, 1.4, "mX", ms=12, mec="k", label=f"paper's stated machine (F_m,opt, 1.4 GPa); paper: {PAPER_RATIO:.2f}")
             for c in (c for c in cells if c["hs"] == hs and c["protocol"] == protocol and c["air_fraction"] > 0):
                 yy = 0.3 if c["air_fraction"] < 0.005 else 0.15
-                ax.scatter(np.log10(c["force_level"]), yy, c=[c["ratio_mid"]], cmap="RdBu_r", vmin=levels[0], vmax=levels[-1],
-                           s=70, marker="s", edgecolors="k")
-                ax.annotate(f"{c['ratio_mid']:.2f}", (np.log10(c["force_level"]), yy), fontsize=7, ha="center", va="bottom",
-                            xytext=(0, 5), textcoords="offset points")
+                ax.scatter(np.log10(c["force_level"]), yy, c=[c["ratio_mid"]], cmap="RdBu_r", vmin=levels[0], vmax=levels[-1], s=70, marker="s", edgecolors="k")
+                ax.annotate(
+                    f"{c['ratio_mid']:.2f}", (np.log10(c["force_level"]), yy), fontsize=7, ha="center", va="bottom", xytext=(0, 5), textcoords="offset points"
+                )
             ax.axhline(0.42, color="0.5", lw=0.6)
             ax.set_xlim(x.min() - 0.05, x.max() + 0.05)
             ax.set(xlabel="log10 (F_m / F_m,opt)", title=f"Hs = {hs} m, {protocol.replace('_', ' ')}")
@@ -462,10 +556,21 @@ def worst_on_grid(cells: list[dict], optimum: dict) -> list[dict]:
             ok = [c for c in cells if c["hs"] == hs and c["protocol"] == "same_machine" and c["mean_power"] >= frac * opt["mean_power"]]
             if ok:
                 c = max(ok, key=lambda c: c["ratio_mid"])
-                rows.append(dict(hs=hs, power_fraction=frac, ratio_mid=c["ratio_mid"], ratio_mid_ci=c["ratio_mid_ci"],
-                                 ratio_at_minus_0_02=c["ratio_at_minus_0_02"], ratio_at_minus_0_02_ci=c["ratio_at_minus_0_02_ci"],
-                                 generator_damping=c["generator_damping"], bulk_modulus=c["bulk_modulus"], air_fraction=c["air_fraction"],
-                                 force_level=c["force_level"], mean_power=c["mean_power"] / opt["mean_power"]))
+                rows.append(
+                    dict(
+                        hs=hs,
+                        power_fraction=frac,
+                        ratio_mid=c["ratio_mid"],
+                        ratio_mid_ci=c["ratio_mid_ci"],
+                        ratio_at_minus_0_02=c["ratio_at_minus_0_02"],
+                        ratio_at_minus_0_02_ci=c["ratio_at_minus_0_02_ci"],
+                        generator_damping=c["generator_damping"],
+                        bulk_modulus=c["bulk_modulus"],
+                        air_fraction=c["air_fraction"],
+                        force_level=c["force_level"],
+                        mean_power=c["mean_power"] / opt["mean_power"],
+                    )
+                )
     return rows
 
 
@@ -473,13 +578,17 @@ def markdown(out: dict) -> str:
     """The tables docs/hfo.md shows, from a study's results."""
     lines = []
     if "hypotheses" in out:
-        lines += ["| factor | ratio over \\|X\\| <= 0.3 m | ratio at X = -0.02 m | blocked | HFO amplitude | cycles / period | dead band |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += [
+            "| factor | ratio over \\|X\\| <= 0.3 m | ratio at X = -0.02 m | blocked | HFO amplitude | cycles / period | dead band |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for h in out["hypotheses"]:
             c = h["compressible"]
-            lines.append(f"| {h['name']} | {h['ratio_mid']:.3f} +- {h['ratio_mid_ci']:.3f} | {h['ratio_at_minus_0_02']:.3f} +- "
-                         f"{h['ratio_at_minus_0_02_ci']:.3f} | {h['blocked_fraction']:.2f} | {1e3 * h['hfo_amplitude_median']:.1f} mm | "
-                         f"{c['hfo_cycles_per_blocked_period']:.2f} | {1e3 * c['dead_band_mean']:.0f} mm |")
+            lines.append(
+                f"| {h['name']} | {h['ratio_mid']:.3f} +- {h['ratio_mid_ci']:.3f} | {h['ratio_at_minus_0_02']:.3f} +- "
+                f"{h['ratio_at_minus_0_02_ci']:.3f} | {h['blocked_fraction']:.2f} | {1e3 * h['hfo_amplitude_median']:.1f} mm | "
+                f"{c['hfo_cycles_per_blocked_period']:.2f} | {1e3 * c['dead_band_mean']:.0f} mm |"
+            )
         lines.append("")
     if "map" in out:
         for hs in sorted({c["hs"] for c in out["map"]}, reverse=True):
@@ -487,42 +596,66 @@ def markdown(out: dict) -> str:
                 rows = [c for c in out["map"] if c["hs"] == hs and c["protocol"] == protocol]
                 oils = sorted({(c["air_fraction"], c["bulk_modulus"]) for c in rows}, key=lambda o: (o[0] > 0, o[1], o[0]))
                 head = [f"air {100 * a:g} %" if a > 0 else f"beta {b / 1e9:.1f} GPa" for a, b in oils]
-                lines += [f"Hs = {hs} m, {protocol.replace('_', ' ')}: mid-stroke ratio (95 % half-width)", "",
-                          "| R_g | F_m / F_m,opt | blocked | " + " | ".join(head) + " |", "|---" * (3 + len(head)) + "|"]
+                lines += [
+                    f"Hs = {hs} m, {protocol.replace('_', ' ')}: mid-stroke ratio (95 % half-width)",
+                    "",
+                    "| R_g | F_m / F_m,opt | blocked | " + " | ".join(head) + " |",
+                    "|---" * (3 + len(head)) + "|",
+                ]
                 for rg in sorted({c["generator_damping"] for c in rows}):
                     cells = {(c["air_fraction"], c["bulk_modulus"]): c for c in rows if c["generator_damping"] == rg}
                     ref = cells.get((0.0, 1.4e9), next(iter(cells.values())))
                     vals = [f"{cells[o]['ratio_mid']:.2f} +- {cells[o]['ratio_mid_ci']:.2f}" if o in cells else "" for o in oils]
                     lines.append(f"| {rg:g} | {ref['force_level']:.2f} | {ref['blocked_fraction']:.2f} | " + " | ".join(vals) + " |")
                 lines.append("")
-        lines += ["Mechanism, Hs = 4.25 m, beta = 1.4 GPa, same machine (means over \\|X\\| <= 0.3 m):", "",
-                  "| F_m / F_m,opt | chi = 2 A_entry / D | cycles / period | kappa in blocked periods [1/s], measured | predicted | "
-                  "kappa, incompressible [1/s] | kappa excess [1/s] | sealed pressure ratio | wear ratio |", "|---|---|---|---|---|---|---|---|---|"]
-        for c in sorted((c for c in out["map"] if c["hs"] == 4.25 and c["protocol"] == "same_machine" and c["bulk_modulus"] == 1.4e9
-                         and c["air_fraction"] == 0 and "clipping" in c), key=lambda c: c["force_level"]):
+        lines += [
+            "Mechanism, Hs = 4.25 m, beta = 1.4 GPa, same machine (means over \\|X\\| <= 0.3 m):",
+            "",
+            "| F_m / F_m,opt | chi = 2 A_entry / D | cycles / period | kappa in blocked periods [1/s], measured | predicted | "
+            "kappa, incompressible [1/s] | kappa excess [1/s] | sealed pressure ratio | wear ratio |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for c in sorted(
+            (
+                c
+                for c in out["map"]
+                if c["hs"] == 4.25 and c["protocol"] == "same_machine" and c["bulk_modulus"] == 1.4e9 and c["air_fraction"] == 0 and "clipping" in c
+            ),
+            key=lambda c: c["force_level"],
+        ):
             excess = c["crossing_rate_mid"] - c["crossing_rate_mid_incompressible"]
-            lines.append(f"| {c['force_level']:.2f} | {c['clipping']:.2f} | {c['hfo_cycles_per_blocked_period']:.2f} | "
-                         f"{c['blocked_crossing_rate_mid']:.4f} | {c['predicted_blocked_crossing_rate_mid']:.4f} | "
-                         f"{c['crossing_rate_mid_incompressible']:.4f} | {excess:+.4f} | "
-                         f"{c['sealed_pressure_ratio_mid']:.3f} | {c['ratio_mid']:.3f} |")
+            lines.append(
+                f"| {c['force_level']:.2f} | {c['clipping']:.2f} | {c['hfo_cycles_per_blocked_period']:.2f} | "
+                f"{c['blocked_crossing_rate_mid']:.4f} | {c['predicted_blocked_crossing_rate_mid']:.4f} | "
+                f"{c['crossing_rate_mid_incompressible']:.4f} | {excess:+.4f} | "
+                f"{c['sealed_pressure_ratio_mid']:.3f} | {c['ratio_mid']:.3f} |"
+            )
         lines.append("")
     if "worst_on_grid" in out:
-        lines += ["| Hs [m] | power at least | largest ratio over \\|X\\| <= 0.3 m | at X = -0.02 m | R_g | oil | F_m / F_m,opt | its power |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "| Hs [m] | power at least | largest ratio over \\|X\\| <= 0.3 m | at X = -0.02 m | R_g | oil | F_m / F_m,opt | its power |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for r in out["worst_on_grid"]:
             oil = f"{r['bulk_modulus'] / 1e9:.1f} GPa" + (f" + {100 * r['air_fraction']:g} % air" if r["air_fraction"] else "")
-            lines.append(f"| {r['hs']:g} | {r['power_fraction']:.0%} of P_opt | {r['ratio_mid']:.2f} +- {r['ratio_mid_ci']:.2f} | "
-                         f"{r['ratio_at_minus_0_02']:.2f} +- {r['ratio_at_minus_0_02_ci']:.2f} | {r['generator_damping']:g} | {oil} | "
-                         f"{r['force_level']:.2f} | {r['mean_power']:.2f} P_opt |")
+            lines.append(
+                f"| {r['hs']:g} | {r['power_fraction']:.0%} of P_opt | {r['ratio_mid']:.2f} +- {r['ratio_mid_ci']:.2f} | "
+                f"{r['ratio_at_minus_0_02']:.2f} +- {r['ratio_at_minus_0_02_ci']:.2f} | {r['generator_damping']:g} | {oil} | "
+                f"{r['force_level']:.2f} | {r['mean_power']:.2f} P_opt |"
+            )
         lines.append("")
     if "size" in out:
-        lines += ["| machine | L [m] | peak bore wear, compressible [1e-14 m/s] | incompressible | mid-stroke, compressible | incompressible |",
-                  "|---|---|---|---|---|---|"]
+        lines += [
+            "| machine | L [m] | peak bore wear, compressible [1e-14 m/s] | incompressible | mid-stroke, compressible | incompressible |",
+            "|---|---|---|---|---|---|",
+        ]
         for r in out["size"]:
-            lines.append(f"| {r['machine']} | {r['half_length']:g} | {1e14 * r['peak_compressible']:.3f} +- {1e14 * r['peak_compressible_ci']:.3f} | "
-                         f"{1e14 * r['peak_incompressible']:.3f} +- {1e14 * r['peak_incompressible_ci']:.3f} | "
-                         f"{1e14 * r['mid_compressible']:.3f} +- {1e14 * r['mid_compressible_ci']:.3f} | "
-                         f"{1e14 * r['mid_incompressible']:.3f} +- {1e14 * r['mid_incompressible_ci']:.3f} |")
+            lines.append(
+                f"| {r['machine']} | {r['half_length']:g} | {1e14 * r['peak_compressible']:.3f} +- {1e14 * r['peak_compressible_ci']:.3f} | "
+                f"{1e14 * r['peak_incompressible']:.3f} +- {1e14 * r['peak_incompressible_ci']:.3f} | "
+                f"{1e14 * r['mid_compressible']:.3f} +- {1e14 * r['mid_compressible_ci']:.3f} | "
+                f"{1e14 * r['mid_incompressible']:.3f} +- {1e14 * r['mid_incompressible_ci']:.3f} |"
+            )
     return "\n".join(lines)
 
 
@@ -537,30 +670,48 @@ def fitted_results() -> tuple[dict | None, dict | None]:
         chk = r["check"]
         from paper_fit import TARGETS, k_min
 
-        ours = {"bore_wear_at_minus_0_02": chk["bore_wear_at_minus_0_02"],
-                "bore_wear_at_minus_0_02_incompressible": chk["bore_wear_at_minus_0_02_incompressible"],
-                "table1_k_min": k_min(r["parameters"]["oil.bulk_modulus"])}
-        fit = dict(parameters={**r["parameters"], "hp.precharge_pressure": r["accumulator"]["precharge_pressure"],
-                               "hp.initial_pressure": r["accumulator"]["initial_pressure"]},
-                   targets=[dict(name=k, paper=TARGETS[k][0], wecjax=ours[k], unit=TARGETS[k][1], source=TARGETS[k][2]) for k in TARGETS],
-                   check=chk, preset="paper")
+        ours = {
+            "bore_wear_at_minus_0_02": chk["bore_wear_at_minus_0_02"],
+            "bore_wear_at_minus_0_02_incompressible": chk["bore_wear_at_minus_0_02_incompressible"],
+            "table1_k_min": k_min(r["parameters"]["oil.bulk_modulus"]),
+        }
+        fit = dict(
+            parameters={
+                **r["parameters"],
+                "hp.precharge_pressure": r["accumulator"]["precharge_pressure"],
+                "hp.initial_pressure": r["accumulator"]["initial_pressure"],
+            },
+            targets=[dict(name=k, paper=TARGETS[k][0], wecjax=ours[k], unit=TARGETS[k][1], source=TARGETS[k][2]) for k in TARGETS],
+            check=chk,
+            preset="paper",
+        )
         if (base / "figures.json").exists():  # the preset against the paper's other figures (ranges read off them)
             fig = json.loads((base / "figures.json").read_text())
             heavy, light = fig["hs_4.25"], fig["hs_1.5"]
             fit["targets"] += [
                 dict(name="max_abs_x", paper=[0.0, 2.5], wecjax=heavy["max_abs_x_median"], unit="m", source="Fig. 7"),
-                dict(name="crossing_rate_over_abs_x_le_1_5", paper=[0.05, 0.2], wecjax=heavy["crossing_rate_range"], unit="1/s",
-                     source="Fig. 14"),
-                dict(name="mean_sealed_pressure_hs_1_5", paper=[5e6, 10e6], wecjax=light["mean_sealed_pressure"], unit="Pa",
-                     source="Fig. 17, L = 2.5 m"),
-                dict(name="velocity_zero_crossing_rate_hs_1_5", paper=[0.5, 2.0], wecjax=light["velocity_zero_crossing_rate"], unit="1/s",
-                     source="Fig. 17, L = 2.5 m")]
+                dict(name="crossing_rate_over_abs_x_le_1_5", paper=[0.05, 0.2], wecjax=heavy["crossing_rate_range"], unit="1/s", source="Fig. 14"),
+                dict(name="mean_sealed_pressure_hs_1_5", paper=[5e6, 10e6], wecjax=light["mean_sealed_pressure"], unit="Pa", source="Fig. 17, L = 2.5 m"),
+                dict(
+                    name="velocity_zero_crossing_rate_hs_1_5",
+                    paper=[0.5, 2.0],
+                    wecjax=light["velocity_zero_crossing_rate"],
+                    unit="1/s",
+                    source="Fig. 17, L = 2.5 m",
+                ),
+            ]
     if (base / "worst.json").exists():
         r = json.loads((base / "worst.json").read_text())
         chk = r["check"]
-        worst = dict(parameters=r["parameters"], ratio_mid=chk["ratio_mid"], ratio_mid_ci=chk["ratio_mid_ci"],
-                     ratio_at_minus_0_02=chk["ratio_at_minus_0_02"], ratio_at_minus_0_02_ci=chk["ratio_at_minus_0_02_ci"],
-                     mean_power=chk["mean_power"], power_floor=r["power_fraction"] * r["power_optimum"])
+        worst = dict(
+            parameters=r["parameters"],
+            ratio_mid=chk["ratio_mid"],
+            ratio_mid_ci=chk["ratio_mid_ci"],
+            ratio_at_minus_0_02=chk["ratio_at_minus_0_02"],
+            ratio_at_minus_0_02_ci=chk["ratio_at_minus_0_02_ci"],
+            mean_power=chk["mean_power"],
+            power_floor=r["power_fraction"] * r["power_optimum"],
+        )
     return fit, worst
 
 
@@ -593,9 +744,11 @@ def main(argv=None):
         print(markdown(out))
     else:
         for h in out.get("hypotheses", []):
-            print(f"{h['name']:<34s} ratio mid {h['ratio_mid']:.3f} +- {h['ratio_mid_ci']:.3f}, at -0.02 m "
-                  f"{h['ratio_at_minus_0_02']:.3f} +- {h['ratio_at_minus_0_02_ci']:.3f}; blocked {h['blocked_fraction']:.2f}, "
-                  f"HFO {1e3 * h['hfo_amplitude_median']:.1f} mm")
+            print(
+                f"{h['name']:<34s} ratio mid {h['ratio_mid']:.3f} +- {h['ratio_mid_ci']:.3f}, at -0.02 m "
+                f"{h['ratio_at_minus_0_02']:.3f} +- {h['ratio_at_minus_0_02_ci']:.3f}; blocked {h['blocked_fraction']:.2f}, "
+                f"HFO {1e3 * h['hfo_amplitude_median']:.1f} mm"
+            )
     return out
 
 

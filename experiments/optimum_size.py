@@ -42,10 +42,13 @@ def sweep(args, out):
         r = ensemble(params, args.hs, realizations=args.realizations, duration=args.duration, t_start=args.duration / 3)
         k = int(np.argmax(r["bore_wear_rate"]))
         rows.append((length, r["bore_wear_rate"][k], r["bore_wear_rate_ci"][k], r["ring_wear_rate"], r["ring_wear_rate_ci"], r["mean_power"]))
-        print(f"L = {length:.2f} m (A_p x {1 / ratio:.2f}): bore wear peak {r['bore_wear_rate'][k]:.4g} +- {r['bore_wear_rate_ci'][k]:.2g} m/s "
-              f"at X = {r['levels'][k]:+.2f} m, ring {r['ring_wear_rate']:.4g} m/s, power {r['mean_power'] / 1e3:.1f} kW, "
-              f"velocity reversals {r['velocity_zero_crossing_rate']:.2f} 1/s, mean pressure {r['mean_cylinder_pressure'] / 1e6:.1f} MPa"
-              + (f", {r['n_failed']} failed" if r["n_failed"] else ""), flush=True)
+        print(
+            f"L = {length:.2f} m (A_p x {1 / ratio:.2f}): bore wear peak {r['bore_wear_rate'][k]:.4g} +- {r['bore_wear_rate_ci'][k]:.2g} m/s "
+            f"at X = {r['levels'][k]:+.2f} m, ring {r['ring_wear_rate']:.4g} m/s, power {r['mean_power'] / 1e3:.1f} kW, "
+            f"velocity reversals {r['velocity_zero_crossing_rate']:.2f} 1/s, mean pressure {r['mean_cylinder_pressure'] / 1e6:.1f} MPa"
+            + (f", {r['n_failed']} failed" if r["n_failed"] else ""),
+            flush=True,
+        )
     a = np.array(rows)
     best = int(np.argmin(a[:, 1]))
     interior = 0 < best < len(rows) - 1
@@ -69,21 +72,32 @@ def descent(args, out):
     probe = dz.WearObjective(sea_states=(sea,), weights=(1.0,), levels=levels, settings=settings)
     _, ref = eqx.filter_jit(lambda d: dz.evaluate(d, keys, probe, base))(start)
     p_ref = float(ref["mean_power"])
-    obj = dz.WearObjective(sea_states=(sea,), weights=(1.0,), levels=levels, settings=settings, ring_weight=0.0,
-                           power_target=args.power_fraction * p_ref, power_scale=0.02 * p_ref,
-                           bore_ref=float(ref["bore_wear_peak"]))
-    print(f"{name}: reference {float(start.physical()[name]):.4g}; {args.realizations} realizations x {args.duration:g} s "
-          f"(statistics from {args.t_start:g} s), Hs = {args.hs} m; power target {obj.power_target / 1e3:.1f} kW "
-          f"({args.power_fraction:.0%} of the reference {p_ref / 1e3:.1f} kW)", flush=True)
+    obj = dz.WearObjective(
+        sea_states=(sea,),
+        weights=(1.0,),
+        levels=levels,
+        settings=settings,
+        ring_weight=0.0,
+        power_target=args.power_fraction * p_ref,
+        power_scale=0.02 * p_ref,
+        bore_ref=float(ref["bore_wear_peak"]),
+    )
+    print(
+        f"{name}: reference {float(start.physical()[name]):.4g}; {args.realizations} realizations x {args.duration:g} s "
+        f"(statistics from {args.t_start:g} s), Hs = {args.hs} m; power target {obj.power_target / 1e3:.1f} kW "
+        f"({args.power_fraction:.0%} of the reference {p_ref / 1e3:.1f} kW)",
+        flush=True,
+    )
 
     def progress(r):
-        print(f"  descent {r['iteration']:3d}: {name} = {r['design'][name]:.4f}, J = {r['objective']:.4f}, "
-              f"soft bore peak {r['bore_wear_peak']:.4g} m/s, power {r['mean_power'] / 1e3:.1f} kW"
-              + (f", {r['failed']} failed" if r["failed"] else ""), flush=True)
+        print(
+            f"  descent {r['iteration']:3d}: {name} = {r['design'][name]:.4f}, J = {r['objective']:.4f}, "
+            f"soft bore peak {r['bore_wear_peak']:.4g} m/s, power {r['mean_power'] / 1e3:.1f} kW" + (f", {r['failed']} failed" if r["failed"] else ""),
+            flush=True,
+        )
 
     if args.centre is None:
-        best, history = dz.optimise(base, obj, keys, iterations=args.iterations, learning_rate=args.learning_rate,
-                                    start=start, progress=progress)
+        best, history = dz.optimise(base, obj, keys, iterations=args.iterations, learning_rate=args.learning_rate, start=start, progress=progress)
         x_gd = float(best.physical()[name])
     else:  # grid only, around a given value (e.g. a finer look at an earlier descent's answer)
         history, x_gd = [], float(args.centre)
@@ -95,19 +109,27 @@ def descent(args, out):
     for x in grid:
         j, aux = f(dz.Design.from_physical({name: x}, keep="force"))
         values.append((float(j), float(aux["bore_wear_peak"]), float(aux["mean_power"])))
-        print(f"  grid {name} = {x:.4f}: J = {values[-1][0]:.4f}, soft bore peak {values[-1][1]:.4g} m/s, power {values[-1][2] / 1e3:.1f} kW"
-              + (f", {int(aux['failed'])} failed" if int(aux["failed"]) else ""), flush=True)
+        print(
+            f"  grid {name} = {x:.4f}: J = {values[-1][0]:.4f}, soft bore peak {values[-1][1]:.4g} m/s, power {values[-1][2] / 1e3:.1f} kW"
+            + (f", {int(aux['failed'])} failed" if int(aux["failed"]) else ""),
+            flush=True,
+        )
     jv = np.array([v[0] for v in values])
     pw = np.array([v[2] for v in values])
     k = int(np.argmin(jv))
     spacing = float(grid[1] - grid[0])
     where = "interior" if 0 < k < len(grid) - 1 else "at the end of the grid"
-    print(f"{name}: {'gradient descent' if history else 'centre'} {x_gd:.4f}; lowest J on the grid at {grid[k]:.4f} ({where}; "
-          f"grid spacing {spacing:.3g}); difference {x_gd - grid[k]:+.4f} = {(x_gd - grid[k]) / spacing:+.2f} grid spacings")
+    print(
+        f"{name}: {'gradient descent' if history else 'centre'} {x_gd:.4f}; lowest J on the grid at {grid[k]:.4f} ({where}; "
+        f"grid spacing {spacing:.3g}); difference {x_gd - grid[k]:+.4f} = {(x_gd - grid[k]) / spacing:+.2f} grid spacings"
+    )
     # Where the power constraint binds (linear interpolation of the grid's power): with the
     # wear monotone in the variable, the constrained optimum sits there.
-    cross = [float(grid[i] + (obj.power_target - pw[i]) * (grid[i + 1] - grid[i]) / (pw[i + 1] - pw[i]))
-             for i in range(len(grid) - 1) if (pw[i] - obj.power_target) * (pw[i + 1] - obj.power_target) < 0]
+    cross = [
+        float(grid[i] + (obj.power_target - pw[i]) * (grid[i + 1] - grid[i]) / (pw[i + 1] - pw[i]))
+        for i in range(len(grid) - 1)
+        if (pw[i] - obj.power_target) * (pw[i + 1] - obj.power_target) < 0
+    ]
     if cross:
         print(f"{name}: mean power crosses the target at {', '.join(f'{c:.4f}' for c in cross)} (grid interpolation)")
     if history:
@@ -119,7 +141,9 @@ def descent(args, out):
     xs = [h["design"][name] for h in history]
     ax[0].plot(xs, [h["objective"] for h in history], "x--", color="C3", label="gradient-descent iterates")
     ax[0].axvline(grid[k], color="C0", lw=0.8, ls=":")
-    ax[0].set(xlabel=f"{name} [{dz.DESIGN_BOUNDS[name][2]}] (constant machinery force)", ylabel="J", yscale="log", title="power-constrained bore-wear objective")
+    ax[0].set(
+        xlabel=f"{name} [{dz.DESIGN_BOUNDS[name][2]}] (constant machinery force)", ylabel="J", yscale="log", title="power-constrained bore-wear objective"
+    )
     ax[0].legend()
     ax[1].plot(grid, [v[1] for v in values], "o-", color="C1")
     ax[1].set(xlabel=name, ylabel="soft bore-wear peak [m/s]")

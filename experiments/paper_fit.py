@@ -70,12 +70,13 @@ RECORDS = Path(__file__).resolve().parent / "records" / "paper_fit"
 SEA = (4.25, 9.5)
 # name: (lower, upper, unit); the fit's two, then the worst case's design parameters (wecjax.design.DESIGN_BOUNDS')
 FIT_BOUNDS = {"motor.generator_damping": (5.0, 640.0, "N m s/rad"), "oil.bulk_modulus": (0.5e9, 1.8e9, "Pa")}
-WORST_BOUNDS = {**FIT_BOUNDS, "valve.diameter": (0.02, 0.1, "m"), "hp.gas_volume": (0.5, 10.0, "m^3"),
-                "cylinder.area_ratio": (0.5, 0.95, "-")}
+WORST_BOUNDS = {**FIT_BOUNDS, "valve.diameter": (0.02, 0.1, "m"), "hp.gas_volume": (0.5, 10.0, "m^3"), "cylinder.area_ratio": (0.5, 0.95, "-")}
 RIGID_IGNORES = ("oil.bulk_modulus",)  # the incompressible model does not read it
-TARGETS = {"bore_wear_at_minus_0_02": (1.58e-14, "m/s", "Fig. 15, compressible"),
-           "bore_wear_at_minus_0_02_incompressible": (1.07e-14, "m/s", "Fig. 15, incompressible"),
-           "table1_k_min": (1.4002e7, "N/m", "Table 1, L = 2.5 m")}
+TARGETS = {
+    "bore_wear_at_minus_0_02": (1.58e-14, "m/s", "Fig. 15, compressible"),
+    "bore_wear_at_minus_0_02_incompressible": (1.07e-14, "m/s", "Fig. 15, incompressible"),
+    "table1_k_min": (1.4002e7, "N/m", "Table 1, L = 2.5 m"),
+}
 FIT_START = {"motor.generator_damping": 160.0, "oil.bulk_modulus": 1.0e9}
 SIZE = dict(n=16, duration=1500.0, t_start=500.0)  # the fit's ensemble and the check's (another seed)
 LEVELS = np.round(np.arange(-15, 16) * 0.02, 10)  # |X| <= 0.3 m every 0.02 m, X = -0.02 among them
@@ -86,8 +87,7 @@ POWER_OPTIMUM = 188e3  # [W], the power-optimal machine at Hs = 4.25 m (hfo_stud
 POWER_FRACTION = 0.7
 # The worst case starts feasible, from the map's worst cell at 70 % of the optimum power (R_g = 80,
 # 0.5 GPa; beta from 0.7 GPa, inside the bounds), the rest at the reference's values.
-WORST_START = {"motor.generator_damping": 80.0, "oil.bulk_modulus": 0.7e9, "valve.diameter": 0.05, "hp.gas_volume": 3.0,
-               "cylinder.area_ratio": 0.75}
+WORST_START = {"motor.generator_damping": 80.0, "oil.bulk_modulus": 0.7e9, "valve.diameter": 0.05, "hp.gas_volume": 3.0, "cylinder.area_ratio": 0.75}
 
 
 class Problem:
@@ -134,11 +134,9 @@ class Problem:
         return p
 
     def _stats(self, params, model, solver):
-        sums = mc.sharded_ensemble_statistics(params, self.sea, self.keys, jnp.asarray(LEVELS), model=model, settings=self.settings,
-                                              solver=solver)
+        sums = mc.sharded_ensemble_statistics(params, self.sea, self.keys, jnp.asarray(LEVELS), model=model, settings=self.settings, solver=solver)
         bore = jnp.mean(wear.bore_wear_rate(sums.soft_pressure_at_crossings, sums.time[:, None], wear.WearParameters()), axis=0)
-        return dict(bore=bore, power=jnp.mean(sums.energy / sums.time), hp=jnp.mean(sums.hp_pressure / sums.time),
-                    failed=jnp.sum(sums.result != 0))
+        return dict(bore=bore, power=jnp.mean(sums.energy / sums.time), hp=jnp.mean(sums.hp_pressure / sums.time), failed=jnp.sum(sums.result != 0))
 
     def _compressible(self, u, state, floor, what):
         out = self._stats(self.machine(self.values(u), state), wecjax.Compressible(), self.reverse)
@@ -179,8 +177,9 @@ class Problem:
 def k_min(beta: float) -> float:
     """Table 1's K_min [N/m] at L = 2.5 m for bulk modulus ``beta`` (eqs. 23-25)."""
     p = reference_config()
-    return stiffness_table((2.5,), float(p.cylinder.volume), float(p.cylinder.area_ratio), beta,
-                           float(p.body.mass + p.body.added_mass_inf), float(p.body.hydrostatic_stiffness))[0]["K_min"]
+    return stiffness_table(
+        (2.5,), float(p.cylinder.volume), float(p.cylinder.area_ratio), beta, float(p.body.mass + p.body.added_mass_inf), float(p.body.hydrostatic_stiffness)
+    )[0]["K_min"]
 
 
 def accumulator(r_g: float, log) -> dict:
@@ -206,30 +205,47 @@ def fit(iterations: int, learning_rate: float, log, size: dict = SIZE) -> dict:
         lw_i = math.log(rigid["bore"][AT])
         g_i = prob.rigid_gradient(u, sides, lambda s: s["bore"][AT])
         beta = float(prob.values(u)["oil.bulk_modulus"])
-        r = np.array([lw_c - math.log(TARGETS["bore_wear_at_minus_0_02"][0]),
-                      lw_i - math.log(TARGETS["bore_wear_at_minus_0_02_incompressible"][0]),
-                      math.log(k_min(beta) / TARGETS["table1_k_min"][0])])
+        r = np.array(
+            [
+                lw_c - math.log(TARGETS["bore_wear_at_minus_0_02"][0]),
+                lw_i - math.log(TARGETS["bore_wear_at_minus_0_02_incompressible"][0]),
+                math.log(k_min(beta) / TARGETS["table1_k_min"][0]),
+            ]
+        )
         g_k = np.zeros(2)
         g_k[1] = prob.dlogp_du(u)[1]  # K_min is linear in beta
         jac = np.stack([g_c, g_i, g_k])
         grad = 2.0 * jac.T @ r
-        rec = dict(iteration=it, objective=float(r @ r), residuals=r.tolist(),
-                   values={k: float(v) for k, v in prob.values(u).items()},
-                   bore_wear_at_minus_0_02=math.exp(lw_c), bore_wear_at_minus_0_02_incompressible=math.exp(lw_i),
-                   mean_power=float(c["power"]), mean_hp_pressure=float(c["hp"]), failed=int(c["failed"]) + int(rigid["failed"]),
-                   seconds=time.perf_counter() - t0)
+        rec = dict(
+            iteration=it,
+            objective=float(r @ r),
+            residuals=r.tolist(),
+            values={k: float(v) for k, v in prob.values(u).items()},
+            bore_wear_at_minus_0_02=math.exp(lw_c),
+            bore_wear_at_minus_0_02_incompressible=math.exp(lw_i),
+            mean_power=float(c["power"]),
+            mean_hp_pressure=float(c["hp"]),
+            failed=int(c["failed"]) + int(rigid["failed"]),
+            seconds=time.perf_counter() - t0,
+        )
         history.append(rec)
-        log(f"fit {it:2d}: J {rec['objective']:.4f} residuals {np.round(r, 4).tolist()} R_g {rec['values']['motor.generator_damping']:.1f} "
+        log(
+            f"fit {it:2d}: J {rec['objective']:.4f} residuals {np.round(r, 4).tolist()} R_g {rec['values']['motor.generator_damping']:.1f} "
             f"beta {beta:.3g} wear {rec['bore_wear_at_minus_0_02']:.3g}/{rec['bore_wear_at_minus_0_02_incompressible']:.3g} "
-            f"P {rec['mean_power'] / 1e3:.0f} kW HP {rec['mean_hp_pressure'] / 1e6:.1f} MPa ({rec['seconds']:.0f} s)")
+            f"P {rec['mean_power'] / 1e3:.0f} kW HP {rec['mean_hp_pressure'] / 1e6:.1f} MPa ({rec['seconds']:.0f} s)"
+        )
         if it == iterations:
             break
         updates, opt_state = opt.update(jnp.asarray(grad), opt_state, u)
         u = optax.apply_updates(u, updates)
         state = {**state, "initial": float(c["hp"])}  # start the next iterate at this one's operating pressure
     best = min(history, key=lambda h: h["objective"] if h["failed"] == 0 else math.inf)
-    return dict(parameters=best["values"], accumulator=dict(precharge_pressure=state["precharge"], precharge_from_generator_damping=precharge_from,
-                initial_pressure=best["mean_hp_pressure"]), history=history, best_iteration=best["iteration"])
+    return dict(
+        parameters=best["values"],
+        accumulator=dict(precharge_pressure=state["precharge"], precharge_from_generator_damping=precharge_from, initial_pressure=best["mean_hp_pressure"]),
+        history=history,
+        best_iteration=best["iteration"],
+    )
 
 
 def worst(iterations: int, learning_rate: float, log, size: dict = SIZE, fraction: float = POWER_FRACTION) -> dict:
@@ -251,12 +267,23 @@ def worst(iterations: int, learning_rate: float, log, size: dict = SIZE, fractio
         g_i = prob.rigid_gradient(u, sides, lambda s: float(np.mean(s["bore"])))
         lp = math.log(float(c["power"]))
         objective, grad = j_c - lw_i, g_c - g_i  # maximised
-        rec = dict(iteration=it, objective=objective, ratio_mid_soft=float(np.mean(c["bore"]) / np.mean(rigid["bore"])), mean_power=math.exp(lp),
-                   values={k: float(v) for k, v in prob.values(u).items()}, mean_hp_pressure=float(c["hp"]),
-                   feasible=bool(lp >= floor), failed=int(c["failed"]) + int(rigid["failed"]), seconds=time.perf_counter() - t0)
+        rec = dict(
+            iteration=it,
+            objective=objective,
+            ratio_mid_soft=float(np.mean(c["bore"]) / np.mean(rigid["bore"])),
+            mean_power=math.exp(lp),
+            values={k: float(v) for k, v in prob.values(u).items()},
+            mean_hp_pressure=float(c["hp"]),
+            feasible=bool(lp >= floor),
+            failed=int(c["failed"]) + int(rigid["failed"]),
+            seconds=time.perf_counter() - t0,
+        )
         history.append(rec)
-        log(f"worst {it:2d}: ratio {rec['ratio_mid_soft']:.3f} P {rec['mean_power'] / 1e3:.0f} kW "
-            + " ".join(f"{k.split('.')[-1]} {v:.3g}" for k, v in rec["values"].items()) + f" ({rec['seconds']:.0f} s)")
+        log(
+            f"worst {it:2d}: ratio {rec['ratio_mid_soft']:.3f} P {rec['mean_power'] / 1e3:.0f} kW "
+            + " ".join(f"{k.split('.')[-1]} {v:.3g}" for k, v in rec["values"].items())
+            + f" ({rec['seconds']:.0f} s)"
+        )
         if it == iterations:
             break
         updates, opt_state = opt.update(jnp.asarray(-grad), opt_state, u)
@@ -264,26 +291,46 @@ def worst(iterations: int, learning_rate: float, log, size: dict = SIZE, fractio
         state = {**state, "initial": float(c["hp"])}
     ok = [h for h in history if h["feasible"] and h["failed"] == 0]
     best = max(ok or history, key=lambda h: h["objective"])
-    return dict(parameters=best["values"], accumulator=dict(precharge_pressure=state["precharge"], initial_pressure=best["mean_hp_pressure"]),
-                power_fraction=fraction, power_optimum=POWER_OPTIMUM, history=history, best_iteration=best["iteration"])
+    return dict(
+        parameters=best["values"],
+        accumulator=dict(precharge_pressure=state["precharge"], initial_pressure=best["mean_hp_pressure"]),
+        power_fraction=fraction,
+        power_optimum=POWER_OPTIMUM,
+        history=history,
+        best_iteration=best["iteration"],
+    )
 
 
 def check(result: dict, log) -> dict:
     """Hard counts on fresh realizations (seed 1), both models, paired (hfo_study.run_cell)."""
-    overrides = {**result["parameters"], "hp.precharge_pressure": result["accumulator"]["precharge_pressure"],
-                 "hp.initial_pressure": result["accumulator"]["initial_pressure"]}
+    overrides = {
+        **result["parameters"],
+        "hp.precharge_pressure": result["accumulator"]["precharge_pressure"],
+        "hp.initial_pressure": result["accumulator"]["initial_pressure"],
+    }
     c = hfo_study.run_cell(*SEA, overrides, "compressible", **SIZE, seed=1, log=log)
     i = hfo_study.run_cell(*SEA, overrides, "incompressible", **SIZE, seed=1, log=log)
     mid, mid_ci = hfo_study.paired(c, i, "per_realization_mid")
     at, at_ci = hfo_study.paired(c, i, "per_realization_at")
     levels = np.asarray(c["levels"])
     k = int(np.flatnonzero(np.isclose(levels, -0.02))[0])
-    return dict(ratio_mid=mid, ratio_mid_ci=mid_ci, ratio_at_minus_0_02=at, ratio_at_minus_0_02_ci=at_ci,
-                bore_wear_at_minus_0_02=c["bore_wear_rate"][k], bore_wear_at_minus_0_02_incompressible=i["bore_wear_rate"][k],
-                mean_power=c["mean_power"], mean_power_ci=c["mean_power_ci"], mean_hp_pressure=c["mean_hp_pressure"],
-                blocked_fraction=c["blocked_fraction"], hfo_amplitude_median=c["hfo_amplitude_median"],
-                velocity_zero_crossing_rate=c["velocity_zero_crossing_rate"], crossing_rate_mid=c["crossing_rate_mid"],
-                max_crossing_rate=float(np.max(c["crossing_rate"])), n_failed=c["n_failed"] + i["n_failed"])
+    return dict(
+        ratio_mid=mid,
+        ratio_mid_ci=mid_ci,
+        ratio_at_minus_0_02=at,
+        ratio_at_minus_0_02_ci=at_ci,
+        bore_wear_at_minus_0_02=c["bore_wear_rate"][k],
+        bore_wear_at_minus_0_02_incompressible=i["bore_wear_rate"][k],
+        mean_power=c["mean_power"],
+        mean_power_ci=c["mean_power_ci"],
+        mean_hp_pressure=c["mean_hp_pressure"],
+        blocked_fraction=c["blocked_fraction"],
+        hfo_amplitude_median=c["hfo_amplitude_median"],
+        velocity_zero_crossing_rate=c["velocity_zero_crossing_rate"],
+        crossing_rate_mid=c["crossing_rate_mid"],
+        max_crossing_rate=float(np.max(c["crossing_rate"])),
+        n_failed=c["n_failed"] + i["n_failed"],
+    )
 
 
 def gradient_check(log, size: dict = dict(n=8, duration=1000.0, t_start=300.0), steps=(0.05, 0.2)) -> dict:
@@ -302,8 +349,7 @@ def gradient_check(log, size: dict = dict(n=8, duration=1000.0, t_start=300.0), 
         for i, name in enumerate(prob.names):
             row = dict(reverse=float(reverse[i]))
             for step in steps:
-                sides = [prob.compressible(prob.coordinates({**values, name: values[name] * math.exp(s * step)}), state, what)[0]
-                         for s in (-1, 1)]
+                sides = [prob.compressible(prob.coordinates({**values, name: values[name] * math.exp(s * step)}), state, what)[0] for s in (-1, 1)]
                 row[f"central_difference_{step:g}"] = (sides[1] - sides[0]) / (2 * step)
             out[f"{label}/{name}"] = row
             log(f"d log {label} / d log {name}: " + ", ".join(f"{k} {v:.4f}" for k, v in row.items()))
@@ -329,16 +375,23 @@ def figures(log, name: str = "paper") -> dict:
         levels = mc.default_levels(params, 0.05)
         settings = mc.StreamSettings(duration=SIZE["duration"], t_start=SIZE["t_start"])
         keys = jax.random.split(jax.random.PRNGKey(1), SIZE["n"])
-        sums = mc.sharded_ensemble_statistics(params, wecjax.SeaState(hs=hs, tp=SEA[1]), keys, levels, settings=settings,
-                                              solver=study.fused_solver("compressible", 1e-6))
+        sums = mc.sharded_ensemble_statistics(
+            params, wecjax.SeaState(hs=hs, tp=SEA[1]), keys, levels, settings=settings, solver=study.fused_solver("compressible", 1e-6)
+        )
         r = mc.monte_carlo(jax.device_get(sums), levels)
         band = np.abs(levels) <= 1.5 + 1e-9
         out[f"hs_{hs:g}"] = dict(
-            hs=hs, max_abs_x_median=float(np.median(r["per_realization"]["max_abs_x"])),
+            hs=hs,
+            max_abs_x_median=float(np.median(r["per_realization"]["max_abs_x"])),
             crossing_rate_range=[float(np.min(r["crossing_rate"][band])), float(np.max(r["crossing_rate"][band]))],
-            velocity_zero_crossing_rate=float(r["velocity_zero_crossing_rate"]), mean_sealed_pressure=float(r["mean_cylinder_pressure"]),
-            mean_hp_pressure=float(r["mean_hp_pressure"]), mean_power=float(r["mean_power"]), blocked_fraction=float(r["blocked_fraction"]),
-            hfo_amplitude_median=float(r["hfo_amplitude_median"]), n_failed=int(r["n_failed"]))
+            velocity_zero_crossing_rate=float(r["velocity_zero_crossing_rate"]),
+            mean_sealed_pressure=float(r["mean_cylinder_pressure"]),
+            mean_hp_pressure=float(r["mean_hp_pressure"]),
+            mean_power=float(r["mean_power"]),
+            blocked_fraction=float(r["blocked_fraction"]),
+            hfo_amplitude_median=float(r["hfo_amplitude_median"]),
+            n_failed=int(r["n_failed"]),
+        )
         log(f"{name} at Hs = {hs}: {out[f'hs_{hs:g}']}")
     return out
 

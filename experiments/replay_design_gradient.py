@@ -35,8 +35,7 @@ jax.config.update("jax_enable_x64", True)
 def main(n=8, duration=200.0, batches=8):
     params = wecjax.reference_config()
     settings = montecarlo.StreamSettings(duration=duration, t_start=50.0, chunk=50.0, soft_width=0.05)
-    obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.5, 1.5, 31),
-                           settings=settings, power_target=1e5)
+    obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.5, 1.5, 31), settings=settings, power_target=1e5)
     design = dz.Design.of(params)
     grad = eqx.filter_jit(lambda d, k: dz.value_and_grad(d, k, obj, params))
     start = time.perf_counter()
@@ -50,8 +49,7 @@ def main(n=8, duration=200.0, batches=8):
             print(f"batch {batch}: stopped, {type(e).__name__}: {str(e).splitlines()[0][:90]}", flush=True)
             continue
         finite = all(np.isfinite(float(v)) for v in g.u.values())
-        print(f"batch {batch}: J {float(j):.10f}, failed {int(aux['failed'])}, gradient finite {finite}, "
-              f"{time.perf_counter() - start:.0f} s", flush=True)
+        print(f"batch {batch}: J {float(j):.10f}, failed {int(aux['failed'])}, gradient finite {finite}, {time.perf_counter() - start:.0f} s", flush=True)
         stopped += not finite
     print(f"{stopped} of {batches} batches without a finite gradient")
 

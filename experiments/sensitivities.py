@@ -58,8 +58,10 @@ def main():
     phys = {k: float(v) for k, v in d0.physical().items()}
     print(f"reference, {args.realizations} realizations x {args.duration:g} s (statistics from {args.t_start:g} s), Hs = 4.25 m:")
     print(f"  bore wear smooth peak {f0[0]:.4g} m/s, ring wear {f0[1]:.4g} m/s, power {f0[2] / 1e3:.1f} kW")
-    print(f"  per-realization Jacobian (3 outputs x 7 parameters, reverse mode): {jac_s:.0f} s including compilation, "
-          f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+    print(
+        f"  per-realization Jacobian (3 outputs x 7 parameters, reverse mode): {jac_s:.0f} s including compilation, "
+        f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB"
+    )
     elasticity = np.zeros((3, len(names)))
     half = np.zeros((3, len(names)))
     log_derivative = d0.log_derivative()

@@ -33,7 +33,9 @@ def main():
     for w in widths:
         soft = np.asarray(crossings.soft_crossings(x, levels, w))
         err = np.abs(soft - hard)
-        print(f"width {w:7.1e} m: total soft {soft.sum():9.2f}, max |soft - hard| per level {err.max():6.3f}, total relative error {abs(soft.sum() - hard.sum()) / hard.sum():.2e}")
+        print(
+            f"width {w:7.1e} m: total soft {soft.sum():9.2f}, max |soft - hard| per level {err.max():6.3f}, total relative error {abs(soft.sum() - hard.sum()) / hard.sum():.2e}"
+        )
         if w in (1e-1, 1e-2, 1e-3):
             ax.plot(levels, soft, label=f"soft, w = {w:g} m")
     ax.set(xlabel="level X [m]", ylabel="crossings", title="Soft vs hard crossing counts")

@@ -32,10 +32,14 @@ def main():
         ours = (round(row["D"], 4), round(row["X_min"], 4), round(row["K_min"] / 1e7, 4), round(row["omega_min"], 2))
         ok = ours == (d, x, k, w)
         mismatches += not ok
-        print(f"{row['L']:4.1f} | {ours[0]:.4f} / {d:.4f} | {ours[1]:+.4f} / {x:+.4f} | {ours[2]:10.4f} / {k:10.4f} | {ours[3]:8.2f} / {w:8.2f} | {'all equal' if ok else 'DIFFER'}")
+        print(
+            f"{row['L']:4.1f} | {ours[0]:.4f} / {d:.4f} | {ours[1]:+.4f} / {x:+.4f} | {ours[2]:10.4f} / {k:10.4f} | {ours[3]:8.2f} / {w:8.2f} | {'all equal' if ok else 'DIFFER'}"
+        )
     print(f"rows differing from the printed digits: {mismatches} of {len(PRINTED)}")
-    print(f"with the text's beta = {PAPER['bulk_modulus']:.2g} Pa: K_min(L = 2.5) = {tables[PAPER['bulk_modulus']][3]['K_min']:.4g} N/m "
-          f"(paper 1.4002e7), omega_min = {tables[PAPER['bulk_modulus']][3]['omega_min']:.3f} rad/s (paper 6.04)")
+    print(
+        f"with the text's beta = {PAPER['bulk_modulus']:.2g} Pa: K_min(L = 2.5) = {tables[PAPER['bulk_modulus']][3]['K_min']:.4g} N/m "
+        f"(paper 1.4002e7), omega_min = {tables[PAPER['bulk_modulus']][3]['omega_min']:.3f} rad/s (paper 6.04)"
+    )
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
     for bb, rows in tables.items():
         a.plot([r["L"] for r in rows], [r["K_min"] for r in rows], "o-", label=f"ours, beta = {bb:.2g} Pa")

@@ -26,8 +26,13 @@ from wecjax import wear
 def per_realization(params, sea, keys, levels, settings):
     s = jax.device_get(mc.ensemble_statistics(params, sea, keys, jnp.asarray(levels), settings=settings))
     bore = np.asarray(wear.bore_wear_rate(s.pressure_at_crossings, s.time[:, None]))
-    return {"bore_wear_peak": bore.max(axis=1), "ring_wear_rate": np.asarray(wear.ring_wear_rate(s.ring, s.time)),
-            "mean_power": np.asarray(s.energy / s.time), "failed": int(np.sum(s.result != 0)), "profile": bore}
+    return {
+        "bore_wear_peak": bore.max(axis=1),
+        "ring_wear_rate": np.asarray(wear.ring_wear_rate(s.ring, s.time)),
+        "mean_power": np.asarray(s.energy / s.time),
+        "failed": int(np.sum(s.result != 0)),
+        "profile": bore,
+    }
 
 
 def main():
@@ -50,21 +55,27 @@ def main():
     ref = per_realization(base, sea, keys, levels, settings)
     new = per_realization(params, sea, keys, levels, settings)
     print("design: " + ", ".join(f"{k} {v:.4g}" for k, v in result["design"].items()))
-    print(f"out of sample: {args.realizations} fresh realizations (PRNGKey({args.seed})) x {args.duration:g} s, statistics from "
-          f"{args.t_start:g} s, hard counts; failed: reference {ref['failed']}, design {new['failed']}")
+    print(
+        f"out of sample: {args.realizations} fresh realizations (PRNGKey({args.seed})) x {args.duration:g} s, statistics from "
+        f"{args.t_start:g} s, hard counts; failed: reference {ref['failed']}, design {new['failed']}"
+    )
     target = result.get("power_target")
     for key, unit, scale in (("bore_wear_peak", "m/s", 1.0), ("ring_wear_rate", "m/s", 1.0), ("mean_power", "kW", 1e-3)):
         mr, _, hr = mc.confidence_interval(ref[key])
         mn, _, hn = mc.confidence_interval(new[key])
         md, _, hd = mc.confidence_interval(new[key] - ref[key])
         verdict = "significant" if abs(md) > hd else "not significant"
-        print(f"  {key:15s}: reference {mr * scale:.4g} +- {hr * scale:.2g}, design {mn * scale:.4g} +- {hn * scale:.2g} {unit}; "
-              f"paired difference {md / mr:+.1%} +- {hd / mr:.1%} ({verdict})")
+        print(
+            f"  {key:15s}: reference {mr * scale:.4g} +- {hr * scale:.2g}, design {mn * scale:.4g} +- {hn * scale:.2g} {unit}; "
+            f"paired difference {md / mr:+.1%} +- {hd / mr:.1%} ({verdict})"
+        )
     if target is not None:
         print(f"  power target (from the optimisation): {target / 1e3:.1f} kW; design mean power {np.mean(new['mean_power']) / 1e3:.1f} kW")
     # The peak of the mean profile (what the main job reports), not only the mean of peaks.
-    print(f"  peak of the ensemble-mean bore profile: reference {ref['profile'].mean(0).max():.4g}, design {new['profile'].mean(0).max():.4g} m/s "
-          f"({new['profile'].mean(0).max() / ref['profile'].mean(0).max() - 1:+.1%})")
+    print(
+        f"  peak of the ensemble-mean bore profile: reference {ref['profile'].mean(0).max():.4g}, design {new['profile'].mean(0).max():.4g} m/s "
+        f"({new['profile'].mean(0).max() / ref['profile'].mean(0).max() - 1:+.1%})"
+    )
 
 
 if __name__ == "__main__":

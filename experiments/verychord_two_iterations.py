@@ -51,22 +51,23 @@ jax.config.update("jax_enable_x64", True)
 def main():
     params = wecjax.reference_config()
     scale = np.asarray(wecjax.Compressible().state_scale(params))
-    solvers = {"diffrax 0.7.2": diffrax.Kvaerno3(),
-               "PR 754's rule": kvaerno3(root_find_max_steps=10)}
+    solvers = {"diffrax 0.7.2": diffrax.Kvaerno3(), "PR 754's rule": kvaerno3(root_find_max_steps=10)}
     for t1, tol in ((4.0, 1e-9), (20.0, 1e-6), (20.0, 1e-7)):
         exc = wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(4.25, 9.5), params.body, t1)
         ys = []
         for name, solver in solvers.items():
-            f = jax.jit(lambda e, solver=solver: wecjax.simulate(params, e, t1=t1, save_dt=0.25, rtol=tol, atol=tol,
-                                                                 solver=solver, max_steps=100_000))
+            f = jax.jit(lambda e, solver=solver: wecjax.simulate(params, e, t1=t1, save_dt=0.25, rtol=tol, atol=tol, solver=solver, max_steps=100_000))
             jax.block_until_ready(f(exc).ys)
             start = time.perf_counter()
             sol = f(exc)
             jax.block_until_ready(sol.ys)
             wall = time.perf_counter() - start
             ys.append(np.asarray(sol.ys))
-            print(f"{t1:5.1f} s, {tol:.0e}  {name:14s} ok {bool(sol.ok)}  accepted {int(sol.num_accepted_steps):6d}  "
-                  f"rejected {int(sol.num_rejected_steps):5d}  wall {wall:.2f} s", flush=True)
+            print(
+                f"{t1:5.1f} s, {tol:.0e}  {name:14s} ok {bool(sol.ok)}  accepted {int(sol.num_accepted_steps):6d}  "
+                f"rejected {int(sol.num_rejected_steps):5d}  wall {wall:.2f} s",
+                flush=True,
+            )
         print(f"      largest difference / state scale: {float(np.max(np.abs(ys[0] - ys[1]) / scale)):.1e}")
 
 

@@ -38,8 +38,7 @@ def chord_decision(finder, step, size, prev):
     fn = lambda y, args: (y - 1.0, None)  # noqa: E731
     y = jnp.zeros(2)
     state = finder.init(fn, y, None, {}, jax.ShapeDtypeStruct((2,), jnp.float64), None, frozenset())
-    state = eqx.tree_at(lambda s: (s.step, s.diffsize, s.diffsize_prev), state,
-                        (jnp.asarray(step), jnp.asarray(size), jnp.asarray(prev)))
+    state = eqx.tree_at(lambda s: (s.step, s.diffsize, s.diffsize_prev), state, (jnp.asarray(step), jnp.asarray(size), jnp.asarray(prev)))
     stop, result = finder.terminate(fn, y, None, {}, state, frozenset())
     return ("stop" if bool(stop) else "go on") if result == optx.RESULTS.successful else "fail"
 
@@ -70,8 +69,7 @@ def recorded_solve(params, exc, ts, *, tol, solver, max_steps) -> Recorded:
     controller = diffrax.PIDController(rtol=tol, atol=tol, pcoeff=0.2, icoeff=0.4)
     diff = (traced_floats(params), exc, model.initial_state(params))
     solve = eqx.Partial(simulate_module._diffeqsolve, model=model, solver=solver, max_steps=max_steps, check_end=True)
-    (ys, _, stats), (step_ts, states), ok = jax.jit(
-        lambda d: solve(d, (ts,), controller, diffrax.RecursiveCheckpointAdjoint(), True))(diff)
+    (ys, _, stats), (step_ts, states), ok = jax.jit(lambda d: solve(d, (ts,), controller, diffrax.RecursiveCheckpointAdjoint(), True))(diff)
     follow = adjoint._Replay(step_ts, ts[-1], tol, tol, controller.norm)
 
     def replay(recorded):
@@ -95,8 +93,17 @@ def exact_stick_slip(params, exc, t1, t_eval, rtol=1e-11):
     import scipy.integrate
 
     f = lambda a: float(np.asarray(a))  # noqa: E731
-    b, cyl, oil, va, hp, lp, mo, fr, es = (params.body, params.cylinder, params.oil, params.valve, params.hp, params.lp,
-                                           params.motor, params.friction, params.end_stop)
+    b, cyl, oil, va, hp, lp, mo, fr, es = (
+        params.body,
+        params.cylinder,
+        params.oil,
+        params.valve,
+        params.hp,
+        params.lp,
+        params.motor,
+        params.friction,
+        params.end_stop,
+    )
     A, B, C = (np.asarray(m, float) for m in (b.radiation.A, b.radiation.B, b.radiation.C))
     n = B.shape[0]
     m_tot, S = f(b.mass) + f(b.added_mass_inf), f(b.hydrostatic_stiffness)
@@ -110,8 +117,12 @@ def exact_stick_slip(params, exc, t1, t_eval, rtol=1e-11):
         s = (t - t0) / dt
         k = int(min(max(math.floor(s), 0), force.shape[0] - 2))
         u = min(max(s - k, 0.0), 1.0)
-        return ((2 * u**3 - 3 * u**2 + 1) * force[k] + (u**3 - 2 * u**2 + u) * rate[k] * dt
-                + (-2 * u**3 + 3 * u**2) * force[k + 1] + (u**3 - u**2) * rate[k + 1] * dt)
+        return (
+            (2 * u**3 - 3 * u**2 + 1) * force[k]
+            + (u**3 - 2 * u**2 + u) * rate[k] * dt
+            + (-2 * u**3 + 3 * u**2) * force[k + 1]
+            + (u**3 - u**2) * rate[k + 1] * dt
+        )
 
     def drop(q):  # valve pressure drop at flow q >= 0: rho/2 (u^2 + 2 u w), u = q / (c_t A_v)
         u = q / (ct * av)
@@ -132,7 +143,7 @@ def exact_stick_slip(params, exc, t1, t_eval, rtol=1e-11):
         return ap * pa - alpha * ap * pb + seal
 
     def drive(t, y):
-        return f_exc(t) - float(C @ y[2:2 + n]) - S * y[0]
+        return f_exc(t) - float(C @ y[2 : 2 + n]) - S * y[0]
 
     def rhs(mode):
         def g(t, y):
@@ -145,15 +156,17 @@ def exact_stick_slip(params, exc, t1, t_eval, rtol=1e-11):
             else:
                 end = f(es.d_end) * (math.exp(f(es.c_end) * (x - f(es.x_end))) + math.exp(-f(es.c_end) * (x + f(es.x_end)))) * v
                 out[1] = (drive(t, y) - resistance(mode, abs(v), p_hp, p_lp) - end) / m_tot
-            out[2:2 + n] = A @ y[2:2 + n] + B * v
+            out[2 : 2 + n] = A @ y[2 : 2 + n] + B * v
             wm = y[2 + n]
             q_m = f(mo.displacement) * wm
-            out[2 + n] = (f(mo.displacement) * (p_hp - p_lp) - f(mo.generator_damping) * wm
-                          - f(mo.torque_loss) * math.tanh(wm / f(mo.loss_speed))) / f(mo.inertia)
+            out[2 + n] = (f(mo.displacement) * (p_hp - p_lp) - f(mo.generator_damping) * wm - f(mo.torque_loss) * math.tanh(wm / f(mo.loss_speed))) / f(
+                mo.inertia
+            )
             up, down = max(v, 0.0), max(-v, 0.0)
             out[3 + n] = ap * up + alpha * ap * down - q_m
             out[4 + n] = q_m - (alpha * ap * up + ap * down)
             return out
+
         return g
 
     def thresholds(t, y):
@@ -190,8 +203,7 @@ def exact_stick_slip(params, exc, t1, t_eval, rtol=1e-11):
         else:
             stop.direction = -float(mode)
             events = [stop]
-        sol = scipy.integrate.solve_ivp(rhs(mode), (t, t1), y, method="DOP853", rtol=rtol, atol=1e-12, events=events,
-                                        dense_output=True)
+        sol = scipy.integrate.solve_ivp(rhs(mode), (t, t1), y, method="DOP853", rtol=rtol, atol=1e-12, events=events, dense_output=True)
         assert sol.status >= 0, sol.message
         t_end = sol.t[-1]
         inside = (t_eval >= t) & (t_eval <= t_end)

@@ -17,7 +17,7 @@ LAM = -50.0  # a stiff-ish decay, so the implicit stages matter
 
 def _f(t, y, lam):
     # y0' = -y0^2 and y1' = lam (y1 - sin t) + cos t: y0 = 1/(1/y0(0) + t), y1 = sin t + y1(0) e^(lam t).
-    return jnp.stack([-y[0] ** 2, lam * (y[1] - jnp.sin(t)) + jnp.cos(t)])
+    return jnp.stack([-(y[0] ** 2), lam * (y[1] - jnp.sin(t)) + jnp.cos(t)])
 
 
 def _exact(t, y0, lam):
@@ -32,8 +32,7 @@ def test_inverse_matches_numpy():
     inv = np.asarray(batched.inverse(jnp.asarray(np.transpose(w, (1, 2, 0)))))
     np.testing.assert_allclose(np.transpose(inv, (2, 0, 1)), np.linalg.inv(w), rtol=1e-12, atol=1e-14)
     x = rng.normal(size=(n, b))
-    np.testing.assert_allclose(np.asarray(batched.matvec(jnp.asarray(inv), jnp.asarray(x))),
-                               np.einsum("bij,jb->ib", np.linalg.inv(w), x), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(batched.matvec(jnp.asarray(inv), jnp.asarray(x))), np.einsum("bij,jb->ib", np.linalg.inv(w), x), rtol=1e-12)
 
 
 def test_low_rank_products_over_the_support_equal_the_dense_ones():
@@ -48,8 +47,7 @@ def test_low_rank_products_over_the_support_equal_the_dense_ones():
     fa, fb = (jnp.asarray(rng.normal(size=(n, m, b)) * mask) for _ in range(2))
     m_inv = jnp.asarray(rng.normal(size=(b, n, n)))
     x, v = jnp.asarray(rng.normal(size=(n, b))), jnp.asarray(rng.normal(size=(n, m, b)))
-    np.testing.assert_allclose(np.asarray(batched._inverse_times_low_rank(m_inv, fa, support)),
-                               np.einsum("bij,jkb->ikb", m_inv, fa), rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(batched._inverse_times_low_rank(m_inv, fa, support)), np.einsum("bij,jkb->ikb", m_inv, fa), rtol=1e-13, atol=1e-14)
     np.testing.assert_allclose(np.asarray(batched._low_rank_dot(fb, x, support)), np.einsum("jkb,jb->kb", fb, x), rtol=1e-13, atol=1e-14)
     np.testing.assert_allclose(np.asarray(batched._low_rank_dot(fb, v, support)), np.einsum("jkb,jkb->kb", fb, v), rtol=1e-13, atol=1e-14)
     for bad in (((8, 11),), ((8, 13), (8, 12), (9, 11), (9, 12)), ((8, 8), (8, 12), (9, 11), (9, 12))):
@@ -63,8 +61,7 @@ def test_samples_match_closed_form_and_tolerance_orders_error(method):
     lam = jnp.array([LAM, -5.0, -0.5])
     errs = []
     for tol in (1e-5, 1e-8):
-        sol = batched.integrate_batch(_f, lam, jnp.asarray(y0), 0.0, 0.05, 40, batched.FusedSolver(method=method),
-                                      rtol=tol, atol=tol)
+        sol = batched.integrate_batch(_f, lam, jnp.asarray(y0), 0.0, 0.05, 40, batched.FusedSolver(method=method), rtol=tol, atol=tol)
         assert np.all(np.asarray(sol.status) == batched.DONE)
         ts = 0.05 * np.arange(41)
         err = max(np.max(np.abs(np.asarray(sol.ys[i]) - _exact(ts, y0[i], float(lam[i])))) for i in range(3))
@@ -87,8 +84,17 @@ def test_state_tolerance_factors_tighten_that_state_alone():
     ts = 0.1 * np.arange(101)
     sols = {}
     for factors in ((), ((0, 0.01),), ((1, 1.0),)):
-        sol = batched.integrate_batch(_oscillator, jnp.zeros((1,)), jnp.array([[1.0, 0.0]]), 0.0, 0.1, 100,
-                                      batched.FusedSolver(method="kvaerno4", state_tolerance_factors=factors), rtol=1e-5, atol=1e-5)
+        sol = batched.integrate_batch(
+            _oscillator,
+            jnp.zeros((1,)),
+            jnp.array([[1.0, 0.0]]),
+            0.0,
+            0.1,
+            100,
+            batched.FusedSolver(method="kvaerno4", state_tolerance_factors=factors),
+            rtol=1e-5,
+            atol=1e-5,
+        )
         assert int(sol.status[0]) == batched.DONE
         sols[factors] = sol
     err = {k: float(np.max(np.abs(np.asarray(sol.ys[0, :, 0]) - np.cos(ts)))) for k, sol in sols.items()}
@@ -99,8 +105,9 @@ def test_state_tolerance_factors_tighten_that_state_alone():
         with pytest.raises(ValueError, match="state_tolerance_factors"):
             batched.FusedSolver(state_tolerance_factors=bad)
     with pytest.raises(ValueError, match="state_tolerance_factors names state 2"):
-        batched.integrate_batch(_oscillator, jnp.zeros((1,)), jnp.array([[1.0, 0.0]]), 0.0, 0.1, 10,
-                                batched.FusedSolver(state_tolerance_factors=((2, 0.1),)), rtol=1e-5, atol=1e-5)
+        batched.integrate_batch(
+            _oscillator, jnp.zeros((1,)), jnp.array([[1.0, 0.0]]), 0.0, 0.1, 10, batched.FusedSolver(state_tolerance_factors=((2, 0.1),)), rtol=1e-5, atol=1e-5
+        )
 
 
 def test_traced_steps_lie_on_the_closed_form():
@@ -108,8 +115,7 @@ def test_traced_steps_lie_on_the_closed_form():
     # accepted step, and states on the exact solution to the tolerance's order.
     y0 = np.array([[1.0, 0.5], [2.0, -0.3]])
     lam = jnp.array([LAM, -0.5])
-    sol = batched.integrate_batch(_f, lam, jnp.asarray(y0), 0.0, 0.05, 40, batched.FusedSolver(), rtol=1e-7, atol=1e-7,
-                                  trace_steps=500)
+    sol = batched.integrate_batch(_f, lam, jnp.asarray(y0), 0.0, 0.05, 40, batched.FusedSolver(), rtol=1e-7, atol=1e-7, trace_steps=500)
     for i in range(2):
         n = int(sol.num_steps[i] - sol.num_rejected[i])
         t, u = np.asarray(sol.step_t[i]), np.asarray(sol.step_u[i])
@@ -183,8 +189,7 @@ def test_low_rank_newton_steps_across_a_one_sided_stiff_law():
     k = jnp.array([K_VALVE])
     y0 = jnp.array([[-1.0]])
     for low_rank in (None, _valve_low_rank):
-        sol = batched.integrate_batch(_valve, k, y0, 0.0, 0.05, 40, batched.FusedSolver(), rtol=1e-8, atol=1e-8,
-                                      low_rank_jacobian=low_rank)
+        sol = batched.integrate_batch(_valve, k, y0, 0.0, 0.05, 40, batched.FusedSolver(), rtol=1e-8, atol=1e-8, low_rank_jacobian=low_rank)
         assert int(sol.status[0]) == batched.DONE
         t = np.arange(41) * 0.05
         exact = np.where(t <= 1.0, t - 1.0, (1.0 - np.exp(-K_VALVE * np.clip(t - 1.0, 0.0, None))) / K_VALVE)
@@ -197,11 +202,11 @@ W_TURB = 1e-3  # where a valve-like law turns from laminar (linear) to turbulent
 def _turbulent(t, y, k):
     # y' = 1 - K q(y), q = sqrt(max(y, 0) + w^2) - w: q = 0 for y <= 0 (shut), then laminar
     # (slope K / 2w) near 0 and concave beyond, as a check valve's flow in its pressure drop.
-    return 1.0 - k * (jnp.sqrt(jnp.maximum(y, 0.0) + W_TURB ** 2) - W_TURB)
+    return 1.0 - k * (jnp.sqrt(jnp.maximum(y, 0.0) + W_TURB**2) - W_TURB)
 
 
 def _turbulent_slope(y, k):
-    return jnp.where(y > 0, k / (2 * jnp.sqrt(jnp.maximum(y, 0.0) + W_TURB ** 2)), 0.0)
+    return jnp.where(y > 0, k / (2 * jnp.sqrt(jnp.maximum(y, 0.0) + W_TURB**2)), 0.0)
 
 
 def _turbulent_low_rank(y, k):
@@ -221,10 +226,10 @@ def _turbulent_exact(t, k):
         if ti <= 1.0:
             out.append(ti - 1.0)
         elif g(a / k * (1 - 1e-15)) < 0:  # at the equilibrium s = A / K to rounding
-            out.append((a / k) ** 2 - W_TURB ** 2)
+            out.append((a / k) ** 2 - W_TURB**2)
         else:
             s = scipy.optimize.brentq(g, W_TURB, a / k * (1 - 1e-15), xtol=1e-16, rtol=1e-15)
-            out.append(s * s - W_TURB ** 2)
+            out.append(s * s - W_TURB**2)
     return np.array(out)
 
 
@@ -244,10 +249,25 @@ def test_newton_step_cut_at_a_kink_stops_the_iteration_cycling():
         slopes = (lambda z, _: (_turbulent_slope(z, k), z)) if switched else (lambda z, _: (_turbulent_slope(z, k), None))
         # Shut at the step's start: M = 1, and the law's part a diag(kappa) b^T has a = -1, b = 1.
         correction = (jnp.zeros((1, 1)), -jnp.ones((1, 1, 1)), jnp.ones((1, 1, 1)), -jnp.ones((1, 1)))
-        return batched._newton(lambda t, z, _: _turbulent(t, z, k), slopes, None,
-                               batched.FusedSolver(newton_iterations=iterations, cut_at_switches=True), None,
-                               jnp.full((1, 1), -0.1), jnp.full((1, 1), base), 0.0, jnp.full((1,), hg), jnp.full((1, 1), 1e-6),
-                               jnp.ones((1, 1, 1)), correction, None, (), (), (), jnp.ones((1,), bool))
+        return batched._newton(
+            lambda t, z, _: _turbulent(t, z, k),
+            slopes,
+            None,
+            batched.FusedSolver(newton_iterations=iterations, cut_at_switches=True),
+            None,
+            jnp.full((1, 1), -0.1),
+            jnp.full((1, 1), base),
+            0.0,
+            jnp.full((1,), hg),
+            jnp.full((1, 1), 1e-6),
+            jnp.ones((1, 1, 1)),
+            correction,
+            None,
+            (),
+            (),
+            (),
+            jnp.ones((1,), bool),
+        )
 
     for iterations in (3, 10):
         z, good = solve(iterations, False)
@@ -262,7 +282,7 @@ def _turbulent_balance(c, g, k):
     # q = sqrt(y + w^2) - w, (Q/K)^2 + (2w/K - g) Q - c = 0.
     b = 2 * W_TURB / k - g
     c = jnp.maximum(c, 0.0)
-    return 2 * c / (b + jnp.sqrt(b * b + 4 * c / k ** 2))
+    return 2 * c / (b + jnp.sqrt(b * b + 4 * c / k**2))
 
 
 @pytest.mark.parametrize("predictor", [-0.1, 0.0, 2e-3, 0.05])
@@ -283,10 +303,25 @@ def test_newton_at_the_laws_balance_converges_where_the_tangent_cycles(predictor
 
     def solve(iterations, balanced):
         balance = (lambda c, g, _: _turbulent_balance(c, g, k)) if balanced else None
-        return batched._newton(lambda t, z, _: _turbulent(t, z, k), slopes, balance,
-                               batched.FusedSolver(newton_iterations=iterations, cut_at_switches=True), None,
-                               jnp.full((1, 1), predictor), jnp.full((1, 1), base), 0.0, jnp.full((1,), hg),
-                               jnp.full((1, 1), 1e-9), jnp.ones((1, 1, 1)), correction, None, (), (), (), jnp.ones((1,), bool))
+        return batched._newton(
+            lambda t, z, _: _turbulent(t, z, k),
+            slopes,
+            balance,
+            batched.FusedSolver(newton_iterations=iterations, cut_at_switches=True),
+            None,
+            jnp.full((1, 1), predictor),
+            jnp.full((1, 1), base),
+            0.0,
+            jnp.full((1,), hg),
+            jnp.full((1, 1), 1e-9),
+            jnp.ones((1, 1, 1)),
+            correction,
+            None,
+            (),
+            (),
+            (),
+            jnp.ones((1,), bool),
+        )
 
     z, good = solve(2, True)
     assert bool(good[0])
@@ -310,8 +345,7 @@ def test_filtered_error_estimate_steps_over_a_stiff_transient(method, delta):
     ts = 0.05 * np.arange(41)
     sols = {}
     for filtered in (False, True):
-        sol = batched.integrate_batch(_f, lam, jnp.asarray(y0), 0.0, 0.05, 40,
-                                      batched.FusedSolver(method=method, filter_error=filtered), rtol=1e-6, atol=1e-6)
+        sol = batched.integrate_batch(_f, lam, jnp.asarray(y0), 0.0, 0.05, 40, batched.FusedSolver(method=method, filter_error=filtered), rtol=1e-6, atol=1e-6)
         assert int(sol.status[0]) == batched.DONE
         # Rodas3's samples are off by up to 4e-3 on this problem, with or without the filter: it
         # takes steps of up to 0.34 s, and its step ends are within 2.5e-5 (measured with
@@ -338,10 +372,19 @@ def test_step_cut_at_a_kink_takes_fewer_steps_for_the_same_solution():
     sols = {}
     for switched, checked in ((False, False), (True, False), (True, True)):
         switches = (lambda y, kk: (_turbulent_slope(y[:1], kk), y[:1])) if switched else None
-        sol = batched.integrate_batch(_turbulent, jnp.array([k]), jnp.array([[-1.0]]), 0.0, 0.05, 40,
-                                      batched.FusedSolver(cut_at_switches=True, check_samples_at_switches=checked),
-                                      rtol=1e-6, atol=1e-6,
-                                      low_rank_jacobian=_turbulent_low_rank, low_rank_switches=switches)
+        sol = batched.integrate_batch(
+            _turbulent,
+            jnp.array([k]),
+            jnp.array([[-1.0]]),
+            0.0,
+            0.05,
+            40,
+            batched.FusedSolver(cut_at_switches=True, check_samples_at_switches=checked),
+            rtol=1e-6,
+            atol=1e-6,
+            low_rank_jacobian=_turbulent_low_rank,
+            low_rank_switches=switches,
+        )
         assert int(sol.status[0]) == batched.DONE
         np.testing.assert_allclose(np.asarray(sol.ys[0, away, 0]), exact[away], rtol=1e-6, atol=1e-12)
         sols[switched, checked] = sol
@@ -366,11 +409,21 @@ def test_balance_at_a_kink_needs_the_samples_check_and_gives_the_solution_in_bot
     balance = _turbulent_balance
 
     def solve(kk, checked=True, differentiation="forward"):
-        solver = batched.FusedSolver(balance_at_switches=True, check_samples_at_switches=checked,
-                                     differentiation=differentiation)
-        return batched.integrate_batch(_turbulent, kk, jnp.array([[-1.0]]), 0.0, 0.05, 40, solver, rtol=1e-6, atol=1e-6,
-                                       low_rank_jacobian=_turbulent_low_rank, low_rank_switches=switches,
-                                       low_rank_balance=balance)
+        solver = batched.FusedSolver(balance_at_switches=True, check_samples_at_switches=checked, differentiation=differentiation)
+        return batched.integrate_batch(
+            _turbulent,
+            kk,
+            jnp.array([[-1.0]]),
+            0.0,
+            0.05,
+            40,
+            solver,
+            rtol=1e-6,
+            atol=1e-6,
+            low_rank_jacobian=_turbulent_low_rank,
+            low_rank_switches=switches,
+            low_rank_balance=balance,
+        )
 
     unchecked, checked = solve(jnp.array([k]), False), solve(jnp.array([k]))
     for sol in (unchecked, checked):
@@ -409,8 +462,7 @@ def test_a_kept_iteration_matrix_gives_the_solution_and_refuses_derivatives(monk
     ts = 0.05 * np.arange(41)
     for kept in (False, True):
         inverses.clear()
-        sol = batched.integrate_batch(_f, lam, y0, 0.0, 0.05, 40, batched.FusedSolver(filter_error=True, **(reuse if kept else {})),
-                                      rtol=1e-6, atol=1e-6)
+        sol = batched.integrate_batch(_f, lam, y0, 0.0, 0.05, 40, batched.FusedSolver(filter_error=True, **(reuse if kept else {})), rtol=1e-6, atol=1e-6)
         jax.block_until_ready(sol.ys)
         assert np.all(np.asarray(sol.status) == batched.DONE)
         attempts = int(jnp.max(sol.num_steps))
@@ -425,9 +477,20 @@ def test_a_kept_iteration_matrix_gives_the_solution_and_refuses_derivatives(monk
 
     def solve(kk):
         solver = batched.FusedSolver(balance_at_switches=True, check_samples_at_switches=True, **reuse)
-        return batched.integrate_batch(_turbulent, kk, jnp.array([[-1.0]]), 0.0, 0.05, 40, solver, rtol=1e-6, atol=1e-6,
-                                       low_rank_jacobian=_turbulent_low_rank, low_rank_switches=switches,
-                                       low_rank_balance=_turbulent_balance)
+        return batched.integrate_batch(
+            _turbulent,
+            kk,
+            jnp.array([[-1.0]]),
+            0.0,
+            0.05,
+            40,
+            solver,
+            rtol=1e-6,
+            atol=1e-6,
+            low_rank_jacobian=_turbulent_low_rank,
+            low_rank_switches=switches,
+            low_rank_balance=_turbulent_balance,
+        )
 
     sol = solve(jnp.array([k]))
     assert int(sol.status[0]) == batched.DONE
@@ -437,14 +500,14 @@ def test_a_kept_iteration_matrix_gives_the_solution_and_refuses_derivatives(monk
     np.testing.assert_allclose(np.asarray(sol.ys[0, away, 0]), exact[away], rtol=1e-6, atol=1e-8)
     with pytest.raises(ValueError, match="not differentiated"):
         jax.jvp(lambda kk: solve(kk).ys, (jnp.array([k]),), (jnp.array([1.0]),))
-    for bad in (dict(matrix_reuse_factor=1.0), dict(matrix_reuse_factor=2.0, method="rodas3"),
-                dict(matrix_reuse_factor=2.0, differentiation="reverse")):
+    for bad in (dict(matrix_reuse_factor=1.0), dict(matrix_reuse_factor=2.0, method="rodas3"), dict(matrix_reuse_factor=2.0, differentiation="reverse")):
         with pytest.raises(ValueError, match="matrix_reuse_factor"):
             batched.FusedSolver(**bad)
     with pytest.raises(ValueError, match="matrix_reuse_steps"):
         batched.FusedSolver(matrix_reuse_factor=2.0, matrix_reuse_steps=0)
 
 
+@pytest.mark.slow
 def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     """The compressible model's valve part of the Jacobian (Compressible.low_rank_jacobian) in
     the fused solver, 4 lanes x 20 s from rest at 1e-6: fewer step attempts, fewer rejections,
@@ -465,9 +528,21 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
 
     def solve(tol, lr, sl, bl=None, **kept):
         solver = batched.FusedSolver(balance_at_switches=bl is not None, check_samples_at_switches=bl is not None, **kept)
-        return batched.integrate_batch(rhs, exc, u0, 0.0, 0.01, int(T / 0.01), solver, rtol=tol, atol=tol,
-                                       low_rank_jacobian=lr, low_rank_switches=sl, low_rank_balance=bl,
-                                       **({"linear_block": mc._scaled_linear_block(model, params, scale)} if kept else {}))
+        return batched.integrate_batch(
+            rhs,
+            exc,
+            u0,
+            0.0,
+            0.01,
+            int(T / 0.01),
+            solver,
+            rtol=tol,
+            atol=tol,
+            low_rank_jacobian=lr,
+            low_rank_switches=sl,
+            low_rank_balance=bl,
+            **({"linear_block": mc._scaled_linear_block(model, params, scale)} if kept else {}),
+        )
 
     ref, plain, corrected = solve(1e-9, None, None), solve(1e-6, None, None), solve(1e-6, low_rank, slopes)
     # The valves at their balance (Compressible.low_rank_balance, in SI units against the scaled
@@ -523,8 +598,7 @@ def test_linear_block_gives_the_same_solution():
     y0 = jnp.array([[1.0, 0.2, -0.1], [-0.5, 0.0, 0.3]])
 
     def solve(block, tol=1e-6):
-        sol = batched.integrate_batch(_with_block, jnp.zeros(2), y0, 0.0, 0.05, 40, batched.FusedSolver(), rtol=tol, atol=tol,
-                                      linear_block=block)
+        sol = batched.integrate_batch(_with_block, jnp.zeros(2), y0, 0.0, 0.05, 40, batched.FusedSolver(), rtol=tol, atol=tol, linear_block=block)
         assert np.all(np.asarray(sol.status) == batched.DONE)
         return sol
 
@@ -543,8 +617,18 @@ def test_linear_block_gives_the_same_solution():
 
 def test_low_rank_jacobian_needs_a_kvaerno_method():
     with pytest.raises(ValueError, match="Kvaerno"):
-        batched.integrate_batch(_valve, jnp.array([K_VALVE]), jnp.array([[-1.0]]), 0.0, 0.1, 5,
-                                batched.FusedSolver(method="rodas3"), rtol=1e-6, atol=1e-6, low_rank_jacobian=_valve_low_rank)
+        batched.integrate_batch(
+            _valve,
+            jnp.array([K_VALVE]),
+            jnp.array([[-1.0]]),
+            0.0,
+            0.1,
+            5,
+            batched.FusedSolver(method="rodas3"),
+            rtol=1e-6,
+            atol=1e-6,
+            low_rank_jacobian=_valve_low_rank,
+        )
 
 
 def test_bad_settings_are_refused():
@@ -584,8 +668,9 @@ def test_grouped_sample_writes_give_the_solution_of_a_write_per_step():
 
     out = {}
     for k in (0, 1, 5, 32):
-        sol = jax.jit(lambda y: batched.integrate_batch(_f, lam, y, 0.0, 0.05, 40, batched.FusedSolver(steps_per_write=k),
-                                                        rtol=1e-6, atol=1e-6, event=below))(y0)
+        sol = jax.jit(lambda y: batched.integrate_batch(_f, lam, y, 0.0, 0.05, 40, batched.FusedSolver(steps_per_write=k), rtol=1e-6, atol=1e-6, event=below))(
+            y0
+        )
         out[k] = sol
     assert list(np.asarray(out[0].status)) == [batched.DONE, batched.DONE, batched.EVENT]
     for k in (1, 5, 32):
@@ -638,8 +723,7 @@ def test_requested_loop_kernels_compile_the_inner_loop_whole_with_the_same_solut
     from pathlib import Path
 
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    proc = subprocess.run([sys.executable, "-c", LOOP_KERNEL_CHILD, str(Path(__file__).parent)], capture_output=True,
-                          text=True, env=env, timeout=600)
+    proc = subprocess.run([sys.executable, "-c", LOOP_KERNEL_CHILD, str(Path(__file__).parent)], capture_output=True, text=True, env=env, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["active"]
@@ -656,13 +740,13 @@ def test_requested_loop_kernels_compile_the_inner_loop_whole_with_the_same_solut
     # A user's own backend options and YNNPACK choice are kept; the threshold joins the options.
     mine = {"XLA_FLAGS": "--xla_backend_extra_options=other=1 --xla_cpu_experimental_ynn_fusion_type=dot"}
     assert batched.request_loop_kernels(environ=mine)
-    assert mine["XLA_FLAGS"] == (f"--xla_backend_extra_options=other=1,{batched.LOOP_KERNEL_OPTION}={1 << 30} "
-                                 "--xla_cpu_experimental_ynn_fusion_type=dot")
+    assert mine["XLA_FLAGS"] == (f"--xla_backend_extra_options=other=1,{batched.LOOP_KERNEL_OPTION}={1 << 30} --xla_cpu_experimental_ynn_fusion_type=dot")
     own = {"XLA_FLAGS": f"--xla_backend_extra_options={batched.LOOP_KERNEL_OPTION}=4096"}
     assert batched.request_loop_kernels(environ=own)
     assert own["XLA_FLAGS"] == f"--xla_backend_extra_options={batched.LOOP_KERNEL_OPTION}=4096 {batched.YNN_OFF}"
 
 
+@pytest.mark.slow
 def test_wec_wear_statistics_agree_with_the_diffrax_path(params):
     sea = wecjax.SeaState(4.25, 9.5)
     levels = mc.default_levels(params, 0.25)
@@ -675,8 +759,9 @@ def test_wec_wear_statistics_agree_with_the_diffrax_path(params):
     # 1 % accuracy that the throughput benchmark asks for.
     np.testing.assert_allclose(np.asarray(fused.ring), np.asarray(ref.ring), rtol=1e-4)
     np.testing.assert_allclose(np.asarray(fused.energy), np.asarray(ref.energy), rtol=1e-4)
-    np.testing.assert_allclose(np.asarray(fused.pressure_at_crossings), np.asarray(ref.pressure_at_crossings),
-                               rtol=1e-3, atol=1e-3 * float(np.max(ref.pressure_at_crossings)))
+    np.testing.assert_allclose(
+        np.asarray(fused.pressure_at_crossings), np.asarray(ref.pressure_at_crossings), rtol=1e-3, atol=1e-3 * float(np.max(ref.pressure_at_crossings))
+    )
     np.testing.assert_allclose(np.asarray(fused.soft_crossings), np.asarray(ref.soft_crossings), rtol=1e-3, atol=1e-3)
     # One realization through wear_statistics gives its lane of the ensemble. Not bit for bit:
     # XLA vectorises a batch of 1 and of 2 differently (last-digit differences, which the
@@ -686,6 +771,7 @@ def test_wec_wear_statistics_agree_with_the_diffrax_path(params):
     np.testing.assert_allclose(float(one.ring), float(fused.ring[1]), rtol=1e-7)
 
 
+@pytest.mark.slow
 def test_a_solve_over_several_chunks_keeps_the_chunks_before_a_failure(params):
     # With a short cylinder (L = 1.2 m) two of three pistons reach a cylinder end, in the third
     # and fourth 10 s chunk. One solve over all four chunks (solve_length 40 s) must fold the
@@ -699,10 +785,8 @@ def test_a_solve_over_several_chunks_keeps_the_chunks_before_a_failure(params):
     levels = mc.default_levels(params, 0.25)
     # The third: groups of at most 2 lanes (2 + 1, the last realization repeated to fill the
     # second group), which must keep each realization's outcome in its place.
-    solvers = [batched.FusedSolver(solve_length=10.0), batched.FusedSolver(solve_length=40.0),
-               batched.FusedSolver(solve_length=40.0, max_lanes=2)]
-    out = [mc.ensemble_statistics(short, wecjax.SeaState(4.25, 9.5), keys, levels, settings=settings, solver=solver)
-           for solver in solvers]
+    solvers = [batched.FusedSolver(solve_length=10.0), batched.FusedSolver(solve_length=40.0), batched.FusedSolver(solve_length=40.0, max_lanes=2)]
+    out = [mc.ensemble_statistics(short, wecjax.SeaState(4.25, 9.5), keys, levels, settings=settings, solver=solver) for solver in solvers]
     assert batched.FusedSolver(solve_length=40.0).chunks_per_solve(settings.n_chunks, settings.chunk) == 4
     per_chunk, spanning, grouped = (jax.device_get(o) for o in out)
     np.testing.assert_array_equal(grouped.result, spanning.result)
@@ -719,6 +803,7 @@ def test_a_solve_over_several_chunks_keeps_the_chunks_before_a_failure(params):
     np.testing.assert_allclose(spanning.crossings, per_chunk.crossings, atol=1)
 
 
+@pytest.mark.slow
 def test_forward_mode_wear_sensitivities_match_central_differences(params):
     # d(wear sums)/d(half-length coordinate) by jax.jvp through the fused solver against central
     # differences of the same solver, 4 realizations x 50 s, with the valve-aware iteration. The
@@ -735,8 +820,7 @@ def test_forward_mode_wear_sensitivities_match_central_differences(params):
 
     def sums(x):
         p = dz.to_params(dz.Design(u={"half_length": x}), params)
-        s = mc._fused_wear_statistics(p, waves, levels, model=wecjax.model.Compressible(), settings=settings,
-                                      excitation_dt=0.1, solver=batched.FusedSolver())
+        s = mc._fused_wear_statistics(p, waves, levels, model=wecjax.model.Compressible(), settings=settings, excitation_dt=0.1, solver=batched.FusedSolver())
         return jnp.stack([s.ring, s.energy, s.sliding, jnp.sum(s.soft_pressure_at_crossings, axis=-1)], axis=-1)
 
     _, tangent = jax.jit(lambda x: jax.jvp(sums, (x,), (jnp.ones_like(x),)))(x0)
@@ -836,9 +920,9 @@ def test_a_hand_formed_jacobian_gives_the_solution_and_gradients_of_the_tangents
     np.testing.assert_allclose(np.asarray(by_hand.ys), np.asarray(tangents.ys), rtol=1e-12, atol=1e-13)
     objective = lambda solver, lm, jac: jnp.sum(solve(solver, lm, jac).ys * w[None])  # noqa: E731
     forward = jax.jacfwd(lambda lm: objective(batched.FusedSolver(method=method), lm, _jacobian_f))(lam)
-    np.testing.assert_allclose(np.asarray(forward),
-                               np.asarray(jax.jacfwd(lambda lm: objective(batched.FusedSolver(method=method), lm, None))(lam)),
-                               rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(forward), np.asarray(jax.jacfwd(lambda lm: objective(batched.FusedSolver(method=method), lm, None))(lam)), rtol=1e-10, atol=1e-12
+    )
     if method == "kvaerno3":
         # (A Rosenbrock step's solution depends on J itself, which is held fixed, so its tangent is
         # not the closed form's; an ESDIRK's J is only its Newton matrix.)
@@ -867,8 +951,9 @@ def test_reverse_mode_settings_are_checked():
     with pytest.raises(ValueError, match="reverse_record_per_sample"):
         batched.FusedSolver(differentiation="reverse", reverse_record_per_sample=0.0)
     with pytest.raises(ValueError, match="trace_steps"):
-        batched.integrate_batch(_f, jnp.array([LAM]), jnp.array([[1.0, 0.5]]), 0.0, 0.05, 4,
-                                batched.FusedSolver(differentiation="reverse"), rtol=1e-6, atol=1e-6, trace_steps=10)
+        batched.integrate_batch(
+            _f, jnp.array([LAM]), jnp.array([[1.0, 0.5]]), 0.0, 0.05, 4, batched.FusedSolver(differentiation="reverse"), rtol=1e-6, atol=1e-6, trace_steps=10
+        )
 
 
 def test_reverse_mode_gradient_of_a_lane_stopped_by_an_event_matches_forward_mode():

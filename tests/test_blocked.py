@@ -51,8 +51,7 @@ def _fold(params, x, v, obs, levels, cuts):
         part = slice(lo, hi + 1)  # a chunk's last sample is the next one's first
         o = {k: jnp.asarray(a[part]) for k, a in obs.items()}
         sums = eqx.tree_at(lambda s: s.psd, sums, jnp.zeros((hi - lo) // 2 + 1))  # periodograms are not compared here
-        sums = blocked.fold_blocked(sums, jnp.asarray(x[part]), jnp.asarray(v[part]), o, jnp.ones(hi - lo, bool), False, params,
-                                    DT, jnp.asarray(levels))
+        sums = blocked.fold_blocked(sums, jnp.asarray(x[part]), jnp.asarray(v[part]), o, jnp.ones(hi - lo, bool), False, params, DT, jnp.asarray(levels))
     return sums
 
 
@@ -113,6 +112,7 @@ def test_crossings_inside_blocked_periods_are_counted_directly(params, record):
     assert direct[1] > 10  # the level at the rest position is crossed many times
 
 
+@pytest.mark.slow
 def test_folding_in_chunks_counts_each_period_once(params, record):
     _, x, v, obs, _ = record
     levels = np.arange(-10, 11) * 0.02
@@ -131,6 +131,7 @@ def test_histogram_median_against_numpy():
     assert np.isnan(blocked.histogram_median(np.zeros_like(hist)))
 
 
+@pytest.mark.slow
 def test_incompressible_has_blocked_periods_but_no_hfo(params):
     """The stuck model's blocked periods count (time, periods) while its HFO is zero by
     definition (no oil spring), from a short fused ensemble of both models."""

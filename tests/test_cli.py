@@ -81,8 +81,10 @@ def test_run_with_a_toml_config(tmp_path, capsys):
     assert "other settings" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("text, names", [('hs = "big"\n', ["hs", "bad.toml"]),
-                                         ('[parameters]\n"motor.generator_damping" = "x"\n', ["parameters.motor.generator_damping", "bad.toml"])])
+@pytest.mark.parametrize(
+    "text, names",
+    [('hs = "big"\n', ["hs", "bad.toml"]), ('[parameters]\n"motor.generator_damping" = "x"\n', ["parameters.motor.generator_damping", "bad.toml"])],
+)
 def test_run_names_the_key_and_file_of_a_bad_config_value(text, names, tmp_path, capsys):
     cfg = tmp_path / "bad.toml"
     cfg.write_text(text)
@@ -100,17 +102,20 @@ def test_run_rejects_unknown_config_keys(tmp_path, capsys):
     assert "realisations" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_optimise_json(capsys):
-    argv = ["optimise", "--iterations", "1", "--realizations", "1", "--duration", "20", "--t-start", "10", "--chunk", "10", "--json",
-            "--gradient", "forward"]
+    argv = ["optimise", "--iterations", "1", "--realizations", "1", "--duration", "20", "--t-start", "10", "--chunk", "10", "--json", "--gradient", "forward"]
     assert main(argv) == 0
     result = json.loads(capsys.readouterr().out)
     assert [h["iteration"] for h in result["history"]] == [0, 1]
     assert all("objective" in h for h in result["history"])
     for key in ("bore_wear_peak", "ring_wear_rate", "mean_power"):
         assert np.isfinite(result[key]) and np.isfinite(result["reference"][key])
-    assert set(result["design"]) == set(result["reference_design"]) == {"half_length", "volume", "area_ratio", "valve_diameter",
-                                                                         "generator_damping", "hp_precharge", "hp_gas_volume"}
+    assert (
+        set(result["design"])
+        == set(result["reference_design"])
+        == {"half_length", "volume", "area_ratio", "valve_diameter", "generator_damping", "hp_precharge", "hp_gas_volume"}
+    )
     assert result["settings"]["solver"] == "fused"  # the default: forward-mode gradients through the fused solver
 
 
@@ -150,8 +155,10 @@ def test_the_command_fills_and_reuses_its_compilation_cache(tmp_path):
     cache = tmp_path / "xla"
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     env.update(WECJAX_COMPILE_CACHE=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
-    run = lambda: subprocess.run([sys.executable, "-m", "wecjax.cli", "table1", "--json"], env=env,  # noqa: E731
-                                 capture_output=True, text=True, timeout=300, check=True).stdout
+
+    def run():
+        return subprocess.run([sys.executable, "-m", "wecjax.cli", "table1", "--json"], env=env, capture_output=True, text=True, timeout=300, check=True).stdout
+
     first = run()
     entries = sorted(p.name for p in cache.iterdir())
     assert entries, "nothing was cached"
@@ -166,8 +173,11 @@ def test_the_paper_preset_is_the_recorded_fit():
     from wecjax.presets import preset
 
     record = json.loads((Path(__file__).resolve().parents[1] / "experiments/records/paper_fit/fit.json").read_text())
-    fitted = {**record["parameters"], "hp.precharge_pressure": record["accumulator"]["precharge_pressure"],
-              "hp.initial_pressure": record["accumulator"]["initial_pressure"]}
+    fitted = {
+        **record["parameters"],
+        "hp.precharge_pressure": record["accumulator"]["precharge_pressure"],
+        "hp.initial_pressure": record["accumulator"]["initial_pressure"],
+    }
     shipped = preset("paper")
     assert set(shipped) == set(fitted)
     for path, value in fitted.items():
@@ -188,11 +198,11 @@ def test_config_with_a_preset_names_where_each_value_comes_from(capsys):
 
 def test_run_applies_the_preset_then_the_config_file_then_set(tmp_path, capsys):
     cfg = tmp_path / "study.toml"
-    cfg.write_text('realizations = 2\nbatch = 2\nduration = 20.0\nt_start = 10.0\nchunk = 10.0\n[parameters]\n"oil.bulk_modulus" = 1.2e9\n'
-                   '"hp.gas_volume" = 4.0\n')
+    cfg.write_text(
+        'realizations = 2\nbatch = 2\nduration = 20.0\nt_start = 10.0\nchunk = 10.0\n[parameters]\n"oil.bulk_modulus" = 1.2e9\n"hp.gas_volume" = 4.0\n'
+    )
     out = tmp_path / "run"
-    assert main(["run", "--preset", "paper", "--config", str(cfg), "--set", "hp.gas_volume=5", "--out", str(out), "--no-incompressible",
-                 "--json"]) == 0
+    assert main(["run", "--preset", "paper", "--config", str(cfg), "--set", "hp.gas_volume=5", "--out", str(out), "--no-incompressible", "--json"]) == 0
     capsys.readouterr()
     overrides = dict(json.loads((out / "study.json").read_text())["settings"]["overrides"])
     assert overrides["motor.generator_damping"] == 189.0  # the preset's
@@ -202,8 +212,32 @@ def test_run_applies_the_preset_then_the_config_file_then_set(tmp_path, capsys):
 
 def test_run_takes_a_jonswap_sea(tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(["run", "--spectrum", "jonswap", "--gamma", "2.0", "--realizations", "2", "--batch", "2", "--duration", "20",
-                 "--t-start", "10", "--chunk", "10", "--no-incompressible", "--out", str(out), "--json"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--spectrum",
+                "jonswap",
+                "--gamma",
+                "2.0",
+                "--realizations",
+                "2",
+                "--batch",
+                "2",
+                "--duration",
+                "20",
+                "--t-start",
+                "10",
+                "--chunk",
+                "10",
+                "--no-incompressible",
+                "--out",
+                str(out),
+                "--json",
+            ]
+        )
+        == 0
+    )
     summary = json.loads(capsys.readouterr().out)
     assert summary["sea_state"] == {"hs": 4.25, "tp": 9.5, "spectrum": "jonswap", "gamma": 2.0}
     assert main(["run", "--spectrum", "jonswap", "--gamma", "0.5", "--out", str(tmp_path / "o")]) == 2

@@ -15,8 +15,7 @@ from wecjax.batched import FusedSolver
 @pytest.fixture(scope="module")
 def setup(params):
     st = montecarlo.StreamSettings(duration=20.0, t_start=5.0, chunk=10.0, soft_width=0.05, rtol=1e-7, atol=1e-7)
-    obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.5, 1.5, 31),
-                           settings=st, power_target=1e5)
+    obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.5, 1.5, 31), settings=st, power_target=1e5)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     return params, obj, keys
 
@@ -50,6 +49,7 @@ def reverse_gradient(setup):
     return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params))(dz.Design.of(params))
 
 
+@pytest.mark.slow
 @_SHARED_GRADIENTS
 def test_objective_gradient_matches_finite_differences_for_every_parameter(setup, reverse_gradient):
     params, obj, keys = setup
@@ -70,6 +70,7 @@ def fused_forward_gradient(setup):
     return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=FusedSolver()))(dz.Design.of(params))
 
 
+@pytest.mark.slow
 @_SHARED_GRADIENTS
 def test_forward_mode_gradient_through_the_fused_solver_matches_reverse_mode(setup, reverse_gradient, fused_forward_gradient):
     # Two independent routes to dJ/du: forward mode through the fused ensemble solver against
@@ -91,9 +92,9 @@ def fused_reverse_gradient(setup):
     return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=solver))(dz.Design.of(params))
 
 
+@pytest.mark.slow
 @_SHARED_GRADIENTS
-def test_reverse_mode_through_the_fused_solver_matches_both_other_routes(reverse_gradient, fused_forward_gradient,
-                                                                         fused_reverse_gradient):
+def test_reverse_mode_through_the_fused_solver_matches_both_other_routes(reverse_gradient, fused_forward_gradient, fused_reverse_gradient):
     # The fused solver's discrete adjoint against reverse mode through the diffrax solves (as
     # forward mode is checked above), and against forward mode through the fused solver. The
     # two fused routes differentiate the same discrete map (tests/test_batched.py checks them
@@ -128,6 +129,7 @@ def test_optimise_runs_and_records_history(setup):
         assert float(value) == pytest.approx(chosen["design"][name], rel=1e-12)
 
 
+@pytest.mark.slow
 def test_optimise_refuses_the_nan_gradient_of_an_overflowing_record(params, monkeypatch):
     # A record too small for the accepted steps gives a NaN gradient of a finite objective;
     # optimise must stop and name the setting rather than let Adam walk into NaN designs.
@@ -135,12 +137,10 @@ def test_optimise_refuses_the_nan_gradient_of_an_overflowing_record(params, monk
 
     monkeypatch.setattr(batched, "_RECORD_EXTRA", 0)
     st = montecarlo.StreamSettings(duration=4.0, t_start=1.0, chunk=2.0, soft_width=0.05)
-    obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.0, 1.0, 5),
-                           settings=st, power_target=1e5)
+    obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.0, 1.0, 5), settings=st, power_target=1e5)
     solver = FusedSolver(low_rank_newton=False, differentiation="reverse", reverse_record_per_sample=0.01)
     with pytest.raises(ValueError, match="reverse_record_per_sample"):
-        dz.optimise(params, obj, jax.random.split(jax.random.PRNGKey(0), 1), iterations=1,
-                    start=dz.Design.of(params, ["volume"]), solver=solver)
+        dz.optimise(params, obj, jax.random.split(jax.random.PRNGKey(0), 1), iterations=1, start=dz.Design.of(params, ["volume"]), solver=solver)
 
 
 def test_subset_design_with_constant_force_matches_cylinder_variant(params):
@@ -149,8 +149,15 @@ def test_subset_design_with_constant_force_matches_cylinder_variant(params):
     d = dz.Design.from_physical({"half_length": 2.0, "volume": 0.12}, keep="force")
     got = dz.to_params(d, params)
     want = cylinder_variant(2.0, 0.12, keep="force")
-    for path in ("cylinder.half_length", "cylinder.volume", "end_stop.x_end", "motor.generator_damping",
-                 "hp.precharge_pressure", "hp.initial_pressure", "valve.diameter"):
+    for path in (
+        "cylinder.half_length",
+        "cylinder.volume",
+        "end_stop.x_end",
+        "motor.generator_damping",
+        "hp.precharge_pressure",
+        "hp.initial_pressure",
+        "valve.diameter",
+    ):
         g, w = got, want
         for part in path.split("."):
             g, w = getattr(g, part), getattr(w, part)
@@ -163,6 +170,7 @@ def test_subset_design_with_constant_force_matches_cylinder_variant(params):
         dz.Design.from_physical({"bore": 0.2})
 
 
+@pytest.mark.slow
 def test_several_sea_states_weight_linearly(params):
     # J over sea states is the weighted sum of the single-sea-state objectives, and so is its
     # gradient (linearity of the expectation; each sea state has its own smooth maximum).
@@ -192,6 +200,7 @@ def test_several_sea_states_weight_linearly(params):
         dz.WearObjective(sea_states=seas, weights=(1.0,), **common)
 
 
+@pytest.mark.slow
 @_SHARED_GRADIENTS
 def test_fused_gradient_on_two_devices_matches_one_device(setup, fused_reverse_gradient):
     # In a fresh process with 2 JAX CPU devices, value_and_grad with the fused solver in reverse

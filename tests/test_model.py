@@ -240,8 +240,9 @@ def test_low_rank_jacobian_is_the_valve_part_of_the_jacobian():
         np.testing.assert_allclose(np.asarray(drops), [p_a - p_hp_y, p_lp_y - p_a, p_b - p_hp_y, p_lp_y - p_b], rtol=1e-12)
         np.testing.assert_array_equal(np.asarray(drops > 0), np.asarray(kappa > 0))
         valves = full - shut
-        np.testing.assert_allclose(np.asarray((a * kappa) @ b.T)[:, 1:], np.asarray(valves)[:, 1:],
-                                   rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(valves)) + 1.0), err_msg=label)
+        np.testing.assert_allclose(
+            np.asarray((a * kappa) @ b.T)[:, 1:], np.asarray(valves)[:, 1:], rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(valves)) + 1.0), err_msg=label
+        )
 
 
 @pytest.mark.parametrize("air", [0.0, 0.01])
@@ -262,10 +263,14 @@ def test_hand_formed_jacobian_is_that_of_the_rhs(air):
     base = rest.at[0].set(0.3).at[1].set(0.4).at[2:8].set(jnp.linspace(-0.5, 0.5, 6))
     with_p = lambda y, p_a, p_b: y.at[names.index("P_A")].set(p_a).at[names.index("P_B")].set(p_b)  # noqa: E731
     x_end = float(params.end_stop.x_end)
-    states = {"rest": rest, "A1+B2": with_p(base, p_hp + 3e4, p_lp - 2e3), "A2+B1": with_p(base, p_lp - 5e3, p_hp + 1e5),
-              "shut": with_p(base, 0.5 * (p_hp + p_lp), 0.5 * (p_hp + p_lp)),
-              "V = 0": with_p(base.at[1].set(0.0), p_hp + 3e4, p_lp - 2e3),
-              "end stop": with_p(base.at[0].set(x_end + 0.02).at[1].set(-0.2), p_lp - 5e3, p_hp + 1e5)}
+    states = {
+        "rest": rest,
+        "A1+B2": with_p(base, p_hp + 3e4, p_lp - 2e3),
+        "A2+B1": with_p(base, p_lp - 5e3, p_hp + 1e5),
+        "shut": with_p(base, 0.5 * (p_hp + p_lp), 0.5 * (p_hp + p_lp)),
+        "V = 0": with_p(base.at[1].set(0.0), p_hp + 3e4, p_lp - 2e3),
+        "end stop": with_p(base.at[0].set(x_end + 0.02).at[1].set(-0.2), p_lp - 5e3, p_hp + 1e5),
+    }
     for label, y in states.items():
         want = np.asarray(jax.jacfwd(lambda yy: model.rhs(1.0, yy, (params, exc)))(y))
         got = np.asarray(model.jacobian(1.0, y, params))
@@ -291,8 +296,7 @@ def test_assemble_is_a_concatenation_under_vmap_and_jvp():
     xs = jnp.stack([x, 2 * x, -x])
     np.testing.assert_array_equal(np.asarray(assemble(*parts(x))), np.asarray(by_concat(x)))
     np.testing.assert_array_equal(np.asarray(jax.vmap(lambda y: assemble(*parts(y)))(xs)), np.asarray(jax.vmap(by_concat)(xs)))
-    np.testing.assert_allclose(np.asarray(jax.jacfwd(lambda y: assemble(*parts(y)))(x)), np.asarray(jax.jacfwd(by_concat)(x)),
-                               rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(jax.jacfwd(lambda y: assemble(*parts(y)))(x)), np.asarray(jax.jacfwd(by_concat)(x)), rtol=1e-15)
     with pytest.raises(ValueError, match="1-d"):
         assemble(jnp.ones((2, 2)))
 
@@ -344,6 +348,7 @@ def test_compressible_as_printed_differs_only_in_the_lower_chamber_volume(params
     assert b[i] / a[i] == pytest.approx((vb0 + s) / (vb0 - s), rel=1e-12)
 
 
+@pytest.mark.slow
 def test_valve_dynamics_tends_to_instant_valves(params):
     """CompressibleValveDynamics tends to Compressible as the valves' opening time, cracking and
     opening pressures shrink together (measured over 40 s at Hs = 4.25 m: max |dX| 20 mm at

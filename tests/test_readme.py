@@ -36,6 +36,7 @@ def test_the_test_command_is_the_one_ci_runs():
             assert c in ci, "the README's test command must be exactly the one .ci/run runs"
 
 
+@pytest.mark.slow
 def test_the_main_job_command_runs(tmp_path, capsys):
     commands = [text.strip() for kind, text in BLOCKS if kind == ""]
     (job,) = [c for c in commands if "wecjax " in c]

@@ -43,6 +43,7 @@ def _objective(params, exc, t1, rtol=1e-7, adjoint=None):
     return jnp.mean(sol.state("X") ** 2) + 1e-14 * jnp.mean(sol.state("P_A") ** 2)
 
 
+@pytest.mark.slow
 def test_bulk_modulus_gradient_by_reverse_mode_forward_mode_and_central_differences(params):
     """jax.grad (the default ReplayAdjoint) and forward mode differentiate the same discrete
     solve, so they agree to rounding; at rtol 1e-9 both are converged to the central difference.
@@ -133,6 +134,7 @@ def test_the_replay_finishes_where_rounding_moves_a_stage_solve_across_its_stopp
     assert float(jnp.max(jnp.abs(replayed_ys - ys[None]) / scale)) < 1e-9
 
 
+@pytest.mark.slow
 def test_a_failed_member_leaves_the_ensemble_gradient_finite(params):
     """A member whose solve fails (here its step budget: 1382 steps needed, 1100 allowed) is left
     out of an ensemble objective with a zero cotangent. Its replay stops where its forward pass
@@ -168,6 +170,7 @@ def test_a_failed_member_leaves_the_ensemble_gradient_finite(params):
     assert g == pytest.approx(fd, rel=0.03)
 
 
+@pytest.mark.slow
 def test_gradient_matches_finite_differences(params):
     """jax.grad of a sea state's objective in the machine's parameters and in Hs, each against a
     central difference. One compiled gradient (and one compiled objective) serves every check:

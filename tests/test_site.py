@@ -65,10 +65,10 @@ def test_missing_values_are_skipped_and_counted_and_the_old_layout_reads(tmp_pat
     lines = gzip.decompress(NDBC_FILE.read_bytes()).decode().splitlines()
     header, rows = lines[0].split(), lines[1:]
     # The pre-2007 layout: two-digit years, no minutes, 38 bands (here the first 38 of the file's).
-    old = ["YY MM DD hh " + " ".join(header[5:5 + 38])]
+    old = ["YY MM DD hh " + " ".join(header[5 : 5 + 38])]
     for row in rows[:5]:
         cells = row.split()
-        old.append(" ".join([cells[0][2:], *cells[1:4], *cells[5:5 + 38]]))
+        old.append(" ".join([cells[0][2:], *cells[1:4], *cells[5 : 5 + 38]]))
     cells = old[3].split()
     cells[10] = "999.00"
     old[3] = " ".join(cells)
@@ -79,9 +79,14 @@ def test_missing_values_are_skipped_and_counted_and_the_old_layout_reads(tmp_pat
     assert str(record.times[0]) == "1919-02-06T00:00"  # a two-digit year is 19YY, as NDBC's old files mean it
 
 
-@pytest.mark.parametrize("text, where", [("#YY  MM DD hh mm  .02  .03\n2019 02 06 00 40 1.0\n", "line 2"),
-                                         ("#YY  MM DD hh mm  .02  .03\n2019 02 06 00 40 1.0 x\n", "line 2"),
-                                         ("Hm0,Te\n1,2\n", "line 1")])
+@pytest.mark.parametrize(
+    "text, where",
+    [
+        ("#YY  MM DD hh mm  .02  .03\n2019 02 06 00 40 1.0\n", "line 2"),
+        ("#YY  MM DD hh mm  .02  .03\n2019 02 06 00 40 1.0 x\n", "line 2"),
+        ("Hm0,Te\n1,2\n", "line 1"),
+    ],
+)
 def test_a_malformed_ndbc_file_names_the_line(text, where, tmp_path):
     path = tmp_path / "bad.txt"
     path.write_text(text)
@@ -145,10 +150,10 @@ def test_an_occurrence_table_leaves_empty_bins_out(tmp_path):
 
 
 def _two_states():
-    return seastates.SeaStates(hm0=np.array([1.5, 3.0]), te=np.array([7.0, 8.5]), tp=np.array([7.0, 8.5]) / 0.8572,
-                               weights=np.array([0.6, 0.4]), source="test")
+    return seastates.SeaStates(hm0=np.array([1.5, 3.0]), te=np.array([7.0, 8.5]), tp=np.array([7.0, 8.5]) / 0.8572, weights=np.array([0.6, 0.4]), source="test")
 
 
+@pytest.mark.slow
 def test_one_sea_state_of_weight_one_is_its_own_ensemble_times_a_year(tmp_path):
     states = seastates.SeaStates(hm0=np.array([2.0]), te=np.array([7.5]), tp=np.array([7.5 / 0.8572]), weights=np.array([1.0]))
     settings = site.SiteSettings(**TINY)
@@ -206,19 +211,47 @@ def test_the_site_command_runs_the_pacwave_file_and_refuses_bad_input(tmp_path, 
     assert not (tmp_path / "o").exists()
     sub = tmp_path / "two.csv"
     sub.write_text("\n".join(PACWAVE.read_text().splitlines()[:3]) + "\n")
-    args = ["site", "--sea-states", str(sub), "--realizations", "2", "--duration", "60", "--t-start", "30", "--chunk", "30",
-            "--out", str(tmp_path / "run"), "--json"]
+    args = [
+        "site",
+        "--sea-states",
+        str(sub),
+        "--realizations",
+        "2",
+        "--duration",
+        "60",
+        "--t-start",
+        "30",
+        "--chunk",
+        "30",
+        "--out",
+        str(tmp_path / "run"),
+        "--json",
+    ]
     assert main(args) == 0
     out = capsys.readouterr()
     summary = json.loads(out.out)
-    for key in ("n_sea_states", "hours", "mean_hm0", "mean_te", "annual_bore_wear_rate", "annual_bore_wear_rate_ci", "levels",
-                "peak_annual_bore_wear", "peak_position", "annual_ring_wear", "annual_energy_mwh", "years_to_wear_limit",
-                "cut_out_hours", "sea_states"):
+    for key in (
+        "n_sea_states",
+        "hours",
+        "mean_hm0",
+        "mean_te",
+        "annual_bore_wear_rate",
+        "annual_bore_wear_rate_ci",
+        "levels",
+        "peak_annual_bore_wear",
+        "peak_position",
+        "annual_ring_wear",
+        "annual_energy_mwh",
+        "years_to_wear_limit",
+        "cut_out_hours",
+        "sea_states",
+    ):
         assert key in summary, key
     assert "normalised" in out.err  # two of 32 clusters do not sum to 1
     assert set(summary["sea_states"][0]) >= {"hm0", "te", "tp", "weight", "bore_wear_peak", "mean_power"}
 
 
+@pytest.mark.slow
 def test_the_site_objective_gradient_matches_finite_differences():
     import equinox as eqx
 
@@ -228,9 +261,14 @@ def test_the_site_objective_gradient_matches_finite_differences():
     states = _two_states()
     base = site.SiteSettings().params()
     settings = mc.StreamSettings(duration=40.0, t_start=20.0, chunk=20.0, soft_width=0.05)
-    obj = site_design.SiteObjective(seas=site_design.stacked_seas(states), weights=jax.numpy.asarray(states.weights),
-                                    start_scale=jax.numpy.asarray((states.hm0 / 4.25) * (9.5 / states.tp)),
-                                    levels=mc.default_levels(base, 0.1), settings=settings, ring_weight=0.5)
+    obj = site_design.SiteObjective(
+        seas=site_design.stacked_seas(states),
+        weights=jax.numpy.asarray(states.weights),
+        start_scale=jax.numpy.asarray((states.hm0 / 4.25) * (9.5 / states.tp)),
+        levels=mc.default_levels(base, 0.1),
+        settings=settings,
+        ring_weight=0.5,
+    )
     keys = site_design.site_keys(0, len(states), 2)
     solver = FusedSolver(method="kvaerno3", low_rank_newton=False)
     d = design.Design.of(base, ["generator_damping"])
@@ -244,11 +282,29 @@ def test_the_site_objective_gradient_matches_finite_differences():
     assert float(g.u["generator_damping"]) == pytest.approx(fd, rel=1e-2)
 
 
+@pytest.mark.slow
 def test_optimise_for_a_site_reports_out_of_sample_and_elasticities(tmp_path, capsys):
     path = tmp_path / "two.csv"
     path.write_text("Hm0,Te,weights\n1.5,7.0,0.6\n3.0,8.5,0.4\n")
-    argv = ["optimise", "--sea-states", str(path), "--params", "generator_damping", "--iterations", "0", "--realizations", "4",
-            "--duration", "20", "--t-start", "10", "--chunk", "10", "--elasticities", "--json"]
+    argv = [
+        "optimise",
+        "--sea-states",
+        str(path),
+        "--params",
+        "generator_damping",
+        "--iterations",
+        "0",
+        "--realizations",
+        "4",
+        "--duration",
+        "20",
+        "--t-start",
+        "10",
+        "--chunk",
+        "10",
+        "--elasticities",
+        "--json",
+    ]
     assert main(argv) == 0
     result = json.loads(capsys.readouterr().out)
     for side in ("best", "reference"):
@@ -264,8 +320,9 @@ def test_site_options_from_a_config_file_and_the_command_line(tmp_path, capsys):
     path = tmp_path / "two.csv"
     path.write_text("Hm0,Te,weights\n1.5,7.0,0.6\n3.0,8.5,0.4\n")
     cfg = tmp_path / "site.toml"
-    cfg.write_text('realizations = 2\nduration = 60.0\nt_start = 30.0\nchunk = 30.0\ncut_out_hs = 2.0\nseed = 5\n'
-                   '[parameters]\n"motor.generator_damping" = 25.0\n')
+    cfg.write_text(
+        'realizations = 2\nduration = 60.0\nt_start = 30.0\nchunk = 30.0\ncut_out_hs = 2.0\nseed = 5\n[parameters]\n"motor.generator_damping" = 25.0\n'
+    )
     assert main(["site", "--sea-states", str(path), "--config", str(cfg), "--seed", "7", "--out", str(tmp_path / "o"), "--json"]) == 0
     capsys.readouterr()
     meta = json.loads((tmp_path / "o" / "site.json").read_text())

@@ -17,7 +17,7 @@ LAM = -2.0
 def _f(t, y, args):
     # y0' = -y0^2 and y1' = LAM (y1 - sin t) + cos t (a time-dependent forcing, so df/dt is
     # exercised): y0 = 1 / (1 + t), y1 = sin t + y1(0) exp(LAM t).
-    return jnp.stack([-y[0] ** 2, LAM * (y[1] - jnp.sin(t)) + jnp.cos(t)])
+    return jnp.stack([-(y[0] ** 2), LAM * (y[1] - jnp.sin(t)) + jnp.cos(t)])
 
 
 def _exact(t, y0):
@@ -100,6 +100,7 @@ def test_kvaerno3_refuses_fewer_than_two_iterations(bad):
         kvaerno3(bad)
 
 
+@pytest.mark.slow
 def test_kvaerno3_with_the_iterating_chord_rejects_fewer_steps_and_replays(params):
     """The same WEC solve with diffrax's Kvaerno3 and with wecjax.solvers.kvaerno3(): the same
     solution to the tolerance, with fewer rejected steps (a stage that a third iteration

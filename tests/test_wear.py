@@ -130,6 +130,7 @@ def test_streaming_counts_equal_counts_of_the_full_record(params):
     assert direct.sum() > 50
 
 
+@pytest.mark.slow
 def test_resumed_study_equals_uninterrupted(tmp_path, short_study_settings):
     from wecjax.study import run_study
 
@@ -143,14 +144,39 @@ def test_resumed_study_equals_uninterrupted(tmp_path, short_study_settings):
     messages = []
     b = run_study(short_study_settings, tmp_path / "a", progress=messages.append)
     assert sum("reused" in m for m in messages) == 2
-    for key in ("bore_wear_rate", "crossing_rate", "ring_wear_rate", "velocity_zero_crossing_rate", "bore_wear_rate_incompressible",
-                "blocked_fraction", "hfo_amplitude_median", "hfo_cycles_per_blocked_period", "mid_stroke_ratio"):
+    for key in (
+        "bore_wear_rate",
+        "crossing_rate",
+        "ring_wear_rate",
+        "velocity_zero_crossing_rate",
+        "bore_wear_rate_incompressible",
+        "blocked_fraction",
+        "hfo_amplitude_median",
+        "hfo_cycles_per_blocked_period",
+        "mid_stroke_ratio",
+    ):
         np.testing.assert_array_equal(np.asarray(a[key]), np.asarray(b[key]))
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
-    for key in ("n_realizations", "levels", "bore_wear_rate", "bore_wear_rate_ci", "bore_wear_rate_incompressible", "crossing_rate",
-                "mean_pressure", "ring_wear_rate", "velocity_zero_crossing_rate", "mean_power", "wall_seconds", "blocked_fraction",
-                "blocked_fraction_incompressible", "hfo_amplitude_median", "hfo_cycles_per_blocked_period", "hfo_peak_omega",
-                "mid_stroke_ratio", "ratio_at_minus_0_02"):
+    for key in (
+        "n_realizations",
+        "levels",
+        "bore_wear_rate",
+        "bore_wear_rate_ci",
+        "bore_wear_rate_incompressible",
+        "crossing_rate",
+        "mean_pressure",
+        "ring_wear_rate",
+        "velocity_zero_crossing_rate",
+        "mean_power",
+        "wall_seconds",
+        "blocked_fraction",
+        "blocked_fraction_incompressible",
+        "hfo_amplitude_median",
+        "hfo_cycles_per_blocked_period",
+        "hfo_peak_omega",
+        "mid_stroke_ratio",
+        "ratio_at_minus_0_02",
+    ):
         assert key in summary
     assert 0 < summary["blocked_fraction"] < 1 and 0 < summary["blocked_fraction_incompressible"] < 1
     assert summary["n_realizations"] == 4
@@ -197,6 +223,7 @@ def test_sampling_at_10_ms_misses_no_crossings(params):
     assert np.sum(np.abs(fine - coarse)) <= 2
 
 
+@pytest.mark.slow
 def test_dask_results_do_not_depend_on_the_worker_count(tmp_path, short_study_settings):
     # Each batch is one task and the same computation on whichever worker runs it (Dask's
     # workers are single-threaded, OMP_NUM_THREADS=1, and each is pinned to one CPU, so XLA's
@@ -245,6 +272,7 @@ def test_local_clusters_pin_by_default_only_when_they_take_every_cpu():
     assert should_pin(1, True) and not should_pin(n, False)  # ... unless asked
 
 
+@pytest.mark.slow
 def test_study_with_the_fused_solver_matches_the_default(tmp_path, short_study_settings):
     import dataclasses
 
@@ -261,12 +289,12 @@ def test_study_with_the_fused_solver_matches_the_default(tmp_path, short_study_s
     # iterations and step histories.
     for key in ("ring_wear_rate", "mean_power", "ring_wear_rate_incompressible"):
         np.testing.assert_allclose(np.asarray(b[key]), np.asarray(a[key]), rtol=1e-4, err_msg=key)
-    np.testing.assert_allclose(np.asarray(b["bore_wear_rate"]), np.asarray(a["bore_wear_rate"]), rtol=1e-3,
-                               atol=1e-3 * float(np.max(a["bore_wear_rate"])))
+    np.testing.assert_allclose(np.asarray(b["bore_wear_rate"]), np.asarray(a["bore_wear_rate"]), rtol=1e-3, atol=1e-3 * float(np.max(a["bore_wear_rate"])))
     with pytest.raises(ValueError, match="solver"):
         dataclasses.replace(short_study_settings, solver="rk4")
 
 
+@pytest.mark.slow
 def test_study_on_two_devices_runs_batches_together_and_matches_one_device(tmp_path, short_study_settings):
     # In a fresh process with 2 JAX CPU devices (what `wecjax run --devices 2` sets up), the
     # fused study runs its two equal batches at once, one per device. The per-device program is
@@ -318,20 +346,28 @@ def test_study_on_two_devices_runs_batches_together_and_matches_one_device(tmp_p
             for name in ("ring", "energy", "sliding", "pressure"):
                 np.testing.assert_allclose(b[name], a[name], rtol=2e-5, err_msg=f"{path.name}: {name}")  # 5e-6 seen
             # Per-level soft sums move more where few crossings fall inside a soft width (5e-5 seen).
-            np.testing.assert_allclose(b["soft_pressure_at_crossings"], a["soft_pressure_at_crossings"], rtol=1e-4,
-                                       atol=1e-4 * float(np.max(a["soft_pressure_at_crossings"])))
+            np.testing.assert_allclose(
+                b["soft_pressure_at_crossings"], a["soft_pressure_at_crossings"], rtol=1e-4, atol=1e-4 * float(np.max(a["soft_pressure_at_crossings"]))
+            )
 
 
 def test_batches_are_grouped_by_model_and_size_for_the_devices():
     from wecjax.study import _rounds
 
-    todo = [("compressible", 0, 8), ("compressible", 8, 16), ("compressible", 16, 24), ("compressible", 24, 28),
-            ("incompressible", 0, 8), ("incompressible", 8, 16)]
+    todo = [
+        ("compressible", 0, 8),
+        ("compressible", 8, 16),
+        ("compressible", 16, 24),
+        ("compressible", 24, 28),
+        ("incompressible", 0, 8),
+        ("incompressible", 8, 16),
+    ]
     assert _rounds(todo, 2) == [todo[0:2], [todo[2]], [todo[3]], todo[4:6]]
     assert _rounds(todo, 3) == [todo[0:3], [todo[3]], todo[4:6]]
     assert _rounds(todo, 1) == [[t] for t in todo]
 
 
+@pytest.mark.slow
 def test_a_new_sea_state_or_cylinder_reuses_the_compiled_ensemble(params):
     """Float parameters are traced, not baked in: after one call, another Hs and another cylinder
     compile nothing (counted by JAX's compile and cache-load events), for the ensemble and for ``simulate``, and
@@ -365,8 +401,7 @@ def _check_compiles_and_values(params, compiles):
     got = run(other, sea)
     assert len(compiles) == before
     # The same values as compile-time constants (Python floats are static under eqx.filter_jit).
-    baked = montecarlo._ensemble_statistics(other, sea, keys, levels, model=wecjax.Compressible(), settings=settings,
-                                            scheme="paper", solver=FusedSolver())
+    baked = montecarlo._ensemble_statistics(other, sea, keys, levels, model=wecjax.Compressible(), settings=settings, scheme="paper", solver=FusedSolver())
     assert len(compiles) > before
     assert float(got.energy[0]) > 0
     # The same for a single simulation.
@@ -382,7 +417,20 @@ def _check_compiles_and_values(params, compiles):
     # largest value, and 2.9e-7, 8.1e-7 and 1.6e-5 with the Jacobian by forward-mode tangents
     # (FusedSolver(model_jacobian=False)). A parameter baked in wrongly moves them by order one.
     np.testing.assert_array_equal(got.result, baked.result)
-    for name in ("time", "crossings", "pressure_at_crossings", "soft_crossings", "soft_pressure_at_crossings", "reversals",
-                 "soft_reversals", "sliding", "ring", "pressure", "energy", "psd", "max_abs_x"):
+    for name in (
+        "time",
+        "crossings",
+        "pressure_at_crossings",
+        "soft_crossings",
+        "soft_pressure_at_crossings",
+        "reversals",
+        "soft_reversals",
+        "sliding",
+        "ring",
+        "pressure",
+        "energy",
+        "psd",
+        "max_abs_x",
+    ):
         a, b = np.asarray(getattr(got, name), float), np.asarray(getattr(baked, name), float)
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-4 * np.max(np.abs(b)), err_msg=name)

@@ -8,8 +8,24 @@ change global JAX configuration itself; :func:`simulate` refuses to run without 
 from . import crossings as crossings, montecarlo as montecarlo, spectra as spectra, wear as wear
 from . import blocked as blocked, design as design, study as study
 from . import ndbc as ndbc, presets as presets, seastates as seastates, site as site, site_design as site_design
-from . import adjoint as adjoint, batched as batched, observables as observables, hydro as hydro, pto as pto, radiation as radiation, solvers as solvers, waves as waves
-from .config import PAPER as PAPER, BodyFile as BodyFile, cylinder_variant as cylinder_variant, make_body as make_body, reference_config as reference_config, to_dict as to_dict
+from . import (
+    adjoint as adjoint,
+    batched as batched,
+    observables as observables,
+    hydro as hydro,
+    pto as pto,
+    radiation as radiation,
+    solvers as solvers,
+    waves as waves,
+)
+from .config import (
+    PAPER as PAPER,
+    BodyFile as BodyFile,
+    cylinder_variant as cylinder_variant,
+    make_body as make_body,
+    reference_config as reference_config,
+    to_dict as to_dict,
+)
 from .hydro import HydroCoefficients as HydroCoefficients, from_capytaine as from_capytaine, hemisphere as hemisphere
 from .model import (
     AbstractModel as AbstractModel,

@@ -271,6 +271,5 @@ def _replayed_solve_bwd(residuals, grad_out, perturbed, diff, arrays, solve, con
     # forward pass is replayed up to where it stopped: its gradient stays finite, so that an
     # ensemble that leaves failed realizations out (zero cotangents) keeps a finite gradient.
     ok = replay_ok | ~forward_ok
-    grad = jax.tree_util.tree_map(lambda g, p: jnp.where(ok, g, jnp.nan) if p else None, grad, perturbed,
-                                  is_leaf=lambda x: x is None)
+    grad = jax.tree_util.tree_map(lambda g, p: jnp.where(ok, g, jnp.nan) if p else None, grad, perturbed, is_leaf=lambda x: x is None)
     return grad

@@ -85,8 +85,17 @@ import numpy as np
 
 from .solvers import RosenbrockTableau, _RODAS3, _ROS3P, _value_and_jacobians
 
-__all__ = ["FusedSolver", "BatchedSolution", "inverse", "block_inverse", "matvec", "jacobian_pass", "integrate_batch",
-           "request_loop_kernels", "loop_kernels_active"]
+__all__ = [
+    "FusedSolver",
+    "BatchedSolution",
+    "inverse",
+    "block_inverse",
+    "matvec",
+    "jacobian_pass",
+    "integrate_batch",
+    "request_loop_kernels",
+    "loop_kernels_active",
+]
 
 _TABLEAUS = {"rodas3": _RODAS3, "ros3p": _ROS3P}
 
@@ -160,6 +169,7 @@ def loop_kernels_active() -> bool:
     """Whether this process's CPU backend compiles loops as one kernel (:func:`request_loop_kernels`):
     compiles a scatter-free loop over 2048 floats (16 kB a pass, above XLA's default threshold)
     and looks for the hoisted call in the compiled program."""
+
     def loop(x):
         return jax.lax.while_loop(lambda c: c[1] < 3, lambda c: (jnp.sin(c[0]) * 1.5, c[1] + 1), (x, 0))[0]
 
@@ -432,11 +442,20 @@ class FusedSolver(eqx.Module):
         if self.steps_per_write < 0:
             raise ValueError(f"steps_per_write must be >= 0, got {self.steps_per_write}")
         factors = self.state_tolerance_factors
-        if not (isinstance(factors, tuple) and all(
-                isinstance(pair, tuple) and len(pair) == 2 and isinstance(pair[0], int) and not isinstance(pair[0], bool)
-                and pair[0] >= 0 and isinstance(pair[1], (int, float)) and pair[1] > 0 for pair in factors)):
-            raise ValueError("state_tolerance_factors must be a tuple of (state index >= 0, factor > 0) pairs, "
-                             f"got {factors!r}")
+        if not (
+            isinstance(factors, tuple)
+            and all(
+                isinstance(pair, tuple)
+                and len(pair) == 2
+                and isinstance(pair[0], int)
+                and not isinstance(pair[0], bool)
+                and pair[0] >= 0
+                and isinstance(pair[1], (int, float))
+                and pair[1] > 0
+                for pair in factors
+            )
+        ):
+            raise ValueError(f"state_tolerance_factors must be a tuple of (state index >= 0, factor > 0) pairs, got {factors!r}")
         if len({i for i, _ in factors}) != len(factors):
             raise ValueError(f"state_tolerance_factors names a state twice: {factors!r}")
         if self.max_lanes is not None and not (isinstance(self.max_lanes, int) and self.max_lanes >= 1):
@@ -462,8 +481,9 @@ class FusedSolver(eqx.Module):
             if self.method not in _ESDIRK:
                 raise ValueError(f"matrix_reuse_factor needs a Kvaerno method (an iteration matrix), got {self.method!r}")
             if self.differentiation != "forward":
-                raise ValueError("matrix_reuse_factor is for solves that are not differentiated; it needs "
-                                 "differentiation='forward' (and then no jax.jvp through the solve)")
+                raise ValueError(
+                    "matrix_reuse_factor is for solves that are not differentiated; it needs differentiation='forward' (and then no jax.jvp through the solve)"
+                )
         if not (isinstance(self.matrix_reuse_steps, int) and self.matrix_reuse_steps >= 1):
             raise ValueError(f"matrix_reuse_steps must be an int >= 1, got {self.matrix_reuse_steps!r}")
 
@@ -594,8 +614,7 @@ def _inverse_times_low_rank(m_inv, a, support):
 _KINK_MARGIN = 1e-3
 
 
-def _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts,
-            b_consts, live):
+def _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, live):
     """Simplified Newton on the stage equation z - base - hg f(t_i, z, args, *f_consts) = 0 from
     the predictor z, lane by lane (arrays batch-last), with the iteration matrix ``m_inv`` =
     (I - hg J)^-1 (lanes first, (B, n, n): :func:`_lanes_first`), at most
@@ -659,11 +678,18 @@ def _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv,
         return z, dnorm, conv, ok, was_cut, cut
 
     shape = hg.shape
-    c = (z, jnp.full(shape, jnp.inf, z.dtype), jnp.zeros(shape, bool), jnp.ones(shape, bool), jnp.ones(shape, bool),
-         jnp.zeros(correction[0].shape, bool) if kinks else None)
+    c = (
+        z,
+        jnp.full(shape, jnp.inf, z.dtype),
+        jnp.zeros(shape, bool),
+        jnp.ones(shape, bool),
+        jnp.ones(shape, bool),
+        jnp.zeros(correction[0].shape, bool) if kinks else None,
+    )
     for _ in range(min(3, integrator.newton_iterations)):
         c = iterate(c)
     if integrator.newton_iterations > 3:
+
         def unfinished(wc):
             i, c = wc
             return (i < integrator.newton_iterations - 3) & ~jnp.all(c[2] | ~c[3] | ~live)
@@ -713,8 +739,9 @@ def _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts, slopes
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3, 4, 5))
-def _staggered_newton(f, kappa, balance, integrator, support, jac, z, base, t_i, hg, sc, m_inv, correction, args, f_consts,
-                      k_consts, b_consts, j_consts, live, known=None):
+def _staggered_newton(
+    f, kappa, balance, integrator, support, jac, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, j_consts, live, known=None
+):
     """:func:`_newton`, whose tangent is not that of its iterations but the staggered one (as
     CVODES's staggered corrector): after the stage has converged to z*,
     ``integrator.sensitivity_iterations`` iterations of the linearised stage equation at z*,
@@ -728,8 +755,7 @@ def _staggered_newton(f, kappa, balance, integrator, support, jac, z, base, t_i,
     tangent (its own tangent is not used)."""
     if known is not None:
         return known, jnp.ones(hg.shape, bool)
-    return _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts,
-                   b_consts, live)
+    return _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, live)
 
 
 def _is_zero(t):
@@ -759,12 +785,15 @@ def _staggered_newton_jvp(f, kappa, balance, integrator, support, jac, primals, 
     # tangent, and instantiating zeros the size of the table at every stage would cost more
     # than the tangent itself.
     if integrator.matrix_reuse_factor is not None:
-        raise ValueError("FusedSolver(matrix_reuse_factor=...) is for solves that are not differentiated: a stage's "
-                         "tangent takes sensitivity_iterations iterations with the reused matrix")
+        raise ValueError(
+            "FusedSolver(matrix_reuse_factor=...) is for solves that are not differentiated: a stage's "
+            "tangent takes sensitivity_iterations iterations with the reused matrix"
+        )
     z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, j_consts, live, known = primals
     dz0, dbase, dt_i, dhg, _, _, _, dargs, df_consts, _, _, _, _, _ = tangents
-    z, good = _staggered_newton.fun(f, kappa, balance, integrator, support, jac, z0, base, t_i, hg, sc, m_inv, correction, args,
-                                    f_consts, k_consts, b_consts, j_consts, live, known)
+    z, good = _staggered_newton.fun(
+        f, kappa, balance, integrator, support, jac, z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, j_consts, live, known
+    )
     fz, f_others = _jvp_nonzero(lambda tt, aa, cc: f(tt, z, aa, *cc), (t_i, args, f_consts), (dt_i, dargs, df_consts))
     forcing = jnp.zeros_like(z) if _is_zero(dbase) else dbase
     if not _is_zero(dhg):
@@ -812,6 +841,7 @@ def jacobian_pass(rhs, n: int, linear_block=None, time_derivative: bool = True, 
     :meth:`wecjax.model.Compressible.jacobian`, which costs less than the tangents through the
     whole rhs): the pass then evaluates the rhs, that, and df/dt by one tangent along t if asked."""
     if jacobian is not None:
+
         def given(t, u, a):
             if time_derivative:
                 f, dfdt = jax.jvp(lambda tt: rhs(tt, u, a), (t,), (jnp.ones_like(t),))
@@ -819,12 +849,15 @@ def jacobian_pass(rhs, n: int, linear_block=None, time_derivative: bool = True, 
                 f = rhs(t, u, a)
                 dfdt = jnp.zeros_like(f)
             return f, jax.lax.stop_gradient((dfdt, jacobian(t, jax.lax.stop_gradient(u), a)))
+
         return given
     value_and_jacobians = functools.partial(_value_and_jacobians, time_derivative=time_derivative)
     if linear_block is None:
+
         def full(t, u, a):
             f, derivs = value_and_jacobians(lambda tt, y: rhs(tt, y, a), t, u)
             return f, jax.lax.stop_gradient(derivs)
+
         return full
     idx, rest = _check_block(linear_block, n)
     block_cols = jax.lax.stop_gradient(linear_block.columns)
@@ -932,8 +965,21 @@ def _inner_stages(integrator: FusedSolver) -> int:
     return 0 if integrator.method in _TABLEAUS else len(_ESDIRK[integrator.method][0].b_sol) - 2
 
 
-def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_rank_jacobian, low_rank_switches,
-                    linear_block, dtype, low_rank_support=None, jacobian=None, low_rank_balance=None):
+def _step_functions(
+    rhs,
+    args,
+    n: int,
+    integrator: FusedSolver,
+    rtol,
+    atol,
+    low_rank_jacobian,
+    low_rank_switches,
+    linear_block,
+    dtype,
+    low_rank_support=None,
+    jacobian=None,
+    low_rank_balance=None,
+):
     """The per-lane functions of a step, vmapped so that vectors come out batch-last ((n, B),
     (n, n, B)): (f_b, fj_b, kappa_b, stages, initial_matrix) with f_b(t, u, args) the rhs, fj_b(t, u, args) ->
     (f, (df/dt, df/du)) the step's start pass, kappa_b(u, args) -> (slopes, switches) or None,
@@ -949,8 +995,7 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
 
     # Per-lane functions, vmapped so that vectors come out batch-last: (n, B), (n, n, B).
     f_b = jax.vmap(rhs, in_axes=(0, 1, 0), out_axes=1)
-    value_and_frozen_jacobians = jacobian_pass(rhs, n, linear_block, time_derivative=integrator.method in _TABLEAUS,
-                                               jacobian=jacobian)
+    value_and_frozen_jacobians = jacobian_pass(rhs, n, linear_block, time_derivative=integrator.method in _TABLEAUS, jacobian=jacobian)
     invert = inverse if linear_block is None else (lambda w: block_inverse(w, linear_block))
 
     fj_b = jax.vmap(value_and_frozen_jacobians, in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
@@ -958,16 +1003,16 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
     # of its product is a mat-vec where the rhs's linearisation would transpose to a VJP of the
     # rhs (the design gradient 1.085x as fast); under forward mode's 7 tangents the linearisation
     # costs less than forming J at every stage (0.90x) (benchmarks/README.md, "2026-12-24, late").
-    jb_b = None if jacobian is None or integrator.differentiation != "reverse" else jax.vmap(
-        jacobian, in_axes=(0, 1, 0), out_axes=2)  # (n, n, B)
-    lr_b = None if low_rank_jacobian is None else jax.vmap(
-        lambda u, a: jax.lax.stop_gradient(low_rank_jacobian(u, a)), in_axes=(1, 0), out_axes=(1, 2, 2))
+    jb_b = None if jacobian is None or integrator.differentiation != "reverse" else jax.vmap(jacobian, in_axes=(0, 1, 0), out_axes=2)  # (n, n, B)
+    lr_b = None if low_rank_jacobian is None else jax.vmap(lambda u, a: jax.lax.stop_gradient(low_rank_jacobian(u, a)), in_axes=(1, 0), out_axes=(1, 2, 2))
     if low_rank_switches is None and low_rank_jacobian is not None:
         low_rank_switches = lambda u, a: (low_rank_jacobian(u, a)[0], None)  # noqa: E731
-    kappa_b = None if low_rank_switches is None else jax.vmap(
-        lambda u, a: jax.lax.stop_gradient(low_rank_switches(u, a)), in_axes=(1, 0), out_axes=1)
-    balance_b = None if low_rank_balance is None or not integrator.balance_at_switches else jax.vmap(
-        lambda c, g, a: jax.lax.stop_gradient(low_rank_balance(c, g, a)), in_axes=(1, 1, 0), out_axes=1)
+    kappa_b = None if low_rank_switches is None else jax.vmap(lambda u, a: jax.lax.stop_gradient(low_rank_switches(u, a)), in_axes=(1, 0), out_axes=1)
+    balance_b = (
+        None
+        if low_rank_balance is None or not integrator.balance_at_switches
+        else jax.vmap(lambda c, g, a: jax.lax.stop_gradient(low_rank_balance(c, g, a)), in_axes=(1, 1, 0), out_axes=1)
+    )
 
     def rosenbrock_stages(s: _Lanes, h, running, known=None):
         tab = integrator.tableau
@@ -1044,8 +1089,7 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
         f_c, f_consts = jax.closure_convert(f_b, s.t, s.u, args)
         j_c, j_consts = (None, ()) if jb_b is None else jax.closure_convert(jb_b, s.t, s.u, args)
         k_c, k_consts = (None, ()) if kappa_b is None else jax.closure_convert(kappa_b, s.u, args)
-        b_c, b_consts = (None, ()) if balance_b is None or correction is None else jax.closure_convert(
-            balance_b, correction[0], correction[0], args)
+        b_c, b_consts = (None, ()) if balance_b is None or correction is None else jax.closure_convert(balance_b, correction[0], correction[0], args)
         ks = [s.f]
         zs = []
         conv_all = jnp.ones(h.shape, bool)
@@ -1059,9 +1103,28 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
             t_i = s.t + float(tab.c[i - 1]) * h
             sc = atol + rtol * jnp.abs(s.u)
 
-            z, good = _staggered_newton(f_c, k_c, b_c, integrator, low_rank_support, j_c, z, base, t_i, hg, sc, m_inv,
-                                        correction, args, f_consts, k_consts, b_consts, j_consts, running,
-                                        None if known is None else known[i - 1])
+            z, good = _staggered_newton(
+                f_c,
+                k_c,
+                b_c,
+                integrator,
+                low_rank_support,
+                j_c,
+                z,
+                base,
+                t_i,
+                hg,
+                sc,
+                m_inv,
+                correction,
+                args,
+                f_consts,
+                k_consts,
+                b_consts,
+                j_consts,
+                running,
+                None if known is None else known[i - 1],
+            )
             zs.append(z)
             # k_i from the stage equation itself (no extra evaluation): k = (z - base) / (h gamma).
             # (Its tangent so too: from the linearisation, dk = J dz + ..., the stiff J multiplies
@@ -1094,11 +1157,31 @@ def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, low_
     return f_b, fj_b, kappa_b, stages, initial_matrix
 
 
-def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integrator: FusedSolver,
-                    *, rtol: float, atol: float, pcoeff: float = 0.2, icoeff: float = 0.4,
-                    h0=None, event=None, max_steps: int | None = None, low_rank_jacobian=None,
-                    low_rank_switches=None, linear_block=None, trace_steps: int = 0, record_steps: int = 0,
-                    low_rank_support=None, jacobian=None, low_rank_balance=None) -> BatchedSolution:
+def integrate_batch(
+    rhs,
+    args,
+    u0,
+    t0,
+    sample_dt: float,
+    n_samples: int,
+    integrator: FusedSolver,
+    *,
+    rtol: float,
+    atol: float,
+    pcoeff: float = 0.2,
+    icoeff: float = 0.4,
+    h0=None,
+    event=None,
+    max_steps: int | None = None,
+    low_rank_jacobian=None,
+    low_rank_switches=None,
+    linear_block=None,
+    trace_steps: int = 0,
+    record_steps: int = 0,
+    low_rank_support=None,
+    jacobian=None,
+    low_rank_balance=None,
+) -> BatchedSolution:
     """Integrate a batch of ODEs du/dt = rhs(t, u, args_b) from t0 and sample them.
 
     Differentiable in forward mode, or with ``integrator.differentiation == "reverse"`` in reverse
@@ -1174,10 +1257,28 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     if integrator.differentiation == "reverse":
         if trace_steps or record_steps:
             raise ValueError("trace_steps and record_steps need FusedSolver(differentiation='forward')")
-        return _reverse_integrate(rhs, args, u0, t0, sample_dt, n_samples, integrator, rtol=rtol, atol=atol, pcoeff=pcoeff,
-                                  icoeff=icoeff, h0=h0, event=event, max_steps=max_steps, low_rank_jacobian=low_rank_jacobian,
-                                  low_rank_switches=low_rank_switches, linear_block=linear_block,
-                                  low_rank_support=low_rank_support, jacobian=jacobian, low_rank_balance=low_rank_balance)
+        return _reverse_integrate(
+            rhs,
+            args,
+            u0,
+            t0,
+            sample_dt,
+            n_samples,
+            integrator,
+            rtol=rtol,
+            atol=atol,
+            pcoeff=pcoeff,
+            icoeff=icoeff,
+            h0=h0,
+            event=event,
+            max_steps=max_steps,
+            low_rank_jacobian=low_rank_jacobian,
+            low_rank_switches=low_rank_switches,
+            linear_block=linear_block,
+            low_rank_support=low_rank_support,
+            jacobian=jacobian,
+            low_rank_balance=low_rank_balance,
+        )
     if low_rank_jacobian is not None and not integrator.uses_newton:
         raise ValueError(f"low_rank_jacobian needs a Kvaerno method (it corrects Newton iterations), got {integrator.method!r}")
     k_max = integrator.max_samples_per_step
@@ -1190,9 +1291,21 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     n_inner = _inner_stages(integrator)
 
     rtol_n, atol_n = _tolerances(integrator, rtol, atol, n)  # the error norm's, per state if asked
-    f_b, fj_b, kappa_b, stages, initial_matrix = _step_functions(rhs, args, n, integrator, rtol, atol, low_rank_jacobian,
-                                                 low_rank_switches, linear_block, dtype, _check_support(low_rank_support, n),
-                                                 jacobian, low_rank_balance)
+    f_b, fj_b, kappa_b, stages, initial_matrix = _step_functions(
+        rhs,
+        args,
+        n,
+        integrator,
+        rtol,
+        atol,
+        low_rank_jacobian,
+        low_rank_switches,
+        linear_block,
+        dtype,
+        _check_support(low_rank_support, n),
+        jacobian,
+        low_rank_balance,
+    )
     event_b = None if event is None else jax.vmap(event, in_axes=(1, 0))
 
     t_init = jnp.full((batch,), t0, dtype)
@@ -1201,9 +1314,17 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
     h_init = jnp.full((batch,), integrator.first_step, dtype) if h0 is None else jnp.minimum(jnp.asarray(h0, dtype), h_max)
     h_init = jax.lax.stop_gradient(h_init)
     lanes = _Lanes(
-        t=t_init, u=u_init, f=f0, dfdt=dfdt0, jac=jac0, h=h_init,
-        inv_err_prev=jnp.ones((batch,), dtype), rejected_last=jnp.zeros((batch,), bool), next_sample=jnp.ones((batch,), jnp.int32),
-        status=jnp.zeros((batch,), jnp.int32), num_steps=jnp.zeros((batch,), jnp.int32),
+        t=t_init,
+        u=u_init,
+        f=f0,
+        dfdt=dfdt0,
+        jac=jac0,
+        h=h_init,
+        inv_err_prev=jnp.ones((batch,), dtype),
+        rejected_last=jnp.zeros((batch,), bool),
+        next_sample=jnp.ones((batch,), jnp.int32),
+        status=jnp.zeros((batch,), jnp.int32),
+        num_steps=jnp.zeros((batch,), jnp.int32),
         num_rejected=jnp.zeros((batch,), jnp.int32),
     )
     lanes = eqx.tree_at(lambda s: s.matrix, lanes, initial_matrix(lanes), is_leaf=lambda x: x is None)
@@ -1257,7 +1378,9 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         # The step sizes are held fixed under differentiation, as diffrax's controller does.
         inv_err = jax.lax.stop_gradient(jnp.where(finite, 1.0 / jnp.maximum(err, 1e-10), 0.0))
         fac = integrator.safety * inv_err ** ((pcoeff + icoeff) / order) * s.inv_err_prev ** (-pcoeff / order)
-        fac = jnp.clip(fac, jnp.where(accept, integrator.factor_min_accepted, integrator.factor_min), jnp.where(accept, integrator.factor_max, integrator.safety))
+        fac = jnp.clip(
+            fac, jnp.where(accept, integrator.factor_min_accepted, integrator.factor_min), jnp.where(accept, integrator.factor_max, integrator.safety)
+        )
         fac = jnp.where(finite, fac, integrator.factor_min)
         # After a rejection, the next accepted step may not grow (Hairer & Wanner's RODAS rule).
         fac = jnp.where(accept & s.rejected_last, jnp.minimum(fac, 1.0), fac)
@@ -1269,7 +1392,11 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         status = jnp.where(running & ~accept & (h_new < h_min), FAILED, status)
         pick = lambda new, old: jnp.where(accept, new, old)  # noqa: E731
         new = _Lanes(
-            t=pick(t1, s.t), u=pick(u1, s.u), f=pick(f1, s.f), dfdt=pick(dfdt1, s.dfdt), jac=pick(jac1, s.jac),
+            t=pick(t1, s.t),
+            u=pick(u1, s.u),
+            f=pick(f1, s.f),
+            dfdt=pick(dfdt1, s.dfdt),
+            jac=pick(jac1, s.jac),
             # A last, shortened step keeps the step size it would otherwise have taken.
             h=jnp.where(running, jnp.where(accept & last, jnp.maximum(h_new, s.h), h_new), s.h),
             inv_err_prev=jnp.where(accept, inv_err, s.inv_err_prev),
@@ -1301,8 +1428,7 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
         count = (lanes.num_steps - lanes.num_rejected)[None] + jnp.cumsum(accepted, axis=0) - 1
         slot = jnp.where(accepted, count, record_steps)
         at = lambda a, x: a.at[slot, lane_index[:, 0][None]].set(x, mode="drop")  # noqa: E731
-        return (at(rec[0], t), at(rec[1], h), at(rec[2], nxt), at(rec[3], jnp.swapaxes(u, 1, 2)),
-                at(rec[4], jnp.transpose(inner, (0, 3, 1, 2))))
+        return (at(rec[0], t), at(rec[1], h), at(rec[2], nxt), at(rec[3], jnp.swapaxes(u, 1, 2)), at(rec[4], jnp.transpose(inner, (0, 3, 1, 2))))
 
     def body(carry):
         lanes, buf, it, trace, rec = carry
@@ -1321,11 +1447,24 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             # forward mode, with 7 tangents, forming them step by step inside the loop cost more
             # than a quarter of a design gradient).
             drop = n_samples + 1 + jnp.arange(group * k_max).reshape(group, k_max, 1)
-            init = (lanes, jnp.zeros((), jnp.int32), it, jnp.zeros((group, k_max, 1, batch), dtype),
-                    jnp.zeros((group, 4, n, batch), dtype), jnp.broadcast_to(drop, (group, k_max, batch)).astype(jnp.int32),
-                    # the attempts' (accepted, t, h, next sample, inner stages) for the record
-                    (jnp.zeros((group, batch), bool), jnp.zeros((group, batch), dtype), jnp.ones((group, batch), dtype),
-                     jnp.zeros((group, batch), jnp.int32), jnp.zeros((group, n_inner, n, batch), dtype)) if record_steps else None)
+            init = (
+                lanes,
+                jnp.zeros((), jnp.int32),
+                it,
+                jnp.zeros((group, k_max, 1, batch), dtype),
+                jnp.zeros((group, 4, n, batch), dtype),
+                jnp.broadcast_to(drop, (group, k_max, batch)).astype(jnp.int32),
+                # the attempts' (accepted, t, h, next sample, inner stages) for the record
+                (
+                    jnp.zeros((group, batch), bool),
+                    jnp.zeros((group, batch), dtype),
+                    jnp.ones((group, batch), dtype),
+                    jnp.zeros((group, batch), jnp.int32),
+                    jnp.zeros((group, n_inner, n, batch), dtype),
+                )
+                if record_steps
+                else None,
+            )
 
             def inner_cond(c):
                 s, j, i = c[:3]
@@ -1350,19 +1489,27 @@ def integrate_batch(rhs, args, u0, t0, sample_dt: float, n_samples: int, integra
             # Accepted steps are those whose time moved; each lane writes at its count of them.
             moved = new.t != lanes.t
             slot = jnp.where(moved, lanes.num_steps - lanes.num_rejected, trace_steps)
-            trace = (trace[0].at[lane_index[:, 0], slot].set(new.t, mode="drop"),
-                     trace[1].at[lane_index[:, 0], slot].set(new.u.T, mode="drop"))
+            trace = (trace[0].at[lane_index[:, 0], slot].set(new.t, mode="drop"), trace[1].at[lane_index[:, 0], slot].set(new.u.T, mode="drop"))
         return new, buf, it, trace, rec
 
     trace = (jnp.full((batch, trace_steps), jnp.nan, dtype), jnp.full((batch, trace_steps, n), jnp.nan, dtype)) if trace_steps else None
-    rec = (jnp.zeros((record_steps, batch), dtype), jnp.ones((record_steps, batch), dtype),
-           jnp.zeros((record_steps, batch), jnp.int32), jnp.zeros((record_steps, batch, n), dtype),
-           jnp.zeros((record_steps, batch, n_inner, n), dtype)) if record_steps else None
+    rec = (
+        (
+            jnp.zeros((record_steps, batch), dtype),
+            jnp.ones((record_steps, batch), dtype),
+            jnp.zeros((record_steps, batch), jnp.int32),
+            jnp.zeros((record_steps, batch, n), dtype),
+            jnp.zeros((record_steps, batch, n_inner, n), dtype),
+        )
+        if record_steps
+        else None
+    )
     lanes, buf, _, trace, rec = jax.lax.while_loop(cond, body, (lanes, buf, jnp.zeros((), jnp.int32), trace, rec))
     status = jnp.where(lanes.status == _RUNNING, FAILED, lanes.status)
     step_t, step_u = trace if trace_steps else (None, None)
-    return BatchedSolution(ys=buf, status=status, num_steps=lanes.num_steps, num_rejected=lanes.num_rejected, h=lanes.h,
-                           step_t=step_t, step_u=step_u, record=rec)
+    return BatchedSolution(
+        ys=buf, status=status, num_steps=lanes.num_steps, num_rejected=lanes.num_rejected, h=lanes.h, step_t=step_t, step_u=step_u, record=rec
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1401,6 +1548,7 @@ def _bind(static: _ReverseStatic, rhs_k, hooks_k, cols):
     """The functions of ``static`` with their hoisted arrays put back: (rhs, (event, low-rank
     Jacobian, switches, hand-formed Jacobian, balance), linear block), ``hooks_k`` the hooks'
     arrays in that order."""
+
     def with_consts(fn, consts):
         return None if fn is None else (lambda *xs: fn(*xs, *consts))
 
@@ -1412,11 +1560,29 @@ def _bind(static: _ReverseStatic, rhs_k, hooks_k, cols):
 def _forward_solve(static: _ReverseStatic, u0, t0, h0, rhs_k, args, hooks_k, cols, record_steps: int):
     rhs, (event, lr, sw, jac, bl), block = _bind(static, rhs_k, hooks_k, cols)
     forward = dataclasses.replace(static.integrator, differentiation="forward")
-    return integrate_batch(rhs, args, u0, t0, static.sample_dt, static.n_samples, forward, rtol=static.rtol,
-                      atol=static.atol, pcoeff=static.pcoeff, icoeff=static.icoeff, h0=h0, event=event,
-                      max_steps=static.max_steps, low_rank_jacobian=lr, low_rank_switches=sw, linear_block=block,
-                      record_steps=record_steps, low_rank_support=static.low_rank_support, jacobian=jac,
-                      low_rank_balance=bl)
+    return integrate_batch(
+        rhs,
+        args,
+        u0,
+        t0,
+        static.sample_dt,
+        static.n_samples,
+        forward,
+        rtol=static.rtol,
+        atol=static.atol,
+        pcoeff=static.pcoeff,
+        icoeff=static.icoeff,
+        h0=h0,
+        event=event,
+        max_steps=static.max_steps,
+        low_rank_jacobian=lr,
+        low_rank_switches=sw,
+        linear_block=block,
+        record_steps=record_steps,
+        low_rank_support=static.low_rank_support,
+        jacobian=jac,
+        low_rank_balance=bl,
+    )
 
 
 def _outputs(sol: BatchedSolution):
@@ -1474,13 +1640,13 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
 
     def replay(u, rk, a, t, h, nxt, active, known):
         rhs = lambda tt, uu, aa: static.rhs(tt, uu, aa, *rk)  # noqa: E731
-        f_b, fj_b, _, stages, _ = _step_functions(rhs, a, n, integ, static.rtol, static.atol, lr, sw, block, dtype,
-                                               static.low_rank_support, jac, bl)
+        f_b, fj_b, _, stages, _ = _step_functions(rhs, a, n, integ, static.rtol, static.atol, lr, sw, block, dtype, static.low_rank_support, jac, bl)
         f0 = f_b(t, u, a)
         _, (dfdt0, jac0) = fj_b(t, jax.lax.stop_gradient(u), a)
         zeros = jnp.zeros((batch,), dtype)
-        s = _Lanes(t=t, u=u, f=f0, dfdt=dfdt0, jac=jac0, h=h, inv_err_prev=zeros, rejected_last=zeros, next_sample=nxt,
-                   status=nxt, num_steps=nxt, num_rejected=nxt)
+        s = _Lanes(
+            t=t, u=u, f=f0, dfdt=dfdt0, jac=jac0, h=h, inv_err_prev=zeros, rejected_last=zeros, next_sample=nxt, status=nxt, num_steps=nxt, num_rejected=nxt
+        )
         u1 = stages(s, h, active, known)[0]
         last = h >= (t_end - t) * (1 - 1e-12)
         t1 = jnp.where(last, t_end, t + h)
@@ -1527,8 +1693,7 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
         return k - 1, lam, rk_bar, a_bar
 
     zeros_like = lambda tree: jax.tree_util.tree_map(jnp.zeros_like, tree)  # noqa: E731
-    init = (jnp.minimum(jnp.max(count), cap) - 1, jnp.zeros((n, batch), dtype), zeros_like(rhs_k) if want_k else None,
-            zeros_like(args) if want_args else None)
+    init = (jnp.minimum(jnp.max(count), cap) - 1, jnp.zeros((n, batch), dtype), zeros_like(rhs_k) if want_k else None, zeros_like(args) if want_args else None)
     _, lam, rk_bar, a_bar = jax.lax.while_loop(lambda c: c[0] >= 0, body, init)
     # More accepted steps than the record holds: the gradient is unknown, and says so.
     poison = jnp.where(jnp.any(count > cap), jnp.nan, 0.0)
@@ -1542,9 +1707,29 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
 _reverse_solve.defvjp(_reverse_fwd, _reverse_bwd, symbolic_zeros=True)
 
 
-def _reverse_integrate(rhs, args, u0, t0, sample_dt, n_samples, integrator, *, rtol, atol, pcoeff, icoeff, h0, event,
-                       max_steps, low_rank_jacobian, low_rank_switches, linear_block, low_rank_support,
-                       jacobian=None, low_rank_balance=None) -> BatchedSolution:
+def _reverse_integrate(
+    rhs,
+    args,
+    u0,
+    t0,
+    sample_dt,
+    n_samples,
+    integrator,
+    *,
+    rtol,
+    atol,
+    pcoeff,
+    icoeff,
+    h0,
+    event,
+    max_steps,
+    low_rank_jacobian,
+    low_rank_switches,
+    linear_block,
+    low_rank_support,
+    jacobian=None,
+    low_rank_balance=None,
+) -> BatchedSolution:
     """:func:`integrate_batch` differentiable in reverse mode (``FusedSolver.differentiation="reverse"``)."""
     batch, n = u0.shape
     dtype = u0.dtype
@@ -1565,10 +1750,25 @@ def _reverse_integrate(rhs, args, u0, t0, sample_dt, n_samples, integrator, *, r
         bl_c, bl_k = jax.closure_convert(low_rank_balance, drops, drops, lane)
     cols = None if linear_block is None else jnp.asarray(linear_block.columns, dtype)
     cap = int(np.ceil(integrator.reverse_record_per_sample * n_samples)) + _RECORD_EXTRA
-    static = _ReverseStatic(rhs_c, ev_c, lr_c, sw_c, None if linear_block is None else linear_block._replace(columns=None),
-                            float(sample_dt), int(n_samples), integrator, float(rtol), float(atol), float(pcoeff), float(icoeff),
-                            max_steps, cap, _check_support(low_rank_support, n), jac_c, bl_c)
+    static = _ReverseStatic(
+        rhs_c,
+        ev_c,
+        lr_c,
+        sw_c,
+        None if linear_block is None else linear_block._replace(columns=None),
+        float(sample_dt),
+        int(n_samples),
+        integrator,
+        float(rtol),
+        float(atol),
+        float(pcoeff),
+        float(icoeff),
+        max_steps,
+        cap,
+        _check_support(low_rank_support, n),
+        jac_c,
+        bl_c,
+    )
     h0 = jnp.full((batch,), integrator.first_step, dtype) if h0 is None else jnp.asarray(h0, dtype)
-    ys, status, num_steps, num_rejected, h = _reverse_solve(static, u0, jnp.asarray(t0, dtype), h0, rhs_k, args,
-                                                            (ev_k, lr_k, sw_k, jac_k, bl_k), cols)
+    ys, status, num_steps, num_rejected, h = _reverse_solve(static, u0, jnp.asarray(t0, dtype), h0, rhs_k, args, (ev_k, lr_k, sw_k, jac_k, bl_k), cols)
     return BatchedSolution(ys=ys, status=status, num_steps=num_steps, num_rejected=num_rejected, h=h)

@@ -36,8 +36,7 @@ import numpy as np
 from . import crossings, pto, spectra
 from .params import WEC
 
-__all__ = ["BlockedSums", "AMPLITUDE_BINS", "VALVES", "blocked_samples", "fold_blocked", "zeros", "histogram_median",
-           "predicted_crossing_rate", "periods"]
+__all__ = ["BlockedSums", "AMPLITUDE_BINS", "VALVES", "blocked_samples", "fold_blocked", "zeros", "histogram_median", "predicted_crossing_rate", "periods"]
 
 # Bin edges [m] of the per-period HFO amplitude histogram: 10 per decade from 1 um to 1 m.
 AMPLITUDE_BINS = np.logspace(-6.0, 0.0, 61)
@@ -84,10 +83,25 @@ class BlockedSums(eqx.Module):
 def zeros(n_levels: int, n_freq: int) -> BlockedSums:
     """Empty sums for ``n_levels`` bore levels and ``n_freq`` periodogram bins."""
     z = jnp.zeros(())
-    return BlockedSums(time=z, periods=z, cycles=z, amplitude_hist=jnp.zeros(AMPLITUDE_BINS.size - 1), amplitude_sum=z,
-                       entries=z, entry_amplitude=z, entry_deceleration=z, dead_band=z, exits=jnp.zeros(len(VALVES)),
-                       entry_positions=jnp.zeros(n_levels), crossings=jnp.zeros(n_levels), pressure_at_crossings=jnp.zeros(n_levels), psd=jnp.zeros(n_freq),
-                       open=z, open_amplitude=z, open_reversals=z)
+    return BlockedSums(
+        time=z,
+        periods=z,
+        cycles=z,
+        amplitude_hist=jnp.zeros(AMPLITUDE_BINS.size - 1),
+        amplitude_sum=z,
+        entries=z,
+        entry_amplitude=z,
+        entry_deceleration=z,
+        dead_band=z,
+        exits=jnp.zeros(len(VALVES)),
+        entry_positions=jnp.zeros(n_levels),
+        crossings=jnp.zeros(n_levels),
+        pressure_at_crossings=jnp.zeros(n_levels),
+        psd=jnp.zeros(n_freq),
+        open=z,
+        open_amplitude=z,
+        open_reversals=z,
+    )
 
 
 def valve_drops(obs: dict):
@@ -128,9 +142,13 @@ def _per_sample(x, v, obs: dict, params: WEC, dt: float) -> dict:
     spring = "stuck" not in obs
     spring_k = pto.chamber_stiffness(x, obs["P_A"], obs["P_B"], cyl, params.oil)
     accel = jnp.abs(_acceleration(v, dt))
-    return dict(blocked=blocked_samples(obs), spring=spring, accel=accel,
-                delta=(body.mass + body.added_mass_inf) * accel / (spring_k + body.hydrostatic_stiffness) * spring,
-                dead_band=(obs["P_HP"] - obs["P_LP"]) * cyl.piston_area * (1.0 + cyl.area_ratio) / spring_k)
+    return dict(
+        blocked=blocked_samples(obs),
+        spring=spring,
+        accel=accel,
+        delta=(body.mass + body.added_mass_inf) * accel / (spring_k + body.hydrostatic_stiffness) * spring,
+        dead_band=(obs["P_HP"] - obs["P_LP"]) * cyl.piston_area * (1.0 + cyl.area_ratio) / spring_k,
+    )
 
 
 def fold_blocked(sums: BlockedSums, x, v, obs: dict, in_window, segment_ok, params: WEC, dt: float, levels) -> BlockedSums:
@@ -246,10 +264,18 @@ def periods(ts, x, v, obs: dict, params: WEC) -> list[dict]:
     edges = np.flatnonzero(np.diff(np.concatenate([[0], b.astype(int), [0]])))
     out = []
     for k0, k1 in zip(edges[::2], edges[1::2]):  # intervals k0 .. k1 - 1 are blocked
-        reversals = int(np.sum(v[k0:k1] * v[k0 + 1:k1 + 1] < 0)) * spring
-        out.append(dict(start=float(ts[k0]), duration=float(ts[k1] - ts[k0]), position=float(x[k0]),
-                        entry_deceleration=float(accel[k0]), entry_amplitude=float(delta[k0]),
-                        amplitude=float(max(delta[k0:k1 + 1].max(), 0.0)), dead_band=float(dead[k0]),
-                        cycles=0.5 * (reversals + spring),
-                        ended_by=[name for name, o in zip(VALVES, valves[k1 + 1]) if o] if k1 + 1 < ts.shape[0] else []))
+        reversals = int(np.sum(v[k0:k1] * v[k0 + 1 : k1 + 1] < 0)) * spring
+        out.append(
+            dict(
+                start=float(ts[k0]),
+                duration=float(ts[k1] - ts[k0]),
+                position=float(x[k0]),
+                entry_deceleration=float(accel[k0]),
+                entry_amplitude=float(delta[k0]),
+                amplitude=float(max(delta[k0 : k1 + 1].max(), 0.0)),
+                dead_band=float(dead[k0]),
+                cycles=0.5 * (reversals + spring),
+                ended_by=[name for name, o in zip(VALVES, valves[k1 + 1]) if o] if k1 + 1 < ts.shape[0] else [],
+            )
+        )
     return out

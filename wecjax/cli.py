@@ -69,8 +69,7 @@ def _setup_jax(args=None):
         try:
             os.makedirs(cache, exist_ok=True)
         except OSError as err:
-            print(f"wecjax: no compilation cache ({err}); set WECJAX_COMPILE_CACHE to a writable folder or to off",
-                  file=sys.stderr)
+            print(f"wecjax: no compilation cache ({err}); set WECJAX_COMPILE_CACHE to a writable folder or to off", file=sys.stderr)
         else:
             jax.config.update("jax_compilation_cache_dir", cache)
             if jax.config.jax_compilation_cache_max_size < 0:  # JAX's default: unbounded
@@ -84,8 +83,10 @@ def _setup_jax(args=None):
     n = (os.cpu_count() or 1) if devices == 0 else devices
     if xla_bridge.backends_are_initialized():  # e.g. main() called from a process that already used JAX
         if devices != 0 and jax.local_device_count() != n:  # said only when asked for explicitly
-            print(f"wecjax: JAX is already initialised with {jax.local_device_count()} device(s); --devices {devices} "
-                  "cannot change that in this process", file=sys.stderr)
+            print(
+                f"wecjax: JAX is already initialised with {jax.local_device_count()} device(s); --devices {devices} cannot change that in this process",
+                file=sys.stderr,
+            )
         return
     jax.config.update("jax_num_cpu_devices", n)  # no computation has run yet, so this still takes effect
 
@@ -187,8 +188,12 @@ def cmd_table1(args) -> int:
     if beta <= 0:
         raise UsageError(f"bulk modulus must be positive, got {beta}")
     rows = stiffness_table(
-        TABLE1_LENGTHS, float(p.cylinder.volume), float(p.cylinder.area_ratio), beta,
-        float(p.body.mass + p.body.added_mass_inf), float(p.body.hydrostatic_stiffness),
+        TABLE1_LENGTHS,
+        float(p.cylinder.volume),
+        float(p.cylinder.area_ratio),
+        beta,
+        float(p.body.mass + p.body.added_mass_inf),
+        float(p.body.hydrostatic_stiffness),
     )
     if args.json:
         print(json.dumps(rows, indent=1))
@@ -300,11 +305,15 @@ def cmd_simulate(args) -> int:
     if args.json:
         print(json.dumps(summary, indent=1))
     else:
-        print(f"{model.name} model, Hs = {args.hs} m, Tp = {args.tp} s, L = {summary['half_length']} m, "
-              f"{args.realizations} realization(s) x {t1} s in {wall:.1f} s wall")
+        print(
+            f"{model.name} model, Hs = {args.hs} m, Tp = {args.tp} s, L = {summary['half_length']} m, "
+            f"{args.realizations} realization(s) x {t1} s in {wall:.1f} s wall"
+        )
         print(f"  result: {summary['solver_result']}; {summary['num_steps']} steps ({summary['num_rejected_steps']} rejected)")
-        print(f"  max |X| = {summary['max_abs_X']:.3f} m, mean cylinder pressure = {summary['mean_cylinder_pressure'] / 1e6:.2f} MPa, "
-              f"mean power = {summary['mean_power'] / 1e3:.1f} kW (t >= {skip:g} s)")
+        print(
+            f"  max |X| = {summary['max_abs_X']:.3f} m, mean cylinder pressure = {summary['mean_cylinder_pressure'] / 1e6:.2f} MPa, "
+            f"mean power = {summary['mean_power'] / 1e3:.1f} kW (t >= {skip:g} s)"
+        )
         if args.out:
             print(f"  wrote {', '.join(summary['files'])}")
     return 0 if codes.max() == 0 else 1
@@ -320,8 +329,21 @@ def _write_trajectories(path, sols, obs, summary):
         data[name] = (("realization", "time"), np.asarray(obs[name]))
     ds = xr.Dataset(data, coords={"time": ts, "realization": np.arange(sols.ys.shape[0])})
     ds["solver_result"] = ("realization", np.asarray(sols.result))
-    units = {"X": "m", "V": "m/s", "P_A": "Pa", "P_B": "Pa", "P_HP": "Pa", "P_LP": "Pa", "omega_m": "rad/s",
-             "Q_HP": "m^3", "Q_LP": "m^3", "F_exc": "N", "F_m": "N", "generator_power": "W", "time": "s"}
+    units = {
+        "X": "m",
+        "V": "m/s",
+        "P_A": "Pa",
+        "P_B": "Pa",
+        "P_HP": "Pa",
+        "P_LP": "Pa",
+        "omega_m": "rad/s",
+        "Q_HP": "m^3",
+        "Q_LP": "m^3",
+        "F_exc": "N",
+        "F_m": "N",
+        "generator_power": "W",
+        "time": "s",
+    }
     for name, unit in units.items():
         if name in ds.variables:
             ds[name].attrs["units"] = unit
@@ -350,10 +372,33 @@ def _plot(path, sols, summary):
     plt.close(fig)
 
 
-RUN_DEFAULTS = {"hs": 4.25, "tp": 9.5, "length": 2.5, "volume": None, "realizations": 16, "batch": 8, "seed": 0,
-                "duration": 1500.0, "t_start": 500.0, "chunk": 50.0, "solver": "fused", "spectrum": "bretschneider", "gamma": 3.3}
-SITE_DEFAULTS = {"realizations": 8, "duration": 1500.0, "t_start": 500.0, "chunk": 50.0, "seed": 0, "cut_out_hs": None,
-                 "wear_limit": 1e-4, "model": "compressible", "spectrum": "bretschneider", "gamma": 3.3}
+RUN_DEFAULTS = {
+    "hs": 4.25,
+    "tp": 9.5,
+    "length": 2.5,
+    "volume": None,
+    "realizations": 16,
+    "batch": 8,
+    "seed": 0,
+    "duration": 1500.0,
+    "t_start": 500.0,
+    "chunk": 50.0,
+    "solver": "fused",
+    "spectrum": "bretschneider",
+    "gamma": 3.3,
+}
+SITE_DEFAULTS = {
+    "realizations": 8,
+    "duration": 1500.0,
+    "t_start": 500.0,
+    "chunk": 50.0,
+    "seed": 0,
+    "cut_out_hs": None,
+    "wear_limit": 1e-4,
+    "model": "compressible",
+    "spectrum": "bretschneider",
+    "gamma": 3.3,
+}
 TEXT_OPTIONS = {"solver": ("fused", "diffrax"), "spectrum": ("bretschneider", "jonswap"), "model": ("compressible", "incompressible")}
 
 
@@ -425,12 +470,22 @@ def cmd_run(args) -> int:
 
     opts, overrides = _options(args, RUN_DEFAULTS)
     settings = StudySettings(
-        hs=float(opts["hs"]), tp=float(opts["tp"]), half_length=float(opts["length"]),
+        hs=float(opts["hs"]),
+        tp=float(opts["tp"]),
+        half_length=float(opts["length"]),
         volume=None if opts["volume"] is None else float(opts["volume"]),
-        realizations=int(opts["realizations"]), batch=int(opts["batch"]), seed=int(opts["seed"]),
-        duration=float(opts["duration"]), t_start=float(opts["t_start"]), chunk=float(opts["chunk"]),
-        solver=str(opts["solver"]), spectrum=str(opts["spectrum"]), gamma=float(opts["gamma"]), body=_body(args),
-        incompressible=not args.no_incompressible, overrides=tuple(sorted(overrides.items())),
+        realizations=int(opts["realizations"]),
+        batch=int(opts["batch"]),
+        seed=int(opts["seed"]),
+        duration=float(opts["duration"]),
+        t_start=float(opts["t_start"]),
+        chunk=float(opts["chunk"]),
+        solver=str(opts["solver"]),
+        spectrum=str(opts["spectrum"]),
+        gamma=float(opts["gamma"]),
+        body=_body(args),
+        incompressible=not args.no_incompressible,
+        overrides=tuple(sorted(overrides.items())),
     )
     try:
         settings.params()  # validate before any long work
@@ -445,8 +500,9 @@ def cmd_run(args) -> int:
     except StudyError as err:
         raise UsageError(str(err)) from None
     except KeyboardInterrupt:
-        print(f"wecjax: interrupted; the finished batches are kept in {Path(args.out) / 'batches'}: "
-              "rerun the same command to resume from them", file=sys.stderr)
+        print(
+            f"wecjax: interrupted; the finished batches are kept in {Path(args.out) / 'batches'}: rerun the same command to resume from them", file=sys.stderr
+        )
         return 130
     finally:
         if client is not None:
@@ -455,15 +511,21 @@ def cmd_run(args) -> int:
         print(json.dumps(summary, indent=1))
     else:
         pc = summary.get("paper_comparison")
-        print(f"{summary['n_realizations']} realizations, Hs = {settings.hs} m, Tp = {settings.tp} s, L = {settings.half_length} m; "
-              f"{summary['wall_seconds']:.0f} s wall; results in {args.out}")
+        print(
+            f"{summary['n_realizations']} realizations, Hs = {settings.hs} m, Tp = {settings.tp} s, L = {settings.half_length} m; "
+            f"{summary['wall_seconds']:.0f} s wall; results in {args.out}"
+        )
         k = int(np.argmax(summary["bore_wear_rate"]))
         print(f"  peak bore wear rate {summary['bore_wear_rate'][k]:.3g} +- {summary['bore_wear_rate_ci'][k]:.2g} m/s at X = {summary['levels'][k]:.2f} m")
-        print(f"  ring wear rate {summary['ring_wear_rate']:.3g} m/s, velocity zero crossings {summary['velocity_zero_crossing_rate']:.3f} 1/s, "
-              f"mean power {summary['mean_power'] / 1e3:.1f} kW")
+        print(
+            f"  ring wear rate {summary['ring_wear_rate']:.3g} m/s, velocity zero crossings {summary['velocity_zero_crossing_rate']:.3f} 1/s, "
+            f"mean power {summary['mean_power'] / 1e3:.1f} kW"
+        )
         if pc:
-            print(f"  at X = {pc['level']:.2f} m: bore wear {pc['bore_wear_rate'][0]:.3g} m/s (paper {pc['bore_wear_rate'][1]:.3g}), "
-                  f"incompressible {pc['bore_wear_rate_incompressible'][0]:.3g} m/s (paper {pc['bore_wear_rate_incompressible'][1]:.3g})")
+            print(
+                f"  at X = {pc['level']:.2f} m: bore wear {pc['bore_wear_rate'][0]:.3g} m/s (paper {pc['bore_wear_rate'][1]:.3g}), "
+                f"incompressible {pc['bore_wear_rate_incompressible'][0]:.3g} m/s (paper {pc['bore_wear_rate_incompressible'][1]:.3g})"
+            )
     return 0
 
 
@@ -502,10 +564,18 @@ def cmd_site(args) -> int:
         raise UsageError(f"--gamma must be >= 1, got {args.gamma}")
     states = _site_sea_states(args)
     try:
-        settings = SiteSettings(realizations=int(opts["realizations"]), duration=float(opts["duration"]), t_start=float(opts["t_start"]),
-                                chunk=float(opts["chunk"]), seed=int(opts["seed"]), cut_out_hs=opts["cut_out_hs"],
-                                wear_limit=float(opts["wear_limit"]), model=str(opts["model"]), overrides=tuple(sorted(overrides.items())),
-                                body=_body(args))
+        settings = SiteSettings(
+            realizations=int(opts["realizations"]),
+            duration=float(opts["duration"]),
+            t_start=float(opts["t_start"]),
+            chunk=float(opts["chunk"]),
+            seed=int(opts["seed"]),
+            cut_out_hs=opts["cut_out_hs"],
+            wear_limit=float(opts["wear_limit"]),
+            model=str(opts["model"]),
+            overrides=tuple(sorted(overrides.items())),
+            body=_body(args),
+        )
         settings.params()  # validate before any long work
     except SiteError as err:
         raise UsageError(str(err)) from None
@@ -517,8 +587,10 @@ def cmd_site(args) -> int:
     except SiteError as err:
         raise UsageError(str(err)) from None
     except KeyboardInterrupt:
-        print(f"wecjax: interrupted; the finished sea states are kept in {Path(args.out) / 'sea_states'}: "
-              "rerun the same command to resume from them", file=sys.stderr)
+        print(
+            f"wecjax: interrupted; the finished sea states are kept in {Path(args.out) / 'sea_states'}: rerun the same command to resume from them",
+            file=sys.stderr,
+        )
         return 130
     finally:
         if client is not None:
@@ -526,12 +598,18 @@ def cmd_site(args) -> int:
     if args.json:
         print(json.dumps(summary, indent=1))
     else:
-        print(f"{summary['n_sea_states']} sea states ({summary['n_simulated']} simulated, {summary['cut_out_hours']:.0f} h/yr above the cut-out); "
-              f"results in {args.out}")
-        print(f"  peak annual bore wear {1e6 * summary['peak_annual_bore_wear']:.3g} +- {1e6 * summary['peak_annual_bore_wear_ci']:.2g} um/yr "
-              f"at X = {summary['peak_position']:.2f} m; {summary['years_to_wear_limit']:.3g} years to {1e3 * summary['wear_limit']:.3g} mm")
-        print(f"  annual ring wear {1e6 * summary['annual_ring_wear']:.3g} um/yr; annual energy {summary['annual_energy_mwh']:.4g} "
-              f"+- {summary['annual_energy_mwh_ci']:.2g} MWh/yr")
+        print(
+            f"{summary['n_sea_states']} sea states ({summary['n_simulated']} simulated, {summary['cut_out_hours']:.0f} h/yr above the cut-out); "
+            f"results in {args.out}"
+        )
+        print(
+            f"  peak annual bore wear {1e6 * summary['peak_annual_bore_wear']:.3g} +- {1e6 * summary['peak_annual_bore_wear_ci']:.2g} um/yr "
+            f"at X = {summary['peak_position']:.2f} m; {summary['years_to_wear_limit']:.3g} years to {1e3 * summary['wear_limit']:.3g} mm"
+        )
+        print(
+            f"  annual ring wear {1e6 * summary['annual_ring_wear']:.3g} um/yr; annual energy {summary['annual_energy_mwh']:.4g} "
+            f"+- {summary['annual_energy_mwh_ci']:.2g} MWh/yr"
+        )
     return 0
 
 
@@ -564,13 +642,26 @@ def cmd_optimise(args) -> int:
     solver = _optimise_solver(mode) if args.solver == "fused" else None
 
     def progress(rec):
-        print(f"iteration {rec['iteration']:3d}: objective {rec['objective']:.5f}, bore wear peak {rec['bore_wear_peak']:.4g} m/s, "
-              f"ring {rec['ring_wear_rate']:.4g} m/s, power {rec['mean_power'] / 1e3:.1f} kW"
-              + (f", {rec['failed']} failed" if rec["failed"] else ""), file=sys.stderr, flush=True)
+        print(
+            f"iteration {rec['iteration']:3d}: objective {rec['objective']:.5f}, bore wear peak {rec['bore_wear_peak']:.4g} m/s, "
+            f"ring {rec['ring_wear_rate']:.4g} m/s, power {rec['mean_power'] / 1e3:.1f} kW" + (f", {rec['failed']} failed" if rec["failed"] else ""),
+            file=sys.stderr,
+            flush=True,
+        )
 
-    common = dict(realizations=args.realizations, seed=args.seed, settings=settings, iterations=args.iterations, learning_rate=args.lr,
-                  power_fraction=args.power_fraction, names=args.params, keep=args.keep, ring_weight=args.ring_weight, progress=progress,
-                  solver=solver)
+    common = dict(
+        realizations=args.realizations,
+        seed=args.seed,
+        settings=settings,
+        iterations=args.iterations,
+        learning_rate=args.lr,
+        power_fraction=args.power_fraction,
+        names=args.params,
+        keep=args.keep,
+        ring_weight=args.ring_weight,
+        progress=progress,
+        solver=solver,
+    )
     if site:
         from .site_design import site_design_study
 
@@ -586,15 +677,19 @@ def cmd_optimise(args) -> int:
         print(json.dumps(result, indent=1))
     elif site:
         for name, r in (("reference", result["out_of_sample"]["reference"]), ("best", result["out_of_sample"]["best"])):
-            print(f"{name + ':':<10s} peak annual bore wear {1e6 * r['peak_annual_bore_wear']:.4g} +- {1e6 * r['peak_annual_bore_wear_ci']:.2g} "
-                  f"um/yr, ring {1e6 * r['annual_ring_wear']:.4g} um/yr, energy {r['annual_energy_mwh']:.4g} MWh/yr (fresh realizations)")
+            print(
+                f"{name + ':':<10s} peak annual bore wear {1e6 * r['peak_annual_bore_wear']:.4g} +- {1e6 * r['peak_annual_bore_wear_ci']:.2g} "
+                f"um/yr, ring {1e6 * r['annual_ring_wear']:.4g} um/yr, energy {r['annual_energy_mwh']:.4g} MWh/yr (fresh realizations)"
+            )
         print("design: " + ", ".join(f"{k} {v:.4g}" for k, v in result["design"].items()))
         for k, e in result.get("elasticities", {}).items():
             print(f"  d log J / d log {k}: {e['elasticity']:+.3f} +- {e['ci']:.3f}")
     else:
         ref = result["reference"]
         print(f"reference: bore wear peak {ref['bore_wear_peak']:.4g} m/s, ring {ref['ring_wear_rate']:.4g} m/s, power {ref['mean_power'] / 1e3:.1f} kW")
-        print(f"best:      bore wear peak {result['bore_wear_peak']:.4g} m/s, ring {result['ring_wear_rate']:.4g} m/s, power {result['mean_power'] / 1e3:.1f} kW")
+        print(
+            f"best:      bore wear peak {result['bore_wear_peak']:.4g} m/s, ring {result['ring_wear_rate']:.4g} m/s, power {result['mean_power'] / 1e3:.1f} kW"
+        )
         print("design: " + ", ".join(f"{k} {v:.4g}" for k, v in result["design"].items()))
     return 0
 
@@ -605,22 +700,36 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("table1", help="the paper's Table 1: minimum fluid stiffness and natural frequency per cylinder length")
     t.add_argument("--json", action="store_true", help="print a JSON list of {L, D, X_min, K_min, omega_min} (SI)")
-    t.add_argument("--bulk-modulus", type=_finite("--bulk-modulus"), help="oil bulk modulus [Pa] (default 1.0e9, the value that reproduces the paper's Table 1; the dynamic reference uses 1.4e9)")
+    t.add_argument(
+        "--bulk-modulus",
+        type=_finite("--bulk-modulus"),
+        help="oil bulk modulus [Pa] (default 1.0e9, the value that reproduces the paper's Table 1; the dynamic reference uses 1.4e9)",
+    )
     t.set_defaults(func=cmd_table1)
 
     def spectrum_options(q, default=True):
-        q.add_argument("--spectrum", choices=("bretschneider", "jonswap"), default="bretschneider" if default else None,
-                       help="wave spectrum (default bretschneider)")
+        q.add_argument(
+            "--spectrum", choices=("bretschneider", "jonswap"), default="bretschneider" if default else None, help="wave spectrum (default bretschneider)"
+        )
         q.add_argument("--gamma", type=_finite("--gamma"), default=3.3 if default else None, help="JONSWAP peak enhancement factor (default 3.3)")
 
     def site_inputs(q, required):
         source = q.add_mutually_exclusive_group(required=required)
         source.add_argument("--sea-states", metavar="CSV", help="CSV of Hm0 [m], Te and/or Tp [s], weights (e.g. MHKiT's PacWave clusters)")
         source.add_argument("--scatter", metavar="CSV", help="occurrence table: corner cell 'Hm0\\Te' (or Tp), Te bins across, Hm0 rows")
-        source.add_argument("--ndbc", metavar="FILE", nargs="+", help="NDBC spectral density files (swden; either layout, .gz or not), "
-                            "binned 0.5 m x 1 s in Hm0 x Te, each bin simulated from its mean measured spectrum")
-        q.add_argument("--scatter-units", choices=("auto", "percent", "hours"), default="auto",
-                       help="of --scatter (default auto: percent if the table sums to 100, else hours)")
+        source.add_argument(
+            "--ndbc",
+            metavar="FILE",
+            nargs="+",
+            help="NDBC spectral density files (swden; either layout, .gz or not), "
+            "binned 0.5 m x 1 s in Hm0 x Te, each bin simulated from its mean measured spectrum",
+        )
+        q.add_argument(
+            "--scatter-units",
+            choices=("auto", "percent", "hours"),
+            default="auto",
+            help="of --scatter (default auto: percent if the table sums to 100, else hours)",
+        )
         q.add_argument("--cut-out-hs", dest="cut_out_hs", type=_finite("--cut-out-hs"), help="Hm0 [m] above which the machine is locked (default: never)")
 
     def machine_options(q):
@@ -631,14 +740,26 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--hp-pressure", type=_finite("--hp-pressure"), help="initial HP pressure [Pa]")
         q.add_argument("--bulk-modulus", type=_finite("--bulk-modulus"), help="oil bulk modulus [Pa]")
         q.add_argument("--set", action="append", metavar="PATH=VALUE", help="any parameter by dotted path, e.g. motor.generator_damping=15 (repeatable)")
-        q.add_argument("--body", metavar="FILE.nc", help="your own buoy: a Capytaine dataset (added mass, damping, excitation; mass and "
-                       "hydrostatic stiffness from its inertia_matrix and hydrostatic_stiffness, else --set body.mass=... "
-                       "body.hydrostatic_stiffness=...)")
-        q.add_argument("--drop-frequencies", metavar="irregular|W1,W2", help="with --body: drop BEM irregular frequencies "
-                       "('irregular': negative damping and isolated spikes, found and named) or the listed ones [rad/s]")
+        q.add_argument(
+            "--body",
+            metavar="FILE.nc",
+            help="your own buoy: a Capytaine dataset (added mass, damping, excitation; mass and "
+            "hydrostatic stiffness from its inertia_matrix and hydrostatic_stiffness, else --set body.mass=... "
+            "body.hydrostatic_stiffness=...)",
+        )
+        q.add_argument(
+            "--drop-frequencies",
+            metavar="irregular|W1,W2",
+            help="with --body: drop BEM irregular frequencies ('irregular': negative damping and isolated spikes, found and named) or the listed ones [rad/s]",
+        )
         q.add_argument("--max-frequency", type=_finite("--max-frequency"), help="with --body: drop the table above this [rad/s]")
-        q.add_argument("--preset", choices=sorted(PRESETS), help="start from a named machine instead of the reference: "
-                       + "; ".join(f"{k}: {v['description']}" for k, v in PRESETS.items()) + " (the options above and --set override it)")
+        q.add_argument(
+            "--preset",
+            choices=sorted(PRESETS),
+            help="start from a named machine instead of the reference: "
+            + "; ".join(f"{k}: {v['description']}" for k, v in PRESETS.items())
+            + " (the options above and --set override it)",
+        )
 
     c = sub.add_parser("config", help="the full reference parameter set with units and sources")
     c.add_argument("--json", action="store_true")
@@ -672,19 +793,29 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=_finite("--duration"), help="simulated time [s] (default 1500)")
     r.add_argument("--t-start", dest="t_start", type=_finite("--t-start"), help="statistics start [s] (default 500)")
     r.add_argument("--chunk", type=_finite("--chunk"), help="streaming chunk [s] (default 50)")
-    r.add_argument("--solver", choices=("fused", "diffrax"),
-                   help="fused (default): wecjax.batched.FusedSolver, each batch one fused solve, about 3x faster than "
-                        "diffrax: vmapped diffrax Kvaerno3 solves (see benchmarks/README.md)")
+    r.add_argument(
+        "--solver",
+        choices=("fused", "diffrax"),
+        help="fused (default): wecjax.batched.FusedSolver, each batch one fused solve, about 3x faster than "
+        "diffrax: vmapped diffrax Kvaerno3 solves (see benchmarks/README.md)",
+    )
     r.add_argument("--config", help="TOML file: any of the options above as keys, and a [parameters] table of dotted paths")
     r.add_argument("--no-incompressible", action="store_true", help="skip the incompressible comparison")
     r.add_argument("--workers", type=int, help="run the batches on a local Dask cluster of this many worker processes (0: one per core)")
     r.add_argument("--scheduler", help="run the batches on an existing Dask cluster, e.g. tcp://host:8786")
-    r.add_argument("--pin", dest="pin", action=argparse.BooleanOptionalAction, default=None,
-                   help="with --workers: pin each worker process to its own CPU (1.3-1.4x faster here, see wecjax.cluster); "
-                        "default: only when the workers take every CPU")
-    r.add_argument("--devices", type=int, default=0,
-                   help="in-process: JAX CPU devices, one batch on each at once with the fused solver (default 0: one per core; "
-                        "1: one batch at a time)")
+    r.add_argument(
+        "--pin",
+        dest="pin",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="with --workers: pin each worker process to its own CPU (1.3-1.4x faster here, see wecjax.cluster); default: only when the workers take every CPU",
+    )
+    r.add_argument(
+        "--devices",
+        type=int,
+        default=0,
+        help="in-process: JAX CPU devices, one batch on each at once with the fused solver (default 0: one per core; 1: one batch at a time)",
+    )
     r.add_argument("--out", default="results/run", help="output folder (default results/run); rerun to resume")
     r.add_argument("--json", action="store_true", help="print summary.json")
     machine_options(r)
@@ -699,27 +830,41 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--t-start", dest="t_start", type=_finite("--t-start"), help=f"statistics start [s] (default {d['t_start']:g})")
     si.add_argument("--chunk", type=_finite("--chunk"), help=f"streaming chunk [s] (default {d['chunk']:g})")
     si.add_argument("--seed", type=int, help=f"master seed; sea state s uses fold_in(PRNGKey(seed), s) (default {d['seed']})")
-    si.add_argument("--wear-limit", type=_finite("--wear-limit"),
-                    help=f"bore wear depth [m] that ends the cylinder's life (default {d['wear_limit']:g}: the H9 tolerance of the 160 mm bore)")
+    si.add_argument(
+        "--wear-limit",
+        type=_finite("--wear-limit"),
+        help=f"bore wear depth [m] that ends the cylinder's life (default {d['wear_limit']:g}: the H9 tolerance of the 160 mm bore)",
+    )
     si.add_argument("--model", choices=("compressible", "incompressible"), help=f"oil model (default {d['model']})")
     si.add_argument("--config", help="TOML file: any of these options as keys, and a [parameters] table of dotted paths")
     si.add_argument("--workers", type=int, help="run the sea states on a local Dask cluster of this many worker processes (0: one per core)")
     si.add_argument("--scheduler", help="run the sea states on an existing Dask cluster, e.g. tcp://host:8786")
-    si.add_argument("--pin", dest="pin", action=argparse.BooleanOptionalAction, default=None,
-                    help="with --workers: pin each worker process to its own CPU (default: only when the workers take every CPU)")
+    si.add_argument(
+        "--pin",
+        dest="pin",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="with --workers: pin each worker process to its own CPU (default: only when the workers take every CPU)",
+    )
     si.add_argument("--devices", type=int, default=0, help="JAX CPU devices sharing each sea state's realizations (default 0: one per core)")
     si.add_argument("--out", default="results/site", help="output folder (default results/site); rerun to resume")
     si.add_argument("--json", action="store_true", help="print summary.json")
     machine_options(si)
     si.set_defaults(func=cmd_site)
 
-    o = sub.add_parser("optimise", help="gradient-based design for lower bore wear at no less than a target power (one sea state, "
-                       "or a site's lifetime wear with --sea-states, --scatter or --ndbc)")
+    o = sub.add_parser(
+        "optimise",
+        help="gradient-based design for lower bore wear at no less than a target power (one sea state, "
+        "or a site's lifetime wear with --sea-states, --scatter or --ndbc)",
+    )
     spectrum_options(o)
     site_inputs(o, required=False)
-    o.add_argument("--elasticities", action="store_true",
-                   help="with a site: d log J / d log p of the reference design for every free parameter, with 95 %% intervals "
-                        "(4 groups of realizations; --realizations a multiple of 4)")
+    o.add_argument(
+        "--elasticities",
+        action="store_true",
+        help="with a site: d log J / d log p of the reference design for every free parameter, with 95 %% intervals "
+        "(4 groups of realizations; --realizations a multiple of 4)",
+    )
     o.add_argument("--hs", type=_finite("--hs"), default=4.25)
     o.add_argument("--tp", type=_finite("--tp"), default=9.5)
     o.add_argument("--realizations", type=int, default=4, help="sea realizations (common random numbers; default 4)")
@@ -731,19 +876,43 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--chunk", type=_finite("--chunk"), default=50.0)
     o.add_argument("--soft-width", type=_finite("--soft-width"), default=0.02, help="smoothing width of the soft counts [m]")
     o.add_argument("--power-fraction", type=_finite("--power-fraction"), default=0.95, help="target power as a fraction of the reference's")
-    o.add_argument("--params", nargs="+", metavar="NAME", help="free design parameters (default: all of half_length volume area_ratio valve_diameter generator_damping hp_precharge hp_gas_volume)")
-    o.add_argument("--keep", choices=("force", "pressure"), help="how the machine follows a new cylinder (see wecjax.config.resize_cylinder); default: nothing follows")
-    o.add_argument("--ring-weight", dest="ring_weight", type=_finite("--ring-weight"), default=0.5, help="weight of the normalised ring wear in the objective (default 0.5)")
-    o.add_argument("--solver", choices=("fused", "diffrax"), default="fused",
-                   help="fused (default): the fused ensemble solver, gradient as --gradient says; diffrax: vmapped "
-                        "diffrax Kvaerno3 solves, gradient by reverse mode (several times slower, see benchmarks/README.md)")
-    o.add_argument("--gradient", choices=("auto", "forward", "reverse"), default="auto",
-                   help="with the fused solver: forward mode (one tangent per design parameter), reverse mode (its discrete "
-                        "adjoint: one backward pass whatever the number of parameters, longer to compile) or auto (default: "
-                        "reverse from wecjax.site_design.REVERSE_FROM free parameters on, the crossover benchmarks/site_gradient.py measures)")
-    o.add_argument("--devices", type=int, default=0,
-                   help="JAX CPU devices, each taking an equal share of the realizations with the fused solver "
-                        "(default 0: one per core, when they divide --realizations)")
+    o.add_argument(
+        "--params",
+        nargs="+",
+        metavar="NAME",
+        help="free design parameters (default: all of half_length volume area_ratio valve_diameter generator_damping hp_precharge hp_gas_volume)",
+    )
+    o.add_argument(
+        "--keep", choices=("force", "pressure"), help="how the machine follows a new cylinder (see wecjax.config.resize_cylinder); default: nothing follows"
+    )
+    o.add_argument(
+        "--ring-weight",
+        dest="ring_weight",
+        type=_finite("--ring-weight"),
+        default=0.5,
+        help="weight of the normalised ring wear in the objective (default 0.5)",
+    )
+    o.add_argument(
+        "--solver",
+        choices=("fused", "diffrax"),
+        default="fused",
+        help="fused (default): the fused ensemble solver, gradient as --gradient says; diffrax: vmapped "
+        "diffrax Kvaerno3 solves, gradient by reverse mode (several times slower, see benchmarks/README.md)",
+    )
+    o.add_argument(
+        "--gradient",
+        choices=("auto", "forward", "reverse"),
+        default="auto",
+        help="with the fused solver: forward mode (one tangent per design parameter), reverse mode (its discrete "
+        "adjoint: one backward pass whatever the number of parameters, longer to compile) or auto (default: "
+        "reverse from wecjax.site_design.REVERSE_FROM free parameters on, the crossover benchmarks/site_gradient.py measures)",
+    )
+    o.add_argument(
+        "--devices",
+        type=int,
+        default=0,
+        help="JAX CPU devices, each taking an equal share of the realizations with the fused solver (default 0: one per core, when they divide --realizations)",
+    )
     o.add_argument("--out", help="folder for optimise.json")
     o.add_argument("--json", action="store_true", help="print history, design, bore_wear_peak, ring_wear_rate, mean_power and the reference's")
     machine_options(o)

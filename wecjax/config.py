@@ -22,7 +22,21 @@ from .presets import PRESETS, preset
 from .params import WEC, Accumulator, Body, CheckValve, Cylinder, EndStop, Friction, MotorGenerator, Oil, ParameterError, validate
 from .radiation import RadiationFit, fit_state_space
 
-__all__ = ["reference_config", "cylinder_variant", "resize_cylinder", "make_body", "reference_radiation_fit", "REFERENCE_SOURCES", "to_dict", "from_dict", "PAPER", "PAPER_TABLE1", "PRESETS", "preset", "BodyFile"]
+__all__ = [
+    "reference_config",
+    "cylinder_variant",
+    "resize_cylinder",
+    "make_body",
+    "reference_radiation_fit",
+    "REFERENCE_SOURCES",
+    "to_dict",
+    "from_dict",
+    "PAPER",
+    "PAPER_TABLE1",
+    "PRESETS",
+    "preset",
+    "BodyFile",
+]
 
 # Numbers the paper states (Yang, Hals & Moan 2010).
 PAPER = {
@@ -60,7 +74,11 @@ REFERENCE_SOURCES: dict[str, tuple[float, str, str]] = {
     "body.added_mass_inf": (1.35e5, "kg", "paper, Section 3 (Hulme's mu_inf = 0.5 gives 1.342e5)"),
     "body.hydrostatic_stiffness": (RHO_SEAWATER * GRAVITY * math.pi * 25.0, "N/m", "rho g pi r^2 with rho = 1025, r = 5 (paper: ~7.9e5)"),
     "cylinder.half_length": (2.5, "m", "paper, reference cylinder"),
-    "cylinder.volume": (2 * math.pi * 0.08**2 * 2.5, "m^3", "paper: D = 0.16 m at L = 2.5 m, V = 2 A_p L = 0.100531 (printed rounded as 0.1005; Table 1 needs the unrounded value)"),
+    "cylinder.volume": (
+        2 * math.pi * 0.08**2 * 2.5,
+        "m^3",
+        "paper: D = 0.16 m at L = 2.5 m, V = 2 A_p L = 0.100531 (printed rounded as 0.1005; Table 1 needs the unrounded value)",
+    ),
     "cylinder.area_ratio": (0.75, "-", "paper, Fig. 5"),
     "oil.density": (850.0, "kg/m^3", "WEC-Sim RM3 hydraulic PTO example; mineral oil VG32-46"),
     "oil.kinematic_viscosity": (4e-5, "m^2/s", "VG32-46 oil at ~40 C (3-5e-5)"),
@@ -80,7 +98,11 @@ REFERENCE_SOURCES: dict[str, tuple[float, str, str]] = {
     "lp.initial_pressure": (0.5e6, "Pa", "chosen"),
     "motor.displacement": (1e-4, "m^3/rad", "chosen (~630 cm^3/rev)"),
     "motor.inertia": (5.0, "kg m^2", "chosen (WEC-Sim RM3: 20 kg m^2)"),
-    "motor.generator_damping": (20.0, "N m s/rad", "calibrated: mean cylinder pressure ~7-8 MPa at Hs = 1.5 m (Fig. 17) and blocked periods at Hs = 4.25 m (Fig. 7)"),
+    "motor.generator_damping": (
+        20.0,
+        "N m s/rad",
+        "calibrated: mean cylinder pressure ~7-8 MPa at Hs = 1.5 m (Fig. 17) and blocked periods at Hs = 4.25 m (Fig. 7)",
+    ),
     "motor.torque_loss": (20.0, "N m", "chosen: ~2 % of the rated torque D_m Delta P"),
     "motor.loss_speed": (1.0, "rad/s", "numerical regularisation of the loss torque's sign"),
     "friction.viscous": (1e3, "N s/m", "chosen: seal viscous friction"),
@@ -185,17 +207,20 @@ def reference_config(
         for path, value in (("body.mass", mass), ("body.hydrostatic_stiffness", stiffness)):
             given = path.replace(".", "__") in overrides or path in overrides
             if value is None and not given:
-                raise ParameterError(f"{body.path} has no {'inertia_matrix' if path == 'body.mass' else 'hydrostatic_stiffness'}: "
-                                     f"give {path} (e.g. --set {path}=...)")
+                raise ParameterError(
+                    f"{body.path} has no {'inertia_matrix' if path == 'body.mass' else 'hydrostatic_stiffness'}: give {path} (e.g. --set {path}=...)"
+                )
             if value is not None:
                 flat[path] = value
     flat["cylinder.half_length"] = half_length
     flat["cylinder.volume"] = volume
     flat["end_stop.x_end"] = half_length - end_stop_margin
     if half_length <= end_stop_margin and "end_stop__x_end" not in overrides and "end_stop.x_end" not in overrides:
-        raise ParameterError(f"cylinder.half_length = {half_length} m leaves no room for the end stop, which sits end_stop_margin = "
-                             f"{end_stop_margin} m inside the cylinder end (end_stop.x_end = L - {end_stop_margin} = "
-                             f"{half_length - end_stop_margin:.3g} m): use a half length above {end_stop_margin} m or set end_stop.x_end")
+        raise ParameterError(
+            f"cylinder.half_length = {half_length} m leaves no room for the end stop, which sits end_stop_margin = "
+            f"{end_stop_margin} m inside the cylinder end (end_stop.x_end = L - {end_stop_margin} = "
+            f"{half_length - end_stop_margin:.3g} m): use a half length above {end_stop_margin} m or set end_stop.x_end"
+        )
     for key, value in overrides.items():
         path = key.replace("__", ".")
         if path not in flat:
@@ -260,11 +285,13 @@ def resize_cylinder(params: WEC, half_length, volume, *, keep: str | None = "for
     if keep not in ("force", "pressure", None):
         raise ValueError(f"keep must be 'force', 'pressure' or None, got {keep!r}")
     ratio = params.cylinder.piston_area / (volume / (2.0 * half_length))
-    p = eqx.tree_at(lambda q: (q.cylinder.half_length, q.cylinder.volume, q.end_stop.x_end), params,
-                    (half_length, volume, half_length - end_stop_margin))
+    p = eqx.tree_at(lambda q: (q.cylinder.half_length, q.cylinder.volume, q.end_stop.x_end), params, (half_length, volume, half_length - end_stop_margin))
     if keep == "force":
-        p = eqx.tree_at(lambda q: (q.motor.generator_damping, q.hp.precharge_pressure, q.hp.initial_pressure), p,
-                        (p.motor.generator_damping * ratio**2, p.hp.precharge_pressure * ratio, p.hp.initial_pressure * ratio))
+        p = eqx.tree_at(
+            lambda q: (q.motor.generator_damping, q.hp.precharge_pressure, q.hp.initial_pressure),
+            p,
+            (p.motor.generator_damping * ratio**2, p.hp.precharge_pressure * ratio, p.hp.initial_pressure * ratio),
+        )
     elif keep == "pressure":
         p = eqx.tree_at(lambda q: q.motor.generator_damping, p, p.motor.generator_damping * ratio)
     return p

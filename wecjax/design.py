@@ -159,8 +159,9 @@ def to_params(design: Design, base: WEC) -> WEC:
     v = design.physical()
     p = base
     if "half_length" in v or "volume" in v:
-        p = resize_cylinder(p, v.get("half_length", base.cylinder.half_length), v.get("volume", base.cylinder.volume),
-                            keep=design.keep, end_stop_margin=END_STOP_MARGIN)
+        p = resize_cylinder(
+            p, v.get("half_length", base.cylinder.half_length), v.get("volume", base.cylinder.volume), keep=design.keep, end_stop_margin=END_STOP_MARGIN
+        )
     for name, value in v.items():
         if name in ("half_length", "volume"):
             continue
@@ -232,8 +233,7 @@ def _sea_terms(params: WEC, sea: SeaState, keys, obj: WearObjective, solver):
         statistics = mc.sharded_ensemble_statistics if n > 1 and keys.shape[0] % n == 0 else mc.ensemble_statistics
         sums = statistics(params, sea, keys, jnp.asarray(obj.levels), settings=obj.settings, solver=solver)
     else:
-        sums = jax.vmap(lambda k: mc.wear_statistics(params, realize(k, sea), jnp.asarray(obj.levels), settings=obj.settings,
-                                                     solver=solver))(keys)
+        sums = jax.vmap(lambda k: mc.wear_statistics(params, realize(k, sea), jnp.asarray(obj.levels), settings=obj.settings, solver=solver))(keys)
     bore = jnp.mean(wear.bore_wear_rate(sums.soft_pressure_at_crossings, sums.time[:, None], obj.wear_params), axis=0)  # [m/s] per level
     ring = jnp.mean(wear.ring_wear_rate(sums.ring, sums.time, obj.wear_params))
     power = jnp.mean(sums.energy / sums.time)
@@ -263,6 +263,7 @@ def value_and_grad(design: Design, keys, obj: WearObjective, base: WEC, solver: 
     """
     f = lambda d: evaluate(d, keys, obj, base, solver=solver)  # noqa: E731
     if isinstance(solver, FusedSolver) and solver.differentiation == "forward":
+
         def j_and_all(d):  # jacfwd differentiates J and passes (J, aux) through untouched
             out = f(d)
             return out[0], out
@@ -310,8 +311,11 @@ def optimise(
     for it in range(iterations + 1):
         (j, aux), grads = step(design)
         if np.isfinite(float(j)) and not all(np.isfinite(float(g)) for g in jax.tree_util.tree_leaves(grads)):
-            hint = (" (the record of accepted steps overflowed: raise FusedSolver.reverse_record_per_sample)"
-                    if isinstance(solver, FusedSolver) and solver.differentiation == "reverse" else "")
+            hint = (
+                " (the record of accepted steps overflowed: raise FusedSolver.reverse_record_per_sample)"
+                if isinstance(solver, FusedSolver) and solver.differentiation == "reverse"
+                else ""
+            )
             raise ValueError(f"the objective's gradient is not finite at iteration {it} although the objective is{hint}")
         record = {
             "iteration": it,
@@ -368,18 +372,27 @@ def design_study(
     probe = WearObjective(sea_states=(sea,), weights=(1.0,), levels=levels, settings=settings)
     _, ref_aux = eqx.filter_jit(lambda d: evaluate(d, keys, probe, base, solver=solver))(start)
     obj = WearObjective(
-        sea_states=(sea,), weights=(1.0,), levels=levels, settings=settings,
-        power_target=power_fraction * float(ref_aux["mean_power"]), power_scale=0.02 * float(ref_aux["mean_power"]),
-        bore_ref=float(ref_aux["bore_wear_peak"]), ring_ref=float(ref_aux["ring_wear_rate"]), ring_weight=ring_weight,
+        sea_states=(sea,),
+        weights=(1.0,),
+        levels=levels,
+        settings=settings,
+        power_target=power_fraction * float(ref_aux["mean_power"]),
+        power_scale=0.02 * float(ref_aux["mean_power"]),
+        bore_ref=float(ref_aux["bore_wear_peak"]),
+        ring_ref=float(ref_aux["ring_wear_rate"]),
+        ring_weight=ring_weight,
     )
-    best, history = optimise(base, obj, keys, iterations=iterations, learning_rate=learning_rate, start=start, progress=progress,
-                             solver=solver)
+    best, history = optimise(base, obj, keys, iterations=iterations, learning_rate=learning_rate, start=start, progress=progress, solver=solver)
 
     def hard(params):
         sums = mc.ensemble_statistics(params, sea, keys, jnp.asarray(levels), settings=settings, solver=solver)
         r = mc.monte_carlo(jax.device_get(sums), levels)
-        return {"bore_wear_peak": float(np.max(r["bore_wear_rate"])), "ring_wear_rate": float(r["ring_wear_rate"]),
-                "mean_power": float(r["mean_power"]), "n_failed": r["n_failed"]}
+        return {
+            "bore_wear_peak": float(np.max(r["bore_wear_rate"])),
+            "ring_wear_rate": float(r["ring_wear_rate"]),
+            "mean_power": float(r["mean_power"]),
+            "n_failed": r["n_failed"],
+        }
 
     best_params = to_params(best, base)
     return {
@@ -390,12 +403,22 @@ def design_study(
         "reference": hard(base),
         "power_target": obj.power_target,
         "units": {k: u for k, (_, _, u, _) in DESIGN_BOUNDS.items()} | {"bore_wear_peak": "m/s", "ring_wear_rate": "m/s", "mean_power": "W"},
-        "settings": {"hs": float(sea.hs), "tp": float(sea.tp), "realizations": realizations, "seed": seed,
-                     "duration": settings.duration, "t_start": settings.t_start, "iterations": iterations,
-                     "learning_rate": learning_rate, "power_fraction": power_fraction,
-                     "free_parameters": list(start.u), "keep": keep, "ring_weight": ring_weight,
-                     "solver": "fused" if isinstance(solver, FusedSolver) else "diffrax",
-                     "low_rank_newton": solver.low_rank_newton if isinstance(solver, FusedSolver) else None,
-                     "differentiation": solver.differentiation if isinstance(solver, FusedSolver) else "reverse",
-                     "method": solver.method if isinstance(solver, FusedSolver) else "Kvaerno3 (diffrax)"},
+        "settings": {
+            "hs": float(sea.hs),
+            "tp": float(sea.tp),
+            "realizations": realizations,
+            "seed": seed,
+            "duration": settings.duration,
+            "t_start": settings.t_start,
+            "iterations": iterations,
+            "learning_rate": learning_rate,
+            "power_fraction": power_fraction,
+            "free_parameters": list(start.u),
+            "keep": keep,
+            "ring_weight": ring_weight,
+            "solver": "fused" if isinstance(solver, FusedSolver) else "diffrax",
+            "low_rank_newton": solver.low_rank_newton if isinstance(solver, FusedSolver) else None,
+            "differentiation": solver.differentiation if isinstance(solver, FusedSolver) else "reverse",
+            "method": solver.method if isinstance(solver, FusedSolver) else "Kvaerno3 (diffrax)",
+        },
     }

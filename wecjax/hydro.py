@@ -68,9 +68,11 @@ class HydroCoefficients:
             raise ValueError(f"HydroCoefficients.damping must be finite; it is not at omega = {_listed(om[~np.isfinite(b)])} rad/s")
         negative = b < -1e-9 * np.max(np.abs(b))
         if np.any(negative):
-            raise ValueError(f"HydroCoefficients.damping must be non-negative; it is negative at omega = {_listed(om[negative])} rad/s "
-                             "(in BEM output, typically irregular frequencies: drop them, e.g. from_capytaine(..., "
-                             "drop_frequencies='irregular'), or cut the table with max_frequency)")
+            raise ValueError(
+                f"HydroCoefficients.damping must be non-negative; it is negative at omega = {_listed(om[negative])} rad/s "
+                "(in BEM output, typically irregular frequencies: drop them, e.g. from_capytaine(..., "
+                "drop_frequencies='irregular'), or cut the table with max_frequency)"
+            )
 
     def damping_at(self, omega) -> np.ndarray:
         """B(omega) [kg/s]: monotone cubic interpolation inside the table, the fitted power-law
@@ -194,8 +196,7 @@ def irregular_frequencies(omega, damping, excitation, *, spike: float = 0.5) -> 
     return bad
 
 
-def from_capytaine(path_or_dataset, *, wave_direction: float = 0.0, drop_frequencies=None,
-                   max_frequency: float | None = None) -> HydroCoefficients:
+def from_capytaine(path_or_dataset, *, wave_direction: float = 0.0, drop_frequencies=None, max_frequency: float | None = None) -> HydroCoefficients:
     """Heave coefficients from a Capytaine dataset (a netCDF path or an ``xarray.Dataset``).
 
     Reads ``added_mass``, ``radiation_damping`` and the excitation, either ``excitation_force``

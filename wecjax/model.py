@@ -249,8 +249,7 @@ class Compressible(AbstractModel):
         one = jnp.ones_like(x)
 
         def d(fn, *xs):  # the derivatives of fn in each of its scalar arguments, one jvp each
-            return [jax.jvp(fn, xs, tuple(one if j == i else jnp.zeros_like(a) for j, a in enumerate(xs)))[1]
-                    for i in range(len(xs))]
+            return [jax.jvp(fn, xs, tuple(one if j == i else jnp.zeros_like(a) for j, a in enumerate(xs)))[1] for i in range(len(xs))]
 
         p_hp, (dp_hp,) = pto.accumulator_pressure(q_hp, params.hp), d(lambda q: pto.accumulator_pressure(q, params.hp), q_hp)
         p_lp, (dp_lp,) = pto.accumulator_pressure(q_lp, params.lp), d(lambda q: pto.accumulator_pressure(q, params.lp), q_lp)
@@ -265,10 +264,12 @@ class Compressible(AbstractModel):
         mw_w, mw_hp, mw_lp = d(lambda w, ph, pl: pto.motor_acceleration(w, ph, pl, params.motor), w_m, p_hp, p_lp)
         (qm_w,) = d(lambda w: pto.motor_flow(w, params.motor), w_m)
         # The shared scalars written once (assemble), so the matrix below only reads them.
-        sh = assemble(k_a1, k_a2, k_b1, k_b2, dp_hp, dp_lp, ra_x, ra_v, ra_qa[0], ra_qb[1], fe_x, fe_v, ff_v, fm_a, fm_b,
-                      mw_w, mw_hp, mw_lp, qm_w, ra_pa[0], ra_pb[1])
-        (k_a1, k_a2, k_b1, k_b2, dp_hp, dp_lp, ra_xa, ra_xb, ra_va, ra_vb, ga, gb, fe_x, fe_v, ff_v, fm_a, fm_b, mw_w, mw_hp, mw_lp, qm_w,
-         ra_papa, ra_pbpb) = (sh[i] for i in range(23))
+        sh = assemble(
+            k_a1, k_a2, k_b1, k_b2, dp_hp, dp_lp, ra_x, ra_v, ra_qa[0], ra_qb[1], fe_x, fe_v, ff_v, fm_a, fm_b, mw_w, mw_hp, mw_lp, qm_w, ra_pa[0], ra_pb[1]
+        )
+        (k_a1, k_a2, k_b1, k_b2, dp_hp, dp_lp, ra_xa, ra_xb, ra_va, ra_vb, ga, gb, fe_x, fe_v, ff_v, fm_a, fm_b, mw_w, mw_hp, mw_lp, qm_w, ra_papa, ra_pbpb) = (
+            sh[i] for i in range(23)
+        )
         zero = jnp.zeros_like(x)
         i_x, i_v, i_pa, i_pb, i_w, i_hp, i_lp = 0, 1, 2 + nr, 3 + nr, 4 + nr, 5 + nr, 6 + nr
         n = 7 + nr
@@ -278,18 +279,21 @@ class Compressible(AbstractModel):
             for j, e in entries.items():
                 out[j] = e
             if z_part is not None:
-                out[2:2 + nr] = list(z_part)
+                out[2 : 2 + nr] = list(z_part)
             return jnp.stack(out)
 
-        rows = [row({i_v: one}),
-                row({i_x: (-body.hydrostatic_stiffness - fe_x) / mass, i_v: -(ff_v + fe_v) / mass, i_pa: -fm_a / mass,
-                     i_pb: -fm_b / mass}, -rad.C / mass)]
+        rows = [
+            row({i_v: one}),
+            row({i_x: (-body.hydrostatic_stiffness - fe_x) / mass, i_v: -(ff_v + fe_v) / mass, i_pa: -fm_a / mass, i_pb: -fm_b / mass}, -rad.C / mass),
+        ]
         rows += [row({i_v: rad.B[r]}, rad.A[r]) for r in range(nr)]
-        rows += [row({i_x: ra_xa, i_v: ra_va, i_pa: ra_papa - ga * (k_a1 + k_a2), i_hp: ga * k_a1 * dp_hp, i_lp: ga * k_a2 * dp_lp}),
-                 row({i_x: ra_xb, i_v: ra_vb, i_pb: ra_pbpb - gb * (k_b1 + k_b2), i_hp: gb * k_b1 * dp_hp, i_lp: gb * k_b2 * dp_lp}),
-                 row({i_w: mw_w, i_hp: mw_hp * dp_hp, i_lp: mw_lp * dp_lp}),
-                 row({i_pa: k_a1, i_pb: k_b1, i_hp: -(k_a1 + k_b1) * dp_hp, i_w: -qm_w}),
-                 row({i_pa: k_a2, i_pb: k_b2, i_lp: -(k_a2 + k_b2) * dp_lp, i_w: qm_w})]
+        rows += [
+            row({i_x: ra_xa, i_v: ra_va, i_pa: ra_papa - ga * (k_a1 + k_a2), i_hp: ga * k_a1 * dp_hp, i_lp: ga * k_a2 * dp_lp}),
+            row({i_x: ra_xb, i_v: ra_vb, i_pb: ra_pbpb - gb * (k_b1 + k_b2), i_hp: gb * k_b1 * dp_hp, i_lp: gb * k_b2 * dp_lp}),
+            row({i_w: mw_w, i_hp: mw_hp * dp_hp, i_lp: mw_lp * dp_lp}),
+            row({i_pa: k_a1, i_pb: k_b1, i_hp: -(k_a1 + k_b1) * dp_hp, i_w: -qm_w}),
+            row({i_pa: k_a2, i_pb: k_b2, i_lp: -(k_a2 + k_b2) * dp_lp, i_w: qm_w}),
+        ]
         return jnp.stack(rows)
 
     def low_rank_support(self, params):
@@ -320,12 +324,7 @@ class Compressible(AbstractModel):
         p_lp = pto.accumulator_pressure(q_lp, params.lp)
         q_a1, q_a2, q_b1, q_b2 = self._valve_flows(p_a, p_b, p_hp, p_lp, params)
         hydro, dz = _hydro_forces(t, x, v, z, params, excitation)
-        force = (
-            hydro
-            - pto.pto_force(p_a, p_b, cyl)
-            - pto.friction_force(v, params.friction)
-            - pto.end_stop_force(x, v, params.end_stop)
-        )
+        force = hydro - pto.pto_force(p_a, p_b, cyl) - pto.friction_force(v, params.friction) - pto.end_stop_force(x, v, params.end_stop)
         dv = force / (body.mass + body.added_mass_inf)
         dp_a, dp_b = pto.chamber_pressure_rates(x, v, q_a1 + q_a2, q_b1 + q_b2, p_a, p_b, cyl, params.oil)
         q_m = pto.motor_flow(w_m, params.motor)
@@ -538,7 +537,6 @@ class Incompressible(AbstractModel):
 
     def _state(self, t, y, params, excitation):
         x, v, z, w_m, q_hp, q_lp = self._unpack(y, params)
-        cyl = params.cylinder
         p_hp = pto.accumulator_pressure(q_hp, params.hp)
         p_lp = pto.accumulator_pressure(q_lp, params.lp)
         drive, dz = _hydro_forces(t, x, v, z, params, excitation)
@@ -559,8 +557,7 @@ class Incompressible(AbstractModel):
         p_a = jnp.where(stuck, p_lp + theta * (p_hp - p_lp), p_a)
         p_b = jnp.where(stuck, p_hp - theta * (p_hp - p_lp), p_b)
         resistance = jnp.where(direction > 0, r_up, r_down)
-        return dict(x=x, v=v, w_m=w_m, q_hp=q_hp, q_lp=q_lp, p_hp=p_hp, p_lp=p_lp, drive=drive, dz=dz,
-                    stuck=stuck, resistance=resistance, p_a=p_a, p_b=p_b)
+        return dict(x=x, v=v, w_m=w_m, q_hp=q_hp, q_lp=q_lp, p_hp=p_hp, p_lp=p_lp, drive=drive, dz=dz, stuck=stuck, resistance=resistance, p_a=p_a, p_b=p_b)
 
     def rhs(self, t, y, args):
         params, excitation = args

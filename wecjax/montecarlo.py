@@ -39,8 +39,20 @@ from .batched import FusedSolver
 from .simulate import SimulationResult, _cylinder_end_reached, _scaled_rhs, _solve
 from .waves import WaveComponents, excitation_history
 
-__all__ = ["StreamSettings", "WearSums", "wear_statistics", "ensemble_statistics", "sharded_ensemble_statistics", "monte_carlo",
-           "confidence_interval", "paired_ratio", "band_ratio", "default_levels", "sums_to_arrays", "sums_from_arrays"]
+__all__ = [
+    "StreamSettings",
+    "WearSums",
+    "wear_statistics",
+    "ensemble_statistics",
+    "sharded_ensemble_statistics",
+    "monte_carlo",
+    "confidence_interval",
+    "paired_ratio",
+    "band_ratio",
+    "default_levels",
+    "sums_to_arrays",
+    "sums_from_arrays",
+]
 
 
 def default_levels(params: WEC, spacing: float = 0.05):
@@ -149,9 +161,27 @@ def sums_from_arrays(data) -> WearSums:
 
 def _zeros(n_levels, n_freq):
     z = jnp.zeros(())
-    return WearSums(z, jnp.zeros(n_levels), jnp.zeros(n_levels), jnp.zeros(n_levels), jnp.zeros(n_levels),
-                    z, z, z, z, z, z, z, z, jnp.zeros(n_freq), z, z, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
-                    blocked_periods.zeros(n_levels, n_freq))
+    return WearSums(
+        z,
+        jnp.zeros(n_levels),
+        jnp.zeros(n_levels),
+        jnp.zeros(n_levels),
+        jnp.zeros(n_levels),
+        z,
+        z,
+        z,
+        z,
+        z,
+        z,
+        z,
+        z,
+        jnp.zeros(n_freq),
+        z,
+        z,
+        jnp.zeros((), jnp.int32),
+        jnp.zeros((), jnp.int32),
+        blocked_periods.zeros(n_levels, n_freq),
+    )
 
 
 def _fold_chunk(sums, last_sign, alive, t_a, ts, ys, result, num_steps, params, exc, levels, model, s: StreamSettings):
@@ -311,11 +341,15 @@ def _fused_hooks(model: AbstractModel, params: WEC, scale, solver: FusedSolver) 
     asks for them: the valve-aware iteration's low-rank factors, switches and support (Kvaerno
     methods with ``low_rank_newton``), the radiation block (``linear_block``) and the hand-formed
     Jacobian (``model_jacobian``); None for each one not asked for or that the model lacks."""
-    low_rank, switches, balance, support = (_scaled_low_rank(model, params, scale)
-                                            if solver.low_rank_newton and solver.uses_newton else (None, None, None, None))
-    return dict(low_rank_jacobian=low_rank, low_rank_switches=switches, low_rank_support=support, low_rank_balance=balance,
-                linear_block=_scaled_linear_block(model, params, scale) if solver.linear_block else None,
-                jacobian=_scaled_jacobian(model, params, scale) if solver.model_jacobian else None)
+    low_rank, switches, balance, support = _scaled_low_rank(model, params, scale) if solver.low_rank_newton and solver.uses_newton else (None, None, None, None)
+    return dict(
+        low_rank_jacobian=low_rank,
+        low_rank_switches=switches,
+        low_rank_support=support,
+        low_rank_balance=balance,
+        linear_block=_scaled_linear_block(model, params, scale) if solver.linear_block else None,
+        jacobian=_scaled_jacobian(model, params, scale) if solver.model_jacobian else None,
+    )
 
 
 def _scaled_linear_block(model: AbstractModel, params: WEC, scale):
@@ -327,8 +361,9 @@ def _scaled_linear_block(model: AbstractModel, params: WEC, scale):
     return block._replace(columns=block.columns * scale[jnp.asarray(block.indices)][None, :] / scale[:, None])
 
 
-def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model: AbstractModel, settings: StreamSettings,
-                           excitation_dt: float, solver: FusedSolver) -> WearSums:
+def _fused_wear_statistics(
+    params: WEC, waves: WaveComponents, levels, *, model: AbstractModel, settings: StreamSettings, excitation_dt: float, solver: FusedSolver
+) -> WearSums:
     """:func:`wear_statistics` for a batch of realizations (leading axis of ``waves``) with the
     fused ensemble integrator of :mod:`wecjax.batched`: one loop over batched solves of
     ``solver.chunks_per_solve`` chunks each, whose samples are folded chunk by chunk, lane by
@@ -343,20 +378,20 @@ def _fused_wear_statistics(params: WEC, waves: WaveComponents, levels, *, model:
     batch = waves.omega.shape[0]
     lanes = solver.max_lanes
     if lanes is None or batch <= lanes:
-        return _fused_group_statistics(params, waves, levels, model=model, settings=settings, excitation_dt=excitation_dt,
-                                       solver=solver)
+        return _fused_group_statistics(params, waves, levels, model=model, settings=settings, excitation_dt=excitation_dt, solver=solver)
     groups = -(-batch // lanes)
     size = -(-batch // groups)
     pad = groups * size - batch
-    grouped = jax.tree_util.tree_map(
-        lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]).reshape(groups, size, *a.shape[1:]), waves)
-    sums = jax.lax.map(lambda w: _fused_group_statistics(params, w, levels, model=model, settings=settings,
-                                                         excitation_dt=excitation_dt, solver=solver), grouped)
+    grouped = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]).reshape(groups, size, *a.shape[1:]), waves)
+    sums = jax.lax.map(
+        lambda w: _fused_group_statistics(params, w, levels, model=model, settings=settings, excitation_dt=excitation_dt, solver=solver), grouped
+    )
     return jax.tree_util.tree_map(lambda a: a.reshape(groups * size, *a.shape[2:])[:batch], sums)
 
 
-def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model: AbstractModel, settings: StreamSettings,
-                            excitation_dt: float, solver: FusedSolver) -> WearSums:
+def _fused_group_statistics(
+    params: WEC, waves: WaveComponents, levels, *, model: AbstractModel, settings: StreamSettings, excitation_dt: float, solver: FusedSolver
+) -> WearSums:
     """:func:`_fused_wear_statistics` for one group of lanes, all in one fused batch."""
     levels = jnp.asarray(levels)
     s = settings
@@ -377,17 +412,35 @@ def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model
 
     hooks = _fused_hooks(model, params, scale, solver)
 
-    fold = jax.vmap(lambda sums, sign, alive, t_a, ys, result, steps, exc: _fold_chunk(
-        sums, sign, alive, t_a, t_a + local, ys, result, steps, params, exc, levels, model, s), in_axes=(0, 0, 0, None, 0, 0, 0, 0))
+    fold = jax.vmap(
+        lambda sums, sign, alive, t_a, ys, result, steps, exc: _fold_chunk(
+            sums, sign, alive, t_a, t_a + local, ys, result, steps, params, exc, levels, model, s
+        ),
+        in_axes=(0, 0, 0, None, 0, 0, 0, 0),
+    )
 
     def body(carry, j):
         # One batched solve over per_solve chunks; the lanes synchronise only at its end.
         u, h, sums, last_sign, alive = carry
         t_a = j * (per_solve * s.chunk)
         exc = jax.vmap(lambda w: excitation_history(w, gain_om, gain, None, t0=t_a, dt=excitation_dt, n=exc_n))(waves)
-        sol = batched.integrate_batch(rhs, exc, u, t_a, s.sample_dt, per_solve * n, solver, rtol=s.rtol, atol=s.atol,
-                                      pcoeff=s.pcoeff, icoeff=s.icoeff, h0=h, event=event,
-                                      max_steps=per_solve * s.max_steps_per_chunk, **hooks)
+        sol = batched.integrate_batch(
+            rhs,
+            exc,
+            u,
+            t_a,
+            s.sample_dt,
+            per_solve * n,
+            solver,
+            rtol=s.rtol,
+            atol=s.atol,
+            pcoeff=s.pcoeff,
+            icoeff=s.icoeff,
+            h0=h,
+            event=event,
+            max_steps=per_solve * s.max_steps_per_chunk,
+            **hooks,
+        )
         # A chunk whose samples are all finite was integrated before any failure (samples after
         # a lane stops stay NaN); the first one that is not gets the lane's outcome.
         failure = jnp.select(
@@ -423,9 +476,17 @@ def _fused_group_statistics(params: WEC, waves: WaveComponents, levels, *, model
     return sums
 
 
-def ensemble_statistics(params: WEC, sea, keys, levels, *, model: AbstractModel = Compressible(),
-                        settings: StreamSettings = StreamSettings(), scheme: str = "paper",
-                        solver: diffrax.AbstractSolver | FusedSolver | None = None) -> WearSums:
+def ensemble_statistics(
+    params: WEC,
+    sea,
+    keys,
+    levels,
+    *,
+    model: AbstractModel = Compressible(),
+    settings: StreamSettings = StreamSettings(),
+    scheme: str = "paper",
+    solver: diffrax.AbstractSolver | FusedSolver | None = None,
+) -> WearSums:
     """:func:`wear_statistics` for every key, jitted with the parameters and the sea state as
     traced arguments (their float values too), so a sweep over parameter values or sea states
     compiles once per shape.
@@ -437,8 +498,7 @@ def ensemble_statistics(params: WEC, sea, keys, levels, *, model: AbstractModel 
     forward-mode derivatives (``jax.jacfwd``), or reverse mode with
     ``FusedSolver(differentiation="reverse")``).
     """
-    return _ensemble_statistics(traced_floats(params), traced_floats(sea), keys, levels, model=model, settings=settings,
-                                scheme=scheme, solver=solver)
+    return _ensemble_statistics(traced_floats(params), traced_floats(sea), keys, levels, model=model, settings=settings, scheme=scheme, solver=solver)
 
 
 @eqx.filter_jit
@@ -464,13 +524,23 @@ def _sharded_statistics(params, keys, levels, sea, mesh, model, settings, scheme
     # The parameters go in as replicated inputs, not closed over: arrays that come out of a sharded
     # computation (an optimiser's step on a gradient from here) carry the mesh in their types, and
     # reverse mode's zeros for them inside the shard_map would then name the wrong mesh.
-    return jax.shard_map(local, mesh=mesh, in_specs=(PartitionSpec(axis), PartitionSpec(), PartitionSpec(), PartitionSpec()),
-                         out_specs=PartitionSpec(axis), check_vma=False)(keys, params, sea, jnp.asarray(levels))
+    return jax.shard_map(
+        local, mesh=mesh, in_specs=(PartitionSpec(axis), PartitionSpec(), PartitionSpec(), PartitionSpec()), out_specs=PartitionSpec(axis), check_vma=False
+    )(keys, params, sea, jnp.asarray(levels))
 
 
-def sharded_ensemble_statistics(params: WEC, sea, keys, levels, *, devices=None, model: AbstractModel = Compressible(),
-                                settings: StreamSettings = StreamSettings(), scheme: str = "paper",
-                                solver: FusedSolver = FusedSolver()) -> WearSums:
+def sharded_ensemble_statistics(
+    params: WEC,
+    sea,
+    keys,
+    levels,
+    *,
+    devices=None,
+    model: AbstractModel = Compressible(),
+    settings: StreamSettings = StreamSettings(),
+    scheme: str = "paper",
+    solver: FusedSolver = FusedSolver(),
+) -> WearSums:
     """:func:`ensemble_statistics` with the realizations split evenly over ``devices`` (default:
     every local device), each device running its share independently (``jax.shard_map``; no
     communication inside the solve, so no device waits for another's steps).
@@ -496,8 +566,7 @@ def sharded_ensemble_statistics(params: WEC, sea, keys, levels, *, devices=None,
     if n < 1 or keys.shape[0] % n:
         raise ValueError(f"{keys.shape[0]} realizations do not split evenly over {n} devices")
     mesh = Mesh(np.array(devices), ("realization",))
-    return _sharded_statistics(traced_floats(params), keys, jnp.asarray(levels), traced_floats(sea), mesh, model, settings,
-                               scheme, solver)
+    return _sharded_statistics(traced_floats(params), keys, jnp.asarray(levels), traced_floats(sea), mesh, model, settings, scheme, solver)
 
 
 def confidence_interval(samples, axis=0, level=0.95):
@@ -532,8 +601,7 @@ def paired_ratio(a, b, level: float = 0.95):
     return float(ratio), float(stats.t.ppf(0.5 + level / 2, n - 1) * np.sqrt(max(var, 0.0)))
 
 
-def band_ratio(compressible: dict, incompressible: dict, *, lo: float, hi: float, key: str = "bore_wear_rate",
-               level: float = 0.95):
+def band_ratio(compressible: dict, incompressible: dict, *, lo: float, hi: float, key: str = "bore_wear_rate", level: float = 0.95):
     """The paired ratio (:func:`paired_ratio`) of ``key`` averaged over the bore levels in
     [lo, hi] [m], between two :func:`monte_carlo` results of the same keys (e.g. the compressible
     and the incompressible model): per realization, the level mean of each, over the

@@ -64,13 +64,15 @@ def read_swden(path) -> NDBCSpectra:
         raise SiteDataError(f"{path} is empty")
     head = lines[0].lstrip("#").split()
     if len(head) < 5 or head[0].upper() not in ("YY", "YYYY") or [h.upper() for h in head[1:3]] != ["MM", "DD"]:
-        raise SiteDataError(f"{path}, line 1: not an NDBC spectral density header (expected '#YY  MM DD hh mm' or 'YY MM DD hh' "
-                            f"then the band frequencies); got {lines[0][:60]!r}")
+        raise SiteDataError(
+            f"{path}, line 1: not an NDBC spectral density header (expected '#YY  MM DD hh mm' or 'YY MM DD hh' "
+            f"then the band frequencies); got {lines[0][:60]!r}"
+        )
     n_time = 5 if len(head) > 4 and head[4].lower() == "mm" else 4
     try:
         freqs = np.array([float(v) for v in head[n_time:]])
     except ValueError:
-        raise SiteDataError(f"{path}, line 1: the band frequencies must be numbers; got {head[n_time:n_time + 3]}...") from None
+        raise SiteDataError(f"{path}, line 1: the band frequencies must be numbers; got {head[n_time : n_time + 3]}...") from None
     if freqs.size < 2 or np.any(np.diff(freqs) <= 0):
         raise SiteDataError(f"{path}, line 1: the band frequencies must increase; got {freqs[:5].tolist()}...")
     times, rows, skipped = [], [], 0
@@ -98,8 +100,7 @@ def read_swden(path) -> NDBCSpectra:
         rows.append(values)
     if not rows:
         raise SiteDataError(f"{path}: no complete hourly spectrum ({skipped} had missing values)")
-    return NDBCSpectra(times=np.array(times, dtype="datetime64[m]"), frequencies=freqs, density=np.array(rows), skipped=skipped,
-                       source=path.name)
+    return NDBCSpectra(times=np.array(times, dtype="datetime64[m]"), frequencies=freqs, density=np.array(rows), skipped=skipped, source=path.name)
 
 
 def read_swden_files(paths) -> NDBCSpectra:
@@ -109,15 +110,19 @@ def read_swden_files(paths) -> NDBCSpectra:
         raise ValueError("no NDBC files given")
     for p in parts[1:]:
         if p.frequencies.shape != parts[0].frequencies.shape or not np.allclose(p.frequencies, parts[0].frequencies):
-            raise SiteDataError(f"{p.source} has other bands than {parts[0].source} ({p.frequencies.size} against "
-                                f"{parts[0].frequencies.size}); bin them separately")
-    return NDBCSpectra(times=np.concatenate([p.times for p in parts]), frequencies=parts[0].frequencies,
-                       density=np.concatenate([p.density for p in parts]), skipped=sum(p.skipped for p in parts),
-                       source=", ".join(p.source for p in parts))
+            raise SiteDataError(
+                f"{p.source} has other bands than {parts[0].source} ({p.frequencies.size} against {parts[0].frequencies.size}); bin them separately"
+            )
+    return NDBCSpectra(
+        times=np.concatenate([p.times for p in parts]),
+        frequencies=parts[0].frequencies,
+        density=np.concatenate([p.density for p in parts]),
+        skipped=sum(p.skipped for p in parts),
+        source=", ".join(p.source for p in parts),
+    )
 
 
-def bin_spectra(spectra: NDBCSpectra, *, hm0_width: float = 0.5, te_width: float = 1.0, spectrum: str = "bretschneider",
-                gamma: float = 3.3) -> SeaStates:
+def bin_spectra(spectra: NDBCSpectra, *, hm0_width: float = 0.5, te_width: float = 1.0, spectrum: str = "bretschneider", gamma: float = 3.3) -> SeaStates:
     """The hours grouped into Hm0 x Te bins [k w, (k + 1) w); each occupied bin becomes one sea
     state with the band-wise mean spectrum of its hours, weighted by its share of the hours. Its
     Hm0 and Te are the mean spectrum's; Tp is its peak band's period. (``spectrum``/``gamma``
@@ -132,6 +137,15 @@ def bin_spectra(spectra: NDBCSpectra, *, hm0_width: float = 0.5, te_width: float
         hours.append(float(members.sum()))
     mean = np.array(mean)
     f = spectra.frequencies
-    return SeaStates(hm0=hm0(f, mean), te=energy_period(f, mean), tp=1.0 / f[np.argmax(mean, axis=1)],
-                     weights=np.array(hours) / np.sum(hours), spectrum=spectrum, gamma=gamma, frequencies=f, spectra=mean,
-                     hours=np.array(hours), source=spectra.source)
+    return SeaStates(
+        hm0=hm0(f, mean),
+        te=energy_period(f, mean),
+        tp=1.0 / f[np.argmax(mean, axis=1)],
+        weights=np.array(hours) / np.sum(hours),
+        spectrum=spectrum,
+        gamma=gamma,
+        frequencies=f,
+        spectra=mean,
+        hours=np.array(hours),
+        source=spectra.source,
+    )

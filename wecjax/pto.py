@@ -168,11 +168,7 @@ def motor_flow(omega_m, motor: MotorGenerator):
 
 def motor_acceleration(omega_m, p_hp, p_lp, motor: MotorGenerator):
     """d(omega_m)/dt = (D_m (P_HP - P_LP) - R_g omega_m - tau_l tanh(omega_m/omega_loss)) / J [rad/s^2]."""
-    torque = (
-        motor.displacement * (p_hp - p_lp)
-        - motor.generator_damping * omega_m
-        - motor.torque_loss * jnp.tanh(omega_m / motor.loss_speed)
-    )
+    torque = motor.displacement * (p_hp - p_lp) - motor.generator_damping * omega_m - motor.torque_loss * jnp.tanh(omega_m / motor.loss_speed)
     return torque / motor.inertia
 
 

@@ -129,8 +129,16 @@ class SeaStates:
         return SeaState(hs=float(self.hm0[i]), tp=float(self.tp[i]), spectrum=self.spectrum, gamma=self.gamma)
 
     def table(self) -> list[dict]:
-        return [dict(hm0=float(self.hm0[i]), te=float(self.te[i]), tp=float(self.tp[i]), weight=float(self.weights[i]),
-                     **({} if self.hours is None else {"hours": float(self.hours[i])})) for i in range(len(self))]
+        return [
+            dict(
+                hm0=float(self.hm0[i]),
+                te=float(self.te[i]),
+                tp=float(self.tp[i]),
+                weight=float(self.weights[i]),
+                **({} if self.hours is None else {"hours": float(self.hours[i])}),
+            )
+            for i in range(len(self))
+        ]
 
 
 def _normalised(weights, what: str) -> np.ndarray:
@@ -154,8 +162,10 @@ def _periods(te, tp, spectrum, gamma, what):
     if tp is not None:
         off = np.abs(np.asarray(tp, float) * r / te - 1.0)
         if np.any(off > 0.01):
-            warnings.warn(f"{what}: Tp and Te disagree with the {spectrum} shape (Te/Tp = {r:.4f}) by up to {off.max():.1%}; "
-                          "Te is used and Tp recomputed from it", stacklevel=3)
+            warnings.warn(
+                f"{what}: Tp and Te disagree with the {spectrum} shape (Te/Tp = {r:.4f}) by up to {off.max():.1%}; Te is used and Tp recomputed from it",
+                stacklevel=3,
+            )
     return te, te / r
 
 
@@ -186,8 +196,9 @@ def read_sea_states(path, *, spectrum: str = "bretschneider", gamma: float = 3.3
                 cell = row[col[name]] if col[name] < len(row) else "(missing)"
                 raise SiteDataError(f"{path}, line {line}: {name} must be a number, got {cell!r}") from None
     te, tp = _periods(values.get("te"), values.get("tp"), spectrum, gamma, str(path))
-    return SeaStates(hm0=np.asarray(values["hm0"]), te=te, tp=tp, weights=_normalised(values["weights"], str(path)),
-                     spectrum=spectrum, gamma=gamma, source=path.name)
+    return SeaStates(
+        hm0=np.asarray(values["hm0"]), te=te, tp=tp, weights=_normalised(values["weights"], str(path)), spectrum=spectrum, gamma=gamma, source=path.name
+    )
 
 
 def read_scatter(path, *, units: str = "auto", spectrum: str = "bretschneider", gamma: float = 3.3) -> SeaStates:
@@ -233,5 +244,6 @@ def read_scatter(path, *, units: str = "auto", spectrum: str = "bretschneider", 
     hours = np.asarray(w) * (HOURS_PER_YEAR / 100.0 if units == "percent" else 1.0)
     te, tp = _periods(t if period == "te" else None, t if period == "tp" else None, spectrum, gamma, str(path))
     weights = np.asarray(w) / total if total > 0 else np.asarray(w)
-    return SeaStates(hm0=np.asarray(h), te=te, tp=tp, weights=weights, spectrum=spectrum, gamma=gamma,
-                     hours=hours if units == "hours" else None, source=path.name)
+    return SeaStates(
+        hm0=np.asarray(h), te=te, tp=tp, weights=weights, spectrum=spectrum, gamma=gamma, hours=hours if units == "hours" else None, source=path.name
+    )

@@ -99,10 +99,15 @@ class SiteSettings:
 
 
 def _fingerprint(settings: SiteSettings, states: SeaStates) -> str:
-    fields = {"settings": dataclasses.asdict(settings), "sea_states": states.table(), "spectrum": [states.spectrum, states.gamma],
-              "body_sha256": None if settings.body is None else settings.body.digest(),
-              "spectra": None if states.spectra is None else hashlib.sha256(np.asarray(states.spectra).tobytes()).hexdigest(),
-              "solver": repr(fused_solver(settings.model, settings.stream().rtol)), "sums": sorted(mc.sums_to_arrays(mc._zeros(1, 1)))}
+    fields = {
+        "settings": dataclasses.asdict(settings),
+        "sea_states": states.table(),
+        "spectrum": [states.spectrum, states.gamma],
+        "body_sha256": None if settings.body is None else settings.body.digest(),
+        "spectra": None if states.spectra is None else hashlib.sha256(np.asarray(states.spectra).tobytes()).hexdigest(),
+        "solver": repr(fused_solver(settings.model, settings.stream().rtol)),
+        "sums": sorted(mc.sums_to_arrays(mc._zeros(1, 1))),
+    }
     return hashlib.sha256(json.dumps(fields, sort_keys=True, default=list).encode()).hexdigest()[:16]
 
 
@@ -159,8 +164,7 @@ def _load(path: Path, progress):
 def _prepare(out: Path, settings: SiteSettings, states: SeaStates) -> None:
     (out / "sea_states").mkdir(parents=True, exist_ok=True)
     meta_path = out / "site.json"
-    meta = {"fingerprint": _fingerprint(settings, states), "settings": dataclasses.asdict(settings), "sea_states": states.table(),
-            "source": states.source}
+    meta = {"fingerprint": _fingerprint(settings, states), "settings": dataclasses.asdict(settings), "sea_states": states.table(), "source": states.source}
     if meta_path.exists():
         try:
             old = json.loads(meta_path.read_text())
@@ -194,9 +198,13 @@ def run_site(states: SeaStates, settings: SiteSettings, out, *, progress=None, c
     levels = mc.default_levels(settings.params(), settings.level_spacing)
     locked = np.array([settings.cut_out_hs is not None and h > settings.cut_out_hs for h in states.hm0])
     start = time.perf_counter()
-    label = lambda i: (f"sea state {i + 1}/{len(states)} (Hm0 {states.hm0[i]:.2f} m, Te {states.te[i]:.2f} s, "  # noqa: E731
-                       f"weight {states.weights[i]:.2%})")
-    path = lambda i: out / "sea_states" / f"{i:04d}.npz"  # noqa: E731
+
+    def label(i):
+        return f"sea state {i + 1}/{len(states)} (Hm0 {states.hm0[i]:.2f} m, Te {states.te[i]:.2f} s, weight {states.weights[i]:.2%})"
+
+    def path(i):
+        return out / "sea_states" / f"{i:04d}.npz"
+
     data, todo = {}, []
     for i in range(len(states)):
         if locked[i]:
@@ -228,9 +236,11 @@ def run_site(states: SeaStates, settings: SiteSettings, out, *, progress=None, c
         results[i] = mc.monte_carlo(mc.sums_from_arrays(d), levels)
         results[i]["failures"] = _failures(d["result"])
         if results[i]["failures"]:
-            progress(f"warning: {label(i)}: {results[i]['n_failed']} of {settings.realizations} realizations failed and are left out of "
-                     f"its statistics ({', '.join(f'{k}: {v}' for k, v in results[i]['failures'].items())}); its wear is then biased "
-                     "low: consider a cut-out below this Hm0 (--cut-out-hs)")
+            progress(
+                f"warning: {label(i)}: {results[i]['n_failed']} of {settings.realizations} realizations failed and are left out of "
+                f"its statistics ({', '.join(f'{k}: {v}' for k, v in results[i]['failures'].items())}); its wear is then biased "
+                "low: consider a cut-out below this Hm0 (--cut-out-hs)"
+            )
     summary = combine(states, settings, results, levels, locked)
     summary["wall_seconds"] = time.perf_counter() - start
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
@@ -261,11 +271,18 @@ def combine(states: SeaStates, settings: SiteSettings, results: dict, levels, lo
             energy += w[i] * float(r["mean_power"])
             energy_var += (w[i] * float(r["mean_power_ci"])) ** 2
             k = int(np.argmax(r["bore_wear_rate"]))
-            row.update(bore_wear_peak=float(r["bore_wear_rate"][k]), bore_wear_peak_position=float(levels[k]),
-                       ring_wear_rate=float(r["ring_wear_rate"]), mean_power=float(r["mean_power"]),
-                       mean_power_ci=float(r["mean_power_ci"]), mean_hp_pressure=float(r["mean_hp_pressure"]),
-                       n_realizations=int(r["n_realizations"]), n_failed=int(r["n_failed"]), failures=r["failures"],
-                       simulated_m0_fraction=simulated_fraction(states.sea(i)))
+            row.update(
+                bore_wear_peak=float(r["bore_wear_rate"][k]),
+                bore_wear_peak_position=float(levels[k]),
+                ring_wear_rate=float(r["ring_wear_rate"]),
+                mean_power=float(r["mean_power"]),
+                mean_power_ci=float(r["mean_power_ci"]),
+                mean_hp_pressure=float(r["mean_hp_pressure"]),
+                n_realizations=int(r["n_realizations"]),
+                n_failed=int(r["n_failed"]),
+                failures=r["failures"],
+                simulated_m0_fraction=simulated_fraction(states.sea(i)),
+            )
         else:
             row.update(bore_wear_peak=0.0, ring_wear_rate=0.0, mean_power=0.0)
         rows.append(row)
@@ -301,9 +318,21 @@ def combine(states: SeaStates, settings: SiteSettings, results: dict, levels, lo
         "n_failed": int(sum(results[i]["n_failed"] for i in results)),
         "model": settings.model,
         "sea_states": rows,
-        "units": {"hours": "h", "mean_hm0": "m", "mean_te": "s", "levels": "m", "annual_bore_wear_rate": "m/yr",
-                  "peak_annual_bore_wear": "m/yr", "peak_position": "m", "annual_ring_wear": "m/yr", "annual_energy_mwh": "MWh/yr",
-                  "wear_limit": "m", "years_to_wear_limit": "yr", "cut_out_hs": "m", "cut_out_hours": "h/yr",
-                  "sea_states": "hm0 m, te/tp s, bore_wear_peak m/s at its own peak level, ring_wear_rate m/s, mean_power W",
-                  "ci": "95 % half-widths; the sea states' variances added (independent ensembles)"},
+        "units": {
+            "hours": "h",
+            "mean_hm0": "m",
+            "mean_te": "s",
+            "levels": "m",
+            "annual_bore_wear_rate": "m/yr",
+            "peak_annual_bore_wear": "m/yr",
+            "peak_position": "m",
+            "annual_ring_wear": "m/yr",
+            "annual_energy_mwh": "MWh/yr",
+            "wear_limit": "m",
+            "years_to_wear_limit": "yr",
+            "cut_out_hs": "m",
+            "cut_out_hours": "h/yr",
+            "sea_states": "hm0 m, te/tp s, bore_wear_peak m/s at its own peak level, ring_wear_rate m/s, mean_power W",
+            "ci": "95 % half-widths; the sea states' variances added (independent ensembles)",
+        },
     }

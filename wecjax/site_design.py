@@ -105,8 +105,14 @@ class SiteObjective(eqx.Module):
         smax = self.temperature * jax.nn.logsumexp(profile / self.bore_ref / self.temperature)
         shortfall = jnp.maximum((self.power_target - power_w) / self.power_scale, 0.0)
         j = smax + self.ring_weight * ring_w / self.ring_ref + self.power_weight * shortfall**2
-        aux = {"bore_wear_rate": profile, "bore_wear_smooth_peak": self.bore_ref * smax, "bore_wear_peak": jnp.max(profile),
-               "ring_wear_rate": ring_w, "mean_power": power_w, "failed": jnp.sum(failed)}
+        aux = {
+            "bore_wear_rate": profile,
+            "bore_wear_smooth_peak": self.bore_ref * smax,
+            "bore_wear_peak": jnp.max(profile),
+            "ring_wear_rate": ring_w,
+            "mean_power": power_w,
+            "failed": jnp.sum(failed),
+        }
         return j, aux
 
 
@@ -125,10 +131,20 @@ def _hard(params: WEC, states: SeaStates, keep, seed: int, realizations: int, le
         sums = jax.device_get(sums)
         results[int(i)] = mc.monte_carlo(sums, levels)
         results[int(i)]["failures"] = _failures(sums.result)
-    s = combine(states, SiteSettings(realizations=realizations, duration=settings.duration, t_start=settings.t_start),
-                results, levels, ~keep)
-    return {k: s[k] for k in ("peak_annual_bore_wear", "peak_annual_bore_wear_ci", "peak_position", "annual_ring_wear",
-                              "annual_ring_wear_ci", "annual_energy_mwh", "annual_energy_mwh_ci", "n_failed")}
+    s = combine(states, SiteSettings(realizations=realizations, duration=settings.duration, t_start=settings.t_start), results, levels, ~keep)
+    return {
+        k: s[k]
+        for k in (
+            "peak_annual_bore_wear",
+            "peak_annual_bore_wear_ci",
+            "peak_position",
+            "annual_ring_wear",
+            "annual_ring_wear_ci",
+            "annual_energy_mwh",
+            "annual_energy_mwh_ci",
+            "n_failed",
+        )
+    }
 
 
 def site_design_study(
@@ -162,16 +178,25 @@ def site_design_study(
         raise ValueError("every sea state is above the cut-out")
     idx = np.flatnonzero(kept)
     keys = site_keys(seed, len(states), realizations, idx)
-    common = dict(seas=stacked_seas(states, kept), weights=jnp.asarray(states.weights[kept]),
-                  start_scale=jnp.asarray((states.hm0[kept] / REFERENCE_SEA[0]) * (REFERENCE_SEA[1] / states.tp[kept])),
-                  levels=levels, settings=settings)
+    common = dict(
+        seas=stacked_seas(states, kept),
+        weights=jnp.asarray(states.weights[kept]),
+        start_scale=jnp.asarray((states.hm0[kept] / REFERENCE_SEA[0]) * (REFERENCE_SEA[1] / states.tp[kept])),
+        levels=levels,
+        settings=settings,
+    )
     probe = SiteObjective(**common)
     _, ref = eqx.filter_jit(lambda d: dsg.evaluate(d, keys, probe, base, solver=solver))(start)
-    obj = SiteObjective(**common, power_target=power_fraction * float(ref["mean_power"]), power_scale=0.02 * float(ref["mean_power"]),
-                        bore_ref=float(ref["bore_wear_peak"]), ring_ref=float(ref["ring_wear_rate"]), ring_weight=ring_weight)
+    obj = SiteObjective(
+        **common,
+        power_target=power_fraction * float(ref["mean_power"]),
+        power_scale=0.02 * float(ref["mean_power"]),
+        bore_ref=float(ref["bore_wear_peak"]),
+        ring_ref=float(ref["ring_wear_rate"]),
+        ring_weight=ring_weight,
+    )
     sensitivity = site_elasticities(start, keys, obj, base, solver) if elasticities else None
-    best, history = dsg.optimise(base, obj, keys, iterations=iterations, learning_rate=learning_rate, start=start, progress=progress,
-                                 solver=solver)
+    best, history = dsg.optimise(base, obj, keys, iterations=iterations, learning_rate=learning_rate, start=start, progress=progress, solver=solver)
     check = dict(seed=seed + 1, realizations=realizations, duration=settings.duration, t_start=settings.t_start)
     hard = lambda p: _hard(p, states, kept, seed + 1, realizations, levels, settings, solver)  # noqa: E731
     out = {
@@ -180,11 +205,25 @@ def site_design_study(
         "reference_design": {k: float(v) for k, v in start.physical().items()},
         "annual_energy_target_mwh": power_fraction * float(ref["mean_power"]) * 8766.0 / 1e6,
         "out_of_sample": {"best": hard(dsg.to_params(best, base)), "reference": hard(base), **check},
-        "settings": {"n_sea_states": len(states), "simulated": int(kept.sum()), "cut_out_hs": cut_out_hs, "realizations": realizations,
-                     "seed": seed, "iterations": iterations, "learning_rate": learning_rate, "power_fraction": power_fraction,
-                     "free_parameters": list(start.u), "keep": keep, "ring_weight": ring_weight, "source": states.source},
-        "units": {"annual_energy_target_mwh": "MWh/yr", "out_of_sample": "peak_annual_bore_wear and annual_ring_wear m/yr, energy MWh/yr",
-                  "seconds_per_year": SECONDS_PER_YEAR},
+        "settings": {
+            "n_sea_states": len(states),
+            "simulated": int(kept.sum()),
+            "cut_out_hs": cut_out_hs,
+            "realizations": realizations,
+            "seed": seed,
+            "iterations": iterations,
+            "learning_rate": learning_rate,
+            "power_fraction": power_fraction,
+            "free_parameters": list(start.u),
+            "keep": keep,
+            "ring_weight": ring_weight,
+            "source": states.source,
+        },
+        "units": {
+            "annual_energy_target_mwh": "MWh/yr",
+            "out_of_sample": "peak_annual_bore_wear and annual_ring_wear m/yr, energy MWh/yr",
+            "seconds_per_year": SECONDS_PER_YEAR,
+        },
     }
     if sensitivity is not None:
         out["elasticities"] = sensitivity
@@ -206,7 +245,7 @@ def site_elasticities(design: dsg.Design, keys, obj: SiteObjective, base: WEC, s
     step = eqx.filter_jit(lambda d, k: dsg.value_and_grad(d, k, obj, base, solver=solver))
     rows = []
     for g in range(groups):
-        (j, _), grad = step(design, keys[:, g * (n // groups):(g + 1) * (n // groups)])
+        (j, _), grad = step(design, keys[:, g * (n // groups) : (g + 1) * (n // groups)])
         dlog = design.log_derivative()
         rows.append({k: float(grad.u[k]) / float(dlog[k]) / float(j) for k in design.u})
     out = {}

@@ -37,8 +37,9 @@ def write_netcdf(path, summary: dict, results: dict, states, settings) -> None:
     data["cut_out"] = ("sea_state", np.array([row["cut_out"] for row in rows]))
     ds = xr.Dataset(data, coords={"level": levels, "sea_state": np.arange(n)})
     ds.attrs["settings"] = json.dumps(dataclasses.asdict(settings), default=list)
-    ds.attrs["units"] = ("level m; annual_bore_wear_rate m/yr; bore_wear_rate m/s; hm0 m; te, tp s; mean_power W; "
-                         "ring_wear_rate m/s; shares and weight fractions")
+    ds.attrs["units"] = (
+        "level m; annual_bore_wear_rate m/yr; bore_wear_rate m/s; hm0 m; te, tp s; mean_power W; ring_wear_rate m/s; shares and weight fractions"
+    )
     ds.to_netcdf(path, engine="h5netcdf")
 
 
@@ -60,9 +61,11 @@ def plots(out, summary: dict, states) -> None:
     rows = summary["sea_states"]
     hm0 = [r["hm0"] for r in rows]
     te = [r["te"] for r in rows]
-    panels = (("occurrence [%]", [100 * r["weight"] for r in rows]),
-              ("share of bore wear at the peak level [%]", [100 * r["share_of_bore_wear"] for r in rows]),
-              ("share of energy [%]", [100 * r["share_of_energy"] for r in rows]))
+    panels = (
+        ("occurrence [%]", [100 * r["weight"] for r in rows]),
+        ("share of bore wear at the peak level [%]", [100 * r["share_of_bore_wear"] for r in rows]),
+        ("share of energy [%]", [100 * r["share_of_energy"] for r in rows]),
+    )
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.5), sharey=True)
     for ax, (title, values) in zip(axes, panels):
         h_edges, t_edges, grid = bin_grid(hm0, te, values)
@@ -71,8 +74,15 @@ def plots(out, summary: dict, states) -> None:
         for a in range(grid.shape[0]):
             for b in range(grid.shape[1]):
                 if grid[a, b] > 0:
-                    ax.text(0.5 * (t_edges[b] + t_edges[b + 1]), 0.5 * (h_edges[a] + h_edges[a + 1]), f"{grid[a, b]:.1f}",
-                            ha="center", va="center", fontsize=6, color="w")
+                    ax.text(
+                        0.5 * (t_edges[b] + t_edges[b + 1]),
+                        0.5 * (h_edges[a] + h_edges[a + 1]),
+                        f"{grid[a, b]:.1f}",
+                        ha="center",
+                        va="center",
+                        fontsize=6,
+                        color="w",
+                    )
         fig.colorbar(image, ax=ax)
         ax.set(title=title, xlabel="Te [s]")
     if summary.get("cut_out_hs") is not None:
@@ -88,9 +98,11 @@ def plots(out, summary: dict, states) -> None:
     fig, ax = plt.subplots(figsize=(9, 4.5))
     ax.plot(levels, m)
     ax.fill_between(levels, m - h, m + h, alpha=0.3)
-    ax.set(xlabel="X [m]", ylabel="annual bore wear [um/yr]",
-           title=f"Annual bore wear at the site ({summary['n_sea_states']} sea states; peak {m.max():.3g} um/yr at X = "
-                 f"{summary['peak_position']:.2f} m)")
+    ax.set(
+        xlabel="X [m]",
+        ylabel="annual bore wear [um/yr]",
+        title=f"Annual bore wear at the site ({summary['n_sea_states']} sea states; peak {m.max():.3g} um/yr at X = {summary['peak_position']:.2f} m)",
+    )
     fig.tight_layout()
     fig.savefig(out / "annual_wear_profile.png", dpi=120)
     plt.close(fig)

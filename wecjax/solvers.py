@@ -216,7 +216,5 @@ def kvaerno3(root_find_max_steps: int = 3) -> diffrax.Kvaerno3:
     default (yet): changing it moves every diffrax-path result within its tolerance.
     """
     if not (isinstance(root_find_max_steps, int) and root_find_max_steps >= 2):
-        raise ValueError(f"root_find_max_steps must be an integer >= 2 (the chord decides from its second "
-                         f"iteration on), got {root_find_max_steps!r}")
-    return diffrax.Kvaerno3(root_finder=diffrax.with_stepsize_controller_tols(IteratingChord)(),
-                            root_find_max_steps=root_find_max_steps)
+        raise ValueError(f"root_find_max_steps must be an integer >= 2 (the chord decides from its second iteration on), got {root_find_max_steps!r}")
+    return diffrax.Kvaerno3(root_finder=diffrax.with_stepsize_controller_tols(IteratingChord)(), root_find_max_steps=root_find_max_steps)

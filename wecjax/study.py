@@ -95,8 +95,7 @@ class StudySettings:
         fields["body_sha256"] = None if self.body is None else self.body.digest()  # the file's content, not only its path
         if self.solver == "fused":  # the fused solver's own settings are part of what a batch was computed with
             solvers = {name: _solver(self, name) for name in ("compressible", "incompressible")}
-            fields["fused_solver"] = {name: {f.name: getattr(solver, f.name) for f in dataclasses.fields(solver)}
-                                      for name, solver in solvers.items()}
+            fields["fused_solver"] = {name: {f.name: getattr(solver, f.name) for f in dataclasses.fields(solver)} for name, solver in solvers.items()}
         # What a batch file holds: a folder written by code with other sums is another study.
         fields["sums"] = sorted(mc.sums_to_arrays(mc._zeros(1, 1)))
         return hashlib.sha256(json.dumps(fields, sort_keys=True, default=list).encode()).hexdigest()[:16]
@@ -143,18 +142,32 @@ def _batch_task(settings: StudySettings, model_name: str, lo: int, hi: int) -> d
     """One batch, as a self-contained task (for Dask workers): numpy arrays of its WearSums."""
     jax.config.update("jax_enable_x64", True)
     params, model, keys, sea, levels = _task_inputs(settings, model_name)
-    return mc.sums_to_arrays(mc.ensemble_statistics(params, sea, keys[lo:hi], levels, model=model, settings=_stream(settings),
-                                          scheme=settings.scheme, solver=_solver(settings, model_name)))
+    return mc.sums_to_arrays(
+        mc.ensemble_statistics(
+            params, sea, keys[lo:hi], levels, model=model, settings=_stream(settings), scheme=settings.scheme, solver=_solver(settings, model_name)
+        )
+    )
 
 
 def _round_task(settings: StudySettings, model_name: str, bounds) -> list[dict]:
     """Equal-sized batches at once, one per local device (``montecarlo.sharded_ensemble_statistics``)."""
     params, model, keys, sea, levels = _task_inputs(settings, model_name)
     keys = jax.numpy.concatenate([keys[lo:hi] for lo, hi in bounds])
-    data = mc.sums_to_arrays(mc.sharded_ensemble_statistics(params, sea, keys, levels, devices=jax.local_devices()[:len(bounds)], model=model,
-                                                  settings=_stream(settings), scheme=settings.scheme, solver=_solver(settings, model_name)))
+    data = mc.sums_to_arrays(
+        mc.sharded_ensemble_statistics(
+            params,
+            sea,
+            keys,
+            levels,
+            devices=jax.local_devices()[: len(bounds)],
+            model=model,
+            settings=_stream(settings),
+            scheme=settings.scheme,
+            solver=_solver(settings, model_name),
+        )
+    )
     size = bounds[0][1] - bounds[0][0]
-    return [{k: v[i * size:(i + 1) * size] for k, v in data.items()} for i in range(len(bounds))]
+    return [{k: v[i * size : (i + 1) * size] for k, v in data.items()} for i in range(len(bounds))]
 
 
 def _rounds(todo, n_devices: int):
@@ -229,16 +242,25 @@ def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     if model_name == "compressible":
         loose = kernels and rtol > 2e-5  # 2e-5 and tighter: Kvaerno4 tight is 1.26x the loose settings at 2e-5
         # States 0 and 1 are X and V (Compressible._unpack), which the wear statistics read.
-        return FusedSolver(method="kvaerno3" if loose else "kvaerno4", newton_iterations=5 if loose else 3,
-                           balance_at_switches=loose, check_samples_at_switches=loose, filter_error=loose,
-                           state_tolerance_factors=((0, 0.1), (1, 0.1)) if loose else (), steps_per_write=32,
-                           max_lanes=lanes, matrix_reuse_factor=1.5 if loose else None, matrix_reuse_steps=32)
+        return FusedSolver(
+            method="kvaerno3" if loose else "kvaerno4",
+            newton_iterations=5 if loose else 3,
+            balance_at_switches=loose,
+            check_samples_at_switches=loose,
+            filter_error=loose,
+            state_tolerance_factors=((0, 0.1), (1, 0.1)) if loose else (),
+            steps_per_write=32,
+            max_lanes=lanes,
+            matrix_reuse_factor=1.5 if loose else None,
+            matrix_reuse_steps=32,
+        )
     return FusedSolver(method="kvaerno3", steps_per_write=32, max_lanes=lanes)
 
 
 def _stream(settings: StudySettings) -> mc.StreamSettings:
-    return mc.StreamSettings(duration=settings.duration, t_start=settings.t_start, chunk=settings.chunk,
-                             sample_dt=settings.sample_dt, soft_width=settings.soft_width)
+    return mc.StreamSettings(
+        duration=settings.duration, t_start=settings.t_start, chunk=settings.chunk, sample_dt=settings.sample_dt, soft_width=settings.soft_width
+    )
 
 
 def run_study(settings: StudySettings, out: str | Path, *, progress=None, client=None) -> dict:
@@ -322,8 +344,12 @@ def _summary(settings, results, levels, wall):
     s = {
         "n_realizations": c["n_realizations"],
         "n_failed": c["n_failed"],
-        "sea_state": {"hs": settings.hs, "tp": settings.tp, "spectrum": settings.spectrum,
-                      **({"gamma": settings.gamma} if settings.spectrum == "jonswap" else {})},
+        "sea_state": {
+            "hs": settings.hs,
+            "tp": settings.tp,
+            "spectrum": settings.spectrum,
+            **({"gamma": settings.gamma} if settings.spectrum == "jonswap" else {}),
+        },
         "half_length": settings.half_length,
         "statistics_window": [settings.t_start, settings.duration],
         "confidence_level": c["confidence_level"],
@@ -338,8 +364,16 @@ def _summary(settings, results, levels, wall):
         "mean_power": float(c["mean_power"]),
         "mean_cylinder_pressure": float(c["mean_cylinder_pressure"]),
         "wall_seconds": wall,
-        "units": {"levels": "m", "bore_wear_rate": "m/s", "crossing_rate": "1/s", "mean_pressure": "Pa",
-                  "ring_wear_rate": "m/s", "velocity_zero_crossing_rate": "1/s", "mean_power": "W", "wall_seconds": "s"},
+        "units": {
+            "levels": "m",
+            "bore_wear_rate": "m/s",
+            "crossing_rate": "1/s",
+            "mean_pressure": "Pa",
+            "ring_wear_rate": "m/s",
+            "velocity_zero_crossing_rate": "1/s",
+            "mean_power": "W",
+            "wall_seconds": "s",
+        },
     }
     s["units"].update(blocked_fraction="-", hfo_amplitude_median="m", hfo_cycles_per_blocked_period="-", hfo_peak_omega="rad/s")
     stream = _stream(settings)
@@ -351,8 +385,10 @@ def _summary(settings, results, levels, wall):
         near = float(levels[int(np.argmin(np.abs(levels + 0.02)))])  # the level nearest to the paper's X = -0.02 m
         s["ratio_at_minus_0_02"] = list(mc.band_ratio(c, i, lo=near, hi=near))
         s["units"]["blocked_fraction_incompressible"] = "-"
-        s["units"].update(mid_stroke_ratio="[compressible / incompressible bore wear over |X| <= 0.3 m, 95 % half-width]",
-                          ratio_at_minus_0_02="[the same at the level nearest to X = -0.02 m, 95 % half-width]")
+        s["units"].update(
+            mid_stroke_ratio="[compressible / incompressible bore wear over |X| <= 0.3 m, 95 % half-width]",
+            ratio_at_minus_0_02="[the same at the level nearest to X = -0.02 m, 95 % half-width]",
+        )
         s["bore_wear_rate_incompressible"] = i["bore_wear_rate"].tolist()
         s["bore_wear_rate_incompressible_ci"] = i["bore_wear_rate_ci"].tolist()
         s["crossing_rate_incompressible"] = i["crossing_rate"].tolist()
@@ -393,10 +429,12 @@ def _hfo_summary(c: dict, levels, omega) -> dict:
             "blocked_crossing_rate_mid": float(np.mean(c["blocked_crossing_rate"][mid])),
             "predicted_blocked_crossing_rate_mid": float(np.mean(np.nan_to_num(predicted)[mid])),
             "crossing_rate_mid": float(np.mean(c["crossing_rate"][mid])),
-            "note": ("HFO amplitude: largest distance from the oil spring's equilibrium per blocked period, (m + A_inf) |dV/dt| / "
-                     "(K_fluid + S); entry amplitude: deceleration at entry / omega_n^2; dead band: (P_HP - P_LP) A_p (1 + alpha) / "
-                     "K_fluid at entry; crossing rates are means over |X| <= 0.3 m, the predicted one from the periods alone "
-                     "(wecjax.blocked.predicted_crossing_rate); see docs/hfo.md"),
+            "note": (
+                "HFO amplitude: largest distance from the oil spring's equilibrium per blocked period, (m + A_inf) |dV/dt| / "
+                "(K_fluid + S); entry amplitude: deceleration at entry / omega_n^2; dead band: (P_HP - P_LP) A_p (1 + alpha) / "
+                "K_fluid at entry; crossing rates are means over |X| <= 0.3 m, the predicted one from the periods alone "
+                "(wecjax.blocked.predicted_crossing_rate); see docs/hfo.md"
+            ),
         },
     }
 
@@ -441,8 +479,11 @@ def _plots(out, results, params, stream):
         m, h = r["bore_wear_rate"], r["bore_wear_rate_ci"]
         ax.plot(levels, m, label=f"{name} oil")
         ax.fill_between(levels, m - h, m + h, alpha=0.3)
-    ax.set(xlabel="X [m]", ylabel="bore wear rate [m/s]", title=f"Bore wear rate, mean and {results['compressible']['confidence_level']:.0%} CI "
-           f"({results['compressible']['n_realizations']} realizations)")
+    ax.set(
+        xlabel="X [m]",
+        ylabel="bore wear rate [m/s]",
+        title=f"Bore wear rate, mean and {results['compressible']['confidence_level']:.0%} CI ({results['compressible']['n_realizations']} realizations)",
+    )
     ax.legend()
     fig.tight_layout()
     fig.savefig(out / "wear_profile.png", dpi=120)
@@ -464,8 +505,15 @@ def _plots(out, results, params, stream):
         plt.close(fig)
     omega = np.asarray(spectra.psd_frequencies(stream.samples_per_chunk, stream.sample_dt))
     body = params.body
-    wmin = float(pto.natural_frequency(pto.minimum_stiffness_position(params.cylinder), params.cylinder, params.oil.bulk_modulus,
-                                       body.mass + body.added_mass_inf, body.hydrostatic_stiffness))
+    wmin = float(
+        pto.natural_frequency(
+            pto.minimum_stiffness_position(params.cylinder),
+            params.cylinder,
+            params.oil.bulk_modulus,
+            body.mass + body.added_mass_inf,
+            body.hydrostatic_stiffness,
+        )
+    )
     fig, ax = plt.subplots(figsize=(8, 4))
     keep = (omega >= HFO_SEARCH_FROM) & (omega <= 25.0)
     c = results["compressible"]
