@@ -394,6 +394,7 @@ def test_step_cut_at_a_kink_takes_fewer_steps_for_the_same_solution():
     assert at_kink[True, True] < 0.5 * at_kink[True, False]
 
 
+@pytest.mark.slow
 def test_balance_at_a_kink_needs_the_samples_check_and_gives_the_solution_in_both_modes():
     """The problem of test_step_cut_at_a_kink_takes_fewer_steps_for_the_same_solution with the
     laws at their balance (FusedSolver.balance_at_switches) instead of the cut. Without the samples
@@ -711,6 +712,7 @@ print(json.dumps(out))
 """
 
 
+@pytest.mark.slow
 def test_requested_loop_kernels_compile_the_inner_loop_whole_with_the_same_solution():
     # In a fresh process that asks for loop kernels before JAX starts (as `wecjax run`
     # does), the grouped loop is compiled as one kernel (the hoisted call in the program) and
@@ -901,6 +903,7 @@ def _jacobian_f(t, y, lam):
     return jnp.stack([jnp.stack([-2.0 * y[0], zero]), jnp.stack([zero, lam + zero])])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["kvaerno3", "rodas3"])
 def test_a_hand_formed_jacobian_gives_the_solution_and_gradients_of_the_tangents(method):
     # integrate_batch's `jacobian` instead of forward-mode tangents through the rhs: the same
@@ -956,6 +959,7 @@ def test_reverse_mode_settings_are_checked():
         )
 
 
+@pytest.mark.slow
 def test_reverse_mode_gradient_of_a_lane_stopped_by_an_event_matches_forward_mode():
     # A lane that stops at an event (y0 = 1/(1 + t) < 0.6 at t = 2/3) keeps its samples up to
     # the event, NaN after; the gradient of what it wrote, and of a lane that runs to the end,

@@ -85,6 +85,7 @@ def test_periods_cycles_amplitudes_and_exits_of_a_known_record(params, record):
     assert float(sums.dead_band) / float(sums.entries) == pytest.approx(np.mean(dead), rel=1e-9)
 
 
+@pytest.mark.slow
 def test_per_period_records_agree_with_the_streaming_sums(params, record):
     """blocked.periods (numpy, one dict per period) against fold_blocked's sums of the same record,
     and against the record's construction."""

@@ -27,6 +27,7 @@ def test_config_json_has_units_and_sources(capsys):
     assert all(entry["source"] for entry in table.values())
 
 
+@pytest.mark.slow
 def test_simulate_json_and_outputs(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["simulate", "--duration", "4", "--realizations", "2", "--save-dt", "0.5", "--out", str(out), "--json"]) == 0
@@ -67,6 +68,7 @@ def test_nan_is_refused_by_the_parser(capsys):
     assert "--hs must be finite" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_run_with_a_toml_config(tmp_path, capsys):
     cfg = tmp_path / "study.toml"
     cfg.write_text('realizations = 2\nbatch = 2\nduration = 20.0\nt_start = 10.0\nchunk = 10.0\n[parameters]\n"motor.generator_damping" = 25.0\n')
@@ -145,6 +147,7 @@ def test_loop_kernels_are_asked_for_unless_turned_off():
         assert not loop_kernels_wanted({"WECJAX_LOOP_KERNELS": off})
 
 
+@pytest.mark.slow
 def test_the_command_fills_and_reuses_its_compilation_cache(tmp_path):
     """A fresh process writes its compiled programs into WECJAX_COMPILE_CACHE, and a second one
     gives the same output from it (every compile cached here, however short)."""
@@ -196,6 +199,7 @@ def test_config_with_a_preset_names_where_each_value_comes_from(capsys):
     assert exc.value.code == 2 and "nope" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_run_applies_the_preset_then_the_config_file_then_set(tmp_path, capsys):
     cfg = tmp_path / "study.toml"
     cfg.write_text(
@@ -210,6 +214,7 @@ def test_run_applies_the_preset_then_the_config_file_then_set(tmp_path, capsys):
     assert overrides["hp.gas_volume"] == 5.0  # --set's, over the file's
 
 
+@pytest.mark.slow
 def test_run_takes_a_jonswap_sea(tmp_path, capsys):
     out = tmp_path / "run"
     assert (

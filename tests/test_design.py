@@ -112,6 +112,7 @@ def test_reverse_mode_through_the_fused_solver_matches_both_other_routes(reverse
         assert abs(float(g.u[name]) - float(g_fwd.u[name])) < 5e-3 * largest, name
 
 
+@pytest.mark.slow
 def test_optimise_runs_and_records_history(setup):
     params, obj, keys = setup
     # The fused solver's forward mode, as `wecjax optimise` uses it (the diffrax reverse-mode

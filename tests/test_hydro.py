@@ -90,6 +90,7 @@ def test_capytaine_missing_variable_is_reported(hydro):
         wecjax.from_capytaine(ds)
 
 
+@pytest.mark.slow
 def test_a_capytaine_body_drives_the_simulator(params, hydro, tmp_path):
     # Bring-your-own-body path: Capytaine file -> HydroCoefficients -> Body -> simulate. With
     # the hemisphere's own coefficients written in Capytaine's layout (plus omega = 0 omitted),

@@ -56,6 +56,7 @@ def test_oil_volume_is_conserved(params):
     assert np.max(np.abs(geometric - geometric[0])) > 100 * np.max(np.abs(total - total[0]))
 
 
+@pytest.mark.slow
 def test_incompressible_oil_volume_is_exactly_conserved(params):
     t1 = 20.0
     exc = sea(params, t1=t1)
@@ -108,6 +109,7 @@ def test_linear_limit_matches_frequency_domain(params, hydro, ka):
     assert amp_td == pytest.approx(amp_fd, rel=0.01)
 
 
+@pytest.mark.slow
 def test_diffrax_matches_scipy_radau(params):
     t1 = 8.0
     exc = sea(params, t1=t1)
@@ -135,6 +137,7 @@ def test_diffrax_matches_scipy_radau(params):
     assert np.max(np.abs(ys[:, 0])) > 0.3  # it moved
 
 
+@pytest.mark.slow
 def test_incompressible_matches_an_exact_event_driven_stick_slip_solution(params):
     """Incompressible against an independent exact switched solution (tests/helpers.py: numpy,
     scipy DOP853, stick and release located as events) on the same sea: its regularised stick
@@ -156,6 +159,7 @@ def test_incompressible_matches_an_exact_event_driven_stick_slip_solution(params
     assert np.all(np.abs(ys[ref[:, 1] == 0, 1]) < model.stick_velocity)
 
 
+@pytest.mark.slow
 def test_incompressible_is_the_infinite_bulk_modulus_limit(params):
     t1 = 40.0
     exc = sea(params, t1=t1)

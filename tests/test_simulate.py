@@ -11,6 +11,7 @@ import wecjax
 from helpers import chord_decision, recorded_solve, sea
 
 
+@pytest.mark.slow
 def test_vmap_over_wave_keys(params):
     t1 = 5.0
     keys = jax.random.split(jax.random.PRNGKey(0), 3)
@@ -111,6 +112,7 @@ def test_the_replays_stopping_rule_accepts_an_update_under_the_tolerance():
     assert chord_decision(diffrax.VeryChord(**tols), 2, 1e-3, 1.0) == "stop"
 
 
+@pytest.mark.slow
 def test_the_replay_finishes_where_rounding_moves_a_stage_solve_across_its_stopping_test(params):
     """The gradient's replay (wecjax.adjoint) starts each step from the recorded state, but it is
     another compiled program, so its stage solves can differ from the forward pass's by rounding.

@@ -176,6 +176,7 @@ def test_one_sea_state_of_weight_one_is_its_own_ensemble_times_a_year(tmp_path):
     assert summary["years_to_wear_limit"] == pytest.approx(1e-4 / max(summary["annual_bore_wear_rate"]))
 
 
+@pytest.mark.slow
 def test_a_cut_out_locks_the_machine_and_counts_its_hours(tmp_path):
     summary = site.run_site(_two_states(), site.SiteSettings(**TINY, cut_out_hs=2.0), tmp_path / "cut")
     locked = summary["sea_states"][1]
@@ -202,6 +203,7 @@ def test_a_resumed_site_study_is_identical_to_an_uninterrupted_one(tmp_path):
         site.run_site(_two_states(), site.SiteSettings(**{**TINY, "seed": 1}), tmp_path / "b")
 
 
+@pytest.mark.slow
 def test_the_site_command_runs_the_pacwave_file_and_refuses_bad_input(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
     bad.write_text("Hm0,Te,weights\n1.0,7.0,x\n")

@@ -55,6 +55,7 @@ def test_stability_at_infinity():
     assert r_ros3p == pytest.approx(1 - np.sqrt(3.0), abs=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("solver", [Rodas3, Ros3p])
 def test_wec_solution_agrees_with_kvaerno3(params, solver):
     exc = wecjax.sea_excitation(jax.random.PRNGKey(2), wecjax.SeaState(4.25, 9.5), params.body, 12.0)

@@ -113,6 +113,7 @@ def short_study_settings():
     return StudySettings(realizations=4, batch=2, duration=40.0, t_start=10.0, chunk=10.0, level_spacing=0.1)
 
 
+@pytest.mark.slow
 def test_streaming_counts_equal_counts_of_the_full_record(params):
     sea = wecjax.SeaState(4.25, 9.5)
     key = jax.random.PRNGKey(5)
@@ -184,6 +185,7 @@ def test_resumed_study_equals_uninterrupted(tmp_path, short_study_settings):
         assert (tmp_path / "a" / name).stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_a_damaged_batch_file_is_recomputed_and_a_broken_study_record_named(tmp_path, short_study_settings):
     from wecjax.study import StudyError, run_study
 
