@@ -37,6 +37,12 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
 os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "1.0"
 
+# Start the backend now, with JAX's one CPU device: a test that calls cli.main (whose --devices
+# default asks for one device per core before anything has computed) must not turn the rest of
+# its pytest worker into a two-device process, where every ensemble runs sharded, compiles
+# other programs and rounds differently from the tests written for one device.
+jax.devices()
+
 import pytest  # noqa: E402
 
 import wecjax  # noqa: E402
