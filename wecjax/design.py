@@ -18,7 +18,7 @@ with the smooth maximum tau logsumexp(./tau). The power penalty is a squared hin
 zero (with zero gradient) at or above the target, so a feasible design is judged on wear
 alone, and continuously differentiable. (A squared softplus, used first, charged the
 reference design 4.8 at P = P_target; Adam's momentum from that gradient then carried the
-iterates far past the target for ~10 iterations, raising power and wear together.)
+iterates far past the target for about 10 iterations, raising power and wear together.)
 
 Gradients (:func:`value_and_grad`) come one of three ways, chosen by the solver:
 
@@ -29,7 +29,7 @@ Gradients (:func:`value_and_grad`) come one of three ways, chosen by the solver:
   tangent per design coordinate pushed through the same loop as the solution (``jax.jacfwd``).
   With several local devices (``jax_num_cpu_devices``; ``wecjax optimise --devices``) and a
   number of realizations they divide, each device takes an equal share of the realizations
-  (:func:`wecjax.montecarlo.sharded_ensemble_statistics`): 1.55x on 2 cores for 4 x 300 s.
+  (:func:`wecjax.montecarlo.sharded_ensemble_statistics`).
   The step sizes and the Newton matrices are held fixed under differentiation, so this is the
   exact derivative of the discrete solution along its step sequence, as with diffrax. It
   stores nothing per step, so memory does not grow with the duration at all, and its cost
@@ -37,10 +37,10 @@ Gradients (:func:`value_and_grad`) come one of three ways, chosen by the solver:
 * ``solver=wecjax.batched.FusedSolver(differentiation="reverse")`` (``wecjax optimise
   --gradient reverse``): reverse mode through the fused solver, by its discrete adjoint over the
   recorded accepted steps (one backward pass whatever the number of coordinates; the same
-  devices split as above). It
-  differentiates the same discrete map as forward mode: on 4 x 300 s with 7 coordinates,
-  1.3 s against 1.9-2.2 s, and the two agree to the solver's step-sequence noise (7.8e-4 of the
-  largest component at 1e-6).
+  devices split as above). It differentiates the same discrete map as forward mode, and the
+  two agree to the solver's step-sequence noise. It pays from about five coordinates on
+  (``wecjax.site_design.REVERSE_FROM``; the costs are measured in ``benchmarks/gradient.py``
+  and ``benchmarks/site_gradient.py``).
 """
 
 from __future__ import annotations

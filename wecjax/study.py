@@ -194,47 +194,23 @@ def _solver(settings: StudySettings, model_name: str):
 
 def fused_solver(model_name: str, rtol: float) -> FusedSolver:
     """The fused solver ``wecjax run`` uses for ``model_name`` ("compressible" or
-    "incompressible") at tolerance ``rtol``. ``steps_per_write``: the inner loops that the
-    command's loop-kernel request compiles whole (:func:`wecjax.batched.request_loop_kernels`;
-    the same speed without it). With those kernels, groups of 8 lanes are cheaper per lane than
-    bigger batches (``benchmarks/lanes.py``); without them, bigger batches are. With them and a
-    tolerance looser than 2e-5 (1e-5 until 2026-12-22), the compressible model's Newton steps are cut at the valves'
-    kinks and take up to 5 iterations (``FusedSolver.cut_at_switches``, ``.newton_iterations``;
-    8 lanes x 300 s, one process, with the cuts: 0.35-0.37 s with up to 5 against 0.38-0.40 s
-    with 3 at 1e-4, 0.48 against 0.50 s at 1e-5, 0.72 against 0.66 s at 1e-6, where the cuts
-    alone gain nothing either, 0.657 s against 0.655 s without; 8-11 s more compile), and the
-    step sizes are controlled by the filtered error estimate (``FusedSolver.filter_error``: 10 %
-    fewer steps at 1e-4 for the same wear error). With those settings Kvaerno3 is the faster
-    tableau (since 2026-12-21: 32 x 1500 s at 1e-4, two pinned processes, 1.061x and 1.073x
-    Kvaerno4's realization-s per wall-s in two rounds with 13 % more steps; the wear-profile
-    error of the 4 check realizations 7.0e-3 against 7.1e-3; 13 s less compile;
-    ``benchmarks/ensemble_ab.py``, ``benchmarks/work_precision.py``). With the cuts, a step can
-    cross a valve opening in one go, so the loose settings also check such a step's samples
-    against its interior stage (``FusedSolver.check_samples_at_switches``, since 2026-12-22):
-    without the check, on the throughput ensemble's 64 realizations x 1500 s at 1e-4 against a
-    1e-8 solve, the median wear-profile error was 6.0e-3 and 15 realizations were more than 1 %
-    off; with it, 4.1e-4 and 5, for 14 % more steps, and it ran 1.28x as fast as the unchecked
-    settings at 2e-5, where their accuracy is the same (4.0e-4 and 3; the median of 4 same-run
-    rounds, ``benchmarks/records/ensemble_ab_samples_check_2026-12-22.json``). And the loose settings
-    hold the buoy's position and velocity, which the statistics read (level crossings,
-    int P |V| dt), to a tenth of the tolerance (``FusedSolver.state_tolerance_factors``): on the
-    same ensemble at 5e-5, 0 realizations over 1 % and a median of 1.7e-4 with 69.3k steps a
-    realization, against 0, 2.0e-4 and 76.6k at 2e-5 without (``benchmarks/README.md``,
-    "2026-12-22, late night"). With those, at 2e-5 the tight settings are as accurate on the
-    whole ensemble (0 realizations over 1 % either way; medians 8.9e-5 and 7.8e-5) in fewer steps
-    (83.1k against 90.3k) and ran 1.26x as fast in 4 same-run rounds
-    (``benchmarks/records/ensemble_ab_switch_2e-5_2026-12-22.json``), so the switch sits between 2e-5 and
-    5e-5. Since 2026-12-23 (evening) the loose settings land each valve's Newton step on the
-    balance of its flow with the pressure change that flow makes, instead of cutting it at the
-    kink (``FusedSolver.balance_at_switches``; the model's ``low_rank_balance``): on the same
-    ensemble, 42.3k steps a realization at 2e-4 against 46.7k, 50.8k at 1e-4 against 56.5k, for
-    the same wear error (``benchmarks/README.md``, "2026-12-23, evening"). Since 2026-12-23 (night)
-    they also keep an attempt's iteration matrix while every lane's h gamma stays within 1.5x of
-    the one it was formed with (``FusedSolver.matrix_reuse_factor``): 0.83x the time per loop
-    iteration for 0.8 % fewer simulated seconds, and the same whole-ensemble wear error
-    (``benchmarks/README.md``, "2026-12-23, night"); these solves are not differentiated. So at
-    ``wecjax run``'s 1e-6 the solver is as it was before the cuts: Kvaerno4, 3 iterations, the
-    plain estimate, a fresh matrix every attempt."""
+    "incompressible") at tolerance ``rtol``.
+
+    The incompressible model always gets Kvaerno3 (Kvaerno4's step collapses on its stick band).
+    For the compressible model there are two settings:
+
+    * at 2e-5 and tighter (``wecjax run``'s 1e-6 among them), or without the loop kernels:
+      Kvaerno4 with 3 Newton iterations, the plain error estimate and a fresh iteration matrix at
+      every attempt;
+    * looser than 2e-5 with the loop kernels on (:func:`wecjax.batched.request_loop_kernels`):
+      Kvaerno3, up to 5 Newton iterations, each valve's Newton step landed on the balance of its
+      flow (``balance_at_switches``), a step's samples across a valve switch checked against its
+      interior stage, the filtered error estimate, X and V held to a tenth of the tolerance, and
+      an iteration matrix kept while h gamma stays within 1.5x (``matrix_reuse_factor``).
+
+    With the loop kernels, groups of 8 lanes are the cheapest per lane. The measurements behind
+    each choice are decision records in ``docs/decisions.md`` and ``benchmarks/README.md``
+    (``benchmarks/ensemble_ab.py``, ``benchmarks/work_precision.py``, ``benchmarks/lanes.py``)."""
     if model_name not in ("compressible", "incompressible"):
         raise ValueError(f"model_name must be 'compressible' or 'incompressible', got {model_name!r}")
     kernels = loop_kernels_active()
