@@ -32,7 +32,7 @@ jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)
 import equinox as eqx  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wecjax import design, montecarlo as mc, seastates, site_design  # noqa: E402
+from wecjax import design, montecarlo as mc, seastates, site, site_design  # noqa: E402
 from wecjax.batched import FusedSolver  # noqa: E402
 from wecjax.config import reference_config  # noqa: E402
 
@@ -74,7 +74,7 @@ def main(argv=None):
     obj = site_design.SiteObjective(
         seas=site_design.stacked_seas(states),
         weights=jax.numpy.asarray(states.weights),
-        start_scale=jax.numpy.asarray((states.hm0 / 4.25) * (9.5 / states.tp)),
+        start_scale=jax.numpy.asarray(site.start_scale(states.hm0, states.tp)),
         levels=mc.default_levels(base, 0.05),
         settings=settings,
     )

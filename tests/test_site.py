@@ -162,7 +162,7 @@ def test_one_sea_state_of_weight_one_is_its_own_ensemble_times_a_year(tmp_path):
     import equinox as eqx
 
     params = settings.params()
-    params = eqx.tree_at(lambda p: p.hp.initial_pressure, params, site.initial_hp_pressure(params, 2.0, 7.5 / 0.8572))
+    params = eqx.tree_at(lambda p: p.hp.initial_pressure, params, site.initial_hp_pressure(params, (2.0 / 4.25) * (9.5 / (7.5 / 0.8572))))
     keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(0), 0), 2)
     levels = mc.default_levels(params, 0.02)
     # On as many devices as the site study uses (another test's `wecjax` command may have given

@@ -212,10 +212,8 @@ class WearObjective(eqx.Module):
         aux = {"bore_wear_rate": 0.0, "bore_wear_smooth_peak": 0.0, "ring_wear_rate": 0.0, "mean_power": 0.0, "failed": 0}
         for sea, w in zip(self.sea_states, self.weights):
             bore, ring, power, failed = _sea_terms(params, sea, keys, self, solver)
-            b = bore / self.bore_ref
-            smax = self.temperature * jax.nn.logsumexp(b / self.temperature)
-            shortfall = jnp.maximum((self.power_target - power) / self.power_scale, 0.0)
-            j = j + w * (smax + self.ring_weight * ring / self.ring_ref + self.power_weight * shortfall**2)
+            j_sea, smax = penalised(self, bore, ring, power)
+            j = j + w * j_sea
             aux["bore_wear_rate"] = aux["bore_wear_rate"] + w * bore
             aux["bore_wear_smooth_peak"] = aux["bore_wear_smooth_peak"] + w * self.bore_ref * smax
             aux["ring_wear_rate"] = aux["ring_wear_rate"] + w * ring
@@ -223,6 +221,15 @@ class WearObjective(eqx.Module):
             aux["failed"] = aux["failed"] + failed
         aux["bore_wear_peak"] = self.bore_ref * jnp.max(aux["bore_wear_rate"] / self.bore_ref)
         return j, aux
+
+
+def penalised(obj, bore, ring, power):
+    """(J, the smooth peak of bore / bore_ref) of a bore-wear profile [m/s], ring wear [m/s] and
+    mean power [W] under ``obj``'s normalisation, temperature and power penalty (the module
+    docstring's J; shared by :class:`WearObjective` and :class:`wecjax.site_design.SiteObjective`)."""
+    smax = obj.temperature * jax.nn.logsumexp(bore / obj.bore_ref / obj.temperature)
+    shortfall = jnp.maximum((obj.power_target - power) / obj.power_scale, 0.0)
+    return smax + obj.ring_weight * ring / obj.ring_ref + obj.power_weight * shortfall**2, smax
 
 
 def _sea_terms(params: WEC, sea: SeaState, keys, obj: WearObjective, solver):

@@ -169,26 +169,31 @@ def _periods(te, tp, spectrum, gamma, what):
     return te, te / r
 
 
+def _csv_rows(path: Path) -> list[tuple[int, list[str]]]:
+    """The non-blank rows of a CSV file, each with its line number (from 1)."""
+    try:
+        rows = list(csv.reader(path.read_text().splitlines()))
+    except (OSError, UnicodeDecodeError) as err:
+        raise SiteDataError(f"cannot read {path}: {err}") from None
+    return [(line, row) for line, row in enumerate(rows, start=1) if any(cell.strip() for cell in row)]
+
+
 def read_sea_states(path, *, spectrum: str = "bretschneider", gamma: float = 3.3) -> SeaStates:
     """A CSV with a header naming ``Hm0`` [m], ``Te`` and/or ``Tp`` [s] and ``weights`` (any
     order, other columns ignored, names case-insensitive), one sea state per row, as MHKiT's
     ``pacwave_cluster_32.csv``. Weights that do not sum to 1 are normalised with a warning."""
     path = Path(path)
-    try:
-        rows = list(csv.reader(path.read_text().splitlines()))
-    except (OSError, UnicodeDecodeError) as err:
-        raise SiteDataError(f"cannot read {path}: {err}") from None
+    rows = _csv_rows(path)
     if not rows:
         raise SiteDataError(f"{path} is empty")
-    header = [h.strip().lower() for h in rows[0]]
+    (_, first), body = rows[0], rows[1:]
+    header = [h.strip().lower() for h in first]
     col = {name: header.index(name) if name in header else None for name in ("hm0", "te", "tp", "weights")}
     for name in ("hm0", "weights"):
         if col[name] is None:
-            raise SiteDataError(f"{path}: no {name!r} column in the header {rows[0]} (needs Hm0, Te or Tp, weights)")
+            raise SiteDataError(f"{path}: no {name!r} column in the header {first} (needs Hm0, Te or Tp, weights)")
     values = {k: [] for k, c in col.items() if c is not None}
-    for line, row in enumerate(rows[1:], start=2):
-        if not any(cell.strip() for cell in row):
-            continue
+    for line, row in body:
         for name in values:
             try:
                 values[name].append(float(row[col[name]]))
@@ -208,22 +213,20 @@ def read_scatter(path, *, units: str = "auto", spectrum: str = "bretschneider", 
     "auto" (percent where the table sums to 100 within 1 %, else hours). Empty and zero cells
     are empty bins and are left out."""
     path = Path(path)
-    try:
-        rows = [r for r in csv.reader(path.read_text().splitlines()) if any(c.strip() for c in r)]
-    except (OSError, UnicodeDecodeError) as err:
-        raise SiteDataError(f"cannot read {path}: {err}") from None
+    rows = _csv_rows(path)
     if len(rows) < 2:
         raise SiteDataError(f"{path}: an occurrence table needs a header row of period bins and at least one Hm0 row")
-    corner = rows[0][0].strip().lower()
+    (head, first), body = rows[0], rows[1:]
+    corner = first[0].strip().lower()
     period = "te" if "te" in corner else "tp" if "tp" in corner else None
     if period is None or "hm0" not in corner:
-        raise SiteDataError(f"{path}, line 1: the corner cell must name the axes, e.g. 'Hm0\\Te' or 'Hm0\\Tp'; got {rows[0][0]!r}")
+        raise SiteDataError(f"{path}, line {head}: the corner cell must name the axes, e.g. 'Hm0\\Te' or 'Hm0\\Tp'; got {first[0]!r}")
     try:
-        periods = [float(c) for c in rows[0][1:]]
+        periods = [float(c) for c in first[1:]]
     except ValueError:
-        raise SiteDataError(f"{path}, line 1: the period bins must be numbers, got {rows[0][1:]}") from None
+        raise SiteDataError(f"{path}, line {head}: the period bins must be numbers, got {first[1:]}") from None
     h, t, w = [], [], []
-    for line, row in enumerate(rows[1:], start=2):
+    for line, row in body:
         try:
             height = float(row[0])
             cells = [float(c) if c.strip() else 0.0 for c in row[1:]]

@@ -33,15 +33,28 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from . import montecarlo as mc
 from .config import BodyFile, reference_config
 from .model import Compressible, Incompressible
 from .seastates import HOURS_PER_YEAR, SeaStates
-from .study import fused_solver
+from .batched import FusedSolver
+from .study import _reusable_batch, _save_batch, fused_solver
 
-__all__ = ["SiteSettings", "run_site", "SiteError", "SECONDS_PER_YEAR", "DEFAULT_WEAR_LIMIT"]
+__all__ = [
+    "SiteSettings",
+    "run_site",
+    "SiteError",
+    "SECONDS_PER_YEAR",
+    "DEFAULT_WEAR_LIMIT",
+    "start_scale",
+    "initial_hp_pressure",
+    "sea_state_keys",
+    "sea_state_sums",
+    "sea_state_result",
+]
 
 SECONDS_PER_YEAR = HOURS_PER_YEAR * 3600.0
 # [m]: the ISO 286 H9 tolerance band of the reference's 160 mm bore (0.100 mm); a bore worn
@@ -111,10 +124,22 @@ def _fingerprint(settings: SiteSettings, states: SeaStates) -> str:
     return hashlib.sha256(json.dumps(fields, sort_keys=True, default=list).encode()).hexdigest()[:16]
 
 
-def initial_hp_pressure(params, hm0: float, tp: float) -> float:
-    """The HP accumulator's start in a sea state (see the module docstring) [Pa]."""
-    scaled = float(params.hp.initial_pressure) * (hm0 / REFERENCE_SEA[0]) * (REFERENCE_SEA[1] / tp)
-    return max(scaled, 1.1 * float(params.hp.precharge_pressure))
+def start_scale(hm0, tp):
+    """(Hm0 / 4.25 m)(9.5 s / Tp): how a sea state scales the HP accumulator's start (the
+    pumped flow's scale; see the module docstring). Works on arrays."""
+    return (hm0 / REFERENCE_SEA[0]) * (REFERENCE_SEA[1] / tp)
+
+
+def initial_hp_pressure(params, scale):
+    """The HP accumulator's start [Pa] in a sea state of :func:`start_scale` ``scale``: the
+    machine's ``hp.initial_pressure`` times it, and at least 1.1 times the pre-charge
+    (differentiable; ``scale`` may be traced)."""
+    return jnp.maximum(params.hp.initial_pressure * scale, 1.1 * params.hp.precharge_pressure)
+
+
+def sea_state_keys(seed: int, s: int, realizations: int) -> jax.Array:
+    """The realizations' keys of sea state ``s``: split(fold_in(PRNGKey(seed), s))."""
+    return jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), int(s)), realizations)
 
 
 def simulated_fraction(sea, omega_min: float = 0.25, omega_max: float = 2.5) -> float:
@@ -126,19 +151,31 @@ def simulated_fraction(sea, omega_min: float = 0.25, omega_max: float = 2.5) -> 
     return float(np.trapezoid(np.where(inside, s, 0.0), w) / total) if total > 0 else float("nan")
 
 
-def _sea_state_sums(settings: SiteSettings, states: SeaStates, i: int, levels) -> dict:
+def sea_state_sums(params, settings: SiteSettings, states: SeaStates, i: int, levels, solver=None) -> dict:
+    """The streaming sums of sea state ``i`` for the machine ``params`` (its HP accumulator
+    started as :func:`initial_hp_pressure` says), as :func:`wecjax.montecarlo.sums_to_arrays`
+    arrays. ``solver``: a :class:`wecjax.batched.FusedSolver` or a diffrax solver; None for the
+    fused solver ``wecjax run`` uses for ``settings.model``."""
     import equinox as eqx
 
-    base = settings.params()
-    sea = states.sea(i)
-    params = eqx.tree_at(lambda p: p.hp.initial_pressure, base, initial_hp_pressure(base, float(states.hm0[i]), float(states.tp[i])))
-    keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(settings.seed), i), settings.realizations)
+    scale = start_scale(float(states.hm0[i]), float(states.tp[i]))
+    params = eqx.tree_at(lambda p: p.hp.initial_pressure, params, initial_hp_pressure(params, scale))
+    keys = sea_state_keys(settings.seed, i, settings.realizations)
     model = Compressible() if settings.model == "compressible" else Incompressible()
-    solver = fused_solver(settings.model, settings.stream().rtol)
+    solver = fused_solver(settings.model, settings.stream().rtol) if solver is None else solver
     n = jax.local_device_count()
-    run = mc.sharded_ensemble_statistics if n > 1 and settings.realizations % n == 0 else mc.ensemble_statistics
-    sums = run(params, sea, keys, levels, model=model, settings=settings.stream(), solver=solver)
+    shard = isinstance(solver, FusedSolver) and n > 1 and settings.realizations % n == 0
+    run = mc.sharded_ensemble_statistics if shard else mc.ensemble_statistics
+    sums = run(params, states.sea(i), keys, levels, model=model, settings=settings.stream(), solver=solver)
     return mc.sums_to_arrays(jax.device_get(sums))
+
+
+def sea_state_result(sums: mc.WearSums, levels) -> dict:
+    """A sea state's ensemble statistics (:func:`wecjax.montecarlo.monte_carlo`) from its sums,
+    with ``failures``: {reason: count} of its failed realizations."""
+    result = mc.monte_carlo(sums, levels)
+    result["failures"] = _failures(sums.result)
+    return result
 
 
 def _failures(codes) -> dict:
@@ -147,18 +184,6 @@ def _failures(codes) -> dict:
 
     codes = np.asarray(codes)
     return {SimulationResult(int(c)).name.lower(): int(np.sum(codes == c)) for c in np.unique(codes) if c != 0}
-
-
-def _load(path: Path, progress):
-    if not path.exists():
-        return None
-    try:
-        with np.load(path) as data:
-            return {k: data[k] for k in data.files}
-    except Exception as err:  # noqa: BLE001 - numpy raises several kinds for a damaged .npz
-        progress(f"warning: {path} cannot be read ({type(err).__name__}: {err}); recomputing it")
-        path.unlink(missing_ok=True)
-        return None
 
 
 def _prepare(out: Path, settings: SiteSettings, states: SeaStates) -> None:
@@ -175,16 +200,10 @@ def _prepare(out: Path, settings: SiteSettings, states: SeaStates) -> None:
     meta_path.write_text(json.dumps(meta, indent=1, default=list))
 
 
-def _save(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **data)
-    tmp.replace(path)  # atomic: a sea state's file is complete or absent
-
-
 def _sea_state_task(settings: SiteSettings, states: SeaStates, i: int, levels) -> dict:
     """One sea state as a self-contained task (for Dask workers)."""
     jax.config.update("jax_enable_x64", True)
-    return _sea_state_sums(settings, states, i, levels)
+    return sea_state_sums(settings.params(), settings, states, i, levels)
 
 
 def run_site(states: SeaStates, settings: SiteSettings, out, *, progress=None, client=None) -> dict:
@@ -195,7 +214,8 @@ def run_site(states: SeaStates, settings: SiteSettings, out, *, progress=None, c
     progress = progress or (lambda message: None)
     out = Path(out)
     _prepare(out, settings, states)
-    levels = mc.default_levels(settings.params(), settings.level_spacing)
+    params = settings.params()
+    levels = mc.default_levels(params, settings.level_spacing)
     locked = np.array([settings.cut_out_hs is not None and h > settings.cut_out_hs for h in states.hm0])
     start = time.perf_counter()
 
@@ -210,7 +230,7 @@ def run_site(states: SeaStates, settings: SiteSettings, out, *, progress=None, c
         if locked[i]:
             progress(f"{label(i)}: above the cut-out, locked")
             continue
-        data[i] = _load(path(i), progress)
+        data[i] = _reusable_batch(path(i), progress)
         if data[i] is None:
             todo.append(i)
         else:
@@ -218,8 +238,9 @@ def run_site(states: SeaStates, settings: SiteSettings, out, *, progress=None, c
     if client is None:
         for i in todo:
             t0 = time.perf_counter()
-            data[i] = _sea_state_sums(settings, states, i, levels)
-            _save(path(i), data[i])
+            arrays = sea_state_sums(params, settings, states, i, levels)
+            _save_batch(path(i), arrays)
+            data[i] = mc.sums_from_arrays(arrays)
             progress(f"{label(i)}: {time.perf_counter() - t0:.0f} s ({time.perf_counter() - start:.0f} s elapsed)")
     elif todo:
         from dask.distributed import as_completed
@@ -228,13 +249,13 @@ def run_site(states: SeaStates, settings: SiteSettings, out, *, progress=None, c
         progress(f"{len(todo)} sea states submitted to {len(client.scheduler_info().get('workers', {}))} Dask workers")
         for future in as_completed(futures):
             i = futures[future]
-            data[i] = future.result()
-            _save(path(i), data[i])
+            arrays = future.result()
+            _save_batch(path(i), arrays)
+            data[i] = mc.sums_from_arrays(arrays)
             progress(f"{label(i)}: done ({time.perf_counter() - start:.0f} s elapsed)")
     results = {}
     for i, d in sorted(data.items()):
-        results[i] = mc.monte_carlo(mc.sums_from_arrays(d), levels)
-        results[i]["failures"] = _failures(d["result"])
+        results[i] = sea_state_result(d, levels)
         if results[i]["failures"]:
             progress(
                 f"warning: {label(i)}: {results[i]['n_failed']} of {settings.realizations} realizations failed and are left out of "

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from typing import Callable
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -30,7 +31,7 @@ from . import montecarlo as mc
 from . import wear
 from .params import WEC
 from .seastates import SeaStates
-from .site import REFERENCE_SEA, SECONDS_PER_YEAR
+from .site import SECONDS_PER_YEAR, initial_hp_pressure, sea_state_keys, start_scale
 
 __all__ = ["SiteObjective", "site_keys", "stacked_seas", "site_design_study", "site_elasticities", "REVERSE_FROM"]
 
@@ -49,9 +50,9 @@ def stacked_seas(states: SeaStates, keep=None):
 
 
 def site_keys(seed: int, n_states: int, realizations: int, indices=None) -> jax.Array:
-    """(sea states, realizations) keys: sea state s uses split(fold_in(PRNGKey(seed), s))."""
+    """(sea states, realizations) keys, those of :func:`wecjax.site.sea_state_keys` stacked."""
     indices = range(n_states) if indices is None else indices
-    return jnp.stack([jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), int(s)), realizations) for s in indices])
+    return jnp.stack([sea_state_keys(seed, s, realizations) for s in indices])
 
 
 class SiteObjective(eqx.Module):
@@ -61,8 +62,8 @@ class SiteObjective(eqx.Module):
     Attributes:
         seas: the simulated sea states, stacked (:func:`stacked_seas`).
         weights: their occurrence weights (those above a cut-out left out, so they may sum to < 1).
-        start_scale: each sea state's (Hm0 / 4.25 m)(9.5 s / Tp), which scales the HP
-            accumulator's start as :func:`wecjax.site.initial_hp_pressure` does.
+        start_scale: each sea state's :func:`wecjax.site.start_scale`, which scales the HP
+            accumulator's start (:func:`wecjax.site.initial_hp_pressure`).
         levels, settings: bore levels [m] and streaming settings (``soft_width`` set).
         power_target [W], power_scale [W], power_weight, ring_weight, temperature, bore_ref
         [m/s], ring_ref [m/s]: as :class:`wecjax.design.WearObjective`, on the weighted sums.
@@ -91,8 +92,7 @@ class SiteObjective(eqx.Module):
 
         def one(args):
             sea, k, scale = args
-            start = jnp.maximum(params.hp.initial_pressure * scale, 1.1 * params.hp.precharge_pressure)
-            p = eqx.tree_at(lambda q: q.hp.initial_pressure, params, start)
+            p = eqx.tree_at(lambda q: q.hp.initial_pressure, params, initial_hp_pressure(params, scale))
             return dsg._sea_terms(p, sea, k, self, solver)
 
         return jax.lax.map(one, (self.seas, keys, self.start_scale))
@@ -102,9 +102,7 @@ class SiteObjective(eqx.Module):
         w = self.weights
         profile = jnp.sum(w[:, None] * bore, axis=0)  # the occurrence-weighted bore profile [m/s]
         ring_w, power_w = jnp.sum(w * ring), jnp.sum(w * power)
-        smax = self.temperature * jax.nn.logsumexp(profile / self.bore_ref / self.temperature)
-        shortfall = jnp.maximum((self.power_target - power_w) / self.power_scale, 0.0)
-        j = smax + self.ring_weight * ring_w / self.ring_ref + self.power_weight * shortfall**2
+        j, smax = dsg.penalised(self, profile, ring_w, power_w)
         aux = {
             "bore_wear_rate": profile,
             "bore_wear_smooth_peak": self.bore_ref * smax,
@@ -118,20 +116,17 @@ class SiteObjective(eqx.Module):
 
 def _hard(params: WEC, states: SeaStates, keep, seed: int, realizations: int, levels, settings, solver) -> dict:
     """Annual peak bore wear [m/yr], ring wear [m/yr] and energy [MWh/yr] with hard counts, one
-    ensemble per kept sea state (keys from ``seed``), combined as :func:`wecjax.site.combine`."""
-    from .site import SiteSettings, _failures, combine
+    ensemble per kept sea state (keys from ``seed``), as :func:`wecjax.site.run_site` computes
+    and combines them."""
+    from .site import SiteSettings, combine, sea_state_result, sea_state_sums
 
+    site = SiteSettings(realizations=realizations, duration=settings.duration, t_start=settings.t_start, chunk=settings.chunk, seed=seed)
+    solver = diffrax.Kvaerno3() if solver is None else solver  # None: the objective's diffrax path (wecjax.design)
     results = {}
     for i in np.flatnonzero(keep):
-        scale = (states.hm0[i] / REFERENCE_SEA[0]) * (REFERENCE_SEA[1] / states.tp[i])
-        start = max(float(params.hp.initial_pressure) * scale, 1.1 * float(params.hp.precharge_pressure))
-        p = eqx.tree_at(lambda q: q.hp.initial_pressure, params, start)
-        keys = site_keys(seed, len(states), realizations, [i])[0]
-        sums = mc.ensemble_statistics(p, states.sea(int(i)), keys, jnp.asarray(levels), settings=settings, solver=solver)
-        sums = jax.device_get(sums)
-        results[int(i)] = mc.monte_carlo(sums, levels)
-        results[int(i)]["failures"] = _failures(sums.result)
-    s = combine(states, SiteSettings(realizations=realizations, duration=settings.duration, t_start=settings.t_start), results, levels, ~keep)
+        arrays = sea_state_sums(params, site, states, int(i), levels, solver=solver)
+        results[int(i)] = sea_state_result(mc.sums_from_arrays(arrays), levels)
+    s = combine(states, site, results, levels, ~keep)
     return {
         k: s[k]
         for k in (
@@ -181,7 +176,7 @@ def site_design_study(
     common = dict(
         seas=stacked_seas(states, kept),
         weights=jnp.asarray(states.weights[kept]),
-        start_scale=jnp.asarray((states.hm0[kept] / REFERENCE_SEA[0]) * (REFERENCE_SEA[1] / states.tp[kept])),
+        start_scale=jnp.asarray(start_scale(states.hm0[kept], states.tp[kept])),
         levels=levels,
         settings=settings,
     )
