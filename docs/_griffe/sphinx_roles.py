@@ -28,6 +28,10 @@ class SphinxRoles(griffe.Extension):
             if obj.docstring is not None:
                 obj.docstring.value = _rewrite(obj.docstring.value, obj, pkg)
 
+    def on_package_loaded(self, *, pkg: griffe.Module, **kwargs) -> None:
+        """The same hook under its griffe 1 name (the rewrite is idempotent, should both run)."""
+        self.on_package(pkg=pkg)
+
 
 def _walk(obj):
     yield obj
