@@ -1,4 +1,8 @@
-"""Shared pieces of the performance benchmarks: solver runners and the wear-profile error.
+"""Shared pieces of the benchmark scripts: solver runners, the wear-profile errors, records.
+
+A script run as ``python benchmarks/x.py`` has this folder first on ``sys.path``, so it imports
+``_harness`` (and ``_numpy_model``, ``_casadi_model``) as it is; :func:`run_child` puts the
+folder on a child's ``PYTHONPATH`` for the same reason.
 
 Every solver integrates the compressible model on scaled states from wecjax's initial state
 under the same excitation table (the realization's force and rate every 0.1 s, the table
@@ -8,8 +12,14 @@ and reduced to the bore wear-rate profile and the ring wear rate with the formul
 sealed pressure max(P_A, P_B) at interval midpoints, hard level crossings, the trapezoidal
 int P |V| dt, statistics from ``t_start``).
 
-Error of a run: max over levels of |h_b(X) - h_b,ref(X)| relative to max h_b,ref, and the
-relative ring-wear error; the larger of the two, maximised over the realizations checked.
+Two errors of a run against a reference on the same realizations (same keys):
+
+* **statistical** (:func:`ensemble_error`, ``throughput.py``'s default criterion): the error of
+  the ensemble-mean bore wear-rate profile, max over levels of |mean h_b(X) - mean h_b,ref(X)|
+  relative to max mean h_b,ref, and of the ensemble-mean ring wear rate, relative; the larger of
+  the two. This is what a Monte Carlo wear estimate uses.
+* **pathwise** (:func:`errors`): the same two parts realization by realization, the larger,
+  maximised over the realizations. Near 1 % it is set by single level crossings that flip.
 """
 
 from __future__ import annotations
@@ -21,8 +31,55 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _numpy_model as npm  # noqa: E402
+import _numpy_model as npm  # benchmarks/ is sys.path[0] of a script run as `python benchmarks/x.py`
+
+HERE = Path(__file__).resolve().parent
+RECORDS = HERE / "records"
+
+
+# --- the fused solver, wherever it lives -------------------------------------------------------
+# The scripts reach the fused solver only through these four functions, which take it from the
+# ``wecjax.fused`` subpackage (its presets) or, before that, from ``wecjax.batched`` and
+# ``wecjax.study.fused_solver``.
+
+
+def fused():
+    """The fused solver's module: ``wecjax.fused``, or ``wecjax.batched`` where there is none."""
+    try:
+        from wecjax import fused as module
+    except ImportError:
+        from wecjax import batched as module
+    return module
+
+
+def request_loop_kernels() -> bool:
+    """Ask for XLA's whole-loop kernels as ``wecjax run`` does (before JAX starts; see the library)."""
+    return fused().request_loop_kernels()
+
+
+def loop_kernels_active() -> bool:
+    return fused().loop_kernels_active()
+
+
+def run_solver(rtol: float, side: str | None = None):
+    """The fused solver ``wecjax run`` integrates the compressible model with at ``rtol``; with
+    ``side`` "loose" or "tight", that side of its switch at any tolerance."""
+    f = fused()
+    if hasattr(f, "presets"):
+        return {None: f.presets.for_model("compressible", rtol), "loose": f.presets.RUN_LOOSE, "tight": f.presets.RUN}[side]
+    from wecjax.study import fused_solver
+
+    if side == "loose" and not f.loop_kernels_active():  # fused_solver has the loose settings only with the kernels
+        raise ValueError("the loose-tolerance settings need the loop-kernel request")
+    return fused_solver("compressible", {None: rtol, "loose": 1e-4, "tight": 1e-6}[side])
+
+
+def optimise_solver(mode: str):
+    """The fused solver ``wecjax optimise --gradient mode`` ("forward" or "reverse") differentiates."""
+    f = fused()
+    if hasattr(f, "presets"):
+        return f.presets.OPTIMISE if mode == "forward" else f.presets.OPTIMISE_REVERSE
+    return f.FusedSolver(method="kvaerno3", low_rank_newton=False, differentiation=mode, steps_per_write=32, max_lanes=8)
 
 
 def run_child(code: str, args, env=None, what: str = "child") -> dict:
@@ -42,8 +99,7 @@ def run_child(code: str, args, env=None, what: str = "child") -> dict:
 
 
 def design_objective(base, duration: float, tol: float = 1e-6):
-    """The design objective of the gradient benchmarks (``gradient.py``, ``gradient_accuracy.py``,
-    ``gradient_sensitivity.py``): wecjax.design.WearObjective at Hs = 4.25 m, Tp = 9.5 s, soft
+    """The design objective of ``gradient.py``: wecjax.design.WearObjective at Hs = 4.25 m, Tp = 9.5 s, soft
     counts, 50 s chunks, statistics from duration / 3, rtol = atol = ``tol``, for ``base``."""
     import wecjax
     from wecjax import design as dz
@@ -62,24 +118,19 @@ def design_objective(base, duration: float, tol: float = 1e-6):
     )
 
 
-def gradient_solver(name: str):
-    """The solvers of the gradient benchmarks (``gradient.py --solvers``, ``code_ab.py --gradient``)
-    by name; None for "diffrax" (``wecjax.design``'s vmapped diffrax solves)."""
-    from wecjax.batched import FusedSolver
+GRADIENT_SOLVERS = ("forward", "reverse", "diffrax")
 
-    kernel = dict(steps_per_write=32, max_lanes=8)  # the loop-kernel settings of wecjax run's study
-    solvers = {
-        "diffrax": None,
-        "fused": FusedSolver(),
-        "fused-plain": FusedSolver(low_rank_newton=False),
-        "fused-kvaerno4-plain": FusedSolver(method="kvaerno4", low_rank_newton=False),
-        "fused-plain-kernel": FusedSolver(low_rank_newton=False, **kernel),
-        "fused-kernel": FusedSolver(newton_iterations=5, cut_at_switches=True, **kernel),
-        "fused-plain-reverse": FusedSolver(low_rank_newton=False, differentiation="reverse", **kernel),
-    }
-    if name not in solvers:
-        raise ValueError(f"unknown gradient solver {name!r}; known: {', '.join(solvers)}")
-    return solvers[name]
+
+def gradient_solver(name: str):
+    """The solvers of ``gradient.py --solvers`` by name: "forward" and "reverse" are the fused
+    solver as ``wecjax optimise --gradient forward|reverse`` builds it (Kvaerno3 without the
+    valve-aware Newton iteration, the loop-kernel groups; forward-mode tangents or the discrete
+    adjoint); "diffrax" is None, ``wecjax.design``'s vmapped diffrax solves in reverse mode.
+    The names of older records, "fused-plain-kernel" and "fused-plain-reverse", are the first two."""
+    name = {"fused-plain-kernel": "forward", "fused-plain-reverse": "reverse"}.get(name, name)
+    if name not in GRADIENT_SOLVERS:
+        raise ValueError(f"unknown gradient solver {name!r}; known: {', '.join(GRADIENT_SOLVERS)}")
+    return None if name == "diffrax" else optimise_solver(name)
 
 
 def gradient_difference(g: dict, ref: dict) -> float:
@@ -261,20 +312,21 @@ def foreign_inputs(params, exc_list, T, t_start, levels, sample_dt=0.01):
 
 
 def make_solver(solver: str, rtol: float | None = None):
-    """A wecjax solver by name: a diffrax solver ("Kvaerno3", ...), one of ``wecjax.solvers``
-    ("Rodas3", "Ros3p"), or the fused ensemble integrator: "fused" (Kvaerno4, as ``wecjax run`` uses it for the
-    compressible model; with loop kernels and a tolerance looser than 2e-5 (1e-5 until 2026-12-22), Kvaerno3 with its loose-tolerance settings), "fused-plain" (Kvaerno3 without the valve-aware Newton iteration, as ``wecjax optimise``
-    uses it), "fused-newton3" ("fused" at a loose tolerance, with at most 3 Newton iterations instead of 5; with the cuts at the valves' kinks before 2026-12-23, evening, with their balance since), "fused-kvaerno4-loose" ("fused" at a loose tolerance, cuts, filter and up to 5 iterations, with Kvaerno4, as before 2026-12-21, instead of Kvaerno3), "fused-loose" and "fused-tight" ("fused" with the settings it has above and at or below its switch, 2e-5, at any tolerance), "fused-kvaerno3" (the default ``FusedSolver()``), "fused-full-jacobian" ("fused" without the linear block of
-    the radiation states: every state's Jacobian tangent and one 13 x 13 inverse), "fused-rodas3", "fused-kvaerno4-newton2" (Kvaerno4
-    with 2 Newton iterations per stage instead of 3). Any fused name followed by
-    ":field=value,..." has those ``FusedSolver`` fields replaced (values as Python literals), e.g.
-    "fused-tight:filter_error=True,newton_iterations=5". The loose-tolerance settings check the
-    samples of steps across a valve switch and hold X and V to a tenth of the tolerance since
-    2026-12-22 (late night); as they were before, with every name derived from them:
-    "fused-loose:check_samples_at_switches=False,state_tolerance_factors=()"."""
+    """A wecjax solver by name:
+
+    * "fused": the fused ensemble solver as ``wecjax run`` builds it for the compressible model
+      at ``rtol`` (:func:`run_solver`: looser than 2e-5 Kvaerno3 with the loose-tolerance
+      settings, otherwise Kvaerno4 with the tight ones);
+    * "fused-loose", "fused-tight": one side of that switch at any tolerance;
+    * "fused-kvaerno3", "fused-kvaerno4", "fused-rodas3", ...: ``FusedSolver(method=...)`` with
+      its defaults;
+    * a diffrax solver ("Kvaerno3", ...) or one of ``wecjax.solvers`` ("Rodas3", "Ros3p"),
+      vmapped over the realizations.
+
+    Any fused name followed by ":field=value,..." has those ``FusedSolver`` fields replaced
+    (values as Python literals), e.g. "fused-tight:filter_error=True,newton_iterations=5"."""
     import diffrax
 
-    from wecjax import batched
     from wecjax import solvers as rosenbrock
 
     if ":" in solver:  # "name:field=value,...": a fused solver by name with some of its fields replaced
@@ -283,7 +335,7 @@ def make_solver(solver: str, rtol: float | None = None):
 
         name, _, changes = solver.partition(":")
         made = make_solver(name, rtol)
-        if not isinstance(made, batched.FusedSolver):
+        if not isinstance(made, fused().FusedSolver):
             raise ValueError(f"field overrides need a fused solver, not {name!r}")
         fields = {f.name for f in dataclasses.fields(made)}
         change = {}
@@ -299,34 +351,12 @@ def make_solver(solver: str, rtol: float | None = None):
                 raise ValueError(f"{item!r} in {solver!r}: expected field=value with a FusedSolver field")
             change[key] = ast.literal_eval(value)
         return dataclasses.replace(made, **change)
-    if solver == "fused":  # as wecjax run's study builds it for the compressible model at this tolerance
-        from wecjax.study import fused_solver
-
-        return fused_solver("compressible", 1e-6 if rtol is None else rtol)
-    if solver in ("fused-loose", "fused-tight"):  # one side of fused_solver's switch (2e-5 since 2026-12-22; 1e-5 before), whatever the tolerance
-        from wecjax.study import fused_solver
-
-        if solver == "fused-loose" and not batched.loop_kernels_active():  # fused_solver has them only with the kernels
-            raise ValueError("'fused-loose' needs the loop-kernel request (the scripts' --loop-kernels)")
-        return fused_solver("compressible", 1e-4 if solver == "fused-loose" else 1e-6)
-    if solver in ("fused-newton3", "fused-kvaerno4-loose"):  # "fused" at a loose tolerance, with one setting changed
-        import dataclasses
-
-        from wecjax.study import fused_solver
-
-        change = {
-            "fused-newton3": dict(newton_iterations=3),  # at most 3 Newton iterations
-            "fused-kvaerno4-loose": dict(method="kvaerno4"),
-        }[solver]  # Kvaerno4's tableau (before 2026-12-21)
-        return dataclasses.replace(fused_solver("compressible", 1e-4), **change)
-    if solver == "fused-plain":  # without the valve-aware Newton iteration
-        return batched.FusedSolver(low_rank_newton=False)
-    if solver == "fused-full-jacobian":  # "fused" without the radiation states' linear block
-        return batched.FusedSolver(method="kvaerno4", linear_block=False)
-    if solver == "fused-kvaerno4-newton2":
-        return batched.FusedSolver(method="kvaerno4", newton_iterations=2, steps_per_write=32, max_lanes=8 if batched.loop_kernels_active() else None)
+    if solver == "fused":
+        return run_solver(1e-6 if rtol is None else rtol)
+    if solver in ("fused-loose", "fused-tight"):
+        return run_solver(1e-6, side=solver.split("-")[1])
     if solver.startswith("fused-"):
-        return batched.FusedSolver(method=solver.split("-", 1)[1])
+        return fused().FusedSolver(method=solver.split("-", 1)[1])
     return (getattr(diffrax, solver, None) or getattr(rosenbrock, solver))()
 
 
@@ -405,23 +435,24 @@ def _wecjax_job(job):
         rtol=job["tol"],
         atol=job["tol"],
         solver=job["solver"],
-        repeats=1,
+        repeats=job.get("repeats", 1),
     )
     return out
 
 
-def wecjax_pool(keys, levels, T, t_start, *, hs, tp, tol, solver, processes, pin=False):
+def wecjax_pool(keys, levels, T, t_start, *, hs, tp, tol, solver, processes, pin=False, repeats=1):
     """The ensemble split over ``processes`` worker processes (one per core), each running its
     share as one jitted ensemble; each compiles, then all start the timed call together (a
     barrier). With ``pin``, worker i is pinned to the i-th CPU of this process's affinity set
     before JAX starts, so XLA runs it on one thread. Returns the merged per-realization results,
-    the slowest worker's timed wall and the slowest compile."""
+    the slowest worker's timed wall and the slowest compile (with ``repeats=0``: no timed call,
+    the walls include the compile)."""
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")
     parts = np.array_split(np.asarray(keys), processes)
     b = ctx.Manager().Barrier(processes)
-    jobs = [dict(keys=k, levels=np.asarray(levels), T=T, t_start=t_start, hs=hs, tp=tp, tol=tol, solver=solver) for k in parts]
+    jobs = [dict(keys=k, levels=np.asarray(levels), T=T, t_start=t_start, hs=hs, tp=tp, tol=tol, solver=solver, repeats=repeats) for k in parts]
     with ctx.Pool(processes, initializer=_wecjax_worker_init, initargs=(b, sorted(os.sched_getaffinity(0)) if pin else None)) as pool:
         res = pool.map(_wecjax_job, jobs, chunksize=1)
     return {
@@ -429,7 +460,7 @@ def wecjax_pool(keys, levels, T, t_start, *, hs, tp, tol, solver, processes, pin
         "bore": np.concatenate([r["bore"] for r in res]),
         "ring": np.concatenate([r["ring"] for r in res]),
         "wall_s": max(r["wall_s"] for r in res),
-        "compile_s": max(r["compile_s"] for r in res),
+        "compile_s": max(r["compile_s"] for r in res) if repeats else None,
         "failed": sum(r["failed"] for r in res),
         "steps": float(np.mean([r["steps"] for r in res])),
     }
@@ -441,8 +472,56 @@ def realization_errors(bores, rings, ref) -> list:
 
 
 def errors(bores, rings, ref) -> float:
-    """The largest wear error over realizations (see the module docstring)."""
+    """The pathwise error: the largest wear error over realizations (see the module docstring)."""
     return max(realization_errors(bores, rings, ref))
+
+
+def ensemble_error(bores, rings, ref) -> float:
+    """The statistical error: the wear error of the ensemble means (see the module docstring)."""
+    return wear_error(np.mean(np.asarray(bores), axis=0), float(np.mean(rings)), np.mean(np.asarray(ref["bore"]), axis=0), float(np.mean(ref["ring"])))
+
+
+def first_sea_states(states, n: int | None):
+    """The first ``n`` sea states of a ``wecjax.seastates.SeaStates`` (all if ``n`` is None),
+    their weights renormalised (``site_study.py``, ``site_gradient.py``)."""
+    from wecjax import seastates
+
+    if n is None or n >= len(states.hm0):
+        return states
+    w = states.weights[:n]
+    return seastates.SeaStates(hm0=states.hm0[:n], te=states.te[:n], tp=states.tp[:n], weights=w / w.sum(), source=f"first {n} of {states.source}")
+
+
+def write_record(benchmark: str, record: dict, name: str | None) -> Path:
+    """Write ``record`` as JSON and return its path: ``name`` as given if it has a folder part,
+    else ``benchmarks/records/<benchmark>/<name>`` (".json" added if missing; by default the
+    current UTC time, e.g. 20270105T1412.json)."""
+    import datetime
+    import json
+
+    if not name:
+        name = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M")
+    path = Path(name)
+    if path.parent == Path("."):
+        path = RECORDS / benchmark / path
+    if path.suffix != ".json":
+        path = path.with_name(path.name + ".json")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, indent=1, default=float) + "\n")
+    return path
+
+
+def add_record_option(parser, benchmark: str):
+    """``--record [NAME]``: also write the JSON record to ``benchmarks/records/<benchmark>/``
+    (see :func:`write_record`)."""
+    parser.add_argument(
+        "--record",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="NAME",
+        help=f"also write the JSON record to benchmarks/records/{benchmark}/NAME.json (default NAME: the UTC time), or to NAME if it is a path",
+    )
 
 
 def check_ports(params, excitation, job, n=50, seed=0):
@@ -467,7 +546,7 @@ def check_ports(params, excitation, job, n=50, seed=0):
     except ImportError:
         cas = None
     rng = np.random.default_rng(seed)
-    worst = {"numpy": 0.0, "casadi": 0.0}
+    worst = {"numpy": 0.0, "casadi": 0.0 if cas is not None else None}
     T = float(job["force_grid"][-1])
     for _ in range(n):
         u = job["y0"] + rng.normal(size=scale.size) * 10.0
@@ -485,121 +564,37 @@ def check_ports(params, excitation, job, n=50, seed=0):
     return worst
 
 
-def reference(params, sea, keys, levels, T, t_start, cache=None):
-    """The tight-tolerance reference (Kvaerno3, rtol = atol = 1e-9; Kvaerno4/5 exhaust their step
-    budget at this tolerance here). ``cache``: an .npz path; reused when it holds the same case
-    (the keys, levels, T and t_start), so throughput.py and work_precision.py can share it."""
+def reference(params, sea, keys, levels, T, t_start, cache=None, *, solver="Kvaerno3", tol=1e-9, processes=1, pin=False):
+    """The tight-tolerance reference on ``keys``: by default diffrax's Kvaerno3 at rtol = atol =
+    1e-9 in this process (Kvaerno4/5 exhaust their step budget at 1e-9 here); ``solver="fused"``
+    with ``tol=1e-8`` is the fused Kvaerno4 with the tight settings, run on ``processes``
+    workers (:func:`wecjax_pool`, the reference machine only), which a 16-realization reference
+    needs. ``cache``: an .npz path, reused when it holds the same case (keys, levels, T,
+    t_start, machine, sea state, solver and tolerance), so throughput.py and work_precision.py
+    can share it."""
     tag = np.concatenate(
         [np.asarray(keys, float).ravel(), np.asarray(levels, float), [T, t_start, float(params.motor.generator_damping), float(sea.hs), float(sea.tp)]]
     )
     if cache is not None and Path(cache).exists():
         with np.load(cache) as data:
-            if data["tag"].shape == tag.shape and np.array_equal(data["tag"], tag):
+            # caches written before the solver and tolerance were kept hold the default reference
+            same = (str(data["solver"]) if "solver" in data else "Kvaerno3", float(data["tol"]) if "tol" in data else 1e-9) == (solver, tol)
+            if same and data["tag"].shape == tag.shape and np.array_equal(data["tag"], tag):
                 return {
                     "bore": data["bore"],
                     "ring": data["ring"],
                     "wall_s": float(data["wall_s"]),
                     "steps": float(data["steps"]),
                     "failed": int(data["failed"]),
+                    "solver": solver,
+                    "tol": tol,
                     "cached": True,
                 }
-    ref = wecjax_wear(params, sea, keys, levels, T, t_start, rtol=1e-9, atol=1e-9, repeats=0)
+    if processes > 1:
+        ref = wecjax_pool(keys, levels, T, t_start, hs=sea.hs, tp=sea.tp, tol=tol, solver=solver, processes=processes, pin=pin, repeats=0)
+    else:
+        ref = wecjax_wear(params, sea, keys, levels, T, t_start, rtol=tol, atol=tol, solver=solver, repeats=0)
     if cache is not None:
         Path(cache).parent.mkdir(parents=True, exist_ok=True)
-        np.savez(cache, tag=tag, bore=ref["bore"], ring=ref["ring"], wall_s=ref["wall_s"], steps=ref["steps"], failed=ref["failed"])
-    return {**ref, "cached": False}
-
-
-class LoopCase:
-    """One group of ``lanes`` lanes of the throughput case (Hs = ``hs``, Tp = ``tp``; scaled states,
-    the hooks as ``wecjax.montecarlo`` passes them), for timing the fused loop itself
-    (``iteration_cost.py``, ``matrix_reuse.py``): its excitation spans ``t_mid`` plus room for
-    ``n2`` steps at the step cap, and :meth:`iterations` runs a solver from the state at ``t_mid``.
-    Import it after the loop-kernel request, as JAX is used from here on."""
-
-    def __init__(self, *, lanes: int, seed: int, hs: float, tp: float, t_mid: float, n2: int, tol: float):
-        import jax
-        import jax.numpy as jnp
-
-        import wecjax
-        from wecjax.model import Compressible
-        from wecjax.simulate import sea_excitation
-
-        self.params, self.model, self.tol, self.t_mid = wecjax.reference_config(), Compressible(), tol, t_mid
-        self.scale = self.model.state_scale(self.params)
-        span = t_mid + 2.0 * 0.07 * n2 + 1.0  # room for n2 steps at the step cap after t_mid
-        keys = jax.random.split(jax.random.PRNGKey(seed), lanes)
-        self.exc = jax.vmap(lambda k: sea_excitation(k, wecjax.SeaState(hs, tp), self.params.body, span))(keys)
-        self.n_rest = int((span - 1.0 - t_mid) / 0.01)
-        self.u0 = jnp.broadcast_to(self.model.initial_state(self.params) / self.scale, (lanes, self.scale.shape[0]))
-
-    def rhs(self, t, u, e):
-        return self.model.rhs(t, u * self.scale, (self.params, e)) / self.scale
-
-    def hooks(self, solver) -> dict:
-        from wecjax import montecarlo as mc
-
-        return mc._fused_hooks(self.model, self.params, self.scale, solver)
-
-    def solve(self, solver, u, h, t0, n_samples, max_steps, hooks=None, trace_steps=0):
-        from wecjax import batched
-
-        return batched.integrate_batch(
-            self.rhs,
-            self.exc,
-            u,
-            t0,
-            0.01,
-            n_samples,
-            solver,
-            rtol=self.tol,
-            atol=self.tol,
-            h0=h,
-            max_steps=max_steps,
-            trace_steps=trace_steps,
-            **(self.hooks(solver) if hooks is None else hooks),
-        )
-
-    def start(self, solver, hooks=None):
-        """The lanes' state and step sizes at ``t_mid``, integrated from rest with ``solver``."""
-        import jax
-
-        from wecjax import batched
-
-        warm = jax.jit(lambda u: self.solve(solver, u, None, 0.0, int(round(self.t_mid / 0.01)), 10**7, hooks))(self.u0)
-        if not np.all(np.asarray(warm.status) == batched.DONE):
-            sys.exit("the run to t-mid did not finish")
-        return warm.ys[:, -1], warm.h
-
-    def iterations(self, solver, hooks=None):
-        """``fn(u, h, max_steps)``, compiled: ``solver`` from ``t_mid`` for ``max_steps`` loop iterations."""
-        import jax
-
-        return jax.jit(lambda u, h, m: self.solve(solver, u, h, self.t_mid, self.n_rest, m, hooks), static_argnums=2)
-
-
-def loop_progress(sol) -> dict:
-    """What a run of loop iterations reached: the simulated seconds and rejected attempts per lane."""
-    return {
-        "mean_rejected_per_lane": float(np.mean(sol.num_rejected)),
-        "simulated_s_per_lane": float(np.mean(np.sum(np.isfinite(np.asarray(sol.ys[:, :, 0])), axis=1)) * 0.01),
-    }
-
-
-def rotating_rounds(fns: dict, u, h, n1: int, n2: int, rounds: int) -> dict:
-    """Time per loop iteration [us] of each ``fns[name](u, h, max_steps)``, as the difference of its
-    walls at ``n2`` and ``n1`` iterations over ``n2 - n1``, for ``rounds`` rounds in which the
-    names alternate, each round starting one name later (the time of a position drifts)."""
-    import jax
-
-    names = list(fns)
-    times = {name: [] for name in names}
-    for r in range(rounds):
-        for name in names[r % len(names) :] + names[: r % len(names)]:
-            walls = []
-            for m in (n1, n2):
-                t0 = time.perf_counter()
-                jax.block_until_ready(fns[name](u, h, m).ys)
-                walls.append(time.perf_counter() - t0)
-            times[name].append((walls[1] - walls[0]) / (n2 - n1) * 1e6)
-    return times
+        np.savez(cache, tag=tag, bore=ref["bore"], ring=ref["ring"], wall_s=ref["wall_s"], steps=ref["steps"], failed=ref["failed"], solver=solver, tol=tol)
+    return {**ref, "solver": solver, "tol": tol, "cached": False}

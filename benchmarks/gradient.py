@@ -1,61 +1,52 @@
-"""Cost of the gradient of the ensemble wear objective, against the forward solve and finite differences.
+"""What a design gradient costs: value and gradient against the forward solve and central differences.
 
-Each configuration runs in a fresh subprocess: the objective J of wecjax.design.WearObjective
-(soft counts, Hs = 4.25 m, 50 s chunks, rtol = atol = 1e-6, all 7 design parameters) for n
-realizations x D s, evaluated (a) forward only and (b) with its gradient
-(wecjax.design.value_and_grad), each jitted, called once to compile and then timed on
-``--repeats`` more calls (the fastest is reported; until 2026-12-22 one call), for each solver
-of ``--solvers``:
+The question: how much dearer than evaluating the design objective is its gradient, in each
+mode ``wecjax optimise`` offers, and how does that compare with central differences?
 
-* ``diffrax``: vmapped diffrax Kvaerno3 solves, gradient by reverse mode;
-* ``fused``: the fused ensemble solver (wecjax.batched), gradient by forward mode (jacfwd, 7
-  tangents through the same loop);
-* ``fused-plain``: the same without the valve-aware Newton iteration
-  (``FusedSolver(low_rank_newton=False)``), as ``wecjax optimise`` uses it;
-  ``fused-kvaerno4-plain``: the same with Kvaerno4 (which ``wecjax run`` uses);
-  ``fused-plain-kernel``: ``fused-plain`` with the inner loops and lane groups that loop
-  kernels compile whole (``steps_per_write=32, max_lanes=8``; run it with ``--loop-kernels``):
-  the fastest forward solve of the optimiser's objective; ``fused-kernel``: the same with the
-  valve-aware iteration, its step cuts at the valves' kinks and up to 5 Newton iterations;
-  ``fused-plain-reverse``: ``fused-plain-kernel`` in reverse mode (``differentiation="reverse"``,
-  the fused solver's discrete adjoint; ``wecjax optimise --gradient reverse``).
+Each configuration runs in a fresh process: the objective J of wecjax.design.WearObjective
+(soft counts, Hs = 4.25 m, 50 s chunks, rtol = atol = 1e-6, all 7 design parameters) for
+``--realizations`` x D s (each of ``--durations``), evaluated (a) forward only and (b) with its
+gradient (wecjax.design.value_and_grad), each jitted, called once to compile and then timed on
+``--repeats`` more calls (the fastest is reported), for each of ``--solvers``:
 
-Reported per configuration and solver: the wall time of each, gradient / forward (same
-solver), gradient / the fastest forward solve in the run, central finite differences over the
-7 parameters (2 x 7 of the fastest forward solves) / gradient and over 8 (2 x 8, the count issue
-5's target names), the gradient's agreement with
-the other solver's, and the peak resident set size of each process (memory must not grow with
-D).
+* ``forward``: the fused solver as ``wecjax optimise --gradient forward`` builds it (Kvaerno3
+  without the valve-aware Newton iteration, groups of 8 lanes), 7 tangents through the loop;
+* ``reverse``: the same with its discrete adjoint (``--gradient reverse``, which ``--gradient
+  auto`` picks from 5 free parameters on);
+* ``diffrax``: the vmapped diffrax Kvaerno3 solves in reverse mode (slow; a cross-check).
 
-With ``--loop-kernels`` every child first calls ``wecjax.batched.request_loop_kernels()``, as
-``wecjax run`` does (``loop_kernels.py``; ``wecjax optimise`` does not, see there).
+Reported per configuration: the wall time of each, gradient / forward (same solver), gradient /
+the fastest forward solve in the run, central finite differences over the 7 parameters (2 x 7
+of the fastest forward solves) and over 8 / gradient, the gradient's difference from the other
+solver's (max_k |g_k - h_k| / max_k |h_k|: the two modes' agreement), compile + first call, and
+the peak resident set size of each process (it must not grow with D). Every child asks for the
+loop kernels first, as ``wecjax optimise`` does (``--no-loop-kernels``: not).
 
-    python benchmarks/gradient.py [--json] [--realizations 4] [--durations 300 1500] [--solvers diffrax fused] [--repeats 3] [--loop-kernels]
+    python benchmarks/gradient.py --json --durations 300 600 1500          # the headline
+    python benchmarks/gradient.py --realizations 1 --durations 50 --solvers forward   # a quick look
 """
 
 import argparse
 import json
+import os
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _harness import gradient_difference, run_child  # noqa: E402
+import _harness as hz  # benchmarks/ is sys.path[0]; the children get it on PYTHONPATH (run_child)
 
 CHILD = r"""
 import json, resource, sys, time
-from wecjax import batched
+import _harness as hz
 if sys.argv[5] == "loop-kernels":
-    batched.request_loop_kernels()  # as wecjax run does, before JAX starts
+    hz.request_loop_kernels()  # as wecjax optimise does, before JAX starts
 import jax
 jax.config.update("jax_enable_x64", True)
 import equinox as eqx
 import wecjax
 from wecjax import design as dz
 n, duration, mode, solver_name = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3], sys.argv[4]
-from _harness import design_objective, gradient_solver
-solver = gradient_solver(solver_name)
+solver = hz.gradient_solver(solver_name)
 base = wecjax.reference_config()
-obj = design_objective(base, duration)
+obj = hz.design_objective(base, duration)
 keys = jax.random.split(jax.random.PRNGKey(0), n)
 d = dz.Design.of(base)
 if mode == "forward":
@@ -70,7 +61,7 @@ second = min(walls)
 j, aux = out if mode == "forward" else out[0]
 grad = {} if mode == "forward" else {k: float(v) for k, v in out[1].u.items()}
 print(json.dumps({"realizations": n, "duration_s": duration, "mode": mode, "solver": solver_name, "first_call_s": first,
-                  "loop_kernels": batched.loop_kernels_active(),
+                  "loop_kernels": hz.loop_kernels_active(),
                   "wall_s": second, "walls_s": walls, "objective": float(j), "failed": int(aux["failed"]), "gradient": grad,
                   "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
@@ -80,23 +71,20 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--json", action="store_true")
     p.add_argument("--realizations", type=int, default=4)
-    p.add_argument("--durations", type=float, nargs="+", default=[300.0, 1500.0])
-    p.add_argument(
-        "--solvers",
-        nargs="+",
-        choices=("diffrax", "fused", "fused-plain", "fused-kvaerno4-plain", "fused-plain-kernel", "fused-kernel", "fused-plain-reverse"),
-        default=["diffrax", "fused"],
-    )
+    p.add_argument("--durations", type=float, nargs="+", default=[300.0, 600.0, 1500.0])
+    p.add_argument("--solvers", nargs="+", choices=hz.GRADIENT_SOLVERS, default=["forward", "reverse"])
     p.add_argument("--repeats", type=int, default=3, help="timed calls after the compiling one; the fastest is reported (the machines are noisy)")
-    p.add_argument("--loop-kernels", action="store_true", help="each child calls wecjax.batched.request_loop_kernels() first, as wecjax run does")
+    p.add_argument("--no-loop-kernels", action="store_true", help="the children do not ask for XLA's whole-loop kernels first")
+    hz.add_record_option(p, "gradient")
     args = p.parse_args()
+    args.loop_kernels = not args.no_loop_kernels
     log = sys.stderr if args.json else sys.stdout
     rows = []
     for duration in args.durations:
         runs = {}
         for solver in args.solvers:
             for mode in ("forward", "gradient"):
-                runs[solver, mode] = run_child(
+                runs[solver, mode] = hz.run_child(
                     CHILD,
                     [args.realizations, duration, mode, solver, "loop-kernels" if args.loop_kernels else "default", args.repeats],
                     what=f"{solver} {mode}, {duration} s",
@@ -119,7 +107,7 @@ def main():
             others = [s for s in args.solvers if s != solver]
             if others:
                 g, h = grad["gradient"], runs[others[0], "gradient"]["gradient"]
-                row["difference_to_" + others[0]] = gradient_difference(g, h)
+                row["difference_to_" + others[0]] = hz.gradient_difference(g, h)
             rows.append(row)
             print(
                 f"{args.realizations} x {duration:.0f} s, {solver}: forward {fwd['wall_s']:.1f} s ({fwd['peak_rss_mb']:.0f} MB), "
@@ -133,8 +121,11 @@ def main():
                 file=log,
                 flush=True,
             )
+    record = {"runs": rows, "loop_kernels": args.loop_kernels, "cpu_model": hz.cpu_model(), "nproc": os.cpu_count()}
+    if args.record is not None:
+        print(f"record: {hz.write_record('gradient', record, args.record)}", file=log)
     if args.json:
-        print(json.dumps({"runs": rows, "loop_kernels": args.loop_kernels}, indent=1))
+        print(json.dumps(record, indent=1))
 
 
 if __name__ == "__main__":

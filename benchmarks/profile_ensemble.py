@@ -1,17 +1,17 @@
 """Where a fused ensemble's time goes, kernel by kernel, from a ``jax.profiler`` trace.
 
-``profile_fused.py`` times the pieces of one step in isolation; this traces the whole streaming
-statistics of the throughput case as ``wecjax run`` and ``throughput.py`` run it (Hs = 4.25 m,
-Tp = 9.5 s, ``--realizations`` x ``--duration`` s, statistics from ``--t-start``, the fused
-Kvaerno4 of ``wecjax.study.fused_solver`` at ``--tol``, loop kernels, one process). Run it
-pinned to one CPU (``taskset -c 1``) for the one-thread picture of a pool worker. After a
-compile and one untimed call, ``--calls`` calls are traced; the script prints the wall per
-call and the XLA kernels (thunks) that took the most time per call, with how often each ran.
-A loop compiled as one kernel (``batched.request_loop_kernels``) shows as one entry: the fused
-solver's inner loop of ``steps_per_write`` step attempts is the ``call.*`` run once per group
-of steps; the outer ``while.*`` entry contains it.
+The question: what does a study spend its time on? This traces the streaming wear statistics of
+the throughput case as ``wecjax run`` runs them (Hs = 4.25 m, Tp = 9.5 s, ``--realizations`` x
+``--duration`` s, statistics from ``--t-start``, the fused solver of
+``wecjax run`` at ``--tol``, loop kernels, one process). Run it pinned to one CPU
+(``taskset -c 1``) for the one-thread picture of a pool worker. After a compile and one untimed
+call, ``--calls`` calls are traced; the script prints the wall per call and the XLA kernels that
+took the most time per call, with how often each ran. A loop compiled as one kernel shows as
+one entry: the fused solver's inner loop of ``steps_per_write`` step attempts is the ``call.*``
+run once per group of steps; the outer ``while.*`` entry contains it.
 
-    taskset -c 1 python benchmarks/profile_ensemble.py [--realizations 8] [--duration 300] [--tol 1e-4] [--top 25] [--json]
+    taskset -c 1 python benchmarks/profile_ensemble.py --json --tol 2e-4      # the headline
+    python benchmarks/profile_ensemble.py --realizations 2 --duration 50 --t-start 10 --calls 1 --top 5   # a quick look
 """
 
 from __future__ import annotations
@@ -24,12 +24,8 @@ import json
 import sys
 import tempfile
 import time
-from pathlib import Path
 
-from wecjax import batched
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _harness as hz  # noqa: E402
+import _harness as hz  # benchmarks/ is sys.path[0]
 
 
 def main():
@@ -41,8 +37,9 @@ def main():
     p.add_argument("--calls", type=int, default=2)
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--json", action="store_true")
+    hz.add_record_option(p, "profile_ensemble")
     args = p.parse_args()
-    if not batched.request_loop_kernels():
+    if not hz.request_loop_kernels():
         sys.exit("request_loop_kernels needs a process whose JAX backend has not started")
     import jax
 
@@ -51,13 +48,12 @@ def main():
 
     import wecjax
     from wecjax import montecarlo as mc
-    from wecjax.study import fused_solver
 
     params = wecjax.reference_config()
     sea = wecjax.SeaState(4.25, 9.5)
     levels = mc.default_levels(params, 0.05)
     keys = jax.random.split(jax.random.PRNGKey(0), args.realizations)
-    solver = fused_solver("compressible", args.tol)
+    solver = hz.run_solver(args.tol)
     settings = hz.stream_settings(args.duration, args.t_start, rtol=args.tol, atol=args.tol)
     fn = jax.jit(lambda prm, k: mc.ensemble_statistics(prm, sea, k, levels, settings=settings, solver=solver))
     t = time.perf_counter()
@@ -88,10 +84,18 @@ def main():
     rows = [{"kernel": k, "ms_per_call": v / 1e3 / args.calls, "runs_per_call": count[k] / args.calls} for k, v in total.most_common(args.top)]
     for r in rows:
         print(f"{r['ms_per_call']:9.2f} ms {r['runs_per_call']:7.0f} x  {r['kernel'][:100]}", file=out)
+    record = {
+        "settings": vars(args),
+        "first_call_s": first,
+        "wall_s": wall,
+        "mean_steps": float(np.mean(sums.num_steps)),
+        "kernels": rows,
+        "cpu_model": hz.cpu_model(),
+    }
+    if args.record is not None:
+        print(f"record: {hz.write_record('profile_ensemble', record, args.record)}", file=out)
     if args.json:
-        print(
-            json.dumps({"settings": vars(args), "first_call_s": first, "wall_s": wall, "mean_steps": float(np.mean(sums.num_steps)), "kernels": rows}, indent=1)
-        )
+        print(json.dumps(record, indent=1))
 
 
 if __name__ == "__main__":

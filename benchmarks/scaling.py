@@ -1,28 +1,26 @@
-"""All cores, then many machines: the study in one process, on Dask workers, and with JAX sharding.
+"""All cores, then many machines: the study in one process, on JAX devices, and on Dask workers.
+
+The question: how much faster does a study run on all of this machine's cores, by each of the
+ways ``wecjax run`` offers, and does the answer depend on how it was spread?
 
 Runs the compressible Monte Carlo study (``wecjax.study.run_study``, reference machine,
 Hs = 4.25 m) of ``--realizations`` x ``--duration`` s in batches of ``--batch``, each
-configuration in a fresh subprocess and a fresh output folder:
+configuration in a fresh process and a fresh output folder, compile included:
 
-* ``in-process``: one process, one JAX device, batches one after another (XLA's CPU code may
-  use several threads for one batch);
-* ``devices-D``: one process with D JAX CPU devices (``jax_num_cpu_devices``; ``wecjax run
-  --devices D``), the fused solver running D batches at once, one per device
-  (``montecarlo.sharded_ensemble_statistics``, a ``jax.shard_map``);
-* ``dask-N``: a Dask ``LocalCluster`` of N single-threaded worker processes, each pinned to its
-  own CPU, one task per batch (``wecjax run --workers N``, ``wecjax.cluster.local_client``; on a
-  cluster, ``--scheduler ADDRESS``); with ``--unpinned``, also ``dask-N-unpinned``, the same
-  without pinning (``wecjax run --workers N --no-pin``).
+* ``in-process``: one process, one JAX device, batches one after another;
+* ``devices-D``: one process with D JAX CPU devices (``wecjax run --devices D``, the default: one
+  per core), D batches at once, one per device (``montecarlo.sharded_ensemble_statistics``);
+* ``dask-N``: a Dask ``LocalCluster`` of N single-threaded workers, each pinned to its own CPU,
+  one task per batch (``wecjax run --workers N``; on a cluster, ``--scheduler ADDRESS``); with
+  ``--unpinned`` also ``dask-N-unpinned`` (``--no-pin``).
 
-Reports the wall time (compile included: each worker compiles once), the speed-up over the
-in-process run and over one Dask worker, and whether the Dask runs with 1 and N workers gave
-bit-identical batches, and how far the D-device batches are from the one-device ones.
+Reports each wall time, the speed-up over the in-process run and over one Dask worker, whether
+the Dask runs with the first and last worker counts gave bit-identical batches, and how far the
+D-device batches are from the one-device ones. ``--loop-kernels`` asks for loop kernels in every
+configuration first, as ``wecjax run`` does.
 
-With ``--loop-kernels`` every configuration first asks for loop kernels, as ``wecjax run`` does
-(``wecjax.batched.request_loop_kernels``; the study's fused solves use ``steps_per_write=32``
-either way).
-
-    python benchmarks/scaling.py [--realizations 16 --batch 4 --duration 300 --workers 1 2 --devices 2] [--unpinned] [--loop-kernels] [--json]
+    python benchmarks/scaling.py --json --realizations 32 --batch 16 --duration 1500 --workers 1 2 --devices 2 --loop-kernels   # the headline
+    python benchmarks/scaling.py --realizations 2 --batch 1 --duration 50 --workers 1 --devices 1   # a quick look
 """
 
 from __future__ import annotations
@@ -34,14 +32,13 @@ import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _harness import run_child  # noqa: E402
+import _harness as hz  # benchmarks/ is sys.path[0]; the children get it on PYTHONPATH (run_child)
 
 STUDY = r"""
 import json, sys, time
 if sys.argv[8] == "loop-kernels":
-    from wecjax.batched import request_loop_kernels
-    request_loop_kernels()  # as wecjax run does, before JAX starts; LocalCluster workers inherit it
+    import _harness as hz
+    hz.request_loop_kernels()  # as wecjax run does, before JAX starts; LocalCluster workers inherit it
 import jax
 n, batch, duration, workers, devices, out, pin = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), sys.argv[6], sys.argv[7] == "pin"
 jax.config.update("jax_num_cpu_devices", devices)
@@ -78,22 +75,21 @@ def main():
     p.add_argument("--realizations", type=int, default=16)
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--duration", type=float, default=300.0)
-    p.add_argument("--workers", type=int, nargs="+", default=[1, os.cpu_count() or 1])
+    p.add_argument("--workers", type=int, nargs="*", default=[1, os.cpu_count() or 1], help="Dask worker counts (none: no Dask runs)")
     p.add_argument("--devices", type=int, nargs="+", default=[os.cpu_count() or 1], help="in-process device counts besides 1")
     p.add_argument("--unpinned", action="store_true", help="also run each Dask configuration with unpinned workers")
-    p.add_argument(
-        "--loop-kernels", action="store_true", help="every configuration asks for loop kernels first (wecjax.batched.request_loop_kernels), as wecjax run does"
-    )
+    p.add_argument("--loop-kernels", action="store_true", help="every configuration asks for loop kernels first as wecjax run does")
     p.add_argument("--json", action="store_true")
+    hz.add_record_option(p, "scaling")
     args = p.parse_args()
     lk = "loop-kernels" if args.loop_kernels else "-"
     log = sys.stderr if args.json else sys.stdout
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
-        rows["in-process"] = run_child(STUDY, [args.realizations, args.batch, args.duration, 0, 1, f"{tmp}/inproc", "-", lk])
+        rows["in-process"] = hz.run_child(STUDY, [args.realizations, args.batch, args.duration, 0, 1, f"{tmp}/inproc", "-", lk])
         print(f"in-process, 1 device: {rows['in-process']['wall_s']:.1f} s", file=log, flush=True)
         for d in (d for d in args.devices if d > 1):
-            rows[f"devices-{d}"] = run_child(STUDY, [args.realizations, args.batch, args.duration, 0, d, f"{tmp}/dev{d}", "-", lk])
+            rows[f"devices-{d}"] = hz.run_child(STUDY, [args.realizations, args.batch, args.duration, 0, d, f"{tmp}/dev{d}", "-", lk])
             rows[f"devices-{d}"]["max_relative_difference_to_one_device"] = _difference(Path(tmp) / "inproc", Path(tmp) / f"dev{d}")
             print(
                 f"in-process, {d} devices: {rows[f'devices-{d}']['wall_s']:.1f} s; batches differ from the 1-device ones by "
@@ -104,7 +100,7 @@ def main():
         for w in args.workers:
             for suffix in ("", "-unpinned") if args.unpinned else ("",):
                 key = f"dask-{w}{suffix}"
-                rows[key] = run_child(STUDY, [args.realizations, args.batch, args.duration, w, 1, f"{tmp}/{key}", "-" if suffix else "pin", lk])
+                rows[key] = hz.run_child(STUDY, [args.realizations, args.batch, args.duration, w, 1, f"{tmp}/{key}", "-" if suffix else "pin", lk])
                 print(f"dask, {w} workers{', unpinned' if suffix else ', pinned'}: {rows[key]['wall_s']:.1f} s", file=log, flush=True)
         import numpy as np
 
@@ -117,7 +113,7 @@ def main():
                     identical &= all(np.array_equal(x[k], y[k]) for k in x.files)
             print(f"dask {args.workers[0]} vs {args.workers[-1]} workers (pinned): batches bit-identical: {identical}", file=log)
     base = rows["in-process"]["wall_s"]
-    one = rows.get(f"dask-{args.workers[0]}", {}).get("wall_s")
+    one = rows.get(f"dask-{args.workers[0]}", {}).get("wall_s") if args.workers else None
     for k, r in rows.items():
         r["speedup_vs_in_process"] = base / r["wall_s"]
         if one and k.startswith("dask") and not k.endswith("unpinned"):
@@ -127,21 +123,20 @@ def main():
             + (f", x{r['speedup_vs_one_worker']:.2f} vs 1 worker" if "speedup_vs_one_worker" in r else ""),
             file=log,
         )
+    record = {
+        "runs": rows,
+        "identical_across_worker_counts": identical,
+        "realizations": args.realizations,
+        "batch": args.batch,
+        "duration_s": args.duration,
+        "nproc": os.cpu_count(),
+        "cpu_model": hz.cpu_model(),
+        "loop_kernels": args.loop_kernels,
+    }
+    if args.record is not None:
+        print(f"record: {hz.write_record('scaling', record, args.record)}", file=log)
     if args.json:
-        print(
-            json.dumps(
-                {
-                    "runs": rows,
-                    "identical_across_worker_counts": identical,
-                    "realizations": args.realizations,
-                    "batch": args.batch,
-                    "duration_s": args.duration,
-                    "nproc": os.cpu_count(),
-                    "loop_kernels": args.loop_kernels,
-                },
-                indent=1,
-            )
-        )
+        print(json.dumps(record, indent=1))
 
 
 if __name__ == "__main__":

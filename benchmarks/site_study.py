@@ -1,12 +1,14 @@
 """How long a site study takes, and what dominates it: the PacWave file's 32 sea states.
 
-Runs ``wecjax.site.run_site`` on ``tests/data/site/pacwave_cluster_32.csv`` (MHKiT's 32
-PacWave clusters) with the compressible model, 8 realizations x 1500 s per sea state (the
-issue's target: under 10 minutes on 2 cores), in a fresh folder, and prints the wall time, the
-first sea state's (which includes the one compile) against the median of the rest, and the
-sums' share of the wall. The compilation cache is off, so the compile is measured too.
+The question: how long does ``wecjax site`` take for a real site on this machine? Runs
+``wecjax.site.run_site`` on ``tests/data/site/pacwave_cluster_32.csv`` (MHKiT's 32 PacWave
+clusters, or the first ``--sea-states`` of them) with the compressible model,
+``--realizations`` x ``--duration`` s per sea state, in a fresh folder, and prints the wall
+time, the first sea state's (which holds the one compile) against the median of the rest, and
+the solves' share of the wall. The compilation cache is off, so the compile is measured too.
 
-    python benchmarks/site_study.py [--realizations 8] [--duration 1500] [--json] [--record PATH]
+    python benchmarks/site_study.py --json                 # the headline: 32 sea states x 8 x 1500 s
+    python benchmarks/site_study.py --sea-states 2 --realizations 1 --duration 50   # a quick look
 """
 
 from __future__ import annotations
@@ -20,9 +22,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from wecjax.batched import request_loop_kernels
+import _harness as hz  # benchmarks/ is sys.path[0]
 
-request_loop_kernels()  # as `wecjax site` does
+hz.request_loop_kernels()  # as `wecjax site` does
 
 import jax  # noqa: E402
 
@@ -37,14 +39,15 @@ DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "site" / "pacwav
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sea-states", type=int, default=None, help="only the first N sea states of the file")
     ap.add_argument("--realizations", type=int, default=8)
     ap.add_argument("--duration", type=float, default=1500.0)
     ap.add_argument("--t-start", type=float, default=500.0)
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--record", help="write the result as JSON to this file")
+    hz.add_record_option(ap, "site")
     args = ap.parse_args(argv)
-    states = seastates.read_sea_states(DATA)
+    states = hz.first_sea_states(seastates.read_sea_states(DATA), args.sea_states)
     settings = site.SiteSettings(realizations=args.realizations, duration=args.duration, t_start=args.t_start)
     stamps = []
 
@@ -67,6 +70,7 @@ def main(argv=None):
         "solves_share_of_wall": float(sum(seconds) / wall),
         "cores": os.cpu_count(),
         "machine": platform.processor() or platform.machine(),
+        "cpu_model": hz.cpu_model(),
         "annual_energy_mwh": summary["annual_energy_mwh"],
         "peak_annual_bore_wear": summary["peak_annual_bore_wear"],
         "n_failed": summary["n_failed"],
@@ -78,9 +82,8 @@ def main(argv=None):
         else f"{len(states)} sea states x {args.realizations} x {args.duration:.0f} s: {wall:.0f} s wall on {os.cpu_count()} cores; "
         f"first sea state (with the compile) {seconds[0]:.0f} s, the others {result['median_other_sea_state_seconds']:.0f} s each (median)"
     )
-    if args.record:
-        Path(args.record).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.record).write_text(json.dumps(result, indent=1))
+    if args.record is not None:
+        print(f"record: {hz.write_record('site', result, args.record)}")
 
 
 if __name__ == "__main__":

@@ -1,44 +1,48 @@
 """Throughput at matched accuracy: wecjax against scipy solve_ivp and CasADi/SUNDIALS CVODES.
 
-The case of issue 5: the compressible reference machine (``wecjax.reference_config()``),
-Hs = 4.25 m, Tp = 9.5 s, 1500 s realizations, wear statistics from 500 s, bore levels every
-0.05 m inside the end stops. All solvers integrate the same equations on the same scaled
-states under the same excitation table (``_harness.py``):
+The question: how many realization-seconds of the wear study does each solver simulate per
+wall-second on this machine's cores, when each is run at the loosest tolerance that gives the
+same accuracy?
 
-* **wecjax**: ``montecarlo.ensemble_statistics`` (50 s chunks) with the fused ensemble
-  integrator ``wecjax.batched.FusedSolver`` (Kvaerno3, fixed simplified-Newton iterations,
-  diffrax's PID controller), and, as the baseline in the same run, with diffrax's Kvaerno3
-  (jit + vmap of per-realization solves). The ensemble figure runs one process per core,
-  each with its share of the ensemble as one jitted call.
-* **scipy** ``solve_ivp`` Radau, BDF, LSODA on a pure-numpy right-hand side
-  (``_numpy_model.py``), one process per core (a ``multiprocessing`` pool, as a user with a
-  process pool would run it).
-* **Pinning.** Every pool worker (all methods) is pinned to its own CPU unless ``--no-pin``.
-  For wecjax this matters: an unpinned JAX process spreads its tiny XLA kernels over the
-  machine's threads, and the 2-process ensemble ran 1.48x faster pinned
-  (``ensemble_ab.py``); scipy and CVODES workers are single-threaded anyway.
-* **Loop kernels.** As ``wecjax run`` does, XLA is asked to compile the fused solver's inner
-  loops as one kernel each (``wecjax.batched.request_loop_kernels``, ``loop_kernels.py``)
-  unless ``--no-loop-kernels``.
-* **CasADi + CVODES** (``_casadi_model.py``): the right-hand side as a CasADi expression,
-  the excitation as a CasADi B-spline interpolant, the exact Jacobian by CasADi's AD, the
-  Newton convergence coefficient tightened to 1e-3 (with the default 0.1 it fails on some
-  realizations: ``cvodes_options.py``); one process per core as well.
+The case: the compressible reference machine (``wecjax.reference_config()``), Hs = 4.25 m,
+Tp = 9.5 s, 1500 s realizations, wear statistics from 500 s, bore levels every 0.05 m. Every
+solver integrates the same equations on the same scaled states from the same initial state
+under the same excitation table (``_harness.py``):
 
-Accuracy: every run's bore wear-rate profile and ring wear are compared with a
-tight-tolerance reference (wecjax, Kvaerno3, rtol = atol = 1e-9; cross-checked against
-CVODES at 1e-10) on the ``--check-realizations`` realizations; the error is the larger of
-max|dh_b| / max h_b and |d h_ring| / h_ring. For each method the tolerances
-``--tolerances`` are tried from loose to tight and the first whose error is below
-``--target`` is the matched one; each rung also records (and prints) every check realization's
-error, since one flipped level crossing moves one realization by about 1 % (benchmarks/README.md,
-"What the flip is"). Throughput is realization-seconds simulated per wall-second
-(compile and integrator build reported apart); the wecjax figure is re-measured at its
-matched tolerance on the full ``--realizations`` ensemble. (Kvaerno4 and Kvaerno5 exhaust
-their step budget at 1e-9 on this problem, so the reference uses Kvaerno3.)
+* **wecjax**: ``montecarlo.ensemble_statistics`` (50 s chunks) with the fused ensemble solver as
+  ``wecjax run`` builds it (``_harness.run_solver``), and, as the baseline in the same run,
+  diffrax's Kvaerno3 under ``vmap`` (``--wecjax-solvers``). Its throughput is measured on the
+  ``--realizations`` ensemble, one process per core, each with its share as one jitted call.
+* **scipy** ``solve_ivp`` (``--methods``: LSODA, BDF, Radau) on a numpy port of the right-hand
+  side (``_numpy_model.py``), one process per core.
+* **CasADi + CVODES** (``_casadi_model.py``, needs ``pip install -e '.[bench]'``): the
+  right-hand side as a CasADi expression, its exact Jacobian by CasADi's AD, the Newton
+  convergence coefficient tightened to 1e-3 (with CasADi's 0.1 CVODES fails at valve openings);
+  one process per core.
 
-    python benchmarks/throughput.py --json > throughput.json   # ~20 min here
-    python benchmarks/throughput.py --duration 300 --t-start 100 --realizations 8   # quick look
+Every pool worker of every method is pinned to its own CPU (``--no-pin``: not), and XLA is asked
+to compile the fused solver's inner loops whole, as ``wecjax run`` does (``--no-loop-kernels``).
+
+**Matched accuracy.** Each method runs the same ladder of tolerances (``--tolerances``, by
+default 1, 2 and 5 per decade from 1e-3 to 1e-8) from loose to tight on the same
+``--check-realizations`` keys; the first rung whose error is at most ``--target`` (1 %) is its
+matched one, and its throughput is the method's figure. The error (``--criterion``):
+
+* ``statistical`` (default): the error of the ensemble-mean bore wear-rate profile and ring wear
+  over the check realizations (16 by default) against the reference ensemble's, the fused
+  Kvaerno4 at 1e-8 on the same keys (cross-checked by CVODES at 1e-10 when CasADi is there);
+* ``pathwise``: the largest error of any one check realization's profile or ring wear (4 by
+  default) against diffrax's Kvaerno3 at 1e-9. Near 1 % one level crossing that flips decides
+  whether a rung passes.
+
+Every rung records both errors and each realization's. Compile and integrator build times are
+reported apart. ``--json`` prints the record (``speedup_vs_best_scipy``, ``best_scipy_method``,
+``speedup_vs_compiled``, ``wear_profile_error``, ``n_realizations``, ...); ``--record`` also
+writes it under ``benchmarks/records/throughput/``.
+
+    python benchmarks/throughput.py --json --methods LSODA,BDF          # the headline
+    python benchmarks/throughput.py --json --methods LSODA --criterion pathwise
+    python benchmarks/throughput.py --duration 100 --t-start 50 --realizations 4 --check-realizations 2 --methods LSODA   # a quick look
 """
 
 from __future__ import annotations
@@ -48,8 +52,6 @@ import json
 import os
 import platform
 import sys
-from pathlib import Path
-
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -59,12 +61,18 @@ import equinox as eqx  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _harness as hz  # noqa: E402
+import _harness as hz  # noqa: E402  (benchmarks/ is sys.path[0])
 
 import wecjax  # noqa: E402
-from wecjax import batched  # noqa: E402
 from wecjax import montecarlo as mc  # noqa: E402
+
+
+LADDER = [1e-3, 5e-4, 2e-4, 1e-4, 5e-5, 2e-5, 1e-5, 5e-6, 2e-6, 1e-6, 5e-7, 2e-7, 1e-7, 5e-8, 2e-8, 1e-8]  # 1, 2 and 5 per decade
+CRITERIA = {
+    # criterion: (check realizations, reference solver, reference tolerance, reference cache)
+    "statistical": (16, "fused", 1e-8, "results/benchmarks/reference_statistical.npz"),
+    "pathwise": (4, "Kvaerno3", 1e-9, "results/benchmarks/reference.npz"),
+}
 
 
 def parse_args(argv=None):
@@ -76,29 +84,40 @@ def parse_args(argv=None):
     p.add_argument("--realizations", type=int, default=64, help="wecjax ensemble size for the throughput figure")
     p.add_argument(
         "--wecjax-solvers",
-        default="fused,Kvaerno3",
-        help="wecjax solvers, comma-separated; the first is the headline ('fused' = wecjax.batched.FusedSolver, "
-        "'fused-rodas3', or a diffrax / wecjax.solvers name)",
+        default="fused",
+        help="wecjax solvers, comma-separated; the first is the headline (names of _harness.make_solver: 'fused' is wecjax run's; "
+        "'fused,Kvaerno3' adds the vmapped diffrax baseline)",
     )
-    p.add_argument("--check-realizations", type=int, default=2, help="realizations for the accuracy check and the foreign solvers")
-    p.add_argument("--processes", type=int, default=os.cpu_count(), help="scipy/CasADi pool size (default: all cores)")
-    p.add_argument("--target", type=float, default=0.01, help="matched accuracy: wear-profile error at most this")
-    p.add_argument("--tolerances", type=float, nargs="+", default=[1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8])
+    p.add_argument("--criterion", choices=tuple(CRITERIA), default="statistical", help="how a rung's error is measured (see above)")
+    p.add_argument(
+        "--check-realizations", type=int, default=None, help="realizations of the accuracy check, run by every solver (default: 16 statistical, 4 pathwise)"
+    )
+    p.add_argument("--processes", type=int, default=os.cpu_count(), help="pool size of every method (default: all cores)")
+    p.add_argument("--target", type=float, default=0.01, help="matched accuracy: error at most this")
+    p.add_argument("--tolerances", type=float, nargs="+", default=LADDER, help="the ladder, loose to tight, the same for every method")
     p.add_argument("--methods", default="LSODA,BDF,Radau", help="scipy methods, comma-separated ('' for none)")
     p.add_argument("--no-casadi", action="store_true")
     p.add_argument("--no-pin", action="store_true", help="do not pin each pool worker (all methods) to its own CPU")
-    p.add_argument("--no-loop-kernels", action="store_true", help="leave XLA's small-while-loop threshold at its default (wecjax.batched.request_loop_kernels)")
+    p.add_argument("--no-loop-kernels", action="store_true", help="do not ask for XLA's whole-loop kernels (as wecjax run does)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--reference-cache", default="results/benchmarks/reference.npz", help="where the tight reference is kept for reuse")
+    p.add_argument("--reference-cache", default=None, help="where the reference is kept for reuse (default: one file per criterion under results/benchmarks/)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout, the log on stderr")
-    return p.parse_args(argv)
+    hz.add_record_option(p, "throughput")
+    args = p.parse_args(argv)
+    n_check, ref_solver, ref_tol, ref_cache = CRITERIA[args.criterion]
+    args.check_realizations = args.check_realizations or n_check
+    args.reference_solver, args.reference_tol = ref_solver, ref_tol
+    args.reference_cache = args.reference_cache or ref_cache
+    if args.check_realizations < 1 or args.realizations < 1 or args.processes < 1:
+        p.error("--realizations, --check-realizations and --processes must be at least 1")
+    return args
 
 
 def main(argv=None):
     args = parse_args(argv)
     out = sys.stderr if args.json else sys.stdout
     pin = not args.no_pin
-    if not args.no_loop_kernels and not batched.request_loop_kernels():  # as wecjax run does; the pools inherit it
+    if not args.no_loop_kernels and not hz.request_loop_kernels():  # as wecjax run does; the pools inherit it
         sys.exit("request_loop_kernels needs a process whose JAX backend has not started")
 
     def log(*a):
@@ -130,43 +149,57 @@ def main(argv=None):
     levels = mc.default_levels(params, 0.05)
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.realizations)
     check = jax.random.split(jax.random.PRNGKey(args.seed), args.check_realizations)  # the same as work_precision.py's
-    log(f"Hs {args.hs} m, Tp {args.tp} s, {T:g} s per realization (statistics from {t0s:g} s); target wear-profile error {args.target:g}")
+    log(
+        f"Hs {args.hs} m, Tp {args.tp} s, {T:g} s per realization (statistics from {t0s:g} s); matched: {args.criterion} error at most "
+        f"{args.target:g} on {args.check_realizations} check realizations"
+    )
+    if args.criterion == "statistical" and args.check_realizations < 16:
+        log(f"  note: {args.check_realizations} check realizations; the headline's statistical criterion takes at least 16")
+    error_of = hz.ensemble_error if args.criterion == "statistical" else hz.errors
 
     # Tight reference.
-    ref = hz.reference(params, sea, check, levels, T, t0s, cache=args.reference_cache)
-    log(
-        f"reference (wecjax Kvaerno3, 1e-9{', cached' if ref['cached'] else ''}): {ref['wall_s']:.1f} s, {ref['steps']:.0f} steps per realization, failed {ref['failed']}"
+    ref = hz.reference(
+        params, sea, check, levels, T, t0s, cache=args.reference_cache, solver=args.reference_solver, tol=args.reference_tol, processes=args.processes, pin=pin
     )
+    log(
+        f"reference (wecjax {args.reference_solver} at {args.reference_tol:g}{', cached' if ref['cached'] else ''}): {ref['wall_s']:.1f} s, "
+        f"{ref['steps']:.0f} steps per realization, failed {ref['failed']}"
+    )
+    if ref["failed"]:
+        sys.exit("the reference failed on some realizations")
     excs = [wecjax.sea_excitation(k, sea, params.body, T) for k in check]
     jobs = hz.foreign_inputs(params, excs, T, t0s, levels)
     ports = hz.check_ports(params, excs[0], jobs[0])
     log(
         f"port check at 50 random states, max relative rhs difference from wecjax: numpy {ports['numpy']:.1e}, "
-        f"CasADi {ports['casadi']:.1e}; initial state {ports['y0']:.1e}"
+        f"CasADi {'(not installed)' if ports['casadi'] is None else format(ports['casadi'], '.1e')}; initial state {ports['y0']:.1e}"
     )
     rows = []
     cross = None
     if not args.no_casadi:
         res, _ = hz.run_pool(hz.casadi_job, [dict(j, rtol=1e-10, atol=1e-10) for j in jobs], args.processes, pin=pin)
         if all(r["ok"] for r in res):
-            cross = hz.errors([r["bore"] for r in res], [r["ring"] for r in res], ref)
-            log(f"reference cross-check: CVODES at 1e-10 differs from it by {cross:.2e} (wear-profile error)")
+            cross = error_of([r["bore"] for r in res], [r["ring"] for r in res], ref)
+            log(f"reference cross-check: CVODES at 1e-10 differs from it by {cross:.2e} ({args.criterion} error)")
 
     def ladder(name, run):
         best = None
         for tol in args.tolerances:
             r = run(tol)
             row = {"method": name, "tol": tol, **{k: v for k, v in r.items() if k not in ("bore", "ring")}}
-            # each check realization's error: one realization's flipped crossing (~1 %) reads apart from a
-            # systematic error of the method
-            per = hz.realization_errors(r["bore"], r["ring"], ref) if r.get("ok", True) and "bore" in r else None
+            # both errors, and each check realization's: one realization's flipped crossing (~1 %) reads
+            # apart from a systematic error of the method
+            done = r.get("ok", True) and "bore" in r
+            per = hz.realization_errors(r["bore"], r["ring"], ref) if done else None
             row["errors_per_realization"] = per
-            row["error"] = float("inf") if per is None else max(per)
+            row["error_pathwise"] = float("inf") if per is None else max(per)
+            row["error_statistical"] = hz.ensemble_error(r["bore"], r["ring"], ref) if done else float("inf")
+            row["error"] = row[f"error_{args.criterion}"]
             row["throughput"] = len(check) * T / r["wall_s"]
             rows.append(row)
-            each = "" if per is None else " (" + ", ".join(f"{e:.1e}" for e in per) + ")"
             log(
-                f"  {name:8s} tol {tol:7.0e}: error {row['error']:.2e}{each}, {row['throughput']:8.1f} realization-s per wall-s"
+                f"  {name:8s} tol {tol:7.0e}: {args.criterion} error {row['error']:.2e} (statistical {row['error_statistical']:.1e}, "
+                f"pathwise {row['error_pathwise']:.1e}), {row['throughput']:8.1f} realization-s per wall-s"
                 + ("" if r.get("ok", True) else f" (failed: {r.get('message', '')})")
             )
             if row["error"] <= args.target:
@@ -237,9 +270,14 @@ def main(argv=None):
         "tp": args.tp,
         "processes": args.processes,
         "pinned": pin,
-        "loop_kernels": batched.loop_kernels_active(),
+        "loop_kernels": hz.loop_kernels_active(),
+        "criterion": args.criterion,
+        "check_realizations": args.check_realizations,
+        "reference": {"solver": args.reference_solver, "tol": args.reference_tol, "wall_s": ref["wall_s"], "steps": ref["steps"]},
         "target_error": args.target,
         "wear_profile_error": w["error"] if w else None,
+        "wear_profile_error_statistical": w["error_statistical"] if w else None,
+        "wear_profile_error_pathwise": w["error_pathwise"] if w else None,
         "wecjax_tolerance": w["tol"] if w else None,
         "wecjax_throughput": ours,
         "wecjax_compile_s": full["compile_s"] if full else None,
@@ -256,7 +294,7 @@ def main(argv=None):
         "ladder": rows,
         "machine": info,
     }
-    log("matched accuracy (error <= target), realization-s per wall-s on " + f"{args.processes} processes / cores:")
+    log(f"matched accuracy ({args.criterion} error <= {args.target:g}), realization-s per wall-s on {args.processes} processes / cores:")
     for k, v in matched.items():
         log(f"  {k:8s}: " + ("not reached" if v is None else f"tol {v['tol']:g}, error {v['error']:.2e}, {v['throughput']:.1f}"))
     for k, v in fulls.items():
@@ -265,6 +303,8 @@ def main(argv=None):
         log(f"wecjax / best scipy ({scipy_best}): {record['speedup_vs_best_scipy']:.2f}x")
     if record["speedup_vs_compiled"] is not None:
         log(f"wecjax / CVODES: {record['speedup_vs_compiled']:.2f}x")
+    if args.record is not None:
+        log(f"record: {hz.write_record('throughput', record, args.record)}")
     if args.json:
         print(json.dumps(record, indent=1, default=float))
 
