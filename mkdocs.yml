@@ -5,7 +5,7 @@ strict: true
 exclude_docs: |
   _griffe/
 validation:
-  anchors: warn
+  anchors: warn  # a link to a missing heading fails the strict build too
   unrecognized_links: warn
 
 theme:
@@ -52,9 +52,12 @@ plugins:
           paths: [.]
           options:
             extensions:
+              # The docstrings' Sphinx roles (:func:`x`) as optional cross-references.
               - docs/_griffe/sphinx_roles.py:SphinxRoles
             docstring_style: google
             docstring_options:
+              # The docstrings document related parameters together ("rtol, atol: ...") and give
+              # units, not types, in their descriptions: neither is a mistake here.
               warn_unknown_params: false
               warn_missing_types: false
             show_source: false
