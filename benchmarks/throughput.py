@@ -100,13 +100,16 @@ def parse_args(argv=None):
     p.add_argument("--no-pin", action="store_true", help="do not pin each pool worker (all methods) to its own CPU")
     p.add_argument("--no-loop-kernels", action="store_true", help="do not ask for XLA's whole-loop kernels (as wecjax run does)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--reference-solver", default=None, help="the reference's solver (default: fused statistical, Kvaerno3 pathwise)")
+    p.add_argument("--reference-tol", type=float, default=None, help="the reference's tolerance (default: 1e-8 statistical, 1e-9 pathwise)")
     p.add_argument("--reference-cache", default=None, help="where the reference is kept for reuse (default: one file per criterion under results/benchmarks/)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout, the log on stderr")
     hz.add_record_option(p, "throughput")
     args = p.parse_args(argv)
     n_check, ref_solver, ref_tol, ref_cache = CRITERIA[args.criterion]
     args.check_realizations = args.check_realizations or n_check
-    args.reference_solver, args.reference_tol = ref_solver, ref_tol
+    args.reference_solver = args.reference_solver or ref_solver
+    args.reference_tol = args.reference_tol or ref_tol
     args.reference_cache = args.reference_cache or ref_cache
     if args.check_realizations < 1 or args.realizations < 1 or args.processes < 1:
         p.error("--realizations, --check-realizations and --processes must be at least 1")
