@@ -93,6 +93,7 @@ nav:
       - Reproduction of the paper: reproduction.md
       - Design optimisation: optimisation.md
       - Lifetime wear at a site: site.md
+  - Performance: performance.md
   - Decisions: decisions.md
   - API reference:
       - reference/index.md
