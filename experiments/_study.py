@@ -6,6 +6,7 @@ import numpy as np
 import wecjax
 from wecjax import montecarlo as mc
 from wecjax import spectra
+from wecjax.fused import presets
 
 
 def ensemble(params, hs, *, realizations=4, seed=0, model=None, duration=1500.0, t_start=500.0, levels=None, soft_width=None, tp=9.5, fused=False):
@@ -17,9 +18,7 @@ def ensemble(params, hs, *, realizations=4, seed=0, model=None, duration=1500.0,
     keys = jax.random.split(jax.random.PRNGKey(seed), realizations)
     solver = None
     if fused:
-        from wecjax import study
-
-        solver = study.fused_solver("incompressible" if isinstance(model, wecjax.Incompressible) else "compressible", settings.rtol)
+        solver = presets.for_model("incompressible" if isinstance(model, wecjax.Incompressible) else "compressible", settings.rtol)
     sums = mc.ensemble_statistics(params, wecjax.SeaState(hs=hs, tp=tp), keys, levels, model=model, settings=settings, solver=solver)
     out = mc.monte_carlo(jax.device_get(sums), levels)
     out["psd_omega"] = np.asarray(spectra.psd_frequencies(settings.samples_per_chunk, settings.sample_dt))

@@ -58,7 +58,7 @@ def main():
     outdir(args.out)
     cases = {
         "Hs = 4.25 m (Fig. 7)": (wecjax.reference_config(), 4.25),
-        "Hs = 1.5 m (Fig. 17)": (wecjax.reference_config(hp__initial_pressure=7.5e6), 1.5),
+        "Hs = 1.5 m (Fig. 17)": (wecjax.reference_config(overrides={"hp.initial_pressure": 7.5e6}), 1.5),
     }
     for label, (params, hs) in cases.items():
         res = run_case(params, hs, args.realizations, args.t1, args.seed)

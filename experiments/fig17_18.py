@@ -33,7 +33,7 @@ def main():
             # At Hs = 1.5 m the reference's HP pressure settles near 7.5 MPa; start the variant at
             # that scaled by A_p,ref / A_p, with the pre-charge below it.
             ratio = 2.0 * length * float(reference_config().cylinder.piston_area) / volume
-            params = cylinder_variant(length, volume, keep="force", hp__initial_pressure=7.5e6 * ratio, hp__precharge_pressure=5e6 * ratio)
+            params = cylinder_variant(length, volume, keep="force", overrides={"hp.initial_pressure": 7.5e6 * ratio, "hp.precharge_pressure": 5e6 * ratio})
             r = ensemble(params, 1.5, realizations=args.realizations, duration=args.duration, t_start=args.duration / 3)
             rows[kind].append(
                 (value, r["velocity_zero_crossing_rate"], r["velocity_zero_crossing_rate_ci"], r["mean_cylinder_pressure"], r["mean_power"], r["n_failed"])

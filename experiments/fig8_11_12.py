@@ -39,15 +39,15 @@ def main():
     for ax, length in zip(axes, (2.5, 1.5, 4.0)):
         overrides = {}
         if args.generator_damping is not None:
-            overrides = {"motor__generator_damping": args.generator_damping * length / 2.5}  # keep="pressure": R_g by A_p,ref / A_p
+            overrides = {"motor.generator_damping": args.generator_damping * length / 2.5}  # keep="pressure": R_g by A_p,ref / A_p
             if args.hp_pressure is not None:
-                overrides.update(hp__initial_pressure=args.hp_pressure, hp__precharge_pressure=args.hp_pressure / 3)
+                overrides.update({"hp.initial_pressure": args.hp_pressure, "hp.precharge_pressure": args.hp_pressure / 3})
         if args.preset is not None:
             from wecjax.presets import preset
 
-            overrides = {k.replace(".", "__"): v for k, v in preset(args.preset).items()}
-            overrides["motor__generator_damping"] *= length / 2.5
-        params = cylinder_variant(length, keep="pressure", **overrides)
+            overrides = dict(preset(args.preset))
+            overrides["motor.generator_damping"] *= length / 2.5
+        params = cylinder_variant(length, keep="pressure", overrides=overrides)
         r = ensemble(params, 4.25, realizations=args.realizations, duration=args.duration, t_start=args.duration / 3, fused=True)
         omega = np.asarray(r["psd_omega"])
         body = params.body

@@ -35,7 +35,7 @@ import sys
 import time
 from pathlib import Path
 
-from wecjax.batched import request_loop_kernels
+from wecjax.fused import request_loop_kernels
 
 request_loop_kernels()  # before JAX starts: the fused solver's loops as one kernel each, as wecjax run
 
@@ -47,7 +47,8 @@ jax.config.update("jax_num_cpu_devices", 2)
 import numpy as np  # noqa: E402
 
 import wecjax  # noqa: E402
-from wecjax import montecarlo as mc, study  # noqa: E402
+from wecjax import montecarlo as mc  # noqa: E402
+from wecjax.fused import presets  # noqa: E402
 from wecjax.config import reference_config  # noqa: E402
 
 RECORDS = Path(__file__).resolve().parent / "records" / "hfo_study"
@@ -131,12 +132,12 @@ def run_cell(hs, tp, overrides, model, *, n, duration, t_start, rtol=1e-6, spaci
     if path.exists() and not refresh:
         return json.loads(path.read_text())
     t0 = time.perf_counter()
-    params = reference_config(**{k.replace(".", "__"): v for k, v in overrides.items()})
+    params = reference_config(overrides=overrides)
     levels = mc.default_levels(params, spacing)
     settings = mc.StreamSettings(duration=duration, t_start=t_start, rtol=rtol, atol=rtol)
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
     cls, solver_of = VARIANTS[model]
-    solver, m = study.fused_solver(solver_of, rtol), cls()
+    solver, m = presets.for_model(solver_of, rtol), cls()
     sea = wecjax.SeaState(hs=hs, tp=tp)
     if n % jax.local_device_count() == 0:
         sums = mc.sharded_ensemble_statistics(params, sea, keys, levels, model=m, settings=settings, solver=solver)

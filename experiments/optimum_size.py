@@ -63,7 +63,7 @@ def sweep(args, out):
 
 def descent(args, out):
     base = reference_config()
-    name = args.param
+    name = f"cylinder.{args.param}"  # a design parameter by its dotted path
     sea = wecjax.SeaState(args.hs, 9.5)
     settings = mc.StreamSettings(duration=args.duration, t_start=args.t_start, chunk=50.0, soft_width=0.02)
     levels = mc.default_levels(base, 0.05)

@@ -44,7 +44,7 @@ import sys
 import time
 from pathlib import Path
 
-from wecjax.batched import request_loop_kernels
+from wecjax.fused import request_loop_kernels
 
 request_loop_kernels()
 
@@ -59,8 +59,8 @@ import equinox as eqx  # noqa: E402
 import optax  # noqa: E402
 
 import wecjax  # noqa: E402
-from wecjax import montecarlo as mc, study, wear  # noqa: E402
-from wecjax.batched import FusedSolver  # noqa: E402
+from wecjax import montecarlo as mc, wear  # noqa: E402
+from wecjax.fused import presets  # noqa: E402
 from wecjax.config import reference_config  # noqa: E402
 from wecjax.pto import stiffness_table  # noqa: E402
 
@@ -101,8 +101,8 @@ class Problem:
         self.keys = jax.random.split(jax.random.PRNGKey(seed), size["n"])
         self.settings = mc.StreamSettings(duration=size["duration"], t_start=size["t_start"], soft_width=SOFT_WIDTH)
         self.sea = wecjax.SeaState(hs=SEA[0], tp=SEA[1])
-        self.reverse = FusedSolver(method="kvaerno3", low_rank_newton=False, differentiation="reverse", steps_per_write=32, max_lanes=8)
-        self.rigid = study.fused_solver("incompressible", 1e-6)
+        self.reverse = presets.OPTIMISE_REVERSE
+        self.rigid = presets.for_model("incompressible", 1e-6)
         self._grad = jax.jit(jax.value_and_grad(self._compressible, has_aux=True), static_argnums=3)
         self._rigid = jax.jit(self._incompressible)
 
@@ -127,7 +127,7 @@ class Problem:
     def machine(values: dict, state: dict):
         """The reference machine with ``values`` (may be tracers) and the HP accumulator's
         ``state`` (precharge, initial pressure [Pa]; constants)."""
-        p = reference_config(hp__precharge_pressure=state["precharge"], hp__initial_pressure=state["initial"])
+        p = reference_config(overrides={"hp.precharge_pressure": state["precharge"], "hp.initial_pressure": state["initial"]})
         for name, value in values.items():
             group, field = name.split(".")
             p = eqx.tree_at(lambda q, g=group, f=field: getattr(getattr(q, g), f), p, value)
@@ -371,12 +371,12 @@ def figures(log, name: str = "paper") -> dict:
         if hs != SEA[0]:
             pilot = hfo_study.run_cell(hs, SEA[1], machine, "incompressible", **hfo_study.PILOT, log=log)
             overrides["hp.initial_pressure"] = pilot["mean_hp_pressure"]
-        params = reference_config(**{k.replace(".", "__"): v for k, v in overrides.items()})
+        params = reference_config(overrides=overrides)
         levels = mc.default_levels(params, 0.05)
         settings = mc.StreamSettings(duration=SIZE["duration"], t_start=SIZE["t_start"])
         keys = jax.random.split(jax.random.PRNGKey(1), SIZE["n"])
         sums = mc.sharded_ensemble_statistics(
-            params, wecjax.SeaState(hs=hs, tp=SEA[1]), keys, levels, settings=settings, solver=study.fused_solver("compressible", 1e-6)
+            params, wecjax.SeaState(hs=hs, tp=SEA[1]), keys, levels, settings=settings, solver=presets.for_model("compressible", 1e-6)
         )
         r = mc.monte_carlo(jax.device_get(sums), levels)
         band = np.abs(levels) <= 1.5 + 1e-9

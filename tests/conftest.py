@@ -18,7 +18,7 @@ jax.config.update("jax_enable_x64", True)
 # cli.main in this process must not write there (tests/test_cli.py checks the cache itself).
 os.environ["WECJAX_COMPILE_CACHE"] = "off"
 # Nor may cli.main change XLA_FLAGS of this process (and so every program compiled after it):
-# the loop-kernel request is tested in a fresh process (test_batched.py).
+# the loop-kernel request is tested in a fresh process (test_fused.py).
 os.environ["WECJAX_LOOP_KERNELS"] = "off"
 
 # Most of the suite's time is XLA compiling, and several tests compile the same programs in

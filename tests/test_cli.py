@@ -45,10 +45,10 @@ def test_simulate_json_and_outputs(tmp_path, capsys):
     "argv, names",
     [
         (["--volume", "-0.1"], "cylinder.volume"),
-        (["--x-end", "2.5"], "end_stop.x_end"),
+        (["--set", "end_stop.x_end=2.5"], "end_stop.x_end"),
         (["--hs", "0"], "hs"),
         (["--hs", "-2"], "hs"),
-        (["--hp-precharge", "3e7"], "hp.precharge_pressure"),
+        (["--set", "hp.precharge_pressure=3e7"], "hp.precharge_pressure"),
         (["--set", "oil.bulk_modulus=-1"], "oil.bulk_modulus"),
         (["--set", "motor.nothing=1"], "motor.nothing"),
         (["--set", "cylinder.half_length=abc"], "cylinder.half_length"),
@@ -113,11 +113,8 @@ def test_optimise_json(capsys):
     assert all("objective" in h for h in result["history"])
     for key in ("bore_wear_peak", "ring_wear_rate", "mean_power"):
         assert np.isfinite(result[key]) and np.isfinite(result["reference"][key])
-    assert (
-        set(result["design"])
-        == set(result["reference_design"])
-        == {"half_length", "volume", "area_ratio", "valve_diameter", "generator_damping", "hp_precharge", "hp_gas_volume"}
-    )
+    every = {"cylinder.half_length", "cylinder.volume", "cylinder.area_ratio", "valve.diameter", "motor.generator_damping"}
+    assert set(result["design"]) == set(result["reference_design"]) == every | {"hp.precharge_pressure", "hp.gas_volume"}
     assert result["settings"]["solver"] == "fused"  # the default: forward-mode gradients through the fused solver
 
 

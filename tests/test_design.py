@@ -1,5 +1,7 @@
 """Design parameters, the differentiable wear objective, and the optax loop."""
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -9,7 +11,9 @@ import pytest
 import wecjax
 from wecjax import design as dz
 from wecjax import montecarlo
-from wecjax.batched import FusedSolver
+from wecjax.fused import Batching, FusedSolver, Newton, Reverse
+
+K3 = FusedSolver(method="kvaerno3", batching=Batching(max_lanes=None, steps_per_write=0))
 
 
 @pytest.fixture(scope="module")
@@ -23,17 +27,17 @@ def setup(params):
 def test_design_round_trip_and_bounds(params):
     d = dz.Design.of(params)
     values = d.physical()
-    assert float(values["half_length"]) == pytest.approx(2.5)
-    assert float(values["generator_damping"]) == pytest.approx(20.0)
+    assert float(values["cylinder.half_length"]) == pytest.approx(2.5)
+    assert float(values["motor.generator_damping"]) == pytest.approx(20.0)
     # Any coordinates give a valid machine: the reparameterisation cannot leave the bounds.
     for u in (-30.0, 0.0, 30.0):
         extreme = dz.Design(u={k: jnp.asarray(u) for k in d.u})
         p = dz.to_params(extreme, params)
         wecjax.validate(p)
-        for name, (lo, hi, _, _) in dz.DESIGN_BOUNDS.items():
+        for name, (lo, hi, _) in dz.DESIGN_BOUNDS.items():
             assert lo <= float(extreme.physical()[name]) <= hi
     with pytest.raises(ValueError, match="outside its bounds"):
-        dz.Design.from_physical({**{k: float(v) for k, v in values.items()}, "volume": 1.0})
+        dz.Design.from_physical({**{k: float(v) for k, v in values.items()}, "cylinder.volume": 1.0})
 
 
 # The tests that share the module's gradient fixtures run on one pytest-xdist worker
@@ -67,7 +71,7 @@ def test_objective_gradient_matches_finite_differences_for_every_parameter(setup
 @pytest.fixture(scope="module")
 def fused_forward_gradient(setup):
     params, obj, keys = setup
-    return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=FusedSolver()))(dz.Design.of(params))
+    return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=K3))(dz.Design.of(params))
 
 
 @pytest.mark.slow
@@ -88,7 +92,7 @@ def test_forward_mode_gradient_through_the_fused_solver_matches_reverse_mode(set
 @pytest.fixture(scope="module")
 def fused_reverse_gradient(setup):
     params, obj, keys = setup
-    solver = FusedSolver(differentiation="reverse")
+    solver = dataclasses.replace(K3, differentiation=Reverse())
     return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=solver))(dz.Design.of(params))
 
 
@@ -117,10 +121,10 @@ def test_optimise_runs_and_records_history(setup):
     params, obj, keys = setup
     # The fused solver's forward mode, as `wecjax optimise` uses it (the diffrax reverse-mode
     # gradient is checked by the tests above).
-    best, history = dz.optimise(params, obj, keys[:1], iterations=2, learning_rate=0.05, solver=FusedSolver(low_rank_newton=False))
+    best, history = dz.optimise(params, obj, keys[:1], iterations=2, learning_rate=0.05, solver=dataclasses.replace(K3, newton=Newton(valves=None)))
     assert [h["iteration"] for h in history] == [0, 1, 2]
     assert all(np.isfinite(h["objective"]) for h in history)
-    assert history[0]["design"]["half_length"] == pytest.approx(2.5)
+    assert history[0]["design"]["cylinder.half_length"] == pytest.approx(2.5)
     wecjax.validate(dz.to_params(best, params))
     # The best design is the lowest objective among the feasible iterates (power >= target).
     feasible = [h for h in history if h["feasible"] and h["failed"] == 0]
@@ -139,15 +143,15 @@ def test_optimise_refuses_the_nan_gradient_of_an_overflowing_record(params, monk
     monkeypatch.setattr(batched, "_RECORD_EXTRA", 0)
     st = montecarlo.StreamSettings(duration=4.0, t_start=1.0, chunk=2.0, soft_width=0.05)
     obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.0, 1.0, 5), settings=st, power_target=1e5)
-    solver = FusedSolver(low_rank_newton=False, differentiation="reverse", reverse_record_per_sample=0.01)
+    solver = dataclasses.replace(K3, newton=Newton(valves=None), differentiation=Reverse(record_per_sample=0.01))
     with pytest.raises(ValueError, match="reverse_record_per_sample"):
-        dz.optimise(params, obj, jax.random.split(jax.random.PRNGKey(0), 1), iterations=1, start=dz.Design.of(params, ["volume"]), solver=solver)
+        dz.optimise(params, obj, jax.random.split(jax.random.PRNGKey(0), 1), iterations=1, start=dz.Design.of(params, ["cylinder.volume"]), solver=solver)
 
 
 def test_subset_design_with_constant_force_matches_cylinder_variant(params):
     from wecjax.config import cylinder_variant
 
-    d = dz.Design.from_physical({"half_length": 2.0, "volume": 0.12}, keep="force")
+    d = dz.Design.from_physical({"cylinder.half_length": 2.0, "cylinder.volume": 0.12}, keep="force")
     got = dz.to_params(d, params)
     want = cylinder_variant(2.0, 0.12, keep="force")
     for path in (
@@ -164,9 +168,9 @@ def test_subset_design_with_constant_force_matches_cylinder_variant(params):
             g, w = getattr(g, part), getattr(w, part)
         assert float(g) == pytest.approx(float(w), rel=1e-12), path
     # Only the named parameters are free; the cylinder sets the generator under keep="force".
-    assert set(d.u) == {"half_length", "volume"}
+    assert set(d.u) == {"cylinder.half_length", "cylinder.volume"}
     with pytest.raises(ValueError, match="cylinder sets"):
-        dz.Design.of(params, ["half_length", "generator_damping"], keep="force")
+        dz.Design.of(params, ["cylinder.half_length", "motor.generator_damping"], keep="force")
     with pytest.raises(ValueError, match="unknown design parameter"):
         dz.Design.from_physical({"bore": 0.2})
 
@@ -180,9 +184,9 @@ def test_several_sea_states_weight_linearly(params):
     seas = tuple(wecjax.SeaState(jnp.asarray(hs), jnp.asarray(tp)) for hs, tp in ((4.25, 9.5), (2.0, 7.0)))
     common = dict(levels=np.linspace(-1.0, 1.0, 11), settings=st, power_target=1e5)
     keys = jax.random.split(jax.random.PRNGKey(3), 1)
-    d = dz.Design.of(params, ["generator_damping", "volume"])
+    d = dz.Design.of(params, ["motor.generator_damping", "cylinder.volume"])
     # Forward mode through the fused solver (the CLI's route), the cheapest to compile here.
-    solver = FusedSolver(low_rank_newton=False)
+    solver = dataclasses.replace(K3, newton=Newton(valves=None))
     value_and_grad = eqx.filter_jit(lambda d, obj: dz.value_and_grad(d, keys, obj, params, solver=solver))
 
     def vg(d, obj):
@@ -223,7 +227,9 @@ import json
 import numpy as np
 import wecjax
 from wecjax import design as dz, montecarlo
-from wecjax.batched import FusedSolver
+import dataclasses
+from wecjax.fused import Batching, FusedSolver, Reverse
+K3 = FusedSolver(method="kvaerno3", batching=Batching(max_lanes=None, steps_per_write=0))
 # the setup fixture's objective and keys:
 st = montecarlo.StreamSettings(duration=20.0, t_start=5.0, chunk=10.0, soft_width=0.05, rtol=1e-7, atol=1e-7)
 obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.5, 1.5, 31),
@@ -234,7 +240,7 @@ params = wecjax.reference_config()
 # arrays' types (reverse mode through the shard_map once failed on such inputs).
 mesh = jax.make_mesh((2,), ("realization",), axis_types=(jax.sharding.AxisType.Auto,))
 d = jax.device_put(dz.Design.of(params), jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
-(j, aux), g = dz.value_and_grad(d, keys, obj, params, solver=FusedSolver(differentiation="reverse"))
+(j, aux), g = dz.value_and_grad(d, keys, obj, params, solver=dataclasses.replace(K3, differentiation=Reverse()))
 print(json.dumps({"devices": jax.local_device_count(), "j": float(j), "g": {k: float(v) for k, v in g.u.items()}}))
 """
     out = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True)

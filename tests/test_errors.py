@@ -23,7 +23,7 @@ CATALOGUE = [
     (["simulate", "--set", "oil.bulk_modulus=-1"], "bulk_modulus"),
     (["config", "--body", "missing.nc"], "missing.nc: no such file"),
     (["config", "--drop-frequencies", "irregular"], "apply to --body"),
-    (["table1", "--bulk-modulus", "-1"], "bulk modulus must be positive"),
+    (["table1", "--set", "oil.bulk_modulus=-1"], "oil.bulk_modulus must be positive"),
     (["site", "--sea-states", "missing.csv"], "cannot read missing.csv"),
     (["site", "--sea-states", "bad.csv"], "bad.csv, line 2"),
     (["site", "--ndbc", "bad.txt"], "bad.txt, line 2"),

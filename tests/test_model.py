@@ -205,7 +205,7 @@ def test_linear_block_is_that_of_the_jacobian():
         assert np.all(full[np.ix_(r, [j for j in c if j != block.input])] == 0)
         assert np.all(full[np.ix_([i for i in c if i != block.output], r)] == 0)
         assert np.any(full[r, block.input] != 0) and np.any(full[block.output, r] != 0)
-    assert wecjax.Incompressible().linear_block(params) is None
+    assert wecjax.Incompressible().jacobian_structure(params) == wecjax.fused.Structure()
 
 
 def test_low_rank_jacobian_is_the_valve_part_of_the_jacobian():

@@ -258,7 +258,7 @@ def test_the_site_objective_gradient_matches_finite_differences():
     import equinox as eqx
 
     from wecjax import design, site_design
-    from wecjax.batched import FusedSolver
+    from wecjax.fused import Batching, FusedSolver, Newton
 
     states = _two_states()
     base = site.SiteSettings().params()
@@ -272,16 +272,16 @@ def test_the_site_objective_gradient_matches_finite_differences():
         ring_weight=0.5,
     )
     keys = site_design.site_keys(0, len(states), 2)
-    solver = FusedSolver(method="kvaerno3", low_rank_newton=False)
-    d = design.Design.of(base, ["generator_damping"])
+    solver = FusedSolver(method="kvaerno3", newton=Newton(valves=None), batching=Batching(max_lanes=None, steps_per_write=0))
+    d = design.Design.of(base, ["motor.generator_damping"])
     (j, _), g = eqx.filter_jit(lambda d: design.value_and_grad(d, keys, obj, base, solver=solver))(d)
     f = eqx.filter_jit(lambda d: design.evaluate(d, keys, obj, base, solver=solver)[0])
     h = 2e-2
-    shifted = lambda s: design.Design(u={"generator_damping": d.u["generator_damping"] + s})  # noqa: E731
+    shifted = lambda s: design.Design(u={"motor.generator_damping": d.u["motor.generator_damping"] + s})  # noqa: E731
     fd = (float(f(shifted(h))) - float(f(shifted(-h)))) / (2 * h)
     # The gradient holds the step sequence fixed and the difference does not: they agree to the
     # solver's step-sequence noise (about 1e-3 here), not to rounding.
-    assert float(g.u["generator_damping"]) == pytest.approx(fd, rel=1e-2)
+    assert float(g.u["motor.generator_damping"]) == pytest.approx(fd, rel=1e-2)
 
 
 @pytest.mark.slow
@@ -293,7 +293,7 @@ def test_optimise_for_a_site_reports_out_of_sample_and_elasticities(tmp_path, ca
         "--sea-states",
         str(path),
         "--params",
-        "generator_damping",
+        "motor.generator_damping",
         "--iterations",
         "0",
         "--realizations",
@@ -312,7 +312,7 @@ def test_optimise_for_a_site_reports_out_of_sample_and_elasticities(tmp_path, ca
     for side in ("best", "reference"):
         assert result["out_of_sample"][side]["annual_energy_mwh"] > 0
     assert result["out_of_sample"]["seed"] == 1  # fresh realizations
-    e = result["elasticities"]["generator_damping"]
+    e = result["elasticities"]["motor.generator_damping"]
     assert np.isfinite(e["elasticity"]) and e["ci"] > 0
     assert result["gradient"] == "forward"  # auto: one free parameter
     assert main(argv[:-2] + ["--realizations", "3", "--elasticities"]) == 2  # 3 realizations do not split into 4 groups

@@ -318,7 +318,9 @@ def test_study_on_two_devices_runs_batches_together_and_matches_one_device(tmp_p
         import json
         import wecjax
         from wecjax import montecarlo as mc
-        from wecjax.batched import FusedSolver
+        from wecjax.fused import Batching, FusedSolver
+
+        K3 = FusedSolver(method="kvaerno3", batching=Batching(max_lanes=None, steps_per_write=0))
         from wecjax.study import StudySettings, run_study
         messages = []
         run_study({settings!r}, {str(tmp_path / "two")!r}, progress=messages.append)
@@ -326,10 +328,10 @@ def test_study_on_two_devices_runs_batches_together_and_matches_one_device(tmp_p
         keys = jax.random.split(jax.random.PRNGKey(0), 4)
         st = mc.StreamSettings(duration=10.0, t_start=0.0, chunk=10.0)
         sums = mc.sharded_ensemble_statistics(params, wecjax.SeaState(4.25, 9.5), keys, mc.default_levels(params, 0.1),
-                                              settings=st, solver=FusedSolver())
+                                              settings=st, solver=K3)
         try:
             mc.sharded_ensemble_statistics(params, wecjax.SeaState(4.25, 9.5), keys[:3], mc.default_levels(params, 0.1),
-                                           settings=st, solver=FusedSolver())
+                                           settings=st, solver=K3)
             refused = False
         except ValueError as err:
             refused = "split evenly" in str(err)
@@ -390,20 +392,22 @@ def test_a_new_sea_state_or_cylinder_reuses_the_compiled_ensemble(params):
 
 
 def _check_compiles_and_values(params, compiles):
-    from wecjax.batched import FusedSolver
+    from wecjax.fused import Batching, FusedSolver
+
+    K3 = FusedSolver(method="kvaerno3", batching=Batching(max_lanes=None, steps_per_write=0))
     from wecjax.config import resize_cylinder
 
     settings = montecarlo.StreamSettings(duration=4.0, t_start=2.0, chunk=2.0)
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
     levels = montecarlo.default_levels(params, 0.25)
-    run = lambda p, sea: montecarlo.ensemble_statistics(p, sea, keys, levels, settings=settings, solver=FusedSolver())  # noqa: E731
+    run = lambda p, sea: montecarlo.ensemble_statistics(p, sea, keys, levels, settings=settings, solver=K3)  # noqa: E731
     jax.block_until_ready(run(params, wecjax.SeaState(4.25, 9.5)))
     other, sea = resize_cylinder(params, 2.0, params.cylinder.volume), wecjax.SeaState(3.0, 8.0)
     before = len(compiles)
     got = run(other, sea)
     assert len(compiles) == before
     # The same values as compile-time constants (Python floats are static under eqx.filter_jit).
-    baked = montecarlo._ensemble_statistics(other, sea, keys, levels, model=wecjax.Compressible(), settings=settings, scheme="paper", solver=FusedSolver())
+    baked = montecarlo._ensemble_statistics(other, sea, keys, levels, model=wecjax.Compressible(), settings=settings, scheme="paper", solver=K3)
     assert len(compiles) > before
     assert float(got.energy[0]) > 0
     # The same for a single simulation.

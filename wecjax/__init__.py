@@ -10,7 +10,7 @@ from . import blocked as blocked, design as design, study as study
 from . import ndbc as ndbc, presets as presets, seastates as seastates, site as site, site_design as site_design
 from . import (
     adjoint as adjoint,
-    batched as batched,
+    fused as fused,
     observables as observables,
     hydro as hydro,
     pto as pto,
@@ -75,7 +75,7 @@ __all__ = [
     "site",
     "site_design",
     "adjoint",
-    "batched",
+    "fused",
     "observables",
     "hydro",
     "pto",

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import defaults
 from .presets import PRESETS
 
 TABLE1_LENGTHS = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
@@ -49,7 +50,7 @@ def compilation_cache_dir(environ=os.environ) -> str | None:
 
 def loop_kernels_wanted(environ=os.environ) -> bool:
     """Whether ``wecjax run`` asks XLA to compile the fused solver's inner loops as one
-    kernel each (:func:`wecjax.batched.request_loop_kernels`): yes, unless
+    kernel each (:func:`wecjax.fused.request_loop_kernels`): yes, unless
     ``WECJAX_LOOP_KERNELS`` is "off" (or "0", or empty)."""
     return environ.get("WECJAX_LOOP_KERNELS", "on").strip().lower() not in ("", "0", "off", "false", "no")
 
@@ -58,9 +59,9 @@ def _setup_jax(args=None):
     import jax
     from jax._src import xla_bridge
 
-    from .batched import request_loop_kernels
+    from .fused import request_loop_kernels
 
-    # For `run` and `optimise`, whose fused solves use the inner loops (FusedSolver.steps_per_write).
+    # For `run`, `optimise` and `site`, whose fused solves use the inner loops (Batching.steps_per_write).
     if getattr(args, "func", None) in (cmd_run, cmd_optimise, cmd_site) and loop_kernels_wanted():
         request_loop_kernels()  # read when the backend starts (none if it has); LocalCluster workers inherit it
     jax.config.update("jax_enable_x64", True)
@@ -105,32 +106,24 @@ def _finite(name):
 
 
 def _preset(args) -> dict:
-    """The --preset machine's overrides, as reference_config keywords (empty without --preset)."""
+    """The --preset machine's overrides {dotted path: value} (empty without --preset)."""
     from .config import preset
 
     name = getattr(args, "preset", None)
-    return {} if name is None else {k.replace(".", "__"): v for k, v in preset(name).items()}
+    return {} if name is None else dict(preset(name))
 
 
 def _overrides(args, *, with_preset: bool = True) -> dict:
-    """--preset's overrides, then --set path=value pairs and the named options (which win), as
-    reference_config keywords."""
+    """--preset's overrides, then the --set PATH=VALUE pairs (which win), {dotted path: value}."""
     out = _preset(args) if with_preset else {}
-    for item in args.set or []:
+    for item in getattr(args, "set", None) or []:
         if "=" not in item:
             raise UsageError(f"--set expects PATH=VALUE (e.g. motor.generator_damping=15), got {item!r}")
         path, value = item.split("=", 1)
         try:
-            out[path.strip().replace(".", "__")] = _finite(path.strip())(value)
+            out[path.strip()] = _finite(path.strip())(value)
         except argparse.ArgumentTypeError as err:
             raise UsageError(f"--set {err}") from None
-    named = {
-        "end_stop__x_end": getattr(args, "x_end", None),
-        "hp__precharge_pressure": getattr(args, "hp_precharge", None),
-        "hp__initial_pressure": getattr(args, "hp_pressure", None),
-        "oil__bulk_modulus": getattr(args, "bulk_modulus", None),
-    }
-    out.update({k: v for k, v in named.items() if v is not None})
     return out
 
 
@@ -165,8 +158,7 @@ def _body(args):
 def _params(args):
     from .config import reference_config
 
-    kwargs = _overrides(args)
-    kwargs["body"] = _body(args)
+    kwargs = {"overrides": _overrides(args), "body": _body(args)}
     if getattr(args, "length", None) is not None:
         kwargs["half_length"] = args.length
     if getattr(args, "volume", None) is not None:
@@ -183,10 +175,14 @@ def cmd_table1(args) -> int:
 
     from .config import PAPER
 
-    p = reference_config()
-    beta = args.bulk_modulus if args.bulk_modulus is not None else PAPER["table1_bulk_modulus"]
+    overrides = _overrides(args)
+    beta = overrides.pop("oil.bulk_modulus", PAPER["table1_bulk_modulus"])
     if beta <= 0:
-        raise UsageError(f"bulk modulus must be positive, got {beta}")
+        raise UsageError(f"oil.bulk_modulus must be positive, got {beta}")
+    try:
+        p = reference_config(overrides=overrides)
+    except KeyError as err:
+        raise UsageError(str(err.args[0])) from None
     rows = stiffness_table(
         TABLE1_LENGTHS,
         float(p.cylinder.volume),
@@ -221,10 +217,9 @@ def cmd_config(args) -> int:
             if key != "order":
                 table[f"body.radiation.{key}"] = {"value": float(value), "unit": "-", "source": f"the radiation fit to {body.path}"}
     preset, given = _preset(args), _overrides(args, with_preset=False)
-    for key in preset.keys() | given.keys():
-        path = key.replace("__", ".")
+    for path in preset.keys() | given.keys():
         if path in table:  # the reference's source no longer describes the value
-            table[path]["source"] = "set on the command line" if key in given else f"preset {args.preset!r} (wecjax.presets)"
+            table[path]["source"] = "set on the command line" if path in given else f"preset {args.preset!r} (wecjax.presets)"
     if args.json:
         print(json.dumps(table, indent=1))
     else:
@@ -372,33 +367,8 @@ def _plot(path, sols, summary):
     plt.close(fig)
 
 
-RUN_DEFAULTS = {
-    "hs": 4.25,
-    "tp": 9.5,
-    "length": 2.5,
-    "volume": None,
-    "realizations": 16,
-    "batch": 8,
-    "seed": 0,
-    "duration": 1500.0,
-    "t_start": 500.0,
-    "chunk": 50.0,
-    "solver": "fused",
-    "spectrum": "bretschneider",
-    "gamma": 3.3,
-}
-SITE_DEFAULTS = {
-    "realizations": 8,
-    "duration": 1500.0,
-    "t_start": 500.0,
-    "chunk": 50.0,
-    "seed": 0,
-    "cut_out_hs": None,
-    "wear_limit": 1e-4,
-    "model": "compressible",
-    "spectrum": "bretschneider",
-    "gamma": 3.3,
-}
+RUN_DEFAULTS = defaults.RUN
+SITE_DEFAULTS = defaults.SITE
 TEXT_OPTIONS = {"solver": ("fused", "diffrax"), "spectrum": ("bretschneider", "jonswap"), "model": ("compressible", "incompressible")}
 
 
@@ -436,7 +406,7 @@ def _options(args, defaults: dict) -> tuple[dict, dict]:
     import tomllib
 
     opts = dict(defaults)
-    overrides = {k.replace("__", "."): v for k, v in _preset(args).items()}
+    overrides = _preset(args)
     if getattr(args, "config", None):
         try:
             table = tomllib.loads(Path(args.config).read_text())
@@ -461,7 +431,7 @@ def _options(args, defaults: dict) -> tuple[dict, dict]:
     for key in opts:
         if getattr(args, key, None) is not None:
             opts[key] = getattr(args, key)
-    overrides.update({k.replace("__", "."): v for k, v in _overrides(args, with_preset=False).items()})
+    overrides.update(_overrides(args, with_preset=False))
     return opts, overrides
 
 
@@ -614,10 +584,9 @@ def cmd_site(args) -> int:
 
 
 def _optimise_solver(differentiation: str = "forward"):
-    from .batched import FusedSolver, loop_kernels_active
+    from .fused import presets
 
-    kernels = dict(steps_per_write=32, max_lanes=8) if loop_kernels_active() else {}
-    return FusedSolver(method="kvaerno3", low_rank_newton=False, differentiation=differentiation, **kernels)
+    return presets.OPTIMISE_REVERSE if differentiation == "reverse" else presets.OPTIMISE
 
 
 def cmd_optimise(args) -> int:
@@ -637,8 +606,6 @@ def cmd_optimise(args) -> int:
     settings = StreamSettings(duration=args.duration, t_start=args.t_start, chunk=args.chunk, soft_width=args.soft_width)
     n_free = len(args.params or DESIGN_BOUNDS)
     mode = args.gradient if args.gradient != "auto" else ("reverse" if n_free >= REVERSE_FROM else "forward")
-    # Kvaerno3 without the valve-aware Newton iteration: for the forward-mode gradient of a small
-    # ensemble the extra tangent work of either costs more than the steps it saves (benchmarks/README).
     solver = _optimise_solver(mode) if args.solver == "fused" else None
 
     def progress(rec):
@@ -694,6 +661,12 @@ def cmd_optimise(args) -> int:
     return 0
 
 
+def _design_names() -> list[str]:
+    from .design import DESIGN_BOUNDS
+
+    return list(DESIGN_BOUNDS)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="wecjax", description="Heaving-buoy WEC with a compressible hydraulic PTO: simulation and wear.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -701,9 +674,11 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("table1", help="the paper's Table 1: minimum fluid stiffness and natural frequency per cylinder length")
     t.add_argument("--json", action="store_true", help="print a JSON list of {L, D, X_min, K_min, omega_min} (SI)")
     t.add_argument(
-        "--bulk-modulus",
-        type=_finite("--bulk-modulus"),
-        help="oil bulk modulus [Pa] (default 1.0e9, the value that reproduces the paper's Table 1; the dynamic reference uses 1.4e9)",
+        "--set",
+        action="append",
+        metavar="PATH=VALUE",
+        help="a parameter by dotted path (repeatable); oil.bulk_modulus defaults here to 1.0e9 [Pa], "
+        "the value that reproduces the paper's Table 1 (the dynamic reference uses 1.4e9)",
     )
     t.set_defaults(func=cmd_table1)
 
@@ -735,11 +710,12 @@ def build_parser() -> argparse.ArgumentParser:
     def machine_options(q):
         q.add_argument("--length", type=_finite("--length"), help="cylinder half length L [m] (default 2.5)")
         q.add_argument("--volume", type=_finite("--volume"), help="cylinder volume V = 2 A_p L [m^3] (default 0.100531)")
-        q.add_argument("--x-end", type=_finite("--x-end"), help="end-stop position X_end [m] (default L - 0.5)")
-        q.add_argument("--hp-precharge", type=_finite("--hp-precharge"), help="HP accumulator pre-charge [Pa]")
-        q.add_argument("--hp-pressure", type=_finite("--hp-pressure"), help="initial HP pressure [Pa]")
-        q.add_argument("--bulk-modulus", type=_finite("--bulk-modulus"), help="oil bulk modulus [Pa]")
-        q.add_argument("--set", action="append", metavar="PATH=VALUE", help="any parameter by dotted path, e.g. motor.generator_damping=15 (repeatable)")
+        q.add_argument(
+            "--set",
+            action="append",
+            metavar="PATH=VALUE",
+            help="any parameter by its dotted path, as `wecjax config` lists them, e.g. motor.generator_damping=15 or hp.precharge_pressure=5e6 (repeatable)",
+        )
         q.add_argument(
             "--body",
             metavar="FILE.nc",
@@ -785,19 +761,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="the main job: Monte Carlo bore and ring wear study (resumable)")
     spectrum_options(r, default=False)
-    r.add_argument("--hs", type=_finite("--hs"), help="significant wave height [m] (default 4.25)")
-    r.add_argument("--tp", type=_finite("--tp"), help="peak period [s] (default 9.5)")
-    r.add_argument("--realizations", type=int, help="number of sea realizations (default 16)")
-    r.add_argument("--batch", type=int, help="realizations per vmapped batch, each saved when done (default 8)")
-    r.add_argument("--seed", type=int, help="PRNG seed (default 0)")
-    r.add_argument("--duration", type=_finite("--duration"), help="simulated time [s] (default 1500)")
-    r.add_argument("--t-start", dest="t_start", type=_finite("--t-start"), help="statistics start [s] (default 500)")
-    r.add_argument("--chunk", type=_finite("--chunk"), help="streaming chunk [s] (default 50)")
+    r.add_argument("--hs", type=_finite("--hs"), help=f"significant wave height [m] (default {RUN_DEFAULTS['hs']:g})")
+    r.add_argument("--tp", type=_finite("--tp"), help=f"peak period [s] (default {RUN_DEFAULTS['tp']:g})")
+    r.add_argument("--realizations", type=int, help=f"number of sea realizations (default {RUN_DEFAULTS['realizations']})")
+    r.add_argument("--batch", type=int, help=f"realizations per batch, each saved when done (default {RUN_DEFAULTS['batch']})")
+    r.add_argument("--seed", type=int, help=f"PRNG seed (default {RUN_DEFAULTS['seed']})")
+    r.add_argument("--duration", type=_finite("--duration"), help=f"simulated time [s] (default {RUN_DEFAULTS['duration']:g})")
+    r.add_argument("--t-start", dest="t_start", type=_finite("--t-start"), help=f"statistics start [s] (default {RUN_DEFAULTS['t_start']:g})")
+    r.add_argument("--chunk", type=_finite("--chunk"), help=f"streaming chunk [s] (default {RUN_DEFAULTS['chunk']:g})")
     r.add_argument(
         "--solver",
         choices=("fused", "diffrax"),
-        help="fused (default): wecjax.batched.FusedSolver, each batch one fused solve, about 3x faster than "
-        "diffrax: vmapped diffrax Kvaerno3 solves (see benchmarks/README.md)",
+        help="fused (default): wecjax.fused.FusedSolver, each batch one fused solve, several times faster than diffrax: vmapped diffrax Kvaerno3 solves",
     )
     r.add_argument("--config", help="TOML file: any of the options above as keys, and a [parameters] table of dotted paths")
     r.add_argument("--no-incompressible", action="store_true", help="skip the incompressible comparison")
@@ -880,7 +855,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--params",
         nargs="+",
         metavar="NAME",
-        help="free design parameters (default: all of half_length volume area_ratio valve_diameter generator_damping hp_precharge hp_gas_volume)",
+        help="free design parameters by dotted path (default: all of " + " ".join(_design_names()) + ")",
     )
     o.add_argument(
         "--keep", choices=("force", "pressure"), help="how the machine follows a new cylinder (see wecjax.config.resize_cylinder); default: nothing follows"

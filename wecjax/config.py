@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Mapping
 from pathlib import Path
 
 import equinox as eqx
@@ -186,15 +187,20 @@ def reference_config(
     radiation_order: int = 6,
     end_stop_margin: float = 0.5,
     body: BodyFile | None = None,
-    **overrides: float,
+    overrides: Mapping[str, float] | None = None,
 ) -> WEC:
     """The reference WEC. ``half_length``/``volume`` choose the cylinder (piston area follows);
     the end stop sits ``end_stop_margin`` [m] inside the cylinder end (x_end = L - margin).
     ``body``: a :class:`BodyFile` for your own buoy instead of the paper's hemisphere (its
     radiation fitted at ``radiation_order``; A_inf, the mass and the stiffness from the file).
-    ``overrides`` set any other parameter by dotted path with "." replaced by "__", e.g.
-    ``reference_config(motor__generator_damping=4.0)``.
+    ``overrides`` set any parameter by its dotted path (the spelling of ``wecjax config``,
+    ``--set`` and TOML), e.g. ``reference_config(overrides={"motor.generator_damping": 4.0})``;
+    ``cylinder.half_length`` and ``cylinder.volume`` there are the two arguments of that name.
     """
+    overrides = dict(overrides or {})
+    # The cylinder's size by its paths too, with the end stop following as for the arguments.
+    half_length = overrides.pop("cylinder.half_length", half_length)
+    volume = overrides.pop("cylinder.volume", volume)
     flat = {k: v[0] for k, v in REFERENCE_SOURCES.items()}
     if body is None:
         fit = reference_radiation_fit(5.0, radiation_order)
@@ -205,7 +211,7 @@ def reference_config(
         flat["body.added_mass_inf"] = hydro.added_mass_inf
         mass, stiffness = body.mass_and_stiffness()
         for path, value in (("body.mass", mass), ("body.hydrostatic_stiffness", stiffness)):
-            given = path.replace(".", "__") in overrides or path in overrides
+            given = path in overrides
             if value is None and not given:
                 raise ParameterError(
                     f"{body.path} has no {'inertia_matrix' if path == 'body.mass' else 'hydrostatic_stiffness'}: give {path} (e.g. --set {path}=...)"
@@ -215,17 +221,13 @@ def reference_config(
     flat["cylinder.half_length"] = half_length
     flat["cylinder.volume"] = volume
     flat["end_stop.x_end"] = half_length - end_stop_margin
-    if half_length <= end_stop_margin and "end_stop__x_end" not in overrides and "end_stop.x_end" not in overrides:
+    if half_length <= end_stop_margin and "end_stop.x_end" not in overrides:
         raise ParameterError(
             f"cylinder.half_length = {half_length} m leaves no room for the end stop, which sits end_stop_margin = "
             f"{end_stop_margin} m inside the cylinder end (end_stop.x_end = L - {end_stop_margin} = "
             f"{half_length - end_stop_margin:.3g} m): use a half length above {end_stop_margin} m or set end_stop.x_end"
         )
-    for key, value in overrides.items():
-        path = key.replace("__", ".")
-        if path not in flat:
-            raise KeyError(f"unknown parameter {path!r}; known: {sorted(flat)}")
-        flat[path] = value
+    _apply(flat, overrides)
     body = make_body(hydro, flat["body.mass"], flat["body.hydrostatic_stiffness"], added_mass_inf=flat["body.added_mass_inf"], fit=fit)
     return validate(from_dict(flat, body=body))
 
@@ -297,18 +299,23 @@ def resize_cylinder(params: WEC, half_length, volume, *, keep: str | None = "for
     return p
 
 
-def cylinder_variant(half_length: float, volume: float = REFERENCE_VOLUME, *, keep: str | None = "force", **overrides) -> WEC:
+def cylinder_variant(half_length: float, volume: float = REFERENCE_VOLUME, *, keep: str | None = "force", overrides: Mapping[str, float] | None = None) -> WEC:
     """The reference machine with another cylinder, adapted as :func:`resize_cylinder` says.
 
-    ``overrides`` (dotted paths with "__", as in :func:`reference_config`) are applied after
-    the adaptation and replace what it set.
+    ``overrides`` ({dotted path: value}, as in :func:`reference_config`) are applied after the
+    adaptation and replace what it set.
     """
     ref = reference_config()
     p = resize_cylinder(ref, half_length, volume, keep=keep)
     flat = {k: v["value"] for k, v in to_dict(p).items() if k in REFERENCE_SOURCES}
-    for key, value in overrides.items():
-        path = key.replace("__", ".")
+    _apply(flat, dict(overrides or {}))
+    return validate(from_dict(flat, body=p.body))
+
+
+def _apply(flat: dict, overrides: dict):
+    """Set ``overrides`` ({dotted path: value}) in ``flat``; an unknown path is a KeyError that
+    lists the known ones."""
+    for path, value in overrides.items():
         if path not in flat:
             raise KeyError(f"unknown parameter {path!r}; known: {sorted(flat)}")
         flat[path] = value
-    return validate(from_dict(flat, body=p.body))

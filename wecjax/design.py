@@ -25,7 +25,7 @@ Gradients (:func:`value_and_grad`) come one of three ways, chosen by the solver:
 * ``solver=None`` (or a diffrax solver): reverse mode through the chunked diffrax solves
   (``wecjax.adjoint.ReplayAdjoint`` inside each chunk; the chunk scan's body is rematerialised, so
   memory grows with the number of chunks only by one carried state each);
-* ``solver=wecjax.batched.FusedSolver()``: forward mode through the fused ensemble solver, one
+* ``solver=wecjax.fused.presets.OPTIMISE`` (a :class:`wecjax.fused.FusedSolver`): forward mode through the fused ensemble solver, one
   tangent per design coordinate pushed through the same loop as the solution (``jax.jacfwd``).
   With several local devices (``jax_num_cpu_devices``; ``wecjax optimise --devices``) and a
   number of realizations they divide, each device takes an equal share of the realizations
@@ -33,14 +33,13 @@ Gradients (:func:`value_and_grad`) come one of three ways, chosen by the solver:
   The step sizes and the Newton matrices are held fixed under differentiation, so this is the
   exact derivative of the discrete solution along its step sequence, as with diffrax. It
   stores nothing per step, so memory does not grow with the duration at all, and its cost
-  grows with the number of design coordinates (see benchmarks/README.md for what it costs);
-* ``solver=wecjax.batched.FusedSolver(differentiation="reverse")`` (``wecjax optimise
+  grows with the number of design coordinates (the performance page has what it costs);
+* ``solver=wecjax.fused.presets.OPTIMISE_REVERSE`` (``differentiation=Reverse()``) (``wecjax optimise
   --gradient reverse``): reverse mode through the fused solver, by its discrete adjoint over the
   recorded accepted steps (one backward pass whatever the number of coordinates; the same
   devices split as above). It differentiates the same discrete map as forward mode, and the
   two agree to the solver's step-sequence noise. It pays from about five coordinates on
-  (``wecjax.site_design.REVERSE_FROM``; the costs are measured in ``benchmarks/gradient.py``
-  and ``benchmarks/site_gradient.py``).
+  (``wecjax.site_design.REVERSE_FROM``).
 """
 
 from __future__ import annotations
@@ -56,23 +55,24 @@ import optax
 
 from . import montecarlo as mc
 from . import wear
-from .batched import FusedSolver
+from .fused import FusedSolver
 from .config import resize_cylinder
 from .params import WEC
 from .waves import SeaState, realize
 
 __all__ = ["DESIGN_BOUNDS", "Design", "to_params", "WearObjective", "evaluate", "value_and_grad", "optimise", "design_study"]
 
-# name: (lower, upper, unit, path in WEC)
-DESIGN_BOUNDS: dict[str, tuple[float, float, str, str]] = {
-    "half_length": (1.0, 4.0, "m", "cylinder.half_length"),
-    "volume": (0.05, 0.25, "m^3", "cylinder.volume"),
-    "area_ratio": (0.5, 0.95, "-", "cylinder.area_ratio"),
-    "valve_diameter": (0.02, 0.1, "m", "valve.diameter"),
-    "generator_damping": (2.0, 200.0, "N m s/rad", "motor.generator_damping"),
-    "hp_precharge": (2e6, 15e6, "Pa", "hp.precharge_pressure"),
-    "hp_gas_volume": (0.5, 10.0, "m^3", "hp.gas_volume"),
+# The design parameters, by their dotted paths in WEC: (lower, upper, unit).
+DESIGN_BOUNDS: dict[str, tuple[float, float, str]] = {
+    "cylinder.half_length": (1.0, 4.0, "m"),
+    "cylinder.volume": (0.05, 0.25, "m^3"),
+    "cylinder.area_ratio": (0.5, 0.95, "-"),
+    "valve.diameter": (0.02, 0.1, "m"),
+    "motor.generator_damping": (2.0, 200.0, "N m s/rad"),
+    "hp.precharge_pressure": (2e6, 15e6, "Pa"),
+    "hp.gas_volume": (0.5, 10.0, "m^3"),
 }
+_SIZE = ("cylinder.half_length", "cylinder.volume")  # these go through resize_cylinder
 
 END_STOP_MARGIN = 0.5  # x_end = L - 0.5 m, as in the reference
 
@@ -81,7 +81,7 @@ class Design(eqx.Module):
     """Unconstrained design coordinates: one scalar per free parameter of :data:`DESIGN_BOUNDS`.
 
     Attributes:
-        u: {name: coordinate}; the parameters not named keep the base machine's values.
+        u: {dotted path: coordinate}; the parameters not named keep the base machine's values.
         keep: how the rest of the machine follows a new cylinder (L, V), as in
             :func:`wecjax.config.resize_cylinder`: None (nothing follows), "force" (constant
             machinery force: R_g, HP pre-charge and pressure scale with the piston area) or
@@ -99,7 +99,7 @@ class Design(eqx.Module):
         if self.keep not in (None, "force", "pressure"):
             raise ValueError(f"keep must be None, 'force' or 'pressure', got {self.keep!r}")
         if self.keep is not None:
-            clash = {"generator_damping", "hp_precharge"} & set(self.u)
+            clash = {"motor.generator_damping", "hp.precharge_pressure"} & set(self.u)
             if clash:
                 raise ValueError(f"with keep={self.keep!r} the cylinder sets {sorted(clash)}; leave them out of the design")
 
@@ -140,7 +140,7 @@ class Design(eqx.Module):
     def of(cls, params: WEC, names=None, keep: str | None = None) -> "Design":
         """The design coordinates of a machine, for the parameters ``names`` (default: all)."""
         names = list(DESIGN_BOUNDS) if names is None else list(names)
-        return cls.from_physical({name: float(_get(params, DESIGN_BOUNDS[name][3])) for name in names}, keep=keep)
+        return cls.from_physical({name: float(_get(params, name)) for name in names}, keep=keep)
 
 
 def _get(obj, path: str):
@@ -158,17 +158,16 @@ def to_params(design: Design, base: WEC) -> WEC:
     """
     v = design.physical()
     p = base
-    if "half_length" in v or "volume" in v:
-        p = resize_cylinder(
-            p, v.get("half_length", base.cylinder.half_length), v.get("volume", base.cylinder.volume), keep=design.keep, end_stop_margin=END_STOP_MARGIN
-        )
+    if any(name in v for name in _SIZE):
+        length, volume = (v.get(name, _get(base, name)) for name in _SIZE)
+        p = resize_cylinder(p, length, volume, keep=design.keep, end_stop_margin=END_STOP_MARGIN)
     for name, value in v.items():
-        if name in ("half_length", "volume"):
+        if name in _SIZE:
             continue
-        parts = DESIGN_BOUNDS[name][3].split(".")
+        parts = name.split(".")
         p = eqx.tree_at(lambda q, parts=parts: getattr(getattr(q, parts[0]), parts[1]), p, value)
-    if "hp_precharge" in v:
-        p = eqx.tree_at(lambda q: q.hp.initial_pressure, p, jnp.maximum(p.hp.initial_pressure, 1.05 * v["hp_precharge"]))
+    if "hp.precharge_pressure" in v:
+        p = eqx.tree_at(lambda q: q.hp.initial_pressure, p, jnp.maximum(p.hp.initial_pressure, 1.05 * v["hp.precharge_pressure"]))
     return p
 
 
@@ -254,7 +253,7 @@ def evaluate(design: Design, keys, obj, base: WEC, solver: FusedSolver | None = 
     site's lifetime wear).
 
     ``solver``: None (diffrax Kvaerno3, one solve per realization, vmapped) or a
-    :class:`wecjax.batched.FusedSolver` (the whole ensemble in fused solves of up to
+    :class:`wecjax.fused.FusedSolver` (the whole ensemble in fused solves of up to
     ``solve_length`` seconds each)."""
     return obj(to_params(design, base), keys, solver)
 
@@ -263,13 +262,13 @@ def value_and_grad(design: Design, keys, obj: WearObjective, base: WEC, solver: 
     """((J, aux), dJ/du) for :func:`evaluate`; the gradient has the structure of ``design``.
 
     With ``solver=None`` by reverse mode through the diffrax solves; with a
-    :class:`wecjax.batched.FusedSolver` by forward mode (``jax.jacfwd``, one tangent per design
-    coordinate) through the fused solver, or, with ``FusedSolver(differentiation="reverse")``, by
+    :class:`wecjax.fused.FusedSolver` by forward mode (``jax.jacfwd``, one tangent per design
+    coordinate) through the fused solver, or, with ``FusedSolver(differentiation=Reverse())``, by
     its discrete adjoint (reverse mode over the recorded accepted steps; one backward pass
     whatever the number of coordinates). Jit it (``eqx.filter_jit``).
     """
     f = lambda d: evaluate(d, keys, obj, base, solver=solver)  # noqa: E731
-    if isinstance(solver, FusedSolver) and solver.differentiation == "forward":
+    if isinstance(solver, FusedSolver) and not solver.reverse:
 
         def j_and_all(d):  # jacfwd differentiates J and passes (J, aux) through untouched
             out = f(d)
@@ -318,11 +317,7 @@ def optimise(
     for it in range(iterations + 1):
         (j, aux), grads = step(design)
         if np.isfinite(float(j)) and not all(np.isfinite(float(g)) for g in jax.tree_util.tree_leaves(grads)):
-            hint = (
-                " (the record of accepted steps overflowed: raise FusedSolver.reverse_record_per_sample)"
-                if isinstance(solver, FusedSolver) and solver.differentiation == "reverse"
-                else ""
-            )
+            hint = " (the record of accepted steps overflowed: raise Reverse.record_per_sample)" if isinstance(solver, FusedSolver) and solver.reverse else ""
             raise ValueError(f"the objective's gradient is not finite at iteration {it} although the objective is{hint}")
         record = {
             "iteration": it,
@@ -424,8 +419,8 @@ def design_study(
             "keep": keep,
             "ring_weight": ring_weight,
             "solver": "fused" if isinstance(solver, FusedSolver) else "diffrax",
-            "low_rank_newton": solver.low_rank_newton if isinstance(solver, FusedSolver) else None,
-            "differentiation": solver.differentiation if isinstance(solver, FusedSolver) else "reverse",
+            "low_rank_newton": solver.newton.valves is not None if isinstance(solver, FusedSolver) else None,
+            "differentiation": ("reverse" if solver.reverse else "forward") if isinstance(solver, FusedSolver) else "reverse",
             "method": solver.method if isinstance(solver, FusedSolver) else "Kvaerno3 (diffrax)",
         },
     }

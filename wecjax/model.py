@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 
 from . import pto
+from .fused.structure import LowRank, Structure
 from .params import WEC
 from .waves import ExcitationHistory
 
@@ -38,10 +39,10 @@ class LinearBlock(NamedTuple):
     * rows r have non-zero entries outside the block only in the column of ``input``;
     * columns r have non-zero entries outside the block only in the row of ``output``.
 
-    The fused integrator (:func:`wecjax.batched.integrate_batch`) then takes tangents only
+    The fused integrator (:func:`wecjax.fused.integrate_batch`) then takes tangents only
     along the other states when it forms J, and inverts its Newton matrix by the Schur
     complement of the block, whose coupling is then rank one
-    (:func:`wecjax.batched.block_inverse`).
+    (:func:`wecjax.fused.block_inverse`).
 
     Attributes:
         indices: the block's states (a tuple of distinct ints).
@@ -112,40 +113,12 @@ class AbstractModel(eqx.Module):
         """Derived quantities at one time (vmap over a trajectory): pressures [Pa], forces [N]."""
         raise NotImplementedError
 
-    def low_rank_jacobian(self, y, params: WEC):
-        """None, or (kappa, a, b): a part a diag(kappa) b^T of d rhs / dy whose kappa can jump
-        (switching laws); see :meth:`Compressible.low_rank_jacobian`."""
-        return None
-
-    def low_rank_switches(self, y, params: WEC):
-        """None, or (kappa, s): ``low_rank_jacobian(y, params)[0]`` alone (cheaper: evaluated every
-        Newton iteration) and the switching functions s (m,) of the laws, each kappa_k's law
-        changing where s_k crosses zero (s_k > 0 on the side where kappa_k is nonzero), with
-        b_k = d s_k / dy; see :meth:`Compressible.low_rank_switches`."""
-        return None
-
-    def low_rank_balance(self, drops, compliances, params: WEC):
-        """None, or the flows q (m,) of the switching laws at their balance with a linear
-        compliance: q_k = law_k(drops_k + compliances_k q_k), law_k the law whose slope is kappa_k
-        in :meth:`low_rank_jacobian` and drops the switching functions s; see
-        :meth:`Compressible.low_rank_balance`."""
-        return None
-
-    def jacobian(self, t, y, params: WEC):
-        """d rhs / dy (n, n) at (t, y), formed by hand, or None where the model has none (the
-        fused integrator then forms it by forward-mode autodiff); see :meth:`Compressible.jacobian`."""
-        return None
-
-    def low_rank_support(self, params: WEC) -> tuple | None:
-        """None, or for each column k of :meth:`low_rank_jacobian`'s a and b the states in which
-        a_k and b_k can be nonzero (static; the fused integrator's ``low_rank_support``)."""
-        return None
-
-    def linear_block(self, params: WEC) -> LinearBlock | None:
-        """None, or the :class:`LinearBlock` of states that form a linear subsystem with constant
-        coefficients (the fused integrator then forms the Jacobian with fewer tangents and
-        inverts its Newton matrix by blocks)."""
-        return None
+    def jacobian_structure(self, params: WEC) -> Structure:
+        """What is known of d rhs / dy besides the rhs, for the fused integrator
+        (:class:`wecjax.fused.Structure`; its functions take ``(y, _)``, ``(t, y, _)`` and
+        ``(drops, compliances, _)`` in the model's own units): nothing, unless a model says more
+        (see :meth:`Compressible.jacobian_structure`)."""
+        return Structure()
 
 
 def _steady_motor_speed(params: WEC):
@@ -302,7 +275,7 @@ class Compressible(AbstractModel):
         Q_HP), B2 (P_B, Q_LP): a valve's flow leaves or enters only those two, and its pressure
         drop depends only on them (the accumulator's pressure on its volume). Two rows of 13, so
         the fused integrator's Newton correction sums over them instead of contracting the
-        zeros (:func:`wecjax.batched.integrate_batch`)."""
+        zeros (:func:`wecjax.fused.integrate_batch`)."""
         i_pa, i_pb, i_hp, i_lp = self._valve_states(params)
         return ((i_pa, i_hp), (i_pa, i_lp), (i_pb, i_hp), (i_pb, i_lp))
 
@@ -315,6 +288,18 @@ class Compressible(AbstractModel):
         cols = jnp.zeros((7 + n, n), rad.A.dtype)
         cols = cols.at[1].set(-rad.C / (body.mass + body.added_mass_inf)).at[2 : 2 + n].set(rad.A)
         return LinearBlock(indices=tuple(range(2, 2 + n)), columns=cols, input=1, output=1)
+
+    def jacobian_structure(self, params):
+        """The valves' switching laws (:meth:`low_rank_jacobian`, :meth:`low_rank_switches`,
+        :meth:`low_rank_balance`, :meth:`low_rank_support`), the radiation block
+        (:meth:`linear_block`) and the hand-formed :meth:`jacobian`."""
+        low_rank = LowRank(
+            jacobian=lambda y, _: self.low_rank_jacobian(y, params),
+            switches=lambda y, _: self.low_rank_switches(y, params),
+            balance=lambda drops, compliances, _: self.low_rank_balance(drops, compliances, params),
+            support=self.low_rank_support(params),
+        )
+        return Structure(low_rank=low_rank, linear_block=self.linear_block(params), jacobian=lambda t, y, _: self.jacobian(t, y, params))
 
     def rhs(self, t, y, args):
         params, excitation = args
@@ -371,15 +356,13 @@ class CompressibleAsPrinted(Compressible):
     of eq. 10's V_B0 + alpha A_p X (eq. 12 prints a third form, V_A0 + alpha A_p X). It answers
     whether the misprint, had it been in the paper's code, could explain the paper's results
     (docs/hfo.md). The oil-volume observable keeps the geometric volumes, so it is not conserved.
-    The fused integrator forms its Jacobian by autodiff for it (no hand-formed hooks)."""
+    The fused integrator forms its Jacobian by autodiff for it (no hand-formed parts)."""
 
     name: ClassVar[str] = "compressible_as_printed"
 
-    low_rank_jacobian = AbstractModel.low_rank_jacobian
-    low_rank_switches = AbstractModel.low_rank_switches
-    low_rank_balance = AbstractModel.low_rank_balance
-    low_rank_support = AbstractModel.low_rank_support
-    jacobian = AbstractModel.jacobian
+    def jacobian_structure(self, params):
+        """The radiation block alone: the hand-formed parts follow eq. 10's volume, not this rhs."""
+        return Structure(linear_block=self.linear_block(params))
 
     def rhs(self, t, y, args):
         params, _ = args

@@ -7,12 +7,12 @@ each chunk from the wave components inside the scan, samples the solution every
 proportional to the simulated duration is ever held, so memory depends on the chunk length,
 not on the record length. ``jax.vmap`` over wave components gives an ensemble.
 
-With ``solver=wecjax.batched.FusedSolver()`` (:func:`ensemble_statistics`), the whole ensemble
-is instead integrated by fused batched solves (:mod:`wecjax.batched`), each spanning several
-chunks (``FusedSolver.solve_length``, default 300 s, so the lanes wait for the slowest one only
+With ``solver=wecjax.fused.FusedSolver()`` (:func:`ensemble_statistics`), the whole ensemble
+is instead integrated by fused batched solves (:mod:`wecjax.fused`), each spanning several
+chunks (``FusedSolver.batching.solve_length``, default 300 s, so the lanes wait for the slowest one only
 at the end of a solve), and the same fold (:func:`_fold_chunk`) runs lane by lane on each
 chunk's samples: about 3x faster, and differentiable in forward mode (``jax.jvp``/``jax.jacfwd``)
-or, with ``FusedSolver(differentiation="reverse")``, in reverse mode (:mod:`wecjax.batched`'s
+or, with ``FusedSolver(differentiation=Reverse())``, in reverse mode (:mod:`wecjax.fused`'s
 discrete adjoint); :func:`wecjax.design.value_and_grad` picks the one the solver asks for.
 
 :func:`monte_carlo` turns per-realization sums into rates (crossing rate kappa(X), mean sealed
@@ -33,9 +33,9 @@ import numpy as np
 from . import blocked as blocked_periods, crossings, spectra, wear
 from .model import AbstractModel, Compressible
 from .params import WEC, traced_floats
-from . import batched
+from . import fused
 from .adjoint import ReplayAdjoint
-from .batched import FusedSolver
+from .fused import FusedSolver, LowRank, Structure
 from .simulate import SimulationResult, _cylinder_end_reached, _scaled_rhs, _solve
 from .waves import WaveComponents, excitation_history
 
@@ -257,7 +257,7 @@ def wear_statistics(
     soft sums for gradients. Failed realizations keep ``result`` != 0 (and the sums stop
     growing at the failing chunk); :func:`monte_carlo` leaves them out and says so.
 
-    ``solver`` is a diffrax solver (default Kvaerno3) or a :class:`wecjax.batched.FusedSolver`
+    ``solver`` is a diffrax solver (default Kvaerno3) or a :class:`wecjax.fused.FusedSolver`
     (forward or reverse mode under differentiation, as its ``differentiation`` says; for
     ensembles :func:`ensemble_statistics` batches it, which is where it pays).
 
@@ -297,78 +297,38 @@ def wear_statistics(
     return sums
 
 
-def _scaled_low_rank(model: AbstractModel, params: WEC, scale):
-    """The model's ``low_rank_jacobian``, ``low_rank_switches`` and ``low_rank_balance`` on the
-    scaled states u = y / scale, as ``integrate_batch`` takes them (``(u, args)`` and
-    ``(c, g, args)``; args unused), and its ``low_rank_support`` (scaling moves no zero), or
-    (None, None, None, None) for a model without them (the balance alone None for a model
-    without one). With d f_u / du = S^-1 (d f_y / dy) S, a scales as a / scale and b as
-    b * scale; the balance's drops, compliances and flows stay in SI units, since a and b carry
-    the scaling."""
-    if type(model).low_rank_jacobian is AbstractModel.low_rank_jacobian:
-        return None, None, None, None
+def _scaled_structure(model: AbstractModel, params: WEC, scale) -> Structure:
+    """``model.jacobian_structure(params)`` on the scaled states u = y / scale, as
+    :func:`wecjax.fused.integrate_batch` takes it. Entry (i, j) of d f_u / du is that of
+    d f_y / dy times scale_j / scale_i: the low-rank factors a scale as a / scale and b as
+    b * scale, so the balance's drops, compliances and flows stay in SI units; the support
+    is unchanged (scaling moves no zero)."""
+    given = model.jacobian_structure(params)
+    low = given.low_rank
+    if low is not None:
+        given_jacobian, given_switches = low.jacobian, low.switches
 
-    def jacobian(u, _):
-        kappa, a, b = model.low_rank_jacobian(u * scale, params)
-        return kappa, a / scale[:, None], b * scale[:, None]
+        def jacobian(u, a):
+            kappa, fa, fb = given_jacobian(u * scale, a)
+            return kappa, fa / scale[:, None], fb * scale[:, None]
 
-    def switches(u, _):
-        return model.low_rank_switches(u * scale, params)
-
-    def balance(drops, compliances, _):
-        return model.low_rank_balance(drops, compliances, params)
-
-    has_balance = type(model).low_rank_balance is not AbstractModel.low_rank_balance
-    return jacobian, switches, balance if has_balance else None, model.low_rank_support(params)
-
-
-def _scaled_jacobian(model: AbstractModel, params: WEC, scale):
-    """The model's hand-formed ``jacobian`` on the scaled states u = y / scale, as
-    ``integrate_batch`` takes it (``(t, u, args)``; args unused: the excitation enters the rhs
-    alone), or None for a model without one. Entry (i, j) of d f_u / du is that of d f_y / dy
-    times scale_j / scale_i."""
-    if type(model).jacobian is AbstractModel.jacobian:
-        return None
-
-    def jacobian(t, u, _):
-        return model.jacobian(t, u * scale, params) * scale[None, :] / scale[:, None]
-
-    return jacobian
-
-
-def _fused_hooks(model: AbstractModel, params: WEC, scale, solver: FusedSolver) -> dict:
-    """The keyword hooks ``integrate_batch`` takes for ``model`` on the scaled states, as ``solver``
-    asks for them: the valve-aware iteration's low-rank factors, switches and support (Kvaerno
-    methods with ``low_rank_newton``), the radiation block (``linear_block``) and the hand-formed
-    Jacobian (``model_jacobian``); None for each one not asked for or that the model lacks."""
-    low_rank, switches, balance, support = _scaled_low_rank(model, params, scale) if solver.low_rank_newton and solver.uses_newton else (None, None, None, None)
-    return dict(
-        low_rank_jacobian=low_rank,
-        low_rank_switches=switches,
-        low_rank_support=support,
-        low_rank_balance=balance,
-        linear_block=_scaled_linear_block(model, params, scale) if solver.linear_block else None,
-        jacobian=_scaled_jacobian(model, params, scale) if solver.model_jacobian else None,
-    )
-
-
-def _scaled_linear_block(model: AbstractModel, params: WEC, scale):
-    """The model's ``linear_block`` on the scaled states u = y / scale (entry (i, j) of d f_u / du
-    is that of d f_y / dy times scale_j / scale_i), or None."""
-    block = model.linear_block(params)
-    if block is None:
-        return None
-    return block._replace(columns=block.columns * scale[jnp.asarray(block.indices)][None, :] / scale[:, None])
+        switches = None if given_switches is None else (lambda u, a: given_switches(u * scale, a))
+        low = LowRank(jacobian, switches, low.balance, low.support)
+    block = given.linear_block
+    if block is not None:
+        block = block._replace(columns=block.columns * scale[jnp.asarray(block.indices)][None, :] / scale[:, None])
+    jac = None if given.jacobian is None else (lambda t, u, a: given.jacobian(t, u * scale, a) * scale[None, :] / scale[:, None])
+    return Structure(low_rank=low, linear_block=block, jacobian=jac)
 
 
 def _fused_wear_statistics(
     params: WEC, waves: WaveComponents, levels, *, model: AbstractModel, settings: StreamSettings, excitation_dt: float, solver: FusedSolver
 ) -> WearSums:
     """:func:`wear_statistics` for a batch of realizations (leading axis of ``waves``) with the
-    fused ensemble integrator of :mod:`wecjax.batched`: one loop over batched solves of
-    ``solver.chunks_per_solve`` chunks each, whose samples are folded chunk by chunk, lane by
+    fused ensemble integrator of :mod:`wecjax.fused`: one loop over batched solves of
+    ``solver.batching.chunks_per_solve`` chunks each, whose samples are folded chunk by chunk, lane by
     lane. A lane that fails within a solve keeps the chunks before its failure, as with one solve
-    per chunk. With ``solver.max_lanes``, the batch is split into that many lanes or fewer per
+    per chunk. With ``solver.batching.max_lanes``, the batch is split into that many lanes or fewer per
     group, as equal as they can be, and the groups run one after another (``lax.map``; the last
     realization repeated to fill the last group, its copies dropped). Each lane's solution does
     not depend on the others, so the grouping changes the results only by rounding.
@@ -376,7 +336,7 @@ def _fused_wear_statistics(
     holds the record of one solve per group (each solve is rematerialised when there are
     several), so its memory grows with the number of groups, not with the duration."""
     batch = waves.omega.shape[0]
-    lanes = solver.max_lanes
+    lanes = solver.batching.max_lanes
     if lanes is None or batch <= lanes:
         return _fused_group_statistics(params, waves, levels, model=model, settings=settings, excitation_dt=excitation_dt, solver=solver)
     groups = -(-batch // lanes)
@@ -396,7 +356,7 @@ def _fused_group_statistics(
     levels = jnp.asarray(levels)
     s = settings
     n = s.samples_per_chunk
-    per_solve = solver.chunks_per_solve(s.n_chunks, s.chunk)
+    per_solve = solver.batching.chunks_per_solve(s.n_chunks, s.chunk)
     exc_n = int(round(per_solve * s.chunk / excitation_dt)) + 1
     n_freq = n // 2 + 1
     batch = waves.omega.shape[0]
@@ -410,7 +370,7 @@ def _fused_group_statistics(
     def event(u, exc):
         return _cylinder_end_reached(None, u * scale, (params, exc))
 
-    hooks = _fused_hooks(model, params, scale, solver)
+    structure = _scaled_structure(model, params, scale)
 
     fold = jax.vmap(
         lambda sums, sign, alive, t_a, ys, result, steps, exc: _fold_chunk(
@@ -424,7 +384,7 @@ def _fused_group_statistics(
         u, h, sums, last_sign, alive = carry
         t_a = j * (per_solve * s.chunk)
         exc = jax.vmap(lambda w: excitation_history(w, gain_om, gain, None, t0=t_a, dt=excitation_dt, n=exc_n))(waves)
-        sol = batched.integrate_batch(
+        sol = fused.integrate_batch(
             rhs,
             exc,
             u,
@@ -439,12 +399,12 @@ def _fused_group_statistics(
             h0=h,
             event=event,
             max_steps=per_solve * s.max_steps_per_chunk,
-            **hooks,
+            structure=structure,
         )
         # A chunk whose samples are all finite was integrated before any failure (samples after
         # a lane stops stay NaN); the first one that is not gets the lane's outcome.
         failure = jnp.select(
-            [sol.status == batched.DONE, sol.status == batched.EVENT],
+            [sol.status == fused.DONE, sol.status == fused.EVENT],
             [SimulationResult.NONFINITE, SimulationResult.PISTON_AT_CYLINDER_END],
             SimulationResult.SOLVER_FAILED,
         ).astype(jnp.int32)
@@ -466,9 +426,9 @@ def _fused_group_statistics(
 
     u0 = jnp.broadcast_to(model.initial_state(params) / scale, (batch, scale.shape[0]))
     zeros = jax.vmap(lambda _: _zeros(levels.shape[0], n_freq))(jnp.arange(batch))
-    init = (u0, jnp.full((batch,), solver.first_step), zeros, jnp.zeros((batch,)), jnp.ones((batch,), bool))
+    init = (u0, jnp.full((batch,), solver.controller.first_step), zeros, jnp.zeros((batch,)), jnp.ones((batch,), bool))
     n_solves = s.n_chunks // per_solve
-    if solver.differentiation == "reverse" and n_solves > 1:
+    if solver.reverse and n_solves > 1:
         # Reverse mode: rematerialise each solve, so the backward pass holds one solve's record of
         # accepted steps at a time (memory independent of the duration) for one more forward solve.
         body = jax.checkpoint(body, prevent_cse=False)
@@ -493,10 +453,10 @@ def ensemble_statistics(
 
     ``solver``: a diffrax solver (default ``diffrax.Kvaerno3()``; the ensemble is a ``vmap``
     of per-realization solves, and reverse-mode gradients work), or a
-    :class:`wecjax.batched.FusedSolver` (fused solves of the whole ensemble, each over
+    :class:`wecjax.fused.FusedSolver` (fused solves of the whole ensemble, each over
     ``solve_length`` seconds of chunks, several times faster, see benchmarks/README.md;
     forward-mode derivatives (``jax.jacfwd``), or reverse mode with
-    ``FusedSolver(differentiation="reverse")``).
+    ``FusedSolver(differentiation=Reverse())``).
     """
     return _ensemble_statistics(traced_floats(params), traced_floats(sea), keys, levels, model=model, settings=settings, scheme=scheme, solver=solver)
 
@@ -548,7 +508,7 @@ def sharded_ensemble_statistics(
     On a CPU, ``jax.config.update("jax_num_cpu_devices", N)`` right after importing jax gives
     N host devices, and this then uses N cores from one process (``wecjax run`` does this with
     ``--devices``). ``len(keys)`` must be a multiple of the number of devices; ``solver`` must
-    be a :class:`wecjax.batched.FusedSolver`.
+    be a :class:`wecjax.fused.FusedSolver`.
 
     On one device this is bit for bit :func:`ensemble_statistics`. On several, XLA compiles the
     per-device program differently (threading), and the adaptive steps carry the last-digit

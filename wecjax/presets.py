@@ -1,8 +1,7 @@
 """Named machines: dotted-path overrides of the reference configuration.
 
 ``wecjax run|simulate|config|optimise --preset NAME`` starts from one of these; its options and
-``--set`` override it. In Python, ``reference_config(**{k.replace(".", "__"): v for k, v in
-preset("paper").items()})``. This module imports nothing heavy, so the command line can list
+``--set`` override it. In Python, ``reference_config(overrides=preset("paper"))``. This module imports nothing heavy, so the command line can list
 the presets before JAX starts.
 """
 

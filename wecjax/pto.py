@@ -74,7 +74,7 @@ def valve_balance(drop, compliance, valve: CheckValve, oil: Oil):
     2 drop / (b + sqrt(b^2 + 2 rho drop)), b = rho w - compliance c_t A_v > 0 (0 for drop <= 0:
     the valve stays shut). At compliance 0 it is :func:`valve_flow` (in a form without its
     cancellation at small drops). The fused integrator's Newton iteration lands each valve on
-    this balance (``wecjax.batched``), instead of following the flow law's tangent.
+    this balance (``wecjax.fused``), instead of following the flow law's tangent.
     """
     w = _laminar_velocity(valve, oil)
     ca = valve.discharge_coefficient * valve.area

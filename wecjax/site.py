@@ -40,8 +40,10 @@ from . import montecarlo as mc
 from .config import BodyFile, reference_config
 from .model import Compressible, Incompressible
 from .seastates import HOURS_PER_YEAR, SeaStates
-from .batched import FusedSolver
-from .study import _reusable_batch, _save_batch, fused_solver
+from .fused import FusedSolver
+from .defaults import SITE
+from .fused import presets
+from .study import _reusable_batch, _save_batch, _settings_tree
 
 __all__ = [
     "SiteSettings",
@@ -59,7 +61,7 @@ __all__ = [
 SECONDS_PER_YEAR = HOURS_PER_YEAR * 3600.0
 # [m]: the ISO 286 H9 tolerance band of the reference's 160 mm bore (0.100 mm); a bore worn
 # deeper than its tolerance no longer holds the seal's design fit.
-DEFAULT_WEAR_LIMIT = 1.0e-4
+DEFAULT_WEAR_LIMIT = SITE["wear_limit"]
 REFERENCE_SEA = (4.25, 9.5)  # the sea state the machine's hp.initial_pressure belongs to
 
 
@@ -80,15 +82,15 @@ class SiteSettings:
         (:class:`wecjax.config.BodyFile`), or None for the paper's hemisphere.
     """
 
-    realizations: int = 8
-    duration: float = 1500.0
-    t_start: float = 500.0
-    chunk: float = 50.0
-    seed: int = 0
-    cut_out_hs: float | None = None
-    wear_limit: float = DEFAULT_WEAR_LIMIT
+    realizations: int = SITE["realizations"]
+    duration: float = SITE["duration"]
+    t_start: float = SITE["t_start"]
+    chunk: float = SITE["chunk"]
+    seed: int = SITE["seed"]
+    cut_out_hs: float | None = SITE["cut_out_hs"]
+    wear_limit: float = SITE["wear_limit"]
     level_spacing: float = 0.02
-    model: str = "compressible"
+    model: str = SITE["model"]
     overrides: tuple = ()
     body: BodyFile | None = None
 
@@ -105,7 +107,7 @@ class SiteSettings:
             raise SiteError(f"model must be 'compressible' or 'incompressible', got {self.model!r}")
 
     def params(self):
-        return reference_config(body=self.body, **{k.replace(".", "__"): v for k, v in self.overrides})
+        return reference_config(body=self.body, overrides=dict(self.overrides))
 
     def stream(self) -> mc.StreamSettings:
         return mc.StreamSettings(duration=self.duration, t_start=self.t_start, chunk=self.chunk)
@@ -118,7 +120,7 @@ def _fingerprint(settings: SiteSettings, states: SeaStates) -> str:
         "spectrum": [states.spectrum, states.gamma],
         "body_sha256": None if settings.body is None else settings.body.digest(),
         "spectra": None if states.spectra is None else hashlib.sha256(np.asarray(states.spectra).tobytes()).hexdigest(),
-        "solver": repr(fused_solver(settings.model, settings.stream().rtol)),
+        "solver": _settings_tree(presets.for_model(settings.model, settings.stream().rtol)),
         "sums": sorted(mc.sums_to_arrays(mc._zeros(1, 1))),
     }
     return hashlib.sha256(json.dumps(fields, sort_keys=True, default=list).encode()).hexdigest()[:16]
@@ -154,7 +156,7 @@ def simulated_fraction(sea, omega_min: float = 0.25, omega_max: float = 2.5) -> 
 def sea_state_sums(params, settings: SiteSettings, states: SeaStates, i: int, levels, solver=None) -> dict:
     """The streaming sums of sea state ``i`` for the machine ``params`` (its HP accumulator
     started as :func:`initial_hp_pressure` says), as :func:`wecjax.montecarlo.sums_to_arrays`
-    arrays. ``solver``: a :class:`wecjax.batched.FusedSolver` or a diffrax solver; None for the
+    arrays. ``solver``: a :class:`wecjax.fused.FusedSolver` or a diffrax solver; None for the
     fused solver ``wecjax run`` uses for ``settings.model``."""
     import equinox as eqx
 
@@ -162,7 +164,7 @@ def sea_state_sums(params, settings: SiteSettings, states: SeaStates, i: int, le
     params = eqx.tree_at(lambda p: p.hp.initial_pressure, params, initial_hp_pressure(params, scale))
     keys = sea_state_keys(settings.seed, i, settings.realizations)
     model = Compressible() if settings.model == "compressible" else Incompressible()
-    solver = fused_solver(settings.model, settings.stream().rtol) if solver is None else solver
+    solver = presets.for_model(settings.model, settings.stream().rtol) if solver is None else solver
     n = jax.local_device_count()
     shard = isinstance(solver, FusedSolver) and n > 1 and settings.realizations % n == 0
     run = mc.sharded_ensemble_statistics if shard else mc.ensemble_statistics

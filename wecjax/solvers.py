@@ -49,7 +49,7 @@ import jax.scipy.linalg as jsl
 import numpy as np
 import optimistix as optx
 
-__all__ = ["RosenbrockTableau", "Rodas3", "Ros3p", "IteratingChord", "kvaerno3"]
+__all__ = ["RosenbrockTableau", "Rodas3", "Ros3p", "IteratingChord", "kvaerno3", "value_and_jacobians"]
 
 
 class RosenbrockTableau:
@@ -126,7 +126,7 @@ class _AbstractRosenbrock(diffrax.AbstractAdaptiveSolver):
             return terms.vf(t, y, args)
 
         # One forward-mode pass gives J = df/dy and df/dt.
-        f0, (dfdt, jac) = _value_and_jacobians(f, t0, y0)
+        f0, (dfdt, jac) = value_and_jacobians(f, t0, y0)
         n = y0.shape[0]
         w = jnp.eye(n, dtype=dtype) / (h * tab.gamma) - jac
         lu = jsl.lu_factor(w)
@@ -150,7 +150,7 @@ class _AbstractRosenbrock(diffrax.AbstractAdaptiveSolver):
         return y1, err, dense, None, diffrax.RESULTS.successful
 
 
-def _value_and_jacobians(f, t, y, time_derivative: bool = True):
+def value_and_jacobians(f, t, y, time_derivative: bool = True):
     """f(t, y), df/dt and df/dy by one vmapped jvp over n + 1 tangents; with
     ``time_derivative=False`` over the n state tangents alone, and zeros for df/dt."""
     n = y.shape[0]

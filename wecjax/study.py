@@ -32,7 +32,8 @@ import jax
 import numpy as np
 
 from . import montecarlo as mc
-from .batched import FusedSolver, loop_kernels_active
+from .defaults import RUN
+from .fused import presets
 from . import spectra
 from .config import BodyFile, reference_config, to_dict
 from .model import Compressible, Incompressible
@@ -52,26 +53,27 @@ HFO_SEARCH_FROM = 3.0
 
 @dataclasses.dataclass(frozen=True)
 class StudySettings:
-    """Everything that defines a study (and its fingerprint for resuming)."""
+    """Everything that defines a study (and its fingerprint for resuming); the defaults are
+    :data:`wecjax.defaults.RUN`'s."""
 
-    hs: float = 4.25
-    tp: float = 9.5
-    half_length: float = 2.5
-    volume: float | None = None
-    realizations: int = 16
-    batch: int = 8
-    seed: int = 0
-    duration: float = 1500.0
-    t_start: float = 500.0
-    chunk: float = 50.0
+    hs: float = RUN["hs"]
+    tp: float = RUN["tp"]
+    half_length: float = RUN["length"]
+    volume: float | None = RUN["volume"]
+    realizations: int = RUN["realizations"]
+    batch: int = RUN["batch"]
+    seed: int = RUN["seed"]
+    duration: float = RUN["duration"]
+    t_start: float = RUN["t_start"]
+    chunk: float = RUN["chunk"]
     sample_dt: float = 0.01
     level_spacing: float = 0.02
     soft_width: float = 0.01
     incompressible: bool = True
     scheme: str = "paper"
-    spectrum: str = "bretschneider"  # or "jonswap" (wecjax.waves.SeaState)
-    gamma: float = 3.3  # JONSWAP peak enhancement
-    solver: str = "fused"  # "fused" (wecjax.batched.FusedSolver) or "diffrax" (vmapped diffrax Kvaerno3)
+    spectrum: str = RUN["spectrum"]  # or "jonswap" (wecjax.waves.SeaState)
+    gamma: float = RUN["gamma"]  # JONSWAP peak enhancement
+    solver: str = RUN["solver"]  # "fused" (wecjax.fused.FusedSolver) or "diffrax" (vmapped diffrax Kvaerno3)
     overrides: tuple = ()  # ((dotted path, value), ...)
     body: BodyFile | None = None  # your own buoy (a Capytaine file); None: the paper's hemisphere
 
@@ -85,20 +87,28 @@ class StudySettings:
         return SeaState(hs=self.hs, tp=self.tp, spectrum=self.spectrum, gamma=self.gamma)
 
     def params(self):
-        kw = {k.replace(".", "__"): v for k, v in self.overrides}
-        if self.volume is not None:
-            kw["volume"] = self.volume
-        return reference_config(half_length=self.half_length, body=self.body, **kw)
+        sized = {} if self.volume is None else {"volume": self.volume}
+        return reference_config(half_length=self.half_length, body=self.body, overrides=dict(self.overrides), **sized)
 
     def fingerprint(self) -> str:
         fields = {k: v for k, v in dataclasses.asdict(self).items() if k != "batch"}
         fields["body_sha256"] = None if self.body is None else self.body.digest()  # the file's content, not only its path
         if self.solver == "fused":  # the fused solver's own settings are part of what a batch was computed with
             solvers = {name: _solver(self, name) for name in ("compressible", "incompressible")}
-            fields["fused_solver"] = {name: {f.name: getattr(solver, f.name) for f in dataclasses.fields(solver)} for name, solver in solvers.items()}
+            fields["fused_solver"] = {name: _settings_tree(solver) for name, solver in solvers.items()}
         # What a batch file holds: a folder written by code with other sums is another study.
         fields["sums"] = sorted(mc.sums_to_arrays(mc._zeros(1, 1)))
         return hashlib.sha256(json.dumps(fields, sort_keys=True, default=list).encode()).hexdigest()[:16]
+
+
+def _settings_tree(obj):
+    """Every field of a settings object, defaults included (its repr hides them), as JSON-able
+    nested dicts keyed by class name: what a fingerprint must see change."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {type(obj).__name__: {f.name: _settings_tree(getattr(obj, f.name)) for f in dataclasses.fields(obj)}}
+    if isinstance(obj, (tuple, list)):
+        return [_settings_tree(x) for x in obj]
+    return obj
 
 
 def _save_batch(path: Path, arrays: dict):
@@ -184,53 +194,11 @@ def _rounds(todo, n_devices: int):
 
 
 def _solver(settings: StudySettings, model_name: str):
-    """The fused solver for ``model_name``: Kvaerno4 for the compressible model (faster and more
-    accurate there, at the default tolerance; see :func:`fused_solver`), Kvaerno3 for the incompressible one (Kvaerno4's step collapses on its stick
-    band; see ``FusedSolver.method``); None for the diffrax path."""
+    """The fused solver for ``model_name`` at the study's tolerance
+    (:func:`wecjax.fused.presets.for_model`); None for the diffrax path."""
     if settings.solver != "fused":
         return None
-    return fused_solver(model_name, _stream(settings).rtol)
-
-
-def fused_solver(model_name: str, rtol: float) -> FusedSolver:
-    """The fused solver ``wecjax run`` uses for ``model_name`` ("compressible" or
-    "incompressible") at tolerance ``rtol``.
-
-    The incompressible model always gets Kvaerno3 (Kvaerno4's step collapses on its stick band).
-    For the compressible model there are two settings:
-
-    * at 2e-5 and tighter (``wecjax run``'s 1e-6 among them), or without the loop kernels:
-      Kvaerno4 with 3 Newton iterations, the plain error estimate and a fresh iteration matrix at
-      every attempt;
-    * looser than 2e-5 with the loop kernels on (:func:`wecjax.batched.request_loop_kernels`):
-      Kvaerno3, up to 5 Newton iterations, each valve's Newton step landed on the balance of its
-      flow (``balance_at_switches``), a step's samples across a valve switch checked against its
-      interior stage, the filtered error estimate, X and V held to a tenth of the tolerance, and
-      an iteration matrix kept while h gamma stays within 1.5x (``matrix_reuse_factor``).
-
-    With the loop kernels, groups of 8 lanes are the cheapest per lane. The measurements behind
-    each choice are decision records in ``docs/decisions.md`` and ``benchmarks/README.md``
-    (``benchmarks/ensemble_ab.py``, ``benchmarks/work_precision.py``, ``benchmarks/lanes.py``)."""
-    if model_name not in ("compressible", "incompressible"):
-        raise ValueError(f"model_name must be 'compressible' or 'incompressible', got {model_name!r}")
-    kernels = loop_kernels_active()
-    lanes = 8 if kernels else None
-    if model_name == "compressible":
-        loose = kernels and rtol > 2e-5  # 2e-5 and tighter: Kvaerno4 tight is 1.26x the loose settings at 2e-5
-        # States 0 and 1 are X and V (Compressible._unpack), which the wear statistics read.
-        return FusedSolver(
-            method="kvaerno3" if loose else "kvaerno4",
-            newton_iterations=5 if loose else 3,
-            balance_at_switches=loose,
-            check_samples_at_switches=loose,
-            filter_error=loose,
-            state_tolerance_factors=((0, 0.1), (1, 0.1)) if loose else (),
-            steps_per_write=32,
-            max_lanes=lanes,
-            matrix_reuse_factor=1.5 if loose else None,
-            matrix_reuse_steps=32,
-        )
-    return FusedSolver(method="kvaerno3", steps_per_write=32, max_lanes=lanes)
+    return presets.for_model(model_name, _stream(settings).rtol)
 
 
 def _stream(settings: StudySettings) -> mc.StreamSettings:

@@ -1,5 +1,7 @@
-"""The fused ensemble integrator of wecjax.batched: linear algebra, accuracy against closed
+"""The fused ensemble integrator of wecjax.fused: linear algebra, accuracy against closed
 forms, lane independence, status codes, and the WEC statistics against the diffrax path."""
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -7,12 +9,28 @@ import numpy as np
 import pytest
 
 import wecjax
-from wecjax import batched
+from wecjax import fused
+from wecjax.fused import (
+    BalancedValves,
+    Batching,
+    CutValves,
+    Forward,
+    FusedSolver,
+    LowRank,
+    MatrixReuse,
+    Newton,
+    Reverse,
+    StepController,
+    Structure,
+    TangentValves,
+)
 from wecjax import montecarlo as mc
 from wecjax.model import LinearBlock
 from wecjax.simulate import SimulationResult
 
 LAM = -50.0  # a stiff-ish decay, so the implicit stages matter
+# Kvaerno3 stepping and writing one attempt at a time: the solver most of these tests were written for.
+K3 = FusedSolver(method="kvaerno3", batching=Batching(max_lanes=None, steps_per_write=0))
 
 
 def _f(t, y, lam):
@@ -29,10 +47,10 @@ def test_inverse_matches_numpy():
     rng = np.random.default_rng(0)
     n, b = 13, 5
     w = rng.normal(size=(b, n, n)) + 20.0 * np.eye(n)
-    inv = np.asarray(batched.inverse(jnp.asarray(np.transpose(w, (1, 2, 0)))))
+    inv = np.asarray(fused.inverse(jnp.asarray(np.transpose(w, (1, 2, 0)))))
     np.testing.assert_allclose(np.transpose(inv, (2, 0, 1)), np.linalg.inv(w), rtol=1e-12, atol=1e-14)
     x = rng.normal(size=(n, b))
-    np.testing.assert_allclose(np.asarray(batched.matvec(jnp.asarray(inv), jnp.asarray(x))), np.einsum("bij,jb->ib", np.linalg.inv(w), x), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(fused.matvec(jnp.asarray(inv), jnp.asarray(x))), np.einsum("bij,jb->ib", np.linalg.inv(w), x), rtol=1e-12)
 
 
 def test_low_rank_products_over_the_support_equal_the_dense_ones():
@@ -47,12 +65,14 @@ def test_low_rank_products_over_the_support_equal_the_dense_ones():
     fa, fb = (jnp.asarray(rng.normal(size=(n, m, b)) * mask) for _ in range(2))
     m_inv = jnp.asarray(rng.normal(size=(b, n, n)))
     x, v = jnp.asarray(rng.normal(size=(n, b))), jnp.asarray(rng.normal(size=(n, m, b)))
-    np.testing.assert_allclose(np.asarray(batched._inverse_times_low_rank(m_inv, fa, support)), np.einsum("bij,jkb->ikb", m_inv, fa), rtol=1e-13, atol=1e-14)
-    np.testing.assert_allclose(np.asarray(batched._low_rank_dot(fb, x, support)), np.einsum("jkb,jb->kb", fb, x), rtol=1e-13, atol=1e-14)
-    np.testing.assert_allclose(np.asarray(batched._low_rank_dot(fb, v, support)), np.einsum("jkb,jkb->kb", fb, v), rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(
+        np.asarray(fused.linalg._inverse_times_low_rank(m_inv, fa, support)), np.einsum("bij,jkb->ikb", m_inv, fa), rtol=1e-13, atol=1e-14
+    )
+    np.testing.assert_allclose(np.asarray(fused.linalg._low_rank_dot(fb, x, support)), np.einsum("jkb,jb->kb", fb, x), rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(fused.linalg._low_rank_dot(fb, v, support)), np.einsum("jkb,jkb->kb", fb, v), rtol=1e-13, atol=1e-14)
     for bad in (((8, 11),), ((8, 13), (8, 12), (9, 11), (9, 12)), ((8, 8), (8, 12), (9, 11), (9, 12))):
         with pytest.raises(ValueError, match="low_rank_support"):
-            batched._inverse_times_low_rank(m_inv, fa, batched._check_support(bad, n))
+            fused.linalg._inverse_times_low_rank(m_inv, fa, fused.linalg._check_support(bad, n))
 
 
 @pytest.mark.parametrize("method", ["kvaerno3", "kvaerno4", "rodas3"])
@@ -61,8 +81,10 @@ def test_samples_match_closed_form_and_tolerance_orders_error(method):
     lam = jnp.array([LAM, -5.0, -0.5])
     errs = []
     for tol in (1e-5, 1e-8):
-        sol = batched.integrate_batch(_f, lam, jnp.asarray(y0), 0.0, 0.05, 40, batched.FusedSolver(method=method), rtol=tol, atol=tol)
-        assert np.all(np.asarray(sol.status) == batched.DONE)
+        sol = fused.integrate_batch(
+            _f, lam, jnp.asarray(y0), 0.0, 0.05, 40, FusedSolver(method=method, batching=Batching(steps_per_write=0)), rtol=tol, atol=tol
+        )
+        assert np.all(np.asarray(sol.status) == fused.DONE)
         ts = 0.05 * np.arange(41)
         err = max(np.max(np.abs(np.asarray(sol.ys[i]) - _exact(ts, y0[i], float(lam[i])))) for i in range(3))
         errs.append(err)
@@ -84,18 +106,18 @@ def test_state_tolerance_factors_tighten_that_state_alone():
     ts = 0.1 * np.arange(101)
     sols = {}
     for factors in ((), ((0, 0.01),), ((1, 1.0),)):
-        sol = batched.integrate_batch(
+        sol = fused.integrate_batch(
             _oscillator,
             jnp.zeros((1,)),
             jnp.array([[1.0, 0.0]]),
             0.0,
             0.1,
             100,
-            batched.FusedSolver(method="kvaerno4", state_tolerance_factors=factors),
+            FusedSolver(method="kvaerno4", controller=StepController(state_tolerance_factors=factors), batching=Batching(steps_per_write=0)),
             rtol=1e-5,
             atol=1e-5,
         )
-        assert int(sol.status[0]) == batched.DONE
+        assert int(sol.status[0]) == fused.DONE
         sols[factors] = sol
     err = {k: float(np.max(np.abs(np.asarray(sol.ys[0, :, 0]) - np.cos(ts)))) for k, sol in sols.items()}
     assert err[(0, 0.01),] < 0.1 * err[()], err
@@ -103,10 +125,18 @@ def test_state_tolerance_factors_tighten_that_state_alone():
     np.testing.assert_array_equal(np.asarray(sols[(1, 1.0),].ys), np.asarray(sols[()].ys))
     for bad in (((0, 0.0),), ((0, 0.1), (0, 0.2)), ((-1, 0.1),), ((0.5, 0.1),), [(0, 0.1)]):
         with pytest.raises(ValueError, match="state_tolerance_factors"):
-            batched.FusedSolver(state_tolerance_factors=bad)
+            StepController(state_tolerance_factors=bad)
     with pytest.raises(ValueError, match="state_tolerance_factors names state 2"):
-        batched.integrate_batch(
-            _oscillator, jnp.zeros((1,)), jnp.array([[1.0, 0.0]]), 0.0, 0.1, 10, batched.FusedSolver(state_tolerance_factors=((2, 0.1),)), rtol=1e-5, atol=1e-5
+        fused.integrate_batch(
+            _oscillator,
+            jnp.zeros((1,)),
+            jnp.array([[1.0, 0.0]]),
+            0.0,
+            0.1,
+            10,
+            dataclasses.replace(K3, controller=StepController(state_tolerance_factors=((2, 0.1),))),
+            rtol=1e-5,
+            atol=1e-5,
         )
 
 
@@ -115,7 +145,7 @@ def test_traced_steps_lie_on_the_closed_form():
     # accepted step, and states on the exact solution to the tolerance's order.
     y0 = np.array([[1.0, 0.5], [2.0, -0.3]])
     lam = jnp.array([LAM, -0.5])
-    sol = batched.integrate_batch(_f, lam, jnp.asarray(y0), 0.0, 0.05, 40, batched.FusedSolver(), rtol=1e-7, atol=1e-7, trace_steps=500)
+    sol = fused.integrate_batch(_f, lam, jnp.asarray(y0), 0.0, 0.05, 40, K3, rtol=1e-7, atol=1e-7, trace_steps=500)
     for i in range(2):
         n = int(sol.num_steps[i] - sol.num_rejected[i])
         t, u = np.asarray(sol.step_t[i]), np.asarray(sol.step_u[i])
@@ -135,7 +165,7 @@ def test_forward_mode_sensitivities_match_closed_form():
     tangent_u[:, 0] = 1.0
     errs = []
     for tol in (1e-5, 1e-8):
-        solve = lambda lm, u: batched.integrate_batch(_f, lm, u, 0.0, 0.05, 40, batched.FusedSolver(), rtol=tol, atol=tol).ys  # noqa: E731
+        solve = lambda lm, u: fused.integrate_batch(_f, lm, u, 0.0, 0.05, 40, K3, rtol=tol, atol=tol).ys  # noqa: E731
         _, dys = jax.jvp(solve, (jnp.asarray(lam), jnp.asarray(y0)), (jnp.ones(3), jnp.asarray(tangent_u)))
         dys = np.asarray(dys)
         errs.append(max(np.max(np.abs(dys[:, :, 1] - want_lam)), np.max(np.abs(dys[:, :, 0] - want_y0))))
@@ -146,10 +176,10 @@ def test_forward_mode_sensitivities_match_closed_form():
 def test_lanes_are_independent():
     y0 = jnp.array([[1.0, 0.5], [2.0, -0.3], [0.5, 0.0], [1.5, 0.2]])
     lam = jnp.array([LAM, -5.0, -0.5, -500.0])
-    solver = batched.FusedSolver()
-    together = batched.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, solver, rtol=1e-6, atol=1e-6)
+    solver = K3
+    together = fused.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, solver, rtol=1e-6, atol=1e-6)
     for i in range(4):
-        alone = batched.integrate_batch(_f, lam[i : i + 1], y0[i : i + 1], 0.0, 0.1, 20, solver, rtol=1e-6, atol=1e-6)
+        alone = fused.integrate_batch(_f, lam[i : i + 1], y0[i : i + 1], 0.0, 0.1, 20, solver, rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(np.asarray(alone.ys[0]), np.asarray(together.ys[i]), rtol=1e-10, atol=1e-12)
         assert int(alone.num_steps[0]) == int(together.num_steps[i])
 
@@ -161,12 +191,12 @@ def test_event_and_step_budget_status():
     def below(y, lam):  # y0 = 1/(1 + t) falls below 0.6 at t = 2/3
         return y[0] < 0.6
 
-    sol = batched.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, batched.FusedSolver(), rtol=1e-6, atol=1e-6, event=below)
-    assert np.all(np.asarray(sol.status) == batched.EVENT)
+    sol = fused.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, K3, rtol=1e-6, atol=1e-6, event=below)
+    assert np.all(np.asarray(sol.status) == fused.EVENT)
     # Samples up to the event are written; later ones are NaN.
     assert np.all(np.asarray(sol.ys[0, :6, 0]) > 0.6) and np.all(np.isnan(np.asarray(sol.ys[0, 10:])))
-    starved = batched.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, batched.FusedSolver(), rtol=1e-6, atol=1e-6, max_steps=3)
-    assert np.all(np.asarray(starved.status) == batched.FAILED)
+    starved = fused.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, K3, rtol=1e-6, atol=1e-6, max_steps=3)
+    assert np.all(np.asarray(starved.status) == fused.FAILED)
 
 
 K_VALVE = 1e6  # the slope of a stiff one-sided law, like an open check valve's (1/tau ~ 1e6 /s)
@@ -189,8 +219,10 @@ def test_low_rank_newton_steps_across_a_one_sided_stiff_law():
     k = jnp.array([K_VALVE])
     y0 = jnp.array([[-1.0]])
     for low_rank in (None, _valve_low_rank):
-        sol = batched.integrate_batch(_valve, k, y0, 0.0, 0.05, 40, batched.FusedSolver(), rtol=1e-8, atol=1e-8, low_rank_jacobian=low_rank)
-        assert int(sol.status[0]) == batched.DONE
+        sol = fused.integrate_batch(
+            _valve, k, y0, 0.0, 0.05, 40, K3, rtol=1e-8, atol=1e-8, structure=Structure(None if low_rank is None else LowRank(low_rank))
+        )
+        assert int(sol.status[0]) == fused.DONE
         t = np.arange(41) * 0.05
         exact = np.where(t <= 1.0, t - 1.0, (1.0 - np.exp(-K_VALVE * np.clip(t - 1.0, 0.0, None))) / K_VALVE)
         np.testing.assert_allclose(np.asarray(sol.ys[0, :, 0]), exact, atol=1e-7)
@@ -235,7 +267,7 @@ def _turbulent_exact(t, k):
 
 def test_newton_step_cut_at_a_kink_stops_the_iteration_cycling():
     """One implicit stage z - base - hg (1 - K q(z)) = 0 with a valve-like law q from a shut
-    predictor, by batched._newton with the slope at each iterate: without the switch, simplified
+    predictor, by fused._newton with the slope at each iterate: without the switch, simplified
     Newton cycles (the shut side's step lands far on the open side, where the concave law's
     tangent throws it back shut), even in 10 iterations; with the switch z its step is cut at the
     kink and it converges, in at most 5 iterations, to the root found by bisection."""
@@ -249,11 +281,11 @@ def test_newton_step_cut_at_a_kink_stops_the_iteration_cycling():
         slopes = (lambda z, _: (_turbulent_slope(z, k), z)) if switched else (lambda z, _: (_turbulent_slope(z, k), None))
         # Shut at the step's start: M = 1, and the law's part a diag(kappa) b^T has a = -1, b = 1.
         correction = (jnp.zeros((1, 1)), -jnp.ones((1, 1, 1)), jnp.ones((1, 1, 1)), -jnp.ones((1, 1)))
-        return batched._newton(
+        return fused.newton._newton(
             lambda t, z, _: _turbulent(t, z, k),
             slopes,
             None,
-            batched.FusedSolver(newton_iterations=iterations, cut_at_switches=True),
+            dataclasses.replace(K3, newton=Newton(iterations=iterations, valves=CutValves(check_samples=False))),
             None,
             jnp.full((1, 1), -0.1),
             jnp.full((1, 1), base),
@@ -288,7 +320,7 @@ def _turbulent_balance(c, g, k):
 @pytest.mark.parametrize("predictor", [-0.1, 0.0, 2e-3, 0.05])
 def test_newton_at_the_laws_balance_converges_where_the_tangent_cycles(predictor):
     """The stage of test_newton_step_cut_at_a_kink_stops_the_iteration_cycling (a valve-like law,
-    shut at the step's start), by batched._newton with the law at its balance
+    shut at the step's start), by fused._newton with the law at its balance
     (_balanced_update): the stage equation is linear but for the law, so the first iteration
     lands on the root (found by bisection) from any predictor, shut, at the kink, open a little
     or far, and the iteration converges at the second, the earliest the test allows. From the
@@ -303,11 +335,11 @@ def test_newton_at_the_laws_balance_converges_where_the_tangent_cycles(predictor
 
     def solve(iterations, balanced):
         balance = (lambda c, g, _: _turbulent_balance(c, g, k)) if balanced else None
-        return batched._newton(
+        return fused.newton._newton(
             lambda t, z, _: _turbulent(t, z, k),
             slopes,
             balance,
-            batched.FusedSolver(newton_iterations=iterations, cut_at_switches=True),
+            dataclasses.replace(K3, newton=Newton(iterations=iterations, valves=CutValves(check_samples=False))),
             None,
             jnp.full((1, 1), predictor),
             jnp.full((1, 1), base),
@@ -337,7 +369,7 @@ def test_filtered_error_estimate_steps_over_a_stiff_transient(method, delta):
     (1e-6) in size. An L-stable step much longer than it lands on sin t, but the embedded
     estimate of Kvaerno's pairs is not L-stable (its stability function tends to -0.96 / -0.55
     for Kvaerno3 / 4), so it reports about delta as the error until h resolves the transient.
-    Filtered by (I - h gamma J)^-1 (FusedSolver.filter_error) the stiff part vanishes: fewer
+    Filtered by (I - h gamma J)^-1 (StepController.filter_error) the stiff part vanishes: fewer
     steps, no rejections, and every sample still on the closed form. (Rodas3's estimate
     passes a transient of 1e-5 unfiltered; at 1e-3 it too rejects steps without the filter.)"""
     y0 = np.array([[1.0, delta]])
@@ -345,8 +377,18 @@ def test_filtered_error_estimate_steps_over_a_stiff_transient(method, delta):
     ts = 0.05 * np.arange(41)
     sols = {}
     for filtered in (False, True):
-        sol = batched.integrate_batch(_f, lam, jnp.asarray(y0), 0.0, 0.05, 40, batched.FusedSolver(method=method, filter_error=filtered), rtol=1e-6, atol=1e-6)
-        assert int(sol.status[0]) == batched.DONE
+        sol = fused.integrate_batch(
+            _f,
+            lam,
+            jnp.asarray(y0),
+            0.0,
+            0.05,
+            40,
+            FusedSolver(method=method, controller=StepController(filter_error=filtered), batching=Batching(steps_per_write=0)),
+            rtol=1e-6,
+            atol=1e-6,
+        )
+        assert int(sol.status[0]) == fused.DONE
         # Rodas3's samples are off by up to 4e-3 on this problem, with or without the filter: it
         # takes steps of up to 0.34 s, and its step ends are within 2.5e-5 (measured with
         # trace_steps); the Kvaerno methods' samples are within a few tolerances.
@@ -372,20 +414,19 @@ def test_step_cut_at_a_kink_takes_fewer_steps_for_the_same_solution():
     sols = {}
     for switched, checked in ((False, False), (True, False), (True, True)):
         switches = (lambda y, kk: (_turbulent_slope(y[:1], kk), y[:1])) if switched else None
-        sol = batched.integrate_batch(
+        sol = fused.integrate_batch(
             _turbulent,
             jnp.array([k]),
             jnp.array([[-1.0]]),
             0.0,
             0.05,
             40,
-            batched.FusedSolver(cut_at_switches=True, check_samples_at_switches=checked),
+            dataclasses.replace(K3, newton=Newton(valves=CutValves(check_samples=checked))),
             rtol=1e-6,
             atol=1e-6,
-            low_rank_jacobian=_turbulent_low_rank,
-            low_rank_switches=switches,
+            structure=Structure(LowRank(_turbulent_low_rank, switches)),
         )
-        assert int(sol.status[0]) == batched.DONE
+        assert int(sol.status[0]) == fused.DONE
         np.testing.assert_allclose(np.asarray(sol.ys[0, away, 0]), exact[away], rtol=1e-6, atol=1e-12)
         sols[switched, checked] = sol
     assert int(sols[True, False].num_steps[0]) < int(sols[False, False].num_steps[0])
@@ -397,7 +438,7 @@ def test_step_cut_at_a_kink_takes_fewer_steps_for_the_same_solution():
 @pytest.mark.slow
 def test_balance_at_a_kink_needs_the_samples_check_and_gives_the_solution_in_both_modes():
     """The problem of test_step_cut_at_a_kink_takes_fewer_steps_for_the_same_solution with the
-    laws at their balance (FusedSolver.balance_at_switches) instead of the cut. Without the samples
+    laws at their balance (BalancedValves) instead of the cut. Without the samples
     check its steps cross the switch in one go (10 steps, none rejected, when written) and the
     samples interpolated across the kink are off by 1e-2; with the check they are on the closed
     form again, as with the cut. The reverse-mode gradient in K equals forward mode's to rounding
@@ -409,9 +450,9 @@ def test_balance_at_a_kink_needs_the_samples_check_and_gives_the_solution_in_bot
     switches = lambda y, kk: (_turbulent_slope(y[:1], kk), y[:1])  # noqa: E731
     balance = _turbulent_balance
 
-    def solve(kk, checked=True, differentiation="forward"):
-        solver = batched.FusedSolver(balance_at_switches=True, check_samples_at_switches=checked, differentiation=differentiation)
-        return batched.integrate_batch(
+    def solve(kk, checked=True, differentiation=Forward()):
+        solver = dataclasses.replace(K3, newton=Newton(valves=BalancedValves(check_samples=checked)), differentiation=differentiation)
+        return fused.integrate_batch(
             _turbulent,
             kk,
             jnp.array([[-1.0]]),
@@ -421,28 +462,26 @@ def test_balance_at_a_kink_needs_the_samples_check_and_gives_the_solution_in_bot
             solver,
             rtol=1e-6,
             atol=1e-6,
-            low_rank_jacobian=_turbulent_low_rank,
-            low_rank_switches=switches,
-            low_rank_balance=balance,
+            structure=Structure(LowRank(_turbulent_low_rank, switches, balance)),
         )
 
     unchecked, checked = solve(jnp.array([k]), False), solve(jnp.array([k]))
     for sol in (unchecked, checked):
-        assert int(sol.status[0]) == batched.DONE
+        assert int(sol.status[0]) == fused.DONE
     assert np.max(np.abs(np.asarray(unchecked.ys[0, away, 0]) - exact[away])) > 1e-3
     np.testing.assert_allclose(np.asarray(checked.ys[0, away, 0]), exact[away], rtol=1e-6, atol=1e-12)
     assert abs(float(checked.ys[0, 20, 0]) - exact[20]) < 1e-5
 
     w = jnp.asarray(np.cos(3 * t))
     objective = lambda kk, mode: jnp.sum(solve(kk, differentiation=mode).ys[0, :, 0] * w)  # noqa: E731
-    forward = jax.jacfwd(lambda kk: objective(kk, "forward"))(jnp.array([k]))
-    reverse = jax.grad(lambda kk: objective(kk, "reverse"))(jnp.array([k]))
+    forward = jax.jacfwd(lambda kk: objective(kk, Forward()))(jnp.array([k]))
+    reverse = jax.grad(lambda kk: objective(kk, Reverse()))(jnp.array([k]))
     assert float(forward[0]) != 0.0
     np.testing.assert_allclose(np.asarray(reverse), np.asarray(forward), rtol=1e-10)
 
 
 def test_a_kept_iteration_matrix_gives_the_solution_and_refuses_derivatives(monkeypatch):
-    """FusedSolver.matrix_reuse_factor: the iteration matrix is formed afresh (counted by a
+    """FusedSolver.matrix_reuse: the iteration matrix is formed afresh (counted by a
     callback in the inverse) in fewer step attempts than there are, and the samples are still
     on the closed forms: the Prothero-Robinson problem of _f on three lanes of stiffness 1e2 to
     1e6 with the filtered estimate (as in the loose settings), and the valve-like law of
@@ -450,22 +489,24 @@ def test_a_kept_iteration_matrix_gives_the_solution_and_refuses_derivatives(monk
     balance and the samples check. A derivative through such a solve is refused, as are
     settings it cannot honour."""
     inverses = []
-    plain_inverse = batched.inverse
+    plain_inverse = fused.inverse
 
     def counted(w):
         jax.debug.callback(lambda: inverses.append(1))
         return plain_inverse(w)
 
-    monkeypatch.setattr(batched, "inverse", counted)
-    reuse = dict(matrix_reuse_factor=1.5, matrix_reuse_steps=32)
+    monkeypatch.setattr(fused.stages, "inverse", counted)
+    reuse = dict(matrix_reuse=MatrixReuse(factor=1.5, steps=32))
     y0 = jnp.array([[1.0, 0.3]] * 3)
     lam = jnp.array([-1e2, -1e4, -1e6])
     ts = 0.05 * np.arange(41)
     for kept in (False, True):
         inverses.clear()
-        sol = batched.integrate_batch(_f, lam, y0, 0.0, 0.05, 40, batched.FusedSolver(filter_error=True, **(reuse if kept else {})), rtol=1e-6, atol=1e-6)
+        sol = fused.integrate_batch(
+            _f, lam, y0, 0.0, 0.05, 40, dataclasses.replace(K3, controller=StepController(filter_error=True), **(reuse if kept else {})), rtol=1e-6, atol=1e-6
+        )
         jax.block_until_ready(sol.ys)
-        assert np.all(np.asarray(sol.status) == batched.DONE)
+        assert np.all(np.asarray(sol.status) == fused.DONE)
         attempts = int(jnp.max(sol.num_steps))
         for b in range(3):
             np.testing.assert_allclose(np.asarray(sol.ys[b, 1:]), _exact(ts[1:], np.asarray(y0[b]), float(lam[b])), atol=1e-5)
@@ -477,8 +518,8 @@ def test_a_kept_iteration_matrix_gives_the_solution_and_refuses_derivatives(monk
     switches = lambda y, kk: (_turbulent_slope(y[:1], kk), y[:1])  # noqa: E731
 
     def solve(kk):
-        solver = batched.FusedSolver(balance_at_switches=True, check_samples_at_switches=True, **reuse)
-        return batched.integrate_batch(
+        solver = dataclasses.replace(K3, newton=Newton(valves=BalancedValves()), **reuse)
+        return fused.integrate_batch(
             _turbulent,
             kk,
             jnp.array([[-1.0]]),
@@ -488,24 +529,24 @@ def test_a_kept_iteration_matrix_gives_the_solution_and_refuses_derivatives(monk
             solver,
             rtol=1e-6,
             atol=1e-6,
-            low_rank_jacobian=_turbulent_low_rank,
-            low_rank_switches=switches,
-            low_rank_balance=_turbulent_balance,
+            structure=Structure(LowRank(_turbulent_low_rank, switches, _turbulent_balance)),
         )
 
     sol = solve(jnp.array([k]))
-    assert int(sol.status[0]) == batched.DONE
+    assert int(sol.status[0]) == fused.DONE
     away = t != 1.0
     # Within a hundredth of the tolerance (with a fresh matrix the iteration lands on the
     # equilibrium after the switch, 2.1e-7, exactly; with a kept one 5e-12 off, when written).
     np.testing.assert_allclose(np.asarray(sol.ys[0, away, 0]), exact[away], rtol=1e-6, atol=1e-8)
     with pytest.raises(ValueError, match="not differentiated"):
         jax.jvp(lambda kk: solve(kk).ys, (jnp.array([k]),), (jnp.array([1.0]),))
-    for bad in (dict(matrix_reuse_factor=1.0), dict(matrix_reuse_factor=2.0, method="rodas3"), dict(matrix_reuse_factor=2.0, differentiation="reverse")):
-        with pytest.raises(ValueError, match="matrix_reuse_factor"):
-            batched.FusedSolver(**bad)
-    with pytest.raises(ValueError, match="matrix_reuse_steps"):
-        batched.FusedSolver(matrix_reuse_factor=2.0, matrix_reuse_steps=0)
+    with pytest.raises(ValueError, match="MatrixReuse.factor"):
+        MatrixReuse(factor=1.0)
+    with pytest.raises(ValueError, match="MatrixReuse.steps"):
+        MatrixReuse(factor=2.0, steps=0)
+    for bad in (dict(method="rodas3", newton=Newton(valves=None)), dict(differentiation=Reverse())):
+        with pytest.raises(ValueError, match="matrix_reuse"):
+            FusedSolver(matrix_reuse=MatrixReuse(), **bad)
 
 
 @pytest.mark.slow
@@ -525,11 +566,12 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     def rhs(t, u, e):
         return model.rhs(t, u * scale, (params, e)) / scale
 
-    low_rank, slopes, balance, _ = mc._scaled_low_rank(model, params, scale)
+    scaled = mc._scaled_structure(model, params, scale)
+    low_rank, slopes, balance = scaled.low_rank.jacobian, scaled.low_rank.switches, scaled.low_rank.balance
 
     def solve(tol, lr, sl, bl=None, **kept):
-        solver = batched.FusedSolver(balance_at_switches=bl is not None, check_samples_at_switches=bl is not None, **kept)
-        return batched.integrate_batch(
+        solver = dataclasses.replace(K3, newton=Newton(valves=BalancedValves() if bl is not None else TangentValves()), **kept)
+        return fused.integrate_batch(
             rhs,
             exc,
             u0,
@@ -539,10 +581,7 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
             solver,
             rtol=tol,
             atol=tol,
-            low_rank_jacobian=lr,
-            low_rank_switches=sl,
-            low_rank_balance=bl,
-            **({"linear_block": mc._scaled_linear_block(model, params, scale)} if kept else {}),
+            structure=Structure(None if lr is None else LowRank(lr, sl, bl), scaled.linear_block if kept else None),
         )
 
     ref, plain, corrected = solve(1e-9, None, None), solve(1e-6, None, None), solve(1e-6, low_rank, slopes)
@@ -550,11 +589,11 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     # states' factors), with the samples check that goes with it: fewer steps again (9108 against
     # 9645 when written), the same solution (5.7e-4 off).
     balanced = solve(1e-6, low_rank, slopes, balance)
-    # And keeping the iteration matrix (FusedSolver.matrix_reuse_factor, inverted by blocks as the
+    # And keeping the iteration matrix (FusedSolver.matrix_reuse, inverted by blocks as the
     # streaming statistics do): the same solution again.
-    kept = solve(1e-6, low_rank, slopes, balance, matrix_reuse_factor=1.5, matrix_reuse_steps=32)
+    kept = solve(1e-6, low_rank, slopes, balance, matrix_reuse=MatrixReuse(factor=1.5, steps=32))
     for sol in (ref, plain, corrected, balanced, kept):
-        assert np.all(np.asarray(sol.status) == batched.DONE)
+        assert np.all(np.asarray(sol.status) == fused.DONE)
     assert int(corrected.num_steps.sum()) < int(plain.num_steps.sum())
     assert int(corrected.num_rejected.sum()) < int(plain.num_rejected.sum())
     assert int(balanced.num_steps.sum()) < int(corrected.num_steps.sum())
@@ -586,7 +625,7 @@ def test_block_inverse_matches_numpy():
     w[:, r, 7] = rng.normal(size=(b, len(r)))  # the input's column
     w[:, 4, r] = rng.normal(size=(b, len(r)))  # the output's row
     block = LinearBlock(indices=tuple(r), columns=jnp.zeros((n, len(r))), input=7, output=4)
-    inv = np.asarray(batched.block_inverse(jnp.asarray(np.transpose(w, (1, 2, 0))), block))
+    inv = np.asarray(fused.block_inverse(jnp.asarray(np.transpose(w, (1, 2, 0))), block))
     np.testing.assert_allclose(np.transpose(inv, (2, 0, 1)), np.linalg.inv(w), rtol=1e-12, atol=1e-14)
 
 
@@ -599,8 +638,8 @@ def test_linear_block_gives_the_same_solution():
     y0 = jnp.array([[1.0, 0.2, -0.1], [-0.5, 0.0, 0.3]])
 
     def solve(block, tol=1e-6):
-        sol = batched.integrate_batch(_with_block, jnp.zeros(2), y0, 0.0, 0.05, 40, batched.FusedSolver(), rtol=tol, atol=tol, linear_block=block)
-        assert np.all(np.asarray(sol.status) == batched.DONE)
+        sol = fused.integrate_batch(_with_block, jnp.zeros(2), y0, 0.0, 0.05, 40, K3, rtol=tol, atol=tol, structure=Structure(linear_block=block))
+        assert np.all(np.asarray(sol.status) == fused.DONE)
         return sol
 
     ref, plain, blocked, wrong = solve(None, 1e-10), solve(None), solve(_block(_A_BLOCK)), solve(_block(np.zeros((2, 2))))
@@ -616,45 +655,39 @@ def test_linear_block_gives_the_same_solution():
         solve(_block(_A_BLOCK)._replace(input=1))
 
 
-def test_low_rank_jacobian_needs_a_kvaerno_method():
+def test_settings_that_cannot_work_together_are_refused_when_built():
+    # A Rosenbrock method has no iteration matrix to keep.
     with pytest.raises(ValueError, match="Kvaerno"):
-        batched.integrate_batch(
-            _valve,
-            jnp.array([K_VALVE]),
-            jnp.array([[-1.0]]),
-            0.0,
-            0.1,
-            5,
-            batched.FusedSolver(method="rodas3"),
-            rtol=1e-6,
-            atol=1e-6,
-            low_rank_jacobian=_valve_low_rank,
-        )
+        FusedSolver(method="rodas3", matrix_reuse=MatrixReuse())
+    with pytest.raises(ValueError, match="Valves"):
+        Newton(valves="balanced")
+    with pytest.raises(ValueError, match="FusedSolver.differentiation"):
+        FusedSolver(differentiation="reverse")
 
 
 def test_bad_settings_are_refused():
     with pytest.raises(ValueError, match="u0"):
-        batched.integrate_batch(_f, jnp.array([-1.0]), jnp.array([1.0, 0.5]), 0.0, 0.1, 5, batched.FusedSolver(), rtol=1e-6, atol=1e-6)
+        fused.integrate_batch(_f, jnp.array([-1.0]), jnp.array([1.0, 0.5]), 0.0, 0.1, 5, K3, rtol=1e-6, atol=1e-6)
     with pytest.raises(ValueError, match="positive"):
-        batched.integrate_batch(_f, jnp.array([-1.0]), jnp.array([[1.0, 0.5]]), 0.0, -0.1, 5, batched.FusedSolver(), rtol=1e-6, atol=1e-6)
+        fused.integrate_batch(_f, jnp.array([-1.0]), jnp.array([[1.0, 0.5]]), 0.0, -0.1, 5, K3, rtol=1e-6, atol=1e-6)
     with pytest.raises(ValueError, match="method"):
-        batched.FusedSolver(method="euler")
+        FusedSolver(method="euler")
     with pytest.raises(ValueError, match="max_samples_per_step"):
-        batched.FusedSolver(max_samples_per_step=1)
+        FusedSolver(max_samples_per_step=1)
     with pytest.raises(ValueError, match="solve_length"):
-        batched.FusedSolver(solve_length=0.0)
+        Batching(solve_length=0.0)
     with pytest.raises(ValueError, match="steps_per_write"):
-        batched.FusedSolver(steps_per_write=-1)
+        Batching(steps_per_write=-1)
     for iterations in (1, None, 2.0):
         with pytest.raises(ValueError, match="sensitivity_iterations"):
-            batched.FusedSolver(sensitivity_iterations=iterations)
-        with pytest.raises(ValueError, match="newton_iterations"):
-            batched.FusedSolver(newton_iterations=iterations)
+            Newton(sensitivity_iterations=iterations)
+        with pytest.raises(ValueError, match="Newton.iterations"):
+            Newton(iterations=iterations)
     with pytest.raises(ValueError, match="threshold"):
-        batched.request_loop_kernels(0, environ={})
+        fused.request_loop_kernels(0, environ={})
     for lanes in (0, 2.5):
         with pytest.raises(ValueError, match="max_lanes"):
-            batched.FusedSolver(max_lanes=lanes)
+            Batching(max_lanes=lanes)
 
 
 def test_grouped_sample_writes_give_the_solution_of_a_write_per_step():
@@ -669,11 +702,13 @@ def test_grouped_sample_writes_give_the_solution_of_a_write_per_step():
 
     out = {}
     for k in (0, 1, 5, 32):
-        sol = jax.jit(lambda y: batched.integrate_batch(_f, lam, y, 0.0, 0.05, 40, batched.FusedSolver(steps_per_write=k), rtol=1e-6, atol=1e-6, event=below))(
-            y0
-        )
+        sol = jax.jit(
+            lambda y: fused.integrate_batch(
+                _f, lam, y, 0.0, 0.05, 40, FusedSolver(method="kvaerno3", batching=Batching(steps_per_write=k)), rtol=1e-6, atol=1e-6, event=below
+            )
+        )(y0)
         out[k] = sol
-    assert list(np.asarray(out[0].status)) == [batched.DONE, batched.DONE, batched.EVENT]
+    assert list(np.asarray(out[0].status)) == [fused.DONE, fused.DONE, fused.EVENT]
     for k in (1, 5, 32):
         np.testing.assert_array_equal(np.asarray(out[k].status), np.asarray(out[0].status))
         np.testing.assert_array_equal(np.asarray(out[k].num_steps), np.asarray(out[0].num_steps))
@@ -683,18 +718,19 @@ def test_grouped_sample_writes_give_the_solution_of_a_write_per_step():
 LOOP_KERNEL_CHILD = r"""
 import json, sys
 import numpy as np
-from wecjax import batched
-assert batched.request_loop_kernels()
+from wecjax import fused
+from wecjax.fused import Batching, FusedSolver
+assert fused.request_loop_kernels()
 import jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
 sys.path.insert(0, sys.argv[1])
-from test_batched import _exact, _f
+from test_fused import _exact, _f
 y0 = np.array([[1.0, 0.5], [2.0, -0.3], [0.5, 0.0]])
 lam = jnp.array([-50.0, -5.0, -0.5])
-out = {"active": batched.loop_kernels_active()}
+out = {"active": fused.loop_kernels_active()}
 for k in (0, 32):
-    solve = jax.jit(lambda y: batched.integrate_batch(_f, lam, y, 0.0, 0.05, 40, batched.FusedSolver(steps_per_write=k),
+    solve = jax.jit(lambda y: fused.integrate_batch(_f, lam, y, 0.0, 0.05, 40, FusedSolver(method="kvaerno3", batching=Batching(steps_per_write=k)),
                                                       rtol=1e-8, atol=1e-8))
     compiled = solve.lower(jnp.asarray(y0)).compile()
     sol = compiled(jnp.asarray(y0))
@@ -704,7 +740,7 @@ for k in (0, 32):
 # Forward mode with a tangent per lane: the tangents' mat-vecs must not become library fusions
 # (YNNPACK), which the hoisting refuses; the loop is then hoisted as in the forward solve.
 y9, lam9 = jnp.asarray(np.tile(y0, (3, 1))), jnp.tile(lam, 3)
-total = lambda lam: jnp.sum(batched.integrate_batch(_f, lam, y9, 0.0, 0.05, 40, batched.FusedSolver(steps_per_write=32),
+total = lambda lam: jnp.sum(fused.integrate_batch(_f, lam, y9, 0.0, 0.05, 40, FusedSolver(method="kvaerno3", batching=Batching(steps_per_write=32)),
                                                     rtol=1e-8, atol=1e-8).ys[:, -1] ** 2)
 text = jax.jit(jax.jacfwd(total)).lower(lam9).compile().as_text()
 out["jacfwd"] = {"hoisted": text.count("xla_cpu_small_call"), "library_fusions": text.count("ynn_fusion")}
@@ -734,18 +770,18 @@ def test_requested_loop_kernels_compile_the_inner_loop_whole_with_the_same_solut
     for k in ("0", "32"):
         assert out[k]["done"] and out[k]["error"] < 1e-6, out
     env = {}
-    assert batched.request_loop_kernels(environ=env) and batched.LOOP_KERNEL_OPTION in env["XLA_FLAGS"]
+    assert fused.request_loop_kernels(environ=env) and fused.LOOP_KERNEL_OPTION in env["XLA_FLAGS"]
     # Here the backend is running: too late, so nothing is changed.
     before = os.environ.get("XLA_FLAGS")
     jax.devices()
-    assert not batched.request_loop_kernels() and os.environ.get("XLA_FLAGS") == before
+    assert not fused.request_loop_kernels() and os.environ.get("XLA_FLAGS") == before
     # A user's own backend options and YNNPACK choice are kept; the threshold joins the options.
     mine = {"XLA_FLAGS": "--xla_backend_extra_options=other=1 --xla_cpu_experimental_ynn_fusion_type=dot"}
-    assert batched.request_loop_kernels(environ=mine)
-    assert mine["XLA_FLAGS"] == (f"--xla_backend_extra_options=other=1,{batched.LOOP_KERNEL_OPTION}={1 << 30} --xla_cpu_experimental_ynn_fusion_type=dot")
-    own = {"XLA_FLAGS": f"--xla_backend_extra_options={batched.LOOP_KERNEL_OPTION}=4096"}
-    assert batched.request_loop_kernels(environ=own)
-    assert own["XLA_FLAGS"] == f"--xla_backend_extra_options={batched.LOOP_KERNEL_OPTION}=4096 {batched.YNN_OFF}"
+    assert fused.request_loop_kernels(environ=mine)
+    assert mine["XLA_FLAGS"] == (f"--xla_backend_extra_options=other=1,{fused.LOOP_KERNEL_OPTION}={1 << 30} --xla_cpu_experimental_ynn_fusion_type=dot")
+    own = {"XLA_FLAGS": f"--xla_backend_extra_options={fused.LOOP_KERNEL_OPTION}=4096"}
+    assert fused.request_loop_kernels(environ=own)
+    assert own["XLA_FLAGS"] == f"--xla_backend_extra_options={fused.LOOP_KERNEL_OPTION}=4096 {fused.YNN_OFF}"
 
 
 @pytest.mark.slow
@@ -755,22 +791,22 @@ def test_wec_wear_statistics_agree_with_the_diffrax_path(params):
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
     settings = mc.StreamSettings(duration=100.0, t_start=50.0, chunk=25.0, rtol=1e-7, atol=1e-7)
     ref = mc.ensemble_statistics(params, sea, keys, levels, settings=settings)
-    fused = mc.ensemble_statistics(params, sea, keys, levels, settings=settings, solver=batched.FusedSolver())
-    assert np.all(np.asarray(fused.result) == 0) and np.all(np.asarray(ref.result) == 0)
+    ens = mc.ensemble_statistics(params, sea, keys, levels, settings=settings, solver=K3)
+    assert np.all(np.asarray(ens.result) == 0) and np.all(np.asarray(ref.result) == 0)
     # Two independent solves of the same equations at 1e-7: the sums agree far below the
     # 1 % accuracy that the throughput benchmark asks for.
-    np.testing.assert_allclose(np.asarray(fused.ring), np.asarray(ref.ring), rtol=1e-4)
-    np.testing.assert_allclose(np.asarray(fused.energy), np.asarray(ref.energy), rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(ens.ring), np.asarray(ref.ring), rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(ens.energy), np.asarray(ref.energy), rtol=1e-4)
     np.testing.assert_allclose(
-        np.asarray(fused.pressure_at_crossings), np.asarray(ref.pressure_at_crossings), rtol=1e-3, atol=1e-3 * float(np.max(ref.pressure_at_crossings))
+        np.asarray(ens.pressure_at_crossings), np.asarray(ref.pressure_at_crossings), rtol=1e-3, atol=1e-3 * float(np.max(ref.pressure_at_crossings))
     )
-    np.testing.assert_allclose(np.asarray(fused.soft_crossings), np.asarray(ref.soft_crossings), rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(np.asarray(ens.soft_crossings), np.asarray(ref.soft_crossings), rtol=1e-3, atol=1e-3)
     # One realization through wear_statistics gives its lane of the ensemble. Not bit for bit:
     # XLA vectorises a batch of 1 and of 2 differently (last-digit differences, which the
     # adaptive steps carry on); measured 2e-9.
     waves = wecjax.waves.realize(keys[1], sea)
-    one = mc.wear_statistics(params, waves, levels, settings=settings, solver=batched.FusedSolver())
-    np.testing.assert_allclose(float(one.ring), float(fused.ring[1]), rtol=1e-7)
+    one = mc.wear_statistics(params, waves, levels, settings=settings, solver=K3)
+    np.testing.assert_allclose(float(one.ring), float(ens.ring[1]), rtol=1e-7)
 
 
 @pytest.mark.slow
@@ -787,9 +823,18 @@ def test_a_solve_over_several_chunks_keeps_the_chunks_before_a_failure(params):
     levels = mc.default_levels(params, 0.25)
     # The third: groups of at most 2 lanes (2 + 1, the last realization repeated to fill the
     # second group), which must keep each realization's outcome in its place.
-    solvers = [batched.FusedSolver(solve_length=10.0), batched.FusedSolver(solve_length=40.0), batched.FusedSolver(solve_length=40.0, max_lanes=2)]
+    solvers = [
+        dataclasses.replace(K3, batching=Batching(solve_length=10.0, max_lanes=None, steps_per_write=0)),
+        dataclasses.replace(K3, batching=Batching(solve_length=40.0, max_lanes=None, steps_per_write=0)),
+        dataclasses.replace(K3, batching=Batching(solve_length=40.0, max_lanes=2, steps_per_write=0)),
+    ]
     out = [mc.ensemble_statistics(short, wecjax.SeaState(4.25, 9.5), keys, levels, settings=settings, solver=solver) for solver in solvers]
-    assert batched.FusedSolver(solve_length=40.0).chunks_per_solve(settings.n_chunks, settings.chunk) == 4
+    assert (
+        dataclasses.replace(K3, batching=Batching(solve_length=40.0, max_lanes=None, steps_per_write=0)).batching.chunks_per_solve(
+            settings.n_chunks, settings.chunk
+        )
+        == 4
+    )
     per_chunk, spanning, grouped = (jax.device_get(o) for o in out)
     np.testing.assert_array_equal(grouped.result, spanning.result)
     np.testing.assert_array_equal(grouped.time, spanning.time)
@@ -810,7 +855,7 @@ def test_forward_mode_wear_sensitivities_match_central_differences(params):
     # d(wear sums)/d(half-length coordinate) by jax.jvp through the fused solver against central
     # differences of the same solver, 4 realizations x 50 s, with the valve-aware iteration. The
     # valve events make some Newton iterations converge early; the stage tangents come from the
-    # staggered iterations at the converged stages (batched._staggered_newton). (Frozen alongside
+    # staggered iterations at the converged stages (fused._staggered_newton). (Frozen alongside
     # the primal when tangents went through the Newton iterations, lane 1's sums were 1-12 % off.)
     from wecjax import design as dz
 
@@ -818,11 +863,11 @@ def test_forward_mode_wear_sensitivities_match_central_differences(params):
     levels = jnp.asarray(mc.default_levels(params, 0.05))
     waves = jax.vmap(lambda k: wecjax.waves.realize(k, sea))(jax.random.split(jax.random.PRNGKey(0), 4))
     settings = mc.StreamSettings(duration=50.0, t_start=0.0, chunk=50.0, soft_width=0.02, rtol=1e-6, atol=1e-6)
-    x0 = dz.Design.of(params, ["half_length"]).u["half_length"]
+    x0 = dz.Design.of(params, ["cylinder.half_length"]).u["cylinder.half_length"]
 
     def sums(x):
-        p = dz.to_params(dz.Design(u={"half_length": x}), params)
-        s = mc._fused_wear_statistics(p, waves, levels, model=wecjax.model.Compressible(), settings=settings, excitation_dt=0.1, solver=batched.FusedSolver())
+        p = dz.to_params(dz.Design(u={"cylinder.half_length": x}), params)
+        s = mc._fused_wear_statistics(p, waves, levels, model=wecjax.model.Compressible(), settings=settings, excitation_dt=0.1, solver=K3)
         return jnp.stack([s.ring, s.energy, s.sliding, jnp.sum(s.soft_pressure_at_crossings, axis=-1)], axis=-1)
 
     _, tangent = jax.jit(lambda x: jax.jvp(sums, (x,), (jnp.ones_like(x),)))(x0)
@@ -835,33 +880,29 @@ def test_forward_mode_wear_sensitivities_match_central_differences(params):
     np.testing.assert_allclose(tangent[:, 3], fd[1][:, 3], rtol=2e-2)
 
 
-def test_study_fused_solver_rule():
-    """wecjax.study.fused_solver: Kvaerno4 for the compressible model, Kvaerno3 for the
-    incompressible one; at 1e-6 (wecjax run's tolerance) no cuts, 3 Newton iterations and the
-    plain error estimate, as before the cuts; at 1e-4 with loop kernels the cuts, the check of
-    the samples of steps across a switch, X and V at a tenth of the tolerance, 5 iterations, the
-    filtered estimate and Kvaerno3; an unknown model is refused."""
-    from wecjax.study import fused_solver
+def test_presets_for_model_follow_the_model_and_the_tolerance_alone():
+    """wecjax.fused.presets.for_model: Kvaerno3 for the incompressible model; for the compressible
+    one FusedSolver() (what wecjax run runs: Kvaerno4, 3 valve-aware iterations, the plain
+    estimate, fresh matrices) at 2e-5 and tighter, and above it Kvaerno3 with 5 iterations landing
+    each valve on its balance, the samples check, X and V at a tenth of the tolerance, the filtered
+    estimate and kept matrices. Whether loop kernels are on changes none of it (they change no
+    number); an unknown model is refused."""
+    from wecjax.fused import presets
 
-    assert fused_solver("incompressible", 1e-4).method == "kvaerno3"
-    tight = fused_solver("compressible", 1e-6)
-    assert tight.method == "kvaerno4" and not tight.cut_at_switches and tight.newton_iterations == 3
-    assert not tight.balance_at_switches
-    assert not tight.filter_error and not tight.check_samples_at_switches
-    loose = fused_solver("compressible", 1e-4)
-    kernels = batched.loop_kernels_active()
-    assert loose.balance_at_switches == kernels and not loose.cut_at_switches
-    assert loose.newton_iterations == (5 if kernels else 3)
-    assert loose.filter_error == kernels and loose.check_samples_at_switches == kernels
-    assert loose.state_tolerance_factors == (((0, 0.1), (1, 0.1)) if kernels else ())
-    assert tight.state_tolerance_factors == ()
-    assert loose.matrix_reuse_factor == (1.5 if kernels else None) and tight.matrix_reuse_factor is None
-    # the switch between 2e-5 (tight) and 5e-5 (loose, with the kernels)
-    assert fused_solver("compressible", 2e-5).method == "kvaerno4"
-    assert fused_solver("compressible", 5e-5).balance_at_switches == kernels
-    assert loose.method == ("kvaerno3" if kernels else "kvaerno4")
+    assert presets.for_model("incompressible", 1e-4) == presets.for_model("incompressible", 1e-7) == presets.INCOMPRESSIBLE
+    assert presets.INCOMPRESSIBLE.method == "kvaerno3"
+    tight = presets.for_model("compressible", 1e-6)
+    assert tight == FusedSolver() == presets.RUN
+    assert tight.method == "kvaerno4" and tight.newton == Newton(iterations=3, valves=TangentValves(check_samples=False))
+    assert tight.controller == StepController() and tight.matrix_reuse is None
+    loose = presets.for_model("compressible", 1e-4)
+    assert loose.method == "kvaerno3" and loose.newton == Newton(iterations=5, valves=BalancedValves(check_samples=True))
+    assert loose.controller.filter_error and loose.controller.state_tolerance_factors == ((0, 0.1), (1, 0.1))
+    assert loose.matrix_reuse == MatrixReuse(factor=1.5, steps=32)
+    assert presets.for_model("compressible", 2e-5) == tight and presets.for_model("compressible", 5e-5) == loose
+    assert not presets.OPTIMISE.reverse and presets.OPTIMISE_REVERSE.reverse and presets.OPTIMISE.newton.valves is None
     with pytest.raises(ValueError, match="model_name"):
-        fused_solver("rigid", 1e-6)
+        presets.for_model("rigid", 1e-6)
 
 
 @pytest.mark.parametrize("steps_per_write", [0, 4])
@@ -878,11 +919,11 @@ def test_reverse_mode_gradient_matches_closed_form_and_forward_mode(steps_per_wr
 
     def objective(solver, lm, u, s):
         rhs = lambda t, y, a: _f(t, y, s * a)  # noqa: E731
-        ys = batched.integrate_batch(rhs, lm, u, 0.0, 0.05, 40, solver, rtol=1e-8, atol=1e-8).ys
+        ys = fused.integrate_batch(rhs, lm, u, 0.0, 0.05, 40, solver, rtol=1e-8, atol=1e-8).ys
         return jnp.sum(ys * w[None])
 
-    reverse = batched.FusedSolver(steps_per_write=steps_per_write, differentiation="reverse")
-    forward = batched.FusedSolver(steps_per_write=steps_per_write)
+    reverse = FusedSolver(method="kvaerno3", batching=Batching(steps_per_write=steps_per_write), differentiation=Reverse())
+    forward = FusedSolver(method="kvaerno3", batching=Batching(steps_per_write=steps_per_write))
     inputs = (jnp.asarray(lam), jnp.asarray(y0), jnp.asarray(1.0))
     value, (g_lam, g_u, g_s) = jax.jit(jax.value_and_grad(lambda *x: objective(reverse, *x), argnums=(0, 1, 2)))(*inputs)
     f_lam, f_u, f_s = jax.jit(jax.jacfwd(lambda *x: objective(forward, *x), argnums=(0, 1, 2)))(*inputs)
@@ -915,34 +956,39 @@ def test_a_hand_formed_jacobian_gives_the_solution_and_gradients_of_the_tangents
     w = np.stack([np.cos(3 * ts), 1.0 + ts], axis=-1)
 
     def solve(solver, lm, jac):
-        return batched.integrate_batch(_f, lm, y0, 0.0, 0.05, 40, solver, rtol=1e-8, atol=1e-8, jacobian=jac)
+        return fused.integrate_batch(_f, lm, y0, 0.0, 0.05, 40, solver, rtol=1e-8, atol=1e-8, structure=Structure(jacobian=jac))
 
-    tangents = solve(batched.FusedSolver(method=method), lam, None)
-    by_hand = solve(batched.FusedSolver(method=method), lam, _jacobian_f)
+    tangents = solve(FusedSolver(method=method, batching=Batching(steps_per_write=0)), lam, None)
+    by_hand = solve(FusedSolver(method=method, batching=Batching(steps_per_write=0)), lam, _jacobian_f)
     np.testing.assert_array_equal(np.asarray(by_hand.num_steps), np.asarray(tangents.num_steps))
     np.testing.assert_allclose(np.asarray(by_hand.ys), np.asarray(tangents.ys), rtol=1e-12, atol=1e-13)
     objective = lambda solver, lm, jac: jnp.sum(solve(solver, lm, jac).ys * w[None])  # noqa: E731
-    forward = jax.jacfwd(lambda lm: objective(batched.FusedSolver(method=method), lm, _jacobian_f))(lam)
+    forward = jax.jacfwd(lambda lm: objective(FusedSolver(method=method, batching=Batching(steps_per_write=0)), lm, _jacobian_f))(lam)
     np.testing.assert_allclose(
-        np.asarray(forward), np.asarray(jax.jacfwd(lambda lm: objective(batched.FusedSolver(method=method), lm, None))(lam)), rtol=1e-10, atol=1e-12
+        np.asarray(forward),
+        np.asarray(jax.jacfwd(lambda lm: objective(FusedSolver(method=method, batching=Batching(steps_per_write=0)), lm, None))(lam)),
+        rtol=1e-10,
+        atol=1e-12,
     )
     if method == "kvaerno3":
         # (A Rosenbrock step's solution depends on J itself, which is held fixed, so its tangent is
         # not the closed form's; an ESDIRK's J is only its Newton matrix.)
         want = np.sum(w[None, :, 1] * np.asarray(y0)[:, 1:2] * ts * np.exp(np.asarray(lam)[:, None] * ts), axis=1)
         np.testing.assert_allclose(np.asarray(forward), want, rtol=1e-5)
-        reverse = jax.grad(lambda lm: objective(batched.FusedSolver(method=method, differentiation="reverse"), lm, _jacobian_f))(lam)
+        reverse = jax.grad(lambda lm: objective(FusedSolver(method=method, differentiation=Reverse(), batching=Batching(steps_per_write=0)), lm, _jacobian_f))(
+            lam
+        )
         np.testing.assert_allclose(np.asarray(reverse), np.asarray(forward), rtol=1e-11, atol=1e-11)
 
 
 def test_reverse_mode_record_overflow_gives_a_nan_gradient(monkeypatch):
     # Fewer recorded steps than accepted ones: the value stands, the gradient says it is unknown.
-    monkeypatch.setattr(batched, "_RECORD_EXTRA", 0)
-    solver = batched.FusedSolver(differentiation="reverse", reverse_record_per_sample=0.5)
+    monkeypatch.setattr(fused.adjoint, "_RECORD_EXTRA", 0)
+    solver = dataclasses.replace(K3, differentiation=Reverse(record_per_sample=0.5))
     y0 = jnp.array([[1.0, 0.5]])
 
     def objective(lm):
-        return jnp.sum(batched.integrate_batch(_f, lm, y0, 0.0, 0.05, 40, solver, rtol=1e-8, atol=1e-8).ys)
+        return jnp.sum(fused.integrate_batch(_f, lm, y0, 0.0, 0.05, 40, solver, rtol=1e-8, atol=1e-8).ys)
 
     value, grad = jax.value_and_grad(objective)(jnp.array([LAM]))
     assert np.isfinite(float(value)) and np.isnan(float(grad[0]))
@@ -950,12 +996,21 @@ def test_reverse_mode_record_overflow_gives_a_nan_gradient(monkeypatch):
 
 def test_reverse_mode_settings_are_checked():
     with pytest.raises(ValueError, match="differentiation"):
-        batched.FusedSolver(differentiation="adjoint")
-    with pytest.raises(ValueError, match="reverse_record_per_sample"):
-        batched.FusedSolver(differentiation="reverse", reverse_record_per_sample=0.0)
+        FusedSolver(differentiation="adjoint")
+    with pytest.raises(ValueError, match="record_per_sample"):
+        Reverse(record_per_sample=0.0)
     with pytest.raises(ValueError, match="trace_steps"):
-        batched.integrate_batch(
-            _f, jnp.array([LAM]), jnp.array([[1.0, 0.5]]), 0.0, 0.05, 4, batched.FusedSolver(differentiation="reverse"), rtol=1e-6, atol=1e-6, trace_steps=10
+        fused.integrate_batch(
+            _f,
+            jnp.array([LAM]),
+            jnp.array([[1.0, 0.5]]),
+            0.0,
+            0.05,
+            4,
+            dataclasses.replace(K3, differentiation=Reverse()),
+            rtol=1e-6,
+            atol=1e-6,
+            trace_steps=10,
         )
 
 
@@ -970,14 +1025,14 @@ def test_reverse_mode_gradient_of_a_lane_stopped_by_an_event_matches_forward_mod
         return (y[0] < 0.6) & (lam > -2.0)
 
     def objective(solver, lm):
-        ys = batched.integrate_batch(_f, lm, y0, 0.0, 0.1, 20, solver, rtol=1e-8, atol=1e-8, event=below).ys
+        ys = fused.integrate_batch(_f, lm, y0, 0.0, 0.1, 20, solver, rtol=1e-8, atol=1e-8, event=below).ys
         return jnp.sum(jnp.where(jnp.isfinite(ys), jnp.cos(ys), 0.0))
 
     lam = jnp.array([-1.0, -3.0])
-    grad = jax.grad(lambda lm: objective(batched.FusedSolver(differentiation="reverse"), lm))(lam)
-    fwd = jax.jacfwd(lambda lm: objective(batched.FusedSolver(), lm))(lam)
-    sol = batched.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, batched.FusedSolver(), rtol=1e-8, atol=1e-8, event=below)
-    assert np.asarray(sol.status).tolist() == [batched.EVENT, batched.DONE]
+    grad = jax.grad(lambda lm: objective(dataclasses.replace(K3, differentiation=Reverse()), lm))(lam)
+    fwd = jax.jacfwd(lambda lm: objective(K3, lm))(lam)
+    sol = fused.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, K3, rtol=1e-8, atol=1e-8, event=below)
+    assert np.asarray(sol.status).tolist() == [fused.EVENT, fused.DONE]
     assert np.all(np.asarray(grad) != 0)
     np.testing.assert_allclose(np.asarray(grad), np.asarray(fwd), rtol=1e-11)
 
@@ -989,9 +1044,9 @@ def test_reverse_mode_equals_forward_mode_for_the_other_methods(method):
     y0 = jnp.array([[1.0, 0.5], [2.0, -0.3]])
 
     def objective(solver, lm):
-        return jnp.sum(jnp.sin(batched.integrate_batch(_f, lm, y0, 0.0, 0.05, 40, solver, rtol=1e-8, atol=1e-8).ys))
+        return jnp.sum(jnp.sin(fused.integrate_batch(_f, lm, y0, 0.0, 0.05, 40, solver, rtol=1e-8, atol=1e-8).ys))
 
     lam = jnp.array([LAM, -5.0])
-    grad = jax.grad(lambda lm: objective(batched.FusedSolver(method=method, differentiation="reverse"), lm))(lam)
-    fwd = jax.jacfwd(lambda lm: objective(batched.FusedSolver(method=method), lm))(lam)
+    grad = jax.grad(lambda lm: objective(FusedSolver(method=method, differentiation=Reverse(), batching=Batching(steps_per_write=0)), lm))(lam)
+    fwd = jax.jacfwd(lambda lm: objective(FusedSolver(method=method, batching=Batching(steps_per_write=0)), lm))(lam)
     np.testing.assert_allclose(np.asarray(grad), np.asarray(fwd), rtol=1e-11)
