@@ -19,7 +19,7 @@ counts (``StreamSettings.soft_width``) over a fixed ensemble (common random numb
 by Adam (optax) in bounded log coordinates. The compressible model's gradient is its exact
 reverse-mode derivative (the fused solver's discrete adjoint); the incompressible model's is a
 central finite difference in log R_g on the same keys, because its autodiff derivative is
-biased by the stick/release jumps (``wecjax.model.Incompressible``; docs/decisions.md). The
+biased by the stick/release jumps (``wecjax.model.Incompressible``; docs/theory.md, the incompressible model). The
 HP accumulator is pre-charged at a third of the starting machine's operating pressure and
 started, at every iteration, at the previous iterate's mean HP pressure (an initial state, not a
 parameter, so it carries no gradient). The fitted machine is then checked with hard counts on

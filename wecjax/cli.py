@@ -36,8 +36,8 @@ def compilation_cache_dir(environ=os.environ) -> str | None:
     1 GiB (about 2000 programs; the least recently used go first). A compiled program is
     reused whenever the same function, shapes, settings, JAX version and machine come again
     (the machine's and the sea's values are traced, so another sea state or cylinder volume
-    reuses it; another cylinder length changes the number of bore levels ``wecjax run`` uses):
-    a second ``wecjax run`` took 20 s of study wall instead of 30 s here (benchmarks/README.md).
+    reuses it; another cylinder length changes the number of bore levels ``wecjax run`` uses),
+    so a second ``wecjax run`` skips most of its compile time.
     """
     value = environ.get("WECJAX_COMPILE_CACHE")
     if value is not None:
@@ -783,7 +783,7 @@ def build_parser() -> argparse.ArgumentParser:
         dest="pin",
         action=argparse.BooleanOptionalAction,
         default=None,
-        help="with --workers: pin each worker process to its own CPU (1.3-1.4x faster here, see wecjax.cluster); default: only when the workers take every CPU",
+        help="with --workers: pin each worker process to its own CPU (see wecjax.cluster); default: only when the workers take every CPU",
     )
     r.add_argument(
         "--devices",
@@ -872,7 +872,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("fused", "diffrax"),
         default="fused",
         help="fused (default): the fused ensemble solver, gradient as --gradient says; diffrax: vmapped "
-        "diffrax Kvaerno3 solves, gradient by reverse mode (several times slower, see benchmarks/README.md)",
+        "diffrax Kvaerno3 solves, gradient by reverse mode (several times slower)",
     )
     o.add_argument(
         "--gradient",
@@ -880,7 +880,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="auto",
         help="with the fused solver: forward mode (one tangent per design parameter), reverse mode (its discrete "
         "adjoint: one backward pass whatever the number of parameters, longer to compile) or auto (default: "
-        "reverse from wecjax.site_design.REVERSE_FROM free parameters on, the crossover benchmarks/site_gradient.py measures)",
+        "reverse from wecjax.site_design.REVERSE_FROM free parameters on, where it becomes the cheaper)",
     )
     o.add_argument(
         "--devices",

@@ -3,12 +3,10 @@ to its own CPU when the workers take every CPU (``wecjax run --workers N``).
 
 Why pin. XLA's CPU runtime sizes its thread pool from the CPUs the process may run on when JAX
 starts, and hands the fused solver's many small kernels to that pool. On the 2-core sandbox the
-hand-offs cost more than the parallelism gives (``benchmarks/README.md``; ``pinning.py``,
-``ensemble_ab.py``, ``scaling.py``): one 32-lane x 50 s fused solve took 0.79 s in an
-unpinned process and 0.39 s in a process pinned to one CPU before JAX started (0.53 s pinned
-before JAX started and unpinned after, 0.58 s pinned only after); two pinned processes ran the
-throughput ensemble 1.48x faster than two unpinned ones, and a 32 x 1500 s study on 2 Dask
-workers took 42.9 s pinned against 58.9 s unpinned, with the same bore-wear peak to every digit. So each worker
+hand-offs cost more than the parallelism gives: a fused solve ran about twice as fast in a
+process pinned to one CPU before JAX started as unpinned, and pinned Dask workers ran a study
+faster with the same bore-wear peak to every digit (the decision record has the measurements).
+So each worker
 is pinned before its first task, which is before its JAX starts; by default only when the
 cluster's workers take every CPU (:func:`should_pin`).
 

@@ -46,7 +46,7 @@ PAPER = {
     "added_mass_inf": 1.35e5,  # kg
     "hydrostatic_stiffness": 7.9e5,  # N/m, "S ~ 7.9e5"
     "area_ratio": 0.75,
-    "bulk_modulus": 1.4e9,  # Pa, Section 2 and Fig. 5; Table 1 needs 1.0e9 (docs/decisions.md)
+    "bulk_modulus": 1.4e9,  # Pa, Section 2 and Fig. 5; Table 1 needs 1.0e9 (docs/theory.md, Parameters)
     "table1_bulk_modulus": 1.0e9,  # Pa: the value that reproduces every digit of Table 1
     "volume": 0.1005,  # m^3, printed; D = 0.16 m at L = 2.5 m gives 0.100531
     "half_length": 2.5,  # m (D = 0.16 m)
@@ -83,7 +83,7 @@ REFERENCE_SOURCES: dict[str, tuple[float, str, str]] = {
     "cylinder.area_ratio": (0.75, "-", "paper, Fig. 5"),
     "oil.density": (850.0, "kg/m^3", "WEC-Sim RM3 hydraulic PTO example; mineral oil VG32-46"),
     "oil.kinematic_viscosity": (4e-5, "m^2/s", "VG32-46 oil at ~40 C (3-5e-5)"),
-    "oil.bulk_modulus": (1.4e9, "Pa", "paper, Section 2 and Fig. 5 (Table 1 alone needs 1.0e9; docs/decisions.md)"),
+    "oil.bulk_modulus": (1.4e9, "Pa", "paper, Section 2 and Fig. 5 (Table 1 alone needs 1.0e9; docs/theory.md, Parameters)"),
     "oil.air_fraction": (0.0, "-", "air-free oil, as the paper (docs/hfo.md measures entrained air)"),
     "oil.air_polytropic_index": (1.4, "-", "adiabatic air bubbles (used only with oil.air_fraction > 0)"),
     "valve.diameter": (0.05, "m", "chosen: pressure drop ~0.2 MPa at the peak flow 0.04 m^3/s"),

@@ -49,16 +49,14 @@ def soft_crossings(x, levels, width, weights=None, batch_size: int = 9):
     (the dominant cost: one exp and one division per sample and level); the result is then
     (k, n_levels), row j what ``weights[j]`` alone gives.
 
-    ``batch_size``: levels evaluated at once (``lax.map``'s); only the speed depends on it. The
-    default 9: on 4 lanes x 5001 samples and 81 levels, 1.2x taking one level at a time, 1.6x
-    with 7 tangents; 27 at a time was slower (``benchmarks/soft_crossings.py``).
+    ``batch_size``: levels evaluated at once (``lax.map``'s); only the speed depends on it (the
+    default 9 was the fastest measured, against 1 and 27).
 
     Under reverse mode each level's sigmoids are recomputed in the backward pass
     (``jax.checkpoint``) instead of stored: stored, they are levels x samples values per chunk
     (78 MB per array for the design objective's 4 lanes x 81 levels x 6 chunks of a 300 s solve),
-    freshly paged in at every call. Recomputed, the fused solver's reverse-mode design gradient
-    took 1.74 s against 1.94 s, at 1048 against 1261 MB peak, the same gradient to every digit
-    (``benchmarks/records/gradient_soft_checkpoint_2026-12-22.json``). Forward mode is unaffected."""
+    freshly paged in at every call; recomputed, the gradient is faster, needs less memory and is
+    the same to every digit. Forward mode is unaffected."""
     x = jnp.asarray(x)
     w = jnp.ones(x.shape[0] - 1) if weights is None else jnp.asarray(weights)
     if w.ndim not in (1, 2) or w.shape[-1] != x.shape[0] - 1:

@@ -11,7 +11,7 @@ With ``solver=wecjax.fused.FusedSolver()`` (:func:`ensemble_statistics`), the wh
 is instead integrated by fused batched solves (:mod:`wecjax.fused`), each spanning several
 chunks (``FusedSolver.batching.solve_length``, default 300 s, so the lanes wait for the slowest one only
 at the end of a solve), and the same fold (:func:`_fold_chunk`) runs lane by lane on each
-chunk's samples: about 3x faster, and differentiable in forward mode (``jax.jvp``/``jax.jacfwd``)
+chunk's samples: several times faster, and differentiable in forward mode (``jax.jvp``/``jax.jacfwd``)
 or, with ``FusedSolver(differentiation=Reverse())``, in reverse mode (:mod:`wecjax.fused`'s
 discrete adjoint); :func:`wecjax.design.value_and_grad` picks the one the solver asks for.
 
@@ -205,7 +205,7 @@ def _fold_chunk(sums, last_sign, alive, t_a, ts, ys, result, num_steps, params, 
     psum = crossings.hard_crossings(x_safe, levels, weights=pressure_w)
     if s.soft_width is not None:
         # Both soft sums in one pass over each level's sigmoids (two passes took about a third of
-        # the time of 8 lanes x 300 s at 2e-4: benchmarks/README.md, "2026-12-23").
+        # a loose fused ensemble's time).
         soft, soft_p = crossings.soft_crossings(x_safe, levels, s.soft_width, weights=jnp.stack([count_w, pressure_w]))
         sv = jax.nn.sigmoid(v_safe / s.soft_velocity_width)
         soft_rev = jnp.sum(jnp.abs(jnp.diff(sv)) * in_window)
@@ -454,7 +454,7 @@ def ensemble_statistics(
     ``solver``: a diffrax solver (default ``diffrax.Kvaerno3()``; the ensemble is a ``vmap``
     of per-realization solves, and reverse-mode gradients work), or a
     :class:`wecjax.fused.FusedSolver` (fused solves of the whole ensemble, each over
-    ``solve_length`` seconds of chunks, several times faster, see benchmarks/README.md;
+    ``batching.solve_length`` seconds of chunks, several times faster (the performance page);
     forward-mode derivatives (``jax.jacfwd``), or reverse mode with
     ``FusedSolver(differentiation=Reverse())``).
     """

@@ -10,9 +10,8 @@ diffrax's Kvaerno3 (ESDIRK, L-stable, embedded error estimate) under a PID step-
 controller with (pcoeff, icoeff) = (0.2, 0.4), which rejected fewer steps than the integral
 controller on this problem's valve kinks (SPEC section 7). Kvaerno3 beat Kvaerno5 here: the
 right-hand side is only continuous (valve and stick-slip kinks), so the higher order buys
-little; on 4 x 1500 s at Hs = 1.5 m it took 0.73x the steps (20 % rejected against 44 %) and
-0.56x the wall time, and it did not stall where Kvaerno5 did (an incompressible realization
-under vmap spent 184k rejected steps at t = 1318 s).
+little: Kvaerno3 took fewer steps, rejected fewer and did not stall where Kvaerno5 did (an
+incompressible realization under vmap spent 184k rejected steps at t = 1318 s).
 
 A solve never returns garbage silently: ``Solution.result`` holds a :class:`SimulationResult`
 code per realization, saved states after a failure are ``inf`` (diffrax's convention), and
@@ -160,8 +159,7 @@ def _scaled_rhs(model, t, u, args, scale):
     """``model.rhs`` on the scaled states u = y / scale, as the solvers integrate them. Jitted, so
     that its many calls in a solver's step, Newton iteration and Jacobian are traced once and JAX
     transforms (vmap, linearize, transpose) that one trace; XLA inlines it, so the compiled
-    arithmetic is the same. A 2-member reverse-mode gradient of :func:`simulate` took 19.6 s to
-    trace instead of 26.8 s (``benchmarks/trace_time.py``)."""
+    arithmetic is the same and the tracing is shorter."""
     return model.rhs(t, u * scale, args) / scale
 
 
@@ -254,8 +252,7 @@ def simulate(
         y0: initial state (SI); default ``model.initial_state(params)``.
         rtol, atol: tolerances on the scaled states (see the module docstring).
         solver: a diffrax solver; default ``diffrax.Kvaerno3()``. :func:`wecjax.solvers.kvaerno3`
-            rejects fewer steps: 1.15x faster for one solve at a time on 300 s solves at 1e-6,
-            about as fast under ``vmap`` (benchmarks/README.md).
+            rejects fewer steps: faster for one solve at a time, about as fast under ``vmap``.
         pcoeff, icoeff, dtmax: PID step-size controller settings.
         max_steps: step budget; default 1000 per simulated second plus 4096 (the reference case
             takes 200-300 per second; a rare realization has taken 6x that under vmap).

@@ -20,8 +20,7 @@ same study resumes from them. Each sea state starts its HP accumulator at the ma
 reference's initial pressure is its operating pressure at Hs = 4.25 m, Tp = 9.5 s), and at
 least 1.1 times the pre-charge; the statistics window discards the rest of the transient.
 
-Cost: one ensemble per sea state (32 sea states x 8 realizations x 1500 s: see
-``benchmarks/site_study.py``).
+Cost: one ensemble per sea state (the performance page has the time of a 32-state site).
 """
 
 from __future__ import annotations
@@ -73,13 +72,20 @@ class SiteError(ValueError):
 class SiteSettings:
     """What a site study computes, besides its sea states.
 
+    The defaults are :data:`wecjax.defaults.SITE`'s.
+
     Attributes:
-        realizations: per sea state. duration, t_start, chunk [s]: as ``wecjax run``.
-        seed: the master seed. cut_out_hs [m]: None (never locked) or the Hm0 above which the
-        machine is locked. wear_limit [m]: bore wear depth that ends the cylinder's life.
-        level_spacing [m]: of the bore levels. model: "compressible" or "incompressible".
-        overrides: ((dotted path, value), ...) on the reference machine. body: your own buoy
-        (:class:`wecjax.config.BodyFile`), or None for the paper's hemisphere.
+        realizations: realizations per sea state.
+        duration: simulated time per realization [s], as ``wecjax run``.
+        t_start: statistics start [s].
+        chunk: streaming chunk [s].
+        seed: the master seed; sea state s uses ``fold_in(PRNGKey(seed), s)``.
+        cut_out_hs: None (never locked) or the Hm0 [m] above which the machine is locked.
+        wear_limit: bore wear depth [m] that ends the cylinder's life.
+        level_spacing: spacing of the bore levels [m].
+        model: "compressible" or "incompressible".
+        overrides: ((dotted path, value), ...) on the reference machine.
+        body: your own buoy (:class:`wecjax.config.BodyFile`), or None for the paper's hemisphere.
     """
 
     realizations: int = SITE["realizations"]

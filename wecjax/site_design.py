@@ -36,8 +36,8 @@ from .site import SECONDS_PER_YEAR, initial_hp_pressure, sea_state_keys, start_s
 __all__ = ["SiteObjective", "site_keys", "stacked_seas", "site_design_study", "site_elasticities", "REVERSE_FROM"]
 
 # ``wecjax optimise --gradient auto`` uses reverse mode from this many free parameters on:
-# forward mode was the cheaper at 1 and 3, reverse mode at 7 (benchmarks/site_gradient.py;
-# benchmarks/records/site/site_gradient.json), and the switch sits between them.
+# forward mode was the cheaper at 1 and 3 free parameters, reverse mode at 7 (measured by
+# benchmarks/site_gradient.py), and the switch sits between them.
 REVERSE_FROM = 5
 
 
@@ -64,9 +64,11 @@ class SiteObjective(eqx.Module):
         weights: their occurrence weights (those above a cut-out left out, so they may sum to < 1).
         start_scale: each sea state's :func:`wecjax.site.start_scale`, which scales the HP
             accumulator's start (:func:`wecjax.site.initial_hp_pressure`).
-        levels, settings: bore levels [m] and streaming settings (``soft_width`` set).
-        power_target [W], power_scale [W], power_weight, ring_weight, temperature, bore_ref
-        [m/s], ring_ref [m/s]: as :class:`wecjax.design.WearObjective`, on the weighted sums.
+        levels: bore levels [m].
+        settings: streaming settings (``soft_width`` set).
+        power_target: [W], as :class:`wecjax.design.WearObjective`, on the weighted sums; so
+            are power_scale [W], power_weight, ring_weight, temperature, bore_ref [m/s] and
+            ring_ref [m/s].
     """
 
     seas: object

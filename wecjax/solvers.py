@@ -26,7 +26,7 @@ Methods:
 Dense output is the cubic Hermite interpolant of (y0, f0, y1, f1), like diffrax's Kvaerno
 solvers.
 
-Limits (measured; see benchmarks/README.md): these are for forward runs. Reverse-mode
+Limits (measured): these are for forward runs. Reverse-mode
 gradients through ``wecjax.montecarlo.wear_statistics`` with them came out NaN (a single
 ``simulate`` solve differentiates fine; the cause was not found), so the design code keeps
 Kvaerno3, whose implicit stages are differentiated by the implicit function theorem. A
@@ -184,7 +184,7 @@ class IteratingChord(diffrax.VeryChord):
     divergence where the contraction rate exceeds 2 (or is not finite), and otherwise iterates
     on, up to the solver's ``root_find_max_steps`` (diffrax's Kvaerno3: 10; :func:`kvaerno3`: 3).
 
-    diffrax 0.7.2's ``VeryChord`` (the latest release on 2026-12-23) reports a divergence at the
+    diffrax 0.7.2's ``VeryChord`` reports a divergence at the
     second iteration whenever the iterate has not converged by then, so a stage that a third
     iteration would have converged fails and the whole step is rejected and retried smaller.
     Only the stopping rule differs, so a stage that 0.7.2 converges in two iterations is the
@@ -207,12 +207,10 @@ def kvaerno3(root_find_max_steps: int = 3) -> diffrax.Kvaerno3:
     ``solver=`` of :func:`wecjax.simulate` and the diffrax ensemble statistics.
 
     ``root_find_max_steps``: chord iterations a stage solve may take before its step is
-    rejected (diffrax's Kvaerno3 allows 10, but 0.7.2's rule stops every stage at 2). Measured on
-    300 s solves at 1e-6 (benchmarks/README.md, "2026-12-23, late"): with 3, 0.85x the steps
-    and 1.15x the speed of diffrax's Kvaerno3 for one solve at a time (faster in all 5 rounds),
-    and about the same speed for eight vmapped realizations (per-round ratios 0.90-1.47, median
-    1.02 over 14 rounds); with 10, 0.79x the steps and 1.23x for one solve, but 0.83x vmapped,
-    where a stage solve iterates until every member has stopped. Not :func:`wecjax.simulate`'s
+    rejected (diffrax's Kvaerno3 allows 10, but 0.7.2's rule stops every stage at 2). With 3 it
+    takes fewer steps and is faster for one solve at a time, and about as fast for vmapped
+    realizations, where a stage solve iterates until every member has stopped; with 10 vmapped
+    solves get slower (the decision record has the measurements). Not :func:`wecjax.simulate`'s
     default (yet): changing it moves every diffrax-path result within its tolerance.
     """
     if not (isinstance(root_find_max_steps, int) and root_find_max_steps >= 2):

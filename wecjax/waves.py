@@ -247,8 +247,8 @@ def excitation_history(
     # point and harmonic, and the sums over harmonics as matrix products, for a rounding error of
     # a few ulp of the amplitude (measured against the direct sum in tests/test_waves.py).
     # No loop over the rows: inside a loop compiled as one kernel (fused.request_loop_kernels)
-    # the products ran through XLA's own loop emitter instead of Eigen, and the table took 10 % of
-    # a fused ensemble's time (8 lanes x 300 s, tol 1e-4; see benchmarks/README.md).
+    # the products ran through XLA's own loop emitter instead of Eigen, and the table took a
+    # tenth of a fused ensemble's time.
     n_rows = -(-n // row)
     gain = jnp.interp(waves.omega, jnp.asarray(omega_table), jnp.asarray(excitation_table))
     fa = waves.amplitude * gain

@@ -21,8 +21,8 @@ def inverse(w):
 
     Gauss-Jordan elimination without pivoting, as n rank-one updates of the whole (n, n, B)
     array, so XLA runs a few fused element-wise loops over contiguous lanes instead of one
-    LAPACK call per lane (on this CPU: 36 us for 64 lanes of 13 x 13 against 98 us for the
-    batched LAPACK solve; then each solve is a 3 us mat-vec instead of a triangular solve).
+    LAPACK call per lane, and each solve is then a mat-vec instead of a triangular solve
+    (``wecjax/fused/README.md`` has the comparison).
     No pivoting is safe for the Newton matrix I - h gamma J (and the Rosenbrock matrix
     I / (h gamma) - J) when h is small enough: the matrix is then diagonally dominant. A zero
     or tiny pivot gives non-finite stages, which the integrator rejects, shrinking h.
@@ -49,10 +49,8 @@ def _lanes_first(m):
     XLA's CPU dot wants its batch dimension major, so for a lanes-last matrix (the layout in
     which :func:`inverse`'s element-wise updates vectorise over lanes) it inserts copies into a
     lanes-first layout for the mat-vecs. Moved here once per step, the matrix is in the layout
-    every mat-vec of the step takes. On the throughput case (8 lanes x 600 s at 1e-4,
-    ``benchmarks/code_ab.py``, 6 rounds): 1.045x the realization-s per wall-s (1.015-1.088x;
-    ``code_ab_lanes_first_2026-12-22.json``). Only the ESDIRK path uses it; the Rosenbrock
-    stages (not a default) keep their lanes-last matrix, unmeasured."""
+    every mat-vec of the step takes. Only the ESDIRK path uses it; the Rosenbrock stages (not a
+    default) keep their lanes-last matrix."""
     return jnp.moveaxis(m, -1, 0)
 
 
@@ -167,8 +165,8 @@ def block_inverse(w, linear_block):
         w^-1 = [[S^-1, -S^-1 e_out q^T], [-p e_in^T S^-1, w_rr^-1 + (S^-1)_in,out p q^T]]
 
     it takes two Gauss-Jordan inverses of sizes k and n - k and outer products, instead of one
-    of size n: 13 us against 28 us for 32 lanes of the 13-state model (k = 6; 16 against 29
-    us for 64). Without pivoting, as :func:`inverse`."""
+    of size n, about half the work for the 13-state model (k = 6). Without pivoting, as
+    :func:`inverse`."""
     n = w.shape[0]
     idx, rest = _check_block(linear_block, n)
     r, c = np.asarray(idx), np.asarray(rest)

@@ -29,7 +29,7 @@ class BatchedSolution(eqx.Module):
     num_rejected: per lane; h: the step size each lane would take next (carry it into the
     next call for a warm start). step_t, step_u: with ``trace_steps`` = N > 0, the end time
     and scaled state of each lane's first N accepted steps, (B, N) and (B, N, n), NaN past the
-    last one (a diagnostic: ``benchmarks/step_anatomy.py``); None otherwise.
+    last one (a diagnostic); None otherwise.
     """
 
     ys: jax.Array

@@ -31,10 +31,7 @@ def _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv,
     Straight-line code that XLA fuses, lanes iterating in lockstep. The first three iterations
     always run; the rest run, all lanes together, in a loop that stops once every lane in
     ``live`` has converged or failed (a converged lane's iterate stops moving, so stopping
-    changes no lane's result). On 8 lanes x 300 s at 1e-4 with at most 5 iterations: 0.35-0.37 s
-    with that loop, the same with the two extra iterations under one conditional (which compiled
-    in 33 s against 29-30 s), 0.36 s with each iteration after the second under its own
-    conditional, and 0.376 s with all 5 unconditional (with at most 3: 0.38-0.40 s).
+    changes no lane's result).
 
     ``correction``: None, or (kappa0, M a, b, b^T M a) of the valve-aware iteration, with
     ``kappa(z, args, *k_consts)`` -> (slopes, switches) at an iterate, and ``support`` the rows
@@ -47,8 +44,7 @@ def _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv,
     :class:`~wecjax.fused.BalancedValves`, each iteration instead takes the laws at their balance,
     :func:`_balanced_update`, and nothing is cut). Without the cut the iteration cycles: from
     a shut valve the iterate jumps far into the open side, where the turbulent law's tangent,
-    concave, throws it back shut, and so on (measured on 8 lanes x 100 s at 1e-4: 95 % of rejected steps were
-    Newton failures, nearly all such two-cycles). From the kink the open (laminar) slope takes
+    concave, throws it back shut, and so on (nearly all the rejected steps of a loose solve, when measured). From the kink the open (laminar) slope takes
     it to the stage in one more iteration, or a little past it into the shut side when the valve
     stays shut, where the next iteration is linear. The contraction rate is not measured across
     a cut step (it would read as divergence or convergence where there is neither).

@@ -89,8 +89,8 @@ def _step_functions(
     fj_b = jax.vmap(value_and_frozen_jacobians, in_axes=(0, 1, 0), out_axes=(1, (1, 2)))
     # The hand-formed Jacobian for the stages' tangents, in reverse mode only: there the transpose
     # of its product is a mat-vec where the rhs's linearisation would transpose to a VJP of the
-    # rhs (the design gradient 1.085x as fast); under forward mode's 7 tangents the linearisation
-    # costs less than forming J at every stage (0.90x) (benchmarks/README.md, "2026-12-24, late").
+    # rhs; under forward mode's tangents the linearisation costs less than forming J at every
+    # stage (the measurements are decision records).
     jb_b = None if jacobian is None or not integrator.reverse else jax.vmap(jacobian, in_axes=(0, 1, 0), out_axes=2)  # (n, n, B)
     lr_b = None if low_rank_jacobian is None else jax.vmap(lambda u, a: jax.lax.stop_gradient(low_rank_jacobian(u, a)), in_axes=(1, 0), out_axes=(1, 2, 2))
     if low_rank_switches is None and low_rank_jacobian is not None:
