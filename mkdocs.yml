@@ -101,6 +101,7 @@ nav:
       - wecjax.model: reference/model.md
       - wecjax.adjoint: reference/adjoint.md
       - wecjax.solvers: reference/solvers.md
+      - wecjax.fused: reference/fused.md
       - wecjax.observables: reference/observables.md
       - wecjax.params: reference/params.md
       - wecjax.config: reference/config.md
@@ -114,6 +115,7 @@ nav:
       - wecjax.crossings: reference/crossings.md
       - wecjax.blocked: reference/blocked.md
       - wecjax.spectra: reference/spectra.md
+      - wecjax.defaults: reference/defaults.md
       - wecjax.study: reference/study.md
       - wecjax.design: reference/design.md
       - wecjax.site: reference/site.md
