@@ -38,7 +38,15 @@ from wecjax import design, montecarlo as mc, seastates, site, site_design  # noq
 from wecjax.config import reference_config  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "site" / "pacwave_cluster_32.csv"
-NAMES = {1: ["generator_damping"], 3: ["generator_damping", "valve_diameter", "hp_gas_volume"], 7: list(design.DESIGN_BOUNDS)}
+
+
+def design_names(*names):
+    """The design parameters named, as ``design.DESIGN_BOUNDS`` spells them (the dotted paths, e.g.
+    "motor.generator_damping", or before them the short names, "generator_damping")."""
+    return [k for n in names for k in design.DESIGN_BOUNDS if k.replace(".", "_").endswith(n)]
+
+
+NAMES = {1: design_names("generator_damping"), 3: design_names("generator_damping", "valve_diameter", "hp_gas_volume"), 7: list(design.DESIGN_BOUNDS)}
 
 
 def timed(f, repeats):

@@ -2,8 +2,8 @@
 
 Each script runs as a user runs it, ``python benchmarks/<script>.py ... --json``, in a fresh
 process (in a temporary folder, so nothing lands in the checkout); the test checks the keys of its
-record. The tiny sizes (50 s, one or two realizations) take seconds to run and most of their time
-compiling, so those tests are marked slow.
+record. The tiny sizes (50 s, one or two realizations) take a second to run and 10-50 s to start
+and compile, so those tests are marked slow.
 """
 
 import importlib.machinery
@@ -22,9 +22,20 @@ SCRIPTS = ("throughput", "work_precision", "gradient", "memory", "scaling", "pro
 PAGES = (BENCHMARKS / "README.md", BENCHMARKS / "DECISIONS.md", ROOT / "docs" / "performance.md")
 
 
+# What a tiny run spends is XLA compiling; at optimisation level 0 and without LLVM's loop
+# unrolling it compiles in about 0.6x the time (what the compiled code then computes differs in
+# rounding, which these checks do not look at).
+FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_backend_extra_options=xla_cpu_disable_loop_unrolling"
+
+
 def run(script, *args, cwd, timeout=600):
-    """``python benchmarks/<script>.py *args`` in ``cwd``; its JSON record (the last object on stdout)."""
-    out = subprocess.run([sys.executable, str(BENCHMARKS / f"{script}.py"), *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=timeout)
+    """``python benchmarks/<script>.py *args`` in ``cwd``, compiling fast; its JSON record (the
+    last object on stdout)."""
+    env = dict(os.environ)
+    if "--xla_backend" not in env.get("XLA_FLAGS", ""):
+        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
+    cmd = [sys.executable, str(BENCHMARKS / f"{script}.py"), *map(str, args)]
+    out = subprocess.run(cmd, capture_output=True, text=True, cwd=cwd, env=env, timeout=timeout)
     assert out.returncode == 0, f"{script} failed:\n{out.stderr[-3000:]}"
     text = out.stdout
     return json.loads(text[text.index("{") : text.rindex("}") + 1])
