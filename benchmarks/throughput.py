@@ -35,8 +35,10 @@ matched one, and its throughput is the method's figure. The error (``--criterion
   default) against diffrax's Kvaerno3 at 1e-9. Near 1 % one level crossing that flips decides
   whether a rung passes.
 
-Every rung records both errors and each realization's. Compile and integrator build times are
-reported apart. ``--json`` prints the record (``speedup_vs_best_scipy``, ``best_scipy_method``,
+Every rung records both errors and each realization's. A scipy method after the first matched
+one is stopped at a rung where it runs under half that one's speed, since tighter rungs do not run
+faster by that much (``--no-prune``: every ladder to its match; the record's ``pruned``). Compile
+and integrator build times are reported apart. ``--json`` prints the record (``speedup_vs_best_scipy``, ``best_scipy_method``,
 ``speedup_vs_compiled``, ``wear_profile_error``, ``n_realizations``, ...); ``--record`` also
 writes it under ``benchmarks/records/throughput/``.
 
@@ -97,6 +99,11 @@ def parse_args(argv=None):
     p.add_argument("--tolerances", type=float, nargs="+", default=LADDER, help="the ladder, loose to tight, the same for every method")
     p.add_argument("--methods", default="LSODA,BDF,Radau", help="scipy methods, comma-separated ('' for none)")
     p.add_argument("--no-casadi", action="store_true")
+    p.add_argument(
+        "--no-prune",
+        action="store_true",
+        help="run every scipy method's ladder to its match (by default a later method is stopped at a rung under half the best matched one's speed)",
+    )
     p.add_argument("--no-pin", action="store_true", help="do not pin each pool worker (all methods) to its own CPU")
     p.add_argument("--no-loop-kernels", action="store_true", help="do not ask for XLA's whole-loop kernels (as wecjax run does)")
     p.add_argument("--seed", type=int, default=0)
@@ -185,7 +192,11 @@ def main(argv=None):
             cross = error_of([r["bore"] for r in res], [r["ring"] for r in res], ref)
             log(f"reference cross-check: CVODES at 1e-10 differs from it by {cross:.2e} ({args.criterion} error)")
 
-    def ladder(name, run):
+    pruned = {}
+
+    def ladder(name, run, floor=None):
+        """The method's rungs from loose to tight until one is matched; with ``floor``, stopped
+        (and recorded in ``pruned``) at a rung that runs under ``floor`` realization-s per wall-s."""
         best = None
         for tol in args.tolerances:
             r = run(tol)
@@ -207,6 +218,10 @@ def main(argv=None):
             )
             if row["error"] <= args.target:
                 best = row
+                break
+            if floor is not None and row["throughput"] < floor:
+                pruned[name] = {"tol": tol, "throughput": row["throughput"], "floor": floor}
+                log(f"  {name}: stopped, under half the best matched scipy method's speed (tighter rungs are slower)")
                 break
         return best
 
@@ -234,7 +249,8 @@ def main(argv=None):
                 else {"ok": False, "wall_s": wall, "message": res[0].get("message", "")}
             )
 
-        matched[method] = ladder(method, run)
+        done = [matched[m]["throughput"] for m in matched if m in args.methods.split(",") and matched[m]]
+        matched[method] = ladder(method, run, floor=0.5 * max(done) if done and not args.no_prune else None)
     if not args.no_casadi:
 
         def run_c(tol):
@@ -292,6 +308,7 @@ def main(argv=None):
         "ensembles": fulls,
         "wecjax_vs_diffrax_kvaerno3": (ours / fulls["wecjax-Kvaerno3"]["throughput"]) if "wecjax-Kvaerno3" in fulls else None,
         "matched": {k: v for k, v in matched.items()},
+        "pruned": pruned,
         "reference_cross_check_error": cross,
         "port_check": ports,
         "ladder": rows,
