@@ -39,6 +39,10 @@ markdown_extensions:
   - pymdownx.highlight
   - pymdownx.inlinehilite
   - pymdownx.superfences
+  # docs/reference/fused.md includes wecjax/fused/README.md's sections, so the two cannot drift apart.
+  - pymdownx.snippets:
+      base_path: [.]
+      check_paths: true
 
 extra_javascript:
   - javascripts/mathjax.js

@@ -35,6 +35,17 @@ def per_realization(params, sea, keys, levels, settings):
     }
 
 
+OLD_NAMES = {
+    "half_length": "cylinder.half_length",
+    "volume": "cylinder.volume",
+    "area_ratio": "cylinder.area_ratio",
+    "valve_diameter": "valve.diameter",
+    "generator_damping": "motor.generator_damping",
+    "hp_precharge": "hp.precharge_pressure",
+    "hp_gas_volume": "hp.gas_volume",
+}
+
+
 def main():
     p = parser(__doc__)
     p.add_argument("optimise_json", help="optimise.json from wecjax optimise --out")
@@ -46,7 +57,8 @@ def main():
     result = json.loads(Path(args.optimise_json).read_text())
     base = wecjax.reference_config()
     keep = result["settings"].get("keep")
-    design = dz.Design.from_physical(result["design"], keep=keep)
+    # Records written before design parameters were named by their dotted paths use short names.
+    design = dz.Design.from_physical({OLD_NAMES.get(k, k): v for k, v in result["design"].items()}, keep=keep)
     params = dz.to_params(design, base)
     sea = wecjax.SeaState(result["settings"]["hs"], result["settings"]["tp"])
     settings = mc.StreamSettings(duration=args.duration, t_start=args.t_start, soft_width=None)

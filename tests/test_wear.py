@@ -275,6 +275,17 @@ def test_local_clusters_pin_by_default_only_when_they_take_every_cpu():
 
 
 @pytest.mark.slow
+def test_a_study_made_with_loop_kernels_is_another_study(short_study_settings, monkeypatch):
+    # Loop kernels reorder XLA's arithmetic (results move by rounding, carried to the tolerance by
+    # the adaptive steps), so whether they were on is part of what a batch was computed with.
+    from wecjax import study
+
+    monkeypatch.setattr(study, "loop_kernels_active", lambda: True)
+    on = short_study_settings.fingerprint()
+    monkeypatch.setattr(study, "loop_kernels_active", lambda: False)
+    assert short_study_settings.fingerprint() != on
+
+
 def test_study_with_the_fused_solver_matches_the_default(tmp_path, short_study_settings):
     import dataclasses
 

@@ -419,7 +419,7 @@ def design_study(
             "keep": keep,
             "ring_weight": ring_weight,
             "solver": "fused" if isinstance(solver, FusedSolver) else "diffrax",
-            "low_rank_newton": solver.newton.valves is not None if isinstance(solver, FusedSolver) else None,
+            "valves": type(solver.newton.valves).__name__ if isinstance(solver, FusedSolver) and solver.newton.valves is not None else None,
             "differentiation": ("reverse" if solver.reverse else "forward") if isinstance(solver, FusedSolver) else "reverse",
             "method": solver.method if isinstance(solver, FusedSolver) else "Kvaerno3 (diffrax)",
         },

@@ -41,7 +41,7 @@ from .model import Compressible, Incompressible
 from .seastates import HOURS_PER_YEAR, SeaStates
 from .fused import FusedSolver
 from .defaults import SITE
-from .fused import presets
+from .fused import loop_kernels_active, presets
 from .study import _reusable_batch, _save_batch, _settings_tree
 
 __all__ = [
@@ -127,6 +127,7 @@ def _fingerprint(settings: SiteSettings, states: SeaStates) -> str:
         "body_sha256": None if settings.body is None else settings.body.digest(),
         "spectra": None if states.spectra is None else hashlib.sha256(np.asarray(states.spectra).tobytes()).hexdigest(),
         "solver": _settings_tree(presets.for_model(settings.model, settings.stream().rtol)),
+        "loop_kernels": loop_kernels_active(),  # they move results by rounding (wecjax.fused.xla)
         "sums": sorted(mc.sums_to_arrays(mc._zeros(1, 1))),
     }
     return hashlib.sha256(json.dumps(fields, sort_keys=True, default=list).encode()).hexdigest()[:16]

@@ -33,7 +33,7 @@ import numpy as np
 
 from . import montecarlo as mc
 from .defaults import RUN
-from .fused import presets
+from .fused import loop_kernels_active, presets
 from . import spectra
 from .config import BodyFile, reference_config, to_dict
 from .model import Compressible, Incompressible
@@ -96,6 +96,8 @@ class StudySettings:
         if self.solver == "fused":  # the fused solver's own settings are part of what a batch was computed with
             solvers = {name: _solver(self, name) for name in ("compressible", "incompressible")}
             fields["fused_solver"] = {name: _settings_tree(solver) for name, solver in solvers.items()}
+            # Loop kernels move results by rounding (wecjax.fused.xla): batches of one state only.
+            fields["loop_kernels"] = loop_kernels_active()
         # What a batch file holds: a folder written by code with other sums is another study.
         fields["sums"] = sorted(mc.sums_to_arrays(mc._zeros(1, 1)))
         return hashlib.sha256(json.dumps(fields, sort_keys=True, default=list).encode()).hexdigest()[:16]

@@ -21,12 +21,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from .linalg import _check_support
-from .loop import BatchedSolution, _hermite, _sample_slots, integrate_batch
-from .solver import BalancedValves, FusedSolver, Forward
+from .loop import BatchedSolution, integrate_batch
+from .solver import BalancedValves, Forward, FusedSolver
 from .stages import _Lanes, _step_functions
+from .step import _hermite, _sample_slots
 from .structure import LowRank, Structure
 
-# Accepted steps recorded per lane beyond reverse_record_per_sample x samples (the start-up from
+# Accepted steps recorded per lane beyond Reverse.record_per_sample x samples (the start-up from
 # first_step, short solves).
 _RECORD_EXTRA = 4096
 
@@ -228,14 +229,13 @@ def _reverse_integrate(
     h0,
     event,
     max_steps,
-    low_rank_jacobian,
-    low_rank_switches,
-    linear_block,
-    low_rank_support,
-    jacobian=None,
-    low_rank_balance=None,
+    structure: Structure,
 ) -> BatchedSolution:
-    """:func:`integrate_batch` differentiable in reverse mode (``FusedSolver.differentiation="reverse"``)."""
+    """:func:`integrate_batch` differentiable in reverse mode (``differentiation=Reverse()``),
+    with the parts of ``structure`` the solver uses."""
+    low = structure.low_rank
+    low_rank_jacobian, low_rank_switches, low_rank_balance, low_rank_support = (None,) * 4 if low is None else low
+    linear_block, jacobian = structure.linear_block, structure.jacobian
     batch, n = u0.shape
     dtype = u0.dtype
     lane = jax.tree_util.tree_map(lambda a: a[0], args)

@@ -1,8 +1,10 @@
 """The process-wide XLA state the fused solver can use: loop kernels on CPU.
 
 This is the one place wecjax asks for global process state. Asking changes how fast a fused
-solve runs, never what it computes: a solver's settings (:class:`wecjax.fused.FusedSolver`)
-do not depend on it, so neither do a study's numbers or its fingerprint.
+solve runs and how XLA orders its arithmetic, so results differ in the last digits, which the
+adaptive steps carry to the size of the tolerance (a level crossing can flip). No solver setting
+depends on it (:mod:`wecjax.fused.presets`), and a study records it in its fingerprint, so a
+study is never resumed in the other state.
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ def request_loop_kernels(threshold: int = 1 << 30, environ=None) -> bool:
     kernel-by-kernel dispatch, which is most of a small batch's time (the performance page has
     the measurements). Such a loop runs on one thread, so a user's loop over large arrays that XLA
     would have split across threads can get slower, which is why the library does not ask on
-    import; ``wecjax run``, ``optimise`` and ``site`` do. It changes no result.
+    import; ``wecjax run``, ``optimise`` and ``site`` do. Results change by rounding (see the
+    module docstring).
 
     It adds ``xla_cpu_small_while_loop_byte_threshold=<threshold>`` to the backend options of
     ``XLA_FLAGS`` in ``environ`` (default ``os.environ``, which processes started later, e.g.
