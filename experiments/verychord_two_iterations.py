@@ -27,8 +27,8 @@ noisy):
 
 So 0.76-0.88x the step attempts at the same tolerance (the step counts repeat exactly; the
 walls of single calls this short do not settle which is faster). On 300 s solves at 1e-6
-(``benchmarks/ensemble_ab.py``, benchmarks/README.md, "2026-12-23, late"), it is faster for
-one realization per process (1.23x, 0.79x the steps) but slower for eight vmapped ones
+(docs/decisions.md, "The diffrax path's stage solves"), it is faster for one realization
+per process (1.23x, 0.79x the steps) but slower for eight vmapped ones
 (0.83x): under ``vmap`` a stage solve iterates until every lane has stopped. With at most 3
 iterations per stage (``kvaerno3()``'s default): 1.15x for one, about 1.0x for eight. So it is
 an option (``solver=wecjax.solvers.kvaerno3()``), not ``simulate``'s default.

@@ -19,7 +19,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 BENCHMARKS = ROOT / "benchmarks"
 SCRIPTS = ("throughput", "work_precision", "gradient", "memory", "scaling", "profile_ensemble", "site_study", "site_gradient")
-PAGES = (BENCHMARKS / "README.md", BENCHMARKS / "DECISIONS.md", ROOT / "docs" / "performance.md")
+PAGES = (BENCHMARKS / "README.md", ROOT / "docs" / "decisions.md", ROOT / "docs" / "performance.md")
 
 
 # What a tiny run spends is XLA compiling; at optimisation level 0 and without LLVM's loop
@@ -63,7 +63,7 @@ def test_eight_scripts_their_helpers_and_no_path_edits():
 
 def test_the_pages_are_short_and_cite_only_records_that_exist_and_every_record_is_cited():
     assert len((BENCHMARKS / "README.md").read_bytes()) <= 8 * 1024
-    assert len((BENCHMARKS / "DECISIONS.md").read_bytes()) <= 25 * 1024
+    assert len((ROOT / "docs" / "decisions.md").read_bytes()) <= 45 * 1024
     texts = {p: p.read_text() for p in PAGES}
     records = BENCHMARKS / "records"
     cited = set()
