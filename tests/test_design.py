@@ -101,7 +101,7 @@ def fused_reverse_gradient(setup):
 def test_reverse_mode_through_the_fused_solver_matches_both_other_routes(reverse_gradient, fused_forward_gradient, fused_reverse_gradient):
     # The fused solver's discrete adjoint against reverse mode through the diffrax solves (as
     # forward mode is checked above), and against forward mode through the fused solver. The
-    # two fused routes differentiate the same discrete map (tests/test_batched.py checks them
+    # two fused routes differentiate the same discrete map (tests/test_fused.py checks them
     # equal to rounding on one step sequence), but each is compiled into its own program, whose
     # rounding sends the adaptive steps along another sequence (J differs by ~1e-9 here); on
     # this case that moves the gradient by ~1e-3 of its largest component.
@@ -138,9 +138,9 @@ def test_optimise_runs_and_records_history(setup):
 def test_optimise_refuses_the_nan_gradient_of_an_overflowing_record(params, monkeypatch):
     # A record too small for the accepted steps gives a NaN gradient of a finite objective;
     # optimise must stop and name the setting rather than let Adam walk into NaN designs.
-    from wecjax import batched
+    from wecjax.fused import adjoint
 
-    monkeypatch.setattr(batched, "_RECORD_EXTRA", 0)
+    monkeypatch.setattr(adjoint, "_RECORD_EXTRA", 0)
     st = montecarlo.StreamSettings(duration=4.0, t_start=1.0, chunk=2.0, soft_width=0.05)
     obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.0, 1.0, 5), settings=st, power_target=1e5)
     solver = dataclasses.replace(K3, newton=Newton(valves=None), differentiation=Reverse(record_per_sample=0.01))

@@ -770,7 +770,7 @@ def test_requested_loop_kernels_compile_the_inner_loop_whole_with_the_same_solut
     for k in ("0", "32"):
         assert out[k]["done"] and out[k]["error"] < 1e-6, out
     env = {}
-    assert fused.request_loop_kernels(environ=env) and fused.LOOP_KERNEL_OPTION in env["XLA_FLAGS"]
+    assert fused.request_loop_kernels(environ=env) and fused.xla.LOOP_KERNEL_OPTION in env["XLA_FLAGS"]
     # Here the backend is running: too late, so nothing is changed.
     before = os.environ.get("XLA_FLAGS")
     jax.devices()
@@ -778,10 +778,10 @@ def test_requested_loop_kernels_compile_the_inner_loop_whole_with_the_same_solut
     # A user's own backend options and YNNPACK choice are kept; the threshold joins the options.
     mine = {"XLA_FLAGS": "--xla_backend_extra_options=other=1 --xla_cpu_experimental_ynn_fusion_type=dot"}
     assert fused.request_loop_kernels(environ=mine)
-    assert mine["XLA_FLAGS"] == (f"--xla_backend_extra_options=other=1,{fused.LOOP_KERNEL_OPTION}={1 << 30} --xla_cpu_experimental_ynn_fusion_type=dot")
-    own = {"XLA_FLAGS": f"--xla_backend_extra_options={fused.LOOP_KERNEL_OPTION}=4096"}
+    assert mine["XLA_FLAGS"] == (f"--xla_backend_extra_options=other=1,{fused.xla.LOOP_KERNEL_OPTION}={1 << 30} --xla_cpu_experimental_ynn_fusion_type=dot")
+    own = {"XLA_FLAGS": f"--xla_backend_extra_options={fused.xla.LOOP_KERNEL_OPTION}=4096"}
     assert fused.request_loop_kernels(environ=own)
-    assert own["XLA_FLAGS"] == f"--xla_backend_extra_options={fused.LOOP_KERNEL_OPTION}=4096 {fused.YNN_OFF}"
+    assert own["XLA_FLAGS"] == f"--xla_backend_extra_options={fused.xla.LOOP_KERNEL_OPTION}=4096 {fused.xla.YNN_OFF}"
 
 
 @pytest.mark.slow

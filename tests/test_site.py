@@ -13,6 +13,7 @@ from scipy import integrate, special
 
 from wecjax import montecarlo as mc, ndbc, seastates, site
 from wecjax.cli import main
+from wecjax.fused import presets
 from wecjax.waves import MeasuredSea, SeaState, realize
 
 DATA = Path(__file__).resolve().parent / "data" / "site"  # unedited copies of real files (see its README)
@@ -169,7 +170,7 @@ def test_one_sea_state_of_weight_one_is_its_own_ensemble_times_a_year(tmp_path):
     # this process two): the same program, so the same rounding.
     n = jax.local_device_count()
     run = mc.sharded_ensemble_statistics if n > 1 and 2 % n == 0 else mc.ensemble_statistics
-    sums = run(params, states.sea(0), keys, levels, settings=settings.stream(), solver=site.fused_solver("compressible", settings.stream().rtol))
+    sums = run(params, states.sea(0), keys, levels, settings=settings.stream(), solver=presets.for_model("compressible", settings.stream().rtol))
     direct = mc.monte_carlo(jax.device_get(sums), levels)
     np.testing.assert_allclose(summary["annual_bore_wear_rate"], site.SECONDS_PER_YEAR * direct["bore_wear_rate"], rtol=1e-9)
     assert summary["annual_energy_mwh"] == pytest.approx(8766 * float(direct["mean_power"]) / 1e6, rel=1e-9)

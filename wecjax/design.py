@@ -404,7 +404,7 @@ def design_study(
         **hard(best_params),
         "reference": hard(base),
         "power_target": obj.power_target,
-        "units": {k: u for k, (_, _, u, _) in DESIGN_BOUNDS.items()} | {"bore_wear_peak": "m/s", "ring_wear_rate": "m/s", "mean_power": "W"},
+        "units": {k: u for k, (_, _, u) in DESIGN_BOUNDS.items()} | {"bore_wear_peak": "m/s", "ring_wear_rate": "m/s", "mean_power": "W"},
         "settings": {
             "hs": float(sea.hs),
             "tp": float(sea.tp),
