@@ -11,6 +11,16 @@ import tempfile
 if "--xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_cpu_use_fusion_emitters=false".strip()
 
+# Each pytest-xdist worker on a CPU of its own, before JAX starts: XLA's CPU runtime sizes its
+# thread pool from the CPUs a process may use, and two workers whose pools share both CPUs hand
+# the small kernels of the suite's programs to each other's cores (wecjax.cluster pins Dask
+# workers for the same reason). The processes a test starts inherit their worker's CPU.
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")
+if _WORKER.startswith("gw") and hasattr(os, "sched_setaffinity") and os.environ.get("WECJAX_TEST_PIN", "1") != "0":
+    _CPUS = sorted(os.sched_getaffinity(0))
+    if len(_CPUS) >= 2:
+        os.sched_setaffinity(0, {_CPUS[int(_WORKER[2:]) % len(_CPUS)]})
+
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)

@@ -144,7 +144,7 @@ def test_optimise_refuses_the_nan_gradient_of_an_overflowing_record(params, monk
     st = montecarlo.StreamSettings(duration=4.0, t_start=1.0, chunk=2.0, soft_width=0.05)
     obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.0, 1.0, 5), settings=st, power_target=1e5)
     solver = dataclasses.replace(K3, newton=Newton(valves=None), differentiation=Reverse(record_per_sample=0.01))
-    with pytest.raises(ValueError, match="reverse_record_per_sample"):
+    with pytest.raises(ValueError, match="Reverse.record_per_sample"):
         dz.optimise(params, obj, jax.random.split(jax.random.PRNGKey(0), 1), iterations=1, start=dz.Design.of(params, ["cylinder.volume"]), solver=solver)
 
 
