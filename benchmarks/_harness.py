@@ -37,49 +37,35 @@ HERE = Path(__file__).resolve().parent
 RECORDS = HERE / "records"
 
 
-# --- the fused solver, wherever it lives -------------------------------------------------------
-# The scripts reach the fused solver only through these four functions, which take it from the
-# ``wecjax.fused`` subpackage (its presets) or, before that, from ``wecjax.batched`` and
-# ``wecjax.study.fused_solver``.
-
-
-def fused():
-    """The fused solver's module: ``wecjax.fused``, or ``wecjax.batched`` where there is none."""
-    try:
-        from wecjax import fused as module
-    except ImportError:
-        from wecjax import batched as module
-    return module
+# --- the fused solver as the commands use it -----------------------------------------------------
 
 
 def request_loop_kernels() -> bool:
-    """Ask for XLA's whole-loop kernels as ``wecjax run`` does (before JAX starts; see the library)."""
-    return fused().request_loop_kernels()
+    """Ask for XLA's whole-loop kernels as ``wecjax run`` does (before JAX starts)."""
+    from wecjax.fused import request_loop_kernels as request
+
+    return request()
 
 
 def loop_kernels_active() -> bool:
-    return fused().loop_kernels_active()
+    from wecjax.fused import loop_kernels_active as active
+
+    return active()
 
 
 def run_solver(rtol: float, side: str | None = None):
     """The fused solver ``wecjax run`` integrates the compressible model with at ``rtol``; with
     ``side`` "loose" or "tight", that side of its switch at any tolerance."""
-    f = fused()
-    if hasattr(f, "presets"):
-        return {None: f.presets.for_model("compressible", rtol), "loose": f.presets.RUN_LOOSE, "tight": f.presets.RUN}[side]
-    from wecjax.study import fused_solver
+    from wecjax.fused import presets
 
-    if side == "loose" and not f.loop_kernels_active():  # fused_solver has the loose settings only with the kernels
-        raise ValueError("the loose-tolerance settings need the loop-kernel request")
-    return fused_solver("compressible", {None: rtol, "loose": 1e-4, "tight": 1e-6}[side])
+    return {None: presets.for_model("compressible", rtol), "loose": presets.RUN_LOOSE, "tight": presets.RUN}[side]
 
 
 def optimise_solver(mode: str):
     """The fused solver ``wecjax optimise --gradient mode`` ("forward" or "reverse") differentiates."""
-    f = fused()
-    if hasattr(f, "presets"):
-        return f.presets.OPTIMISE if mode == "forward" else f.presets.OPTIMISE_REVERSE
-    return f.FusedSolver(method="kvaerno3", low_rank_newton=False, differentiation=mode, steps_per_write=32, max_lanes=8)
+    from wecjax.fused import presets
+
+    return presets.OPTIMISE if mode == "forward" else presets.OPTIMISE_REVERSE
 
 
 def run_child(code: str, args, env=None, what: str = "child") -> dict:
@@ -323,22 +309,21 @@ def make_solver(solver: str, rtol: float | None = None):
     * a diffrax solver ("Kvaerno3", ...) or one of ``wecjax.solvers`` ("Rodas3", "Ros3p"),
       vmapped over the realizations.
 
-    Any fused name followed by ":field=value,..." has those ``FusedSolver`` fields replaced
-    (values as Python literals), e.g. "fused-tight:filter_error=True,newton_iterations=5"."""
+    Any fused name followed by ":path=value,..." has those settings replaced, each named by its
+    dotted path in the ``FusedSolver`` tree (values as Python literals), e.g.
+    "fused-tight:controller.filter_error=True,newton.iterations=5"."""
     import diffrax
 
     from wecjax import solvers as rosenbrock
+    from wecjax.fused import FusedSolver
 
-    if ":" in solver:  # "name:field=value,...": a fused solver by name with some of its fields replaced
+    if ":" in solver:  # "name:path=value,...": a fused solver by name with some of its settings replaced
         import ast
-        import dataclasses
 
         name, _, changes = solver.partition(":")
         made = make_solver(name, rtol)
-        if not isinstance(made, fused().FusedSolver):
-            raise ValueError(f"field overrides need a fused solver, not {name!r}")
-        fields = {f.name for f in dataclasses.fields(made)}
-        change = {}
+        if not isinstance(made, FusedSolver):
+            raise ValueError(f"setting overrides need a fused solver, not {name!r}")
         items, depth, start = [], 0, 0  # split at the commas outside brackets: a value may be a tuple
         for i, ch in enumerate(changes + ","):
             depth += (ch in "([{") - (ch in ")]}")
@@ -346,18 +331,30 @@ def make_solver(solver: str, rtol: float | None = None):
                 items.append(changes[start:i])
                 start = i + 1
         for item in items:
-            key, eq, value = item.partition("=")
-            if not eq or key not in fields:
-                raise ValueError(f"{item!r} in {solver!r}: expected field=value with a FusedSolver field")
-            change[key] = ast.literal_eval(value)
-        return dataclasses.replace(made, **change)
+            path, eq, value = item.partition("=")
+            if not eq:
+                raise ValueError(f"{item!r} in {solver!r}: expected path=value, e.g. newton.iterations=5")
+            made = _replace_setting(made, path.strip().split("."), ast.literal_eval(value), solver)
+        return made
     if solver == "fused":
         return run_solver(1e-6 if rtol is None else rtol)
     if solver in ("fused-loose", "fused-tight"):
         return run_solver(1e-6, side=solver.split("-")[1])
     if solver.startswith("fused-"):
-        return fused().FusedSolver(method=solver.split("-", 1)[1])
+        return FusedSolver(method=solver.split("-", 1)[1])
     return (getattr(diffrax, solver, None) or getattr(rosenbrock, solver))()
+
+
+def _replace_setting(settings, path: list, value, name: str):
+    """``settings`` with the field at the dotted ``path`` replaced (the objects on the way rebuilt,
+    so each checks its new values)."""
+    import dataclasses
+
+    fields = {f.name for f in dataclasses.fields(settings)}
+    if path[0] not in fields:
+        raise ValueError(f"{'.'.join(path)!r} in {name!r}: {type(settings).__name__} has no {path[0]!r}; its settings: {sorted(fields)}")
+    inner = value if len(path) == 1 else _replace_setting(getattr(settings, path[0]), path[1:], value, name)
+    return dataclasses.replace(settings, **{path[0]: inner})
 
 
 def stream_settings(T, t_start, *, rtol, atol, pcoeff=0.2, icoeff=0.4):

@@ -4,7 +4,7 @@ The question: does a long or large study fit in memory? Each configuration runs 
 process (``wecjax.montecarlo.ensemble_statistics``, compressible model, Hs = 4.25 m, 50 s
 chunks, soft counts on, statistics from min(500 s, D / 3)) and reports its peak resident set
 size and wall time (compile included). Memory must not grow with the duration (the statistics
-stream; the fused solver holds one ``FusedSolver.solve_length`` of samples, 300 s) and grows
+stream; the fused solver holds one ``Batching.solve_length`` of samples, 300 s) and grows
 about linearly with the number of realizations. Compare durations of 600 s and more: shorter
 records integrate in shorter solves.
 
@@ -24,16 +24,16 @@ CHILD = r"""
 import json, resource, sys, time
 import jax
 jax.config.update("jax_enable_x64", True)
-import _harness as hz
 import wecjax
 from wecjax import montecarlo as mc
+from wecjax.fused import FusedSolver
 n, duration, solver = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3]
 params = wecjax.reference_config()
 levels = mc.default_levels(params, 0.02)
 settings = mc.StreamSettings(duration=duration, t_start=min(500.0, duration / 3))
 keys = jax.random.split(jax.random.PRNGKey(0), n)
 t = time.perf_counter()
-solver = hz.fused().FusedSolver() if solver == "fused" else None
+solver = FusedSolver() if solver == "fused" else None
 sums = jax.block_until_ready(mc.ensemble_statistics(params, wecjax.SeaState(4.25, 9.5), keys, levels, settings=settings, solver=solver))
 wall = time.perf_counter() - t
 print(json.dumps({"realizations": n, "duration_s": duration, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,

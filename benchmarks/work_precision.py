@@ -38,7 +38,7 @@ def main():
     p.add_argument("--duration", type=float, default=1500.0)
     p.add_argument("--t-start", type=float, default=500.0)
     p.add_argument("--tolerances", type=float, nargs="+", default=TOLERANCES)
-    p.add_argument("--solvers", nargs="+", default=SOLVERS, help="names of _harness.make_solver, e.g. fused-tight:newton_iterations=4")
+    p.add_argument("--solvers", nargs="+", default=SOLVERS, help="names of _harness.make_solver, e.g. fused-tight:newton.iterations=4")
     p.add_argument("--foreign", help="a throughput.py --json record of the same case to overlay")
     p.add_argument("--reference-solver", default="Kvaerno3")
     p.add_argument("--reference-tol", type=float, default=1e-9)
