@@ -97,10 +97,7 @@ def design_objective(base, duration: float, tol: float = 1e-6):
         weights=(1.0,),
         levels=mc.default_levels(base, 0.05),
         settings=settings,
-        power_target=1.4e5,
-        power_scale=3e3,
-        bore_ref=1.2e-14,
-        ring_ref=9e-12,
+        penalty=dz.Penalty(power_target=1.4e5, power_scale=3e3, bore_ref=1.2e-14, ring_ref=9e-12),
     )
 
 

@@ -40,7 +40,9 @@ def smooth_peak_fn(obj, base):
 
 def make_obj(base, duration, t_start, width):
     settings = mc.StreamSettings(duration=duration, t_start=t_start, chunk=50.0, soft_width=width)
-    return dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=mc.default_levels(base, 0.05), settings=settings, bore_ref=1.2e-14)
+    return dz.WearObjective(
+        sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=mc.default_levels(base, 0.05), settings=settings, penalty=dz.Penalty(bore_ref=1.2e-14)
+    )
 
 
 def scan_rg(base, key, duration, t_start, widths, rel=0.01, points=41):

@@ -77,14 +77,11 @@ def descent(args, out):
         weights=(1.0,),
         levels=levels,
         settings=settings,
-        ring_weight=0.0,
-        power_target=args.power_fraction * p_ref,
-        power_scale=0.02 * p_ref,
-        bore_ref=float(ref["bore_wear_peak"]),
+        penalty=dz.Penalty(ring_weight=0.0, power_target=args.power_fraction * p_ref, power_scale=0.02 * p_ref, bore_ref=float(ref["bore_wear_peak"])),
     )
     print(
         f"{name}: reference {float(start.physical()[name]):.4g}; {args.realizations} realizations x {args.duration:g} s "
-        f"(statistics from {args.t_start:g} s), Hs = {args.hs} m; power target {obj.power_target / 1e3:.1f} kW "
+        f"(statistics from {args.t_start:g} s), Hs = {args.hs} m; power target {obj.penalty.power_target / 1e3:.1f} kW "
         f"({args.power_fraction:.0%} of the reference {p_ref / 1e3:.1f} kW)",
         flush=True,
     )
@@ -126,9 +123,9 @@ def descent(args, out):
     # Where the power constraint binds (linear interpolation of the grid's power): with the
     # wear monotone in the variable, the constrained optimum sits there.
     cross = [
-        float(grid[i] + (obj.power_target - pw[i]) * (grid[i + 1] - grid[i]) / (pw[i + 1] - pw[i]))
+        float(grid[i] + (obj.penalty.power_target - pw[i]) * (grid[i + 1] - grid[i]) / (pw[i + 1] - pw[i]))
         for i in range(len(grid) - 1)
-        if (pw[i] - obj.power_target) * (pw[i + 1] - obj.power_target) < 0
+        if (pw[i] - obj.penalty.power_target) * (pw[i + 1] - obj.penalty.power_target) < 0
     ]
     if cross:
         print(f"{name}: mean power crosses the target at {', '.join(f'{c:.4f}' for c in cross)} (grid interpolation)")
@@ -149,7 +146,7 @@ def descent(args, out):
     ax[1].set(xlabel=name, ylabel="soft bore-wear peak [m/s]")
     ax2 = ax[1].twinx()
     ax2.plot(grid, [v[2] / 1e3 for v in values], "s-", color="C2")
-    ax2.axhline(obj.power_target / 1e3, color="C2", ls=":")
+    ax2.axhline(obj.penalty.power_target / 1e3, color="C2", ls=":")
     ax2.set_ylabel("mean power [kW] (dotted: target)")
     fig.tight_layout()
     fig.savefig(out / f"optimum_{name}.png", dpi=120)

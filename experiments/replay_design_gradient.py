@@ -35,7 +35,9 @@ jax.config.update("jax_enable_x64", True)
 def main(n=8, duration=200.0, batches=8):
     params = wecjax.reference_config()
     settings = montecarlo.StreamSettings(duration=duration, t_start=50.0, chunk=50.0, soft_width=0.05)
-    obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.5, 1.5, 31), settings=settings, power_target=1e5)
+    obj = dz.WearObjective(
+        sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.5, 1.5, 31), settings=settings, penalty=dz.Penalty(power_target=1e5)
+    )
     design = dz.Design.of(params)
     grad = eqx.filter_jit(lambda d, k: dz.value_and_grad(d, k, obj, params))
     start = time.perf_counter()

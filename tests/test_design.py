@@ -19,7 +19,9 @@ K3 = FusedSolver(method="kvaerno3", batching=Batching(max_lanes=None, steps_per_
 @pytest.fixture(scope="module")
 def setup(params):
     st = montecarlo.StreamSettings(duration=20.0, t_start=5.0, chunk=10.0, soft_width=0.05, rtol=1e-7, atol=1e-7)
-    obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.5, 1.5, 31), settings=st, power_target=1e5)
+    obj = dz.WearObjective(
+        sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.5, 1.5, 31), settings=st, penalty=dz.Penalty(power_target=1e5)
+    )
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     return params, obj, keys
 
@@ -128,7 +130,7 @@ def test_optimise_runs_and_records_history(setup):
     wecjax.validate(dz.to_params(best, params))
     # The best design is the lowest objective among the feasible iterates (power >= target).
     feasible = [h for h in history if h["feasible"] and h["failed"] == 0]
-    assert all(h["feasible"] == (h["mean_power"] >= obj.power_target) for h in history)
+    assert all(h["feasible"] == (h["mean_power"] >= obj.penalty.power_target) for h in history)
     chosen = min(feasible or history, key=lambda h: h["objective"])
     for name, value in best.physical().items():
         assert float(value) == pytest.approx(chosen["design"][name], rel=1e-12)
@@ -142,7 +144,9 @@ def test_optimise_refuses_the_nan_gradient_of_an_overflowing_record(params, monk
 
     monkeypatch.setattr(adjoint, "_RECORD_EXTRA", 0)
     st = montecarlo.StreamSettings(duration=4.0, t_start=1.0, chunk=2.0, soft_width=0.05)
-    obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.0, 1.0, 5), settings=st, power_target=1e5)
+    obj = dz.WearObjective(
+        sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.0, 1.0, 5), settings=st, penalty=dz.Penalty(power_target=1e5)
+    )
     solver = dataclasses.replace(K3, newton=Newton(valves=None), differentiation=Reverse(record_per_sample=0.01))
     with pytest.raises(ValueError, match="Reverse.record_per_sample"):
         dz.optimise(params, obj, jax.random.split(jax.random.PRNGKey(0), 1), iterations=1, start=dz.Design.of(params, ["cylinder.volume"]), solver=solver)
@@ -182,7 +186,7 @@ def test_several_sea_states_weight_linearly(params):
     st = montecarlo.StreamSettings(duration=12.0, t_start=4.0, chunk=6.0, soft_width=0.05)
     # Hs and Tp as arrays, traced: the two one-sea-state objectives then share one compiled program.
     seas = tuple(wecjax.SeaState(jnp.asarray(hs), jnp.asarray(tp)) for hs, tp in ((4.25, 9.5), (2.0, 7.0)))
-    common = dict(levels=np.linspace(-1.0, 1.0, 11), settings=st, power_target=1e5)
+    common = dict(levels=np.linspace(-1.0, 1.0, 11), settings=st, penalty=dz.Penalty(power_target=1e5))
     keys = jax.random.split(jax.random.PRNGKey(3), 1)
     d = dz.Design.of(params, ["motor.generator_damping", "cylinder.volume"])
     # Forward mode through the fused solver (the CLI's route), the cheapest to compile here.
@@ -233,7 +237,7 @@ K3 = FusedSolver(method="kvaerno3", batching=Batching(max_lanes=None, steps_per_
 # the setup fixture's objective and keys:
 st = montecarlo.StreamSettings(duration=20.0, t_start=5.0, chunk=10.0, soft_width=0.05, rtol=1e-7, atol=1e-7)
 obj = dz.WearObjective(sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.5, 1.5, 31),
-                       settings=st, power_target=1e5)
+                       settings=st, penalty=dz.Penalty(power_target=1e5))
 keys = jax.random.split(jax.random.PRNGKey(0), 2)
 params = wecjax.reference_config()
 # The design as an optimiser's step leaves it: replicated over the devices, the mesh in its

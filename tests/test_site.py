@@ -270,7 +270,7 @@ def test_the_site_objective_gradient_matches_finite_differences():
         start_scale=jax.numpy.asarray((states.hm0 / 4.25) * (9.5 / states.tp)),
         levels=mc.default_levels(base, 0.1),
         settings=settings,
-        ring_weight=0.5,
+        penalty=design.Penalty(ring_weight=0.5),
     )
     keys = site_design.site_keys(0, len(states), 2)
     solver = FusedSolver(method="kvaerno3", newton=Newton(valves=None), batching=Batching(max_lanes=None, steps_per_write=0))

@@ -60,7 +60,7 @@ from .config import resize_cylinder
 from .params import WEC
 from .waves import SeaState, realize
 
-__all__ = ["DESIGN_BOUNDS", "Design", "to_params", "WearObjective", "evaluate", "value_and_grad", "optimise", "design_study"]
+__all__ = ["DESIGN_BOUNDS", "Design", "to_params", "Penalty", "reference_penalty", "WearObjective", "evaluate", "value_and_grad", "optimise", "design_study"]
 
 # The design parameters, by their dotted paths in WEC: (lower, upper, unit).
 DESIGN_BOUNDS: dict[str, tuple[float, float, str]] = {
@@ -171,24 +171,19 @@ def to_params(design: Design, base: WEC) -> WEC:
     return p
 
 
-class WearObjective(eqx.Module):
-    """The scalar objective; all fields static but the references.
+class Penalty(eqx.Module):
+    """How J weighs a bore-wear profile, ring wear and a power shortfall (all static): the module
+    docstring's J, for :class:`WearObjective` and :class:`wecjax.site_design.SiteObjective` alike.
 
     Attributes:
-        sea_states, weights: the sea states and their weights (summing to 1).
-        levels: bore levels [m] for the wear profile.
-        settings: streaming settings (``soft_width`` must be set).
-        power_target [W], power_scale [W], power_weight: the power penalty.
+        power_target: the power [W] below which J is penalised.
+        power_scale: the shortfall's scale [W]; power_weight: its weight.
         ring_weight: weight of the normalised ring wear.
         temperature: of the smooth maximum, relative to the normalised profile (~1).
-        bore_ref [m/s], ring_ref [m/s]: normalisation (e.g. the reference design's values).
-        wear_params: Archard wear coefficient and ring thickness.
+        bore_ref: normalisation of the bore profile [m/s] (e.g. the reference design's peak).
+        ring_ref: normalisation of the ring wear [m/s].
     """
 
-    sea_states: tuple
-    weights: tuple = eqx.field(static=True, converter=lambda w: tuple(float(x) for x in w))
-    levels: tuple = eqx.field(static=True, converter=lambda x: tuple(float(v) for v in np.asarray(x)))
-    settings: mc.StreamSettings = eqx.field(static=True)
     power_target: float = eqx.field(static=True, default=0.0)
     power_scale: float = eqx.field(static=True, default=1e4)
     power_weight: float = eqx.field(static=True, default=10.0)
@@ -196,6 +191,45 @@ class WearObjective(eqx.Module):
     temperature: float = eqx.field(static=True, default=0.02)
     bore_ref: float = eqx.field(static=True, default=1e-14)
     ring_ref: float = eqx.field(static=True, default=1e-11)
+
+    def __call__(self, bore, ring, power):
+        """(J, the smooth peak of bore / bore_ref) of a bore-wear profile [m/s], ring wear [m/s]
+        and mean power [W]."""
+        smax = self.temperature * jax.nn.logsumexp(bore / self.bore_ref / self.temperature)
+        shortfall = jnp.maximum((self.power_target - power) / self.power_scale, 0.0)
+        return smax + self.ring_weight * ring / self.ring_ref + self.power_weight * shortfall**2, smax
+
+
+def reference_penalty(ref: dict, power_fraction: float, ring_weight: float) -> Penalty:
+    """The penalty of a design study from its reference design's evaluation ``ref`` (its mean
+    power, bore-wear peak and ring wear): the power target at ``power_fraction`` of the
+    reference's, its scale 2 % of it, and the reference's wear as the normalisation."""
+    power = float(ref["mean_power"])
+    return Penalty(
+        power_target=power_fraction * power,
+        power_scale=0.02 * power,
+        bore_ref=float(ref["bore_wear_peak"]),
+        ring_ref=float(ref["ring_wear_rate"]),
+        ring_weight=ring_weight,
+    )
+
+
+class WearObjective(eqx.Module):
+    """The scalar objective; all fields static but the references.
+
+    Attributes:
+        sea_states, weights: the sea states and their weights (summing to 1).
+        levels: bore levels [m] for the wear profile.
+        settings: streaming settings (``soft_width`` must be set).
+        penalty: how J weighs bore wear, ring wear and power (:class:`Penalty`).
+        wear_params: Archard wear coefficient and ring thickness.
+    """
+
+    sea_states: tuple
+    weights: tuple = eqx.field(static=True, converter=lambda w: tuple(float(x) for x in w))
+    levels: tuple = eqx.field(static=True, converter=lambda x: tuple(float(v) for v in np.asarray(x)))
+    settings: mc.StreamSettings = eqx.field(static=True)
+    penalty: Penalty = eqx.field(static=True, default=Penalty())
     wear_params: wear.WearParameters = eqx.field(static=True, default=wear.WearParameters())
 
     def __check_init__(self):
@@ -211,24 +245,16 @@ class WearObjective(eqx.Module):
         aux = {"bore_wear_rate": 0.0, "bore_wear_smooth_peak": 0.0, "ring_wear_rate": 0.0, "mean_power": 0.0, "failed": 0}
         for sea, w in zip(self.sea_states, self.weights):
             bore, ring, power, failed = _sea_terms(params, sea, keys, self, solver)
-            j_sea, smax = penalised(self, bore, ring, power)
+            j_sea, smax = self.penalty(bore, ring, power)
             j = j + w * j_sea
             aux["bore_wear_rate"] = aux["bore_wear_rate"] + w * bore
-            aux["bore_wear_smooth_peak"] = aux["bore_wear_smooth_peak"] + w * self.bore_ref * smax
+            aux["bore_wear_smooth_peak"] = aux["bore_wear_smooth_peak"] + w * self.penalty.bore_ref * smax
             aux["ring_wear_rate"] = aux["ring_wear_rate"] + w * ring
             aux["mean_power"] = aux["mean_power"] + w * power
             aux["failed"] = aux["failed"] + failed
-        aux["bore_wear_peak"] = self.bore_ref * jnp.max(aux["bore_wear_rate"] / self.bore_ref)
+        bore_ref = self.penalty.bore_ref
+        aux["bore_wear_peak"] = bore_ref * jnp.max(aux["bore_wear_rate"] / bore_ref)
         return j, aux
-
-
-def penalised(obj, bore, ring, power):
-    """(J, the smooth peak of bore / bore_ref) of a bore-wear profile [m/s], ring wear [m/s] and
-    mean power [W] under ``obj``'s normalisation, temperature and power penalty (the module
-    docstring's J; shared by :class:`WearObjective` and :class:`wecjax.site_design.SiteObjective`)."""
-    smax = obj.temperature * jax.nn.logsumexp(bore / obj.bore_ref / obj.temperature)
-    shortfall = jnp.maximum((obj.power_target - power) / obj.power_scale, 0.0)
-    return smax + obj.ring_weight * ring / obj.ring_ref + obj.power_weight * shortfall**2, smax
 
 
 def _sea_terms(params: WEC, sea: SeaState, keys, obj: WearObjective, solver):
@@ -326,7 +352,7 @@ def optimise(
             "bore_wear_peak": float(aux["bore_wear_peak"]),
             "ring_wear_rate": float(aux["ring_wear_rate"]),
             "mean_power": float(aux["mean_power"]),
-            "feasible": bool(float(aux["mean_power"]) >= obj.power_target),
+            "feasible": bool(float(aux["mean_power"]) >= obj.penalty.power_target),
             "failed": int(aux["failed"]),
         }
         history.append(record)
@@ -378,11 +404,7 @@ def design_study(
         weights=(1.0,),
         levels=levels,
         settings=settings,
-        power_target=power_fraction * float(ref_aux["mean_power"]),
-        power_scale=0.02 * float(ref_aux["mean_power"]),
-        bore_ref=float(ref_aux["bore_wear_peak"]),
-        ring_ref=float(ref_aux["ring_wear_rate"]),
-        ring_weight=ring_weight,
+        penalty=reference_penalty(ref_aux, power_fraction, ring_weight),
     )
     best, history = optimise(base, obj, keys, iterations=iterations, learning_rate=learning_rate, start=start, progress=progress, solver=solver)
 
@@ -403,7 +425,7 @@ def design_study(
         "reference_design": {k: float(v) for k, v in start.physical().items()},
         **hard(best_params),
         "reference": hard(base),
-        "power_target": obj.power_target,
+        "power_target": obj.penalty.power_target,
         "units": {k: u for k, (_, _, u) in DESIGN_BOUNDS.items()} | {"bore_wear_peak": "m/s", "ring_wear_rate": "m/s", "mean_power": "W"},
         "settings": {
             "hs": float(sea.hs),

@@ -66,9 +66,9 @@ class SiteObjective(eqx.Module):
             accumulator's start (:func:`wecjax.site.initial_hp_pressure`).
         levels: bore levels [m].
         settings: streaming settings (``soft_width`` set).
-        power_target: [W], as :class:`wecjax.design.WearObjective`, on the weighted sums; so
-            are power_scale [W], power_weight, ring_weight, temperature, bore_ref [m/s] and
-            ring_ref [m/s].
+        penalty: how J weighs the occurrence-weighted bore profile, ring wear and power
+            (:class:`wecjax.design.Penalty`).
+        wear_params: Archard wear coefficient and ring thickness.
     """
 
     seas: object
@@ -76,13 +76,7 @@ class SiteObjective(eqx.Module):
     start_scale: jax.Array
     levels: tuple = eqx.field(static=True, converter=lambda x: tuple(float(v) for v in np.asarray(x)))
     settings: mc.StreamSettings = eqx.field(static=True)
-    power_target: float = eqx.field(static=True, default=0.0)
-    power_scale: float = eqx.field(static=True, default=1e4)
-    power_weight: float = eqx.field(static=True, default=10.0)
-    ring_weight: float = eqx.field(static=True, default=0.5)
-    temperature: float = eqx.field(static=True, default=0.02)
-    bore_ref: float = eqx.field(static=True, default=1e-14)
-    ring_ref: float = eqx.field(static=True, default=1e-11)
+    penalty: dsg.Penalty = eqx.field(static=True, default=dsg.Penalty())
     wear_params: wear.WearParameters = eqx.field(static=True, default=wear.WearParameters())
 
     def __check_init__(self):
@@ -104,10 +98,10 @@ class SiteObjective(eqx.Module):
         w = self.weights
         profile = jnp.sum(w[:, None] * bore, axis=0)  # the occurrence-weighted bore profile [m/s]
         ring_w, power_w = jnp.sum(w * ring), jnp.sum(w * power)
-        j, smax = dsg.penalised(self, profile, ring_w, power_w)
+        j, smax = self.penalty(profile, ring_w, power_w)
         aux = {
             "bore_wear_rate": profile,
-            "bore_wear_smooth_peak": self.bore_ref * smax,
+            "bore_wear_smooth_peak": self.penalty.bore_ref * smax,
             "bore_wear_peak": jnp.max(profile),
             "ring_wear_rate": ring_w,
             "mean_power": power_w,
@@ -184,14 +178,7 @@ def site_design_study(
     )
     probe = SiteObjective(**common)
     _, ref = eqx.filter_jit(lambda d: dsg.evaluate(d, keys, probe, base, solver=solver))(start)
-    obj = SiteObjective(
-        **common,
-        power_target=power_fraction * float(ref["mean_power"]),
-        power_scale=0.02 * float(ref["mean_power"]),
-        bore_ref=float(ref["bore_wear_peak"]),
-        ring_ref=float(ref["ring_wear_rate"]),
-        ring_weight=ring_weight,
-    )
+    obj = SiteObjective(**common, penalty=dsg.reference_penalty(ref, power_fraction, ring_weight))
     sensitivity = site_elasticities(start, keys, obj, base, solver) if elasticities else None
     best, history = dsg.optimise(base, obj, keys, iterations=iterations, learning_rate=learning_rate, start=start, progress=progress, solver=solver)
     check = dict(seed=seed + 1, realizations=realizations, duration=settings.duration, t_start=settings.t_start)
@@ -235,7 +222,7 @@ def site_elasticities(design: dsg.Design, keys, obj: SiteObjective, base: WEC, s
 
     from scipy import stats
 
-    obj = dataclasses.replace(obj, ring_weight=0.0, power_weight=0.0)
+    obj = dataclasses.replace(obj, penalty=dataclasses.replace(obj.penalty, ring_weight=0.0, power_weight=0.0))
     n = keys.shape[1]
     if n % groups or groups < 2:
         raise ValueError(f"the {n} realizations per sea state must split into {groups} >= 2 equal groups")
