@@ -367,8 +367,6 @@ def _plot(path, sols, summary):
     plt.close(fig)
 
 
-RUN_DEFAULTS = defaults.RUN
-SITE_DEFAULTS = defaults.SITE
 TEXT_OPTIONS = {"solver": ("fused", "diffrax"), "spectrum": ("bretschneider", "jonswap"), "model": ("compressible", "incompressible")}
 
 
@@ -438,7 +436,7 @@ def _options(args, defaults: dict) -> tuple[dict, dict]:
 def cmd_run(args) -> int:
     from .study import StudySettings, run_study
 
-    opts, overrides = _options(args, RUN_DEFAULTS)
+    opts, overrides = _options(args, defaults.RUN)
     settings = StudySettings(
         hs=float(opts["hs"]),
         tp=float(opts["tp"]),
@@ -528,7 +526,7 @@ def _site_sea_states(args):
 def cmd_site(args) -> int:
     from .site import SiteError, SiteSettings, run_site
 
-    opts, overrides = _options(args, SITE_DEFAULTS)
+    opts, overrides = _options(args, defaults.SITE)
     args.spectrum, args.gamma = opts["spectrum"], opts["gamma"]  # the sea states' shape, for _site_sea_states
     if args.gamma < 1:
         raise UsageError(f"--gamma must be >= 1, got {args.gamma}")
@@ -761,14 +759,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="the main job: Monte Carlo bore and ring wear study (resumable)")
     spectrum_options(r, default=False)
-    r.add_argument("--hs", type=_finite("--hs"), help=f"significant wave height [m] (default {RUN_DEFAULTS['hs']:g})")
-    r.add_argument("--tp", type=_finite("--tp"), help=f"peak period [s] (default {RUN_DEFAULTS['tp']:g})")
-    r.add_argument("--realizations", type=int, help=f"number of sea realizations (default {RUN_DEFAULTS['realizations']})")
-    r.add_argument("--batch", type=int, help=f"realizations per batch, each saved when done (default {RUN_DEFAULTS['batch']})")
-    r.add_argument("--seed", type=int, help=f"PRNG seed (default {RUN_DEFAULTS['seed']})")
-    r.add_argument("--duration", type=_finite("--duration"), help=f"simulated time [s] (default {RUN_DEFAULTS['duration']:g})")
-    r.add_argument("--t-start", dest="t_start", type=_finite("--t-start"), help=f"statistics start [s] (default {RUN_DEFAULTS['t_start']:g})")
-    r.add_argument("--chunk", type=_finite("--chunk"), help=f"streaming chunk [s] (default {RUN_DEFAULTS['chunk']:g})")
+    r.add_argument("--hs", type=_finite("--hs"), help=f"significant wave height [m] (default {defaults.RUN['hs']:g})")
+    r.add_argument("--tp", type=_finite("--tp"), help=f"peak period [s] (default {defaults.RUN['tp']:g})")
+    r.add_argument("--realizations", type=int, help=f"number of sea realizations (default {defaults.RUN['realizations']})")
+    r.add_argument("--batch", type=int, help=f"realizations per batch, each saved when done (default {defaults.RUN['batch']})")
+    r.add_argument("--seed", type=int, help=f"PRNG seed (default {defaults.RUN['seed']})")
+    r.add_argument("--duration", type=_finite("--duration"), help=f"simulated time [s] (default {defaults.RUN['duration']:g})")
+    r.add_argument("--t-start", dest="t_start", type=_finite("--t-start"), help=f"statistics start [s] (default {defaults.RUN['t_start']:g})")
+    r.add_argument("--chunk", type=_finite("--chunk"), help=f"streaming chunk [s] (default {defaults.RUN['chunk']:g})")
     r.add_argument(
         "--solver",
         choices=("fused", "diffrax"),
@@ -799,7 +797,7 @@ def build_parser() -> argparse.ArgumentParser:
     si = sub.add_parser("site", help="lifetime wear at a site: Monte Carlo wear in every sea state, weighted by occurrence (resumable)")
     site_inputs(si, required=True)
     spectrum_options(si, default=False)
-    d = SITE_DEFAULTS
+    d = defaults.SITE
     si.add_argument("--realizations", type=int, help=f"realizations per sea state (default {d['realizations']})")
     si.add_argument("--duration", type=_finite("--duration"), help=f"simulated time per realization [s] (default {d['duration']:g})")
     si.add_argument("--t-start", dest="t_start", type=_finite("--t-start"), help=f"statistics start [s] (default {d['t_start']:g})")

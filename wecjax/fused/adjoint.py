@@ -20,7 +20,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .linalg import _check_support
 from .loop import BatchedSolution, integrate_batch
 from .solver import BalancedValves, Forward, FusedSolver
 from .stages import _Lanes, _step_functions
@@ -138,6 +137,7 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
     if isinstance(ys_bar, jax.custom_derivatives.SymbolicZero):
         ys_bar = jnp.zeros((batch, static.n_samples + 1, n), dtype)
     _, (_, lr, sw, jac, bl), block = _bind(static, rhs_k, hooks_k, cols)
+    structure = Structure(None if lr is None else LowRank(lr, sw, bl, static.low_rank_support), block, jac)
     k_max = integ.max_samples_per_step
     lanes_idx = jnp.arange(batch)
     t_end = t0 + static.n_samples * static.sample_dt
@@ -146,7 +146,7 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
 
     def replay(u, rk, a, t, h, nxt, active, known):
         rhs = lambda tt, uu, aa: static.rhs(tt, uu, aa, *rk)  # noqa: E731
-        f_b, fj_b, _, stages, _ = _step_functions(rhs, a, n, integ, static.rtol, static.atol, lr, sw, block, dtype, static.low_rank_support, jac, bl)
+        f_b, fj_b, _, stages, _ = _step_functions(rhs, a, n, integ, static.rtol, static.atol, structure, dtype)
         f0 = f_b(t, u, a)
         _, (dfdt0, jac0) = fj_b(t, jax.lax.stop_gradient(u), a)
         zeros = jnp.zeros((batch,), dtype)
@@ -270,7 +270,7 @@ def _reverse_integrate(
         float(icoeff),
         max_steps,
         cap,
-        _check_support(low_rank_support, n),
+        low_rank_support,  # checked by integrate_batch
         jac_c,
         bl_c,
     )

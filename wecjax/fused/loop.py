@@ -158,22 +158,7 @@ def _context(rhs, args, u0, t0, sample_dt, n_samples, integrator: FusedSolver, r
     """The :class:`~wecjax.fused.step.StepContext` of a solve: its per-lane functions on
     ``args`` and its grid."""
     n = u0.shape[1]
-    low = structure.low_rank
-    f_b, fj_b, kappa_b, stages, initial_matrix = _step_functions(
-        rhs,
-        args,
-        n,
-        integrator,
-        rtol,
-        atol,
-        None if low is None else low.jacobian,
-        None if low is None else low.switches,
-        structure.linear_block,
-        u0.dtype,
-        None if low is None else low.support,
-        structure.jacobian,
-        None if low is None else low.balance,
-    )
+    f_b, fj_b, kappa_b, stages, initial_matrix = _step_functions(rhs, args, n, integrator, rtol, atol, structure, u0.dtype)
     rtol_n, atol_n = _tolerances(integrator, rtol, atol, n)  # the error norm's, per state if asked
     k_max = integrator.max_samples_per_step
     return StepContext(

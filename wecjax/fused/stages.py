@@ -15,6 +15,7 @@ import numpy as np
 from .linalg import _inverse_times_low_rank, _lanes_first, _low_rank_dot, _matvec_lanes_first, block_inverse, inverse, jacobian_pass, matvec
 from .sensitivity import _staggered_newton
 from .solver import BalancedValves, FusedSolver
+from .structure import LowRank, Structure
 from .tableaus import ESDIRK, ROSENBROCK, diagonal
 
 
@@ -56,21 +57,7 @@ def _tolerances(integrator: FusedSolver, rtol, atol, n: int):
     return rtol * w, atol * w
 
 
-def _step_functions(
-    rhs,
-    args,
-    n: int,
-    integrator: FusedSolver,
-    rtol,
-    atol,
-    low_rank_jacobian,
-    low_rank_switches,
-    linear_block,
-    dtype,
-    low_rank_support=None,
-    jacobian=None,
-    low_rank_balance=None,
-):
+def _step_functions(rhs, args, n: int, integrator: FusedSolver, rtol, atol, structure: Structure, dtype):
     """The per-lane functions of a step, vmapped so that vectors come out batch-last ((n, B),
     (n, n, B)): (f_b, fj_b, kappa_b, stages, initial_matrix) with f_b(t, u, args) the rhs,
     fj_b(t, u, args) -> (f, (df/dt, df/du)) the step's start pass, kappa_b(u, args) ->
@@ -81,8 +68,9 @@ def _step_functions(
     last, (S, n, B), for the reverse pass's record), and initial_matrix(lanes) the
     ``_Lanes.matrix`` a solve starts with (:class:`~wecjax.fused.MatrixReuse`). The loop steps
     with them, and the reverse pass replays accepted steps with them."""
+    low = structure.low_rank or LowRank(None)
     fns = _lane_functions(
-        rhs, args, n, integrator, rtol, atol, low_rank_jacobian, low_rank_switches, linear_block, dtype, low_rank_support, jacobian, low_rank_balance
+        rhs, args, n, integrator, rtol, atol, low.jacobian, low.switches, structure.linear_block, dtype, low.support, structure.jacobian, low.balance
     )
     stages = _rosenbrock_stages if integrator.method in ROSENBROCK else _esdirk_stages
     return fns.f_b, fns.fj_b, fns.kappa_b, functools.partial(stages, fns), functools.partial(_initial_matrix, fns)
