@@ -102,6 +102,7 @@ nav:
   - API reference:
       - reference/index.md
       - wecjax.simulate: reference/simulate.md
+      - wecjax.results: reference/results.md
       - wecjax.model: reference/model.md
       - wecjax.adjoint: reference/adjoint.md
       - wecjax.solvers: reference/solvers.md

@@ -26,7 +26,7 @@ from wecjax.fused import (
 )
 from wecjax import montecarlo as mc
 from wecjax.model import LinearBlock
-from wecjax.simulate import SimulationResult
+from wecjax import SimulationResult
 
 LAM = -50.0  # a stiff-ish decay, so the implicit stages matter
 # Kvaerno3 stepping and writing one attempt at a time: the solver most of these tests were written for.
@@ -84,7 +84,7 @@ def test_samples_match_closed_form_and_tolerance_orders_error(method):
         sol = fused.integrate_batch(
             _f, lam, jnp.asarray(y0), 0.0, 0.05, 40, FusedSolver(method=method, batching=Batching(steps_per_write=0)), rtol=tol, atol=tol
         )
-        assert np.all(np.asarray(sol.status) == fused.DONE)
+        assert np.all(np.asarray(sol.status) == SimulationResult.SUCCESSFUL)
         ts = 0.05 * np.arange(41)
         err = max(np.max(np.abs(np.asarray(sol.ys[i]) - _exact(ts, y0[i], float(lam[i])))) for i in range(3))
         errs.append(err)
@@ -117,7 +117,7 @@ def test_state_tolerance_factors_tighten_that_state_alone():
             rtol=1e-5,
             atol=1e-5,
         )
-        assert int(sol.status[0]) == fused.DONE
+        assert int(sol.status[0]) == SimulationResult.SUCCESSFUL
         sols[factors] = sol
     err = {k: float(np.max(np.abs(np.asarray(sol.ys[0, :, 0]) - np.cos(ts)))) for k, sol in sols.items()}
     assert err[(0, 0.01),] < 0.1 * err[()], err
@@ -192,11 +192,11 @@ def test_event_and_step_budget_status():
         return y[0] < 0.6
 
     sol = fused.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, K3, rtol=1e-6, atol=1e-6, event=below)
-    assert np.all(np.asarray(sol.status) == fused.EVENT)
+    assert np.all(np.asarray(sol.status) == SimulationResult.EVENT)
     # Samples up to the event are written; later ones are NaN.
     assert np.all(np.asarray(sol.ys[0, :6, 0]) > 0.6) and np.all(np.isnan(np.asarray(sol.ys[0, 10:])))
     starved = fused.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, K3, rtol=1e-6, atol=1e-6, max_steps=3)
-    assert np.all(np.asarray(starved.status) == fused.FAILED)
+    assert np.all(np.asarray(starved.status) == SimulationResult.SOLVER_FAILED)
 
 
 K_VALVE = 1e6  # the slope of a stiff one-sided law, like an open check valve's (1/tau ~ 1e6 /s)
@@ -222,7 +222,7 @@ def test_low_rank_newton_steps_across_a_one_sided_stiff_law():
         sol = fused.integrate_batch(
             _valve, k, y0, 0.0, 0.05, 40, K3, rtol=1e-8, atol=1e-8, structure=Structure(None if low_rank is None else LowRank(low_rank))
         )
-        assert int(sol.status[0]) == fused.DONE
+        assert int(sol.status[0]) == SimulationResult.SUCCESSFUL
         t = np.arange(41) * 0.05
         exact = np.where(t <= 1.0, t - 1.0, (1.0 - np.exp(-K_VALVE * np.clip(t - 1.0, 0.0, None))) / K_VALVE)
         np.testing.assert_allclose(np.asarray(sol.ys[0, :, 0]), exact, atol=1e-7)
@@ -388,7 +388,7 @@ def test_filtered_error_estimate_steps_over_a_stiff_transient(method, delta):
             rtol=1e-6,
             atol=1e-6,
         )
-        assert int(sol.status[0]) == fused.DONE
+        assert int(sol.status[0]) == SimulationResult.SUCCESSFUL
         # Rodas3's samples are off by up to 4e-3 on this problem, with or without the filter: it
         # takes steps of up to 0.34 s, and its step ends are within 2.5e-5 (measured with
         # trace_steps); the Kvaerno methods' samples are within a few tolerances.
@@ -426,7 +426,7 @@ def test_step_cut_at_a_kink_takes_fewer_steps_for_the_same_solution():
             atol=1e-6,
             structure=Structure(LowRank(_turbulent_low_rank, switches)),
         )
-        assert int(sol.status[0]) == fused.DONE
+        assert int(sol.status[0]) == SimulationResult.SUCCESSFUL
         np.testing.assert_allclose(np.asarray(sol.ys[0, away, 0]), exact[away], rtol=1e-6, atol=1e-12)
         sols[switched, checked] = sol
     assert int(sols[True, False].num_steps[0]) < int(sols[False, False].num_steps[0])
@@ -467,7 +467,7 @@ def test_balance_at_a_kink_needs_the_samples_check_and_gives_the_solution_in_bot
 
     unchecked, checked = solve(jnp.array([k]), False), solve(jnp.array([k]))
     for sol in (unchecked, checked):
-        assert int(sol.status[0]) == fused.DONE
+        assert int(sol.status[0]) == SimulationResult.SUCCESSFUL
     assert np.max(np.abs(np.asarray(unchecked.ys[0, away, 0]) - exact[away])) > 1e-3
     np.testing.assert_allclose(np.asarray(checked.ys[0, away, 0]), exact[away], rtol=1e-6, atol=1e-12)
     assert abs(float(checked.ys[0, 20, 0]) - exact[20]) < 1e-5
@@ -506,7 +506,7 @@ def test_a_kept_iteration_matrix_gives_the_solution_and_refuses_derivatives(monk
             _f, lam, y0, 0.0, 0.05, 40, dataclasses.replace(K3, controller=StepController(filter_error=True), **(reuse if kept else {})), rtol=1e-6, atol=1e-6
         )
         jax.block_until_ready(sol.ys)
-        assert np.all(np.asarray(sol.status) == fused.DONE)
+        assert np.all(np.asarray(sol.status) == SimulationResult.SUCCESSFUL)
         attempts = int(jnp.max(sol.num_steps))
         for b in range(3):
             np.testing.assert_allclose(np.asarray(sol.ys[b, 1:]), _exact(ts[1:], np.asarray(y0[b]), float(lam[b])), atol=1e-5)
@@ -533,7 +533,7 @@ def test_a_kept_iteration_matrix_gives_the_solution_and_refuses_derivatives(monk
         )
 
     sol = solve(jnp.array([k]))
-    assert int(sol.status[0]) == fused.DONE
+    assert int(sol.status[0]) == SimulationResult.SUCCESSFUL
     away = t != 1.0
     # Within a hundredth of the tolerance (with a fresh matrix the iteration lands on the
     # equilibrium after the switch, 2.1e-7, exactly; with a kept one 5e-12 off, when written).
@@ -593,7 +593,7 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     # streaming statistics do): the same solution again.
     kept = solve(1e-6, low_rank, slopes, balance, matrix_reuse=MatrixReuse(factor=1.5, steps=32))
     for sol in (ref, plain, corrected, balanced, kept):
-        assert np.all(np.asarray(sol.status) == fused.DONE)
+        assert np.all(np.asarray(sol.status) == SimulationResult.SUCCESSFUL)
     assert int(corrected.num_steps.sum()) < int(plain.num_steps.sum())
     assert int(corrected.num_rejected.sum()) < int(plain.num_rejected.sum())
     assert int(balanced.num_steps.sum()) < int(corrected.num_steps.sum())
@@ -639,7 +639,7 @@ def test_linear_block_gives_the_same_solution():
 
     def solve(block, tol=1e-6):
         sol = fused.integrate_batch(_with_block, jnp.zeros(2), y0, 0.0, 0.05, 40, K3, rtol=tol, atol=tol, structure=Structure(linear_block=block))
-        assert np.all(np.asarray(sol.status) == fused.DONE)
+        assert np.all(np.asarray(sol.status) == SimulationResult.SUCCESSFUL)
         return sol
 
     ref, plain, blocked, wrong = solve(None, 1e-10), solve(None), solve(_block(_A_BLOCK)), solve(_block(np.zeros((2, 2))))
@@ -708,7 +708,7 @@ def test_grouped_sample_writes_give_the_solution_of_a_write_per_step():
             )
         )(y0)
         out[k] = sol
-    assert list(np.asarray(out[0].status)) == [fused.DONE, fused.DONE, fused.EVENT]
+    assert list(np.asarray(out[0].status)) == [SimulationResult.SUCCESSFUL, SimulationResult.SUCCESSFUL, SimulationResult.EVENT]
     for k in (1, 5, 32):
         np.testing.assert_array_equal(np.asarray(out[k].status), np.asarray(out[0].status))
         np.testing.assert_array_equal(np.asarray(out[k].num_steps), np.asarray(out[0].num_steps))
@@ -736,7 +736,7 @@ for k in (0, 32):
     sol = compiled(jnp.asarray(y0))
     ts = 0.05 * np.arange(41)
     err = max(float(np.max(np.abs(np.asarray(sol.ys[i]) - _exact(ts, y0[i], float(lam[i]))))) for i in range(3))
-    out[k] = {"hoisted": compiled.as_text().count("xla_cpu_small_call"), "error": err, "done": bool(np.all(np.asarray(sol.status) == 1))}
+    out[k] = {"hoisted": compiled.as_text().count("xla_cpu_small_call"), "error": err, "done": bool(np.all(np.asarray(sol.status) == 0))}
 # Forward mode with a tangent per lane: the tangents' mat-vecs must not become library fusions
 # (YNNPACK), which the hoisting refuses; the loop is then hoisted as in the forward solve.
 y9, lam9 = jnp.asarray(np.tile(y0, (3, 1))), jnp.tile(lam, 3)
@@ -1032,7 +1032,7 @@ def test_reverse_mode_gradient_of_a_lane_stopped_by_an_event_matches_forward_mod
     grad = jax.grad(lambda lm: objective(dataclasses.replace(K3, differentiation=Reverse()), lm))(lam)
     fwd = jax.jacfwd(lambda lm: objective(K3, lm))(lam)
     sol = fused.integrate_batch(_f, lam, y0, 0.0, 0.1, 20, K3, rtol=1e-8, atol=1e-8, event=below)
-    assert np.asarray(sol.status).tolist() == [fused.EVENT, fused.DONE]
+    assert np.asarray(sol.status).tolist() == [SimulationResult.EVENT, SimulationResult.SUCCESSFUL]
     assert np.all(np.asarray(grad) != 0)
     np.testing.assert_allclose(np.asarray(grad), np.asarray(fwd), rtol=1e-11)
 

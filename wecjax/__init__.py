@@ -50,9 +50,9 @@ from .params import (
 )
 from .radiation import RadiationStateSpace as RadiationStateSpace, fit_state_space as fit_state_space, retardation_kernel as retardation_kernel
 from .adjoint import ReplayAdjoint as ReplayAdjoint
+from .results import SimulationResult as SimulationResult
 from .simulate import (
     SimulationError as SimulationError,
-    SimulationResult as SimulationResult,
     Solution as Solution,
     sea_excitation as sea_excitation,
     simulate as simulate,

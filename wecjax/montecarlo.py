@@ -403,11 +403,7 @@ def _fused_group_statistics(
         )
         # A chunk whose samples are all finite was integrated before any failure (samples after
         # a lane stops stay NaN); the first one that is not gets the lane's outcome.
-        failure = jnp.select(
-            [sol.status == fused.DONE, sol.status == fused.EVENT],
-            [SimulationResult.NONFINITE, SimulationResult.PISTON_AT_CYLINDER_END],
-            SimulationResult.SOLVER_FAILED,
-        ).astype(jnp.int32)
+        failure = jnp.where(sol.status == SimulationResult.SUCCESSFUL, SimulationResult.NONFINITE, sol.status).astype(jnp.int32)
 
         def fold_one(c, i):
             sums, sign, alive = c

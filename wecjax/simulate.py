@@ -21,8 +21,6 @@ reason and the failing realizations.
 
 from __future__ import annotations
 
-import enum
-
 import diffrax
 import equinox as eqx
 import jax
@@ -33,36 +31,10 @@ from . import pto
 from .adjoint import ReplayAdjoint, replay_solver, replayed_solve
 from .model import AbstractModel, Compressible
 from .params import WEC, Body, traced_floats, validate
+from .results import SimulationResult
 from .waves import ExcitationHistory, SeaState, excitation_history, realize
 
 __all__ = ["SimulationResult", "SimulationError", "Solution", "simulate", "sea_excitation", "check_float64"]
-
-
-class SimulationResult(enum.IntEnum):
-    """Outcome of a solve (``Solution.result`` holds these codes as integers)."""
-
-    SUCCESSFUL = 0
-    SOLVER_FAILED = 1
-    PISTON_AT_CYLINDER_END = 2
-    NONFINITE = 3
-
-    @property
-    def message(self) -> str:
-        return _MESSAGES[self]
-
-
-_MESSAGES = {
-    SimulationResult.SUCCESSFUL: "the solve reached t1",
-    SimulationResult.SOLVER_FAILED: (
-        "the diffrax solver failed (max_steps reached, step size collapsed or the Newton iteration diverged); "
-        "raise max_steps or loosen rtol/atol, and see Solution.stats"
-    ),
-    SimulationResult.PISTON_AT_CYLINDER_END: (
-        "the piston reached the end of the cylinder (a chamber volume fell below 1 % of its rest value): "
-        "the end stop is too weak for this sea state, or x_end is too close to the half length"
-    ),
-    SimulationResult.NONFINITE: "the state became non-finite (NaN or inf) although the solver reported success",
-}
 
 
 class SimulationError(RuntimeError):

@@ -20,7 +20,7 @@ counterpart):
 from . import adjoint as adjoint  # reverse mode (integrate_batch imports it when asked)
 from . import presets
 from .linalg import block_inverse, inverse, jacobian_pass, matvec
-from .loop import DONE, EVENT, FAILED, BatchedSolution, integrate_batch
+from .loop import BatchedSolution, integrate_batch
 from .structure import LowRank, Structure
 from .solver import (
     BalancedValves,
@@ -54,9 +54,6 @@ __all__ = [
     "BatchedSolution",
     "Structure",
     "LowRank",
-    "DONE",
-    "FAILED",
-    "EVENT",
     "inverse",
     "block_inverse",
     "matvec",

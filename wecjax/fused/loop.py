@@ -11,19 +11,20 @@ import jax.numpy as jnp
 from .linalg import _check_support
 from .solver import FusedSolver
 from .stages import _Lanes, _step_functions, _tolerances
-from .step import DONE, EVENT, FAILED, RUNNING, StepContext, _hermite, attempt
+from .step import FAILED, RUNNING, StepContext, _hermite, attempt
 from .structure import Structure
 from .tableaus import inner_stages
 
-__all__ = ["integrate_batch", "BatchedSolution", "DONE", "FAILED", "EVENT"]
+__all__ = ["integrate_batch", "BatchedSolution"]
 
 
 class BatchedSolution(eqx.Module):
     """Samples of a batch of solves on t0 + i sample_dt, i = 0..n_samples.
 
     ys: scaled states, shape (B, n_samples + 1, n), NaN where a lane never got (after a
-    failure or its event); status: 1 reached the end, 2 failed
-    (step budget or step size collapse or non-finite state), 3 the event fired; num_steps,
+    failure or its event); status: a :class:`wecjax.SimulationResult` code per lane,
+    ``SUCCESSFUL`` (reached the end), ``SOLVER_FAILED`` (step budget, step size collapse or a
+    non-finite state) or ``EVENT`` (the event fired); num_steps,
     num_rejected: per lane; h: the step size each lane would take next (carry it into the
     next call for a warm start). step_t, step_u: with ``trace_steps`` = N > 0, the end time
     and scaled state of each lane's first N accepted steps, (B, N) and (B, N, n), NaN past the
@@ -78,7 +79,7 @@ def integrate_batch(
         rtol, atol, pcoeff, icoeff: tolerances (RMS norm) and controller coefficients, with
             the meaning they have in diffrax's ``PIDController``.
         h0: per-lane initial step sizes (B,), e.g. the ``h`` of a previous call.
-        event: optional ``event(u, args) -> bool``; a lane stops with status ``EVENT`` at the
+        event: optional ``event(u, args) -> bool``; a lane stops with status ``SimulationResult.EVENT`` at the
             first accepted step where it is true.
         max_steps: loop iterations (step attempts of the slowest lane) before giving up;
             default ``integrator.max_steps``.
@@ -203,7 +204,7 @@ def _initial_lanes(c: StepContext, u0, h0) -> _Lanes:
         inv_err_prev=jnp.ones((batch,), dtype),
         rejected_last=jnp.zeros((batch,), bool),
         next_sample=jnp.ones((batch,), jnp.int32),
-        status=jnp.zeros((batch,), jnp.int32),
+        status=jnp.full((batch,), RUNNING, jnp.int32),
         num_steps=jnp.zeros((batch,), jnp.int32),
         num_rejected=jnp.zeros((batch,), jnp.int32),
     )

@@ -9,11 +9,14 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ..results import SimulationResult
 from .solver import FusedSolver
 from .stages import _Lanes, _checks_samples
 
-# Lane status codes (BatchedSolution.status).
-RUNNING, DONE, FAILED, EVENT = 0, 1, 2, 3
+# A lane's status: still integrating, or its outcome (wecjax.SimulationResult's codes, as Python
+# ints so that the loop's int32 carry keeps its type). A returned solution holds outcomes only.
+RUNNING = -1
+DONE, FAILED, EVENT = int(SimulationResult.SUCCESSFUL), int(SimulationResult.SOLVER_FAILED), int(SimulationResult.EVENT)
 
 
 class StepContext(NamedTuple):
