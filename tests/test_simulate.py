@@ -44,32 +44,6 @@ def _objective(params, exc, t1, rtol=1e-7, adjoint=None):
     return jnp.mean(sol.state("X") ** 2) + 1e-14 * jnp.mean(sol.state("P_A") ** 2)
 
 
-@pytest.mark.slow
-def test_bulk_modulus_gradient_by_reverse_mode_forward_mode_and_central_differences(params):
-    """jax.grad (the default ReplayAdjoint) and forward mode differentiate the same discrete
-    solve, so they agree to rounding; at rtol 1e-9 both are converged to the central difference.
-    Here diffrax's default checkpoint recomputation gave -7.6e-11, against forward mode's
-    -2.902e-11 (wecjax/adjoint.py). The bulk modulus is checked at 1e-9, not 1e-7 like the
-    parameters below: at 1e-7 the discrete derivative of this kinked solve is only good to about
-    1 % in it, and where within that depends on rounding (-2.895e-11 against the central
-    difference's -2.903e-11 with the radiation terms as matmuls, -2.949e-11 against -2.904e-11
-    with them as element-wise sums)."""
-    t1 = 4.0
-    exc = sea(params, t1=t1)
-
-    def of_beta(beta, adjoint=None):
-        return _objective(eqx.tree_at(lambda p: p.oil.bulk_modulus, params, beta), exc, t1, 1e-9, adjoint)
-
-    beta = jnp.asarray(params.oil.bulk_modulus)
-    reverse = float(jax.grad(of_beta)(beta))
-    forward = float(jax.jacfwd(of_beta)(beta, diffrax.ForwardMode()))
-    assert reverse == pytest.approx(forward, rel=1e-7, abs=0)
-    h = 1e-3 * float(beta)  # a 1e-2 step is 2 % off the converged difference
-    central = float(of_beta(beta + h) - of_beta(beta - h)) / (2 * h)
-    assert reverse == pytest.approx(central, rel=5e-3, abs=0)  # abs=0: |g| is ~3e-11
-    assert abs(reverse) > 0
-
-
 def test_the_replays_stopping_rule_accepts_an_update_under_the_tolerance():
     """wecjax.adjoint._ReplayChord on iteration states (iteration, scaled size of the last
     update, of the one before), around diffrax 0.7.2's VeryChord (simulate's default) and
@@ -173,31 +147,44 @@ def test_a_failed_member_leaves_the_ensemble_gradient_finite(params):
 
 
 @pytest.mark.slow
-def test_gradient_matches_finite_differences(params):
-    """jax.grad of a sea state's objective in the machine's parameters and in Hs, each against a
-    central difference. One compiled gradient (and one compiled objective) serves every check:
-    the sea is realized inside the objective, so Hs is an argument like the parameters. (As three
-    tests, each tracing its own gradient, they took 57, 45 and 42 s of a suite run here; as one,
-    43 s alone on one CPU.)"""
-    t1 = 4.0
+def test_gradient_matches_finite_differences_and_forward_mode(params):
+    """jax.grad (the default ReplayAdjoint) of a sea state's objective in the machine's
+    parameters and in Hs, each against a central difference, and in the bulk modulus also
+    against forward mode. One compiled gradient serves every check: the sea is realized inside
+    the objective, so Hs is an argument like the parameters.
 
-    def objective(p, hs):
-        return _objective(p, wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(hs, 9.5), p.body, t1), t1)
+    At rtol 1e-9: reverse and forward mode differentiate the same discrete solve, so they agree
+    to rounding, and both are converged to the central difference. (diffrax's default checkpoint
+    recomputation gave -7.6e-11 for the bulk modulus, against forward mode's -2.902e-11:
+    wecjax/adjoint.py.) The bulk modulus needs the tight tolerance: at 1e-7 the discrete
+    derivative of this kinked solve is only good to about 1 % in it, and where within that
+    depends on rounding (-2.895e-11 against the central difference's -2.903e-11 with the
+    radiation terms as matmuls, -2.949e-11 against -2.904e-11 with them as element-wise sums)."""
+    t1, rtol = 4.0, 1e-9
 
-    grad = jax.jit(jax.grad(objective, argnums=(0, 1)))
-    value = jax.jit(objective)
-    grads, _ = grad(params, 4.25)
-    # Steps chosen where the central difference is stable to ~1e-3 against h/10 and 10 h (adaptive
-    # steps make the discrete solution only piecewise smooth in the parameters at tolerance 1e-7).
-    for where, rel_step in ((lambda p: p.motor.generator_damping, 1e-2), (lambda p: p.cylinder.half_length, 1e-3)):
+    def objective(p, hs, adjoint=None):
+        return _objective(p, wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(hs, 9.5), p.body, t1), t1, rtol, adjoint)
+
+    # Not jitted whole: the solve inside is (simulate's own jit), so the gradient's forward pass,
+    # forward mode's and every value below take the same steps, and each is compiled once.
+    grad = jax.grad(objective, argnums=(0, 1))
+    value = objective
+    grads, g_hs = grad(params, 4.25)
+    # Relative steps where the central difference is stable to ~1e-3 against h/10 and 10 h
+    # (adaptive steps make the discrete solution only piecewise smooth in the parameters); for
+    # the bulk modulus a 1e-2 step is 2 % off the converged difference.
+    steps = ((lambda p: p.motor.generator_damping, 1e-2), (lambda p: p.cylinder.half_length, 1e-3), (lambda p: p.oil.bulk_modulus, 1e-3))
+    for where, rel_step in steps:
         g = float(where(grads))
         v = float(where(params))
         h = rel_step * v
         fd = float(value(eqx.tree_at(where, params, v + h), 4.25) - value(eqx.tree_at(where, params, v - h), 4.25)) / (2 * h)
-        assert g == pytest.approx(fd, rel=5e-3, abs=0)
+        assert g == pytest.approx(fd, rel=5e-3, abs=0)  # abs=0: the bulk modulus's |g| is ~3e-11
         assert abs(g) > 0
-    _, g_hs = grad(params, 2.0)
-    fd = float(value(params, 2.0 + 2e-2) - value(params, 2.0 - 2e-2)) / 4e-2
+    beta = jnp.asarray(params.oil.bulk_modulus)
+    forward = float(jax.jacfwd(lambda b: objective(eqx.tree_at(lambda p: p.oil.bulk_modulus, params, b), 4.25, diffrax.ForwardMode()))(beta))
+    assert float(grads.oil.bulk_modulus) == pytest.approx(forward, rel=1e-7, abs=0)
+    fd = float(value(params, 4.25 + 2e-2) - value(params, 4.25 - 2e-2)) / 4e-2
     assert float(g_hs) == pytest.approx(fd, rel=5e-3)
 
 
