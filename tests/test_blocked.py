@@ -44,14 +44,17 @@ def _record(params, periods, gap=1.0, x_b=0.1):
 def _fold(params, x, v, obs, levels, cuts):
     """Fold the record chunk by chunk, the chunks meeting at the samples ``cuts``."""
     import equinox as eqx
+    import jax
 
+    # Jitted: run op by op, each chunk's length compiles every operation again.
+    fold = jax.jit(blocked.fold_blocked, static_argnums=(5, 7))
     sums = blocked.zeros(len(levels), 0)
     bounds = [0, *cuts, x.size - 1]
     for lo, hi in zip(bounds[:-1], bounds[1:]):
         part = slice(lo, hi + 1)  # a chunk's last sample is the next one's first
         o = {k: jnp.asarray(a[part]) for k, a in obs.items()}
         sums = eqx.tree_at(lambda s: s.psd, sums, jnp.zeros((hi - lo) // 2 + 1))  # periodograms are not compared here
-        sums = blocked.fold_blocked(sums, jnp.asarray(x[part]), jnp.asarray(v[part]), o, jnp.ones(hi - lo, bool), False, params, DT, jnp.asarray(levels))
+        sums = fold(sums, jnp.asarray(x[part]), jnp.asarray(v[part]), o, jnp.ones(hi - lo, bool), False, params, DT, jnp.asarray(levels))
     return sums
 
 
