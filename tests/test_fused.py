@@ -66,13 +66,13 @@ def test_low_rank_products_over_the_support_equal_the_dense_ones():
     m_inv = jnp.asarray(rng.normal(size=(b, n, n)))
     x, v = jnp.asarray(rng.normal(size=(n, b))), jnp.asarray(rng.normal(size=(n, m, b)))
     np.testing.assert_allclose(
-        np.asarray(fused.linalg._inverse_times_low_rank(m_inv, fa, support)), np.einsum("bij,jkb->ikb", m_inv, fa), rtol=1e-13, atol=1e-14
+        np.asarray(fused.linalg.inverse_times_low_rank(m_inv, fa, support)), np.einsum("bij,jkb->ikb", m_inv, fa), rtol=1e-13, atol=1e-14
     )
-    np.testing.assert_allclose(np.asarray(fused.linalg._low_rank_dot(fb, x, support)), np.einsum("jkb,jb->kb", fb, x), rtol=1e-13, atol=1e-14)
-    np.testing.assert_allclose(np.asarray(fused.linalg._low_rank_dot(fb, v, support)), np.einsum("jkb,jkb->kb", fb, v), rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(fused.linalg.low_rank_dot(fb, x, support)), np.einsum("jkb,jb->kb", fb, x), rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(fused.linalg.low_rank_dot(fb, v, support)), np.einsum("jkb,jkb->kb", fb, v), rtol=1e-13, atol=1e-14)
     for bad in (((8, 11),), ((8, 13), (8, 12), (9, 11), (9, 12)), ((8, 8), (8, 12), (9, 11), (9, 12))):
         with pytest.raises(ValueError, match="low_rank_support"):
-            fused.linalg._inverse_times_low_rank(m_inv, fa, fused.linalg._check_support(bad, n))
+            fused.linalg.inverse_times_low_rank(m_inv, fa, fused.linalg.check_support(bad, n))
 
 
 @pytest.mark.parametrize("method", ["kvaerno3", "kvaerno4", "rodas3"])
@@ -267,7 +267,7 @@ def _turbulent_exact(t, k):
 
 def test_newton_step_cut_at_a_kink_stops_the_iteration_cycling():
     """One implicit stage z - base - hg (1 - K q(z)) = 0 with a valve-like law q from a shut
-    predictor, by fused._newton with the slope at each iterate: without the switch, simplified
+    predictor, by fused.newton_iterate with the slope at each iterate: without the switch, simplified
     Newton cycles (the shut side's step lands far on the open side, where the concave law's
     tangent throws it back shut), even in 10 iterations; with the switch z its step is cut at the
     kink and it converges, in at most 5 iterations, to the root found by bisection."""
@@ -281,7 +281,7 @@ def test_newton_step_cut_at_a_kink_stops_the_iteration_cycling():
         slopes = (lambda z, _: (_turbulent_slope(z, k), z)) if switched else (lambda z, _: (_turbulent_slope(z, k), None))
         # Shut at the step's start: M = 1, and the law's part a diag(kappa) b^T has a = -1, b = 1.
         correction = (jnp.zeros((1, 1)), -jnp.ones((1, 1, 1)), jnp.ones((1, 1, 1)), -jnp.ones((1, 1)))
-        return fused.newton._newton(
+        return fused.newton.newton_iterate(
             lambda t, z, _: _turbulent(t, z, k),
             slopes,
             None,
@@ -320,7 +320,7 @@ def _turbulent_balance(c, g, k):
 @pytest.mark.parametrize("predictor", [-0.1, 0.0, 2e-3, 0.05])
 def test_newton_at_the_laws_balance_converges_where_the_tangent_cycles(predictor):
     """The stage of test_newton_step_cut_at_a_kink_stops_the_iteration_cycling (a valve-like law,
-    shut at the step's start), by fused._newton with the law at its balance
+    shut at the step's start), by fused.newton_iterate with the law at its balance
     (_balanced_update): the stage equation is linear but for the law, so the first iteration
     lands on the root (found by bisection) from any predictor, shut, at the kink, open a little
     or far, and the iteration converges at the second, the earliest the test allows. From the
@@ -335,7 +335,7 @@ def test_newton_at_the_laws_balance_converges_where_the_tangent_cycles(predictor
 
     def solve(iterations, balanced):
         balance = (lambda c, g, _: _turbulent_balance(c, g, k)) if balanced else None
-        return fused.newton._newton(
+        return fused.newton.newton_iterate(
             lambda t, z, _: _turbulent(t, z, k),
             slopes,
             balance,
@@ -566,7 +566,7 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     def rhs(t, u, e):
         return model.rhs(t, u * scale, (params, e)) / scale
 
-    scaled = mc._scaled_structure(model, params, scale)
+    scaled = mc.scaled_structure(model, params, scale)
     low_rank, slopes, balance = scaled.low_rank.jacobian, scaled.low_rank.switches, scaled.low_rank.balance
 
     def solve(tol, lr, sl, bl=None, **kept):
@@ -855,19 +855,19 @@ def test_forward_mode_wear_sensitivities_match_central_differences(params):
     # d(wear sums)/d(half-length coordinate) by jax.jvp through the fused solver against central
     # differences of the same solver, 4 realizations x 50 s, with the valve-aware iteration. The
     # valve events make some Newton iterations converge early; the stage tangents come from the
-    # staggered iterations at the converged stages (fused._staggered_newton). (Frozen alongside
+    # staggered iterations at the converged stages (fused.staggered_newton). (Frozen alongside
     # the primal when tangents went through the Newton iterations, lane 1's sums were 1-12 % off.)
     from wecjax import design as dz
 
     sea = wecjax.SeaState(4.25, 9.5)
     levels = jnp.asarray(mc.default_levels(params, 0.05))
-    waves = jax.vmap(lambda k: wecjax.waves.realize(k, sea))(jax.random.split(jax.random.PRNGKey(0), 4))
+    keys = jax.random.split(jax.random.PRNGKey(0), 4)
     settings = mc.StreamSettings(duration=50.0, t_start=0.0, chunk=50.0, soft_width=0.02, rtol=1e-6, atol=1e-6)
     x0 = dz.Design.of(params, ["cylinder.half_length"]).u["cylinder.half_length"]
 
     def sums(x):
         p = dz.to_params(dz.Design(u={"cylinder.half_length": x}), params)
-        s = mc._fused_wear_statistics(p, waves, levels, model=wecjax.model.Compressible(), settings=settings, excitation_dt=0.1, solver=K3)
+        s = mc.ensemble_statistics(p, sea, keys, levels, settings=settings, solver=K3)
         return jnp.stack([s.ring, s.energy, s.sliding, jnp.sum(s.soft_pressure_at_crossings, axis=-1)], axis=-1)
 
     _, tangent = jax.jit(lambda x: jax.jvp(sums, (x,), (jnp.ones_like(x),)))(x0)

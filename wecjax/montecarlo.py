@@ -52,6 +52,7 @@ __all__ = [
     "default_levels",
     "sums_to_arrays",
     "sums_from_arrays",
+    "scaled_structure",
 ]
 
 
@@ -297,7 +298,7 @@ def wear_statistics(
     return sums
 
 
-def _scaled_structure(model: AbstractModel, params: WEC, scale) -> Structure:
+def scaled_structure(model: AbstractModel, params: WEC, scale) -> Structure:
     """``model.jacobian_structure(params)`` on the scaled states u = y / scale, as
     :func:`wecjax.fused.integrate_batch` takes it. Entry (i, j) of d f_u / du is that of
     d f_y / dy times scale_j / scale_i: the low-rank factors a scale as a / scale and b as
@@ -370,7 +371,7 @@ def _fused_group_statistics(
     def event(u, exc):
         return _cylinder_end_reached(None, u * scale, (params, exc))
 
-    structure = _scaled_structure(model, params, scale)
+    structure = scaled_structure(model, params, scale)
 
     fold = jax.vmap(
         lambda sums, sign, alive, t_a, ys, result, steps, exc: _fold_chunk(

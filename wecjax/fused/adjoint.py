@@ -128,7 +128,7 @@ def _reverse_bwd(static: _ReverseStatic, res, cts):
     mode's tangent is at the converged one. The step sizes and
     iteration matrices are held fixed, as under forward mode, so this is the transpose of the
     forward-mode tangent map (an implicit stage's cotangent by the transpose of its staggered
-    iterations, :func:`_staggered_newton`)."""
+    iterations, :func:`staggered_newton`)."""
     (u0, t0, h0, rhs_k, args, hooks_k, cols), (rec_t, rec_h, rec_next, rec_u, rec_z), count, need = res
     ys_bar = cts[0]
     batch, n = u0.shape

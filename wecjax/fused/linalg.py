@@ -13,7 +13,7 @@ import numpy as np
 
 from ..solvers import value_and_jacobians
 
-__all__ = ["inverse", "matvec", "block_inverse", "jacobian_pass"]
+__all__ = ["inverse", "matvec", "block_inverse", "jacobian_pass", "check_support", "low_rank_dot", "inverse_times_low_rank"]
 
 
 def inverse(w):
@@ -59,7 +59,7 @@ def _matvec_lanes_first(m, x):
     return jnp.einsum("bij,jb->ib", m, x)
 
 
-def _check_support(support, n: int):
+def check_support(support, n: int):
     """A low-rank term's support, checked: for each column k, the states (rows) in which a_k and
     b_k may be nonzero, as a tuple of tuples of ints (static), or None (dense)."""
     if support is None:
@@ -70,10 +70,10 @@ def _check_support(support, n: int):
     return out
 
 
-def _low_rank_dot(b, v, support):
+def low_rank_dot(b, v, support):
     """b_k^T v_k for each column k of the low-rank factor b (n, m, B), with v (n, B) the same
     vector for every column or (n, m, B) one per column: (m, B). With ``support``
-    (:func:`_check_support`) only the rows each column can be nonzero in are summed: for the
+    (:func:`check_support`) only the rows each column can be nonzero in are summed: for the
     compressible model's valves two of 13, as a few products instead of a contraction."""
     if support is None:
         return jnp.einsum("jkb,jb->kb", b, v) if v.ndim == 2 else jnp.einsum("jkb,jkb->kb", b, v)
@@ -83,7 +83,7 @@ def _low_rank_dot(b, v, support):
     return jnp.stack([sum(b[j, k] * at(j, k) for j in rows) for k, rows in enumerate(support)])
 
 
-def _inverse_times_low_rank(m_inv, a, support):
+def inverse_times_low_rank(m_inv, a, support):
     """M a_k for M (B, n, n) (:func:`_lanes_first`) and the columns a_k of a (n, m, B): (n, m, B);
     with ``support``, as a sum of M's columns at each a_k's nonzero rows."""
     if support is None:

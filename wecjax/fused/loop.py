@@ -8,7 +8,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .linalg import _check_support
+from .linalg import check_support
 from .solver import FusedSolver
 from .stages import _Lanes, _step_functions, _tolerances
 from .step import FAILED, RUNNING, StepContext, _hermite, attempt
@@ -94,7 +94,7 @@ def integrate_batch(
     """
     low = structure.low_rank if integrator.uses_newton and integrator.newton.valves is not None else None
     if low is not None:
-        low = low._replace(support=_check_support(low.support, jnp.shape(u0)[-1]))
+        low = low._replace(support=check_support(low.support, jnp.shape(u0)[-1]))
     used = Structure(low, structure.linear_block if integrator.linear_block else None, structure.jacobian if integrator.model_jacobian else None)
     if jnp.ndim(u0) != 2:
         raise ValueError(f"u0 must have shape (batch, n_states), got {jnp.shape(u0)}")

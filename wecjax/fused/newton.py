@@ -13,16 +13,16 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .linalg import _low_rank_dot, _matvec_lanes_first
+from .linalg import low_rank_dot, _matvec_lanes_first
 from .solver import CutValves
 
 # A Newton step that would take a check valve across its kink (its pressure drop through zero) is
 # cut short, once per valve and stage, to land this fraction of the drop short of the kink, on the
-# open side (see _newton).
+# open side (see newton_iterate).
 _KINK_MARGIN = 1e-3
 
 
-def _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, live):
+def newton_iterate(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, live):
     """Simplified Newton on the stage equation z - base - hg f(t_i, z, args, *f_consts) = 0 from
     the predictor z, lane by lane (arrays batch-last), with the iteration matrix ``m_inv`` =
     (I - hg J)^-1 (lanes first, (B, n, n): :func:`_lanes_first`), at most
@@ -35,7 +35,7 @@ def _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv,
 
     ``correction``: None, or (kappa0, M a, b, b^T M a) of the valve-aware iteration, with
     ``kappa(z, args, *k_consts)`` -> (slopes, switches) at an iterate, and ``support`` the rows
-    of a and b that can be nonzero (or None: :func:`_low_rank_dot`). Each iteration then uses
+    of a and b that can be nonzero (or None: :func:`low_rank_dot`). Each iteration then uses
     the iteration matrix corrected for the slopes at its iterate (:func:`_newton_update`), and a
     step that takes a switch s_k (a valve's pressure drop, b_k^T z to first order) across zero
     is cut to land a fraction ``_KINK_MARGIN`` of s_k short of zero on the open side (s > 0),
@@ -63,7 +63,7 @@ def _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv,
             dz = -_newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts, slopes, support)
         was_cut = jnp.zeros(hg.shape, bool)
         if switch is not None and isinstance(integrator.newton.valves, CutValves) and balance is None:
-            switch_new = switch + _low_rank_dot(correction[2], dz, support)
+            switch_new = switch + low_rank_dot(correction[2], dz, support)
             cross = ((switch > 0) != (switch_new > 0)) & ~cut
             frac = switch / jnp.where(cross, switch - switch_new, 1.0) * (1.0 - _KINK_MARGIN * jnp.sign(switch))
             a = jnp.min(jnp.where(cross, frac, 1.0), axis=0)
@@ -119,7 +119,7 @@ def _balanced_update(balance, r, switch, hg, m_inv, correction, args, b_consts, 
     matches the pressure change that flow makes. Returns the update (dz = -update)."""
     kappa0, m_a, lr_bv, b_m_a = correction
     m_r = _matvec_lanes_first(m_inv, r)
-    rho = _low_rank_dot(lr_bv, m_r, support)
+    rho = low_rank_dot(lr_bv, m_r, support)
     d = 1.0 + hg * kappa0 * b_m_a
     g = jnp.minimum(hg * b_m_a / d, 0.0)  # <= 0 for a law that lowers its own drop
     q = balance(switch, jnp.zeros_like(switch), args, *b_consts)
@@ -131,12 +131,12 @@ def _newton_update(f, kappa, z, r, hg, m_inv, correction, args, k_consts, slopes
     """The iteration matrix applied to a residual r at the iterate z: M r, or with the valve-aware
     correction (M^-1 - hg dk_k a_k b_k^T)^-1 r = M r + M a_k hg dk_k b_k^T M r / (1 - hg dk_k b_k^T M a_k)
     for the slopes' change dk = kappa(z) - kappa0 (Sherman-Morrison, term by term); ``slopes``:
-    kappa(z) if already at hand; ``support``: as in :func:`_newton`."""
+    kappa(z) if already at hand; ``support``: as in :func:`newton_iterate`."""
     dz = _matvec_lanes_first(m_inv, r)
     if correction is not None:
         kappa0, m_a, lr_bv, b_m_a = correction
         if slopes is None:
             slopes = kappa(z, args, *k_consts)[0]
         dk = (slopes - kappa0) * hg
-        dz = dz + jnp.einsum("ikb,kb->ib", m_a, dk * _low_rank_dot(lr_bv, dz, support) / (1.0 - b_m_a * dk))
+        dz = dz + jnp.einsum("ikb,kb->ib", m_a, dk * low_rank_dot(lr_bv, dz, support) / (1.0 - b_m_a * dk))
     return dz

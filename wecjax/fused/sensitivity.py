@@ -10,14 +10,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .newton import _newton, _newton_update
+from .newton import newton_iterate, _newton_update
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3, 4, 5))
-def _staggered_newton(
+def staggered_newton(
     f, kappa, balance, integrator, support, jac, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, j_consts, live, known=None
 ):
-    """:func:`_newton`, whose tangent is not that of its iterations but the staggered one (as
+    """:func:`newton_iterate`, whose tangent is not that of its iterations but the staggered one (as
     CVODES's staggered corrector): after the stage has converged to z*,
     ``integrator.newton.sensitivity_iterations`` iterations of the linearised stage equation at z*,
     dz - dbase - d(hg) f - hg (J(z*) dz + f_args dargs + ...) = 0, with the same iteration
@@ -30,7 +30,7 @@ def _staggered_newton(
     tangent (its own tangent is not used)."""
     if known is not None:
         return known, jnp.ones(hg.shape, bool)
-    return _newton(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, live)
+    return newton_iterate(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, live)
 
 
 def _is_zero(t):
@@ -66,7 +66,7 @@ def _staggered_newton_jvp(f, kappa, balance, integrator, support, jac, primals, 
         )
     z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, j_consts, live, known = primals
     dz0, dbase, dt_i, dhg, _, _, _, dargs, df_consts, _, _, _, _, _ = tangents
-    z, good = _staggered_newton.fun(
+    z, good = staggered_newton.fun(
         f, kappa, balance, integrator, support, jac, z0, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, j_consts, live, known
     )
     fz, f_others = _jvp_nonzero(lambda tt, aa, cc: f(tt, z, aa, *cc), (t_i, args, f_consts), (dt_i, dargs, df_consts))
@@ -87,4 +87,4 @@ def _staggered_newton_jvp(f, kappa, balance, integrator, support, jac, primals, 
     return (z, good), (w, np.zeros(good.shape, jax.dtypes.float0))
 
 
-_staggered_newton.defjvp(_staggered_newton_jvp, symbolic_zeros=True)
+staggered_newton.defjvp(_staggered_newton_jvp, symbolic_zeros=True)

@@ -12,8 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .linalg import _inverse_times_low_rank, _lanes_first, _low_rank_dot, _matvec_lanes_first, block_inverse, inverse, jacobian_pass, matvec
-from .sensitivity import _staggered_newton
+from .linalg import inverse_times_low_rank, _lanes_first, low_rank_dot, _matvec_lanes_first, block_inverse, inverse, jacobian_pass, matvec
+from .sensitivity import staggered_newton
 from .solver import BalancedValves, FusedSolver
 from .structure import LowRank, Structure
 from .tableaus import ESDIRK, ROSENBROCK, diagonal
@@ -166,8 +166,8 @@ def _esdirk_matrix(fns: _Fns, s: _Lanes, hg, jac=None):
     # corrects M for kappa at its iterate, term by term (Sherman-Morrison; exact when one kappa
     # has changed since the step's start, an approximation when several have).
     kappa0, lr_a, lr_bv = fns.lr_b(s.u, fns.args)
-    m_a = _inverse_times_low_rank(m_inv, lr_a, fns.support)  # M a_k
-    return m_inv, (kappa0, m_a, lr_bv, _low_rank_dot(lr_bv, m_a, fns.support))  # ..., b_k^T M a_k
+    m_a = inverse_times_low_rank(m_inv, lr_a, fns.support)  # M a_k
+    return m_inv, (kappa0, m_a, lr_bv, low_rank_dot(lr_bv, m_a, fns.support))  # ..., b_k^T M a_k
 
 
 def _kept_matrix(fns: _Fns, s: _Lanes, hg, jac=None):
@@ -226,7 +226,7 @@ def _esdirk_stages(fns: _Fns, s: _Lanes, h, running, known=None):
         t_i = s.t + float(tab.c[i - 1]) * h
         sc = fns.atol + fns.rtol * jnp.abs(s.u)
         stage_known = None if known is None else known[i - 1]
-        z, good = _staggered_newton(
+        z, good = staggered_newton(
             f_c,
             k_c,
             b_c,
