@@ -244,3 +244,19 @@ def test_run_takes_a_jonswap_sea(tmp_path, capsys):
     assert summary["sea_state"] == {"hs": 4.25, "tp": 9.5, "spectrum": "jonswap", "gamma": 2.0}
     assert main(["run", "--spectrum", "jonswap", "--gamma", "0.5", "--out", str(tmp_path / "o")]) == 2
     assert "gamma" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
+def test_the_command_defaults_are_the_reference_machine(capsys):
+    # wecjax.defaults stays free of JAX (for a fast --help), so it cannot read wecjax.config:
+    # the cylinder it names and the help texts must agree with the reference machine's.
+    import wecjax
+    from wecjax import defaults
+    from wecjax.config import PAPER, REFERENCE_VOLUME
+
+    params = wecjax.reference_config()
+    assert defaults.RUN["length"] == PAPER["half_length"] == float(params.cylinder.half_length)
+    assert float(params.cylinder.volume) == REFERENCE_VOLUME
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"(default {PAPER['half_length']:g})" in text and f"(default {REFERENCE_VOLUME:.6f}," in text

@@ -706,8 +706,10 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--cut-out-hs", dest="cut_out_hs", type=_finite("--cut-out-hs"), help="Hm0 [m] above which the machine is locked (default: never)")
 
     def machine_options(q):
-        q.add_argument("--length", type=_finite("--length"), help="cylinder half length L [m] (default 2.5)")
-        q.add_argument("--volume", type=_finite("--volume"), help="cylinder volume V = 2 A_p L [m^3] (default 0.100531)")
+        q.add_argument("--length", type=_finite("--length"), help=f"cylinder half length L [m] (default {defaults.RUN['length']:g})")
+        q.add_argument(
+            "--volume", type=_finite("--volume"), help="cylinder volume V = 2 A_p L [m^3] (default 0.100531, the reference's at any L: the bore follows)"
+        )
         q.add_argument(
             "--set",
             action="append",

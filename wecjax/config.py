@@ -64,7 +64,7 @@ PAPER_TABLE1 = {
 }
 
 RHO_SEAWATER = 1025.0  # kg/m^3
-REFERENCE_VOLUME = 2 * math.pi * 0.08**2 * 2.5  # m^3: D = 0.16 m, L = 2.5 m
+REFERENCE_VOLUME = 2 * math.pi * 0.08**2 * PAPER["half_length"]  # m^3: D = 0.16 m, L = 2.5 m
 GRAVITY = 9.81  # m/s^2
 
 # (value, unit, source) for every parameter of the reference machine; keys are
@@ -74,9 +74,9 @@ REFERENCE_SOURCES: dict[str, tuple[float, str, str]] = {
     "body.mass": (2.7e5, "kg", "paper, Section 3"),
     "body.added_mass_inf": (1.35e5, "kg", "paper, Section 3 (Hulme's mu_inf = 0.5 gives 1.342e5)"),
     "body.hydrostatic_stiffness": (RHO_SEAWATER * GRAVITY * math.pi * 25.0, "N/m", "rho g pi r^2 with rho = 1025, r = 5 (paper: ~7.9e5)"),
-    "cylinder.half_length": (2.5, "m", "paper, reference cylinder"),
+    "cylinder.half_length": (PAPER["half_length"], "m", "paper, reference cylinder"),
     "cylinder.volume": (
-        2 * math.pi * 0.08**2 * 2.5,
+        REFERENCE_VOLUME,
         "m^3",
         "paper: D = 0.16 m at L = 2.5 m, V = 2 A_p L = 0.100531 (printed rounded as 0.1005; Table 1 needs the unrounded value)",
     ),
@@ -182,7 +182,7 @@ def _capytaine(path: str, mtime_ns: int, size: int, drop, max_frequency):
 
 def reference_config(
     *,
-    half_length: float = 2.5,
+    half_length: float = PAPER["half_length"],
     volume: float = REFERENCE_VOLUME,
     radiation_order: int = 6,
     end_stop_margin: float = 0.5,

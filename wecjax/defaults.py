@@ -13,7 +13,7 @@ __all__ = ["RUN", "SITE"]
 RUN: dict = {
     "hs": 4.25,  # significant wave height [m]
     "tp": 9.5,  # peak period [s]
-    "length": 2.5,  # cylinder half length L [m]
+    "length": 2.5,  # cylinder half length L [m]: the paper's reference, wecjax.config.PAPER (tests/test_cli.py checks they agree)
     "volume": None,  # cylinder volume [m^3]; None: the reference's 0.100531
     "realizations": 16,
     "batch": 8,  # realizations per batch, each saved when done
