@@ -68,6 +68,12 @@ def test_nan_is_refused_by_the_parser(capsys):
     assert "--hs must be finite" in capsys.readouterr().err
 
 
+# The `wecjax run` tests of 2 realizations x 20 s, compressible only, compile one program: on one
+# pytest-xdist worker (--dist loadgroup) it is traced and compiled once.
+_TINY_RUN = pytest.mark.xdist_group("tiny_run")
+
+
+@_TINY_RUN
 @pytest.mark.slow
 def test_run_with_a_toml_config(tmp_path, capsys):
     cfg = tmp_path / "study.toml"
@@ -196,6 +202,7 @@ def test_config_with_a_preset_names_where_each_value_comes_from(capsys):
     assert exc.value.code == 2 and "nope" in capsys.readouterr().err
 
 
+@_TINY_RUN
 @pytest.mark.slow
 def test_run_applies_the_preset_then_the_config_file_then_set(tmp_path, capsys):
     cfg = tmp_path / "study.toml"
@@ -211,6 +218,7 @@ def test_run_applies_the_preset_then_the_config_file_then_set(tmp_path, capsys):
     assert overrides["hp.gas_volume"] == 5.0  # --set's, over the file's
 
 
+@_TINY_RUN
 @pytest.mark.slow
 def test_run_takes_a_jonswap_sea(tmp_path, capsys):
     out = tmp_path / "run"

@@ -20,6 +20,9 @@ DATA = Path(__file__).resolve().parent / "data" / "site"  # unedited copies of r
 NDBC_FILE = DATA / "ndbc_41010w2019part.txt.gz"
 PACWAVE = DATA / "pacwave_cluster_32.csv"
 TINY = dict(realizations=2, duration=60.0, t_start=30.0, chunk=30.0)  # one compile shared by every site test
+# ... when they run on one pytest-xdist worker (--dist loadgroup), where the traced and compiled
+# program stays in memory: spread over both, each worker traced and compiled it again.
+_TINY_SITE = pytest.mark.xdist_group("tiny_site")
 
 
 def test_bretschneider_te_over_tp_matches_its_closed_form():
@@ -154,6 +157,7 @@ def _two_states():
     return seastates.SeaStates(hm0=np.array([1.5, 3.0]), te=np.array([7.0, 8.5]), tp=np.array([7.0, 8.5]) / 0.8572, weights=np.array([0.6, 0.4]), source="test")
 
 
+@_TINY_SITE
 @pytest.mark.slow
 def test_one_sea_state_of_weight_one_is_its_own_ensemble_times_a_year(tmp_path):
     states = seastates.SeaStates(hm0=np.array([2.0]), te=np.array([7.5]), tp=np.array([7.5 / 0.8572]), weights=np.array([1.0]))
@@ -177,6 +181,7 @@ def test_one_sea_state_of_weight_one_is_its_own_ensemble_times_a_year(tmp_path):
     assert summary["years_to_wear_limit"] == pytest.approx(1e-4 / max(summary["annual_bore_wear_rate"]))
 
 
+@_TINY_SITE
 @pytest.mark.slow
 def test_a_cut_out_locks_the_machine_and_counts_its_hours(tmp_path):
     summary = site.run_site(_two_states(), site.SiteSettings(**TINY, cut_out_hs=2.0), tmp_path / "cut")
@@ -188,6 +193,7 @@ def test_a_cut_out_locks_the_machine_and_counts_its_hours(tmp_path):
         assert (tmp_path / "cut" / name).exists()
 
 
+@_TINY_SITE
 def test_a_resumed_site_study_is_identical_to_an_uninterrupted_one(tmp_path):
     settings = site.SiteSettings(**TINY)
     whole = site.run_site(_two_states(), settings, tmp_path / "a")
@@ -204,6 +210,7 @@ def test_a_resumed_site_study_is_identical_to_an_uninterrupted_one(tmp_path):
         site.run_site(_two_states(), site.SiteSettings(**{**TINY, "seed": 1}), tmp_path / "b")
 
 
+@_TINY_SITE
 @pytest.mark.slow
 def test_the_site_command_runs_the_pacwave_file_and_refuses_bad_input(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
@@ -319,6 +326,7 @@ def test_optimise_for_a_site_reports_out_of_sample_and_elasticities(tmp_path, ca
     assert main(argv[:-2] + ["--realizations", "3", "--elasticities"]) == 2  # 3 realizations do not split into 4 groups
 
 
+@_TINY_SITE
 def test_site_options_from_a_config_file_and_the_command_line(tmp_path, capsys):
     path = tmp_path / "two.csv"
     path.write_text("Hm0,Te,weights\n1.5,7.0,0.6\n3.0,8.5,0.4\n")
@@ -334,6 +342,7 @@ def test_site_options_from_a_config_file_and_the_command_line(tmp_path, capsys):
     assert meta["settings"]["overrides"] == [["motor.generator_damping", 25.0]]
 
 
+@_TINY_SITE
 @pytest.mark.slow
 def test_a_site_study_on_dask_workers_is_the_in_process_one(tmp_path):
     from dask.distributed import Client, LocalCluster

@@ -105,6 +105,11 @@ def test_confidence_interval_covers_a_known_mean():
     assert 0.93 < hits / 2000 < 0.97
 
 
+# The tests of short_study_settings run on one pytest-xdist worker (--dist loadgroup), so that its
+# programs are traced and compiled once.
+_SHORT_STUDY = pytest.mark.xdist_group("short_study")
+
+
 @pytest.fixture(scope="module")
 def short_study_settings():
     from wecjax.study import StudySettings
@@ -131,6 +136,7 @@ def test_streaming_counts_equal_counts_of_the_full_record(params):
     assert direct.sum() > 50
 
 
+@_SHORT_STUDY
 @pytest.mark.slow
 def test_resumed_study_equals_uninterrupted(tmp_path, short_study_settings):
     from wecjax.study import run_study
@@ -185,6 +191,7 @@ def test_resumed_study_equals_uninterrupted(tmp_path, short_study_settings):
         assert (tmp_path / "a" / name).stat().st_size > 0
 
 
+@_SHORT_STUDY
 @pytest.mark.slow
 def test_a_damaged_batch_file_is_recomputed_and_a_broken_study_record_named(tmp_path, short_study_settings):
     from wecjax.study import StudyError, run_study
@@ -225,6 +232,7 @@ def test_sampling_at_10_ms_misses_no_crossings(params):
     assert np.sum(np.abs(fine - coarse)) <= 2
 
 
+@_SHORT_STUDY
 @pytest.mark.slow
 def test_dask_results_do_not_depend_on_the_worker_count(tmp_path, short_study_settings):
     # Each batch is one task and the same computation on whichever worker runs it (Dask's
@@ -286,6 +294,7 @@ def test_a_study_made_with_loop_kernels_is_another_study(short_study_settings, m
     assert short_study_settings.fingerprint() != on
 
 
+@_SHORT_STUDY
 def test_study_with_the_fused_solver_matches_the_default(tmp_path, short_study_settings):
     import dataclasses
 
@@ -307,6 +316,7 @@ def test_study_with_the_fused_solver_matches_the_default(tmp_path, short_study_s
         dataclasses.replace(short_study_settings, solver="rk4")
 
 
+@_SHORT_STUDY
 @pytest.mark.slow
 def test_study_on_two_devices_runs_batches_together_and_matches_one_device(tmp_path, short_study_settings):
     # In a fresh process with 2 JAX CPU devices (what `wecjax run --devices 2` sets up), the
