@@ -304,7 +304,9 @@ def make_solver(solver: str, rtol: float | None = None):
     * "fused-kvaerno3", "fused-kvaerno4", "fused-rodas3", ...: ``FusedSolver(method=...)`` with
       its defaults;
     * a diffrax solver ("Kvaerno3", ...) or one of ``wecjax.solvers`` ("Rodas3", "Ros3p"),
-      vmapped over the realizations.
+      vmapped over the realizations; "Kvaerno3-GaussJordan": diffrax's Kvaerno3 whose stage
+      solves' linear solves are ``wecjax.solvers.GaussJordan`` (the fused solver's inverse)
+      instead of lineax's LU.
 
     Any fused name followed by ":path=value,..." has those settings replaced, each named by its
     dotted path in the ``FusedSolver`` tree (values as Python literals), e.g.
@@ -339,6 +341,9 @@ def make_solver(solver: str, rtol: float | None = None):
         return run_solver(1e-6, side=solver.split("-")[1])
     if solver.startswith("fused-"):
         return FusedSolver(method=solver.split("-", 1)[1])
+    if solver == "Kvaerno3-GaussJordan":
+        chord = diffrax.with_stepsize_controller_tols(diffrax.VeryChord)(linear_solver=rosenbrock.GaussJordan())
+        return diffrax.Kvaerno3(root_finder=chord)
     return (getattr(diffrax, solver, None) or getattr(rosenbrock, solver))()
 
 

@@ -55,8 +55,14 @@ def test_stability_at_infinity():
     assert r_ros3p == pytest.approx(1 - np.sqrt(3.0), abs=1e-6)
 
 
+def _kvaerno3_gauss_jordan():
+    from wecjax.solvers import GaussJordan
+
+    return diffrax.Kvaerno3(root_finder=diffrax.with_stepsize_controller_tols(diffrax.VeryChord)(linear_solver=GaussJordan()))
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("solver", [Rodas3, Ros3p])
+@pytest.mark.parametrize("solver", [Rodas3, Ros3p, pytest.param(_kvaerno3_gauss_jordan, id="Kvaerno3-GaussJordan")])
 def test_wec_solution_agrees_with_kvaerno3(params, solver):
     exc = wecjax.sea_excitation(jax.random.PRNGKey(2), wecjax.SeaState(4.25, 9.5), params.body, 12.0)
     ref = wecjax.simulate(params, exc, t1=12.0, save_dt=0.1, rtol=1e-9, atol=1e-9, max_steps=400_000)
@@ -125,3 +131,31 @@ def test_kvaerno3_with_the_iterating_chord_rejects_fewer_steps_and_replays(param
     assert bool(finished)
     assert int(replay_stats["num_accepted_steps"]) == int(jnp.sum(jnp.isfinite(rec.step_ts)))
     assert float(jnp.max(jnp.abs(replayed - ys) / scale)) < 1e-9
+
+
+def test_gauss_jordan_solves_transposes_and_differentiates_as_numpy():
+    """wecjax.solvers.GaussJordan through lineax against numpy: a solve, a solve of the
+    transpose, the gradient of a solve in the matrix (lineax's implicit rule, through the
+    transposed solve) and a vmapped batch; on a diagonally dominant 13 x 13 matrix, as the
+    Newton matrix I - h gamma J is for small h."""
+    import lineax as lx
+
+    from wecjax.solvers import GaussJordan
+
+    rng = np.random.default_rng(0)
+    a = 5.0 * np.eye(13) + rng.normal(size=(13, 13))
+    b = rng.normal(size=13)
+
+    def solve(m, v):
+        return lx.linear_solve(lx.MatrixLinearOperator(m), v, GaussJordan()).value
+
+    np.testing.assert_allclose(solve(jnp.asarray(a), jnp.asarray(b)), np.linalg.solve(a, b), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(
+        lx.linear_solve(lx.MatrixLinearOperator(jnp.asarray(a)).T, jnp.asarray(b), GaussJordan()).value, np.linalg.solve(a.T, b), rtol=1e-12, atol=1e-14
+    )
+    x = np.linalg.solve(a, b)
+    # d(|x|^2)/dA = -A^-T (2x) x^T
+    want = -np.outer(np.linalg.solve(a.T, 2 * x), x)
+    np.testing.assert_allclose(jax.grad(lambda m: jnp.sum(solve(m, jnp.asarray(b)) ** 2))(jnp.asarray(a)), want, rtol=1e-10, atol=1e-14)
+    batch = jax.vmap(solve)(jnp.stack([a, 2 * a]), jnp.stack([b, b]))
+    np.testing.assert_allclose(batch[1], x / 2, rtol=1e-12, atol=1e-14)

@@ -47,9 +47,12 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
+import equinox.internal as eqxi
+import lineax as lx
+import lineax._solver.misc as lx_misc  # lineax's own helpers for a solver's vector layout
 import optimistix as optx
 
-__all__ = ["RosenbrockTableau", "Rodas3", "Ros3p", "IteratingChord", "kvaerno3", "value_and_jacobians"]
+__all__ = ["RosenbrockTableau", "Rodas3", "Ros3p", "IteratingChord", "GaussJordan", "kvaerno3", "value_and_jacobians"]
 
 
 class RosenbrockTableau:
@@ -199,6 +202,44 @@ class IteratingChord(diffrax.VeryChord):
         # the whole change.
         stop, result = super().terminate(fn, y, args, options, state, tags)
         return stop, optx.RESULTS.where(stop, result, optx.RESULTS.successful)
+
+
+class GaussJordan(lx.AbstractLinearSolver):
+    """A lineax solver for small dense square systems: the matrix's inverse by Gauss-Jordan
+    elimination without pivoting (:func:`wecjax.fused.linalg.inverse`, the fused solver's), then
+    each solve a mat-vec. For ``linear_solver=`` of diffrax's root finders
+    (``diffrax.VeryChord(linear_solver=GaussJordan())``): under ``vmap`` it is element-wise
+    arithmetic over the realizations where LU is a LAPACK call per realization. No pivoting is
+    safe for the Newton matrix I - h gamma J when h is small enough; a zero pivot gives a
+    non-finite solution, which the stage solve reports as a failure, so the step is retried
+    smaller. Costs about n^3 multiply-adds for the inverse and n^2 per solve (n = 13: the WEC)."""
+
+    def init(self, operator, options):
+        del options
+        if operator.in_size() != operator.out_size():
+            raise ValueError("GaussJordan needs a square operator")
+        from .fused.linalg import inverse
+
+        # The transpose flag is static (a Python bool inside a pytree-opaque wrapper), as LU's.
+        return inverse(operator.as_matrix()[:, :, None])[:, :, 0], lx_misc.pack_structures(operator), eqxi.Static(False)
+
+    def compute(self, state, vector, options):
+        del options
+        inv, structures, transposed = state
+        b = lx_misc.ravel_vector(vector, structures)
+        x = (inv.T if transposed.value else inv) @ b
+        return lx_misc.unravel_solution(x, structures), lx.RESULTS.successful, {}
+
+    def transpose(self, state, options):
+        inv, structures, transposed = state
+        return (inv, lx_misc.transpose_packed_structures(structures), eqxi.Static(not transposed.value)), {}
+
+    def conj(self, state, options):
+        inv, structures, transposed = state
+        return (inv.conj(), structures, transposed), {}
+
+    def assume_full_rank(self):
+        return True
 
 
 def kvaerno3(root_find_max_steps: int = 3) -> diffrax.Kvaerno3:
