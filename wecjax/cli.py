@@ -266,8 +266,8 @@ def cmd_simulate(args) -> int:
         "model": model.name,
         "hs": args.hs,
         "tp": args.tp,
-        "half_length": float(params.cylinder.half_length),
-        "volume": float(params.cylinder.volume),
+        "cylinder.half_length": float(params.cylinder.half_length),  # parameters by their dotted path, as --set names them
+        "cylinder.volume": float(params.cylinder.volume),
         "duration": t1,
         "statistics_from": skip,
         "n_realizations": args.realizations,
@@ -301,7 +301,7 @@ def cmd_simulate(args) -> int:
         print(json.dumps(summary, indent=1))
     else:
         print(
-            f"{model.name} model, Hs = {args.hs} m, Tp = {args.tp} s, L = {summary['half_length']} m, "
+            f"{model.name} model, Hs = {args.hs} m, Tp = {args.tp} s, L = {summary['cylinder.half_length']} m, "
             f"{args.realizations} realization(s) x {t1} s in {wall:.1f} s wall"
         )
         print(f"  result: {summary['solver_result']}; {summary['num_steps']} steps ({summary['num_rejected_steps']} rejected)")
@@ -361,7 +361,7 @@ def _plot(path, sols, summary):
     axes[0].set_ylabel("X [m]")
     axes[1].set_ylabel("V [m/s]")
     axes[1].set_xlabel("t [s]")
-    axes[0].set_title(f"{summary['model']}: Hs = {summary['hs']} m, Tp = {summary['tp']} s, L = {summary['half_length']} m")
+    axes[0].set_title(f"{summary['model']}: Hs = {summary['hs']} m, Tp = {summary['tp']} s, L = {summary['cylinder.half_length']} m")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

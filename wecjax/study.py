@@ -296,7 +296,7 @@ def _summary(settings, results, levels, wall):
             "spectrum": settings.spectrum,
             **({"gamma": settings.gamma} if settings.spectrum == "jonswap" else {}),
         },
-        "half_length": settings.half_length,
+        "cylinder.half_length": settings.half_length,  # parameters by their dotted path, as --set names them
         "statistics_window": [settings.t_start, settings.duration],
         "confidence_level": c["confidence_level"],
         "levels": levels.tolist(),
