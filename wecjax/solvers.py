@@ -49,7 +49,6 @@ import jax.scipy.linalg as jsl
 import numpy as np
 import equinox.internal as eqxi
 import lineax as lx
-import lineax._solver.misc as lx_misc  # lineax's own helpers for a solver's vector layout
 import optimistix as optx
 
 __all__ = ["RosenbrockTableau", "Rodas3", "Ros3p", "IteratingChord", "GaussJordan", "kvaerno3", "value_and_jacobians"]
@@ -212,31 +211,31 @@ class GaussJordan(lx.AbstractLinearSolver):
     arithmetic over the realizations where LU is a LAPACK call per realization. No pivoting is
     safe for the Newton matrix I - h gamma J when h is small enough; a zero pivot gives a
     non-finite solution, which the stage solve reports as a failure, so the step is retried
-    smaller. Costs about n^3 multiply-adds for the inverse and n^2 per solve (n = 13: the WEC)."""
+    smaller. The unknowns must be one flat array (wecjax's scaled state vector). Costs about n^3
+    multiply-adds for the inverse and n^2 per solve (n = 13: the WEC)."""
 
     def init(self, operator, options):
         del options
-        if operator.in_size() != operator.out_size():
-            raise ValueError("GaussJordan needs a square operator")
+        flat = [jax.tree_util.tree_leaves(operator.in_structure()), jax.tree_util.tree_leaves(operator.out_structure())]
+        if operator.in_size() != operator.out_size() or any(len(leaves) != 1 or len(leaves[0].shape) != 1 for leaves in flat):
+            raise ValueError("GaussJordan needs a square operator on one flat array (as wecjax's scaled state vector is)")
         from .fused.linalg import inverse
 
         # The transpose flag is static (a Python bool inside a pytree-opaque wrapper), as LU's.
-        return inverse(operator.as_matrix()[:, :, None])[:, :, 0], lx_misc.pack_structures(operator), eqxi.Static(False)
+        return inverse(operator.as_matrix()[:, :, None])[:, :, 0], eqxi.Static(False)
 
     def compute(self, state, vector, options):
         del options
-        inv, structures, transposed = state
-        b = lx_misc.ravel_vector(vector, structures)
-        x = (inv.T if transposed.value else inv) @ b
-        return lx_misc.unravel_solution(x, structures), lx.RESULTS.successful, {}
+        inv, transposed = state
+        return (inv.T if transposed.value else inv) @ vector, lx.RESULTS.successful, {}
 
     def transpose(self, state, options):
-        inv, structures, transposed = state
-        return (inv, lx_misc.transpose_packed_structures(structures), eqxi.Static(not transposed.value)), {}
+        inv, transposed = state
+        return (inv, eqxi.Static(not transposed.value)), {}
 
     def conj(self, state, options):
-        inv, structures, transposed = state
-        return (inv.conj(), structures, transposed), {}
+        inv, transposed = state
+        return (inv.conj(), transposed), {}
 
     def assume_full_rank(self):
         return True
