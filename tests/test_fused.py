@@ -785,28 +785,21 @@ def test_requested_loop_kernels_compile_the_inner_loop_whole_with_the_same_solut
 
 
 @pytest.mark.slow
-def test_wec_wear_statistics_agree_with_the_diffrax_path(params):
+def test_one_realization_through_wear_statistics_is_its_lane_of_the_ensemble(params):
+    # The fused ensemble's sums against the diffrax path's are checked where the production
+    # solvers run (tests/test_wear.py, a study with each solver) and through the design
+    # objective (tests/test_design.py, the fused solver's J against the diffrax path's).
     sea = wecjax.SeaState(4.25, 9.5)
     levels = mc.default_levels(params, 0.25)
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
     settings = mc.StreamSettings(duration=100.0, t_start=50.0, chunk=25.0, rtol=1e-7, atol=1e-7)
-    ref = mc.ensemble_statistics(params, sea, keys, levels, settings=settings)
     ens = mc.ensemble_statistics(params, sea, keys, levels, settings=settings, solver=K3)
-    assert np.all(np.asarray(ens.result) == 0) and np.all(np.asarray(ref.result) == 0)
-    # Two independent solves of the same equations at 1e-7: the sums agree far below the
-    # 1 % accuracy that the throughput benchmark asks for.
-    np.testing.assert_allclose(np.asarray(ens.ring), np.asarray(ref.ring), rtol=1e-4)
-    np.testing.assert_allclose(np.asarray(ens.energy), np.asarray(ref.energy), rtol=1e-4)
-    np.testing.assert_allclose(
-        np.asarray(ens.pressure_at_crossings), np.asarray(ref.pressure_at_crossings), rtol=1e-3, atol=1e-3 * float(np.max(ref.pressure_at_crossings))
-    )
-    np.testing.assert_allclose(np.asarray(ens.soft_crossings), np.asarray(ref.soft_crossings), rtol=1e-3, atol=1e-3)
-    # One realization through wear_statistics gives its lane of the ensemble. Not bit for bit:
-    # XLA vectorises a batch of 1 and of 2 differently (last-digit differences, which the
-    # adaptive steps carry on); measured 2e-9.
-    waves = wecjax.waves.realize(keys[1], sea)
-    one = mc.wear_statistics(params, waves, levels, settings=settings, solver=K3)
+    assert np.all(np.asarray(ens.result) == 0)
+    # Not bit for bit: XLA vectorises a batch of 1 and of 2 differently (last-digit differences,
+    # which the adaptive steps carry on); measured 2e-9.
+    one = mc.wear_statistics(params, wecjax.waves.realize(keys[1], sea), levels, settings=settings, solver=K3)
     np.testing.assert_allclose(float(one.ring), float(ens.ring[1]), rtol=1e-7)
+    np.testing.assert_allclose(float(one.energy), float(ens.energy[1]), rtol=1e-7)
 
 
 @pytest.mark.slow
@@ -814,33 +807,22 @@ def test_a_solve_over_several_chunks_keeps_the_chunks_before_a_failure(params):
     # With a short cylinder (L = 1.2 m) two of three pistons reach a cylinder end, in the third
     # and fourth 10 s chunk. One solve over all four chunks (solve_length 40 s) must fold the
     # chunks before each failure and stop there, as one solve per chunk does; the sums then
-    # agree to the solver's accuracy (different step sequences, same equations).
+    # agree to the solver's accuracy (different step sequences, same equations). The solve over
+    # four chunks also runs in groups of at most 2 lanes (2 + 1, the last realization repeated to
+    # fill the second group), which must keep each realization's outcome in its place.
     import equinox as eqx
 
     short = eqx.tree_at(lambda q: q.cylinder.half_length, params, 1.2)
     settings = mc.StreamSettings(duration=40.0, t_start=0.0, chunk=10.0, rtol=1e-6, atol=1e-6, soft_width=None)
     keys = jax.random.split(jax.random.PRNGKey(1), 3)
     levels = mc.default_levels(params, 0.25)
-    # The third: groups of at most 2 lanes (2 + 1, the last realization repeated to fill the
-    # second group), which must keep each realization's outcome in its place.
-    solvers = [
-        dataclasses.replace(K3, batching=Batching(solve_length=10.0, max_lanes=None, steps_per_write=0)),
-        dataclasses.replace(K3, batching=Batching(solve_length=40.0, max_lanes=None, steps_per_write=0)),
-        dataclasses.replace(K3, batching=Batching(solve_length=40.0, max_lanes=2, steps_per_write=0)),
-    ]
-    out = [mc.ensemble_statistics(short, wecjax.SeaState(4.25, 9.5), keys, levels, settings=settings, solver=solver) for solver in solvers]
-    assert (
-        dataclasses.replace(K3, batching=Batching(solve_length=40.0, max_lanes=None, steps_per_write=0)).batching.chunks_per_solve(
-            settings.n_chunks, settings.chunk
-        )
-        == 4
+    per_chunk_solver = dataclasses.replace(K3, batching=Batching(solve_length=10.0, max_lanes=None, steps_per_write=0))
+    spanning_solver = dataclasses.replace(K3, batching=Batching(solve_length=40.0, max_lanes=2, steps_per_write=0))
+    assert spanning_solver.batching.chunks_per_solve(settings.n_chunks, settings.chunk) == 4
+    per_chunk, spanning = (
+        jax.device_get(mc.ensemble_statistics(short, wecjax.SeaState(4.25, 9.5), keys, levels, settings=settings, solver=solver))
+        for solver in (per_chunk_solver, spanning_solver)
     )
-    per_chunk, spanning, grouped = (jax.device_get(o) for o in out)
-    np.testing.assert_array_equal(grouped.result, spanning.result)
-    np.testing.assert_array_equal(grouped.time, spanning.time)
-    # The same steps but for rounding (XLA vectorises 2 and 3 lanes differently).
-    np.testing.assert_allclose(grouped.ring, spanning.ring, rtol=1e-7)
-    np.testing.assert_allclose(grouped.num_steps, spanning.num_steps, rtol=0.02)
     piston = int(SimulationResult.PISTON_AT_CYLINDER_END)
     np.testing.assert_array_equal(spanning.result, [0, piston, piston])
     np.testing.assert_array_equal(spanning.result, per_chunk.result)
