@@ -10,6 +10,12 @@ took the most time per call, with how often each ran. A loop compiled as one ker
 one entry: the fused solver's inner loop of ``steps_per_write`` step attempts is the ``call.*``
 run once per group of steps; the outer ``while.*`` entry contains it.
 
+It also answers whether lanes in lockstep waste the loop's work: the lanes of a group
+(``Batching.max_lanes``) step together, so a group runs as many loop iterations as its slowest
+lane takes step attempts. ``lockstep_efficiency`` is the step attempts taken over those the
+groups' slowest lanes imply (1: no lane waits; an upper bound, as lanes also wait for each other
+at each solve's end), and ``us_per_lane_step`` the wall per step attempt of one lane.
+
     taskset -c 1 python benchmarks/profile_ensemble.py --json --tol 2e-4      # the headline
     python benchmarks/profile_ensemble.py --realizations 2 --duration 50 --t-start 10 --calls 1 --top 5   # a quick look
 """
@@ -84,11 +90,21 @@ def main():
     rows = [{"kernel": k, "ms_per_call": v / 1e3 / args.calls, "runs_per_call": count[k] / args.calls} for k, v in total.most_common(args.top)]
     for r in rows:
         print(f"{r['ms_per_call']:9.2f} ms {r['runs_per_call']:7.0f} x  {r['kernel'][:100]}", file=out)
+    steps = np.asarray(sums.num_steps)
+    # the groups as montecarlo forms them: as equal as they can be, the last filled with its last lane
+    groups = -(-len(steps) // (solver.batching.max_lanes or len(steps)))
+    lanes = -(-len(steps) // groups)
+    padded = np.concatenate([steps, np.full(groups * lanes - len(steps), steps[-1])]).reshape(groups, lanes)
+    lockstep = float(padded.sum() / (padded.max(axis=1).sum() * lanes))
+    print(f"lockstep efficiency {lockstep:.3f} ({groups} groups of {lanes} lanes), {wall / steps.sum() * 1e6:.2f} us per lane step attempt", file=out)
     record = {
         "settings": vars(args),
         "first_call_s": first,
         "wall_s": wall,
         "mean_steps": float(np.mean(sums.num_steps)),
+        "steps_per_lane": steps.tolist(),
+        "lockstep_efficiency": lockstep,
+        "us_per_lane_step": wall / steps.sum() * 1e6,
         "kernels": rows,
         "cpu_model": hz.cpu_model(),
     }
