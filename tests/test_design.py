@@ -137,17 +137,14 @@ def test_optimise_runs_and_records_history(setup):
 
 
 @pytest.mark.slow
-def test_optimise_refuses_the_nan_gradient_of_an_overflowing_record(params, monkeypatch):
+def test_optimise_refuses_the_nan_gradient_of_an_overflowing_record(params):
     # A record too small for the accepted steps gives a NaN gradient of a finite objective;
     # optimise must stop and name the setting rather than let Adam walk into NaN designs.
-    from wecjax.fused import adjoint
-
-    monkeypatch.setattr(adjoint, "_RECORD_EXTRA", 0)
     st = montecarlo.StreamSettings(duration=4.0, t_start=1.0, chunk=2.0, soft_width=0.05)
     obj = dz.WearObjective(
         sea_states=(wecjax.SeaState(4.25, 9.5),), weights=(1.0,), levels=np.linspace(-1.0, 1.0, 5), settings=st, penalty=dz.Penalty(power_target=1e5)
     )
-    solver = dataclasses.replace(K3, newton=Newton(valves=None), differentiation=Reverse(record_per_sample=0.01))
+    solver = dataclasses.replace(K3, newton=Newton(valves=None), differentiation=Reverse(record_per_sample=0.01, record_extra=0))
     with pytest.raises(ValueError, match="Reverse.record_per_sample"):
         dz.optimise(params, obj, jax.random.split(jax.random.PRNGKey(0), 1), iterations=1, start=dz.Design.of(params, ["cylinder.volume"]), solver=solver)
 

@@ -963,10 +963,9 @@ def test_a_hand_formed_jacobian_gives_the_solution_and_gradients_of_the_tangents
         np.testing.assert_allclose(np.asarray(reverse), np.asarray(forward), rtol=1e-11, atol=1e-11)
 
 
-def test_reverse_mode_record_overflow_gives_a_nan_gradient(monkeypatch):
+def test_reverse_mode_record_overflow_gives_a_nan_gradient():
     # Fewer recorded steps than accepted ones: the value stands, the gradient says it is unknown.
-    monkeypatch.setattr(fused.adjoint, "_RECORD_EXTRA", 0)
-    solver = dataclasses.replace(K3, differentiation=Reverse(record_per_sample=0.5))
+    solver = dataclasses.replace(K3, differentiation=Reverse(record_per_sample=0.5, record_extra=0))
     y0 = jnp.array([[1.0, 0.5]])
 
     def objective(lm):
@@ -981,6 +980,9 @@ def test_reverse_mode_settings_are_checked():
         FusedSolver(differentiation="adjoint")
     with pytest.raises(ValueError, match="record_per_sample"):
         Reverse(record_per_sample=0.0)
+    for bad in (-1, 2.5):
+        with pytest.raises(ValueError, match="Reverse.record_extra"):
+            Reverse(record_extra=bad)
     with pytest.raises(ValueError, match="trace_steps"):
         fused.integrate_batch(
             _f,

@@ -377,7 +377,7 @@ def test_valve_dynamics_passes_backflow_until_seated(params):
     y = model.initial_state(params)
     p_hp = float(params.hp.initial_pressure)
     y = y.at[names.index("P_A")].set(p_hp - 2e5).at[names.index("s_A1")].set(0.5)  # A1 half open, drop -0.2 MPa
-    drops, flows, _, _ = model._flows(y, params)
+    drops, flows, _, _ = model.valve_flows(y, params)
     law = float(pto.valve_flow(2e5, params.valve, params.oil))
     assert float(flows[0]) == pytest.approx(0.5 * law, rel=1e-9)  # oil from HP back into chamber A
     assert float(flows[1]) == 0.0 and float(flows[2]) == 0.0 and float(flows[3]) == 0.0  # the others seated

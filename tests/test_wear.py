@@ -377,7 +377,7 @@ def test_study_on_two_devices_runs_batches_together_and_matches_one_device(tmp_p
 
 
 def test_batches_are_grouped_by_model_and_size_for_the_devices():
-    from wecjax.study import _rounds
+    from wecjax.study import device_rounds
 
     todo = [
         ("compressible", 0, 8),
@@ -387,9 +387,9 @@ def test_batches_are_grouped_by_model_and_size_for_the_devices():
         ("incompressible", 0, 8),
         ("incompressible", 8, 16),
     ]
-    assert _rounds(todo, 2) == [todo[0:2], [todo[2]], [todo[3]], todo[4:6]]
-    assert _rounds(todo, 3) == [todo[0:3], [todo[3]], todo[4:6]]
-    assert _rounds(todo, 1) == [[t] for t in todo]
+    assert device_rounds(todo, 2) == [todo[0:2], [todo[2]], [todo[3]], todo[4:6]]
+    assert device_rounds(todo, 3) == [todo[0:3], [todo[3]], todo[4:6]]
+    assert device_rounds(todo, 1) == [[t] for t in todo]
 
 
 @pytest.mark.slow
@@ -427,8 +427,9 @@ def _check_compiles_and_values(params, compiles):
     before = len(compiles)
     got = run(other, sea)
     assert len(compiles) == before
-    # The same values as compile-time constants (Python floats are static under eqx.filter_jit).
-    baked = montecarlo._ensemble_statistics(other, sea, keys, levels, model=wecjax.Compressible(), settings=settings, scheme="paper", solver=K3)
+    # The same values as compile-time constants: the call jitted with nothing traced, so that
+    # the machine, the sea state and the keys are constants of the program.
+    baked = jax.jit(lambda: montecarlo.ensemble_statistics(other, sea, keys, levels, settings=settings, solver=K3))()
     assert len(compiles) > before
     assert float(got.energy[0]) > 0
     # The same for a single simulation.
@@ -439,7 +440,7 @@ def _check_compiles_and_values(params, compiles):
     assert len(compiles) == before
     # Another program (constants folded) agrees to within what the solver tolerance (1e-6) allows,
     # not bit for bit: its rounding differs, so do its adaptive steps (num_steps is not compared),
-    # and the statistics move by more than the tolerance itself. Measured (2026-12-23, the same
+    # and the statistics move by more than the tolerance itself. Measured (the same
     # comparison, keys from PRNGKey 3, 4, 5): up to 1.2e-6, 8.8e-7 and 6.0e-6 of each statistic's
     # largest value, and 2.9e-7, 8.1e-7 and 1.6e-5 with the Jacobian by forward-mode tangents
     # (FusedSolver(model_jacobian=False)). A parameter baked in wrongly moves them by order one.

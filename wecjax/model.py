@@ -408,8 +408,11 @@ class CompressibleValveDynamics(AbstractModel):
         n = 7 + _radiation_states(params)
         return y[:n], y[n:]
 
-    def _flows(self, y, params):
-        """The valves' forward drops dp (4,) [Pa] and flows into the chambers (q_A1, q_A2, q_B1, q_B2) [m^3/s]."""
+    def valve_flows(self, y, params):
+        """The valve part of :meth:`rhs` at the state ``y``: the valves' forward pressure drops dp
+        (4,) [Pa], their flows into the chambers (q_A1, q_A2, q_B1, q_B2) [m^3/s] (a valve passes
+        oil in proportion to its opening s, backwards while its drop is reversed) and the
+        accumulator pressures p_HP, p_LP [Pa]. For inspecting a state; costs one flow law per valve."""
         base, s = self._split(y, params)
         _, _, _, p_a, p_b, _, q_hp, q_lp = Compressible()._unpack(base, params)
         p_hp = pto.accumulator_pressure(q_hp, params.hp)
@@ -425,7 +428,7 @@ class CompressibleValveDynamics(AbstractModel):
         base, s = self._split(y, params)
         x, v, z, p_a, p_b, w_m, q_hp, q_lp = Compressible()._unpack(base, params)
         cyl, body = params.cylinder, params.body
-        drops, (q_a1, q_a2, q_b1, q_b2), p_hp, p_lp = self._flows(y, params)
+        drops, (q_a1, q_a2, q_b1, q_b2), p_hp, p_lp = self.valve_flows(y, params)
         hydro, dz = _hydro_forces(t, x, v, z, params, excitation)
         force = hydro - pto.pto_force(p_a, p_b, cyl) - pto.friction_force(v, params.friction) - pto.end_stop_force(x, v, params.end_stop)
         dv = force / (body.mass + body.added_mass_inf)

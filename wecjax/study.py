@@ -39,7 +39,7 @@ from .config import BodyFile, reference_config, to_dict
 from .model import Compressible, Incompressible
 from .waves import SeaState
 
-__all__ = ["StudySettings", "run_study", "StudyError"]
+__all__ = ["StudySettings", "run_study", "StudyError", "device_rounds"]
 
 
 class StudyError(RuntimeError):
@@ -182,8 +182,11 @@ def _round_task(settings: StudySettings, model_name: str, bounds) -> list[dict]:
     return [{k: v[i * size : (i + 1) * size] for k, v in data.items()} for i in range(len(bounds))]
 
 
-def _rounds(todo, n_devices: int):
-    """Consecutive tasks of one model and one batch size, at most ``n_devices`` per round."""
+def device_rounds(todo, n_devices: int) -> list[list[tuple[str, int, int]]]:
+    """How :func:`run_study` runs its batches on several local devices: the batches ``todo``
+    ((model name, first realization, end) each, in study order) cut into rounds of consecutive
+    batches of one model and one size, at most ``n_devices`` a round; a round's batches run at
+    once, one per device (one compiled program for the round). Costs nothing to call."""
     rounds = []
     for task in todo:
         name, lo, hi = task
@@ -258,7 +261,7 @@ def run_study(settings: StudySettings, out: str | Path, *, progress=None, client
         # With several local devices (``jax_num_cpu_devices``; the CLI's --devices), the fused
         # solver runs one batch per device at once; otherwise batch after batch.
         n_devices = jax.local_device_count() if settings.solver == "fused" else 1
-        for group in _rounds(todo, n_devices):
+        for group in device_rounds(todo, n_devices):
             t0 = time.perf_counter()
             if n_devices == 1:
                 results = [_batch_task(settings, *group[0])]

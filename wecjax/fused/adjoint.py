@@ -26,10 +26,6 @@ from .stages import _Lanes, _step_functions
 from .step import _hermite, _sample_slots
 from .structure import LowRank, Structure
 
-# Accepted steps recorded per lane beyond Reverse.record_per_sample x samples (the start-up from
-# first_step, short solves).
-_RECORD_EXTRA = 4096
-
 
 class _ReverseStatic(NamedTuple):
     """What the reverse-mode solve holds fixed: the closure-converted functions (their hoisted
@@ -254,7 +250,7 @@ def _reverse_integrate(
         drops = jnp.zeros(jax.eval_shape(low_rank_switches, u_ex, lane)[1].shape, dtype)
         bl_c, bl_k = jax.closure_convert(low_rank_balance, drops, drops, lane)
     cols = None if linear_block is None else jnp.asarray(linear_block.columns, dtype)
-    cap = int(np.ceil(integrator.differentiation.record_per_sample * n_samples)) + _RECORD_EXTRA
+    cap = int(np.ceil(integrator.differentiation.record_per_sample * n_samples)) + integrator.differentiation.record_extra
     static = _ReverseStatic(
         rhs_c,
         ev_c,

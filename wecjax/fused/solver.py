@@ -185,14 +185,18 @@ class Reverse(eqx.Module):
     """Differentiate in reverse mode (``jax.grad``, ``jax.vjp``) by a discrete adjoint over the
     recorded accepted steps (:mod:`wecjax.fused.adjoint`): one backward pass whatever the number
     of parameters, for a record per lane of ``record_per_sample`` steps per sample interval plus
-    4096 (332 bytes a step for the 13-state model with Kvaerno3). A lane that takes more steps
-    than its record holds makes the gradient NaN. No forward mode."""
+    ``record_extra`` (the start-up from the first step size and short solves; 332 bytes a step
+    for the 13-state model with Kvaerno3). A lane that takes more steps than its record holds
+    makes the gradient NaN. No forward mode."""
 
     record_per_sample: float = eqx.field(static=True, default=4.0)
+    record_extra: int = eqx.field(static=True, default=4096)
 
     def __check_init__(self):
         if not self.record_per_sample > 0:
             raise ValueError(f"Reverse.record_per_sample must be positive, got {self.record_per_sample!r}")
+        if not (isinstance(self.record_extra, int) and self.record_extra >= 0):
+            raise ValueError(f"Reverse.record_extra must be a non-negative integer, got {self.record_extra!r}")
 
 
 class Batching(eqx.Module):
