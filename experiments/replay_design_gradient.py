@@ -2,7 +2,7 @@
 
 ``wecjax.design.value_and_grad``'s default differentiates the diffrax solves with
 ``wecjax.ReplayAdjoint``. Before the replay had its own stopping rule for the stage solves
-(``wecjax.adjoint._ReplayChord``, 2026-12-23), a replayed step could fail where the forward
+(``wecjax.adjoint.ReplayChord``, 2026-12-23), a replayed step could fail where the forward
 pass had converged, by a last-digit difference between the two compiled programs.
 
 Measured 2026-12-23 (AMD EPYC, one pinned CPU each, XLA's defaults; 8 realizations x 200 s,

@@ -12,7 +12,7 @@ limit of 10 iterations per stage (``kvaerno3()`` allows 3).
 This matters for wecjax's diffrax path (``wecjax.simulate`` with its default ``Kvaerno3``, the
 diffrax ensemble statistics, the design gradient's default), not for the fused solver (``wecjax
 run``, ``wecjax optimise``), which has its own Newton iteration. It is also why the reverse-mode
-replay has its own stopping rule (``wecjax.adjoint._ReplayChord``): an accepted step can sit on
+replay has its own stopping rule (``wecjax.adjoint.ReplayChord``): an accepted step can sit on
 the edge of the two-iteration test.
 
 Measured 2026-12-23 (AMD EPYC, one pinned CPU, ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false``;

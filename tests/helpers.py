@@ -58,8 +58,9 @@ class Recorded(NamedTuple):
 
 
 def recorded_solve(params, exc, ts, *, tol, solver, max_steps) -> Recorded:
-    """The compressible model's solve as the forward pass of the default gradient runs it (private
-    API: ``wecjax.simulate._diffeqsolve`` with the record on, then ``wecjax.adjoint._Replay``),
+    """The compressible model's solve as the forward pass of the default gradient runs it
+    (``wecjax.simulate``'s private solve, ``_diffeqsolve``, with the record on), and its replay
+    along the recorded steps (``wecjax.adjoint.ReplayController``),
     saving at ``ts``, with rtol = atol = ``tol`` and simulate's PID coefficients."""
     from wecjax import adjoint
     from wecjax.params import traced_floats
@@ -70,7 +71,7 @@ def recorded_solve(params, exc, ts, *, tol, solver, max_steps) -> Recorded:
     diff = (traced_floats(params), exc, model.initial_state(params))
     solve = eqx.Partial(simulate_module._diffeqsolve, model=model, solver=solver, max_steps=max_steps, check_end=True)
     (ys, _, stats), (step_ts, states), ok = jax.jit(lambda d: solve(d, (ts,), controller, diffrax.RecursiveCheckpointAdjoint(), True))(diff)
-    follow = adjoint._Replay(step_ts, ts[-1], tol, tol, controller.norm)
+    follow = adjoint.ReplayController(step_ts, ts[-1], tol, tol, controller.norm)
 
     def replay(recorded):
         (replayed, _, replay_stats), _, finished = solve(diff, (ts,), follow, diffrax.RecursiveCheckpointAdjoint(), False, recorded)

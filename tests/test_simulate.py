@@ -45,7 +45,7 @@ def _objective(params, exc, t1, rtol=1e-7, adjoint=None):
 
 
 def test_the_replays_stopping_rule_accepts_an_update_under_the_tolerance():
-    """wecjax.adjoint._ReplayChord on iteration states (iteration, scaled size of the last
+    """wecjax.adjoint.ReplayChord on iteration states (iteration, scaled size of the last
     update, of the one before), around diffrax 0.7.2's VeryChord (simulate's default) and
     wecjax.solvers.IteratingChord: it stops where the chord converges; from the second iteration
     on it also stops, successfully, where the chord would fail but the update is under the
@@ -80,7 +80,7 @@ def test_the_replays_stopping_rule_accepts_an_update_under_the_tolerance():
         },
     }
     for chord, table in cases.items():
-        rule = adjoint._ReplayChord(chord)
+        rule = adjoint.ReplayChord(chord)
         for (step, size, prev), want in table.items():
             assert chord_decision(rule, step, size, prev) == want, (type(chord).__name__, step, size, prev)
     assert chord_decision(diffrax.VeryChord(**tols), 2, 1e-3, 1.0) == "stop"
@@ -92,7 +92,7 @@ def test_the_replay_finishes_where_rounding_moves_a_stage_solve_across_its_stopp
     another compiled program, so its stage solves can differ from the forward pass's by rounding.
     Here the recorded states are perturbed by 1e-15 and 1e-13 (relative, random signs; four
     draws each), standing in for that: every replay finishes, with the forward pass's steps, on
-    its trajectory. With diffrax's own stopping rule (before _ReplayChord), of 24 replays of this
+    its trajectory. With diffrax's own stopping rule (before ReplayChord), of 24 replays of this
     solve perturbed by 1e-15, 1e-14 and 1e-13 (eight draws each) 17 stopped at a step the
     forward pass took, which makes the gradient NaN, when the test ran alone; run after
     test_vmap_over_wave_keys in the same process, none did (the forward pass then compiles to

@@ -16,7 +16,7 @@ the gradient with every step checkpointed (nothing recomputed) was within 0.01 %
 What :class:`ReplayAdjoint` does instead. The forward pass runs the adaptive solve as usual and
 records its accepted steps: their end times, and the (scaled) state at the start of each. The
 backward pass solves again along exactly those steps, with a controller that accepts every step
-(:class:`_Replay`), each step starting from the recorded state as its value
+(:class:`ReplayController`), each step starting from the recorded state as its value
 (:class:`ReplaySolver`), and differentiates that solve with ``RecursiveCheckpointAdjoint``. The
 replay has no decisions left to flip and cannot drift from the recorded trajectory, so its
 recomputations agree with each other and with the forward pass. diffrax's PID controller stops
@@ -51,7 +51,7 @@ program, and a rounding-level difference can put the same iteration on the other
 ... 1e-11 (relative, random signs; four draws each) made 14 of 20 replays fail, most near t =
 0.72 s, where at one step the updates cycled between 0.04 and 0.13 of the tolerance (a valve
 law's kink) and never met ``kappa``; and with XLA's backend at optimisation level 0 the
-unperturbed test gradient was NaN. So the replay's stage solve (:class:`_ReplayChord`) accepts,
+unperturbed test gradient was NaN. So the replay's stage solve (:class:`ReplayChord`) accepts,
 from the second iteration on, what ``VeryChord`` accepts (the same iterations, so the same
 gradient wherever the forward pass converged cleanly) and also an iterate whose last update was
 under the tolerance; it fails only on a non-finite iterate or after diffrax's
@@ -78,7 +78,7 @@ import jax
 import jax.numpy as jnp
 import optimistix as optx
 
-__all__ = ["ReplayAdjoint"]
+__all__ = ["ReplayAdjoint", "ReplaySolver", "ReplayChord", "ReplayController", "replay_solver"]
 
 
 class ReplayAdjoint(eqx.Module):
@@ -138,8 +138,9 @@ class ReplaySolver(diffrax.AbstractWrappedSolver):
         return self.solver.func(terms, t0, y0, args)
 
 
-class _ReplayChord(optx.AbstractRootFinder):
-    """The forward pass's ``diffrax.VeryChord`` (or a subclass, such as
+class ReplayChord(optx.AbstractRootFinder):
+    """The root finder of a replayed step's stage solves (:func:`replay_solver` puts it in the
+    solver): the forward pass's ``diffrax.VeryChord`` (or a subclass, such as
     :class:`wecjax.solvers.IteratingChord`) with a rule for the replay of an accepted step (the
     module docstring, "Why the replay's stage solves stop on their own rule"): from the second
     iteration on, stop where the chord stops successfully, and where it would stop with a
@@ -194,15 +195,17 @@ class _ReplayChord(optx.AbstractRootFinder):
 def replay_solver(solver: diffrax.AbstractSolver, states: jax.Array) -> ReplaySolver:
     """``solver`` for the replay: a :class:`ReplaySolver` starting its steps from ``states``,
     whose stage solves (where ``solver`` uses diffrax's ``VeryChord``) stop by
-    :class:`_ReplayChord`'s rule."""
+    :class:`ReplayChord`'s rule."""
     if isinstance(getattr(solver, "root_finder", None), diffrax.VeryChord):
-        solver = eqx.tree_at(lambda s: s.root_finder, solver, _ReplayChord(solver.root_finder))
+        solver = eqx.tree_at(lambda s: s.root_finder, solver, ReplayChord(solver.root_finder))
     return ReplaySolver(solver, states)
 
 
-class _Replay(diffrax.AbstractAdaptiveStepSizeController):
-    """Step along recorded accepted step ends ``step_ts`` (padded with inf), accepting each step,
-    and stop with a failure where the record ends before ``t_end``.
+class ReplayController(diffrax.AbstractAdaptiveStepSizeController):
+    """A diffrax step-size controller that steps along recorded accepted step ends ``step_ts``
+    (padded with inf), accepting each step, and stops with a failure where the record ends before
+    ``t_end``: the backward pass of :class:`ReplayAdjoint` solves with it. Public for replaying a
+    recorded solve by hand; costs nothing beyond the steps.
 
     It is "adaptive" only so that diffrax gives the implicit solver's Newton iteration the same
     rtol, atol and norm as the forward pass's controller.
@@ -259,7 +262,7 @@ def _replayed_solve_fwd(perturbed, diff, arrays, solve, controller, adjoint):
 @replayed_solve.def_bwd
 def _replayed_solve_bwd(residuals, grad_out, perturbed, diff, arrays, solve, controller, adjoint):
     (step_ts, states), forward_ok = residuals
-    replay = _Replay(step_ts, arrays[0][-1], controller.rtol, controller.atol, controller.norm)
+    replay = ReplayController(step_ts, arrays[0][-1], controller.rtol, controller.atol, controller.norm)
 
     def along_recorded_steps(d):
         out, _, ok = solve(d, arrays, replay, diffrax.RecursiveCheckpointAdjoint(adjoint.checkpoints), False, states)
