@@ -295,6 +295,7 @@ def test_a_study_made_with_loop_kernels_is_another_study(short_study_settings, m
 
 
 @_SHORT_STUDY
+@pytest.mark.slow
 def test_study_with_the_fused_solver_matches_the_default(tmp_path, short_study_settings):
     import dataclasses
 
