@@ -342,8 +342,7 @@ def make_solver(solver: str, rtol: float | None = None):
     if solver.startswith("fused-"):
         return FusedSolver(method=solver.split("-", 1)[1])
     if solver == "Kvaerno3-GaussJordan":
-        chord = diffrax.with_stepsize_controller_tols(diffrax.VeryChord)(linear_solver=rosenbrock.GaussJordan())
-        return diffrax.Kvaerno3(root_finder=chord)
+        return rosenbrock.kvaerno3_gauss_jordan()
     return (getattr(diffrax, solver, None) or getattr(rosenbrock, solver))()
 
 

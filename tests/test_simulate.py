@@ -118,8 +118,8 @@ def test_a_failed_member_leaves_the_ensemble_gradient_finite(params):
     the members') is that of the member that finished, against a central difference. The members
     go through ``vmap`` of ``grad``, which batches the replays as the other order does; ``grad``
     of ``vmap``, the order of an ensemble objective, is test_design.py's diffrax gradient. (Both
-    orders were computed here until 2026-12-23; grad of vmap cost 40 s more of tracing and
-    compiling in every suite run.)"""
+    orders were once computed here; grad of vmap cost 40 s more of tracing and compiling in
+    every suite run.)"""
     t1 = 4.0
     excs = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), sea(params, hs=1.0, t1=t1), sea(params, hs=4.25, t1=t1))
 

@@ -9,7 +9,7 @@ import pytest
 
 import wecjax
 from helpers import chord_decision, recorded_solve, sea
-from wecjax.solvers import IteratingChord, Rodas3, Ros3p, kvaerno3
+from wecjax.solvers import IteratingChord, Rodas3, Ros3p, kvaerno3, kvaerno3_gauss_jordan
 
 LAM = -2.0
 
@@ -55,14 +55,8 @@ def test_stability_at_infinity():
     assert r_ros3p == pytest.approx(1 - np.sqrt(3.0), abs=1e-6)
 
 
-def _kvaerno3_gauss_jordan():
-    from wecjax.solvers import GaussJordan
-
-    return diffrax.Kvaerno3(root_finder=diffrax.with_stepsize_controller_tols(diffrax.VeryChord)(linear_solver=GaussJordan()))
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("solver", [Rodas3, Ros3p, pytest.param(_kvaerno3_gauss_jordan, id="Kvaerno3-GaussJordan")])
+@pytest.mark.parametrize("solver", [Rodas3, Ros3p, pytest.param(kvaerno3_gauss_jordan, id="Kvaerno3-GaussJordan")])
 def test_wec_solution_agrees_with_kvaerno3(params, solver):
     exc = wecjax.sea_excitation(jax.random.PRNGKey(2), wecjax.SeaState(4.25, 9.5), params.body, 12.0)
     ref = wecjax.simulate(params, exc, t1=12.0, save_dt=0.1, rtol=1e-9, atol=1e-9, max_steps=400_000)

@@ -224,7 +224,8 @@ def simulate(
         y0: initial state (SI); default ``model.initial_state(params)``.
         rtol, atol: tolerances on the scaled states (see the module docstring).
         solver: a diffrax solver; default ``diffrax.Kvaerno3()``. :func:`wecjax.solvers.kvaerno3`
-            rejects fewer steps: faster for one solve at a time, about as fast under ``vmap``.
+            rejects fewer steps: faster for one solve at a time, about as fast under ``vmap``;
+            :func:`wecjax.solvers.kvaerno3_gauss_jordan` takes the default's steps, faster under ``vmap``.
         pcoeff, icoeff, dtmax: PID step-size controller settings.
         max_steps: step budget; default 1000 per simulated second plus 4096 (the reference case
             takes 200-300 per second; a rare realization has taken 6x that under vmap).

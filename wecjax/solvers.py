@@ -51,7 +51,7 @@ import equinox.internal as eqxi
 import lineax as lx
 import optimistix as optx
 
-__all__ = ["RosenbrockTableau", "Rodas3", "Ros3p", "IteratingChord", "GaussJordan", "kvaerno3", "value_and_jacobians"]
+__all__ = ["RosenbrockTableau", "Rodas3", "Ros3p", "IteratingChord", "GaussJordan", "kvaerno3", "kvaerno3_gauss_jordan", "value_and_jacobians"]
 
 
 class RosenbrockTableau:
@@ -256,3 +256,11 @@ def kvaerno3(root_find_max_steps: int = 3) -> diffrax.Kvaerno3:
     if not (isinstance(root_find_max_steps, int) and root_find_max_steps >= 2):
         raise ValueError(f"root_find_max_steps must be an integer >= 2 (the chord decides from its second iteration on), got {root_find_max_steps!r}")
     return diffrax.Kvaerno3(root_finder=diffrax.with_stepsize_controller_tols(IteratingChord)(), root_find_max_steps=root_find_max_steps)
+
+
+def kvaerno3_gauss_jordan() -> diffrax.Kvaerno3:
+    """diffrax's ``Kvaerno3`` as :func:`wecjax.simulate` uses it by default, but with its stage
+    solves' linear solves done by :class:`GaussJordan` instead of lineax's LU: the same steps,
+    and faster for vmapped realizations (the performance page has the measurement). For
+    ``solver=`` of :func:`wecjax.simulate` and the diffrax ensemble statistics."""
+    return diffrax.Kvaerno3(root_finder=diffrax.with_stepsize_controller_tols(diffrax.VeryChord)(linear_solver=GaussJordan()))
