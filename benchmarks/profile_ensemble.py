@@ -91,12 +91,11 @@ def main():
     for r in rows:
         print(f"{r['ms_per_call']:9.2f} ms {r['runs_per_call']:7.0f} x  {r['kernel'][:100]}", file=out)
     steps = np.asarray(sums.num_steps)
-    # the groups as montecarlo forms them: as equal as they can be, the last filled with its last lane
-    groups = -(-len(steps) // (solver.batching.max_lanes or len(steps)))
-    lanes = -(-len(steps) // groups)
-    padded = np.concatenate([steps, np.full(groups * lanes - len(steps), steps[-1])]).reshape(groups, lanes)
+    groups, lanes = solver.batching.groups(len(steps))
+    padded = np.concatenate([steps, np.full(groups * lanes - len(steps), steps[-1])]).reshape(groups, lanes)  # the last group filled as the solver fills it
     lockstep = float(padded.sum() / (padded.max(axis=1).sum() * lanes))
-    print(f"lockstep efficiency {lockstep:.3f} ({groups} groups of {lanes} lanes), {wall / steps.sum() * 1e6:.2f} us per lane step attempt", file=out)
+    us_per_step = wall / steps.sum() * 1e6
+    print(f"lockstep efficiency {lockstep:.3f} ({groups} groups of {lanes} lanes), {us_per_step:.2f} us per lane step attempt", file=out)
     record = {
         "settings": vars(args),
         "first_call_s": first,
@@ -104,7 +103,7 @@ def main():
         "mean_steps": float(np.mean(sums.num_steps)),
         "steps_per_lane": steps.tolist(),
         "lockstep_efficiency": lockstep,
-        "us_per_lane_step": wall / steps.sum() * 1e6,
+        "us_per_lane_step": us_per_step,
         "kernels": rows,
         "cpu_model": hz.cpu_model(),
     }

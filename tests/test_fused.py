@@ -690,6 +690,16 @@ def test_bad_settings_are_refused():
             Batching(max_lanes=lanes)
 
 
+def test_an_ensemble_is_grouped_as_evenly_as_the_lane_limit_allows():
+    # ceil(batch / max_lanes) groups, of ceil(batch / groups) lanes: 17 realizations in groups of
+    # at most 8 are 3 groups of 6 (the last holding 5 and one repeat), not 8 + 8 + 1.
+    assert Batching(max_lanes=8).groups(16) == (2, 8)
+    assert Batching(max_lanes=8).groups(17) == (3, 6)
+    assert Batching(max_lanes=2).groups(3) == (2, 2)
+    assert Batching(max_lanes=8).groups(5) == (1, 5)
+    assert Batching(max_lanes=None).groups(100) == (1, 100)
+
+
 def test_grouped_sample_writes_give_the_solution_of_a_write_per_step():
     # steps_per_write only regroups the loop (attempts in an inner loop, their samples scattered
     # after it): the same steps, samples and statuses, also when a lane stops at an event inside

@@ -337,11 +337,9 @@ def _fused_wear_statistics(
     holds the record of one solve per group (each solve is rematerialised when there are
     several), so its memory grows with the number of groups, not with the duration."""
     batch = waves.omega.shape[0]
-    lanes = solver.batching.max_lanes
-    if lanes is None or batch <= lanes:
+    groups, size = solver.batching.groups(batch)
+    if groups == 1:
         return _fused_group_statistics(params, waves, levels, model=model, settings=settings, excitation_dt=excitation_dt, solver=solver)
-    groups = -(-batch // lanes)
-    size = -(-batch // groups)
     pad = groups * size - batch
     grouped = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]).reshape(groups, size, *a.shape[1:]), waves)
     sums = jax.lax.map(

@@ -233,6 +233,16 @@ class Batching(eqx.Module):
         fits = [k for k in range(1, n_chunks + 1) if n_chunks % k == 0 and k * chunk <= self.solve_length * (1 + 1e-12)]
         return max(fits, default=1)
 
+    def groups(self, batch: int) -> tuple[int, int]:
+        """How an ensemble of ``batch`` realizations is grouped: (number of groups, lanes per
+        group), the groups as equal as they can be and at most ``max_lanes`` lanes each (one
+        group of ``batch`` without a limit); the last group is filled by repeating its last
+        realization."""
+        if self.max_lanes is None or batch <= self.max_lanes:
+            return 1, batch
+        groups = -(-batch // self.max_lanes)
+        return groups, -(-batch // groups)
+
 
 class FusedSolver(eqx.Module):
     """The fused ensemble integrator's settings (all static): a whole ensemble advances in one
