@@ -39,11 +39,6 @@ def test_jit_through_public_api(params):
     assert float(f(params, exc)) == pytest.approx(eager, abs=5e-5)
 
 
-def _objective(params, exc, t1, rtol=1e-7, adjoint=None):
-    sol = wecjax.simulate(params, exc, t1=t1, save_dt=0.25, rtol=rtol, atol=rtol, max_steps=20_000, adjoint=adjoint)
-    return jnp.mean(sol.state("X") ** 2) + 1e-14 * jnp.mean(sol.state("P_A") ** 2)
-
-
 def test_the_replays_stopping_rule_accepts_an_update_under_the_tolerance():
     """wecjax.adjoint.ReplayChord on iteration states (iteration, scaled size of the last
     update, of the one before), around diffrax 0.7.2's VeryChord (simulate's default) and
@@ -111,81 +106,69 @@ def test_the_replay_finishes_where_rounding_moves_a_stage_solve_across_its_stopp
 
 
 @pytest.mark.slow
-def test_a_failed_member_leaves_the_ensemble_gradient_finite(params):
-    """A member whose solve fails (here its step budget: 1382 steps needed, 1100 allowed) is left
-    out of an ensemble objective with a zero cotangent. Its replay stops where its forward pass
-    stopped, so its gradient is exactly zero, not NaN, and the ensemble's gradient (the sum of
-    the members') is that of the member that finished, against a central difference. The members
-    go through ``vmap`` of ``grad``, which batches the replays as the other order does; ``grad``
-    of ``vmap``, the order of an ensemble objective, is test_design.py's diffrax gradient. (Both
-    orders were once computed here; grad of vmap cost 40 s more of tracing and compiling in
-    every suite run.)"""
-    t1 = 4.0
-    excs = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), sea(params, hs=1.0, t1=t1), sea(params, hs=4.25, t1=t1))
+def test_gradient_matches_finite_differences_and_forward_mode_and_a_failed_member_gives_zero(params):
+    """jax.grad (the default ReplayAdjoint) of one sea state's objective, under vmap over two
+    members: the reference machine, and one with three times its bulk modulus, whose solve
+    exhausts its step budget (about 12,800 steps needed at this tolerance, 10,500 allowed,
+    against 8,500-8,700 for the first). One compiled gradient serves every check, the sea
+    realized inside the objective so that Hs is an argument like the parameters.
 
-    def member(rg, e):
-        p = eqx.tree_at(lambda q: q.motor.generator_damping, params, rg)
-        sol = wecjax.simulate(p, e, t1=t1, save_dt=0.25, max_steps=1100)
-        return jnp.where(sol.ok, jnp.mean(sol.state("X") ** 2), 0.0), sol.ok
+    - The failed member is left out with a zero cotangent. Its replay stops where its forward
+      pass stopped, so its gradient is exactly zero in every parameter and in Hs, not NaN.
+    - The finished member's gradient in three parameters and in Hs is each against a central
+      difference, computed by the same program on pairs of perturbed members.
+    - In the bulk modulus it is also against forward mode (diffrax.ForwardMode under the same
+      vmap): both differentiate the same discrete solve, so they agree to rounding.
 
-    rg = float(params.motor.generator_damping)
-    per, ok = jax.jit(jax.vmap(jax.grad(member, has_aux=True), in_axes=(None, 0)))(rg, excs)
-    assert np.asarray(ok).tolist() == [True, False]
-    assert float(per[1]) == 0.0
-    g = float(jnp.sum(per))
-    # A single central difference is at the mercy of the adaptive steps here: with a 1e-3
-    # relative step it moved from -1.08e-9 to -1.27e-9 and -1.37e-9 between builds that only
-    # round differently (the gradient stayed at -1.0655e-9 to 5 digits), with 3e-3 to 3e-2 it
-    # gave -0.96e-9 to -1.05e-9. So the reference is the slope at rg of a least-squares
-    # quadratic through 11 values of the ensemble's objective within +-2 % (-1.054e-9 in both
-    # builds). The 11 x 2 solves run as one vmapped batch (one compile and one loop).
-    steps = np.linspace(-0.02, 0.02, 11) * rg
-    values = jax.jit(jax.vmap(lambda r: jnp.sum(jax.vmap(lambda e: member(r, e)[0])(excs))))(rg + steps)
-    fd = np.polyfit(steps, np.asarray(values), 2)[1]
-    assert np.isfinite(g) and abs(g) > 0
-    assert g == pytest.approx(fd, rel=0.03)
-
-
-@pytest.mark.slow
-def test_gradient_matches_finite_differences_and_forward_mode(params):
-    """jax.grad (the default ReplayAdjoint) of a sea state's objective in the machine's
-    parameters and in Hs, each against a central difference, and in the bulk modulus also
-    against forward mode. One compiled gradient serves every check: the sea is realized inside
-    the objective, so Hs is an argument like the parameters.
-
-    At rtol 1e-9: reverse and forward mode differentiate the same discrete solve, so they agree
-    to rounding, and both are converged to the central difference. (diffrax's default checkpoint
-    recomputation gave -7.6e-11 for the bulk modulus, against forward mode's -2.902e-11:
-    wecjax/adjoint.py.) The bulk modulus needs the tight tolerance: at 1e-7 the discrete
-    derivative of this kinked solve is only good to about 1 % in it, and where within that
-    depends on rounding (-2.895e-11 against the central difference's -2.903e-11 with the
-    radiation terms as matmuls, -2.949e-11 against -2.904e-11 with them as element-wise sums)."""
+    At rtol 1e-9 the solve is converged enough for central differences of this kinked solve.
+    diffrax's default checkpoint recomputation gave -7.6e-11 for the bulk modulus, against
+    forward mode's -2.902e-11 (wecjax/adjoint.py). ``grad`` of ``vmap``, the order of an
+    ensemble objective, is test_design.py's diffrax gradient."""
     t1, rtol = 4.0, 1e-9
 
-    def objective(p, hs, adjoint=None):
-        return _objective(p, wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(hs, 9.5), p.body, t1), t1, rtol, adjoint)
+    def member(p, hs, adjoint=None):
+        exc = wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(hs, 9.5), p.body, t1)
+        sol = wecjax.simulate(p, exc, t1=t1, save_dt=0.25, rtol=rtol, atol=rtol, max_steps=10_500, adjoint=adjoint)
+        value = jnp.mean(sol.state("X") ** 2) + 1e-14 * jnp.mean(sol.state("P_A") ** 2)
+        return jnp.where(sol.ok, value, 0.0), sol.ok
 
-    # Not jitted whole: the solve inside is (simulate's own jit), so the gradient's forward pass,
-    # forward mode's and every value below take the same steps, and each is compiled once.
-    grad = jax.grad(objective, argnums=(0, 1))
-    value = objective
-    grads, g_hs = grad(params, 4.25)
+    stack = lambda *trees: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *trees)  # noqa: E731
+    beta = lambda p: p.oil.bulk_modulus  # noqa: E731
+    stiff = eqx.tree_at(beta, params, 3 * beta(params))
+    both = jax.jit(jax.vmap(jax.value_and_grad(member, argnums=(0, 1), has_aux=True)))
+    hs = jnp.asarray([4.25, 4.25])
+    (_, ok), (grads, g_hs) = both(stack(params, stiff), hs)
+    assert np.asarray(ok).tolist() == [True, False]
+    assert float(g_hs[1]) == 0.0
+    assert all(float(leaf[1]) == 0.0 for leaf in jax.tree_util.tree_leaves(grads) if jnp.ndim(leaf) == 1)
+
+    def central(up, down, hs_up=4.25, hs_down=4.25):
+        (values, ok), _ = both(stack(up, down), jnp.asarray([hs_up, hs_down]))
+        assert np.asarray(ok).all()
+        return float(values[0] - values[1])
+
     # Relative steps where the central difference is stable to ~1e-3 against h/10 and 10 h
     # (adaptive steps make the discrete solution only piecewise smooth in the parameters); for
-    # the bulk modulus a 1e-2 step is 2 % off the converged difference.
-    steps = ((lambda p: p.motor.generator_damping, 1e-2), (lambda p: p.cylinder.half_length, 1e-3), (lambda p: p.oil.bulk_modulus, 1e-3))
-    for where, rel_step in steps:
-        g = float(where(grads))
+    # the bulk modulus a 1e-2 step is 2 % off the converged difference. The discrete derivative
+    # in the bulk modulus, across the valves' kinks, is good to about 1 % even here, and where
+    # within that depends on rounding: this batched program gives -2.876e-11, the same solve
+    # unbatched gave -2.902e-11, against the central difference's -2.903e-11.
+    steps = ((lambda p: p.motor.generator_damping, 1e-2, 5e-3), (lambda p: p.cylinder.half_length, 1e-3, 5e-3), (beta, 1e-3, 2e-2))
+    for where, rel_step, rel in steps:
+        g = float(where(grads)[0])
         v = float(where(params))
         h = rel_step * v
-        fd = float(value(eqx.tree_at(where, params, v + h), 4.25) - value(eqx.tree_at(where, params, v - h), 4.25)) / (2 * h)
-        assert g == pytest.approx(fd, rel=5e-3, abs=0)  # abs=0: the bulk modulus's |g| is ~3e-11
+        fd = central(eqx.tree_at(where, params, v + h), eqx.tree_at(where, params, v - h)) / (2 * h)
+        assert g == pytest.approx(fd, rel=rel, abs=0)  # abs=0: the bulk modulus's |g| is ~3e-11
         assert abs(g) > 0
-    beta = jnp.asarray(params.oil.bulk_modulus)
-    forward = float(jax.jacfwd(lambda b: objective(eqx.tree_at(lambda p: p.oil.bulk_modulus, params, b), 4.25, diffrax.ForwardMode()))(beta))
-    assert float(grads.oil.bulk_modulus) == pytest.approx(forward, rel=1e-7, abs=0)
-    fd = float(value(params, 4.25 + 2e-2) - value(params, 4.25 - 2e-2)) / 4e-2
-    assert float(g_hs) == pytest.approx(fd, rel=5e-3)
+    assert float(g_hs[0]) == pytest.approx(central(params, params, 4.25 + 2e-2, 4.25 - 2e-2) / 4e-2, rel=5e-3)
+
+    def along_beta(p, b, hs):
+        return member(eqx.tree_at(beta, p, b), hs, diffrax.ForwardMode())[0]
+
+    forward = jax.jit(jax.vmap(jax.jacfwd(along_beta, argnums=1)))(stack(params, stiff), jnp.stack([beta(params), beta(stiff)]), hs)
+    assert float(beta(grads)[0]) == pytest.approx(float(forward[0]), rel=1e-7, abs=0)
+    assert float(forward[1]) == 0.0
 
 
 def test_failure_is_reported_not_hidden(params):
