@@ -178,32 +178,34 @@ def test_subset_design_with_constant_force_matches_cylinder_variant(params):
 
 @pytest.mark.slow
 def test_several_sea_states_weight_linearly(params):
-    # J over sea states is the weighted sum of the single-sea-state objectives, and so is its
-    # gradient (linearity of the expectation; each sea state has its own smooth maximum).
+    # J over sea states is the weighted sum of the objectives at each sea state alone, and so is
+    # its gradient (linearity of the expectation; each sea state has its own smooth maximum). The
+    # objective at one sea state alone is this one with both sea states set to it (the same
+    # realizations and weights summing to 1), so one compiled program gives all three: Hs and Tp
+    # are arrays, traced. A smooth maximum taken over the weighted profiles instead would pass
+    # the one-sea-state calls and fail the mixed one.
     st = montecarlo.StreamSettings(duration=12.0, t_start=4.0, chunk=6.0, soft_width=0.05)
-    # Hs and Tp as arrays, traced: the two one-sea-state objectives then share one compiled program.
     seas = tuple(wecjax.SeaState(jnp.asarray(hs), jnp.asarray(tp)) for hs, tp in ((4.25, 9.5), (2.0, 7.0)))
-    common = dict(levels=np.linspace(-1.0, 1.0, 11), settings=st, penalty=dz.Penalty(power_target=1e5))
+    common = dict(weights=(0.3, 0.7), levels=np.linspace(-1.0, 1.0, 11), settings=st, penalty=dz.Penalty(power_target=1e5))
     keys = jax.random.split(jax.random.PRNGKey(3), 1)
     d = dz.Design.of(params, ["motor.generator_damping", "cylinder.volume"])
     # Forward mode through the fused solver (the CLI's route), the cheapest to compile here.
     solver = dataclasses.replace(K3, newton=Newton(valves=None))
     value_and_grad = eqx.filter_jit(lambda d, obj: dz.value_and_grad(d, keys, obj, params, solver=solver))
 
-    def vg(d, obj):
-        (j, _), g = value_and_grad(d, obj)
+    def vg(*states):
+        (j, _), g = value_and_grad(d, dz.WearObjective(sea_states=states, **common))
         return j, g
 
-    both = dz.WearObjective(sea_states=seas, weights=(0.3, 0.7), **common)
-    j, g = vg(d, both)
-    parts = [vg(d, dz.WearObjective(sea_states=(s,), weights=(1.0,), **common)) for s in seas]
+    j, g = vg(*seas)
+    parts = [vg(s, s) for s in seas]
     assert float(j) == pytest.approx(0.3 * float(parts[0][0]) + 0.7 * float(parts[1][0]), rel=1e-9)
     for name in d.u:
         assert float(g.u[name]) == pytest.approx(0.3 * float(parts[0][1].u[name]) + 0.7 * float(parts[1][1].u[name]), rel=1e-6)
     # The two sea states differ, so the check is not trivially 0.3 x + 0.7 x.
     assert float(parts[0][0]) != pytest.approx(float(parts[1][0]), rel=0.05)
     with pytest.raises(ValueError, match="one weight per sea state"):
-        dz.WearObjective(sea_states=seas, weights=(1.0,), **common)
+        dz.WearObjective(sea_states=seas, **{**common, "weights": (1.0,)})
 
 
 @pytest.mark.slow
