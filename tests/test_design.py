@@ -70,10 +70,17 @@ def test_objective_gradient_matches_finite_differences_for_every_parameter(setup
         assert float(g.u[name]) == pytest.approx(fd, rel=0.03, abs=1e-4), name
 
 
+def _plain(design):
+    """The design as ``dz.optimise`` passes it to its step (float64 arrays, not weakly typed), so
+    that the fixture below and test_optimise_runs_and_records_history trace the same program and
+    the second loads it from the compilation cache."""
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a, np.float64)), design)
+
+
 @pytest.fixture(scope="module")
 def fused_forward_gradient(setup):
     params, obj, keys = setup
-    return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=K3))(dz.Design.of(params))
+    return eqx.filter_jit(lambda d: dz.value_and_grad(d, keys, obj, params, solver=K3))(_plain(dz.Design.of(params)))
 
 
 @pytest.mark.slow
@@ -119,11 +126,14 @@ def test_reverse_mode_through_the_fused_solver_matches_both_other_routes(reverse
 
 
 @pytest.mark.slow
-def test_optimise_runs_and_records_history(setup):
+@_SHARED_GRADIENTS
+def test_optimise_runs_and_records_history(setup, fused_forward_gradient):
     params, obj, keys = setup
     # The fused solver's forward mode, as `wecjax optimise` uses it (the diffrax reverse-mode
-    # gradient is checked by the tests above).
-    best, history = dz.optimise(params, obj, keys[:1], iterations=2, learning_rate=0.05, solver=dataclasses.replace(K3, newton=Newton(valves=None)))
+    # gradient is checked by the tests above). Its step is the fused_forward_gradient fixture's
+    # program, so its first objective is the fixture's J to the last digit.
+    best, history = dz.optimise(params, obj, keys, iterations=2, learning_rate=0.05, solver=K3)
+    assert history[0]["objective"] == float(fused_forward_gradient[0][0])
     assert [h["iteration"] for h in history] == [0, 1, 2]
     assert all(np.isfinite(h["objective"]) for h in history)
     assert history[0]["design"]["cylinder.half_length"] == pytest.approx(2.5)
