@@ -324,7 +324,8 @@ def optimise(
     failed solve); if no iterate is feasible, the lowest objective among those without
     failures.
 
-    ``solver``: see :func:`value_and_grad`.
+    ``solver``: see :func:`value_and_grad`. ``iterations=0`` evaluates the start without
+    differentiating (one forward solve of the ensemble).
 
     Start from a feasible design: at an infeasible start the penalty's gradient dwarfs the
     wear terms, and Adam's moment estimates carry that for many iterations.
@@ -338,7 +339,10 @@ def optimise(
     schedule = optax.cosine_decay_schedule(learning_rate, max(iterations, 1), alpha=0.1)
     opt = optax.adam(schedule)
     state = opt.init(design)
-    step = eqx.filter_jit(lambda d: value_and_grad(d, keys, obj, base, solver=solver))
+    if iterations:
+        step = eqx.filter_jit(lambda d: value_and_grad(d, keys, obj, base, solver=solver))
+    else:  # the start alone: nothing to differentiate
+        step = eqx.filter_jit(lambda d: (evaluate(d, keys, obj, base, solver=solver), None))
     history, best, best_key = [], design, (False, -math.inf)
     for it in range(iterations + 1):
         (j, aux), grads = step(design)
