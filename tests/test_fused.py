@@ -1,6 +1,7 @@
 """The fused ensemble integrator of wecjax.fused: linear algebra, accuracy against closed
 forms, lane independence, status codes, and the WEC statistics against the diffrax path."""
 
+import functools
 import dataclasses
 
 import jax
@@ -569,8 +570,11 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     scaled = mc.scaled_structure(model, params, scale)
     low_rank, slopes, balance = scaled.low_rank.jacobian, scaled.low_rank.switches, scaled.low_rank.balance
 
-    def solve(tol, lr, sl, bl=None, **kept):
-        solver = dataclasses.replace(K3, newton=Newton(valves=BalancedValves() if bl is not None else TangentValves()), **kept)
+    # Each solve one jitted program (called eagerly, its set-up ran as some 80 small programs).
+    @functools.partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
+    def solve(tol, lr, sl, bl=None, kept=False):
+        extra = dict(matrix_reuse=MatrixReuse(factor=1.5, steps=32)) if kept else {}
+        solver = dataclasses.replace(K3, newton=Newton(valves=BalancedValves() if bl is not None else TangentValves()), **extra)
         return fused.integrate_batch(
             rhs,
             exc,
@@ -591,7 +595,7 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     balanced = solve(1e-6, low_rank, slopes, balance)
     # And keeping the iteration matrix (FusedSolver.matrix_reuse, inverted by blocks as the
     # streaming statistics do): the same solution again.
-    kept = solve(1e-6, low_rank, slopes, balance, matrix_reuse=MatrixReuse(factor=1.5, steps=32))
+    kept = solve(1e-6, low_rank, slopes, balance, True)
     for sol in (ref, plain, corrected, balanced, kept):
         assert np.all(np.asarray(sol.status) == SimulationResult.SUCCESSFUL)
     assert int(corrected.num_steps.sum()) < int(plain.num_steps.sum())
