@@ -342,18 +342,22 @@ def test_study_on_two_devices_runs_batches_together_and_matches_one_device(tmp_p
         from wecjax import montecarlo as mc
         from wecjax.fused import Batching, FusedSolver
 
-        K3 = FusedSolver(method="kvaerno3", batching=Batching(max_lanes=None, steps_per_write=0))
+        from wecjax.fused import presets
         from wecjax.study import StudySettings, run_study
         messages = []
-        run_study({settings!r}, {str(tmp_path / "two")!r}, progress=messages.append)
-        params = wecjax.reference_config()
-        keys = jax.random.split(jax.random.PRNGKey(0), 4)
-        st = mc.StreamSettings(duration=10.0, t_start=0.0, chunk=10.0)
-        sums = mc.sharded_ensemble_statistics(params, wecjax.SeaState(4.25, 9.5), keys, mc.default_levels(params, 0.1),
-                                              settings=st, solver=K3)
+        settings = {settings!r}
+        run_study(settings, {str(tmp_path / "two")!r}, progress=messages.append)
+        # The study's own ensemble (its machine, sea, keys, levels, settings and solver), so
+        # that the program its batches ran is the one called here.
+        params, sea = settings.params(), settings.sea()
+        keys = jax.random.split(jax.random.PRNGKey(settings.seed), settings.realizations)
+        levels = mc.default_levels(params, settings.level_spacing)
+        st = mc.StreamSettings(duration=settings.duration, t_start=settings.t_start, chunk=settings.chunk,
+                               sample_dt=settings.sample_dt, soft_width=settings.soft_width)
+        solver = presets.for_model("compressible", st.rtol)
+        sums = mc.sharded_ensemble_statistics(params, sea, keys, levels, settings=st, solver=solver)
         try:
-            mc.sharded_ensemble_statistics(params, wecjax.SeaState(4.25, 9.5), keys[:3], mc.default_levels(params, 0.1),
-                                           settings=st, solver=K3)
+            mc.sharded_ensemble_statistics(params, sea, keys[:3], levels, settings=st, solver=solver)
             refused = False
         except ValueError as err:
             refused = "split evenly" in str(err)
