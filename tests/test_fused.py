@@ -866,8 +866,9 @@ def test_forward_mode_wear_sensitivities_match_central_differences(params):
         s = mc.ensemble_statistics(p, sea, keys, levels, settings=settings, solver=K3)
         return jnp.stack([s.ring, s.energy, s.sliding, jnp.sum(s.soft_pressure_at_crossings, axis=-1)], axis=-1)
 
-    _, tangent = jax.jit(lambda x: jax.jvp(sums, (x,), (jnp.ones_like(x),)))(x0)
-    f = jax.jit(sums)
+    jvp = jax.jit(lambda x: jax.jvp(sums, (x,), (jnp.ones_like(x),)))
+    _, tangent = jvp(x0)
+    f = lambda x: jvp(x)[0]  # noqa: E731  (the differences from the same program's values)
     fd = [np.asarray((f(x0 + h) - f(x0 - h)) / (2 * h)) for h in (3e-3, 3e-4)]
     tangent = np.asarray(tangent)
     # Ring, energy, sliding to 1 %, the soft pressure sums (whose differences move by ~1 % with h) to 2 %.

@@ -282,8 +282,9 @@ def test_the_site_objective_gradient_matches_finite_differences():
     keys = site_design.site_keys(0, len(states), 2)
     solver = FusedSolver(method="kvaerno3", newton=Newton(valves=None), batching=Batching(max_lanes=None, steps_per_write=0))
     d = design.Design.of(base, ["motor.generator_damping"])
-    (j, _), g = eqx.filter_jit(lambda d: design.value_and_grad(d, keys, obj, base, solver=solver))(d)
-    f = eqx.filter_jit(lambda d: design.evaluate(d, keys, obj, base, solver=solver)[0])
+    value_and_grad = eqx.filter_jit(lambda d: design.value_and_grad(d, keys, obj, base, solver=solver))
+    (j, _), g = value_and_grad(d)
+    f = lambda d: value_and_grad(d)[0][0]  # noqa: E731  (the differences from the same program's values)
     h = 2e-2
     shifted = lambda s: design.Design(u={"motor.generator_damping": d.u["motor.generator_damping"] + s})  # noqa: E731
     fd = (float(f(shifted(h))) - float(f(shifted(-h)))) / (2 * h)
