@@ -844,7 +844,7 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--tp", type=_finite("--tp"), default=9.5)
     o.add_argument("--realizations", type=int, default=4, help="sea realizations (common random numbers; default 4)")
     o.add_argument("--seed", type=int, default=0)
-    o.add_argument("--iterations", type=int, default=15)
+    o.add_argument("--iterations", type=int, default=15, help="Adam steps (default 15); 0 evaluates the starting design without a gradient")
     o.add_argument("--lr", type=_finite("--lr"), default=0.05, help="Adam learning rate in the design coordinates")
     o.add_argument("--duration", type=_finite("--duration"), default=300.0, help="simulated time per realization [s] (default 300)")
     o.add_argument("--t-start", dest="t_start", type=_finite("--t-start"), default=100.0)
