@@ -3,7 +3,7 @@
 The question: what does a study spend its time on? This traces the streaming wear statistics of
 the throughput case as ``wecjax run`` runs them (Hs = 4.25 m, Tp = 9.5 s, ``--realizations`` x
 ``--duration`` s, statistics from ``--t-start``, the fused solver of
-``wecjax run`` at ``--tol``, loop kernels, one process). Run it pinned to one CPU
+``wecjax run`` at ``--tol`` or the one ``--solver`` names, loop kernels, one process). Run it pinned to one CPU
 (``taskset -c 1``) for the one-thread picture of a pool worker. After a compile and one untimed
 call, ``--calls`` calls are traced; the script prints the wall per call and the XLA kernels that
 took the most time per call, with how often each ran. A loop compiled as one kernel shows as
@@ -40,6 +40,11 @@ def main():
     p.add_argument("--duration", type=float, default=300.0)
     p.add_argument("--t-start", type=float, default=100.0)
     p.add_argument("--tol", type=float, default=1e-4)
+    p.add_argument(
+        "--solver",
+        default="fused",
+        help="a fused solver by the harness's names, with settings replaced, e.g. fused-loose:newton.iterations=3 (default: what wecjax run runs at --tol)",
+    )
     p.add_argument("--calls", type=int, default=2)
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--json", action="store_true")
@@ -59,7 +64,9 @@ def main():
     sea = wecjax.SeaState(4.25, 9.5)
     levels = mc.default_levels(params, 0.05)
     keys = jax.random.split(jax.random.PRNGKey(0), args.realizations)
-    solver = hz.run_solver(args.tol)
+    solver = hz.make_solver(args.solver, args.tol)
+    if not isinstance(solver, wecjax.fused.FusedSolver):
+        sys.exit(f"--solver must name a fused solver, not {args.solver!r}")
     settings = hz.stream_settings(args.duration, args.t_start, rtol=args.tol, atol=args.tol)
     fn = jax.jit(lambda prm, k: mc.ensemble_statistics(prm, sea, k, levels, settings=settings, solver=solver))
     t = time.perf_counter()
