@@ -138,8 +138,10 @@ def test_histogram_median_against_numpy():
 @pytest.mark.slow
 def test_incompressible_has_blocked_periods_but_no_hfo(params):
     """The stuck model's blocked periods count (time, periods) while its HFO is zero by
-    definition (no oil spring), from a short fused ensemble of both models."""
+    definition (no oil spring), from a short fused ensemble of both models, each with the
+    preset ``wecjax run`` gives it."""
     from wecjax import montecarlo as mc
+    from wecjax.fused import presets
 
     levels = mc.default_levels(params, 0.05)
     s = mc.StreamSettings(duration=200.0, t_start=50.0)
@@ -147,7 +149,7 @@ def test_incompressible_has_blocked_periods_but_no_hfo(params):
     sea = wecjax.SeaState(hs=4.25, tp=9.5)
     out = {}
     for model in (wecjax.Compressible(), wecjax.Incompressible()):
-        sums = mc.ensemble_statistics(params, sea, keys, levels, model=model, settings=s)
+        sums = mc.ensemble_statistics(params, sea, keys, levels, model=model, settings=s, solver=presets.for_model(model.name, s.rtol))
         out[model.name] = mc.monte_carlo(sums, levels)
     c, i = out["compressible"], out["incompressible"]
     assert 0.05 < i["blocked_fraction"] < 0.5 and 0.05 < c["blocked_fraction"] < 0.5  # Fig. 7's flat stretches
