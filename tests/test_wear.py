@@ -338,11 +338,7 @@ def test_study_on_two_devices_runs_batches_together_and_matches_one_device(tmp_p
         jax.config.update("jax_num_cpu_devices", 2)
         jax.config.update("jax_enable_x64", True)
         import json
-        import wecjax
         from wecjax import montecarlo as mc
-        from wecjax.fused import Batching, FusedSolver
-
-        from wecjax.fused import presets
         from wecjax.study import StudySettings, run_study
         messages = []
         settings = {settings!r}
@@ -352,9 +348,7 @@ def test_study_on_two_devices_runs_batches_together_and_matches_one_device(tmp_p
         params, sea = settings.params(), settings.sea()
         keys = jax.random.split(jax.random.PRNGKey(settings.seed), settings.realizations)
         levels = mc.default_levels(params, settings.level_spacing)
-        st = mc.StreamSettings(duration=settings.duration, t_start=settings.t_start, chunk=settings.chunk,
-                               sample_dt=settings.sample_dt, soft_width=settings.soft_width)
-        solver = presets.for_model("compressible", st.rtol)
+        st, solver = settings.stream(), settings.solver_for("compressible")
         sums = mc.sharded_ensemble_statistics(params, sea, keys, levels, settings=st, solver=solver)
         try:
             mc.sharded_ensemble_statistics(params, sea, keys[:3], levels, settings=st, solver=solver)

@@ -90,11 +90,22 @@ class StudySettings:
         sized = {} if self.volume is None else {"volume": self.volume}
         return reference_config(half_length=self.half_length, body=self.body, overrides=dict(self.overrides), **sized)
 
+    def stream(self) -> mc.StreamSettings:
+        """The streaming settings each batch's ensemble runs with."""
+        return mc.StreamSettings(duration=self.duration, t_start=self.t_start, chunk=self.chunk, sample_dt=self.sample_dt, soft_width=self.soft_width)
+
+    def solver_for(self, model_name: str):
+        """The fused solver of ``model_name``'s batches at the study's tolerance
+        (:func:`wecjax.fused.presets.for_model`); None for the diffrax path."""
+        if self.solver != "fused":
+            return None
+        return presets.for_model(model_name, self.stream().rtol)
+
     def fingerprint(self) -> str:
         fields = {k: v for k, v in dataclasses.asdict(self).items() if k != "batch"}
         fields["body_sha256"] = None if self.body is None else self.body.digest()  # the file's content, not only its path
         if self.solver == "fused":  # the fused solver's own settings are part of what a batch was computed with
-            solvers = {name: _solver(self, name) for name in ("compressible", "incompressible")}
+            solvers = {name: self.solver_for(name) for name in ("compressible", "incompressible")}
             fields["fused_solver"] = {name: _settings_tree(solver) for name, solver in solvers.items()}
             # Loop kernels move results by rounding (wecjax.fused.xla): batches of one state only.
             fields["loop_kernels"] = loop_kernels_active()
@@ -156,7 +167,7 @@ def _batch_task(settings: StudySettings, model_name: str, lo: int, hi: int) -> d
     params, model, keys, sea, levels = _task_inputs(settings, model_name)
     return mc.sums_to_arrays(
         mc.ensemble_statistics(
-            params, sea, keys[lo:hi], levels, model=model, settings=_stream(settings), scheme=settings.scheme, solver=_solver(settings, model_name)
+            params, sea, keys[lo:hi], levels, model=model, settings=settings.stream(), scheme=settings.scheme, solver=settings.solver_for(model_name)
         )
     )
 
@@ -173,9 +184,9 @@ def _round_task(settings: StudySettings, model_name: str, bounds) -> list[dict]:
             levels,
             devices=jax.local_devices()[: len(bounds)],
             model=model,
-            settings=_stream(settings),
+            settings=settings.stream(),
             scheme=settings.scheme,
-            solver=_solver(settings, model_name),
+            solver=settings.solver_for(model_name),
         )
     )
     size = bounds[0][1] - bounds[0][0]
@@ -198,20 +209,6 @@ def device_rounds(todo, n_devices: int) -> list[list[tuple[str, int, int]]]:
     return rounds
 
 
-def _solver(settings: StudySettings, model_name: str):
-    """The fused solver for ``model_name`` at the study's tolerance
-    (:func:`wecjax.fused.presets.for_model`); None for the diffrax path."""
-    if settings.solver != "fused":
-        return None
-    return presets.for_model(model_name, _stream(settings).rtol)
-
-
-def _stream(settings: StudySettings) -> mc.StreamSettings:
-    return mc.StreamSettings(
-        duration=settings.duration, t_start=settings.t_start, chunk=settings.chunk, sample_dt=settings.sample_dt, soft_width=settings.soft_width
-    )
-
-
 def run_study(settings: StudySettings, out: str | Path, *, progress=None, client=None) -> dict:
     """Run (or resume) the study; write results under ``out``; return the summary dict.
 
@@ -225,7 +222,7 @@ def run_study(settings: StudySettings, out: str | Path, *, progress=None, client
     if settings.realizations < 1 or settings.batch < 1:
         raise StudyError("realizations and batch must be >= 1")
     params = settings.params()
-    stream = _stream(settings)
+    stream = settings.stream()
     levels = mc.default_levels(params, settings.level_spacing)
     meta_path = out / "study.json"
     meta = {"fingerprint": settings.fingerprint(), "settings": dataclasses.asdict(settings)}
@@ -325,7 +322,7 @@ def _summary(settings, results, levels, wall):
         },
     }
     s["units"].update(blocked_fraction="-", hfo_amplitude_median="m", hfo_cycles_per_blocked_period="-", hfo_peak_omega="rad/s")
-    stream = _stream(settings)
+    stream = settings.stream()
     s.update(_hfo_summary(c, levels, np.asarray(spectra.psd_frequencies(stream.samples_per_chunk, stream.sample_dt))))
     if "incompressible" in results:
         i = results["incompressible"]
