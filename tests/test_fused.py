@@ -1,8 +1,8 @@
 """The fused ensemble integrator of wecjax.fused: linear algebra, accuracy against closed
 forms, lane independence, status codes, and the WEC statistics against the diffrax path."""
 
-import functools
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp

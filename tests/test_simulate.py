@@ -140,7 +140,7 @@ def test_gradient_matches_finite_differences_and_forward_mode_and_a_failed_membe
     (_, ok), (grads, g_hs) = both(stack(params, stiff), hs)
     assert np.asarray(ok).tolist() == [True, False]
     assert float(g_hs[1]) == 0.0
-    assert all(float(leaf[1]) == 0.0 for leaf in jax.tree_util.tree_leaves(grads) if jnp.ndim(leaf) == 1)
+    assert all(np.all(np.asarray(leaf[1]) == 0.0) for leaf in jax.tree_util.tree_leaves(grads))
 
     def central(up, down, hs_up=4.25, hs_down=4.25):
         (values, ok), _ = both(stack(up, down), jnp.asarray([hs_up, hs_down]))
