@@ -35,6 +35,25 @@ def test_hard_crossings_of_two_sines_against_brute_force():
     assert int(crossings.hard_crossings(np.sin(0.7 * t), np.array([0.0]))[0]) == int(100 * 0.7 / np.pi)
 
 
+def test_hard_crossings_with_samples_on_levels_and_several_weightings():
+    # Samples exactly on a level, and flat stretches on one, against the definition
+    # min(x_k, x_k+1) < c < max(x_k, x_k+1): touching or resting on a level is no crossing.
+    levels = np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
+    x = np.array([0.0, 0.0, 0.5, 0.2, -0.5, -0.5, -1.2, 0.0, 1.0, 1.0, 0.0, -0.3])
+    w = np.stack([np.ones(x.size - 1), np.arange(1.0, x.size)])
+    brute = np.array([[np.sum(wj[(np.minimum(x[:-1], x[1:]) < c) & (c < np.maximum(x[:-1], x[1:]))]) for c in levels] for wj in w])
+    both = np.asarray(crossings.hard_crossings(x, levels, weights=w))
+    np.testing.assert_array_equal(both, brute)
+    for j in range(2):
+        np.testing.assert_array_equal(np.asarray(crossings.hard_crossings(x, levels, weights=w[j])), brute[j])
+    counts = crossings.level_counts(x, levels)
+    np.testing.assert_array_equal(np.asarray(counts.at_or_below), np.searchsorted(levels, x, side="right"))
+    np.testing.assert_array_equal(np.asarray(counts.below), np.searchsorted(levels, x, side="left"))
+    np.testing.assert_array_equal(np.asarray(crossings.hard_crossings(x, levels, weights=w, counts=counts)), brute)
+    with pytest.raises(ValueError, match="weights must be"):
+        crossings.hard_crossings(x, levels, weights=w[:, 1:])
+
+
 def test_soft_counts_converge_to_hard_counts():
     t = np.linspace(0.0, 60.0, 6001)
     x = np.sin(0.9 * t) + 0.05 * np.sin(7.0 * t)

@@ -151,12 +151,15 @@ def _per_sample(x, v, obs: dict, params: WEC, dt: float) -> dict:
     )
 
 
-def fold_blocked(sums: BlockedSums, x, v, obs: dict, in_window, segment_ok, params: WEC, dt: float, levels) -> BlockedSums:
+def fold_blocked(
+    sums: BlockedSums, x, v, obs: dict, in_window, segment_ok, params: WEC, dt: float, levels, at_levels: crossings.LevelCounts | None = None
+) -> BlockedSums:
     """``sums`` plus one chunk of one realization: samples ``x``, ``v`` (n + 1,) every ``dt``
     [s], ``obs`` the model's observables there, ``in_window`` (n,) whether each interval
     between samples counts (statistics window, healthy solve). Interval k is blocked when both
     of its samples are; a period is a run of blocked intervals, carried over when the chunk's
-    last interval is blocked (the next chunk's first sample is this chunk's last)."""
+    last interval is blocked (the next chunk's first sample is this chunk's last).
+    ``at_levels``: ``crossings.level_counts(x, levels)``, if the caller has it (x finite)."""
     x, v, obs = jax.lax.stop_gradient((x, v, obs))
     n = x.shape[0] - 1
     q = _per_sample(x, v, obs, params, dt)
@@ -187,11 +190,13 @@ def fold_blocked(sums: BlockedSums, x, v, obs: dict, in_window, segment_ok, para
     opened = open_valves(obs)[1:] & exit_[:, None]  # the valves open at the end of each period
     p = jnp.maximum(obs["P_A"], obs["P_B"])
     x_safe = jnp.where(jnp.isfinite(x), x, 0.0)
+    at_levels = crossings.level_counts(x_safe, levels) if at_levels is None else at_levels
     bw = b.astype(jnp.float64)
     omega = spectra.psd_frequencies(n, dt)
     gated = jnp.where(blocked[:-1] & in_window, v[:-1], 0.0)
     psd = jnp.where(omega > 0, spectra.segment_periodogram(gated, dt) / jnp.maximum(omega, 1e-300) ** 2, 0.0)
     last = jnp.where(still_open, n_entries, 0)
+    count, psum = crossings.hard_crossings(x_safe, levels, weights=jnp.stack([bw, bw * 0.5 * (p[:-1] + p[1:])]), counts=at_levels)
     return BlockedSums(
         time=sums.time + dt * jnp.sum(bw),
         periods=sums.periods + jnp.sum(closed),
@@ -203,9 +208,9 @@ def fold_blocked(sums: BlockedSums, x, v, obs: dict, in_window, segment_ok, para
         entry_deceleration=sums.entry_deceleration + jnp.sum(e * q["accel"][:-1]),
         dead_band=sums.dead_band + jnp.sum(e * q["dead_band"][:-1]),
         exits=sums.exits + jnp.sum(opened, axis=0),
-        entry_positions=sums.entry_positions + _nearest_level_counts(x_safe[:-1], e, levels),
-        crossings=sums.crossings + crossings.hard_crossings(x_safe, levels, weights=bw),
-        pressure_at_crossings=sums.pressure_at_crossings + crossings.hard_crossings(x_safe, levels, weights=bw * 0.5 * (p[:-1] + p[1:])),
+        entry_positions=sums.entry_positions + _nearest_level_counts(x_safe[:-1], e, levels, at_levels.below[:-1]),
+        crossings=sums.crossings + count,
+        pressure_at_crossings=sums.pressure_at_crossings + psum,
         psd=sums.psd + psd * segment_ok,
         open=still_open.astype(jnp.float64),
         open_amplitude=jnp.where(still_open, amp[last], 0.0),
@@ -213,10 +218,13 @@ def fold_blocked(sums: BlockedSums, x, v, obs: dict, in_window, segment_ok, para
     )
 
 
-def _nearest_level_counts(x, weights, levels):
-    """sum of ``weights`` per level, each sample counted at the level nearest to it (levels sorted)."""
+def _nearest_level_counts(x, weights, levels, below=None):
+    """sum of ``weights`` per level, each sample counted at the level nearest to it (levels
+    strictly increasing); ``below``: how many levels lie below each sample
+    (``crossings.level_counts``), if at hand."""
     levels = jnp.asarray(levels)
-    k = jnp.clip(jnp.searchsorted(levels, x), 1, levels.shape[0] - 1)
+    below = jnp.searchsorted(levels, x) if below is None else below
+    k = jnp.clip(below, 1, levels.shape[0] - 1)
     nearest = jnp.where(jnp.abs(x - levels[k - 1]) <= jnp.abs(x - levels[k]), k - 1, k)
     return jnp.zeros(levels.shape[0]).at[nearest].add(weights)
 

@@ -16,29 +16,59 @@ count as w -> 0 (tested), while being differentiable in the samples for any w > 
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
-__all__ = ["hard_crossings", "soft_crossings", "reversals"]
+__all__ = ["LevelCounts", "level_counts", "hard_crossings", "soft_crossings", "reversals"]
 
 
-def hard_crossings(x, levels, weights=None):
+class LevelCounts(NamedTuple):
+    """For each sample x_k, how many levels lie at or below it (``at_or_below``) and strictly
+    below it (``below``); the two differ only for a sample exactly on a level."""
+
+    at_or_below: jax.Array
+    below: jax.Array
+
+
+def level_counts(x, levels) -> LevelCounts:
+    """:class:`LevelCounts` of the samples ``x`` against ``levels``, which must be strictly
+    increasing: one binary search per sample. Compute it once when several statistics of the
+    same samples need it (:func:`hard_crossings`' ``counts``)."""
+    x, levels = jnp.asarray(x), jnp.asarray(levels)
+    at_or_below = jnp.searchsorted(levels, x, side="right")
+    on_level = (at_or_below > 0) & (levels[jnp.maximum(at_or_below - 1, 0)] == x)
+    return LevelCounts(at_or_below, at_or_below - on_level.astype(at_or_below.dtype))
+
+
+def hard_crossings(x, levels, weights=None, *, counts: LevelCounts | None = None):
     """Number (or weighted sum) of crossings of each level by the sampled signal ``x``.
 
-    An interval (x_k, x_{k+1}) crosses level c when min < c < max. ``levels`` must be sorted
-    increasingly. ``weights`` (one per interval, e.g. the pressure there) gives sum of weights
-    over crossings instead of the count. O(n + n_levels) memory (a difference array).
+    An interval (x_k, x_{k+1}) crosses level c when min < c < max. ``levels`` must be strictly
+    increasing. ``weights``: None (counts), one weight per interval (n - 1,), e.g. the pressure
+    there, for the sum of weights over crossings, or several weightings at once (k, n - 1),
+    which share one search of the levels; the result is then (k, n_levels). ``counts``: the
+    samples' :func:`level_counts`, if already at hand. O(n log n_levels) time, O(n + n_levels)
+    memory (a difference array).
     """
     x = jnp.asarray(x)
     levels = jnp.asarray(levels)
-    lo = jnp.minimum(x[:-1], x[1:])
-    hi = jnp.maximum(x[:-1], x[1:])
-    w = jnp.ones_like(lo) if weights is None else jnp.asarray(weights)
-    first = jnp.searchsorted(levels, lo, side="right")  # first level > lo
-    stop = jnp.searchsorted(levels, hi, side="left")  # first level >= hi
+    w = jnp.ones(x.shape[0] - 1, dtype=x.dtype) if weights is None else jnp.asarray(weights)
+    if w.ndim not in (1, 2) or w.shape[-1] != x.shape[0] - 1:
+        raise ValueError(f"weights must be (n - 1,) or (k, n - 1) for {x.shape[0]} samples, got shape {w.shape}")
+    c = level_counts(x, levels) if counts is None else counts
+    # The levels an interval crosses are those above its lower end and below its upper end:
+    # indices first..stop-1, with first the levels at or below the lower sample and stop the
+    # levels strictly below the upper one (both monotone in the sample).
+    # (An interval that stays on a level has stop < first: it crosses nothing, and adds nothing.)
+    first = jnp.minimum(c.at_or_below[:-1], c.at_or_below[1:])
+    stop = jnp.maximum(jnp.maximum(c.below[:-1], c.below[1:]), first)
     n = levels.shape[0]
-    diff = jnp.zeros(n + 1, dtype=w.dtype).at[first].add(w).at[stop].add(-w)
-    return jnp.cumsum(diff)[:n]
+    rows = w.T if w.ndim == 2 else w
+    diff = jnp.zeros((n + 1, *rows.shape[1:]), dtype=w.dtype).at[first].add(rows).at[stop].add(-rows)
+    out = jnp.cumsum(diff, axis=0)[:n]
+    return out.T if w.ndim == 2 else out
 
 
 def soft_crossings(x, levels, width, weights=None, batch_size: int = 9):

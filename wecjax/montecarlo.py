@@ -202,8 +202,8 @@ def _fold_chunk(sums, last_sign, alive, t_a, ts, ys, result, num_steps, params, 
     x_safe = jnp.where(jnp.isfinite(x), x, 0.0)
     v_safe = jnp.where(jnp.isfinite(v), v, 0.0)
     count_w, pressure_w = in_window.astype(jnp.float64), jnp.where(in_window, p_mid, 0.0)  # per interval
-    count = crossings.hard_crossings(x_safe, levels, weights=count_w)
-    psum = crossings.hard_crossings(x_safe, levels, weights=pressure_w)
+    at_levels = crossings.level_counts(x_safe, levels)  # one search of the levels for every count
+    count, psum = crossings.hard_crossings(x_safe, levels, weights=jnp.stack([count_w, pressure_w]), counts=at_levels)
     if s.soft_width is not None:
         # Both soft sums in one pass over each level's sigmoids (two passes took about a third of
         # a loose fused ensemble's time).
@@ -237,7 +237,7 @@ def _fold_chunk(sums, last_sign, alive, t_a, ts, ys, result, num_steps, params, 
         max_abs_x=jnp.maximum(sums.max_abs_x, jnp.max(jnp.where(in_window, jnp.abs(x_safe[:-1]), 0.0))),
         num_steps=sums.num_steps + num_steps.astype(jnp.int32),
         result=jnp.where(sums.result == 0, result, sums.result).astype(jnp.int32),
-        blocked=blocked_periods.fold_blocked(sums.blocked, x_safe, v_safe, obs, in_window, segment_ok, params, s.sample_dt, levels),
+        blocked=blocked_periods.fold_blocked(sums.blocked, x_safe, v_safe, obs, in_window, segment_ok, params, s.sample_dt, levels, at_levels),
     )
     return new, sign, ok
 
