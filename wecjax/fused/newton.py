@@ -20,6 +20,9 @@ from .solver import CutValves
 # cut short, once per valve and stage, to land this fraction of the drop short of the kink, on the
 # open side (see newton_iterate).
 _KINK_MARGIN = 1e-3
+# Iterations that always run, as straight-line code; the rest run in a loop only while a lane of
+# the group has not converged (in groups of 8 lanes, all lanes have often converged after two).
+_UNROLLED = 2
 
 
 def newton_iterate(f, kappa, balance, integrator, support, z, base, t_i, hg, sc, m_inv, correction, args, f_consts, k_consts, b_consts, live):
@@ -28,7 +31,7 @@ def newton_iterate(f, kappa, balance, integrator, support, z, base, t_i, hg, sc,
     (I - hg J)^-1 (lanes first, (B, n, n): :func:`_lanes_first`), at most
     ``integrator.newton.iterations`` iterations and the convergence test ``integrator.newton.tolerance``;
     a lane whose iteration has not converged rejects its step.
-    Straight-line code that XLA fuses, lanes iterating in lockstep. The first three iterations
+    Straight-line code that XLA fuses, lanes iterating in lockstep. The first two iterations
     always run; the rest run, all lanes together, in a loop that stops once every lane in
     ``live`` has converged or failed (a converged lane's iterate stops moving, so stopping
     changes no lane's result).
@@ -90,13 +93,13 @@ def newton_iterate(f, kappa, balance, integrator, support, z, base, t_i, hg, sc,
         jnp.ones(shape, bool),
         jnp.zeros(correction[0].shape, bool) if kinks else None,
     )
-    for _ in range(min(3, integrator.newton.iterations)):
+    for _ in range(min(_UNROLLED, integrator.newton.iterations)):
         c = iterate(c)
-    if integrator.newton.iterations > 3:
+    if integrator.newton.iterations > _UNROLLED:
 
         def unfinished(wc):
             i, c = wc
-            return (i < integrator.newton.iterations - 3) & ~jnp.all(c[2] | ~c[3] | ~live)
+            return (i < integrator.newton.iterations - _UNROLLED) & ~jnp.all(c[2] | ~c[3] | ~live)
 
         _, c = jax.lax.while_loop(unfinished, lambda wc: (wc[0] + 1, iterate(wc[1])), (jnp.zeros((), jnp.int32), c))
     z, _, conv, ok = c[:4]

@@ -82,7 +82,7 @@ class Newton(eqx.Module):
     """The simplified-Newton iteration of the implicit (Kvaerno) stages.
 
     Attributes:
-        iterations: at most this many per stage (the first 3 always run, unrolled; the rest only
+        iterations: at most this many per stage (the first 2 always run, unrolled; the rest only
             while a lane has not converged); a lane that has not converged rejects its step.
         tolerance: diffrax's VeryChord test, rate / (1 - rate) |dz| < tolerance in the max norm
             scaled by atol + rtol |y0|.
