@@ -601,6 +601,7 @@ def test_wec_low_rank_newton_takes_fewer_steps_for_the_same_solution(params):
     assert int(corrected.num_steps.sum()) < int(plain.num_steps.sum())
     assert int(corrected.num_rejected.sum()) < int(plain.num_rejected.sum())
     assert int(balanced.num_steps.sum()) < int(corrected.num_steps.sum())
+
     # The error of each sample (its worst state), against the 1e-9 solve. A sample at a valve's
     # opening, where the pressure's slope jumps inside a step, is only as good as the cubic
     # Hermite interpolant across that kink, and it moves with the step's placement: the kept
