@@ -10,6 +10,12 @@ took the most time per call, with how often each ran. A loop compiled as one ker
 one entry: the fused solver's inner loop of ``steps_per_write`` step attempts is the ``call.*``
 run once per group of steps; the outer ``while.*`` entry contains it.
 
+It also sums the kernels by the wecjax function each was traced from (the innermost one, from
+the compiled program's stack frames; the ``while.*`` entries, which contain others, left out),
+and reports the share of that time spent in the fused solve (``wecjax/fused``: the step loop,
+its sample writes and buffer) against the statistics' fold, the excitation tables and the rest:
+a cost that does not follow the step count.
+
 It also answers whether lanes in lockstep waste the loop's work: the lanes of a group
 (``Batching.max_lanes``) step together, so a group runs as many loop iterations as its slowest
 lane takes step attempts. ``lockstep_efficiency`` is the step attempts taken over those the
@@ -27,6 +33,7 @@ import collections
 import glob
 import gzip
 import json
+import re
 import sys
 import tempfile
 import time
@@ -97,6 +104,12 @@ def main():
     rows = [{"kernel": k, "ms_per_call": v / 1e3 / args.calls, "runs_per_call": count[k] / args.calls} for k, v in total.most_common(args.top)]
     for r in rows:
         print(f"{r['ms_per_call']:9.2f} ms {r['runs_per_call']:7.0f} x  {r['kernel'][:100]}", file=out)
+    by_source = _by_source(fn.lower(params, keys).compile().as_text(), total, args.calls)
+    kernel_ms = sum(by_source.values())
+    solve_share = sum(v for k, v in by_source.items() if k.startswith("wecjax/fused/")) / kernel_ms
+    print(f"kernel time by source ({kernel_ms:.1f} ms a call; the fused solve {100 * solve_share:.1f} %):", file=out)
+    for k, v in list(by_source.items())[: args.top]:
+        print(f"{v:9.2f} ms  {k}", file=out)
     steps = np.asarray(sums.num_steps)
     groups, lanes = solver.batching.groups(len(steps))
     padded = np.concatenate([steps, np.full(groups * lanes - len(steps), steps[-1])]).reshape(groups, lanes)  # the last group filled as the solver fills it
@@ -112,12 +125,50 @@ def main():
         "lockstep_efficiency": lockstep,
         "us_per_lane_step": us_per_step,
         "kernels": rows,
+        "fused_solve_share": solve_share,
+        "by_source": [{"source": k, "ms_per_call": v} for k, v in by_source.items()],
         "cpu_model": hz.cpu_model(),
     }
     if args.record is not None:
         print(f"record: {hz.write_record('profile_ensemble', record, args.record)}", file=out)
     if args.json:
         print(json.dumps(record, indent=1))
+
+
+def _by_source(hlo: str, total: collections.Counter, calls: int) -> dict:
+    """The traced kernels' time [ms per call] by the innermost wecjax function each instruction
+    was traced from ("file:function", "?" where the program does not say), largest first."""
+
+    def table(name: str, pattern: str) -> dict:
+        start = hlo.find(f"\n{name}\n")
+        if start < 0:
+            return {}
+        section = hlo[start + len(name) + 2 :].split("\n\n", 1)[0]
+        return {m[0]: m[1:] for m in re.findall(pattern, section)}
+
+    files = {k: v[0] for k, v in table("FileNames", r'(?m)^(\d+) "([^"]+)"').items()}
+    names = {k: v[0] for k, v in table("FunctionNames", r'(?m)^(\d+) "([^"]+)"').items()}
+    locations = table("FileLocations", r"(?m)^(\d+) \{file_name_id=(\d+) function_name_id=(\d+)")
+    frames = table("StackFrames", r"(?m)^(\d+) \{file_location_id=(\d+) parent_frame_id=(\d+)")
+    frame_of = dict(re.findall(r"(?m)^\s*(?:ROOT )?%([\w.\-]+) = [^\n]*stack_frame_id=(\d+)", hlo))
+
+    def source(kernel: str) -> str:
+        frame, seen = frame_of.get(kernel), set()
+        while frame in frames and frame not in seen:
+            seen.add(frame)
+            location, parent = frames[frame]
+            file_id, name_id = locations.get(location, ("", ""))
+            path = files.get(file_id, "")
+            if "wecjax/" in path and "/site-packages/" not in path:
+                return f"wecjax/{path.rsplit('wecjax/', 1)[1]}:{names.get(name_id, '?')}"
+            frame = parent
+        return "?"
+
+    out = collections.Counter()
+    for kernel, us in total.items():
+        if not kernel.startswith("while."):
+            out[source(kernel)] += us / 1e3 / calls
+    return dict(out.most_common())
 
 
 if __name__ == "__main__":
