@@ -165,6 +165,11 @@ def test_scaling_at_a_tiny_size(tmp_path):
 def test_profile_ensemble_at_a_tiny_size(tmp_path):
     rec = run("profile_ensemble", "--json", *TINY, "--realizations", 2, "--calls", 1, "--top", 3, cwd=tmp_path)
     assert rec["kernels"] and {"kernel", "ms_per_call", "runs_per_call"} <= set(rec["kernels"][0]) and rec["wall_s"] > 0
+    # The kernels traced back to their source: the step loop is the fused solver's, and the
+    # fold's crossing counts are the statistics', so the solve's share is neither 0 nor 1.
+    sources = {r["source"] for r in rec["by_source"]}
+    assert "wecjax/fused/loop.py:_grouped_attempts" in sources and "wecjax/crossings.py:hard_crossings" in sources, sources
+    assert 0 < rec["fused_solve_share"] < 1
 
 
 @pytest.mark.slow
