@@ -75,8 +75,10 @@ def main():
     if not isinstance(solver, wecjax.fused.FusedSolver):
         sys.exit(f"--solver must name a fused solver, not {args.solver!r}")
     settings = hz.stream_settings(args.duration, args.t_start, rtol=args.tol, atol=args.tol)
-    fn = jax.jit(lambda prm, k: mc.ensemble_statistics(prm, sea, k, levels, settings=settings, solver=solver))
     t = time.perf_counter()
+    # Compiled ahead of time, so that the program whose kernels are traced is the one whose text
+    # names their sources (_by_source), with one compile.
+    fn = jax.jit(lambda prm, k: mc.ensemble_statistics(prm, sea, k, levels, settings=settings, solver=solver)).lower(params, keys).compile()
     sums = jax.block_until_ready(fn(params, keys))
     first = time.perf_counter() - t
     t = time.perf_counter()
@@ -104,7 +106,7 @@ def main():
     rows = [{"kernel": k, "ms_per_call": v / 1e3 / args.calls, "runs_per_call": count[k] / args.calls} for k, v in total.most_common(args.top)]
     for r in rows:
         print(f"{r['ms_per_call']:9.2f} ms {r['runs_per_call']:7.0f} x  {r['kernel'][:100]}", file=out)
-    by_source = _by_source(fn.lower(params, keys).compile().as_text(), total, args.calls)
+    by_source = _by_source(fn.as_text(), total, args.calls)
     kernel_ms = sum(by_source.values())
     solve_share = sum(v for k, v in by_source.items() if k.startswith("wecjax/fused/")) / kernel_ms
     print(f"kernel time by source ({kernel_ms:.1f} ms a call; the fused solve {100 * solve_share:.1f} %):", file=out)

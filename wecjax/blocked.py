@@ -218,12 +218,11 @@ def fold_blocked(
     )
 
 
-def _nearest_level_counts(x, weights, levels, below=None):
+def _nearest_level_counts(x, weights, levels, below):
     """sum of ``weights`` per level, each sample counted at the level nearest to it (levels
     strictly increasing); ``below``: how many levels lie below each sample
-    (``crossings.level_counts``), if at hand."""
+    (``crossings.level_counts(x, levels).below``)."""
     levels = jnp.asarray(levels)
-    below = jnp.searchsorted(levels, x) if below is None else below
     k = jnp.clip(below, 1, levels.shape[0] - 1)
     nearest = jnp.where(jnp.abs(x - levels[k - 1]) <= jnp.abs(x - levels[k]), k - 1, k)
     return jnp.zeros(levels.shape[0]).at[nearest].add(weights)
