@@ -305,6 +305,35 @@ def test_assemble_is_a_concatenation_under_vmap_and_jvp():
         assemble(jnp.ones((2, 2)))
 
 
+def test_effective_bulk_modulus_derivatives_in_the_air_fraction_at_zero():
+    """At x = 0 the air's power is not evaluated, but every derivative in x is still exact:
+    with A = a - 1, B = a r - 1 (a = (p0/P)^(1/n), r = beta/(n P)), beta_eff = beta (1 + x A) / (1 + x B),
+    so at x = 0: d/dx = beta (A - B), d2/dx2 = 2 beta B (B - A), d2/(dx dP) = beta d(A - B)/dP
+    with da/dP = -a/(n P), dr/dP = -r/P. Checked in forward, reverse and mixed modes, and under
+    vmap over x with 0 among the values."""
+    beta, n, p0 = 1.4e9, 1.4, pto.ATMOSPHERIC_PRESSURE
+    p = jnp.array([5e5, 2e6, 2e7])
+    a, r = (p0 / p) ** (1 / n), beta / (n * p)
+    A, B = a - 1, a * r - 1
+    first, second = beta * (A - B), 2 * beta * B * (B - A)
+    mixed = beta * (-a / (n * p) * (1 - r) + a * r / p)
+
+    def f(x, pp):
+        return pto.effective_bulk_modulus(pp, wecjax.Oil(density=850.0, kinematic_viscosity=4e-5, bulk_modulus=beta, air_fraction=x, air_polytropic_index=n))
+
+    zero = jnp.asarray(0.0)
+    np.testing.assert_array_equal(f(zero, p), beta)
+    for d1 in (jax.jacfwd(f), jax.jacrev(f)):
+        np.testing.assert_allclose(d1(zero, p), first, rtol=1e-12)
+    for d2 in (jax.jacfwd(jax.jacfwd(f)), jax.jacfwd(jax.jacrev(f)), jax.jacrev(jax.jacfwd(f))):
+        np.testing.assert_allclose(d2(zero, p), second, rtol=1e-10)
+    for dxp in (jax.jacfwd(jax.jacrev(f, 1)), jax.jacrev(jax.jacfwd(f, 1)), jax.jacfwd(jax.jacfwd(f, 1))):
+        np.testing.assert_allclose(jnp.diagonal(dxp(zero, p)), mixed, rtol=1e-10)
+    xs = jnp.array([0.0, 0.01])
+    np.testing.assert_allclose(jax.vmap(jax.jacfwd(f), (0, None))(xs, p)[0], first, rtol=1e-12)
+    np.testing.assert_allclose(jax.vmap(f, (0, None))(xs, p)[1], f(jnp.asarray(0.01), p), rtol=1e-15)
+
+
 def test_effective_bulk_modulus_limits():
     """pto.effective_bulk_modulus: beta exactly without air; with rigid oil (beta -> inf) the
     polytropic air alone, -V / (dV/dP) of V(P) = x (p0/P)^(1/n) + 1 - x by central differences;

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from ._autodiff import scaled_by
 from .params import Accumulator, CheckValve, Cylinder, EndStop, Friction, MotorGenerator, Oil
 
 __all__ = [
@@ -109,13 +110,19 @@ def effective_bulk_modulus(p, oil: Oil):
 
         beta_eff = (x a + 1 - x) / (x a / (n P) + (1 - x) / beta),   a = (p0 / P)^(1/n),
 
-    written as beta (1 - x + x a) / (1 - x + x a beta / (n P)), which is beta exactly for x = 0.
-    With 1 % air, beta = 1.4e9 and n = 1.4: 1.4e9 at 20 MPa, 0.19e9 at 0.5 MPa. P is floored at
-    10 kPa (the oil cavitates long before)."""
+    written as beta (1 - x + x a) / (1 - x + x a beta / (n P)), which is beta exactly for x = 0,
+    where the power a is not evaluated (its derivatives in x stay exact). With 1 % air,
+    beta = 1.4e9 and n = 1.4: 1.4e9 at 20 MPa, 0.19e9 at 0.5 MPa. P is floored at 10 kPa (the
+    oil cavitates long before)."""
     x, n, beta = oil.air_fraction, oil.air_polytropic_index, oil.bulk_modulus
     p = jnp.maximum(p, _PRESSURE_FLOOR)
-    a = jnp.exp(jnp.log(ATMOSPHERIC_PRESSURE / p) / n)
-    return beta * (1.0 - x + x * a) / (1.0 - x + x * a * beta / (n * p))
+    xa = scaled_by(x, _air_expansion, p, n)
+    return beta * (1.0 - x + xa) / (1.0 - x + xa * beta / (n * p))
+
+
+def _air_expansion(p, n):
+    """a = (p0 / P)^(1/n) of :func:`effective_bulk_modulus` [-]: the air's volume at P over its volume at p0."""
+    return jnp.exp(jnp.log(ATMOSPHERIC_PRESSURE / p) / n)
 
 
 def chamber_pressure_rates(x, v, q_a, q_b, p_a, p_b, cyl: Cylinder, oil: Oil):
