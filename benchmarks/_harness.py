@@ -368,20 +368,33 @@ def stream_settings(T, t_start, *, rtol, atol, pcoeff=0.2, icoeff=0.4):
     )
 
 
-def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kvaerno3", pcoeff=0.2, icoeff=0.4, repeats=1):
+COMPARED = ("pressure_at_crossings", "ring", "time", "result", "num_steps")  # the sums every solver's wear is formed from
+STATISTICS = ("wear", "all")
+
+
+def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kvaerno3", pcoeff=0.2, icoeff=0.4, repeats=1, statistics="wear"):
     """wecjax's streaming statistics (jit + vmap over ``keys``): per-realization bore profiles and
-    ring wear, the best wall time of ``repeats`` calls after the first, and compile time."""
+    ring wear, the best wall time of ``repeats`` calls after the first, and compile time.
+
+    ``statistics``: "wear", the jitted call returns only the sums the bore and ring wear are
+    formed from (:data:`COMPARED`, the outputs every solver here produces), so XLA drops the
+    folds nothing reads (the spectra, the blocked periods, the other sums); "all", every sum
+    ``wecjax run`` reports."""
     import jax
 
     from wecjax import montecarlo as mc
     from wecjax.wear import bore_wear_rate, ring_wear_rate
 
+    if statistics not in STATISTICS:
+        raise ValueError(f"statistics must be one of {STATISTICS}, got {statistics!r}")
     settings = stream_settings(T, t_start, rtol=rtol, atol=atol, pcoeff=pcoeff, icoeff=icoeff)
     made = make_solver(solver, rtol) if isinstance(solver, str) else solver
 
     def fn(p, k):
-        return mc.ensemble_statistics(p, sea, k, levels, settings=settings, solver=made)
+        sums = mc.ensemble_statistics(p, sea, k, levels, settings=settings, solver=made)
+        return {name: getattr(sums, name) for name in COMPARED} if statistics == "wear" else sums
 
+    fn = jax.jit(fn)
     t0 = time.perf_counter()
     sums = jax.block_until_ready(fn(params, keys))
     first = time.perf_counter() - t0
@@ -394,14 +407,15 @@ def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kv
         times.append(time.perf_counter() - t0)
     wall = min(times) if times else first
     s = jax.device_get(sums)
+    s = s if statistics == "wear" else {name: getattr(s, name) for name in COMPARED}
     return {
-        "ok": bool(np.all(s.result == 0)),
-        "bore": bore_wear_rate(s.pressure_at_crossings, s.time[:, None]),
-        "ring": ring_wear_rate(s.ring, s.time),
+        "ok": bool(np.all(s["result"] == 0)),
+        "bore": bore_wear_rate(s["pressure_at_crossings"], s["time"][:, None]),
+        "ring": ring_wear_rate(s["ring"], s["time"]),
         "wall_s": wall,
         "compile_s": max(first - wall, 0.0) if times else None,
-        "failed": int(np.sum(s.result != 0)),
-        "steps": float(np.mean(s.num_steps)),
+        "failed": int(np.sum(s["result"] != 0)),
+        "steps": float(np.mean(s["num_steps"])),
     }
 
 
@@ -434,23 +448,27 @@ def _wecjax_job(job):
         atol=job["tol"],
         solver=job["solver"],
         repeats=job.get("repeats", 1),
+        statistics=job.get("statistics", "wear"),
     )
     return out
 
 
-def wecjax_pool(keys, levels, T, t_start, *, hs, tp, tol, solver, processes, pin=False, repeats=1):
+def wecjax_pool(keys, levels, T, t_start, *, hs, tp, tol, solver, processes, pin=False, repeats=1, statistics="wear"):
     """The ensemble split over ``processes`` worker processes (one per core), each running its
     share as one jitted ensemble; each compiles, then all start the timed call together (a
     barrier). With ``pin``, worker i is pinned to the i-th CPU of this process's affinity set
     before JAX starts, so XLA runs it on one thread. Returns the merged per-realization results,
     the slowest worker's timed wall and the slowest compile (with ``repeats=0``: no timed call,
-    the walls include the compile)."""
+    the walls include the compile). ``statistics`` as in :func:`wecjax_wear`."""
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")
     parts = np.array_split(np.asarray(keys), processes)
     b = ctx.Manager().Barrier(processes)
-    jobs = [dict(keys=k, levels=np.asarray(levels), T=T, t_start=t_start, hs=hs, tp=tp, tol=tol, solver=solver, repeats=repeats) for k in parts]
+    jobs = [
+        dict(keys=k, levels=np.asarray(levels), T=T, t_start=t_start, hs=hs, tp=tp, tol=tol, solver=solver, repeats=repeats, statistics=statistics)
+        for k in parts
+    ]
     with ctx.Pool(processes, initializer=_wecjax_worker_init, initargs=(b, sorted(os.sched_getaffinity(0)) if pin else None)) as pool:
         res = pool.map(_wecjax_job, jobs, chunksize=1)
     return {
@@ -462,6 +480,27 @@ def wecjax_pool(keys, levels, T, t_start, *, hs, tp, tol, solver, processes, pin
         "failed": sum(r["failed"] for r in res),
         "steps": float(np.mean([r["steps"] for r in res])),
     }
+
+
+def ladder_verdict(rungs, target: float, floor: float | None = None) -> tuple[int | None, bool, bool]:
+    """Where a method stands on its tolerance ladder after ``rungs``, its (error, throughput)
+    pairs from loose to tight: (the index of its matched rung or None, whether to stop, whether
+    it was stopped by ``floor``). The first rung with error at most ``target`` is matched, and
+    each next rung replaces it while matched and faster; the ladder stops at the first rung
+    after a match that is not, or at an unmatched rung under ``floor`` (realization-s per
+    wall-s) before any match."""
+    best = None
+    for i, (error, throughput) in enumerate(rungs):
+        if best is not None:
+            if error <= target and throughput > rungs[best][1]:
+                best = i
+                continue
+            return best, True, False
+        if error <= target:
+            best = i
+        elif floor is not None and throughput < floor:
+            return None, True, True
+    return best, False, False
 
 
 def realization_errors(bores, rings, ref) -> list:
@@ -560,6 +599,26 @@ def check_ports(params, excitation, job, n=50, seed=0):
             worst["casadi"] = max(worst["casadi"], float(np.max(np.abs(b - ref) / denom)))
     worst["y0"] = float(np.max(np.abs(job["y0"] * scale - np.asarray(model.initial_state(params)))))
     return worst
+
+
+def cached_value(cache, name: str, inputs, compute):
+    """(``compute()``, False), or (its value kept beside the ``cache`` file, True) when ``inputs``
+    (arrays and strings) are the same as when it was kept; ``cache`` None keeps nothing."""
+    import hashlib
+    import json
+
+    if cache is None:
+        return compute(), False
+    digest = hashlib.sha256(b"".join(np.asarray(x).tobytes() if not isinstance(x, str) else x.encode() for x in inputs)).hexdigest()
+    path = Path(cache).with_suffix(f".{name}.json")
+    if path.exists():
+        kept = json.loads(path.read_text())
+        if kept.get("inputs") == digest:
+            return kept["value"], True
+    value = compute()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"inputs": digest, "value": value}))
+    return value, False
 
 
 def reference(params, sea, keys, levels, T, t_start, cache=None, *, solver="Kvaerno3", tol=1e-9, processes=1, pin=False):

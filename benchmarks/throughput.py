@@ -12,7 +12,11 @@ under the same excitation table (``_harness.py``):
 * **wecjax**: ``montecarlo.ensemble_statistics`` (50 s chunks) with the fused ensemble solver as
   ``wecjax run`` builds it (``_harness.run_solver``), and, as the baseline in the same run,
   diffrax's Kvaerno3 under ``vmap`` (``--wecjax-solvers``). Its throughput is measured on the
-  ``--realizations`` ensemble, one process per core, each with its share as one jitted call.
+  ``--realizations`` ensemble, one process per core, each with its share as one jitted call that
+  returns the sums the bore and ring wear are formed from, the outputs every solver here
+  produces (the others form theirs from their samples after the timed solve; XLA drops the
+  folds nothing reads). The same ensemble returning every sum ``wecjax run`` reports (spectra,
+  blocked periods, ...) is timed too, as ``wecjax_throughput_all_statistics``.
 * **scipy** ``solve_ivp`` (``--methods``: LSODA, BDF, Radau) on a numpy port of the right-hand
   side (``_numpy_model.py``), one process per core.
 * **CasADi + CVODES** (``_casadi_model.py``, needs ``pip install -e '.[bench]'``): the
@@ -25,8 +29,10 @@ to compile the fused solver's inner loops whole, as ``wecjax run`` does (``--no-
 
 **Matched accuracy.** Each method runs the same ladder of tolerances (``--tolerances``, by
 default 1, 2 and 5 per decade from 1e-3 to 1e-8) from loose to tight on the same
-``--check-realizations`` keys; the first rung whose error is at most ``--target`` (1 %) is its
-matched one, and its throughput is the method's figure. The error (``--criterion``):
+``--check-realizations`` keys. The first rung whose error is at most ``--target`` (1 %) is
+matched; the method goes on down the ladder while each next rung is matched and faster (a
+tighter rung can run faster: LSODA's do on this case), and its fastest matched rung's throughput
+is its figure. The error (``--criterion``):
 
 * ``statistical`` (default): the error of the ensemble-mean bore wear-rate profile and ring wear
   over the check realizations (16 by default) against the reference ensemble's, the fused
@@ -187,16 +193,20 @@ def main(argv=None):
     rows = []
     cross = None
     if not args.no_casadi:
-        res, _ = hz.run_pool(hz.casadi_job, [dict(j, rtol=1e-10, atol=1e-10) for j in jobs], args.processes, pin=pin)
-        if all(r["ok"] for r in res):
-            cross = error_of([r["bore"] for r in res], [r["ring"] for r in res], ref)
-            log(f"reference cross-check: CVODES at 1e-10 differs from it by {cross:.2e} ({args.criterion} error)")
+
+        def cross_check():
+            res, _ = hz.run_pool(hz.casadi_job, [dict(j, rtol=1e-10, atol=1e-10) for j in jobs], args.processes, pin=pin)
+            return error_of([r["bore"] for r in res], [r["ring"] for r in res], ref) if all(r["ok"] for r in res) else None
+
+        cross, cached = hz.cached_value(args.reference_cache, "cross_check", (ref["bore"], ref["ring"], args.criterion, casadi.__version__), cross_check)
+        if cross is not None:
+            log(f"reference cross-check: CVODES at 1e-10 differs from it by {cross:.2e} ({args.criterion} error{', cached' if cached else ''})")
 
     pruned = {}
 
     def ladder(name, run, floor=None):
-        """The method's rungs from loose to tight until one is matched; with ``floor``, stopped
-        (and recorded in ``pruned``) at a rung that runs under ``floor`` realization-s per wall-s."""
+        """The method's rungs from loose to tight as ``hz.ladder_verdict`` says; its matched rung
+        (a stop by ``floor`` is recorded in ``pruned``)."""
         best = None
         for tol in args.tolerances:
             r = run(tol)
@@ -216,12 +226,13 @@ def main(argv=None):
                 f"pathwise {row['error_pathwise']:.1e}), {row['throughput']:8.1f} realization-s per wall-s"
                 + ("" if r.get("ok", True) else f" (failed: {r.get('message', '')})")
             )
-            if row["error"] <= args.target:
-                best = row
-                break
-            if floor is not None and row["throughput"] < floor:
+            mine = [x for x in rows if x["method"] == name]
+            at, stop, floored = hz.ladder_verdict([(x["error"], x["throughput"]) for x in mine], args.target, floor)
+            best = None if at is None else mine[at]
+            if floored:
                 pruned[name] = {"tol": tol, "throughput": row["throughput"], "floor": floor}
                 log(f"  {name}: stopped, under half the best matched scipy method's speed (tighter rungs are slower)")
+            if stop:
                 break
         return best
 
@@ -277,7 +288,13 @@ def main(argv=None):
             f"{f['throughput']:.1f} realization-s per wall-s, compile {f['compile_s']:.1f} s, failed {f['failed']}, "
             f"{f['steps']:.0f} steps per realization"
         )
-    w = matched["wecjax"]
+    w, every = matched["wecjax"], None
+    if w is not None:  # the headline ensemble again, returning every sum wecjax run reports
+        every = hz.wecjax_pool(
+            np.asarray(keys), levels, T, t0s, hs=args.hs, tp=args.tp, tol=w["tol"], solver=wsolvers[0], processes=args.processes, pin=pin, statistics="all"
+        )
+        every["throughput"] = args.realizations * T / every["wall_s"]
+        log(f"wecjax ensemble returning all statistics: {every['wall_s']:.1f} s, {every['throughput']:.1f} realization-s per wall-s")
     full = fulls.get("wecjax")
     scipy_best = max((m for m in args.methods.split(",") if m and matched.get(m)), key=lambda m: matched[m]["throughput"], default=None)
     ours = full["throughput"] if full else float("nan")
@@ -299,11 +316,14 @@ def main(argv=None):
         "wear_profile_error_pathwise": w["error_pathwise"] if w else None,
         "wecjax_tolerance": w["tol"] if w else None,
         "wecjax_throughput": ours,
+        "wecjax_throughput_all_statistics": every["throughput"] if every else None,
         "wecjax_compile_s": full["compile_s"] if full else None,
         "best_scipy_method": scipy_best,
         "best_scipy_throughput": matched[scipy_best]["throughput"] if scipy_best else None,
         "speedup_vs_best_scipy": ours / matched[scipy_best]["throughput"] if scipy_best else None,
         "speedup_vs_compiled": ours / matched["CVODES"]["throughput"] if matched.get("CVODES") else None,
+        "speedup_vs_best_scipy_all_statistics": every["throughput"] / matched[scipy_best]["throughput"] if every and scipy_best else None,
+        "speedup_vs_compiled_all_statistics": every["throughput"] / matched["CVODES"]["throughput"] if every and matched.get("CVODES") else None,
         "wecjax_solver": wsolvers[0],
         "ensembles": fulls,
         "wecjax_vs_diffrax_kvaerno3": (ours / fulls["wecjax-Kvaerno3"]["throughput"]) if "wecjax-Kvaerno3" in fulls else None,
@@ -323,6 +343,10 @@ def main(argv=None):
         log(f"wecjax / best scipy ({scipy_best}): {record['speedup_vs_best_scipy']:.2f}x")
     if record["speedup_vs_compiled"] is not None:
         log(f"wecjax / CVODES: {record['speedup_vs_compiled']:.2f}x")
+    if record["speedup_vs_best_scipy_all_statistics"] is not None:
+        log(
+            f"returning all statistics: {record['speedup_vs_best_scipy_all_statistics']:.2f}x {scipy_best}, {record['speedup_vs_compiled_all_statistics'] or float('nan'):.2f}x CVODES"
+        )
     if args.record is not None:
         log(f"record: {hz.write_record('throughput', record, args.record)}")
     if args.json:

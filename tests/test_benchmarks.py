@@ -107,6 +107,23 @@ def test_the_statistical_error_reads_the_ensemble_means_and_the_pathwise_the_wor
     assert pathwise == pytest.approx(0.1) and statistical == pytest.approx(0.1 / 16)
 
 
+def test_a_ladder_takes_its_fastest_matched_rung_and_stops_at_the_first_that_is_not(tmp_path):
+    # (error, throughput) rungs, loose to tight, target 1 %: matched from the second, faster at the
+    # third, slower at the fourth, where it stops (the fifth is never run). An unmatched rung under
+    # the floor stops a ladder before any match; a ladder that runs out keeps its last match.
+    code = (
+        "import _harness as hz\n"
+        "print(hz.ladder_verdict([(0.05, 100), (0.008, 150), (0.005, 180), (0.004, 170)], 0.01))\n"
+        "print(hz.ladder_verdict([(0.05, 100), (0.008, 150), (0.005, 180)], 0.01))\n"
+        "print(hz.ladder_verdict([(0.05, 100), (0.008, 150), (0.02, 180)], 0.01))\n"
+        "print(hz.ladder_verdict([(0.05, 100), (0.03, 40)], 0.01, floor=50))\n"
+    )
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(BENCHMARKS), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split("\n")[:4] == ["(2, True, False)", "(2, False, False)", "(1, True, False)", "(None, True, True)"]
+
+
 TINY = ("--duration", 50, "--t-start", 10)
 
 
@@ -125,6 +142,7 @@ def test_throughput_at_a_tiny_size(tmp_path):
     assert rec["speedup_vs_best_scipy"] > 0 and rec["wear_profile_error"] == 0.0  # the reference is the rung itself
     assert {"error_statistical", "error_pathwise", "errors_per_realization"} <= set(rec["ladder"][0])
     assert json.loads((tmp_path / "t.json").read_text())["wecjax_throughput"] == rec["wecjax_throughput"]
+    assert rec["wecjax_throughput_all_statistics"] > 0 and rec["speedup_vs_best_scipy_all_statistics"] > 0
 
 
 @pytest.mark.slow
