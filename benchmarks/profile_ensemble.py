@@ -1,8 +1,9 @@
 """Where a fused ensemble's time goes, kernel by kernel, from a ``jax.profiler`` trace.
 
 The question: what does a study spend its time on? This traces the streaming wear statistics of
-the throughput case as ``wecjax run`` runs them (Hs = 4.25 m, Tp = 9.5 s, ``--realizations`` x
-``--duration`` s, statistics from ``--t-start``, the fused solver of
+the throughput case as ``wecjax run`` runs them (with ``--statistics wear``, returning the wear's
+sums alone, as ``throughput.py``'s headline times them; Hs = 4.25 m, Tp = 9.5 s,
+``--realizations`` x ``--duration`` s, statistics from ``--t-start``, the fused solver of
 ``wecjax run`` at ``--tol`` or the one ``--solver`` names, loop kernels, one process). Run it pinned to one CPU
 (``taskset -c 1``) for the one-thread picture of a pool worker. After a compile and one untimed
 call, ``--calls`` calls are traced; the script prints the wall per call and the XLA kernels that
@@ -52,6 +53,12 @@ def main():
         default="fused",
         help="a fused solver by the harness's names, with settings replaced, e.g. fused-loose:newton.iterations=3 (default: what wecjax run runs at --tol)",
     )
+    p.add_argument(
+        "--statistics",
+        choices=hz.STATISTICS,
+        default="all",
+        help="what the traced call returns: every sum wecjax run reports (all), or the wear's alone, as throughput.py's headline times (wear)",
+    )
     p.add_argument("--calls", type=int, default=2)
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--json", action="store_true")
@@ -76,9 +83,14 @@ def main():
         sys.exit(f"--solver must name a fused solver, not {args.solver!r}")
     settings = hz.stream_settings(args.duration, args.t_start, rtol=args.tol, atol=args.tol)
     t = time.perf_counter()
+
     # Compiled ahead of time, so that the program whose kernels are traced is the one whose text
     # names their sources (_by_source), with one compile.
-    fn = jax.jit(lambda prm, k: mc.ensemble_statistics(prm, sea, k, levels, settings=settings, solver=solver)).lower(params, keys).compile()
+    def call(prm, k):
+        sums = mc.ensemble_statistics(prm, sea, k, levels, settings=settings, solver=solver)
+        return {name: getattr(sums, name) for name in hz.COMPARED} if args.statistics == "wear" else {"num_steps": sums.num_steps, "all": sums}
+
+    fn = jax.jit(call).lower(params, keys).compile()
     sums = jax.block_until_ready(fn(params, keys))
     first = time.perf_counter() - t
     t = time.perf_counter()
@@ -100,7 +112,7 @@ def main():
     out = sys.stderr if args.json else sys.stdout
     print(
         f"{args.realizations} x {args.duration:g} s at {args.tol:g}: compile + first call {first:.1f} s, "
-        f"a call {wall * 1e3:.1f} ms untraced, {float(np.mean(sums.num_steps)):.0f} step attempts per lane",
+        f"a call {wall * 1e3:.1f} ms untraced, {float(np.mean(sums['num_steps'])):.0f} step attempts per lane",
         file=out,
     )
     rows = [{"kernel": k, "ms_per_call": v / 1e3 / args.calls, "runs_per_call": count[k] / args.calls} for k, v in total.most_common(args.top)]
@@ -112,7 +124,7 @@ def main():
     print(f"kernel time by source ({kernel_ms:.1f} ms a call; the fused solve {100 * solve_share:.1f} %):", file=out)
     for k, v in list(by_source.items())[: args.top]:
         print(f"{v:9.2f} ms  {k}", file=out)
-    steps = np.asarray(sums.num_steps)
+    steps = np.asarray(sums["num_steps"])
     groups, lanes = solver.batching.groups(len(steps))
     padded = np.concatenate([steps, np.full(groups * lanes - len(steps), steps[-1])]).reshape(groups, lanes)  # the last group filled as the solver fills it
     lockstep = float(padded.sum() / (padded.max(axis=1).sum() * lanes))
@@ -122,7 +134,7 @@ def main():
         "settings": vars(args),
         "first_call_s": first,
         "wall_s": wall,
-        "mean_steps": float(np.mean(sums.num_steps)),
+        "mean_steps": float(np.mean(sums["num_steps"])),
         "steps_per_lane": steps.tolist(),
         "lockstep_efficiency": lockstep,
         "us_per_lane_step": us_per_step,

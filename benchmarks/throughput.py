@@ -60,6 +60,7 @@ import json
 import os
 import platform
 import sys
+import time
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -130,6 +131,7 @@ def parse_args(argv=None):
 
 
 def main(argv=None):
+    started = time.perf_counter()
     args = parse_args(argv)
     out = sys.stderr if args.json else sys.stdout
     pin = not args.no_pin
@@ -333,6 +335,7 @@ def main(argv=None):
         "port_check": ports,
         "ladder": rows,
         "machine": info,
+        "run_s": time.perf_counter() - started,  # the whole run, reference and compiles included
     }
     log(f"matched accuracy ({args.criterion} error <= {args.target:g}), realization-s per wall-s on {args.processes} processes / cores:")
     for k, v in matched.items():
@@ -347,6 +350,7 @@ def main(argv=None):
         log(
             f"returning all statistics: {record['speedup_vs_best_scipy_all_statistics']:.2f}x {scipy_best}, {record['speedup_vs_compiled_all_statistics'] or float('nan'):.2f}x CVODES"
         )
+    log(f"the whole run: {record['run_s'] / 60:.1f} min")
     if args.record is not None:
         log(f"record: {hz.write_record('throughput', record, args.record)}")
     if args.json:
