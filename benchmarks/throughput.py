@@ -42,8 +42,10 @@ is its figure. The error (``--criterion``):
   whether a rung passes.
 
 Every rung records both errors and each realization's. A scipy method after the first matched
-one is stopped at a rung where it runs under half that one's speed, since tighter rungs do not run
-faster by that much (``--no-prune``: every ladder to its match; the record's ``pruned``). Compile
+one is stopped at an unmatched rung where it runs under half that one's speed, on the assumption
+that its tighter rungs will not run twice as fast. LSODA's ran 2.6x faster from 1e-3 to 2e-5, so
+this can stop a method too early; it stopped none in the headline runs (the record's ``pruned``;
+``--no-prune``: every ladder to its match). Compile
 and integrator build times are reported apart. ``--json`` prints the record (``speedup_vs_best_scipy``, ``best_scipy_method``,
 ``speedup_vs_compiled``, ``wear_profile_error``, ``n_realizations``, ...); ``--record`` also
 writes it under ``benchmarks/records/throughput/``.
@@ -233,7 +235,7 @@ def main(argv=None):
             best = None if at is None else mine[at]
             if floored:
                 pruned[name] = {"tol": tol, "throughput": row["throughput"], "floor": floor}
-                log(f"  {name}: stopped, under half the best matched scipy method's speed (tighter rungs are slower)")
+                log(f"  {name}: stopped, under half the best matched scipy method's speed (a tighter rung would have to run twice as fast)")
             if stop:
                 break
         return best
