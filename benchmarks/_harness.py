@@ -372,6 +372,17 @@ COMPARED = ("pressure_at_crossings", "ring", "time", "result", "num_steps")  # t
 STATISTICS = ("wear", "all")
 
 
+def returned_sums(sums, statistics: str) -> dict:
+    """What a timed call returns of its ``WearSums``, by name: the :data:`COMPARED` sums
+    ("wear"; XLA then drops the folds nothing reads) or every sum ("all")."""
+    import dataclasses
+
+    if statistics not in STATISTICS:
+        raise ValueError(f"statistics must be one of {STATISTICS}, got {statistics!r}")
+    names = COMPARED if statistics == "wear" else [f.name for f in dataclasses.fields(sums)]
+    return {name: getattr(sums, name) for name in names}
+
+
 def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kvaerno3", pcoeff=0.2, icoeff=0.4, repeats=1, statistics="wear"):
     """wecjax's streaming statistics (jit + vmap over ``keys``): per-realization bore profiles and
     ring wear, the best wall time of ``repeats`` calls after the first, and compile time.
@@ -385,14 +396,11 @@ def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kv
     from wecjax import montecarlo as mc
     from wecjax.wear import bore_wear_rate, ring_wear_rate
 
-    if statistics not in STATISTICS:
-        raise ValueError(f"statistics must be one of {STATISTICS}, got {statistics!r}")
     settings = stream_settings(T, t_start, rtol=rtol, atol=atol, pcoeff=pcoeff, icoeff=icoeff)
     made = make_solver(solver, rtol) if isinstance(solver, str) else solver
 
     def fn(p, k):
-        sums = mc.ensemble_statistics(p, sea, k, levels, settings=settings, solver=made)
-        return {name: getattr(sums, name) for name in COMPARED} if statistics == "wear" else sums
+        return returned_sums(mc.ensemble_statistics(p, sea, k, levels, settings=settings, solver=made), statistics)
 
     fn = jax.jit(fn)
     t0 = time.perf_counter()
@@ -407,7 +415,6 @@ def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kv
         times.append(time.perf_counter() - t0)
     wall = min(times) if times else first
     s = jax.device_get(sums)
-    s = s if statistics == "wear" else {name: getattr(s, name) for name in COMPARED}
     return {
         "ok": bool(np.all(s["result"] == 0)),
         "bore": bore_wear_rate(s["pressure_at_crossings"], s["time"][:, None]),

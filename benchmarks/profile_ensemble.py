@@ -87,8 +87,7 @@ def main():
     # Compiled ahead of time, so that the program whose kernels are traced is the one whose text
     # names their sources (_by_source), with one compile.
     def call(prm, k):
-        sums = mc.ensemble_statistics(prm, sea, k, levels, settings=settings, solver=solver)
-        return {name: getattr(sums, name) for name in hz.COMPARED} if args.statistics == "wear" else {"num_steps": sums.num_steps, "all": sums}
+        return hz.returned_sums(mc.ensemble_statistics(prm, sea, k, levels, settings=settings, solver=solver), args.statistics)
 
     fn = jax.jit(call).lower(params, keys).compile()
     sums = jax.block_until_ready(fn(params, keys))

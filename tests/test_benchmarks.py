@@ -90,26 +90,31 @@ def test_every_script_answers_help(tmp_path):
         assert b"usage:" in out
 
 
+def with_harness(code: str, cwd) -> str:
+    """The stdout of ``python -c code`` with the benchmarks folder first on ``PYTHONPATH``, as the
+    scripts have it (so ``import _harness`` works)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(BENCHMARKS), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=cwd, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
 def test_the_statistical_error_reads_the_ensemble_means_and_the_pathwise_the_worst_realization(tmp_path):
     # 16 realizations agree with the reference but for one level of one (a flipped crossing, 10 %
-    # of the profile's peak): pathwise 10 %, statistical a sixteenth of it. The helper needs the
-    # benchmarks folder on sys.path, as the scripts have it.
+    # of the profile's peak): pathwise 10 %, statistical a sixteenth of it.
     code = (
         "import numpy as np, _harness as hz\n"
         "ref = {'bore': np.ones((16, 5)), 'ring': np.ones(16)}\n"
         "bore = ref['bore'].copy(); bore[3, 2] += 0.1\n"
         "print(hz.errors(bore, ref['ring'], ref), hz.ensemble_error(bore, ref['ring'], ref))\n"
     )
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(BENCHMARKS), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120)
-    assert out.returncode == 0, out.stderr
-    pathwise, statistical = map(float, out.stdout.split())
+    pathwise, statistical = map(float, with_harness(code, tmp_path).split())
     assert pathwise == pytest.approx(0.1) and statistical == pytest.approx(0.1 / 16)
 
 
 def test_a_ladder_takes_its_fastest_matched_rung_and_stops_at_the_first_that_is_not(tmp_path):
     # (error, throughput) rungs, loose to tight, target 1 %: matched from the second, faster at the
-    # third, slower at the fourth, where it stops (the fifth is never run). An unmatched rung under
+    # third, slower at the fourth, where it stops. An unmatched rung under
     # the floor stops a ladder before any match; a ladder that runs out keeps its last match.
     code = (
         "import _harness as hz\n"
@@ -118,10 +123,7 @@ def test_a_ladder_takes_its_fastest_matched_rung_and_stops_at_the_first_that_is_
         "print(hz.ladder_verdict([(0.05, 100), (0.008, 150), (0.02, 180)], 0.01))\n"
         "print(hz.ladder_verdict([(0.05, 100), (0.03, 40)], 0.01, floor=50))\n"
     )
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(BENCHMARKS), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.split("\n")[:4] == ["(2, True, False)", "(2, False, False)", "(1, True, False)", "(None, True, True)"]
+    assert with_harness(code, tmp_path).split("\n")[:4] == ["(2, True, False)", "(2, False, False)", "(1, True, False)", "(None, True, True)"]
 
 
 TINY = ("--duration", 50, "--t-start", 10)
