@@ -1,4 +1,4 @@
-"""The defaults of ``wecjax run`` and ``wecjax site``, in one table each.
+"""The defaults of the ``wecjax`` commands that simulate, in one table each.
 
 The command line (its help texts and the ``--config`` TOML keys), :class:`wecjax.study.StudySettings`
 and :class:`wecjax.site.SiteSettings` all read these, so a default is changed in one place. The
@@ -8,7 +8,7 @@ length L, ``cylinder.half_length``). This module imports nothing heavy, so ``--h
 
 from __future__ import annotations
 
-__all__ = ["RUN", "SITE"]
+__all__ = ["OPTIMISE", "RUN", "SIMULATE", "SITE"]
 
 RUN: dict = {
     "hs": 4.25,  # significant wave height [m]
@@ -37,4 +37,32 @@ SITE: dict = {
     "model": "compressible",
     "spectrum": "bretschneider",
     "gamma": 3.3,
+}
+
+SIMULATE: dict = {
+    "hs": 4.25,
+    "tp": 9.5,
+    "duration": 200.0,
+    "realizations": 1,
+    "seed": 0,
+    "scheme": "paper",  # the wave frequencies: the paper's, or "stratified"
+    "save_dt": 0.05,  # save interval [s]
+    "rtol": 1e-6,  # solver tolerance on scaled states (atol the same)
+}
+
+OPTIMISE: dict = {
+    "hs": 4.25,
+    "tp": 9.5,
+    "realizations": 4,  # common random numbers: the same realizations at every design
+    "seed": 0,
+    "iterations": 15,  # Adam steps
+    "lr": 0.05,  # Adam learning rate in the design coordinates
+    "duration": 300.0,
+    "t_start": 100.0,
+    "chunk": 50.0,
+    "soft_width": 0.02,  # smoothing width of the soft level counts [m]
+    "power_fraction": 0.95,  # target power as a fraction of the reference's
+    "ring_weight": 0.5,  # weight of the normalised ring wear in the objective
+    "solver": "fused",  # or "diffrax"
+    "gradient": "auto",  # with the fused solver: "forward", "reverse", or "auto" (by the number of free parameters)
 }
