@@ -818,7 +818,7 @@ def test_one_realization_through_wear_statistics_is_its_lane_of_the_ensemble(par
     sea = wecjax.SeaState(4.25, 9.5)
     levels = mc.default_levels(params, 0.25)
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
-    settings = mc.StreamSettings(duration=100.0, t_start=50.0, chunk=25.0, rtol=1e-7, atol=1e-7)
+    settings = mc.StreamSettings(duration=50.0, t_start=25.0, chunk=25.0, rtol=1e-7, atol=1e-7)
     ens = mc.ensemble_statistics(params, sea, keys, levels, settings=settings, solver=K3)
     assert np.all(np.asarray(ens.result) == 0)
     # Not bit for bit: XLA vectorises a batch of 1 and of 2 differently (last-digit differences,

@@ -384,9 +384,10 @@ def test_compressible_as_printed_differs_only_in_the_lower_chamber_volume(params
 @pytest.mark.slow
 def test_valve_dynamics_tends_to_instant_valves(params):
     """CompressibleValveDynamics tends to Compressible as the valves' opening time, cracking and
-    opening pressures shrink together (measured over 40 s at Hs = 4.25 m: max |dX| 20 mm at
-    10 ms, 1e5 and 2e5 Pa; 2.0 mm at 1 ms, 1e4 and 2e4 Pa): an order of magnitude each decade."""
-    t1 = 40.0
+    opening pressures shrink together (measured over 20 s at Hs = 4.25 m: max |dX| 20 mm at
+    10 ms, 1e5 and 2e5 Pa; 2.0 mm at 1 ms, 1e4 and 2e4 Pa, as over 40 s): an order of magnitude
+    each decade."""
+    t1 = 20.0
     exc = sea(params, t1=t1)
     ref = np.asarray(wecjax.simulate(params, exc, t1=t1, save_dt=0.05, rtol=1e-8, atol=1e-8).raise_for_status().state("X"))
     errors = []

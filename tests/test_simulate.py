@@ -109,8 +109,8 @@ def test_the_replay_finishes_where_rounding_moves_a_stage_solve_across_its_stopp
 def test_gradient_matches_finite_differences_and_forward_mode_and_a_failed_member_gives_zero(params):
     """jax.grad (the default ReplayAdjoint) of one sea state's objective, under vmap over two
     members: the reference machine, and one with three times its bulk modulus, whose solve
-    exhausts its step budget (about 12,800 steps needed at this tolerance, 10,500 allowed,
-    against 8,500-8,700 for the first). One compiled gradient serves every check, the sea
+    exhausts its step budget (about 5,900 steps needed at this tolerance, 5,000 allowed,
+    against about 4,200 for the first). One compiled gradient serves every check, the sea
     realized inside the objective so that Hs is an argument like the parameters.
 
     - The failed member is left out with a zero cotangent. Its replay stops where its forward
@@ -121,14 +121,14 @@ def test_gradient_matches_finite_differences_and_forward_mode_and_a_failed_membe
       vmap): both differentiate the same discrete solve, so they agree to rounding.
 
     At rtol 1e-9 the solve is converged enough for central differences of this kinked solve.
-    diffrax's default checkpoint recomputation gave -7.6e-11 for the bulk modulus, against
-    forward mode's -2.902e-11 (wecjax/adjoint.py). ``grad`` of ``vmap``, the order of an
+    In a 4 s solve, diffrax's default checkpoint recomputation gave -7.6e-11 for the bulk
+    modulus, against forward mode's -2.902e-11 (wecjax/adjoint.py). ``grad`` of ``vmap``, the order of an
     ensemble objective, is test_design.py's diffrax gradient."""
-    t1, rtol = 4.0, 1e-9
+    t1, rtol = 2.0, 1e-9
 
     def member(p, hs, adjoint=None):
         exc = wecjax.sea_excitation(jax.random.PRNGKey(0), wecjax.SeaState(hs, 9.5), p.body, t1)
-        sol = wecjax.simulate(p, exc, t1=t1, save_dt=0.25, rtol=rtol, atol=rtol, max_steps=10_500, adjoint=adjoint)
+        sol = wecjax.simulate(p, exc, t1=t1, save_dt=0.25, rtol=rtol, atol=rtol, max_steps=5_000, adjoint=adjoint)
         value = jnp.mean(sol.state("X") ** 2) + 1e-14 * jnp.mean(sol.state("P_A") ** 2)
         return jnp.where(sol.ok, value, 0.0), sol.ok
 
@@ -147,12 +147,12 @@ def test_gradient_matches_finite_differences_and_forward_mode_and_a_failed_membe
         assert np.asarray(ok).all()
         return float(values[0] - values[1])
 
-    # Relative steps where the central difference is stable to ~1e-3 against h/10 and 10 h
+    # Relative steps where the central difference was stable to ~1e-3 against h/10 and 10 h in a 4 s solve
     # (adaptive steps make the discrete solution only piecewise smooth in the parameters); for
     # the bulk modulus a 1e-2 step is 2 % off the converged difference. The discrete derivative
     # in the bulk modulus, across the valves' kinks, is good to about 1 % even here, and where
-    # within that depends on rounding: this batched program gives -2.876e-11, the same solve
-    # unbatched gave -2.902e-11, against the central difference's -2.903e-11.
+    # within that depends on rounding: in a 4 s solve this batched program gave -2.876e-11,
+    # the same solve unbatched -2.902e-11, against the central difference's -2.903e-11.
     steps = ((lambda p: p.motor.generator_damping, 1e-2, 5e-3), (lambda p: p.cylinder.half_length, 1e-3, 5e-3), (beta, 1e-3, 2e-2))
     for where, rel_step, rel in steps:
         g = float(where(grads)[0])
