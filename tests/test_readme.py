@@ -36,6 +36,17 @@ def test_the_test_command_is_the_one_ci_runs():
             assert c in ci, "the README's test command must be exactly the one .ci/run runs"
 
 
+def test_every_subpackage_is_installed():
+    # pyproject.toml lists the packages a wheel holds; a subpackage missing from the list would
+    # work from this checkout's editable install and be absent from a built one.
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    code = {".".join(f.parent.relative_to(ROOT).parts) for f in (ROOT / "wecjax").rglob("*.py")}
+    assert code <= listed, f"not in pyproject.toml's packages: {sorted(code - listed)}"
+    assert all((ROOT / name.replace(".", "/")).is_dir() for name in listed)
+
+
 @pytest.mark.slow
 def test_the_main_job_command_runs(tmp_path, capsys):
     commands = [text.strip() for kind, text in BLOCKS if kind == ""]
