@@ -385,7 +385,8 @@ def returned_sums(sums, statistics: str) -> dict:
 
 def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kvaerno3", pcoeff=0.2, icoeff=0.4, repeats=1, statistics="wear"):
     """wecjax's streaming statistics (jit + vmap over ``keys``): per-realization bore profiles and
-    ring wear, the best wall time of ``repeats`` calls after the first, and compile time.
+    ring wear, the best wall time of ``repeats`` calls after the first (each in ``walls_s``), and
+    compile time.
 
     ``statistics``: "wear", the jitted call returns only the sums the bore and ring wear are
     formed from (:data:`COMPARED`, the outputs every solver here produces), so XLA drops the
@@ -420,6 +421,7 @@ def wecjax_wear(params, sea, keys, levels, T, t_start, *, rtol, atol, solver="Kv
         "bore": bore_wear_rate(s["pressure_at_crossings"], s["time"][:, None]),
         "ring": ring_wear_rate(s["ring"], s["time"]),
         "wall_s": wall,
+        "walls_s": times,
         "compile_s": max(first - wall, 0.0) if times else None,
         "failed": int(np.sum(s["result"] != 0)),
         "steps": float(np.mean(s["num_steps"])),
@@ -465,8 +467,9 @@ def wecjax_pool(keys, levels, T, t_start, *, hs, tp, tol, solver, processes, pin
     share as one jitted ensemble; each compiles, then all start the timed call together (a
     barrier). With ``pin``, worker i is pinned to the i-th CPU of this process's affinity set
     before JAX starts, so XLA runs it on one thread. Returns the merged per-realization results,
-    the slowest worker's timed wall and the slowest compile (with ``repeats=0``: no timed call,
-    the walls include the compile). ``statistics`` as in :func:`wecjax_wear`."""
+    the wall of each of the ``repeats`` timed calls (``walls_s``: the slowest worker's, the calls
+    starting together), their median (``wall_s``) and the slowest compile (with ``repeats=0``: no
+    timed call, the wall includes the compile). ``statistics`` as in :func:`wecjax_wear`."""
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")
@@ -478,11 +481,13 @@ def wecjax_pool(keys, levels, T, t_start, *, hs, tp, tol, solver, processes, pin
     ]
     with ctx.Pool(processes, initializer=_wecjax_worker_init, initargs=(b, sorted(os.sched_getaffinity(0)) if pin else None)) as pool:
         res = pool.map(_wecjax_job, jobs, chunksize=1)
+    walls = [max(call) for call in zip(*(r["walls_s"] for r in res))] if repeats else [max(r["wall_s"] for r in res)]
     return {
         "ok": all(r["ok"] for r in res),
         "bore": np.concatenate([r["bore"] for r in res]),
         "ring": np.concatenate([r["ring"] for r in res]),
-        "wall_s": max(r["wall_s"] for r in res),
+        "wall_s": float(np.median(walls)),
+        "walls_s": walls,
         "compile_s": max(r["compile_s"] for r in res) if repeats else None,
         "failed": sum(r["failed"] for r in res),
         "steps": float(np.mean([r["steps"] for r in res])),

@@ -13,7 +13,9 @@ under the same excitation table (``_harness.py``):
   ``wecjax run`` builds it (``_harness.run_solver``), and, as the baseline in the same run,
   diffrax's Kvaerno3 under ``vmap`` (``--wecjax-solvers``). Its throughput is measured on the
   ``--realizations`` ensemble, one process per core, each with its share as one jitted call that
-  returns the sums the bore and ring wear are formed from, the outputs every solver here
+  returns the sums the bore and ring wear are formed from (the median wall of ``--repeats``
+  such calls, 3 by default: a call takes seconds where a scipy rung takes minutes, so one slow
+  moment of a shared machine would otherwise decide it), the outputs every solver here
   produces (the others form theirs from their samples after the timed solve; XLA drops the
   folds nothing reads). The same ensemble returning every sum ``wecjax run`` reports (spectra,
   blocked periods, ...) is timed too, as ``wecjax_throughput_all_statistics``.
@@ -93,6 +95,7 @@ def parse_args(argv=None):
     p.add_argument("--duration", type=float, default=1500.0)
     p.add_argument("--t-start", type=float, default=500.0)
     p.add_argument("--realizations", type=int, default=64, help="wecjax ensemble size for the throughput figure")
+    p.add_argument("--repeats", type=int, default=3, help="timed calls of that ensemble after its compile; the median wall is its figure")
     p.add_argument(
         "--wecjax-solvers",
         default="fused",
@@ -127,8 +130,8 @@ def parse_args(argv=None):
     args.reference_solver = args.reference_solver or ref_solver
     args.reference_tol = args.reference_tol or ref_tol
     args.reference_cache = args.reference_cache or ref_cache
-    if args.check_realizations < 1 or args.realizations < 1 or args.processes < 1:
-        p.error("--realizations, --check-realizations and --processes must be at least 1")
+    if min(args.check_realizations, args.realizations, args.processes, args.repeats) < 1:
+        p.error("--realizations, --check-realizations, --processes and --repeats must be at least 1")
     return args
 
 
@@ -284,18 +287,32 @@ def main(argv=None):
         w = matched[wname(wsolver)]
         if w is None:
             continue
-        f = hz.wecjax_pool(np.asarray(keys), levels, T, t0s, hs=args.hs, tp=args.tp, tol=w["tol"], solver=wsolver, processes=args.processes, pin=pin)
+        f = hz.wecjax_pool(
+            np.asarray(keys), levels, T, t0s, hs=args.hs, tp=args.tp, tol=w["tol"], solver=wsolver, processes=args.processes, pin=pin, repeats=args.repeats
+        )
         f["throughput"] = args.realizations * T / f["wall_s"]
         fulls[wname(wsolver)] = {k: v for k, v in f.items() if k not in ("bore", "ring")}
         log(
-            f"{wname(wsolver)} ensemble of {args.realizations} at tol {w['tol']:g} on {args.processes} processes: {f['wall_s']:.1f} s, "
+            f"{wname(wsolver)} ensemble of {args.realizations} at tol {w['tol']:g} on {args.processes} processes: {f['wall_s']:.1f} s "
+            f"(median of {', '.join(format(x, '.2f') for x in f['walls_s'])}), "
             f"{f['throughput']:.1f} realization-s per wall-s, compile {f['compile_s']:.1f} s, failed {f['failed']}, "
             f"{f['steps']:.0f} steps per realization"
         )
     w, every = matched["wecjax"], None
     if w is not None:  # the headline ensemble again, returning every sum wecjax run reports
         every = hz.wecjax_pool(
-            np.asarray(keys), levels, T, t0s, hs=args.hs, tp=args.tp, tol=w["tol"], solver=wsolvers[0], processes=args.processes, pin=pin, statistics="all"
+            np.asarray(keys),
+            levels,
+            T,
+            t0s,
+            hs=args.hs,
+            tp=args.tp,
+            tol=w["tol"],
+            solver=wsolvers[0],
+            processes=args.processes,
+            pin=pin,
+            repeats=args.repeats,
+            statistics="all",
         )
         every["throughput"] = args.realizations * T / every["wall_s"]
         log(f"wecjax ensemble returning all statistics: {every['wall_s']:.1f} s, {every['throughput']:.1f} realization-s per wall-s")
@@ -321,6 +338,8 @@ def main(argv=None):
         "wecjax_tolerance": w["tol"] if w else None,
         "wecjax_throughput": ours,
         "wecjax_throughput_all_statistics": every["throughput"] if every else None,
+        "wecjax_walls_s": full["walls_s"] if full else None,  # each timed call; the throughput is from their median
+        "wecjax_walls_s_all_statistics": every["walls_s"] if every else None,
         "wecjax_compile_s": full["compile_s"] if full else None,
         "best_scipy_method": scipy_best,
         "best_scipy_throughput": matched[scipy_best]["throughput"] if scipy_best else None,

@@ -145,6 +145,8 @@ def test_throughput_at_a_tiny_size(tmp_path):
     assert {"error_statistical", "error_pathwise", "errors_per_realization"} <= set(rec["ladder"][0])
     assert json.loads((tmp_path / "t.json").read_text())["wecjax_throughput"] == rec["wecjax_throughput"]
     assert rec["wecjax_throughput_all_statistics"] > 0 and rec["speedup_vs_best_scipy_all_statistics"] > 0
+    walls = rec["wecjax_walls_s"]  # the figure is the median of --repeats (3) timed calls
+    assert len(walls) == 3 and rec["wecjax_throughput"] == pytest.approx(2 * rec["duration_s"] / sorted(walls)[1], rel=1e-12)
 
 
 @pytest.mark.slow
