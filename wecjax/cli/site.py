@@ -3,9 +3,9 @@ diagram, sea-state list or NDBC record, weighted by occurrence (:func:`wecjax.si
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
-import argparse
 from pathlib import Path
 
 from .. import defaults
@@ -17,7 +17,7 @@ def cmd_site(args) -> int:
     from ..site import SiteError, SiteSettings, run_site
 
     opts, overrides = options(args, defaults.SITE)
-    args.spectrum, args.gamma = opts["spectrum"], opts["gamma"]  # the sea states' shape, for _site_sea_states
+    args.spectrum, args.gamma = opts["spectrum"], opts["gamma"]  # the sea states' shape, for site_sea_states
     if args.gamma < 1:
         raise UsageError(f"--gamma must be >= 1, got {args.gamma}")
     states = site_sea_states(args)
