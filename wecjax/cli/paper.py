@@ -7,15 +7,8 @@ import json
 
 from ._inputs import UsageError, add_machine_options, body_file, machine, parameter_overrides, preset_overrides
 
-TABLE1_LENGTHS = (  # the paper's Table 1 rows, cylinder half length L [m]
-    1.0,
-    1.5,
-    2.0,
-    2.5,
-    3.0,
-    3.5,
-    4.0,
-)
+# The rows of the paper's Table 1: cylinder half lengths L [m].
+TABLE1_LENGTHS = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
 
 
 def cmd_table1(args) -> int:
