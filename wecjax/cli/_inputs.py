@@ -145,6 +145,20 @@ def options(args, table: dict) -> tuple[dict, dict]:
     return opts, overrides
 
 
+def add_cluster_options(q, work: str) -> None:
+    """--workers, --scheduler and --pin, which :func:`dask_client` reads; ``work`` names what the
+    Dask workers run (e.g. "the batches")."""
+    q.add_argument("--workers", type=int, help=f"run {work} on a local Dask cluster of this many worker processes (0: one per core)")
+    q.add_argument("--scheduler", help=f"run {work} on an existing Dask cluster, e.g. tcp://host:8786")
+    q.add_argument(
+        "--pin",
+        dest="pin",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="with --workers: pin each worker process to its own CPU (see wecjax.cluster); default: only when the workers take every CPU",
+    )
+
+
 def dask_client(args):
     """A dask.distributed Client for --workers (a LocalCluster) or --scheduler, else None."""
     if args.workers is None and args.scheduler is None:

@@ -3,7 +3,6 @@ state (:func:`wecjax.study.run_study`), with the incompressible comparison."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -11,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import defaults
-from ._inputs import UsageError, add_machine_options, add_spectrum_options, body_file, dask_client, finite, options
+from ._inputs import UsageError, add_cluster_options, add_machine_options, add_spectrum_options, body_file, dask_client, finite, options
 
 
 def cmd_run(args) -> int:
@@ -97,15 +96,7 @@ def add_parser(sub) -> None:
     )
     r.add_argument("--config", help="TOML file: any of the options above as keys, and a [parameters] table of dotted paths")
     r.add_argument("--no-incompressible", action="store_true", help="skip the incompressible comparison")
-    r.add_argument("--workers", type=int, help="run the batches on a local Dask cluster of this many worker processes (0: one per core)")
-    r.add_argument("--scheduler", help="run the batches on an existing Dask cluster, e.g. tcp://host:8786")
-    r.add_argument(
-        "--pin",
-        dest="pin",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="with --workers: pin each worker process to its own CPU (see wecjax.cluster); default: only when the workers take every CPU",
-    )
+    add_cluster_options(r, "the batches")
     r.add_argument(
         "--devices",
         type=int,

@@ -3,13 +3,23 @@ diagram, sea-state list or NDBC record, weighted by occurrence (:func:`wecjax.si
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
 from .. import defaults
-from ._inputs import UsageError, add_machine_options, add_site_inputs, add_spectrum_options, body_file, dask_client, finite, options, site_sea_states
+from ._inputs import (
+    UsageError,
+    add_cluster_options,
+    add_machine_options,
+    add_site_inputs,
+    add_spectrum_options,
+    body_file,
+    dask_client,
+    finite,
+    options,
+    site_sea_states,
+)
 
 
 def cmd_site(args) -> int:
@@ -88,15 +98,7 @@ def add_parser(sub) -> None:
     )
     si.add_argument("--model", choices=("compressible", "incompressible"), help=f"oil model (default {d['model']})")
     si.add_argument("--config", help="TOML file: any of these options as keys, and a [parameters] table of dotted paths")
-    si.add_argument("--workers", type=int, help="run the sea states on a local Dask cluster of this many worker processes (0: one per core)")
-    si.add_argument("--scheduler", help="run the sea states on an existing Dask cluster, e.g. tcp://host:8786")
-    si.add_argument(
-        "--pin",
-        dest="pin",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="with --workers: pin each worker process to its own CPU (default: only when the workers take every CPU)",
-    )
+    add_cluster_options(si, "the sea states")
     si.add_argument("--devices", type=int, default=0, help="JAX CPU devices sharing each sea state's realizations (default 0: one per core)")
     si.add_argument("--out", default="results/site", help="output folder (default results/site); rerun to resume")
     si.add_argument("--json", action="store_true", help="print summary.json")
